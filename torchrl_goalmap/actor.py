@@ -1,0 +1,66 @@
+"""The goal-conditioned actor π(observation, goal) → action, bounded to the action spec."""
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import torch
+from tensordict.nn import TensorDictModule
+from tensordict.utils import NestedKey
+from torch import nn
+from torchrl.modules import MLP
+
+from torchrl_goalmap import keys
+from torchrl_goalmap.normalizer import GoalObsNormalizer
+
+
+class _ActorNet(nn.Module):
+    def __init__(self, obs_dim, goal_dim, action_low, action_high, normalizer, num_cells):
+        super().__init__()
+        self.mlp = MLP(
+            in_features=obs_dim + goal_dim,
+            out_features=action_low.numel(),
+            num_cells=list(num_cells),
+            activation_class=nn.ReLU,
+        )
+        # Constants of the action box, not learned; harmless in the target copy.
+        self.register_buffer("action_scale", (action_high - action_low) / 2)
+        self.register_buffer("action_bias", (action_high + action_low) / 2)
+        # A plain attribute, not a submodule: see normalizer.py for why.
+        self.normalizer = normalizer
+
+    def forward(self, observation: torch.Tensor, goal: torch.Tensor) -> torch.Tensor:
+        x = torch.cat([self.normalizer.observation(observation), self.normalizer.goal(goal)], -1)
+        return torch.tanh(self.mlp(x)) * self.action_scale + self.action_bias
+
+
+class GoalConditionedActor(TensorDictModule):
+    """(``observation``, ``goal``) → ``action`` ∈ [low, high] of the action spec.
+
+    Args:
+        action_spec: the env's action spec (its ``space.low``/``space.high`` bound the output).
+        obs_dim, goal_dim: input sizes.
+        normalizer: shared observation/goal normaliser (statistics outside the parameters).
+        num_cells: hidden layer widths (HER paper: 3 × 256).
+        in_keys, out_keys: override the glossary's keys.
+
+    Example:
+        >>> actor = GoalConditionedActor(env.action_spec, 10, 3, GoalObsNormalizer(10, 3))
+        >>> actor(env.reset())["action"].shape
+        torch.Size([4])
+    """
+
+    def __init__(
+        self,
+        action_spec,
+        obs_dim: int,
+        goal_dim: int,
+        normalizer: GoalObsNormalizer,
+        num_cells: Sequence[int] = (256, 256, 256),
+        in_keys: Sequence[NestedKey] = (keys.OBSERVATION, keys.GOAL),
+        out_keys: Sequence[NestedKey] = (keys.ACTION,),
+    ):
+        low = torch.as_tensor(action_spec.space.low, dtype=torch.float32).reshape(-1)
+        high = torch.as_tensor(action_spec.space.high, dtype=torch.float32).reshape(-1)
+        net = _ActorNet(obs_dim, goal_dim, low, high, normalizer, num_cells)
+        super().__init__(net, in_keys=list(in_keys), out_keys=list(out_keys))
+        self.action_spec = action_spec

@@ -1,0 +1,56 @@
+"""The goal-conditioned critic Q(observation, goal, action) → state_action_value."""
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import torch
+from tensordict.nn import TensorDictModule
+from tensordict.utils import NestedKey
+from torch import nn
+from torchrl.modules import MLP
+
+from torchrl_goalmap import keys
+from torchrl_goalmap.normalizer import GoalObsNormalizer
+
+
+class _CriticNet(nn.Module):
+    def __init__(self, obs_dim, goal_dim, action_dim, action_scale, normalizer, num_cells):
+        super().__init__()
+        self.mlp = MLP(
+            in_features=obs_dim + goal_dim + action_dim,
+            out_features=1,
+            num_cells=list(num_cells),
+            activation_class=nn.ReLU,
+        )
+        self.register_buffer("action_scale", action_scale)
+        self.normalizer = normalizer  # plain attribute: see normalizer.py
+
+    def forward(self, observation, goal, action) -> torch.Tensor:
+        x = torch.cat(
+            [self.normalizer.observation(observation), self.normalizer.goal(goal),
+             action / self.action_scale],
+            -1,
+        )
+        return self.mlp(x)
+
+
+class GoalConditionedCritic(TensorDictModule):
+    """(``observation``, ``goal``, ``action``) → ``state_action_value`` of shape ``(..., 1)``.
+
+    Shares the actor's normaliser; actions are scaled to [-1, 1] by the action spec's bound.
+    """
+
+    def __init__(
+        self,
+        action_spec,
+        obs_dim: int,
+        goal_dim: int,
+        normalizer: GoalObsNormalizer,
+        num_cells: Sequence[int] = (256, 256, 256),
+        in_keys: Sequence[NestedKey] = (keys.OBSERVATION, keys.GOAL, keys.ACTION),
+        out_keys: Sequence[NestedKey] = (keys.STATE_ACTION_VALUE,),
+    ):
+        high = torch.as_tensor(action_spec.space.high, dtype=torch.float32).reshape(-1)
+        net = _CriticNet(obs_dim, goal_dim, high.numel(), high.abs().clamp_min(1e-6), normalizer,
+                         num_cells)
+        super().__init__(net, in_keys=list(in_keys), out_keys=list(out_keys))

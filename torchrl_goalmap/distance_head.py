@@ -1,0 +1,61 @@
+"""The distance head Dist(c, g) ≈ ‖g′ − g*‖ (paper Eq. 1): how far from the demonstrated goal g*
+of instruction c the policy ends up when asked for goal g."""
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import torch
+from tensordict.nn import TensorDictModule
+from tensordict.utils import NestedKey
+from torch import nn
+from torchrl.modules import MLP
+
+from torchrl_goalmap import keys
+
+
+class _DistanceNet(nn.Module):
+    def __init__(self, embedding_dim, goal_low, goal_high, num_cells):
+        super().__init__()
+        # Goals enter as coordinates in [-1, 1] of the goal box: a fixed affine map, not learned.
+        self.register_buffer("goal_center", (goal_high + goal_low) / 2)
+        self.register_buffer("goal_half_width", ((goal_high - goal_low) / 2).clamp_min(1e-3))
+        self.mlp = MLP(
+            in_features=embedding_dim + goal_low.numel(),
+            out_features=1,
+            num_cells=list(num_cells),
+            activation_class=nn.ReLU,
+        )
+
+    def forward(self, embedding: torch.Tensor, goal: torch.Tensor) -> torch.Tensor:
+        g = (goal - self.goal_center) / self.goal_half_width
+        return nn.functional.softplus(self.mlp(torch.cat([embedding, g], -1)))
+
+
+class DistanceHead(TensorDictModule):
+    """(``instruction_embedding``, ``goal``) → ``distance`` ≥ 0, shape ``(..., 1)``.
+
+    Two fully connected hidden layers (width ``num_cells``), as in the paper.
+
+    Args:
+        embedding_dim: size of the instruction embedding.
+        goal_low, goal_high: the task's goal box (for input scaling).
+        num_cells: hidden widths.
+    """
+
+    def __init__(
+        self,
+        embedding_dim: int,
+        goal_low: torch.Tensor,
+        goal_high: torch.Tensor,
+        num_cells: Sequence[int] = (64, 64),
+        in_keys: Sequence[NestedKey] = (keys.INSTRUCTION_EMBEDDING, keys.GOAL),
+        out_keys: Sequence[NestedKey] = (keys.DISTANCE,),
+    ):
+        net = _DistanceNet(embedding_dim, torch.as_tensor(goal_low, dtype=torch.float32),
+                           torch.as_tensor(goal_high, dtype=torch.float32), num_cells)
+        super().__init__(net, in_keys=list(in_keys), out_keys=list(out_keys))
+        self.embedding_dim = embedding_dim
+
+    def distance(self, embedding: torch.Tensor, goal: torch.Tensor) -> torch.Tensor:
+        """Dist(c, g) on plain tensors (the planner's inner loop skips tensordict overhead)."""
+        return self.module(embedding, goal)

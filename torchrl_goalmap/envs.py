@@ -1,0 +1,171 @@
+"""Fetch environments through TorchRL's ``GymEnv``: float32, the desired goal exposed as ``goal``,
+success read from the env's own ``info["is_success"]``.
+
+In *instruction mode* the env is handed an :class:`~torchrl_goalmap.instructions.InstructionSet`:
+at each reset it draws one demonstration (c, g*), makes g* the env's real goal (so reward and
+success stay the env's own), exposes c as ``instruction`` and g* as ``target_goal`` only, for
+metrics. Nothing the policy reads carries g*: its ``goal`` must come from the planner.
+"""
+from __future__ import annotations
+
+import difflib
+
+import gymnasium as gym
+import numpy as np
+import torch
+from torchrl.envs import (
+    Compose,
+    DoubleToFloat,
+    GymEnv,
+    GymWrapper,
+    InitTracker,
+    RenameTransform,
+    TransformedEnv,
+)
+from torchrl.envs.libs.gym import default_info_dict_reader
+
+from torchrl_goalmap import keys
+from torchrl_goalmap.errors import UnknownTaskError
+from torchrl_goalmap.instructions import InstructionSet
+
+TASKS = ("FetchReach-v4", "FetchPush-v4", "FetchPickAndPlace-v4", "FetchSlide-v4")
+DESIRED_GOAL = "desired_goal"
+# Fetch tasks sample goals up to 0.45 m above the table when the target may be in the air.
+_AIR_HEIGHT = 0.45
+
+
+def check_task(task: str) -> str:
+    if task not in TASKS:
+        close = difflib.get_close_matches(task, TASKS, n=1)
+        hint = f" (did you mean {close[0]!r}?)" if close else ""
+        raise UnknownTaskError(f"unknown task {task!r}{hint}; valid tasks: {', '.join(TASKS)}")
+    return task
+
+
+def _register_fetch() -> None:
+    # Imported here, not at module top, so env factories stay cheap to pickle to worker processes.
+    import gymnasium_robotics
+
+    gym.register_envs(gymnasium_robotics)
+
+
+def _make_gym(task: str) -> gym.Env:
+    _register_fetch()
+    return gym.make(check_task(task))
+
+
+def goal_box_of(unwrapped) -> tuple[torch.Tensor, torch.Tensor]:
+    """The box the task samples its goals from (mirrors ``FetchEnv._sample_goal``)."""
+    center = np.asarray(unwrapped.initial_gripper_xpos[:3], dtype=np.float64)
+    center = center + np.asarray(unwrapped.target_offset, dtype=np.float64)
+    low, high = center - unwrapped.target_range, center + unwrapped.target_range
+    if unwrapped.has_object:
+        low[2] = high[2] = unwrapped.height_offset
+        if unwrapped.target_in_the_air:
+            high[2] += _AIR_HEIGHT
+    return torch.tensor(low, dtype=torch.float32), torch.tensor(high, dtype=torch.float32)
+
+
+def goal_box(task: str) -> tuple[torch.Tensor, torch.Tensor]:
+    """``(low, high)`` of ``task``'s goal space, float32 tensors of shape ``(3,)``."""
+    env = _make_gym(task)
+    try:
+        return goal_box_of(env.unwrapped)
+    finally:
+        env.close()
+
+
+class InstructedGoal(gym.Wrapper):
+    """At each reset, picks a demonstration (c, g*) and makes g* the env's real goal.
+
+    Args:
+        env: a goal-based Fetch env.
+        codes: instruction codes, ``(n, k)``, exposed under ``instruction``.
+        goals: demonstrated goals g*, ``(n, 3)``.
+        order: ``"random"`` (uniform draw, seeded by ``reset(seed=...)``) or ``"cycle"``
+            (instructions in turn: balanced evaluation).
+    """
+
+    def __init__(self, env: gym.Env, codes: np.ndarray, goals: np.ndarray, order: str = "random"):
+        super().__init__(env)
+        if order not in ("random", "cycle"):
+            raise ValueError(f"instruction order {order!r}; valid: 'random', 'cycle'")
+        self._codes, self._goals, self._order = codes, goals.astype(np.float64), order
+        self._rng = np.random.default_rng()
+        self._next = 0
+        self._code = codes[0]
+        if np.issubdtype(codes.dtype, np.integer):
+            space = gym.spaces.Box(0, int(codes.max()), shape=codes.shape[1:], dtype=np.int64)
+        else:
+            space = gym.spaces.Box(-np.inf, np.inf, shape=codes.shape[1:], dtype=np.float32)
+        self.observation_space = gym.spaces.Dict(
+            {**env.observation_space.spaces, keys.INSTRUCTION: space}
+        )
+
+    def reset(self, *, seed=None, options=None):
+        if seed is not None:
+            self._rng = np.random.default_rng(seed)
+        obs, info = self.env.reset(seed=seed, options=options)
+        if self._order == "cycle":
+            index, self._next = self._next, (self._next + 1) % len(self._goals)
+        else:
+            index = int(self._rng.integers(len(self._goals)))
+        goal = self._goals[index]
+        # FetchEnv reads self.goal for reward, success and the rendered target.
+        self.env.unwrapped.goal = goal.copy()
+        obs[DESIRED_GOAL] = goal.copy()
+        self._code = self._codes[index]
+        obs[keys.INSTRUCTION] = self._code
+        return obs, info
+
+    def step(self, action):
+        obs, reward, terminated, truncated, info = self.env.step(action)
+        obs[keys.INSTRUCTION] = self._code
+        return obs, reward, terminated, truncated, info
+
+
+def make_env(
+    task: str,
+    *,
+    seed: int | None = None,
+    instructions: InstructionSet | None = None,
+    instruction_order: str = "random",
+    device: str = "cpu",
+) -> TransformedEnv:
+    """A Fetch env as TorchRL sees it.
+
+    Keys: ``observation``, ``achieved_goal``, ``is_success`` and either ``goal`` (training) or,
+    with ``instructions``, ``instruction`` + ``target_goal`` (instruction mode). ``is_init``
+    marks each episode's first step, where the planner replans.
+    """
+    check_task(task)
+    _register_fetch()
+    if instructions is None:
+        base = GymEnv(task, device=device)
+        goal_out = keys.GOAL
+    else:
+        gym_env = InstructedGoal(
+            _make_gym(task),
+            instructions.codes.numpy(),
+            instructions.goals.numpy(),
+            order=instruction_order,
+        )
+        base = GymWrapper(gym_env, device=device)
+        goal_out = keys.TARGET_GOAL
+    base.set_info_dict_reader(default_info_dict_reader([keys.SUCCESS]))
+    env = TransformedEnv(
+        base,
+        Compose(
+            DoubleToFloat(),
+            RenameTransform(in_keys=[DESIRED_GOAL], out_keys=[goal_out], create_copy=False),
+            InitTracker(),
+        ),
+    )
+    if seed is not None:
+        env.set_seed(seed)
+    return env
+
+
+def env_goal_box(env: TransformedEnv) -> tuple[torch.Tensor, torch.Tensor]:
+    """The goal box of an env made by :func:`make_env`."""
+    return goal_box_of(env.base_env._env.unwrapped)

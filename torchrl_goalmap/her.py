@@ -1,0 +1,79 @@
+"""Hindsight experience replay wiring around ``torchrl.data.HERReplayBuffer``.
+
+Two traps, both handled here:
+
+* **Which achieved goal.** The reward of step t is computed from s_{t+1} (Fetch:
+  ``r_t = −[‖achieved_goal(s_{t+1}) − goal‖ > 0.05]``). A relabelled goal must therefore be an
+  achieved goal *after* a step: ``("next", "achieved_goal")``. The buffer's default,
+  ``"achieved_goal"``, is the pre-step one — off by one, and it never uses the episode's final goal.
+  With the ``future`` strategy the source step is drawn from [t, episode end], so the goal
+  reached by step t itself (a success) can be chosen: every relabelled goal is from the present or
+  the future of the same episode, never its past.
+* **The episode cache.** The stock buffer keys its episode-boundary cache on the writer's cursor
+  tensor, which fails ("Boolean value of Tensor … ambiguous") once the storage is full. This
+  subclass keys it on the number of writes instead.
+
+Episodes must be stored contiguously and end in ``("next", "done")``: one env per collector
+batch, or batches flattened env by env.
+"""
+from __future__ import annotations
+
+import torch
+from tensordict import TensorDictBase
+from torchrl.data import HERReplayBuffer, LazyTensorStorage
+
+from torchrl_goalmap import keys
+
+
+class GoalHERReplayBuffer(HERReplayBuffer):
+    """``HERReplayBuffer`` whose episode cache is keyed on an integer write count."""
+
+    def __init__(self, *args, **kwargs):
+        super().__init__(*args, **kwargs)
+        self._writes = 0
+
+    def extend(self, data, *args, **kwargs):
+        self._writes += 1
+        return super().extend(data, *args, **kwargs)
+
+    def add(self, data, *args, **kwargs):
+        self._writes += 1
+        return super().add(data, *args, **kwargs)
+
+    def _storage_cache_key(self, storage) -> tuple:
+        return (self._writes, len(storage))
+
+
+class SparseGoalReward:
+    """The Fetch reward as a pure function of a (relabelled) transition: ``−[d > threshold]``.
+
+    ``d = ‖("next", achieved_goal) − goal‖``. Returns shape ``(n, 1)``.
+    """
+
+    def __init__(self, threshold: float = 0.05, goal_key=keys.GOAL,
+                 achieved_goal_key=keys.NEXT_ACHIEVED_GOAL):
+        self.threshold, self.goal_key, self.achieved_goal_key = threshold, goal_key, achieved_goal_key
+
+    def __call__(self, td: TensorDictBase) -> torch.Tensor:
+        d = (td.get(self.achieved_goal_key) - td.get(self.goal_key)).norm(dim=-1, keepdim=True)
+        return -(d > self.threshold).float()
+
+
+def make_her_buffer(
+    capacity: int,
+    batch_size: int,
+    *,
+    her_ratio: float = 0.8,
+    strategy: str = "future",
+    reward_fn=None,
+) -> GoalHERReplayBuffer:
+    """A HER buffer over the glossary's keys. ``her_ratio=0`` turns relabelling off."""
+    return GoalHERReplayBuffer(
+        reward_fn=reward_fn or SparseGoalReward(),
+        her_ratio=her_ratio,
+        strategy=strategy,
+        goal_key=keys.GOAL,
+        achieved_goal_key=keys.NEXT_ACHIEVED_GOAL,
+        storage=LazyTensorStorage(capacity),
+        batch_size=batch_size,
+    )

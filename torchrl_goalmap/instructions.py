@@ -1,0 +1,170 @@
+"""Instruction sets: demonstrations files (c, g*) and the encoders that turn c into a vector.
+
+A demonstrations file is JSON lines, one demonstration a line::
+
+    {"instruction": "above the table's left corner", "goal": [1.25, 0.60, 0.55]}
+    {"instruction": [0.3, -1.2], "goal": [1.40, 0.80, 0.50]}
+
+String instructions get a vocabulary (one index per distinct string, in file order) and a one-hot
+encoder; numeric instructions (lists of numbers, all the same length) are used as vectors as they
+are. One file holds one kind.
+"""
+from __future__ import annotations
+
+import json
+import math
+from dataclasses import dataclass
+from pathlib import Path
+
+import torch
+from tensordict.nn import TensorDictModule
+from torch import nn
+
+from torchrl_goalmap import keys
+from torchrl_goalmap.errors import DemonstrationsError
+
+DATA_DIR = Path(__file__).parent / "data"
+SYMBOLIC, NUMERIC = "symbolic", "numeric"
+
+
+@dataclass
+class InstructionSet:
+    """Demonstrations (c, g*) read from one file.
+
+    Attributes:
+        kind: ``"symbolic"`` (strings, vocabulary-encoded) or ``"numeric"`` (vectors).
+        instructions: the raw instructions, one per demonstration, in file order.
+        codes: what the env exposes as ``instruction``: int64 vocabulary indices of shape
+            ``(n, 1)`` for symbolic sets, float32 vectors ``(n, d)`` for numeric ones.
+        goals: the demonstrated goals g*, float32 ``(n, goal_dim)``.
+        vocabulary: the distinct string instructions (symbolic sets only).
+    """
+
+    kind: str
+    instructions: list
+    codes: torch.Tensor
+    goals: torch.Tensor
+    vocabulary: tuple[str, ...] = ()
+
+    def __len__(self) -> int:
+        return len(self.instructions)
+
+    @property
+    def embedding_dim(self) -> int:
+        return len(self.vocabulary) if self.kind == SYMBOLIC else self.codes.shape[-1]
+
+    def code_of(self, instruction) -> torch.Tensor:
+        """The code of one raw instruction; an unknown string is an error naming the valid ones."""
+        if self.kind == SYMBOLIC:
+            if instruction not in self.vocabulary:
+                raise DemonstrationsError(
+                    f"unknown instruction {instruction!r}; known: {', '.join(map(repr, self.vocabulary))}"
+                )
+            return torch.tensor([self.vocabulary.index(instruction)], dtype=torch.int64)
+        code = torch.as_tensor(instruction, dtype=torch.float32)
+        if code.shape != self.codes.shape[1:]:
+            raise DemonstrationsError(
+                f"instruction {instruction!r} has shape {tuple(code.shape)}; this set's codes have "
+                f"shape {tuple(self.codes.shape[1:])}"
+            )
+        return code
+
+    def make_encoder(self) -> TensorDictModule:
+        """``instruction`` → ``instruction_embedding`` for this set's kind."""
+        if self.kind == SYMBOLIC:
+            return TensorDictModule(
+                OneHotInstruction(len(self.vocabulary)),
+                in_keys=[keys.INSTRUCTION],
+                out_keys=[keys.INSTRUCTION_EMBEDDING],
+            )
+        return TensorDictModule(
+            nn.Identity(), in_keys=[keys.INSTRUCTION], out_keys=[keys.INSTRUCTION_EMBEDDING]
+        )
+
+
+class OneHotInstruction(nn.Module):
+    """Vocabulary index ``(..., 1)`` int64 → one-hot float32 ``(..., vocabulary_size)``."""
+
+    def __init__(self, vocabulary_size: int):
+        super().__init__()
+        self.vocabulary_size = vocabulary_size
+
+    def forward(self, index: torch.Tensor) -> torch.Tensor:
+        return nn.functional.one_hot(index.squeeze(-1).long(), self.vocabulary_size).float()
+
+
+def resolve_demos_path(path: str | Path) -> Path:
+    """A path as given, else a file of the bundled ``data/`` folder by name."""
+    p = Path(path)
+    if p.exists():
+        return p
+    bundled = DATA_DIR / p.name
+    if bundled.exists():
+        return bundled
+    available = sorted(f.name for f in DATA_DIR.glob("*.jsonl"))
+    raise DemonstrationsError(
+        f"demonstrations file {str(path)!r} not found; bundled sets: {', '.join(available)}"
+    )
+
+
+def load_demonstrations(path: str | Path, goal_dim: int = 3) -> InstructionSet:
+    """Reads and validates a demonstrations file; every problem names the line and the value."""
+    path = resolve_demos_path(path)
+    instructions, goals = [], []
+    with open(path, encoding="utf-8") as f:
+        for lineno, line in enumerate(f, start=1):
+            if not line.strip():
+                continue
+            where = f"{path}:{lineno}"
+            try:
+                record = json.loads(line)
+            except json.JSONDecodeError as err:
+                raise DemonstrationsError(f"{where}: not valid JSON ({err.msg})") from None
+            if not isinstance(record, dict) or not {"instruction", "goal"} <= set(record):
+                raise DemonstrationsError(
+                    f"{where}: each line must be an object with keys 'instruction' and 'goal'"
+                )
+            instructions.append(_check_instruction(record["instruction"], where))
+            goals.append(_check_goal(record["goal"], goal_dim, where))
+    if not instructions:
+        raise DemonstrationsError(f"{path}: no demonstrations (the file is empty)")
+    kinds = {SYMBOLIC if isinstance(i, str) else NUMERIC for i in instructions}
+    if len(kinds) > 1:
+        raise DemonstrationsError(f"{path}: mixes string and numeric instructions; use one kind")
+    goals_t = torch.tensor(goals, dtype=torch.float32)
+    if kinds == {SYMBOLIC}:
+        vocabulary = tuple(dict.fromkeys(instructions))
+        codes = torch.tensor([[vocabulary.index(i)] for i in instructions], dtype=torch.int64)
+        return InstructionSet(SYMBOLIC, instructions, codes, goals_t, vocabulary)
+    lengths = {len(i) for i in instructions}
+    if len(lengths) > 1:
+        raise DemonstrationsError(
+            f"{path}: numeric instructions have different lengths {sorted(lengths)}"
+        )
+    return InstructionSet(NUMERIC, instructions, torch.tensor(instructions), goals_t)
+
+
+def _check_instruction(value, where: str):
+    if isinstance(value, str):
+        if not value.strip():
+            raise DemonstrationsError(f"{where}: empty instruction string")
+        return value
+    if isinstance(value, list) and value and all(_is_number(v) for v in value):
+        return [float(v) for v in value]
+    raise DemonstrationsError(
+        f"{where}: instruction {value!r} must be a string or a non-empty list of numbers"
+    )
+
+
+def _check_goal(value, goal_dim: int, where: str) -> list[float]:
+    if not isinstance(value, list) or not all(_is_number(v) for v in value):
+        raise DemonstrationsError(f"{where}: goal {value!r} must be a list of {goal_dim} numbers")
+    if len(value) != goal_dim:
+        raise DemonstrationsError(
+            f"{where}: goal {value!r} has length {len(value)}; expected {goal_dim} (x, y, z)"
+        )
+    return [float(v) for v in value]
+
+
+def _is_number(v) -> bool:
+    return isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)

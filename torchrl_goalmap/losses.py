@@ -1,0 +1,73 @@
+"""DDPG as the HER paper runs it, on top of ``torchrl.objectives.DDPGLoss``.
+
+TorchRL's ``DDPGLoss`` gives the critic loss (TD(0) against target networks) and the actor loss
+−Q(s, π(s)). The HER paper adds two things this subclass adds:
+
+* the TD target is clipped to [−1/(1−γ), 0]: with rewards in {−1, 0} no return lies outside, and
+  the clip stops early over-estimation from feeding on itself;
+* an L2 penalty on the (pre-bound, scaled) actions, coefficient 1.0, in the actor loss.
+
+Use ``delay_actor=True``: the target actor picks a′ in the TD target.
+"""
+from __future__ import annotations
+
+import torch
+from tensordict import TensorDictBase
+from torchrl.objectives import DDPGLoss
+from torchrl.objectives.value import TD0Estimator
+
+
+class ClippedTD0Estimator(TD0Estimator):
+    """TD(0) target ``r + γ (1 − terminated) Q′(s′, π′(s′))`` clipped to ``[clip_min, clip_max]``."""
+
+    def __init__(self, *, clip_min: float, clip_max: float, **kwargs):
+        super().__init__(**kwargs)
+        self.clip_min, self.clip_max = clip_min, clip_max
+
+    def value_estimate(self, tensordict: TensorDictBase, *args, **kwargs) -> torch.Tensor:
+        return super().value_estimate(tensordict, *args, **kwargs).clamp(self.clip_min, self.clip_max)
+
+
+class GoalDDPGLoss(DDPGLoss):
+    """``DDPGLoss`` with a clipped TD target and an action L2 penalty (HER paper, App. A).
+
+    Args:
+        actor_network, value_network: as for ``DDPGLoss``.
+        gamma: discount.
+        action_l2: coefficient of ``mean((a / a_max)²)`` added to the actor loss.
+        clip_target: clip the TD target to [−1/(1−γ), 0] (rewards in {−1, 0}).
+        **kwargs: forwarded to ``DDPGLoss`` (``delay_actor``, ``delay_value`` …).
+    """
+
+    def __init__(self, actor_network, value_network, *, gamma: float = 0.98,
+                 action_l2: float = 1.0, clip_target: bool = True, **kwargs):
+        kwargs.setdefault("delay_actor", True)
+        kwargs.setdefault("delay_value", True)
+        super().__init__(actor_network, value_network, **kwargs)
+        self.action_l2 = action_l2
+        low, high = (-1.0 / (1.0 - gamma), 0.0) if clip_target else (-float("inf"), float("inf"))
+        self._value_estimator = ClippedTD0Estimator(
+            gamma=gamma, value_network=self.actor_critic, clip_min=low, clip_max=high
+        )
+        self._value_estimator.set_keys(
+            value=self.tensor_keys.state_action_value,
+            reward=self.tensor_keys.reward,
+            done=self.tensor_keys.done,
+            terminated=self.tensor_keys.terminated,
+        )
+        action_key = actor_network.out_keys[0]
+        self._action_key = action_key
+        high_t = torch.as_tensor(actor_network.action_spec.space.high, dtype=torch.float32)
+        self.register_buffer("_action_max", high_t.reshape(-1).abs().clamp_min(1e-6))
+
+    def loss_actor(self, tensordict: TensorDictBase):
+        td = tensordict.select(*self.actor_in_keys, *self.value_exclusive_keys, strict=False).detach()
+        with self.actor_network_params.to_module(self.actor_network):
+            td = self.actor_network(td)
+        # The critic is used, not trained, here: detached parameters keep its gradients untouched.
+        with self._cached_detached_value_params.to_module(self.value_network):
+            td = self.value_network(td)
+        q = td.get(self.tensor_keys.state_action_value).squeeze(-1)
+        action = td.get(self._action_key) / self._action_max
+        loss = -q.mean() + self.action_l2 * action.pow(2).mean()
+        return loss, {"action_l2": action.pow(2).mean().detach()}

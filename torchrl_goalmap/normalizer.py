@@ -1,0 +1,81 @@
+"""Running mean/std normalisation of observations and goals, as in the HER paper.
+
+The statistics deliberately live in a plain object, not in ``nn.Module`` buffers: ``DDPGLoss``
+clones every buffer of the networks it is handed into its target parameters and ``SoftUpdate``
+would then Polyak-average the statistics. Held here, actor, critic and their target copies all
+read the same, current statistics. They are saved and loaded with the policy checkpoint.
+"""
+from __future__ import annotations
+
+import torch
+
+
+class RunningNormalizer:
+    """``clip((clip(x, ±clip_obs) − mean) / std, ±clip_range)`` with running statistics.
+
+    Args:
+        size: feature size.
+        eps: floor of the standard deviation (HER paper: 0.01).
+        clip_range: clip of the normalised value (HER paper: 5).
+        clip_obs: clip of the raw input before normalising (HER paper: 200).
+    """
+
+    def __init__(self, size: int, eps: float = 0.01, clip_range: float = 5.0, clip_obs: float = 200.0):
+        self.size, self.eps, self.clip_range, self.clip_obs = size, eps, clip_range, clip_obs
+        self.count = torch.zeros((), dtype=torch.float64)
+        self.sum = torch.zeros(size, dtype=torch.float64)
+        self.sumsq = torch.zeros(size, dtype=torch.float64)
+        self.mean = torch.zeros(size)
+        self.std = torch.ones(size)
+
+    @torch.no_grad()
+    def update(self, x: torch.Tensor) -> None:
+        x = x.reshape(-1, self.size).clamp(-self.clip_obs, self.clip_obs).double()
+        self.count += x.shape[0]
+        self.sum += x.sum(0)
+        self.sumsq += x.pow(2).sum(0)
+        mean = self.sum / self.count
+        var = (self.sumsq / self.count - mean.pow(2)).clamp_min(self.eps**2)
+        self.mean = mean.float()
+        self.std = var.sqrt().float()
+
+    def __call__(self, x: torch.Tensor) -> torch.Tensor:
+        x = x.clamp(-self.clip_obs, self.clip_obs)
+        return ((x - self.mean) / self.std).clamp(-self.clip_range, self.clip_range)
+
+    def state_dict(self) -> dict[str, torch.Tensor]:
+        return {"count": self.count, "sum": self.sum, "sumsq": self.sumsq,
+                "mean": self.mean, "std": self.std}
+
+    def load_state_dict(self, state: dict[str, torch.Tensor]) -> None:
+        for name in ("count", "sum", "sumsq", "mean", "std"):
+            value = state[name]
+            if name in ("sum", "sumsq", "mean", "std") and value.shape != (self.size,):
+                raise ValueError(
+                    f"normaliser statistic {name!r} has shape {tuple(value.shape)}, expected ({self.size},)"
+                )
+            setattr(self, name, value.clone())
+
+
+class GoalObsNormalizer:
+    """The pair of normalisers shared by actor and critic: one for ``observation``, one for ``goal``.
+
+    Goals are normalised with statistics of achieved goals too, so relabelled goals (HER) are in
+    range from the start.
+    """
+
+    def __init__(self, obs_dim: int, goal_dim: int, **kwargs):
+        self.observation = RunningNormalizer(obs_dim, **kwargs)
+        self.goal = RunningNormalizer(goal_dim, **kwargs)
+
+    def update(self, observation: torch.Tensor, *goals: torch.Tensor) -> None:
+        self.observation.update(observation)
+        for g in goals:
+            self.goal.update(g)
+
+    def state_dict(self) -> dict:
+        return {"observation": self.observation.state_dict(), "goal": self.goal.state_dict()}
+
+    def load_state_dict(self, state: dict) -> None:
+        self.observation.load_state_dict(state["observation"])
+        self.goal.load_state_dict(state["goal"])

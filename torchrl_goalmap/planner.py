@@ -1,0 +1,114 @@
+"""CEM over the goal space: ĝ = argmin_g Dist(c, g) inside the task's goal box.
+
+``torchrl.modules.CEMPlanner`` plans *actions* through an env model; what is searched here is a
+goal, one per instruction, with the distance head as the cost. Batched over instructions.
+"""
+from __future__ import annotations
+
+import time
+
+import torch
+from tensordict import TensorDictBase
+from tensordict.nn import TensorDictModuleBase
+from tensordict.utils import NestedKey
+
+from torchrl_goalmap import keys
+from torchrl_goalmap.distance_head import DistanceHead
+
+
+class CEMGoalPlanner(TensorDictModuleBase):
+    """``instruction_embedding`` → ``goal`` (and its predicted ``distance``), once per episode.
+
+    Cross-entropy method: sample ``population`` goals per instruction from a Gaussian clipped to
+    the goal box (the first generation uniform over the box), keep the ``elites`` with the lowest
+    Dist(c, g), refit mean and std, repeat for ``iterations`` or until every std is below
+    ``tolerance`` or ``time_budget_s`` (T_S) has passed. Returns the best goal seen.
+
+    With ``is_init`` in the input (``InitTracker``), it plans only for batch entries whose
+    episode just started and repeats its plan on later steps; without it, it plans every call.
+
+    Args:
+        distance_head: the cost, Dist(c, g).
+        goal_low, goal_high: the goal box; no sample ever leaves it.
+        population, elites, iterations, time_budget_s, tolerance: CEM settings.
+        in_keys: ``[instruction_embedding]`` by default (``is_init`` read when present).
+        out_keys: ``[goal, distance]`` by default.
+    """
+
+    def __init__(
+        self,
+        distance_head: DistanceHead,
+        goal_low: torch.Tensor,
+        goal_high: torch.Tensor,
+        *,
+        population: int = 256,
+        elites: int = 32,
+        iterations: int = 10,
+        time_budget_s: float = 0.05,
+        tolerance: float = 1e-3,
+        min_std: float = 0.0,
+        in_keys: tuple[NestedKey, ...] = (keys.INSTRUCTION_EMBEDDING,),
+        out_keys: tuple[NestedKey, ...] = (keys.GOAL, keys.DISTANCE),
+        init_key: NestedKey = keys.IS_INIT,
+    ):
+        super().__init__()
+        if not 0 < elites <= population:
+            raise ValueError(f"elites={elites} must be in [1, population={population}]")
+        self.distance_head = distance_head
+        self.register_buffer("goal_low", torch.as_tensor(goal_low, dtype=torch.float32))
+        self.register_buffer("goal_high", torch.as_tensor(goal_high, dtype=torch.float32))
+        self.population, self.elites, self.iterations = population, elites, iterations
+        self.time_budget_s, self.tolerance, self.min_std = time_budget_s, tolerance, min_std
+        self.in_keys, self.out_keys, self.init_key = list(in_keys), list(out_keys), init_key
+        self._plan: tuple[torch.Tensor, torch.Tensor] | None = None
+        self.last_iterations = 0
+
+    @torch.no_grad()
+    def plan(self, embedding: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """CEM for a batch of embeddings ``(B, E)`` → goals ``(B, G)``, distances ``(B, 1)``."""
+        start = time.perf_counter()
+        b, n, k = embedding.shape[0], self.population, self.elites
+        low, high = self.goal_low, self.goal_high
+        emb = embedding.unsqueeze(1).expand(b, n, embedding.shape[-1])
+        best_goal = ((low + high) / 2).expand(b, -1).clone()
+        best_dist = torch.full((b, 1), float("inf"))
+        mean = std = None
+        for it in range(self.iterations):
+            if mean is None:
+                goals = low + (high - low) * torch.rand(b, n, low.numel())
+            else:
+                goals = mean.unsqueeze(1) + std.unsqueeze(1) * torch.randn(b, n, low.numel())
+                goals = torch.maximum(torch.minimum(goals, high), low)
+            dist = self.distance_head.distance(emb, goals).squeeze(-1)  # (B, N)
+            elite_dist, elite_idx = dist.topk(k, dim=1, largest=False)
+            elite = goals.gather(1, elite_idx.unsqueeze(-1).expand(-1, -1, goals.shape[-1]))
+            improved = elite_dist[:, :1] < best_dist
+            best_goal = torch.where(improved, elite[:, 0], best_goal)
+            best_dist = torch.where(improved, elite_dist[:, :1], best_dist)
+            mean, std = elite.mean(1), elite.std(1).clamp_min(self.min_std)
+            self.last_iterations = it + 1
+            if std.max() < self.tolerance or time.perf_counter() - start > self.time_budget_s:
+                break
+        return best_goal, best_dist
+
+    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
+        embedding = tensordict.get(self.in_keys[0])
+        batch = embedding.shape[:-1]
+        flat = embedding.reshape(-1, embedding.shape[-1])
+        is_init = tensordict.get(self.init_key, None)
+        if is_init is None or self._plan is None or self._plan[0].shape[0] != flat.shape[0]:
+            goal, dist = self.plan(flat)
+        else:
+            # Replan only where an episode starts; elsewhere keep the episode's goal.
+            goal, dist = (t.clone() for t in self._plan)
+            mask = is_init.reshape(-1)
+            if mask.any():
+                goal[mask], dist[mask] = self.plan(flat[mask])
+        self._plan = (goal, dist)
+        tensordict.set(self.out_keys[0], goal.reshape(*batch, -1))
+        tensordict.set(self.out_keys[1], dist.reshape(*batch, 1))
+        return tensordict
+
+    def reset_plan(self) -> None:
+        """Forget the current plan: the next call plans for every entry."""
+        self._plan = None
