@@ -1,0 +1,63 @@
+"""The stage-2 agent: goal-conditioned actor + critic sharing one normaliser, and its checkpoint."""
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+from torchrl_goalmap import checkpoint, keys
+from torchrl_goalmap.actor import GoalConditionedActor
+from torchrl_goalmap.critic import GoalConditionedCritic
+from torchrl_goalmap.errors import CheckpointError
+from torchrl_goalmap.normalizer import GoalObsNormalizer
+
+
+@dataclass
+class GoalAgent:
+    actor: GoalConditionedActor
+    critic: GoalConditionedCritic
+    normalizer: GoalObsNormalizer
+
+
+def env_dims(env) -> tuple[int, int]:
+    """(observation size, goal size) read off the env's specs."""
+    spec = env.observation_spec
+    return spec[keys.OBSERVATION].shape[-1], spec[keys.ACHIEVED_GOAL].shape[-1]
+
+
+def make_agent(env, num_cells=(256, 256, 256)) -> GoalAgent:
+    obs_dim, goal_dim = env_dims(env)
+    normalizer = GoalObsNormalizer(obs_dim, goal_dim)
+    actor = GoalConditionedActor(env.action_spec, obs_dim, goal_dim, normalizer, num_cells)
+    critic = GoalConditionedCritic(env.action_spec, obs_dim, goal_dim, normalizer, num_cells)
+    return GoalAgent(actor, critic, normalizer)
+
+
+def save_policy(agent: GoalAgent, path: str | Path, *, task: str, num_cells, **info) -> None:
+    """Actor, critic and normaliser statistics (all tensors), plus plain metadata in ``info``."""
+    checkpoint.save(
+        {
+            "format": checkpoint.POLICY_FORMAT,
+            "task": task,
+            "num_cells": list(num_cells),
+            "actor": agent.actor.state_dict(),
+            "critic": agent.critic.state_dict(),
+            "normalizer": agent.normalizer.state_dict(),
+            "info": info,
+        },
+        path,
+    )
+
+
+def load_policy(path: str | Path, env, task: str) -> tuple[GoalAgent, dict]:
+    """Rebuilds the agent for ``env`` from a policy checkpoint; checks the task and shapes."""
+    state = checkpoint.load(path, checkpoint.POLICY_FORMAT)
+    if state["task"] != task:
+        raise CheckpointError(f"policy {str(path)!r} was trained on {state['task']!r}, not {task!r}")
+    agent = make_agent(env, state["num_cells"])
+    try:
+        agent.actor.load_state_dict(state["actor"])
+        agent.critic.load_state_dict(state["critic"])
+        agent.normalizer.load_state_dict(state["normalizer"])
+    except (RuntimeError, ValueError, KeyError) as err:
+        raise CheckpointError(f"policy {str(path)!r} does not fit this env: {str(err).splitlines()[0]}") from None
+    return agent, state.get("info", {})

@@ -1,0 +1,34 @@
+"""Saving and loading the trained parts. Files hold only tensors and plain values and load with
+``torch.load(weights_only=True)``; a missing, corrupt or mismatched file is a ``CheckpointError``."""
+from __future__ import annotations
+
+from pathlib import Path
+
+import torch
+
+from torchrl_goalmap.errors import CheckpointError
+
+POLICY_FORMAT = "torchrl_goalmap.policy/1"
+DISTANCE_FORMAT = "torchrl_goalmap.distance/1"
+
+
+def save(obj: dict, path: str | Path) -> None:
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_suffix(path.suffix + ".tmp")
+    torch.save(obj, tmp)
+    tmp.replace(path)  # atomic: a crash mid-write never leaves a half-written checkpoint
+
+
+def load(path: str | Path, expected_format: str) -> dict:
+    path = Path(path)
+    if not path.exists():
+        raise CheckpointError(f"checkpoint {str(path)!r} not found")
+    try:
+        obj = torch.load(path, map_location="cpu", weights_only=True)
+    except Exception as err:  # noqa: BLE001 - any unpickling failure means a bad file
+        raise CheckpointError(f"checkpoint {str(path)!r} is corrupt or not a torch file ({type(err).__name__})") from None
+    fmt = obj.get("format") if isinstance(obj, dict) else None
+    if fmt != expected_format:
+        raise CheckpointError(f"checkpoint {str(path)!r} has format {fmt!r}; expected {expected_format!r}")
+    return obj
