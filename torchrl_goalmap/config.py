@@ -46,6 +46,7 @@ class PolicyConfig:
     total_frames: int = doc(5000, "Env steps of policy training.")
     buffer_size: int = doc(200_000, "Replay capacity in transitions (a multiple of the episode length).")
     her_ratio: float = doc(0.8, "Fraction of replayed transitions relabelled with a future achieved goal; 0 disables HER.")
+    reward_threshold: float = doc(0.05, "Success radius (m) of the training reward -[d > radius]; the env's own is 0.05. Smaller trains a more precise policy.")
     her_strategy: str = doc("future", "HER goal selection: future, final, episode or random.")
     eval_every_frames: int = doc(1000, "Deterministic evaluation every this many env steps (0: only at the end).")
     eval_episodes: int = doc(20, "Episodes of each deterministic evaluation during training.")

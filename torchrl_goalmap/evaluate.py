@@ -33,3 +33,12 @@ def goal_pairs(rollouts: list[TensorDict]) -> TensorDict:
     asked = torch.stack([td[keys.GOAL][0] for td in rollouts])
     reached = torch.stack([td["next", keys.ACHIEVED_GOAL][-1] for td in rollouts])
     return TensorDict({"asked_goal": asked, "reached_goal": reached}, batch_size=[len(rollouts)])
+
+
+def save_goal_pairs(pairs: TensorDict, path) -> None:
+    torch.save(pairs.to_dict(), path)
+
+
+def load_goal_pairs(path) -> TensorDict:
+    data = torch.load(path, weights_only=True)
+    return TensorDict(data, batch_size=[data["asked_goal"].shape[0]])

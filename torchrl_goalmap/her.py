@@ -26,11 +26,24 @@ from torchrl_goalmap import keys
 
 
 class GoalHERReplayBuffer(HERReplayBuffer):
-    """``HERReplayBuffer`` whose episode cache is keyed on an integer write count."""
+    """``HERReplayBuffer`` whose episode cache is keyed on an integer write count.
 
-    def __init__(self, *args, **kwargs):
+    With ``relabel_all_rewards=True`` the rewards of the transitions HER leaves alone are
+    recomputed by ``reward_fn`` too, so that a training reward stricter than the env's (a tighter
+    success radius) applies to the whole batch, not only to its relabelled part.
+    """
+
+    def __init__(self, *args, relabel_all_rewards: bool = False, **kwargs):
         super().__init__(*args, **kwargs)
         self._writes = 0
+        self.relabel_all_rewards = relabel_all_rewards
+
+    def _sample(self, batch_size):
+        data, info = super()._sample(batch_size)
+        if self.relabel_all_rewards:
+            with data.unlock_():
+                data.set_(self.reward_key, self.reward_fn(data).to(data.get(self.reward_key).dtype))
+        return data, info
 
     def extend(self, data, *args, **kwargs):
         self._writes += 1
@@ -65,11 +78,17 @@ def make_her_buffer(
     *,
     her_ratio: float = 0.8,
     strategy: str = "future",
-    reward_fn=None,
+    reward_threshold: float | None = None,
 ) -> GoalHERReplayBuffer:
-    """A HER buffer over the glossary's keys. ``her_ratio=0`` turns relabelling off."""
+    """A HER buffer over the glossary's keys. ``her_ratio=0`` turns relabelling off.
+
+    ``reward_threshold``: the success radius of the training reward; ``None`` keeps the env's
+    rewards on the transitions HER does not relabel (radius 0.05 m for Fetch).
+    """
+    strict = reward_threshold is not None
     return GoalHERReplayBuffer(
-        reward_fn=reward_fn or SparseGoalReward(),
+        reward_fn=SparseGoalReward(reward_threshold) if strict else SparseGoalReward(),
+        relabel_all_rewards=strict,
         her_ratio=her_ratio,
         strategy=strategy,
         goal_key=keys.GOAL,

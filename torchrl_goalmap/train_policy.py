@@ -22,7 +22,7 @@ from torchrl_goalmap import keys
 from torchrl_goalmap.agent import GoalAgent, make_agent, save_policy
 from torchrl_goalmap.config import Recipe
 from torchrl_goalmap.envs import make_env
-from torchrl_goalmap.evaluate import episode_metrics, goal_pairs, run_episodes
+from torchrl_goalmap.evaluate import episode_metrics, goal_pairs, run_episodes, save_goal_pairs
 from torchrl_goalmap.exploration import GaussianEpsilonNoise
 from torchrl_goalmap.her import make_her_buffer
 from torchrl_goalmap.losses import GoalDDPGLoss
@@ -103,7 +103,8 @@ def train_policy(
     # --- replay buffer with hindsight relabelling
     capacity = max(EPISODE_STEPS, cfg.buffer_size // EPISODE_STEPS * EPISODE_STEPS)
     buffer = make_her_buffer(capacity, cfg.batch_size, her_ratio=cfg.her_ratio,
-                             strategy=cfg.her_strategy)
+                             strategy=cfg.her_strategy,
+                             reward_threshold=cfg.reward_threshold)
 
     # --- collector
     collector = Collector(env, exploration, frames_per_batch=cfg.frames_per_batch,
@@ -115,9 +116,16 @@ def train_policy(
     env_steps, next_eval, start = 0, cfg.eval_every_frames, time.perf_counter()
     bar = tqdm(total=cfg.total_frames, desc=f"policy {task}", unit="step", disable=not progress)
 
+    eval_time = 0.0
+
     def evaluate() -> dict:
+        nonlocal eval_time
+        t0 = time.perf_counter()
+        # wall_s counts training (collection + updates), not the evaluations themselves
+        train_s = t0 - start - eval_time
         metrics = episode_metrics(run_episodes(eval_env, agent.actor, cfg.eval_episodes))
-        record = {"env_steps": env_steps, "wall_s": time.perf_counter() - start, **metrics}
+        eval_time += time.perf_counter() - t0
+        record = {"env_steps": env_steps, "wall_s": train_s, **metrics}
         evals.append(record)
         if logger is not None:
             logger.log_scalar("eval/success_rate", metrics["success_rate"], step=env_steps)
@@ -157,7 +165,7 @@ def train_policy(
         # The distance head learns from where the policy really gets: (asked g, reached g′).
         if cfg.goal_pairs_episodes:
             pairs = goal_pairs(run_episodes(eval_env, agent.actor, cfg.goal_pairs_episodes))
-            torch.save(pairs.to_dict(), run_dir / GOAL_PAIRS_FILE)
+            save_goal_pairs(pairs, run_dir / GOAL_PAIRS_FILE)
     env.close()
     eval_env.close()
     return PolicyResult(agent, env_steps, wall, evals)

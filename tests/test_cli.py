@@ -1,0 +1,55 @@
+"""Bad input on the command line: one line naming the problem, exit status 2, no traceback."""
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).parents[1]
+RECIPE = str(ROOT / "recipes" / "fetch_reach.yaml")
+
+
+def _goalmap(*args, cwd):
+    return subprocess.run([sys.executable, "-m", "torchrl_goalmap", *args], cwd=cwd,
+                          capture_output=True, text=True, timeout=120)
+
+
+def _bad(tmp_path, lines):
+    path = tmp_path / "bad.jsonl"
+    path.write_text("".join(json.dumps(line) + "\n" for line in lines))
+    return f"instructions.demonstrations={path}"
+
+
+@pytest.mark.parametrize(
+    "make_args, message",
+    [
+        (lambda p: [RECIPE, "policy.lr_actr=1"], "unknown recipe key 'policy.lr_actr'"),
+        (lambda p: [RECIPE, "env.task=FetchPush-v9"], "unknown task 'FetchPush-v9'"),
+        (lambda p: [RECIPE, _bad(p, [{"instruction": "a", "goal": [1, 2]}])], "expected 3"),
+        (lambda p: [RECIPE, _bad(p, [{"instruction": "a", "goal": ["x", 2, 3]}])], "list of 3 numbers"),
+        (lambda p: [RECIPE, _bad(p, [])], "no demonstrations"),
+    ],
+)
+def test_bad_input_is_one_line_and_status_2(tmp_path, make_args, message):
+    out = _goalmap("run", *make_args(tmp_path), "--out", str(tmp_path / "run"), cwd=tmp_path)
+    assert out.returncode == 2, out.stderr
+    errors = [line for line in out.stderr.splitlines() if line.startswith("goalmap: error:")]
+    assert len(errors) == 1 and message in errors[0], out.stderr
+    assert "Traceback" not in out.stderr
+    assert not (tmp_path / "run" / "policy.pt").exists()
+
+
+def test_corrupt_checkpoint(tmp_path):
+    run = tmp_path / "run"
+    run.mkdir()
+    (run / "policy.pt").write_bytes(b"not a checkpoint")
+    (run / "distance_head.pt").write_bytes(b"\x00" * 10)
+    out = _goalmap("evaluate", RECIPE, "--out", str(run), cwd=tmp_path)
+    assert out.returncode == 2 and "corrupt" in out.stderr and "Traceback" not in out.stderr
+    assert (run / "policy.pt").read_bytes() == b"not a checkpoint", "bad input must lose nothing"
+
+
+def test_keys_lists_documented_keys(tmp_path):
+    out = _goalmap("keys", cwd=tmp_path)
+    assert out.returncode == 0 and "env.task" in out.stdout and "seed" in out.stdout

@@ -1,0 +1,86 @@
+"""HER relabelling: goals from the same episode, the present or future, post-step achieved goals.
+
+Fixture: achieved_goal before step t is [ep, t, 0] and after it [ep, t + 1, 0], so a pre-step
+relabel (the stock default) and a post-step one can be told apart.
+"""
+import torch
+from tensordict import TensorDict
+
+from torchrl_goalmap import keys
+from torchrl_goalmap.her import make_her_buffer
+
+T = 5
+
+
+def _episode(ep: int) -> TensorDict:
+    t = torch.arange(T, dtype=torch.float32)
+    ag = torch.stack([torch.full((T,), float(ep)), t, torch.zeros(T)], -1)
+    done = (t == T - 1).unsqueeze(-1)
+    return TensorDict(
+        {
+            keys.OBSERVATION: torch.randn(T, 4),
+            keys.ACHIEVED_GOAL: ag,
+            keys.GOAL: torch.full((T, 3), 100.0 + ep),
+            keys.ACTION: torch.zeros(T, 2),
+            "ep": torch.full((T,), ep), "t": t.long(),
+            keys.NEXT: {
+                keys.OBSERVATION: torch.randn(T, 4),
+                keys.ACHIEVED_GOAL: ag + torch.tensor([0.0, 1.0, 0.0]),
+                keys.GOAL: torch.full((T, 3), 100.0 + ep),
+                # An impossible env reward: shows which rewards were recomputed.
+                keys.REWARD: torch.full((T, 1), -7.0),
+                keys.DONE: done, "terminated": torch.zeros(T, 1, dtype=torch.bool),
+            },
+        },
+        batch_size=[T],
+    )
+
+
+def _filled(capacity=100, episodes=4, **kw):
+    rb = make_her_buffer(capacity, 512, **kw)
+    for ep in range(episodes):
+        rb.extend(_episode(ep))
+    return rb
+
+
+def test_relabelled_goals_are_future_post_step_goals_of_the_same_episode():
+    rb = _filled(her_ratio=1.0, reward_threshold=None)
+    batch = rb.sample()
+    goal, ep, t = batch[keys.GOAL], batch["ep"], batch["t"]
+    assert torch.all(goal[:, 0] == ep), "goal from another episode"
+    # post-step goals of steps t..T-1 are [ep, t+1 .. T, 0]: never the past, never pre-step
+    assert torch.all(goal[:, 1] >= t + 1), "goal from the past or a pre-step achieved goal"
+    assert torch.all(goal[:, 1] <= T)
+    assert (goal[:, 1] == T).any(), "the episode's final achieved goal must be reachable"
+    assert torch.equal(batch[keys.NEXT, keys.GOAL], goal)
+    expected = -((goal[:, 1] != t + 1).float()).unsqueeze(-1)
+    assert torch.equal(batch[keys.NEXT, keys.REWARD], expected)
+
+
+def test_only_relabelled_rewards_are_recomputed():
+    rb = _filled(her_ratio=0.5, reward_threshold=None)
+    batch = rb.sample()
+    relabelled = batch[keys.GOAL][:, 0] < 100
+    assert 0 < relabelled.sum() < len(batch)
+    rewards = batch[keys.NEXT, keys.REWARD].squeeze(-1)
+    assert torch.all(rewards[~relabelled] == -7.0)
+    assert torch.all(rewards[relabelled] != -7.0)
+
+
+def test_strict_training_reward_applies_to_the_whole_batch():
+    rb = _filled(her_ratio=0.5, reward_threshold=0.02)
+    rewards = rb.sample()[keys.NEXT, keys.REWARD]
+    assert torch.all((rewards == 0) | (rewards == -1))
+
+
+def test_sampling_after_the_storage_wraps_around():
+    rb = _filled(capacity=2 * T, episodes=5, her_ratio=1.0, reward_threshold=None)
+    for ep in (5, 6):  # the stock buffer fails here ("Boolean value of Tensor ... ambiguous")
+        batch = rb.sample()
+        rb.extend(_episode(ep))
+    assert torch.all(batch[keys.GOAL][:, 0] == batch["ep"])
+
+
+def test_no_relabelling_without_her():
+    batch = _filled(her_ratio=0.0, reward_threshold=None).sample()
+    assert torch.all(batch[keys.GOAL][:, 0] >= 100)

@@ -1,0 +1,63 @@
+"""Demonstrations files and instruction encoders."""
+import json
+
+import pytest
+import torch
+from tensordict import TensorDict
+
+from torchrl_goalmap import keys
+from torchrl_goalmap.errors import DemonstrationsError
+from torchrl_goalmap.instructions import load_demonstrations
+
+
+def _write(tmp_path, lines):
+    path = tmp_path / "demos.jsonl"
+    path.write_text("".join((line if isinstance(line, str) else json.dumps(line)) + "\n" for line in lines))
+    return path
+
+
+def test_bundled_set_loads():
+    iset = load_demonstrations("fetch_reach_places.jsonl")
+    assert iset.kind == "symbolic" and len(iset) >= 4
+    assert iset.goals.shape == (len(iset), 3)
+    emb = iset.make_encoder()(TensorDict({keys.INSTRUCTION: iset.codes}, [len(iset)]))
+    torch.testing.assert_close(emb[keys.INSTRUCTION_EMBEDDING], torch.eye(len(iset)))
+
+
+def test_numeric_instructions_are_vectors(tmp_path):
+    iset = load_demonstrations(_write(tmp_path, [{"instruction": [0.5, -1], "goal": [1, 2, 3]},
+                                                 {"instruction": [2, 3], "goal": [1, 2, 3]}]))
+    assert iset.kind == "numeric" and iset.embedding_dim == 2
+    emb = iset.make_encoder()(TensorDict({keys.INSTRUCTION: iset.codes}, [2]))
+    torch.testing.assert_close(emb[keys.INSTRUCTION_EMBEDDING], torch.tensor([[0.5, -1], [2, 3.0]]))
+
+
+@pytest.mark.parametrize(
+    "lines, message",
+    [
+        ([{"instruction": "a", "goal": [1, 2]}], "has length 2; expected 3"),
+        ([{"instruction": "a", "goal": [1, "x", 3]}], "must be a list of 3 numbers"),
+        ([{"instruction": "a", "goal": [1, float("nan"), 3]}], "must be a list of 3 numbers"),
+        ([], "no demonstrations"),
+        (["{not json"], "not valid JSON"),
+        ([{"goal": [1, 2, 3]}], "keys 'instruction' and 'goal'"),
+        ([{"instruction": "", "goal": [1, 2, 3]}], "empty instruction"),
+        ([{"instruction": "a", "goal": [1, 2, 3]}, {"instruction": [1], "goal": [1, 2, 3]}], "mixes"),
+        ([{"instruction": [1], "goal": [1, 2, 3]}, {"instruction": [1, 2], "goal": [1, 2, 3]}], "different lengths"),
+    ],
+)
+def test_malformed_files_name_the_problem(tmp_path, lines, message):
+    with pytest.raises(DemonstrationsError, match=message):
+        load_demonstrations(_write(tmp_path, lines))
+
+
+def test_unknown_instruction_names_the_valid_ones():
+    iset = load_demonstrations("fetch_reach_places.jsonl")
+    with pytest.raises(DemonstrationsError, match="unknown instruction 'bake a cake'; known: 'centre'"):
+        iset.code_of("bake a cake")
+    assert iset.code_of("centre").item() == 0
+
+
+def test_missing_file_lists_bundled_sets():
+    with pytest.raises(DemonstrationsError, match="fetch_reach_places.jsonl"):
+        load_demonstrations("no_such_file.jsonl")

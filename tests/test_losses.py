@@ -1,0 +1,81 @@
+"""DDPG loss properties: separated gradients, lagging targets, the clipped TD target."""
+import torch
+from torchrl.objectives import SoftUpdate
+
+from torchrl_goalmap import keys
+from torchrl_goalmap.agent import make_agent
+from torchrl_goalmap.losses import GoalDDPGLoss
+
+
+def _batch(env, n=32):
+    td = env.rollout(n)
+    td["next", keys.REWARD] = -torch.ones(n, 1)
+    return td
+
+
+def _setup(env, **kw):
+    agent = make_agent(env, (32, 32))
+    agent.normalizer.update(torch.randn(100, 10), torch.randn(100, 3))
+    return agent, GoalDDPGLoss(agent.actor, agent.critic, **kw)
+
+
+def _grads(params):
+    return [p.grad for p in params]
+
+
+def test_actor_loss_leaves_critic_gradients_untouched(reach_env):
+    agent, loss = _setup(reach_env)
+    out = loss(_batch(reach_env))
+    out["loss_actor"].backward()
+    assert all(g is None or g.abs().sum() == 0 for g in _grads(agent.critic.parameters()))
+    assert any(g is not None and g.abs().sum() > 0 for g in _grads(agent.actor.parameters()))
+
+
+def test_critic_loss_leaves_actor_gradients_untouched(reach_env):
+    agent, loss = _setup(reach_env)
+    out = loss(_batch(reach_env))
+    out["loss_value"].backward()
+    assert all(g is None or g.abs().sum() == 0 for g in _grads(agent.actor.parameters()))
+    assert any(g is not None and g.abs().sum() > 0 for g in _grads(agent.critic.parameters()))
+
+
+def test_target_parameters_lag(reach_env):
+    agent, loss = _setup(reach_env)
+    updater = SoftUpdate(loss, tau=0.1)
+    target_before = loss.target_value_network_params.clone()
+    with torch.no_grad():
+        for p in agent.critic.parameters():
+            p.add_(1.0)
+    updater.step()
+    online = loss.value_network_params
+    learned = [k for k in online.keys(True, True) if "mlp" in str(k)]  # not the constant buffers
+    assert learned
+    for key in learned:
+        target, before, now = loss.target_value_network_params[key], target_before[key], online[key]
+        # moved a tenth of the way: lags behind the online parameters
+        torch.testing.assert_close(target.data, 0.9 * before + 0.1 * now.data)
+        assert not torch.allclose(target.data, now.data)
+
+
+def test_target_is_clipped_to_the_return_range(reach_env):
+    gamma = 0.9
+    agent, loss = _setup(reach_env, gamma=gamma)
+    batch = _batch(reach_env)
+    with torch.no_grad():
+        agent.critic.module.mlp[-1].bias.fill_(-1e3)  # a wildly pessimistic critic ...
+        loss.target_value_network_params.update_(loss.value_network_params.data)
+        low = loss.value_estimator.value_estimate(batch, target_params=loss._cached_target_params)
+        agent.critic.module.mlp[-1].bias.fill_(1e3)  # ... and a wildly optimistic one
+        loss.target_value_network_params.update_(loss.value_network_params.data)
+        loss._cached_target_params  # noqa: B018
+        high = loss.value_estimator.value_estimate(batch, target_params=loss._cached_target_params)
+    assert torch.allclose(low, torch.full_like(low, -1 / (1 - gamma)))
+    assert torch.all(high <= 0)
+
+
+def test_action_penalty_raises_actor_loss(reach_env):
+    agent, loss0 = _setup(reach_env, action_l2=0.0)
+    loss1 = GoalDDPGLoss(agent.actor, agent.critic, action_l2=1.0)
+    batch = _batch(reach_env)
+    a0, a1 = loss0.loss_actor(batch)[0], loss1.loss_actor(batch)[0]
+    assert a1 > a0

@@ -1,0 +1,57 @@
+"""CEM over goals: finds the minimum of a known function, never leaves the goal box."""
+import torch
+from torch import nn
+
+from torchrl_goalmap.planner import CEMGoalPlanner
+
+LOW, HIGH = torch.tensor([1.0, 0.5, 0.4]), torch.tensor([1.3, 0.9, 0.7])
+
+
+class KnownDistance(nn.Module):
+    """Dist(c, g) = ‖g − c‖: the minimum of instruction c is c itself. Records every query."""
+
+    def __init__(self):
+        super().__init__()
+        self.queries = []
+
+    def distance(self, embedding, goal):
+        self.queries.append(goal.detach().clone())
+        return (goal - embedding).norm(dim=-1, keepdim=True)
+
+
+def _planner(head, **kw):
+    kw.setdefault("iterations", 20)
+    return CEMGoalPlanner(head, LOW, HIGH, time_budget_s=10.0, tolerance=1e-4, **kw)
+
+
+def test_finds_the_minimum_of_a_known_function():
+    torch.manual_seed(0)
+    targets = LOW + (HIGH - LOW) * torch.rand(64, 3)
+    goal, dist = _planner(KnownDistance()).plan(targets)
+    err = (goal - targets).norm(dim=-1)
+    assert err.max() < 0.005, err.max()
+    torch.testing.assert_close(dist.squeeze(-1), err)
+
+
+def test_never_leaves_the_goal_box():
+    torch.manual_seed(0)
+    head = KnownDistance()
+    outside = torch.tensor([[2.0, 0.0, 1.0], [0.0, 2.0, 0.0]])  # minima outside the box
+    goal, _ = _planner(head).plan(outside)
+    queried = torch.cat([q.reshape(-1, 3) for q in head.queries])
+    assert torch.all(queried >= LOW) and torch.all(queried <= HIGH)
+    # the constrained optimum is the box's nearest corner
+    torch.testing.assert_close(goal, torch.maximum(torch.minimum(outside, HIGH), LOW), atol=5e-3, rtol=0)
+
+
+def test_time_budget_stops_early():
+    planner = CEMGoalPlanner(KnownDistance(), LOW, HIGH, iterations=1000, time_budget_s=0.0,
+                             tolerance=0.0)
+    planner.plan(torch.zeros(1, 3))
+    assert planner.last_iterations == 1
+
+
+def test_tolerance_stops_early():
+    planner = _planner(KnownDistance(), iterations=1000)
+    planner.plan(torch.full((1, 3), 0.9))
+    assert planner.last_iterations < 1000

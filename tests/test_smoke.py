@@ -1,0 +1,34 @@
+"""Every recipe runs end to end with tiny overrides and leaves a complete run directory."""
+import json
+from pathlib import Path
+
+import pytest
+
+from torchrl_goalmap.cli import main
+
+RECIPES = [p for p in sorted((Path(__file__).parents[1] / "recipes").glob("*.yaml"))
+           if p.name != "base.yaml"]
+TINY = ["policy.total_frames=100", "policy.eval_every_frames=0", "policy.eval_episodes=1",
+        "policy.goal_pairs_episodes=3", "policy.updates_per_batch=2", "policy.batch_size=16",
+        "policy.num_cells=[16]", "distance.steps=5", "evaluation.episodes=2"]
+SUMMARY_KEYS = {"task", "env_steps", "wall_time_s", "success_rate", "oracle_success_rate",
+                "goal_error_m", "episodes"}
+
+
+@pytest.mark.parametrize("recipe", RECIPES, ids=lambda p: p.name)
+def test_recipe_smoke_runs(recipe, tmp_path):
+    out = tmp_path / "run"
+    assert main(["run", str(recipe), *TINY, "--out", str(out)]) == 0
+    summary = json.loads((out / "summary.json").read_text())
+    assert SUMMARY_KEYS <= set(summary)
+    assert summary["episodes"] == 2 and summary["env_steps"] == 100
+    for name in ("recipe.yaml", "policy.pt", "goal_pairs.pt", "distance_head.pt"):
+        assert (out / name).exists(), name
+    assert list((out / "metrics").rglob("*.csv")), "CSV metrics written"
+
+
+def test_wandb_offline_backend(tmp_path, monkeypatch):
+    monkeypatch.setenv("WANDB_MODE", "offline")
+    out = tmp_path / "run"
+    assert main(["train-policy", str(RECIPES[0]), *TINY, "logger.backend=wandb", "--out", str(out)]) == 0
+    assert list((out / "metrics").rglob("*.wandb")), "an offline wandb run was written"

@@ -1,0 +1,170 @@
+"""The three stages a run directory goes through, each reading what the previous one wrote.
+
+    run_dir/
+      recipe.yaml        the resolved recipe
+      policy.pt          stage 2: actor, critic, normaliser statistics   (train-policy)
+      goal_pairs.pt      the policy's (asked goal, reached goal) pairs   (train-policy)
+      distance_head.pt   stage 1: the distance head                      (train-distance)
+      stages.json        wall time and figures of each stage
+      metrics/           TorchRL logger output (CSV, or wandb offline)
+      summary.json       the evaluation                                  (evaluate)
+"""
+from __future__ import annotations
+
+import json
+import time
+from pathlib import Path
+
+import yaml
+
+from torchrl_goalmap import checkpoint, keys
+from torchrl_goalmap.agent import load_policy
+from torchrl_goalmap.config import Recipe, recipe_to_dict
+from torchrl_goalmap.distance_head import DistanceHead
+from torchrl_goalmap.envs import goal_box, make_env
+from torchrl_goalmap.errors import CheckpointError
+from torchrl_goalmap.evaluate import episode_metrics, load_goal_pairs, run_episodes
+from torchrl_goalmap.instructions import InstructionSet, load_demonstrations
+from torchrl_goalmap.metrics import make_logger
+from torchrl_goalmap.pipeline import instruction_pipeline, oracle_pipeline
+from torchrl_goalmap.planner import CEMGoalPlanner
+from torchrl_goalmap.train_distance import build_tuples, train_distance_head
+from torchrl_goalmap.train_policy import GOAL_PAIRS_FILE, POLICY_FILE, train_policy
+
+DISTANCE_FILE = "distance_head.pt"
+STAGES_FILE = "stages.json"
+SUMMARY_FILE = "summary.json"
+
+
+def prepare_run_dir(recipe: Recipe, run_dir: str | Path) -> Path:
+    run_dir = Path(run_dir)
+    run_dir.mkdir(parents=True, exist_ok=True)
+    (run_dir / "recipe.yaml").write_text(yaml.safe_dump(recipe_to_dict(recipe), sort_keys=False))
+    return run_dir
+
+
+def _record_stage(run_dir: Path, name: str, **figures) -> None:
+    path = run_dir / STAGES_FILE
+    stages = json.loads(path.read_text()) if path.exists() else {}
+    stages[name] = figures
+    path.write_text(json.dumps(stages, indent=2))
+
+
+def _stages(run_dir: Path) -> dict:
+    path = run_dir / STAGES_FILE
+    return json.loads(path.read_text()) if path.exists() else {}
+
+
+def stage_train_policy(recipe: Recipe, run_dir: Path) -> dict:
+    result = train_policy(recipe, run_dir)
+    figures = {"env_steps": result.env_steps, "wall_time_s": result.wall_time_s,
+               "success_rate": result.evals[-1]["success_rate"]}
+    _record_stage(run_dir, "train_policy", **figures)
+    return figures
+
+
+def stage_train_distance(recipe: Recipe, run_dir: Path) -> dict:
+    instructions = load_demonstrations(recipe.instructions.demonstrations)
+    pairs_path = run_dir / GOAL_PAIRS_FILE
+    if not pairs_path.exists():
+        raise CheckpointError(
+            f"{str(pairs_path)!r} not found: run 'goalmap train-policy' on this run directory first"
+        )
+    pairs = load_goal_pairs(pairs_path)
+    low, high = goal_box(recipe.env.task)
+    tuples = build_tuples(instructions, pairs, instructions.make_encoder())
+    logger = make_logger(recipe.logger.backend, run_dir, "distance", recipe.logger.project)
+    result = train_distance_head(tuples, low, high, recipe.distance, logger=logger)
+    checkpoint.save(
+        {
+            "format": checkpoint.DISTANCE_FORMAT,
+            "task": recipe.env.task,
+            "embedding_dim": result.head.embedding_dim,
+            "num_cells": list(recipe.distance.num_cells),
+            "goal_low": low,
+            "goal_high": high,
+            "state_dict": result.head.state_dict(),
+        },
+        run_dir / DISTANCE_FILE,
+    )
+    figures = {"tuples": result.tuples, "final_loss": result.final_loss,
+               "wall_time_s": result.wall_time_s}
+    _record_stage(run_dir, "train_distance", **figures)
+    return figures
+
+
+def load_distance_head(path: Path, instructions: InstructionSet) -> DistanceHead:
+    state = checkpoint.load(path, checkpoint.DISTANCE_FORMAT)
+    if state["embedding_dim"] != instructions.embedding_dim:
+        raise CheckpointError(
+            f"distance head {str(path)!r} expects embeddings of size {state['embedding_dim']}; "
+            f"this instruction set gives {instructions.embedding_dim}"
+        )
+    head = DistanceHead(state["embedding_dim"], state["goal_low"], state["goal_high"],
+                        state["num_cells"])
+    try:
+        head.load_state_dict(state["state_dict"])
+    except RuntimeError as err:
+        raise CheckpointError(f"distance head {str(path)!r}: {str(err).splitlines()[0]}") from None
+    return head
+
+
+def make_planner(head: DistanceHead, recipe: Recipe) -> CEMGoalPlanner:
+    p = recipe.planner
+    low, high = goal_box(recipe.env.task)
+    return CEMGoalPlanner(head, low, high, population=p.population, elites=p.elites,
+                          iterations=p.iterations, time_budget_s=p.time_budget_s,
+                          tolerance=p.tolerance)
+
+
+def _per_instruction(rollouts, instructions: InstructionSet) -> list[dict]:
+    rows: dict[int, list] = {}
+    for td in rollouts:
+        code = td[keys.INSTRUCTION][0]
+        match = (instructions.codes == code).all(-1).nonzero()
+        index = int(match[0, 0]) if len(match) else -1
+        rows.setdefault(index, []).append(td)
+    out = []
+    for index, tds in sorted(rows.items()):
+        m = episode_metrics(tds)
+        out.append({"instruction": instructions.instructions[index] if index >= 0 else None,
+                    "target_goal": instructions.goals[index].tolist() if index >= 0 else None,
+                    "chosen_goal": tds[0][keys.GOAL][0].tolist(),
+                    "predicted_distance": tds[0][keys.DISTANCE][0].item(), **m})
+    return out
+
+
+def stage_evaluate(recipe: Recipe, run_dir: Path) -> dict:
+    start = time.perf_counter()
+    task, episodes = recipe.env.task, recipe.evaluation.episodes
+    instructions = load_demonstrations(recipe.instructions.demonstrations)
+    env = make_env(task, seed=recipe.seed + 20_000, instructions=instructions,
+                   instruction_order="cycle")
+    agent, policy_info = load_policy(run_dir / POLICY_FILE, env, task)
+    head = load_distance_head(run_dir / DISTANCE_FILE, instructions)
+    pipeline = instruction_pipeline(instructions.make_encoder(), make_planner(head, recipe),
+                                    agent.actor)
+    rollouts = run_episodes(env, pipeline, episodes)
+    metrics = episode_metrics(rollouts)
+    # The oracle: the same actor given g*, on the same instructions and seeds.
+    oracle_env = make_env(task, seed=recipe.seed + 20_000, instructions=instructions,
+                          instruction_order="cycle")
+    oracle = episode_metrics(run_episodes(oracle_env, oracle_pipeline(agent.actor), episodes))
+    env.close()
+    oracle_env.close()
+    _record_stage(run_dir, "evaluate", wall_time_s=time.perf_counter() - start)
+    stages = _stages(run_dir)
+    summary = {
+        "task": task,
+        "env_steps": policy_info.get("env_steps"),
+        "wall_time_s": sum(s.get("wall_time_s", 0.0) for s in stages.values()),
+        "success_rate": metrics["success_rate"],
+        "oracle_success_rate": oracle["success_rate"],
+        "goal_error_m": metrics["goal_error_m"],
+        "episodes": metrics["episodes"],
+        "instructions": len(instructions),
+        "stages": stages,
+        "per_instruction": _per_instruction(rollouts, instructions),
+    }
+    (run_dir / SUMMARY_FILE).write_text(json.dumps(summary, indent=2))
+    return summary
