@@ -13,28 +13,42 @@ from torchrl.modules import MLP
 from torchrl_goalmap import keys
 
 
+OUTPUTS = ("norm", "softplus")
+
+
 class _DistanceNet(nn.Module):
-    def __init__(self, embedding_dim, goal_low, goal_high, num_cells):
+    def __init__(self, embedding_dim, goal_low, goal_high, num_cells, output):
         super().__init__()
+        if output not in OUTPUTS:
+            raise ValueError(f"distance head output {output!r}; valid: {', '.join(OUTPUTS)}")
+        self.output = output
         # Goals enter as coordinates in [-1, 1] of the goal box: a fixed affine map, not learned.
         self.register_buffer("goal_center", (goal_high + goal_low) / 2)
         self.register_buffer("goal_half_width", ((goal_high - goal_low) / 2).clamp_min(1e-3))
         self.mlp = MLP(
             in_features=embedding_dim + goal_low.numel(),
-            out_features=1,
+            out_features=goal_low.numel() if output == "norm" else 1,
             num_cells=list(num_cells),
             activation_class=nn.ReLU,
         )
 
     def forward(self, embedding: torch.Tensor, goal: torch.Tensor) -> torch.Tensor:
         g = (goal - self.goal_center) / self.goal_half_width
-        return nn.functional.softplus(self.mlp(torch.cat([embedding, g], -1)))
+        out = self.mlp(torch.cat([embedding, g], -1))
+        if self.output == "softplus":
+            return nn.functional.softplus(out)
+        # The norm of a learned goal-space vector: the head can learn v = g′(g) − g*(c), smooth
+        # and nearly linear in g, whose norm is exactly the target of Eq. 1 and reaches 0 where
+        # the policy would land on g* — even between the sparse (g, g′) samples.
+        return (out.pow(2).sum(-1, keepdim=True) + 1e-12).sqrt()
 
 
 class DistanceHead(TensorDictModule):
     """(``instruction_embedding``, ``goal``) → ``distance`` ≥ 0, shape ``(..., 1)``.
 
-    Two fully connected hidden layers (width ``num_cells``), as in the paper.
+    Two fully connected hidden layers (width ``num_cells``), as in the paper. With
+    ``output="norm"`` (default) the last layer is a goal-space vector and Dist is its norm; with
+    ``"softplus"`` it is a scalar made non-negative.
 
     Args:
         embedding_dim: size of the instruction embedding.
@@ -48,13 +62,14 @@ class DistanceHead(TensorDictModule):
         goal_low: torch.Tensor,
         goal_high: torch.Tensor,
         num_cells: Sequence[int] = (64, 64),
+        output: str = "norm",
         in_keys: Sequence[NestedKey] = (keys.INSTRUCTION_EMBEDDING, keys.GOAL),
         out_keys: Sequence[NestedKey] = (keys.DISTANCE,),
     ):
         net = _DistanceNet(embedding_dim, torch.as_tensor(goal_low, dtype=torch.float32),
-                           torch.as_tensor(goal_high, dtype=torch.float32), num_cells)
+                           torch.as_tensor(goal_high, dtype=torch.float32), num_cells, output)
         super().__init__(net, in_keys=list(in_keys), out_keys=list(out_keys))
-        self.embedding_dim = embedding_dim
+        self.embedding_dim, self.output = embedding_dim, output
 
     def distance(self, embedding: torch.Tensor, goal: torch.Tensor) -> torch.Tensor:
         """Dist(c, g) on plain tensors (the planner's inner loop skips tensordict overhead)."""

@@ -29,7 +29,7 @@ from torchrl_goalmap.metrics import make_logger
 from torchrl_goalmap.pipeline import instruction_pipeline, oracle_pipeline
 from torchrl_goalmap.planner import CEMGoalPlanner
 from torchrl_goalmap.train_distance import build_tuples, train_distance_head
-from torchrl_goalmap.train_policy import GOAL_PAIRS_FILE, POLICY_FILE, train_policy
+from torchrl_goalmap.train_policy import GOAL_PAIRS_FILE, POLICY_FILE, seed_everything, train_policy
 
 DISTANCE_FILE = "distance_head.pt"
 STAGES_FILE = "stages.json"
@@ -64,6 +64,7 @@ def stage_train_policy(recipe: Recipe, run_dir: Path) -> dict:
 
 
 def stage_train_distance(recipe: Recipe, run_dir: Path) -> dict:
+    seed_everything(recipe.seed)
     instructions = load_demonstrations(recipe.instructions.demonstrations)
     pairs_path = run_dir / GOAL_PAIRS_FILE
     if not pairs_path.exists():
@@ -136,6 +137,7 @@ def _per_instruction(rollouts, instructions: InstructionSet) -> list[dict]:
 
 def stage_evaluate(recipe: Recipe, run_dir: Path) -> dict:
     start = time.perf_counter()
+    seed_everything(recipe.seed)  # CEM samples from torch's generator
     task, episodes = recipe.env.task, recipe.evaluation.episodes
     instructions = load_demonstrations(recipe.instructions.demonstrations)
     env = make_env(task, seed=recipe.seed + 20_000, instructions=instructions,
