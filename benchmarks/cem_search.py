@@ -17,18 +17,17 @@ import time
 import matplotlib
 
 matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
-import torch  # noqa: E402
-from tensordict import TensorDict  # noqa: E402
+import matplotlib.pyplot as plt
+import torch
+from _common import RESULTS, write_json
+from tensordict import TensorDict
 
-from _common import RESULTS, write_json  # noqa: E402
-
-from torchrl_goalmap import keys  # noqa: E402
-from torchrl_goalmap.config import DistanceConfig, PlannerConfig  # noqa: E402
-from torchrl_goalmap.envs import goal_box  # noqa: E402
-from torchrl_goalmap.instructions import NUMERIC, InstructionSet  # noqa: E402
-from torchrl_goalmap.planner import CEMGoalPlanner  # noqa: E402
-from torchrl_goalmap.train_distance import build_tuples, train_distance_head  # noqa: E402
+from torchrl_goalmap import keys
+from torchrl_goalmap.config import DistanceConfig, PlannerConfig
+from torchrl_goalmap.envs import goal_box
+from torchrl_goalmap.instructions import NUMERIC, InstructionSet
+from torchrl_goalmap.planner import CEMGoalPlanner
+from torchrl_goalmap.train_distance import build_tuples, train_distance_head
 
 
 def synthetic_head(n_instructions: int, low, high, seed: int = 0):
@@ -46,11 +45,11 @@ def synthetic_head(n_instructions: int, low, high, seed: int = 0):
 
 
 def run_head(run_dir: str):
+    from pathlib import Path
+
     from torchrl_goalmap.config import load_recipe
     from torchrl_goalmap.instructions import load_demonstrations
     from torchrl_goalmap.workflows import DISTANCE_FILE, load_distance_head
-
-    from pathlib import Path
 
     recipe = load_recipe(Path(run_dir) / "recipe.yaml")
     iset = load_demonstrations(recipe.instructions.demonstrations)

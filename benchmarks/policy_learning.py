@@ -9,18 +9,19 @@ from __future__ import annotations
 import argparse
 import statistics
 import sys
+from pathlib import Path
 
 import matplotlib
 
 matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
+import matplotlib.pyplot as plt
+from _common import RESULTS, write_json
 
-from _common import RESULTS, write_json  # noqa: E402
+from torchrl_goalmap.config import load_recipe
+from torchrl_goalmap.train_policy import train_policy
 
-from torchrl_goalmap.config import load_recipe  # noqa: E402
-from torchrl_goalmap.train_policy import train_policy  # noqa: E402
-
-RECIPE = {"FetchReach-v4": "recipes/fetch_reach.yaml"}
+RECIPES = Path(__file__).parents[1] / "recipes"
+RECIPE = {"FetchReach-v4": RECIPES / "fetch_reach.yaml"}
 
 
 def main(argv=None) -> int:
@@ -37,12 +38,12 @@ def main(argv=None) -> int:
     runs = []
     for task in args.tasks:
         for seed in range(args.seeds):
-            recipe = load_recipe(RECIPE.get(task), [
+            recipe = load_recipe(RECIPE.get(task, RECIPES / "base.yaml"), [
                 f"env.task={task}", f"seed={seed}", f"policy.total_frames={args.env_steps}",
                 f"policy.eval_every_frames={args.eval_every}",
                 f"policy.eval_episodes={args.eval_episodes}", "policy.goal_pairs_episodes=0",
                 *args.overrides])
-            result = train_policy(recipe, progress=False, on_eval=lambda e: print(task, seed, e, flush=True))
+            result = train_policy(recipe, progress=False, on_eval=lambda e, t=task, s=seed: print(t, s, e, flush=True))
             runs.append({"task": task, "seed": seed, "evals": [
                 {k: e[k] for k in ("env_steps", "wall_s", "success_rate")} for e in result.evals]})
 
@@ -52,8 +53,8 @@ def main(argv=None) -> int:
         steps = [e["env_steps"] for e in task_runs[0]["evals"]]
         median = [statistics.median(r["evals"][i]["success_rate"] for r in task_runs)
                   for i in range(len(steps))]
-        reached = next((s for s, m in zip(steps, median) if m >= args.target), None)
-        summary[task] = {"median_success": dict(zip(map(str, steps), median)),
+        reached = next((s for s, m in zip(steps, median, strict=True) if m >= args.target), None)
+        summary[task] = {"median_success": dict(zip(map(str, steps), median, strict=True)),
                          f"env_steps_to_median_{args.target}": reached}
 
     path = write_json("policy_learning.json", {
@@ -68,7 +69,7 @@ def main(argv=None) -> int:
         label = f"{r['task']} seed {r['seed']}"
         axes[0].plot(xs, ys, marker=".", label=label)
         axes[1].plot(ws, ys, marker=".", label=label)
-    for ax, xlabel in zip(axes, ("env steps", "training wall seconds")):
+    for ax, xlabel in zip(axes, ("env steps", "training wall seconds"), strict=True):
         ax.axhline(args.target, color="grey", lw=0.8, ls="--")
         ax.set_xlabel(xlabel)
         ax.set_ylabel(f"deterministic success ({args.eval_episodes} episodes)")

@@ -23,6 +23,7 @@ policy:
   goal_pairs_episodes: 200
 distance:
   num_cells: [64, 64]
+  output: norm
   lr: 0.001
   steps: 3000
   batch_size: 512

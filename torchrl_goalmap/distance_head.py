@@ -12,7 +12,6 @@ from torchrl.modules import MLP
 
 from torchrl_goalmap import keys
 
-
 OUTPUTS = ("norm", "softplus")
 
 

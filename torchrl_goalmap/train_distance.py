@@ -66,7 +66,7 @@ def train_distance_head(
 ) -> DistanceResult:
     start = time.perf_counter()
     head = DistanceHead(tuples[keys.INSTRUCTION_EMBEDDING].shape[-1], goal_low, goal_high,
-                        cfg.num_cells)
+                        cfg.num_cells, cfg.output)
     optim = torch.optim.Adam(head.parameters(), lr=cfg.lr)
     n = tuples.shape[0]
     for step in tqdm(range(cfg.steps), desc="distance head", disable=not progress):

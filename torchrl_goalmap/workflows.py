@@ -82,6 +82,7 @@ def stage_train_distance(recipe: Recipe, run_dir: Path) -> dict:
             "task": recipe.env.task,
             "embedding_dim": result.head.embedding_dim,
             "num_cells": list(recipe.distance.num_cells),
+            "output": recipe.distance.output,
             "goal_low": low,
             "goal_high": high,
             "state_dict": result.head.state_dict(),
@@ -102,7 +103,7 @@ def load_distance_head(path: Path, instructions: InstructionSet) -> DistanceHead
             f"this instruction set gives {instructions.embedding_dim}"
         )
     head = DistanceHead(state["embedding_dim"], state["goal_low"], state["goal_high"],
-                        state["num_cells"])
+                        state["num_cells"], state["output"])
     try:
         head.load_state_dict(state["state_dict"])
     except RuntimeError as err:
