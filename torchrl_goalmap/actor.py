@@ -10,13 +10,14 @@ from torch import nn
 from torchrl.modules import MLP
 
 from torchrl_goalmap import keys
-from torchrl_goalmap.normalizer import GoalObsNormalizer
+from torchrl_goalmap.normalizer import GoalObsNormalizer, NormalizerSnapshot
 
 
 class _ActorNet(nn.Module):
-    def __init__(self, obs_dim, goal_dim, action_low, action_high, normalizer, num_cells):
+    def __init__(self, obs_dim, goal_dim, action_low, action_high, normalizer, num_cells,
+                 mlp: nn.Module | None = None):
         super().__init__()
-        self.mlp = MLP(
+        self.mlp = mlp if mlp is not None else MLP(
             in_features=obs_dim + goal_dim,
             out_features=action_low.numel(),
             num_cells=list(num_cells),
@@ -25,7 +26,8 @@ class _ActorNet(nn.Module):
         # Constants of the action box, not learned; harmless in the target copy.
         self.register_buffer("action_scale", (action_high - action_low) / 2)
         self.register_buffer("action_bias", (action_high + action_low) / 2)
-        # A plain attribute, not a submodule: see normalizer.py for why.
+        # A plain GoalObsNormalizer stays a plain attribute, out of the parameters (normalizer.py);
+        # a NormalizerSnapshot (an nn.Module) registers as a submodule, for collection workers.
         self.normalizer = normalizer
 
     def forward(self, observation: torch.Tensor, goal: torch.Tensor) -> torch.Tensor:
@@ -42,6 +44,7 @@ class GoalConditionedActor(TensorDictModule):
         normalizer: shared observation/goal normaliser (statistics outside the parameters).
         num_cells: hidden layer widths (HER paper: 3 × 256).
         in_keys, out_keys: override the glossary's keys.
+        mlp: share an existing MLP instead of creating one (see :meth:`collection_copy`).
 
     Example:
         >>> actor = GoalConditionedActor(env.action_spec, 10, 3, GoalObsNormalizer(10, 3))
@@ -54,13 +57,22 @@ class GoalConditionedActor(TensorDictModule):
         action_spec,
         obs_dim: int,
         goal_dim: int,
-        normalizer: GoalObsNormalizer,
+        normalizer: GoalObsNormalizer | NormalizerSnapshot,
         num_cells: Sequence[int] = (256, 256, 256),
         in_keys: Sequence[NestedKey] = (keys.OBSERVATION, keys.GOAL),
         out_keys: Sequence[NestedKey] = (keys.ACTION,),
+        mlp: nn.Module | None = None,
     ):
         low = torch.as_tensor(action_spec.space.low, dtype=torch.float32).reshape(-1)
         high = torch.as_tensor(action_spec.space.high, dtype=torch.float32).reshape(-1)
-        net = _ActorNet(obs_dim, goal_dim, low, high, normalizer, num_cells)
+        net = _ActorNet(obs_dim, goal_dim, low, high, normalizer, num_cells, mlp)
         super().__init__(net, in_keys=list(in_keys), out_keys=list(out_keys))
         self.action_spec = action_spec
+        self._dims = (obs_dim, goal_dim, tuple(num_cells))
+
+    def collection_copy(self, snapshot: NormalizerSnapshot) -> GoalConditionedActor:
+        """An actor sharing this one's MLP but normalising with ``snapshot``: what a multi-process
+        collector can ship to its workers, normaliser statistics included."""
+        obs_dim, goal_dim, num_cells = self._dims
+        return GoalConditionedActor(self.action_spec, obs_dim, goal_dim, snapshot, num_cells,
+                                    self.in_keys, self.out_keys, mlp=self.module.mlp)

@@ -32,20 +32,23 @@ def make_agent(env, num_cells=(256, 256, 256)) -> GoalAgent:
     return GoalAgent(actor, critic, normalizer)
 
 
-def save_policy(agent: GoalAgent, path: str | Path, *, task: str, num_cells, **info) -> None:
-    """Actor, critic and normaliser statistics (all tensors), plus plain metadata in ``info``."""
-    checkpoint.save(
-        {
-            "format": checkpoint.POLICY_FORMAT,
-            "task": task,
-            "num_cells": list(num_cells),
-            "actor": agent.actor.state_dict(),
-            "critic": agent.critic.state_dict(),
-            "normalizer": agent.normalizer.state_dict(),
-            "info": info,
-        },
-        path,
-    )
+def save_policy(agent: GoalAgent, path: str | Path, *, task: str, num_cells,
+                with_critic: bool = True, **info) -> None:
+    """Actor (and critic) with the normaliser statistics, all tensors; plain metadata in ``info``.
+
+    ``with_critic=False`` writes only what acting needs (the zoo's files).
+    """
+    state = {
+        "format": checkpoint.POLICY_FORMAT,
+        "task": task,
+        "num_cells": list(num_cells),
+        "actor": agent.actor.state_dict(),
+        "normalizer": agent.normalizer.state_dict(),
+        "info": info,
+    }
+    if with_critic:
+        state["critic"] = agent.critic.state_dict()
+    checkpoint.save(state, path)
 
 
 def load_policy(path: str | Path, env, task: str) -> tuple[GoalAgent, dict]:
@@ -56,7 +59,8 @@ def load_policy(path: str | Path, env, task: str) -> tuple[GoalAgent, dict]:
     agent = make_agent(env, state["num_cells"])
     try:
         agent.actor.load_state_dict(state["actor"])
-        agent.critic.load_state_dict(state["critic"])
+        if "critic" in state:
+            agent.critic.load_state_dict(state["critic"])
         agent.normalizer.load_state_dict(state["normalizer"])
     except (RuntimeError, ValueError, KeyError) as err:
         raise CheckpointError(f"policy {str(path)!r} does not fit this env: {str(err).splitlines()[0]}") from None

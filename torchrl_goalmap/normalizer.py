@@ -79,3 +79,41 @@ class GoalObsNormalizer:
     def load_state_dict(self, state: dict) -> None:
         self.observation.load_state_dict(state["observation"])
         self.goal.load_state_dict(state["goal"])
+
+
+class NormalizerSnapshot(torch.nn.Module):
+    """The normaliser's current statistics as *buffers*, for policies that run in other processes.
+
+    A collector ships a policy's parameters and buffers to its workers; the learner's
+    :class:`GoalObsNormalizer` is deliberately invisible to that (see above). The collection
+    policy holds this snapshot instead, refreshed with :meth:`sync_from` before each weight update.
+    Same call interface: ``snapshot.observation(x)``, ``snapshot.goal(x)``.
+    """
+
+    def __init__(self, normalizer: GoalObsNormalizer):
+        super().__init__()
+        self._clip = {}
+        for name in ("observation", "goal"):
+            part: RunningNormalizer = getattr(normalizer, name)
+            self.register_buffer(f"{name}_mean", part.mean.clone())
+            self.register_buffer(f"{name}_std", part.std.clone())
+            self._clip[name] = (part.clip_obs, part.clip_range)
+
+    @torch.no_grad()
+    def sync_from(self, normalizer: GoalObsNormalizer) -> None:
+        for name in ("observation", "goal"):
+            part = getattr(normalizer, name)
+            getattr(self, f"{name}_mean").copy_(part.mean)
+            getattr(self, f"{name}_std").copy_(part.std)
+
+    def _apply_norm(self, name: str, x: torch.Tensor) -> torch.Tensor:
+        clip_obs, clip_range = self._clip[name]
+        x = x.clamp(-clip_obs, clip_obs)
+        mean, std = getattr(self, f"{name}_mean"), getattr(self, f"{name}_std")
+        return ((x - mean) / std).clamp(-clip_range, clip_range)
+
+    def observation(self, x: torch.Tensor) -> torch.Tensor:
+        return self._apply_norm("observation", x)
+
+    def goal(self, x: torch.Tensor) -> torch.Tensor:
+        return self._apply_norm("goal", x)

@@ -8,13 +8,14 @@ from __future__ import annotations
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
+from functools import partial
 from pathlib import Path
 
 import numpy as np
 import torch
 from tensordict import TensorDict
 from tensordict.nn import TensorDictSequential
-from torchrl.collectors import Collector
+from torchrl.collectors import Collector, MultiSyncCollector
 from torchrl.objectives import SoftUpdate
 from tqdm import tqdm
 
@@ -22,11 +23,13 @@ from torchrl_goalmap import keys
 from torchrl_goalmap.agent import GoalAgent, make_agent, save_policy
 from torchrl_goalmap.config import Recipe
 from torchrl_goalmap.envs import make_env
+from torchrl_goalmap.errors import ConfigError
 from torchrl_goalmap.evaluate import episode_metrics, goal_pairs, run_episodes, save_goal_pairs
 from torchrl_goalmap.exploration import GaussianEpsilonNoise
 from torchrl_goalmap.her import make_her_buffer
 from torchrl_goalmap.losses import GoalDDPGLoss
 from torchrl_goalmap.metrics import make_logger
+from torchrl_goalmap.normalizer import NormalizerSnapshot
 
 POLICY_FILE = "policy.pt"
 GOAL_PAIRS_FILE = "goal_pairs.pt"
@@ -66,6 +69,21 @@ def make_update(loss: GoalDDPGLoss, cfg) -> Callable[[TensorDict], TensorDict]:
     return update
 
 
+def make_collector(env, task: str, seed: int, policy, cfg):
+    """One env in this process (``workers=1``), or one env in each of ``workers`` processes.
+
+    Each worker steps its own env; a batch comes back stacked ``[workers, T]`` and is flattened
+    worker by worker, so that every stored episode is contiguous, as HER requires (``T`` is a
+    whole number of episodes: all Fetch v4 episodes last 50 steps and start aligned).
+    """
+    if cfg.workers == 1:
+        return Collector(env, policy, frames_per_batch=cfg.frames_per_batch,
+                         total_frames=cfg.total_frames)
+    factories = [partial(make_env, task, seed=seed + 1 + i) for i in range(cfg.workers)]
+    return MultiSyncCollector(factories, policy, frames_per_batch=cfg.frames_per_batch,
+                              total_frames=cfg.total_frames, cat_results="stack")
+
+
 def train_policy(
     recipe: Recipe,
     run_dir: str | Path | None = None,
@@ -75,12 +93,11 @@ def train_policy(
 ) -> PolicyResult:
     """Trains the policy of ``recipe``; writes ``policy.pt`` and ``goal_pairs.pt`` to ``run_dir``."""
     cfg = recipe.policy
-    if cfg.frames_per_batch % EPISODE_STEPS:
-        from torchrl_goalmap.errors import ConfigError
-
+    if cfg.workers < 1 or cfg.frames_per_batch % (EPISODE_STEPS * cfg.workers):
         raise ConfigError(
-            f"policy.frames_per_batch={cfg.frames_per_batch} must be a multiple of the "
-            f"{EPISODE_STEPS}-step episode, so that stored episodes stay whole for HER"
+            f"policy.frames_per_batch={cfg.frames_per_batch} must be a multiple of "
+            f"{EPISODE_STEPS} x policy.workers={cfg.workers}, so that every stored episode "
+            f"stays whole for HER"
         )
     seed_everything(recipe.seed)
     task = recipe.env.task
@@ -89,10 +106,12 @@ def train_policy(
     env = make_env(task, seed=recipe.seed)
     eval_env = make_env(task, seed=recipe.seed + 10_000)
 
-    # --- agent, exploration
+    # --- agent; the collection policy normalises with a snapshot it can ship to workers
     agent = make_agent(env, cfg.num_cells)
+    snapshot = NormalizerSnapshot(agent.normalizer)
     exploration = TensorDictSequential(
-        agent.actor, GaussianEpsilonNoise(env.action_spec, cfg.noise_std, cfg.random_eps)
+        agent.actor.collection_copy(snapshot),
+        GaussianEpsilonNoise(env.action_spec, cfg.noise_std, cfg.random_eps),
     )
 
     # --- loss, target updates, optimisers
@@ -107,8 +126,7 @@ def train_policy(
                              reward_threshold=cfg.reward_threshold)
 
     # --- collector
-    collector = Collector(env, exploration, frames_per_batch=cfg.frames_per_batch,
-                          total_frames=cfg.total_frames)
+    collector = make_collector(env, task, recipe.seed, exploration, cfg)
 
     logger = make_logger(recipe.logger.backend, run_dir, "policy", recipe.logger.project) \
         if run_dir is not None else None
@@ -142,6 +160,9 @@ def train_policy(
         for _ in range(cfg.updates_per_batch):
             out = update(buffer.sample())
         target_update.step()
+        snapshot.sync_from(agent.normalizer)
+        if cfg.workers > 1:
+            collector.update_policy_weights_(exploration)
         env_steps += batch.numel()
         bar.update(batch.numel())
         if logger is not None and cfg.updates_per_batch:
