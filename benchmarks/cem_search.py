@@ -115,12 +115,13 @@ def main(argv=None) -> int:
     timed = CEMGoalPlanner(head, low, high, population=cfg.population, elites=cfg.elites,
                            iterations=cfg.iterations, time_budget_s=cfg.time_budget_s,
                            tolerance=cfg.tolerance)
-    latency = {}
+    latency, iterations_run = {}, {}
     for b in args.batch_sizes:
         emb = embeddings[torch.randint(len(iset), (b,))]
         latency_ms(timed, emb, 3)  # warm-up
         latency[str(b)] = latency_ms(timed, emb, 50 if b <= 16 else 10)
-        print(f"batch {b}: {latency[str(b)]:.2f} ms", flush=True)
+        iterations_run[str(b)] = timed.last_iterations  # < iterations: stopped by T_S or tolerance
+        print(f"batch {b}: {latency[str(b)]:.2f} ms, {iterations_run[str(b)]} iterations", flush=True)
 
     path = write_json("cem_search.json", {
         "command": "python benchmarks/cem_search.py " + " ".join(sys.argv[1:] if argv is None else argv),
@@ -130,6 +131,7 @@ def main(argv=None) -> int:
         "goal_error_to_grid_mm": {"median": 1000 * statistics.median(errors), "max": 1000 * max(errors)},
         "distance_gap_to_grid": {"median": statistics.median(gaps), "max": max(gaps)},
         "latency_ms": latency,
+        "iterations_run": iterations_run,
     })
 
     fig, axes = plt.subplots(1, 2, figsize=(10, 4))

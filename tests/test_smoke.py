@@ -8,7 +8,7 @@ from torchrl_goalmap.cli import main
 
 RECIPES = [p for p in sorted((Path(__file__).parents[1] / "recipes").glob("*.yaml"))
            if p.name != "base.yaml"]
-TINY = ["policy.total_frames=100", "policy.eval_every_frames=0", "policy.eval_episodes=1",
+TINY = ["policy.total_frames=100", "policy.frames_per_batch=100", "policy.eval_every_frames=0", "policy.eval_episodes=1",
         "policy.goal_pairs_episodes=3", "policy.updates_per_batch=2", "policy.batch_size=16",
         "policy.num_cells=[16]", "distance.steps=5", "evaluation.episodes=2"]
 SUMMARY_KEYS = {"task", "env_steps", "wall_time_s", "success_rate", "oracle_success_rate",

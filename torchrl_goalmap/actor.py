@@ -70,6 +70,10 @@ class GoalConditionedActor(TensorDictModule):
         self.action_spec = action_spec
         self._dims = (obs_dim, goal_dim, tuple(num_cells))
 
+    @property
+    def num_cells(self) -> tuple[int, ...]:
+        return self._dims[2]
+
     def collection_copy(self, snapshot: NormalizerSnapshot) -> GoalConditionedActor:
         """An actor sharing this one's MLP but normalising with ``snapshot``: what a multi-process
         collector can ship to its workers, normaliser statistics included."""

@@ -10,6 +10,7 @@ from torchrl_goalmap.errors import CheckpointError
 
 POLICY_FORMAT = "torchrl_goalmap.policy/1"
 DISTANCE_FORMAT = "torchrl_goalmap.distance/1"
+TRAIN_STATE_FORMAT = "torchrl_goalmap.train_state/1"
 
 
 def save(obj: dict, path: str | Path) -> None:

@@ -5,6 +5,8 @@
     goalmap evaluate       RECIPE [--out DIR] [key=value ...]
     goalmap run            RECIPE [--out DIR] [key=value ...]   (all three in turn)
     goalmap keys                                                (every recipe key, documented)
+    goalmap evaluate-zoo [TASK ...] [--episodes N] [--out DIR]  (zoo policies on true goals)
+    goalmap zoo-add RUN_DIR --command "..." [--episodes N]      (store a trained policy in the zoo)
 
 Bad input (recipe, demonstrations, task, checkpoint) prints one line and exits with status 2.
 """
@@ -29,7 +31,18 @@ def _parser() -> argparse.ArgumentParser:
         p.add_argument("recipe", help="recipe YAML file (see recipes/)")
         p.add_argument("overrides", nargs="*", help="section.key=value overrides")
         p.add_argument("--out", default=None, help="run directory (default: runs/<recipe>-<time>)")
+        if name in ("train-policy", "run"):
+            p.add_argument("--resume", action="store_true",
+                           help="continue policy training from the run directory's last checkpoint")
     sub.add_parser("keys", help="list every recipe key with its default and documentation")
+    p = sub.add_parser("evaluate-zoo", help="evaluate zoo policies on true goals")
+    p.add_argument("tasks", nargs="*", help="tasks (default: every task in the zoo)")
+    p.add_argument("--episodes", type=int, default=100)
+    p.add_argument("--out", default=None, help="directory for summary.json (default: runs/zoo-<time>)")
+    p = sub.add_parser("zoo-add", help="evaluate a run's policy and store it in the zoo")
+    p.add_argument("run_dir", help="run directory holding policy.pt and recipe.yaml")
+    p.add_argument("--episodes", type=int, default=100)
+    p.add_argument("--command", required=True, help="the command that trained it, recorded with it")
     return parser
 
 
@@ -53,6 +66,28 @@ def _main(argv) -> int:
 
         print("\n".join(describe_keys()))
         return 0
+    if args.command == "evaluate-zoo":
+        from torchrl_goalmap.zoo import evaluate_zoo
+
+        results = evaluate_zoo(args.tasks, args.episodes)
+        out = Path(args.out) if args.out else Path("runs") / f"zoo-{time.strftime('%Y%m%d-%H%M%S')}"
+        out.mkdir(parents=True, exist_ok=True)
+        (out / "summary.json").write_text(json.dumps(results, indent=2))
+        for task, r in results.items():
+            print(f"{task}: success {r['success_rate']:.3f} over {r['episodes']} episodes "
+                  f"(recorded {r['recorded_success_rate']:.3f})")
+        print(f"summary: {out / 'summary.json'}")
+        return 0
+    if args.command == "zoo-add":
+        from torchrl_goalmap.config import load_recipe
+        from torchrl_goalmap.zoo import add_to_zoo
+
+        run_dir = Path(args.run_dir)
+        recipe = load_recipe(run_dir / "recipe.yaml")
+        entry = add_to_zoo(run_dir / "policy.pt", recipe.env.task, episodes=args.episodes,
+                           command=args.command)
+        print(json.dumps({recipe.env.task: entry}))
+        return 0
     from torchrl_goalmap import workflows
     from torchrl_goalmap.config import load_recipe
     from torchrl_goalmap.envs import check_task
@@ -64,7 +99,7 @@ def _main(argv) -> int:
     load_demonstrations(recipe.instructions.demonstrations)
     run_dir = workflows.prepare_run_dir(recipe, args.out or _default_out(args.recipe))
     if args.command in ("train-policy", "run"):
-        print(json.dumps({"train_policy": workflows.stage_train_policy(recipe, run_dir)}))
+        print(json.dumps({"train_policy": workflows.stage_train_policy(recipe, run_dir, resume=args.resume)}))
     if args.command in ("train-distance", "run"):
         print(json.dumps({"train_distance": workflows.stage_train_distance(recipe, run_dir)}))
     if args.command in ("evaluate", "run"):

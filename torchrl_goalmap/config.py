@@ -32,6 +32,7 @@ class EnvConfig:
 
 @dataclass
 class PolicyConfig:
+    init_from: str = doc("", "Start from a trained policy: 'zoo' (the zoo's policy for env.task) or a policy.pt path; '' trains from scratch. With total_frames=0 no training happens.")
     num_cells: list = doc([256, 256, 256], "Hidden widths of actor and critic MLPs (HER paper: 3 x 256).")
     lr_actor: float = doc(1e-3, "Adam learning rate of the actor.")
     lr_critic: float = doc(1e-3, "Adam learning rate of the critic.")
@@ -51,6 +52,7 @@ class PolicyConfig:
     her_strategy: str = doc("future", "HER goal selection: future, final, episode or random.")
     eval_every_frames: int = doc(1000, "Deterministic evaluation every this many env steps (0: only at the end).")
     eval_episodes: int = doc(20, "Episodes of each deterministic evaluation during training.")
+    checkpoint_every_frames: int = doc(50_000, "Save the whole training state (buffer included) every this many env steps, for resuming; 0: never.")
     goal_pairs_episodes: int = doc(200, "Deterministic episodes at the end of training whose (asked goal, reached goal) pairs feed the distance head.")
 
 

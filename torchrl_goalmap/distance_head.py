@@ -33,13 +33,34 @@ class _DistanceNet(nn.Module):
 
     def forward(self, embedding: torch.Tensor, goal: torch.Tensor) -> torch.Tensor:
         g = (goal - self.goal_center) / self.goal_half_width
-        out = self.mlp(torch.cat([embedding, g], -1))
+        return self._finish(self.mlp(torch.cat([embedding, g], -1)))
+
+    def _finish(self, out: torch.Tensor) -> torch.Tensor:
         if self.output == "softplus":
             return nn.functional.softplus(out)
         # The norm of a learned goal-space vector: the head can learn v = g′(g) − g*(c), smooth
         # and nearly linear in g, whose norm is exactly the target of Eq. 1 and reaches 0 where
         # the policy would land on g* — even between the sparse (g, g′) samples.
-        return (out.pow(2).sum(-1, keepdim=True) + 1e-12).sqrt()
+        return torch.linalg.vector_norm(out, dim=-1, keepdim=True)
+
+    def cost_fn(self, embedding: torch.Tensor):
+        """``goals (B, N, G) → Dist (B, N, 1)`` for fixed embeddings ``(B, E)``.
+
+        The same function as :meth:`forward`, with what does not depend on the goal (the
+        embedding's share of the first layer, the goal scaling) computed once per plan.
+        """
+        first, *rest = self.mlp.children()
+        e = embedding.shape[-1]
+        w_goal = first.weight[:, e:] / self.goal_half_width
+        pre = embedding @ first.weight[:, :e].T + first.bias - self.goal_center @ w_goal.T
+
+        def cost(goals: torch.Tensor) -> torch.Tensor:
+            h = torch.baddbmm(pre.unsqueeze(1), goals, w_goal.T.expand(goals.shape[0], -1, -1))
+            for layer in rest:
+                h = layer(h)
+            return self._finish(h)
+
+        return cost
 
 
 class DistanceHead(TensorDictModule):
@@ -73,3 +94,7 @@ class DistanceHead(TensorDictModule):
     def distance(self, embedding: torch.Tensor, goal: torch.Tensor) -> torch.Tensor:
         """Dist(c, g) on plain tensors (the planner's inner loop skips tensordict overhead)."""
         return self.module(embedding, goal)
+
+    def cost_fn(self, embedding: torch.Tensor):
+        """A fast ``goals (B, N, G) → Dist (B, N, 1)`` for fixed embeddings ``(B, E)``."""
+        return self.module.cost_fn(embedding)

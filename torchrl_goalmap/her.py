@@ -53,6 +53,11 @@ class GoalHERReplayBuffer(HERReplayBuffer):
         self._writes += 1
         return super().add(data, *args, **kwargs)
 
+    def loads(self, path):
+        out = super().loads(path)
+        self._writes += 1  # a loaded storage invalidates the episode cache
+        return out
+
     def _storage_cache_key(self, storage) -> tuple:
         return (self._writes, len(storage))
 

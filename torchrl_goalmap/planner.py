@@ -63,33 +63,36 @@ class CEMGoalPlanner(TensorDictModuleBase):
         self._plan: tuple[torch.Tensor, torch.Tensor] | None = None
         self.last_iterations = 0
 
-    @torch.no_grad()
+    @torch.inference_mode()
     def plan(self, embedding: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """CEM for a batch of embeddings ``(B, E)`` → goals ``(B, G)``, distances ``(B, 1)``."""
         start = time.perf_counter()
         b, n, k = embedding.shape[0], self.population, self.elites
         low, high = self.goal_low, self.goal_high
-        emb = embedding.unsqueeze(1).expand(b, n, embedding.shape[-1])
-        best_goal = ((low + high) / 2).expand(b, -1).clone()
-        best_dist = torch.full((b, 1), float("inf"))
-        mean = std = None
+        cost = self._cost_fn(embedding)
+        # Generation 0 is uniform over the box; the best goal so far is kept in every later
+        # generation (elitism), so the best of the last generation is the best seen.
+        goals = low + (high - low) * torch.rand(b, n, low.numel())
         for it in range(self.iterations):
-            if mean is None:
-                goals = low + (high - low) * torch.rand(b, n, low.numel())
-            else:
-                goals = mean.unsqueeze(1) + std.unsqueeze(1) * torch.randn(b, n, low.numel())
-                goals = torch.maximum(torch.minimum(goals, high), low)
-            dist = self.distance_head.distance(emb, goals).squeeze(-1)  # (B, N)
-            elite_dist, elite_idx = dist.topk(k, dim=1, largest=False)
+            dist = cost(goals).squeeze(-1)  # (B, N)
+            elite_dist, elite_idx = dist.topk(k, dim=1, largest=False, sorted=True)
             elite = goals.gather(1, elite_idx.unsqueeze(-1).expand(-1, -1, goals.shape[-1]))
-            improved = elite_dist[:, :1] < best_dist
-            best_goal = torch.where(improved, elite[:, 0], best_goal)
-            best_dist = torch.where(improved, elite_dist[:, :1], best_dist)
-            mean, std = elite.mean(1), elite.std(1).clamp_min(self.min_std)
             self.last_iterations = it + 1
-            if std.max() < self.tolerance or time.perf_counter() - start > self.time_budget_s:
+            std = elite.std(1)
+            if (it + 1 == self.iterations or std.max() < self.tolerance
+                    or time.perf_counter() - start > self.time_budget_s):
                 break
-        return best_goal, best_dist
+            mean, std = elite.mean(1, keepdim=True), std.clamp_min(self.min_std).unsqueeze(1)
+            goals = torch.clamp(mean + std * torch.randn(b, n, low.numel()), low, high)
+            goals[:, 0] = elite[:, 0]
+        return elite[:, 0].clone(), elite_dist[:, :1].clone()
+
+    def _cost_fn(self, embedding: torch.Tensor):
+        fast = getattr(self.distance_head, "cost_fn", None)
+        if fast is not None:
+            return fast(embedding)
+        return lambda goals: self.distance_head.distance(
+            embedding.unsqueeze(1).expand(-1, goals.shape[1], -1), goals)
 
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
         embedding = tensordict.get(self.in_keys[0])

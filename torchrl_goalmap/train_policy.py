@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import time
 from collections.abc import Callable
+from contextlib import contextmanager
 from dataclasses import dataclass
 from functools import partial
 from pathlib import Path
@@ -19,8 +20,8 @@ from torchrl.collectors import Collector, MultiSyncCollector
 from torchrl.objectives import SoftUpdate
 from tqdm import tqdm
 
-from torchrl_goalmap import keys
-from torchrl_goalmap.agent import GoalAgent, make_agent, save_policy
+from torchrl_goalmap import checkpoint, keys
+from torchrl_goalmap.agent import GoalAgent, load_policy, make_agent, save_policy
 from torchrl_goalmap.config import Recipe
 from torchrl_goalmap.envs import make_env
 from torchrl_goalmap.errors import ConfigError
@@ -32,6 +33,8 @@ from torchrl_goalmap.metrics import make_logger
 from torchrl_goalmap.normalizer import NormalizerSnapshot
 
 POLICY_FILE = "policy.pt"
+TRAIN_STATE_FILE = "train_state.pt"
+BUFFER_DIR = "replay_buffer"
 GOAL_PAIRS_FILE = "goal_pairs.pt"
 EPISODE_STEPS = 50  # every Fetch v4 task truncates at 50 steps
 
@@ -49,27 +52,87 @@ def seed_everything(seed: int) -> None:
     np.random.seed(seed)
 
 
-def make_update(loss: GoalDDPGLoss, cfg) -> Callable[[TensorDict], TensorDict]:
-    actor_params = list(loss.actor_network_params.values(True, True))
-    critic_params = list(loss.value_network_params.values(True, True))
-    optim_actor = torch.optim.Adam(actor_params, lr=cfg.lr_actor)
-    optim_critic = torch.optim.Adam(critic_params, lr=cfg.lr_critic)
+class DDPGUpdater:
+    """One DDPG update step (both optimisers) and the soft target update, with a state dict."""
 
-    def update(batch: TensorDict) -> TensorDict:
-        out = loss(batch)
+    def __init__(self, loss: GoalDDPGLoss, cfg):
+        self.loss = loss
+        self.optim_actor = torch.optim.Adam(list(loss.actor_network_params.values(True, True)),
+                                            lr=cfg.lr_actor)
+        self.optim_critic = torch.optim.Adam(list(loss.value_network_params.values(True, True)),
+                                             lr=cfg.lr_critic)
+        self.target_update = SoftUpdate(loss, tau=cfg.tau)
+
+    def update(self, batch: TensorDict) -> TensorDict:
+        out = self.loss(batch)
         # One backward over the sum is exact: each loss reaches only its own network's gradients
         # (the actor loss reads detached critic parameters, the critic loss a detached action).
         (out["loss_actor"] + out["loss_value"]).backward()
-        optim_actor.step()
-        optim_critic.step()
-        optim_actor.zero_grad(set_to_none=True)
-        optim_critic.zero_grad(set_to_none=True)
+        self.optim_actor.step()
+        self.optim_critic.step()
+        self.optim_actor.zero_grad(set_to_none=True)
+        self.optim_critic.zero_grad(set_to_none=True)
         return out.detach()
 
-    return update
+    def update_targets(self) -> None:
+        self.target_update.step()
+
+    def state_dict(self) -> dict:
+        return {"loss": self.loss.state_dict(), "optim_actor": self.optim_actor.state_dict(),
+                "optim_critic": self.optim_critic.state_dict()}
+
+    def load_state_dict(self, state: dict) -> None:
+        self.loss.load_state_dict(state["loss"])
+        self.optim_actor.load_state_dict(state["optim_actor"])
+        self.optim_critic.load_state_dict(state["optim_critic"])
 
 
-def make_collector(env, task: str, seed: int, policy, cfg):
+class _TrainClock:
+    """Training wall time, excluding evaluations and checkpointing, carried across resumes."""
+
+    def __init__(self, already_s: float = 0.0):
+        self._start = time.perf_counter() - already_s
+        self._paused_s = 0.0
+
+    def train_s(self) -> float:
+        return time.perf_counter() - self._start - self._paused_s
+
+    @contextmanager
+    def paused(self):
+        t0 = time.perf_counter()
+        try:
+            yield
+        finally:
+            self._paused_s += time.perf_counter() - t0
+
+
+def save_train_state(path: Path, agent: GoalAgent, updater: DDPGUpdater, buffer, **progress):
+    buffer.dumps(path.parent / BUFFER_DIR)
+    checkpoint.save({"format": checkpoint.TRAIN_STATE_FORMAT, "updater": updater.state_dict(),
+                     "normalizer": agent.normalizer.state_dict(), "torch_rng": torch.get_rng_state(),
+                     **progress}, path)
+
+
+def load_train_state(path: Path, agent: GoalAgent, updater: DDPGUpdater, buffer) -> dict:
+    state = checkpoint.load(path, checkpoint.TRAIN_STATE_FORMAT)
+    updater.load_state_dict(state["updater"])
+    agent.normalizer.load_state_dict(state["normalizer"])
+    buffer.loads(path.parent / BUFFER_DIR)
+    torch.set_rng_state(state["torch_rng"])
+    return {k: state[k] for k in ("env_steps", "train_s", "next_eval", "evals")}
+
+
+def load_initial_policy(init_from: str, env, task: str) -> GoalAgent:
+    """``"zoo"``: the zoo's policy for ``task``; otherwise a path to a ``policy.pt``."""
+    if init_from == "zoo":
+        from torchrl_goalmap.zoo import zoo_path
+
+        init_from = zoo_path(task)
+    agent, _ = load_policy(init_from, env, task)
+    return agent
+
+
+def make_collector(env, task: str, seed: int, policy, cfg, total_frames: int):
     """One env in this process (``workers=1``), or one env in each of ``workers`` processes.
 
     Each worker steps its own env; a batch comes back stacked ``[workers, T]`` and is flattened
@@ -78,10 +141,22 @@ def make_collector(env, task: str, seed: int, policy, cfg):
     """
     if cfg.workers == 1:
         return Collector(env, policy, frames_per_batch=cfg.frames_per_batch,
-                         total_frames=cfg.total_frames)
+                         total_frames=total_frames)
     factories = [partial(make_env, task, seed=seed + 1 + i) for i in range(cfg.workers)]
     return MultiSyncCollector(factories, policy, frames_per_batch=cfg.frames_per_batch,
-                              total_frames=cfg.total_frames, cat_results="stack")
+                              total_frames=total_frames, cat_results="stack")
+
+
+def shutdown_collector(collector) -> None:
+    """``collector.shutdown()``, then its weight-sync schemes' own shutdown.
+
+    torchrl 0.14.1's ``MultiSyncCollector.shutdown`` leaves its ``SharedMemWeightSyncScheme``
+    open; the scheme's ``__del__`` then shuts it down whenever the garbage collector runs, and
+    starting a queue thread from there can deadlock the process (seen in the test suite).
+    """
+    collector.shutdown()
+    for scheme in (getattr(collector, "_weight_sync_schemes", None) or {}).values():
+        scheme.shutdown()
 
 
 def train_policy(
@@ -90,8 +165,14 @@ def train_policy(
     *,
     on_eval: Callable[[dict], None] | None = None,
     progress: bool = True,
+    resume: bool = False,
 ) -> PolicyResult:
-    """Trains the policy of ``recipe``; writes ``policy.pt`` and ``goal_pairs.pt`` to ``run_dir``."""
+    """Trains the policy of ``recipe``; writes ``policy.pt`` and ``goal_pairs.pt`` to ``run_dir``.
+
+    Every ``policy.checkpoint_every_frames`` env steps the whole training state (networks,
+    targets, optimisers, normaliser, replay buffer, evaluations) goes to ``run_dir``;
+    ``resume=True`` continues from it.
+    """
     cfg = recipe.policy
     if cfg.workers < 1 or cfg.frames_per_batch % (EPISODE_STEPS * cfg.workers):
         raise ConfigError(
@@ -108,16 +189,17 @@ def train_policy(
 
     # --- agent; the collection policy normalises with a snapshot it can ship to workers
     agent = make_agent(env, cfg.num_cells)
+    if cfg.init_from:
+        agent = load_initial_policy(cfg.init_from, env, task)
     snapshot = NormalizerSnapshot(agent.normalizer)
     exploration = TensorDictSequential(
         agent.actor.collection_copy(snapshot),
         GaussianEpsilonNoise(env.action_spec, cfg.noise_std, cfg.random_eps),
     )
 
-    # --- loss, target updates, optimisers
+    # --- loss, optimisers, target updates
     loss = GoalDDPGLoss(agent.actor, agent.critic, gamma=cfg.gamma, action_l2=cfg.action_l2)
-    target_update = SoftUpdate(loss, tau=cfg.tau)
-    update = make_update(loss, cfg)
+    updater = DDPGUpdater(loss, cfg)
 
     # --- replay buffer with hindsight relabelling
     capacity = max(EPISODE_STEPS, cfg.buffer_size // EPISODE_STEPS * EPISODE_STEPS)
@@ -125,25 +207,31 @@ def train_policy(
                              strategy=cfg.her_strategy,
                              reward_threshold=cfg.reward_threshold)
 
+    # --- resume: everything a stopped run needs to go on where its last checkpoint left it
+    progress_state = {"env_steps": 0, "train_s": 0.0, "next_eval": cfg.eval_every_frames,
+                      "evals": []}
+    state_path = Path(run_dir) / TRAIN_STATE_FILE if run_dir is not None else None
+    if resume and state_path is not None and state_path.exists():
+        progress_state = load_train_state(state_path, agent, updater, buffer)
+    evals: list[dict] = progress_state["evals"]
+    env_steps, next_eval = progress_state["env_steps"], progress_state["next_eval"]
+    remaining = cfg.total_frames - env_steps
+
     # --- collector
-    collector = make_collector(env, task, recipe.seed, exploration, cfg)
+    collector = make_collector(env, task, recipe.seed + env_steps, exploration, cfg, remaining) \
+        if remaining > 0 else None
 
     logger = make_logger(recipe.logger.backend, run_dir, "policy", recipe.logger.project) \
         if run_dir is not None else None
-    evals: list[dict] = []
-    env_steps, next_eval, start = 0, cfg.eval_every_frames, time.perf_counter()
-    bar = tqdm(total=cfg.total_frames, desc=f"policy {task}", unit="step", disable=not progress)
-
-    eval_time = 0.0
+    bar = tqdm(total=cfg.total_frames, initial=env_steps, desc=f"policy {task}", unit="step",
+               disable=not progress)
+    clock = _TrainClock(progress_state["train_s"])
 
     def evaluate() -> dict:
-        nonlocal eval_time
-        t0 = time.perf_counter()
+        with clock.paused():
+            metrics = episode_metrics(run_episodes(eval_env, agent.actor, cfg.eval_episodes))
         # wall_s counts training (collection + updates), not the evaluations themselves
-        train_s = t0 - start - eval_time
-        metrics = episode_metrics(run_episodes(eval_env, agent.actor, cfg.eval_episodes))
-        eval_time += time.perf_counter() - t0
-        record = {"env_steps": env_steps, "wall_s": train_s, **metrics}
+        record = {"env_steps": env_steps, "wall_s": clock.train_s(), **metrics}
         evals.append(record)
         if logger is not None:
             logger.log_scalar("eval/success_rate", metrics["success_rate"], step=env_steps)
@@ -152,14 +240,15 @@ def train_policy(
         bar.set_postfix(success=f"{metrics['success_rate']:.2f}")
         return record
 
-    for batch in collector:
-        batch = batch.reshape(-1)
+    next_checkpoint = env_steps + cfg.checkpoint_every_frames
+    for batch in collector or ():
+        batch = batch.reshape(-1)  # worker by worker: episodes stay contiguous
         agent.normalizer.update(batch[keys.OBSERVATION], batch[keys.GOAL],
                                 batch[keys.NEXT_ACHIEVED_GOAL])
         buffer.extend(batch)
         for _ in range(cfg.updates_per_batch):
-            out = update(buffer.sample())
-        target_update.step()
+            out = updater.update(buffer.sample())
+        updater.update_targets()
         snapshot.sync_from(agent.normalizer)
         if cfg.workers > 1:
             collector.update_policy_weights_(exploration)
@@ -168,20 +257,27 @@ def train_policy(
         if logger is not None and cfg.updates_per_batch:
             logger.log_scalar("loss/actor", out["loss_actor"].item(), step=env_steps)
             logger.log_scalar("loss/critic", out["loss_value"].item(), step=env_steps)
-            logger.log_scalar("train/episode_success", batch["next", keys.SUCCESS][
-                batch["next", keys.DONE].squeeze(-1)].float().mean().item(), step=env_steps)
+            done = batch["next", keys.DONE].squeeze(-1)
+            logger.log_scalar("train/episode_success",
+                              batch["next", keys.SUCCESS][done].float().mean().item(), step=env_steps)
         if cfg.eval_every_frames and env_steps >= next_eval:
             evaluate()
             next_eval += cfg.eval_every_frames
-    collector.shutdown()
+        if state_path is not None and cfg.checkpoint_every_frames and env_steps >= next_checkpoint:
+            with clock.paused():
+                save_train_state(state_path, agent, updater, buffer, env_steps=env_steps,
+                                 train_s=clock.train_s(), next_eval=next_eval, evals=evals)
+            next_checkpoint += cfg.checkpoint_every_frames
+    if collector is not None:
+        shutdown_collector(collector)
     if not evals or evals[-1]["env_steps"] != env_steps:
         evaluate()
     bar.close()
-    wall = time.perf_counter() - start
+    wall = clock.train_s()
 
     if run_dir is not None:
         run_dir = Path(run_dir)
-        save_policy(agent, run_dir / POLICY_FILE, task=task, num_cells=cfg.num_cells,
+        save_policy(agent, run_dir / POLICY_FILE, task=task, num_cells=agent.actor.num_cells,
                     env_steps=env_steps, success_rate=evals[-1]["success_rate"])
         # The distance head learns from where the policy really gets: (asked g, reached g′).
         if cfg.goal_pairs_episodes:

@@ -55,8 +55,8 @@ def _stages(run_dir: Path) -> dict:
     return json.loads(path.read_text()) if path.exists() else {}
 
 
-def stage_train_policy(recipe: Recipe, run_dir: Path) -> dict:
-    result = train_policy(recipe, run_dir)
+def stage_train_policy(recipe: Recipe, run_dir: Path, resume: bool = False) -> dict:
+    result = train_policy(recipe, run_dir, resume=resume)
     figures = {"env_steps": result.env_steps, "wall_time_s": result.wall_time_s,
                "success_rate": result.evals[-1]["success_rate"]}
     _record_stage(run_dir, "train_policy", **figures)

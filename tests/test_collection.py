@@ -1,0 +1,51 @@
+"""Multi-process collection keeps every episode contiguous once flattened, and ships the
+normaliser statistics to the workers with the weights."""
+import torch
+from tensordict.nn import TensorDictSequential
+
+from torchrl_goalmap import keys
+from torchrl_goalmap.agent import make_agent
+from torchrl_goalmap.config import load_recipe
+from torchrl_goalmap.envs import make_env
+from torchrl_goalmap.exploration import GaussianEpsilonNoise
+from torchrl_goalmap.normalizer import NormalizerSnapshot
+from torchrl_goalmap.train_policy import make_collector, shutdown_collector
+
+
+def test_two_workers_store_whole_contiguous_episodes():
+    cfg = load_recipe(None, ["policy.workers=2", "policy.frames_per_batch=200"]).policy
+    env = make_env("FetchReach-v4", seed=0)
+    agent = make_agent(env, (16,))
+    snapshot = NormalizerSnapshot(agent.normalizer)
+    policy = TensorDictSequential(agent.actor.collection_copy(snapshot),
+                                  GaussianEpsilonNoise(env.action_spec))
+    collector = make_collector(env, "FetchReach-v4", 0, policy, cfg, total_frames=400)
+    try:
+        batches = [b.reshape(-1) for b in collector]
+    finally:
+        shutdown_collector(collector)
+    for flat in batches:
+        assert flat.shape == (200,)
+        done = flat["next", keys.DONE].squeeze(-1).nonzero().squeeze(-1)
+        assert done.tolist() == [49, 99, 149, 199]
+        goals = flat[keys.GOAL].reshape(4, 50, 3)
+        assert torch.all(goals == goals[:, :1]), "one goal per stored episode"
+        assert not torch.equal(goals[0, 0], goals[2, 0]), "the two workers' episodes differ"
+
+
+def test_snapshot_holds_current_statistics_as_buffers():
+    env = make_env("FetchReach-v4", seed=0)
+    agent = make_agent(env, (16,))
+    snapshot = NormalizerSnapshot(agent.normalizer)
+    copy = agent.actor.collection_copy(snapshot)
+    agent.normalizer.update(torch.randn(500, 10) * 3 + 1, torch.randn(500, 3))
+    td = env.reset()
+    assert not torch.allclose(copy(td.clone())[keys.ACTION], agent.actor(td.clone())[keys.ACTION])
+    snapshot.sync_from(agent.normalizer)
+    torch.testing.assert_close(copy(td.clone())[keys.ACTION], agent.actor(td.clone())[keys.ACTION])
+    names = {name for name, _ in copy.named_buffers()}
+    assert any("observation_mean" in n for n in names), "statistics travel with the weights"
+    assert not any("observation_mean" in n for n, _ in agent.actor.named_buffers()), \
+        "the learner's actor keeps them out of its parameters"
+    shared = dict(copy.named_parameters())
+    assert all(p is shared[n] for n, p in agent.actor.named_parameters())

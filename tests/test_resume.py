@@ -1,0 +1,36 @@
+"""A stopped policy run resumes from its checkpoint: same weights, same buffer, steps go on."""
+import torch
+
+from torchrl_goalmap.config import load_recipe
+from torchrl_goalmap.train_policy import TRAIN_STATE_FILE, train_policy
+
+TINY = ["policy.eval_every_frames=100", "policy.eval_episodes=1", "policy.goal_pairs_episodes=0",
+        "policy.updates_per_batch=2", "policy.batch_size=16", "policy.num_cells=[16]",
+        "policy.checkpoint_every_frames=100", "logger.backend=none"]
+
+
+def test_resume_continues_where_the_checkpoint_left(tmp_path):
+    first = train_policy(load_recipe(None, [*TINY, "policy.total_frames=200"]), tmp_path,
+                         progress=False)
+    assert (tmp_path / TRAIN_STATE_FILE).exists()
+    saved = {k: v.clone() for k, v in first.agent.actor.state_dict().items()}
+    seen = []
+    second = train_policy(load_recipe(None, [*TINY, "policy.total_frames=400"]), tmp_path,
+                          progress=False, resume=True, on_eval=seen.append)
+    assert second.env_steps == 400
+    assert [e["env_steps"] for e in second.evals] == [100, 200, 300, 400]
+    assert [e["env_steps"] for e in seen] == [300, 400], "only new steps are trained"
+    changed = any(not torch.equal(saved[k], v) for k, v in second.agent.actor.state_dict().items())
+    assert changed
+
+
+def test_resume_restores_weights_exactly(tmp_path):
+    first = train_policy(load_recipe(None, [*TINY, "policy.total_frames=200"]), tmp_path,
+                         progress=False)
+    # total_frames equal to the checkpoint: nothing left to train, the loaded state is returned
+    again = train_policy(load_recipe(None, [*TINY, "policy.total_frames=200"]), tmp_path,
+                         progress=False, resume=True)
+    for k, v in first.agent.actor.state_dict().items():
+        torch.testing.assert_close(again.agent.actor.state_dict()[k], v)
+    torch.testing.assert_close(again.agent.normalizer.observation.mean,
+                               first.agent.normalizer.observation.mean)

@@ -1,0 +1,79 @@
+"""The checkpoint zoo: trained policies committed with the package, one per task.
+
+``zoo/index.json`` records, per task, the file, the deterministic success it was recorded at
+(over how many episodes), the env steps it was trained for, and the command that trained it.
+Files hold actor weights and normaliser statistics only and load with ``weights_only=True``.
+"""
+from __future__ import annotations
+
+import json
+import shutil
+from pathlib import Path
+
+from torchrl_goalmap.agent import GoalAgent, load_policy, save_policy
+from torchrl_goalmap.envs import TASKS, check_task, make_env
+from torchrl_goalmap.errors import CheckpointError
+from torchrl_goalmap.evaluate import episode_metrics, run_episodes
+
+ZOO_DIR = Path(__file__).parent / "zoo"
+INDEX = ZOO_DIR / "index.json"
+
+
+def zoo_index() -> dict:
+    return json.loads(INDEX.read_text()) if INDEX.exists() else {}
+
+
+def zoo_path(task: str) -> Path:
+    check_task(task)
+    entry = zoo_index().get(task)
+    if entry is None:
+        available = ", ".join(zoo_index()) or "none"
+        raise CheckpointError(f"no zoo policy for {task!r}; the zoo has: {available}")
+    return ZOO_DIR / entry["file"]
+
+
+def load_zoo_policy(task: str, env) -> tuple[GoalAgent, dict]:
+    return load_policy(zoo_path(task), env, task)
+
+
+def evaluate_policy_file(path, task: str, episodes: int, seed: int = 12345) -> dict:
+    """Deterministic success of a policy file on ``episodes`` fresh true goals."""
+    env = make_env(task, seed=seed)
+    agent, _ = load_policy(path, env, task)
+    metrics = episode_metrics(run_episodes(env, agent.actor, episodes))
+    env.close()
+    return metrics
+
+
+def add_to_zoo(policy_file: str | Path, task: str, *, episodes: int, command: str,
+               seed: int = 12345) -> dict:
+    """Evaluates a trained policy and stores its actor + normaliser in the zoo with the figure."""
+    check_task(task)
+    env = make_env(task, seed=seed)
+    agent, info = load_policy(policy_file, env, task)
+    metrics = episode_metrics(run_episodes(env, agent.actor, episodes))
+    env.close()
+    ZOO_DIR.mkdir(exist_ok=True)
+    name = f"{task}.pt"
+    tmp = ZOO_DIR / (name + ".new")
+    save_policy(agent, tmp, task=task, num_cells=agent.actor.num_cells, with_critic=False, **info)
+    shutil.move(tmp, ZOO_DIR / name)
+    entry = {"file": name, "recorded_success_rate": metrics["success_rate"],
+             "recorded_episodes": episodes, "env_steps": info.get("env_steps"),
+             "train_command": command, "eval_seed": seed}
+    index = zoo_index()
+    index[task] = entry
+    INDEX.write_text(json.dumps(index, indent=2) + "\n")
+    return entry
+
+
+def evaluate_zoo(tasks=None, episodes: int = 100, seed: int = 777) -> dict:
+    """Success of each zoo policy on true goals next to the success it was recorded at."""
+    index = zoo_index()
+    tasks = list(tasks or [t for t in TASKS if t in index])
+    out = {}
+    for task in tasks:
+        metrics = evaluate_policy_file(zoo_path(task), task, episodes, seed)
+        out[task] = {"success_rate": metrics["success_rate"], "episodes": metrics["episodes"],
+                     "recorded_success_rate": index[task]["recorded_success_rate"]}
+    return out
