@@ -6,7 +6,7 @@
     goalmap run            RECIPE [--out DIR] [key=value ...]   (all three in turn)
     goalmap keys                                                (every recipe key, documented)
     goalmap evaluate-zoo [TASK ...] [--episodes N] [--out DIR]  (zoo policies on true goals)
-    goalmap zoo-add RUN_DIR --command "..." [--episodes N]      (store a trained policy in the zoo)
+    goalmap zoo-add RUN_DIR --train-command "..." [--episodes N] (store a trained policy in the zoo)
 
 Bad input (recipe, demonstrations, task, checkpoint) prints one line and exits with status 2.
 """
@@ -42,7 +42,7 @@ def _parser() -> argparse.ArgumentParser:
     p = sub.add_parser("zoo-add", help="evaluate a run's policy and store it in the zoo")
     p.add_argument("run_dir", help="run directory holding policy.pt and recipe.yaml")
     p.add_argument("--episodes", type=int, default=100)
-    p.add_argument("--command", required=True, help="the command that trained it, recorded with it")
+    p.add_argument("--train-command", required=True, help="the command that trained it, recorded with it")
     return parser
 
 
@@ -85,7 +85,7 @@ def _main(argv) -> int:
         run_dir = Path(args.run_dir)
         recipe = load_recipe(run_dir / "recipe.yaml")
         entry = add_to_zoo(run_dir / "policy.pt", recipe.env.task, episodes=args.episodes,
-                           command=args.command)
+                           command=args.train_command)
         print(json.dumps({recipe.env.task: entry}))
         return 0
     from torchrl_goalmap import workflows
