@@ -34,7 +34,7 @@ def test_goal_is_an_output_not_an_input(reach_env):
 def test_stages_are_named(reach_env):
     _, pipe, _ = _pipeline(reach_env)
     names = [name for name, _ in pipe.module.named_children()]
-    assert names == ["encoder", "planner", "actor"]
+    assert names == ["encoder", "planner", "actor", "hold"]
 
 
 def test_plans_once_per_episode(reach_env):
@@ -52,3 +52,16 @@ def test_plans_once_per_episode(reach_env):
     td[keys.IS_INIT] = torch.tensor([[False], [True]])
     pipe(td.clone())
     assert calls == [2, 1], "only the entry whose episode restarted is replanned"
+
+
+def test_not_understood_instructions_hold_position(reach_env):
+    iset, pipe, _ = _pipeline(reach_env)
+    planner = pipe.module.planner
+    td = TensorDict({keys.INSTRUCTION: iset.codes[:2], keys.OBSERVATION: torch.randn(2, 10)}, [2])
+    planner.refusal_threshold = None
+    moving = pipe(td.clone())
+    assert moving[keys.UNDERSTOOD].all() and moving[keys.ACTION].abs().sum() > 0
+    planner.refusal_threshold = -1.0  # nothing is close enough: refuse everything
+    held = pipe(td.clone())
+    assert not held[keys.UNDERSTOOD].any()
+    assert torch.equal(held[keys.ACTION], torch.zeros_like(held[keys.ACTION]))

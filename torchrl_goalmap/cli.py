@@ -4,6 +4,7 @@
     goalmap train-distance RECIPE [--out DIR] [key=value ...]
     goalmap evaluate       RECIPE [--out DIR] [key=value ...]
     goalmap run            RECIPE [--out DIR] [key=value ...]   (all three in turn)
+    goalmap adapt RECIPE --demos TRAIN.jsonl [--eval TEST.jsonl] [--policy zoo|RUN] [--out DIR]
     goalmap keys                                                (every recipe key, documented)
     goalmap evaluate-zoo [TASK ...] [--episodes N] [--out DIR]  (zoo policies on true goals)
     goalmap zoo-add RUN_DIR --train-command "..." [--episodes N] (store a trained policy in the zoo)
@@ -34,6 +35,14 @@ def _parser() -> argparse.ArgumentParser:
         if name in ("train-policy", "run"):
             p.add_argument("--resume", action="store_true",
                            help="continue policy training from the run directory's last checkpoint")
+    p = sub.add_parser("adapt", help="retrain only the distance head on new demonstrations")
+    p.add_argument("recipe")
+    p.add_argument("overrides", nargs="*", help="section.key=value overrides")
+    p.add_argument("--demos", required=True, help="training demonstrations (JSON lines)")
+    p.add_argument("--eval", default=None, help="evaluation lines; goal null = should be refused")
+    p.add_argument("--policy", default="zoo", help="'zoo' or a run directory with policy.pt and goal_pairs.pt")
+    p.add_argument("--episodes-per-instruction", type=int, default=1)
+    p.add_argument("--out", default=None)
     sub.add_parser("keys", help="list every recipe key with its default and documentation")
     p = sub.add_parser("evaluate-zoo", help="evaluate zoo policies on true goals")
     p.add_argument("tasks", nargs="*", help="tasks (default: every task in the zoo)")
@@ -76,6 +85,24 @@ def _main(argv) -> int:
         for task, r in results.items():
             print(f"{task}: success {r['success_rate']:.3f} over {r['episodes']} episodes "
                   f"(recorded {r['recorded_success_rate']:.3f})")
+        print(f"summary: {out / 'summary.json'}")
+        return 0
+    if args.command == "adapt":
+        from torchrl_goalmap.adapt import adapt
+        from torchrl_goalmap.config import load_recipe
+        from torchrl_goalmap.envs import check_task
+
+        recipe = load_recipe(args.recipe, args.overrides)
+        check_task(recipe.env.task)
+        out = Path(args.out) if args.out else _default_out(args.recipe + "-adapt")
+        s = adapt(recipe, args.demos, args.eval, out, args.policy, args.episodes_per_instruction)
+        line = f"{s['task']}: head retrained on {s['demonstrations']} demonstrations in {s['adapt_wall_time_s']:.1f} s"
+        if "success_rate" in s:
+            r = s["rejected"]
+            line += (f"; pipeline success {s['success_rate']:.3f}, oracle {s['oracle_success_rate']:.3f}, "
+                     f"refused {r['out_of_domain']}/{r['out_of_domain_total']} out-of-domain and "
+                     f"{r['valid']}/{r['valid_total']} valid instructions")
+        print(line)
         print(f"summary: {out / 'summary.json'}")
         return 0
     if args.command == "zoo-add":

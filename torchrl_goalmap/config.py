@@ -77,6 +77,10 @@ class PlannerConfig:
     iterations: int = doc(10, "Maximum CEM iterations.")
     time_budget_s: float = doc(0.05, "Planning time budget T_S in seconds (checked after each iteration).")
     tolerance: float = doc(1e-3, "Stop once every coordinate's elite std is below this (metres).")
+    refusal: bool = doc(True, "Refuse instructions whose planned distance exceeds the threshold: understood=False, the arm holds.")
+    refusal_threshold: float = doc(0.0, "Planned-distance threshold (m); 0: calibrate from the demonstrations.")
+    refusal_margin: float = doc(2.0, "Calibrated threshold = margin x the largest planned distance over the demonstrations ...")
+    refusal_floor: float = doc(0.05, "... and at least this (m).")
 
 
 @dataclass

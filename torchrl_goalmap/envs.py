@@ -102,6 +102,10 @@ class InstructedGoal(gym.Wrapper):
             {**env.observation_space.spaces, keys.INSTRUCTION: space}
         )
 
+    def restart_cycle(self) -> None:
+        """The next reset takes the first instruction again (``order="cycle"``)."""
+        self._next = 0
+
     def reset(self, *, seed=None, options=None):
         if seed is not None:
             self._rng = np.random.default_rng(seed)

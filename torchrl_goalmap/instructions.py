@@ -61,13 +61,33 @@ class InstructionSet:
                     f"unknown instruction {instruction!r}; known: {', '.join(map(repr, self.vocabulary))}"
                 )
             return torch.tensor([self.vocabulary.index(instruction)], dtype=torch.int64)
-        code = torch.as_tensor(instruction, dtype=torch.float32)
+        try:
+            code = torch.as_tensor(instruction, dtype=torch.float32)
+        except (TypeError, ValueError):
+            raise DemonstrationsError(
+                f"instruction {instruction!r} is not a vector of {self.codes.shape[-1]} numbers"
+            ) from None
         if code.shape != self.codes.shape[1:]:
             raise DemonstrationsError(
                 f"instruction {instruction!r} has shape {tuple(code.shape)}; this set's codes have "
                 f"shape {tuple(self.codes.shape[1:])}"
             )
         return code
+
+    def understands(self, instruction) -> bool:
+        """Whether ``instruction`` can be encoded at all (a known string, or a vector of the
+        right size); whether it is *understood* is the planner's verdict."""
+        try:
+            self.code_of(instruction)
+        except DemonstrationsError:
+            return False
+        return True
+
+    def subset(self, instructions: list, goals: list) -> InstructionSet:
+        """Another list of (instruction, goal) encoded with this set's vocabulary."""
+        codes = torch.stack([self.code_of(i) for i in instructions])
+        return InstructionSet(self.kind, list(instructions), codes,
+                              torch.tensor(goals, dtype=torch.float32), self.vocabulary)
 
     def make_encoder(self) -> TensorDictModule:
         """``instruction`` → ``instruction_embedding`` for this set's kind."""
@@ -107,6 +127,40 @@ def resolve_demos_path(path: str | Path) -> Path:
     )
 
 
+def read_eval_lines(path: str | Path, goal_dim: int = 3) -> list[tuple[object, list | None]]:
+    """An evaluation file: demonstrations whose ``goal`` may be ``null`` (an instruction that
+    should not be understood). Returns ``(instruction, goal or None)`` per line."""
+    path = resolve_demos_path(path)
+    lines = []
+    with open(path, encoding="utf-8") as f:
+        for lineno, line in enumerate(f, start=1):
+            if not line.strip():
+                continue
+            record = _parse_line(line, f"{path}:{lineno}")
+            goal = record["goal"]
+            instruction = record["instruction"]
+            if isinstance(instruction, list):
+                instruction = _check_instruction(instruction, f"{path}:{lineno}")
+            elif not isinstance(instruction, str):
+                raise DemonstrationsError(f"{path}:{lineno}: instruction {instruction!r} must be a string or a list of numbers")
+            lines.append((instruction, None if goal is None else _check_goal(goal, goal_dim, f"{path}:{lineno}")))
+    if not lines:
+        raise DemonstrationsError(f"{path}: no instructions (the file is empty)")
+    return lines
+
+
+def _parse_line(line: str, where: str) -> dict:
+    try:
+        record = json.loads(line)
+    except json.JSONDecodeError as err:
+        raise DemonstrationsError(f"{where}: not valid JSON ({err.msg})") from None
+    if not isinstance(record, dict) or not {"instruction", "goal"} <= set(record):
+        raise DemonstrationsError(
+            f"{where}: each line must be an object with keys 'instruction' and 'goal'"
+        )
+    return record
+
+
 def load_demonstrations(path: str | Path, goal_dim: int = 3) -> InstructionSet:
     """Reads and validates a demonstrations file; every problem names the line and the value."""
     path = resolve_demos_path(path)
@@ -116,14 +170,7 @@ def load_demonstrations(path: str | Path, goal_dim: int = 3) -> InstructionSet:
             if not line.strip():
                 continue
             where = f"{path}:{lineno}"
-            try:
-                record = json.loads(line)
-            except json.JSONDecodeError as err:
-                raise DemonstrationsError(f"{where}: not valid JSON ({err.msg})") from None
-            if not isinstance(record, dict) or not {"instruction", "goal"} <= set(record):
-                raise DemonstrationsError(
-                    f"{where}: each line must be an object with keys 'instruction' and 'goal'"
-                )
+            record = _parse_line(line, where)
             instructions.append(_check_instruction(record["instruction"], where))
             goals.append(_check_goal(record["goal"], goal_dim, where))
     if not instructions:

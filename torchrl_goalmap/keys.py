@@ -8,6 +8,7 @@
 | ``instruction``          | raw instruction code (vocabulary index or numeric vector)  | env in instruction mode |
 | ``instruction_embedding``| encoded instruction fed to the distance head               | encoder               |
 | ``distance``             | Dist(c, g), predicted ‖g′ − g*‖                            | distance head, planner |
+| ``understood``           | planner's verdict: planned distance under the threshold    | planner               |
 | ``target_goal``          | the demonstrated g*; metrics only, never a policy input    | env in instruction mode |
 | ``is_success``           | the env's own success flag                                 | env                   |
 | ``is_init``              | first step of an episode (the planner replans there)       | ``InitTracker``       |
@@ -21,6 +22,7 @@ GOAL = "goal"
 INSTRUCTION = "instruction"
 INSTRUCTION_EMBEDDING = "instruction_embedding"
 DISTANCE = "distance"
+UNDERSTOOD = "understood"
 TARGET_GOAL = "target_goal"
 SUCCESS = "is_success"
 IS_INIT = "is_init"

@@ -31,8 +31,10 @@ class CEMGoalPlanner(TensorDictModuleBase):
         distance_head: the cost, Dist(c, g).
         goal_low, goal_high: the goal box; no sample ever leaves it.
         population, elites, iterations, time_budget_s, tolerance: CEM settings.
+        refusal_threshold: a planned distance above it means the instruction is not understood
+            (``understood=False``); ``None``: every instruction is understood.
         in_keys: ``[instruction_embedding]`` by default (``is_init`` read when present).
-        out_keys: ``[goal, distance]`` by default.
+        out_keys: ``[goal, distance, understood]`` by default.
     """
 
     def __init__(
@@ -47,8 +49,9 @@ class CEMGoalPlanner(TensorDictModuleBase):
         time_budget_s: float = 0.05,
         tolerance: float = 1e-3,
         min_std: float = 0.0,
+        refusal_threshold: float | None = None,
         in_keys: tuple[NestedKey, ...] = (keys.INSTRUCTION_EMBEDDING,),
-        out_keys: tuple[NestedKey, ...] = (keys.GOAL, keys.DISTANCE),
+        out_keys: tuple[NestedKey, ...] = (keys.GOAL, keys.DISTANCE, keys.UNDERSTOOD),
         init_key: NestedKey = keys.IS_INIT,
     ):
         super().__init__()
@@ -59,6 +62,7 @@ class CEMGoalPlanner(TensorDictModuleBase):
         self.register_buffer("goal_high", torch.as_tensor(goal_high, dtype=torch.float32))
         self.population, self.elites, self.iterations = population, elites, iterations
         self.time_budget_s, self.tolerance, self.min_std = time_budget_s, tolerance, min_std
+        self.refusal_threshold = refusal_threshold
         self.in_keys, self.out_keys, self.init_key = list(in_keys), list(out_keys), init_key
         self._plan: tuple[torch.Tensor, torch.Tensor] | None = None
         self.last_iterations = 0
@@ -109,7 +113,10 @@ class CEMGoalPlanner(TensorDictModuleBase):
                 goal[mask], dist[mask] = self.plan(flat[mask])
         self._plan = (goal, dist)
         tensordict.set(self.out_keys[0], goal.reshape(*batch, -1))
-        tensordict.set(self.out_keys[1], dist.reshape(*batch, 1))
+        dist = dist.reshape(*batch, 1)
+        tensordict.set(self.out_keys[1], dist)
+        threshold = float("inf") if self.refusal_threshold is None else self.refusal_threshold
+        tensordict.set(self.out_keys[2], dist <= threshold)
         return tensordict
 
     def reset_plan(self) -> None:

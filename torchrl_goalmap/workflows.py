@@ -18,6 +18,7 @@ from pathlib import Path
 import yaml
 
 from torchrl_goalmap import checkpoint, keys
+from torchrl_goalmap.adapt import make_planner, refusal_threshold
 from torchrl_goalmap.agent import load_policy
 from torchrl_goalmap.config import Recipe, recipe_to_dict
 from torchrl_goalmap.distance_head import DistanceHead
@@ -27,7 +28,6 @@ from torchrl_goalmap.evaluate import episode_metrics, load_goal_pairs, run_episo
 from torchrl_goalmap.instructions import InstructionSet, load_demonstrations
 from torchrl_goalmap.metrics import make_logger
 from torchrl_goalmap.pipeline import instruction_pipeline, oracle_pipeline
-from torchrl_goalmap.planner import CEMGoalPlanner
 from torchrl_goalmap.train_distance import build_tuples, train_distance_head
 from torchrl_goalmap.train_policy import GOAL_PAIRS_FILE, POLICY_FILE, seed_everything, train_policy
 
@@ -111,14 +111,6 @@ def load_distance_head(path: Path, instructions: InstructionSet) -> DistanceHead
     return head
 
 
-def make_planner(head: DistanceHead, recipe: Recipe) -> CEMGoalPlanner:
-    p = recipe.planner
-    low, high = goal_box(recipe.env.task)
-    return CEMGoalPlanner(head, low, high, population=p.population, elites=p.elites,
-                          iterations=p.iterations, time_budget_s=p.time_budget_s,
-                          tolerance=p.tolerance)
-
-
 def _per_instruction(rollouts, instructions: InstructionSet) -> list[dict]:
     rows: dict[int, list] = {}
     for td in rollouts:
@@ -145,8 +137,8 @@ def stage_evaluate(recipe: Recipe, run_dir: Path) -> dict:
                    instruction_order="cycle")
     agent, policy_info = load_policy(run_dir / POLICY_FILE, env, task)
     head = load_distance_head(run_dir / DISTANCE_FILE, instructions)
-    pipeline = instruction_pipeline(instructions.make_encoder(), make_planner(head, recipe),
-                                    agent.actor)
+    planner = make_planner(head, recipe, refusal_threshold(recipe, head, instructions))
+    pipeline = instruction_pipeline(instructions.make_encoder(), planner, agent.actor)
     rollouts = run_episodes(env, pipeline, episodes)
     metrics = episode_metrics(rollouts)
     # The oracle: the same actor given g*, on the same instructions and seeds.
@@ -164,6 +156,7 @@ def stage_evaluate(recipe: Recipe, run_dir: Path) -> dict:
         "success_rate": metrics["success_rate"],
         "oracle_success_rate": oracle["success_rate"],
         "goal_error_m": metrics["goal_error_m"],
+        "refusal_threshold": planner.refusal_threshold,
         "episodes": metrics["episodes"],
         "instructions": len(instructions),
         "stages": stages,

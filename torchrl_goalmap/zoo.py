@@ -14,6 +14,7 @@ from torchrl_goalmap.agent import GoalAgent, load_policy, save_policy
 from torchrl_goalmap.envs import TASKS, check_task, make_env
 from torchrl_goalmap.errors import CheckpointError
 from torchrl_goalmap.evaluate import episode_metrics, run_episodes
+from torchrl_goalmap.train_policy import GOAL_PAIRS_FILE
 
 ZOO_DIR = Path(__file__).parent / "zoo"
 INDEX = ZOO_DIR / "index.json"
@@ -30,6 +31,14 @@ def zoo_path(task: str) -> Path:
         available = ", ".join(zoo_index()) or "none"
         raise CheckpointError(f"no zoo policy for {task!r}; the zoo has: {available}")
     return ZOO_DIR / entry["file"]
+
+
+def zoo_goal_pairs_path(task: str) -> Path:
+    zoo_path(task)
+    name = zoo_index()[task].get("goal_pairs")
+    if not name:
+        raise CheckpointError(f"the zoo policy for {task!r} has no goal-reaching pairs stored")
+    return ZOO_DIR / name
 
 
 def load_zoo_policy(task: str, env) -> tuple[GoalAgent, dict]:
@@ -58,7 +67,10 @@ def add_to_zoo(policy_file: str | Path, task: str, *, episodes: int, command: st
     tmp = ZOO_DIR / (name + ".new")
     save_policy(agent, tmp, task=task, num_cells=agent.actor.num_cells, with_critic=False, **info)
     shutil.move(tmp, ZOO_DIR / name)
-    entry = {"file": name, "recorded_success_rate": metrics["success_rate"],
+    pairs = Path(policy_file).parent / GOAL_PAIRS_FILE
+    if pairs.exists():  # the goal-reaching data the distance head learns from travels along
+        shutil.copy(pairs, ZOO_DIR / f"{task}.goal_pairs.pt")
+    entry = {"file": name, "goal_pairs": f"{task}.goal_pairs.pt" if pairs.exists() else None, "recorded_success_rate": metrics["success_rate"],
              "recorded_episodes": episodes, "env_steps": info.get("env_steps"),
              "train_command": command, "eval_seed": seed}
     index = zoo_index()
