@@ -24,7 +24,7 @@ demo: $(STAMP)
 	MUJOCO_GL=egl WANDB_MODE=offline $(BIN)/goalmap run recipes/fetch_reach.yaml --out runs/demo
 
 test: $(STAMP)
-	WANDB_MODE=offline $(BIN)/python -m pytest -q
+	MUJOCO_GL=egl WANDB_MODE=offline $(BIN)/python -m pytest -q
 
 clean:
 	rm -rf runs

@@ -33,6 +33,10 @@ planner:
   iterations: 10
   time_budget_s: 0.05
   tolerance: 0.001
+  refusal: true
+  refusal_threshold: 0.0   # 0: calibrated from the demonstrations (margin x largest planned distance, at least the floor)
+  refusal_margin: 2.0
+  refusal_floor: 0.15
 evaluation:
   episodes: 100
 logger:

@@ -4,6 +4,7 @@ import pytest
 import torch
 
 os.environ.setdefault("WANDB_MODE", "offline")
+os.environ.setdefault("MUJOCO_GL", "egl")  # offscreen rendering for `follow --video`
 torch.set_num_threads(1)
 
 

@@ -34,3 +34,19 @@ def test_adapt_retrains_the_head_and_counts_refusals(tmp_path):
     assert rows["bake a cake"]["understood"] is False
     assert {"chosen_goal", "predicted_distance", "understood", "success"} <= set(rows["far left high"])
     assert not (out / "policy.pt").exists(), "the policy is reused, not retrained"
+
+
+def test_follow_one_instruction(tmp_path, capsys):
+    recipe = str(Path(__file__).parents[1] / "recipes" / "fetch_reach.yaml")
+    video = tmp_path / "out.mp4"
+    assert main(["follow", recipe, "distance.steps=300", "--instruction", "far left high",
+                 "--video", str(video)]) == 0
+    out = capsys.readouterr().out
+    assert "instruction 'far left high': goal (" in out and "understood" in out
+    assert video.stat().st_size > 1000
+
+
+def test_follow_unknown_instruction_names_the_known_ones(capsys):
+    recipe = str(Path(__file__).parents[1] / "recipes" / "fetch_reach.yaml")
+    assert main(["follow", recipe, "--instruction", "bake a cake"]) == 2
+    assert "unknown instruction 'bake a cake'; known: 'centre'" in capsys.readouterr().err

@@ -5,6 +5,7 @@
     goalmap evaluate       RECIPE [--out DIR] [key=value ...]
     goalmap run            RECIPE [--out DIR] [key=value ...]   (all three in turn)
     goalmap adapt RECIPE --demos TRAIN.jsonl [--eval TEST.jsonl] [--policy zoo|RUN] [--out DIR]
+    goalmap follow RECIPE --instruction "..." [--video out.mp4] [--run DIR]
     goalmap keys                                                (every recipe key, documented)
     goalmap evaluate-zoo [TASK ...] [--episodes N] [--out DIR]  (zoo policies on true goals)
     goalmap zoo-add RUN_DIR --train-command "..." [--episodes N] (store a trained policy in the zoo)
@@ -43,6 +44,13 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--policy", default="zoo", help="'zoo' or a run directory with policy.pt and goal_pairs.pt")
     p.add_argument("--episodes-per-instruction", type=int, default=1)
     p.add_argument("--out", default=None)
+    p = sub.add_parser("follow", help="one episode for one instruction")
+    p.add_argument("recipe")
+    p.add_argument("overrides", nargs="*", help="section.key=value overrides")
+    p.add_argument("--instruction", required=True)
+    p.add_argument("--run", default=None, help="run directory whose policy and distance head to use")
+    p.add_argument("--policy", default="zoo", help="without --run: 'zoo' or a run directory")
+    p.add_argument("--video", default=None, help="write the rollout to this file (MUJOCO_GL=egl)")
     sub.add_parser("keys", help="list every recipe key with its default and documentation")
     p = sub.add_parser("evaluate-zoo", help="evaluate zoo policies on true goals")
     p.add_argument("tasks", nargs="*", help="tasks (default: every task in the zoo)")
@@ -104,6 +112,25 @@ def _main(argv) -> int:
                      f"{r['valid']}/{r['valid_total']} valid instructions")
         print(line)
         print(f"summary: {out / 'summary.json'}")
+        return 0
+    if args.command == "follow":
+        import os
+
+        from torchrl_goalmap.config import load_recipe
+        from torchrl_goalmap.follow import follow
+
+        if args.video:
+            os.environ.setdefault("MUJOCO_GL", "egl")
+        recipe = load_recipe(args.recipe, args.overrides)
+        instruction = args.instruction
+        if instruction.strip().startswith("["):
+            instruction = json.loads(instruction)
+        r = follow(recipe, instruction, run_dir=args.run, policy_source=args.policy, video=args.video)
+        goal = ", ".join(f"{x:.3f}" for x in r["chosen_goal"])
+        print(f"instruction {r['instruction']!r}: goal ({goal}), predicted distance "
+              f"{r['predicted_distance'] * 1000:.1f} mm, understood {r['understood']}, "
+              f"{'reached it' if r['success'] else 'did not get there'}"
+              + (f"; video: {r['video']}" if r.get("video") else ""))
         return 0
     if args.command == "zoo-add":
         from torchrl_goalmap.config import load_recipe

@@ -80,7 +80,7 @@ class PlannerConfig:
     refusal: bool = doc(True, "Refuse instructions whose planned distance exceeds the threshold: understood=False, the arm holds.")
     refusal_threshold: float = doc(0.0, "Planned-distance threshold (m); 0: calibrate from the demonstrations.")
     refusal_margin: float = doc(2.0, "Calibrated threshold = margin x the largest planned distance over the demonstrations ...")
-    refusal_floor: float = doc(0.05, "... and at least this (m).")
+    refusal_floor: float = doc(0.15, "... and at least this (m): a goal the arm is predicted to miss by half the workspace is not understood.")
 
 
 @dataclass

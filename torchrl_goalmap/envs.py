@@ -49,9 +49,9 @@ def _register_fetch() -> None:
     gym.register_envs(gymnasium_robotics)
 
 
-def _make_gym(task: str) -> gym.Env:
+def _make_gym(task: str, render_mode: str | None = None) -> gym.Env:
     _register_fetch()
-    return gym.make(check_task(task))
+    return gym.make(check_task(task), render_mode=render_mode)
 
 
 def goal_box_of(unwrapped) -> tuple[torch.Tensor, torch.Tensor]:
@@ -135,6 +135,7 @@ def make_env(
     instructions: InstructionSet | None = None,
     instruction_order: str = "random",
     device: str = "cpu",
+    render_mode: str | None = None,
 ) -> TransformedEnv:
     """A Fetch env as TorchRL sees it.
 
@@ -145,11 +146,11 @@ def make_env(
     check_task(task)
     _register_fetch()
     if instructions is None:
-        base = GymEnv(task, device=device)
+        base = GymEnv(task, device=device, render_mode=render_mode)
         goal_out = keys.GOAL
     else:
         gym_env = InstructedGoal(
-            _make_gym(task),
+            _make_gym(task, render_mode),
             instructions.codes.numpy(),
             instructions.goals.numpy(),
             order=instruction_order,

@@ -1,0 +1,79 @@
+"""``goalmap follow``: one episode for one instruction, optionally rendered to a video."""
+from __future__ import annotations
+
+from pathlib import Path
+
+import torch
+from torchrl.envs.utils import ExplorationType, set_exploration_type
+
+from torchrl_goalmap import keys
+from torchrl_goalmap.adapt import make_planner, policy_files, refusal_threshold
+from torchrl_goalmap.agent import load_policy
+from torchrl_goalmap.config import Recipe
+from torchrl_goalmap.envs import goal_box, make_env
+from torchrl_goalmap.errors import GoalmapError
+from torchrl_goalmap.evaluate import load_goal_pairs
+from torchrl_goalmap.instructions import load_demonstrations
+from torchrl_goalmap.pipeline import instruction_pipeline
+from torchrl_goalmap.train_distance import build_tuples, train_distance_head
+from torchrl_goalmap.train_policy import seed_everything
+from torchrl_goalmap.workflows import DISTANCE_FILE, load_distance_head
+
+
+def follow(recipe: Recipe, instruction, *, run_dir: str | None = None, policy_source: str = "zoo",
+           video: str | None = None) -> dict:
+    """Plans a goal for ``instruction`` and runs one deterministic episode toward it.
+
+    The head comes from ``run_dir`` when given, else it is trained here (seconds) from the
+    recipe's demonstrations and the policy's stored goal pairs. When the instruction is one of
+    the demonstrations, its g* is the env's real goal and success is the env's own; otherwise
+    success is reaching the chosen goal.
+    """
+    seed_everything(recipe.seed)
+    task = recipe.env.task
+    demos = load_demonstrations(recipe.instructions.demonstrations)
+    code = demos.code_of(instruction)  # an unknown word is an error naming the known ones
+    if run_dir is not None:
+        policy_file = Path(run_dir) / "policy.pt"
+        head = load_distance_head(Path(run_dir) / DISTANCE_FILE, demos)
+    else:
+        policy_file, pairs_file = policy_files(policy_source, task)
+        low, high = goal_box(task)
+        tuples = build_tuples(demos, load_goal_pairs(pairs_file), demos.make_encoder())
+        head = train_distance_head(tuples, low, high, recipe.distance, progress=False).head
+    planner = make_planner(head, recipe, refusal_threshold(recipe, head, demos))
+    known = [i for i, c in enumerate(demos.codes) if torch.equal(c, code)]
+    target = demos.goals[known[0]] if known else None
+    single = demos.subset([instruction], [(target if target is not None else goal_box(task)[0]).tolist()])
+    env = make_env(task, seed=recipe.seed, instructions=single,
+                   render_mode="rgb_array" if video else None)
+    agent, _ = load_policy(policy_file, env, task)
+    pipe = instruction_pipeline(demos.make_encoder(), planner, agent.actor)
+    frames = []
+    gym_env = env.base_env._env
+    with set_exploration_type(ExplorationType.DETERMINISTIC), torch.no_grad():
+        td = env.rollout(50, pipe, break_when_any_done=True,
+                         callback=(lambda *_: frames.append(gym_env.render())) if video else None)
+    chosen = td[keys.GOAL][0]
+    reached = td["next", keys.ACHIEVED_GOAL][-1]
+    result = {
+        "instruction": instruction,
+        "chosen_goal": chosen.tolist(),
+        "predicted_distance": td[keys.DISTANCE][0].item(),
+        "understood": bool(td[keys.UNDERSTOOD][0].item()),
+        "reached_goal": reached.tolist(),
+        "target_goal": None if target is None else target.tolist(),
+        "success": bool(td["next", keys.SUCCESS][-1].item()) if target is not None
+        else bool((reached - chosen).norm() < 0.05),
+    }
+    env.close()
+    if video:
+        import imageio.v2 as imageio
+
+        try:
+            imageio.mimsave(video, frames, fps=25)
+        except (ValueError, ImportError) as err:
+            raise GoalmapError(f"cannot write video {video!r} ({err}); for .mp4 install the "
+                               "'video' extra: pip install 'torchrl_goalmap[video]'") from None
+        result["video"] = video
+    return result
