@@ -23,7 +23,7 @@ policy:
   goal_pairs_episodes: 200
 distance:
   num_cells: [64, 64]
-  output: norm
+  output: separable
   lr: 0.001
   steps: 3000
   batch_size: 512

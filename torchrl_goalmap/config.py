@@ -64,7 +64,7 @@ class InstructionsConfig:
 @dataclass
 class DistanceConfig:
     num_cells: list = doc([64, 64], "Hidden widths of the distance head's two fully connected layers.")
-    output: str = doc("norm", "norm: Dist is the norm of a learned goal-space vector (sharp minima from sparse pairs); softplus: a non-negative scalar.")
+    output: str = doc("separable", "separable: Dist = ||r(g) - s(c)||, reached-goal and demonstrated-goal MLPs; norm: norm of one MLP's vector over (c, g); softplus: one MLP's non-negative scalar.")
     lr: float = doc(1e-3, "Adam learning rate.")
     steps: int = doc(3000, "Gradient steps.")
     batch_size: int = doc(512, "Batch of 4-tuples per step.")

@@ -12,7 +12,7 @@ from torchrl.modules import MLP
 
 from torchrl_goalmap import keys
 
-OUTPUTS = ("norm", "softplus")
+OUTPUTS = ("separable", "norm", "softplus")
 
 
 class _DistanceNet(nn.Module):
@@ -24,14 +24,34 @@ class _DistanceNet(nn.Module):
         # Goals enter as coordinates in [-1, 1] of the goal box: a fixed affine map, not learned.
         self.register_buffer("goal_center", (goal_high + goal_low) / 2)
         self.register_buffer("goal_half_width", ((goal_high - goal_low) / 2).clamp_min(1e-3))
-        self.mlp = MLP(
-            in_features=embedding_dim + goal_low.numel(),
-            out_features=goal_low.numel() if output == "norm" else 1,
-            num_cells=list(num_cells),
-            activation_class=nn.ReLU,
-        )
+        n = goal_low.numel()
+        if output == "separable":
+            # Dist(c, g) = ‖reached(g) − demonstrated(c)‖: one MLP predicts where the policy gets
+            # when asked for g (g′), one where instruction c wants it (g*); Eq. 1 verbatim.
+            self.reached = MLP(in_features=n, out_features=n, num_cells=list(num_cells),
+                               activation_class=nn.ReLU)
+            self.demonstrated = MLP(in_features=embedding_dim, out_features=n,
+                                    num_cells=list(num_cells), activation_class=nn.ReLU)
+        else:
+            self.mlp = MLP(
+                in_features=embedding_dim + n,
+                out_features=n if output == "norm" else 1,
+                num_cells=list(num_cells),
+                activation_class=nn.ReLU,
+            )
+
+    def _reached(self, goal: torch.Tensor) -> torch.Tensor:
+        # a residual correction of the asked goal, in metres
+        g = (goal - self.goal_center) / self.goal_half_width
+        return goal + self.goal_half_width * self.reached(g)
+
+    def _demonstrated(self, embedding: torch.Tensor) -> torch.Tensor:
+        return self.goal_center + self.goal_half_width * self.demonstrated(embedding)
 
     def forward(self, embedding: torch.Tensor, goal: torch.Tensor) -> torch.Tensor:
+        if self.output == "separable":
+            diff = self._reached(goal) - self._demonstrated(embedding)
+            return torch.linalg.vector_norm(diff, dim=-1, keepdim=True)
         g = (goal - self.goal_center) / self.goal_half_width
         return self._finish(self.mlp(torch.cat([embedding, g], -1)))
 
@@ -49,6 +69,10 @@ class _DistanceNet(nn.Module):
         The same function as :meth:`forward`, with what does not depend on the goal (the
         embedding's share of the first layer, the goal scaling) computed once per plan.
         """
+        if self.output == "separable":
+            target = self._demonstrated(embedding).unsqueeze(1)  # (B, 1, G), once per plan
+            return lambda goals: torch.linalg.vector_norm(self._reached(goals) - target, dim=-1,
+                                                          keepdim=True)
         first, *rest = self.mlp.children()
         e = embedding.shape[-1]
         w_goal = first.weight[:, e:] / self.goal_half_width
@@ -66,9 +90,11 @@ class _DistanceNet(nn.Module):
 class DistanceHead(TensorDictModule):
     """(``instruction_embedding``, ``goal``) → ``distance`` ≥ 0, shape ``(..., 1)``.
 
-    Two fully connected hidden layers (width ``num_cells``), as in the paper. With
-    ``output="norm"`` (default) the last layer is a goal-space vector and Dist is its norm; with
-    ``"softplus"`` it is a scalar made non-negative.
+    Two fully connected hidden layers (width ``num_cells``), as in the paper.
+    ``output="separable"`` (default): Dist = ‖r(g) − s(c)‖ with r(g) ≈ the goal reached when asked
+    for g and s(c) ≈ the demonstrated goal of c (two MLPs; s(c) generalises across continuous
+    codes); ``"norm"``: Dist is the norm of one MLP's goal-space vector over (c, g);
+    ``"softplus"``: one MLP's scalar, made non-negative.
 
     Args:
         embedding_dim: size of the instruction embedding.
@@ -82,7 +108,7 @@ class DistanceHead(TensorDictModule):
         goal_low: torch.Tensor,
         goal_high: torch.Tensor,
         num_cells: Sequence[int] = (64, 64),
-        output: str = "norm",
+        output: str = "separable",
         in_keys: Sequence[NestedKey] = (keys.INSTRUCTION_EMBEDDING, keys.GOAL),
         out_keys: Sequence[NestedKey] = (keys.DISTANCE,),
     ):
