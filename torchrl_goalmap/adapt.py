@@ -115,7 +115,7 @@ def evaluate_instructions(recipe, train_set: InstructionSet, head, threshold, po
         subset = train_set.subset([r["instruction"] for r in to_run], [r["goal"] for r in to_run])
         for name, pipeline_of in (("pipeline", "instruction"), ("oracle", "oracle")):
             env = make_env(task, seed=recipe.seed + 30_000, instructions=subset,
-                           instruction_order="cycle")
+                           instruction_order="cycle", action_frame=recipe.env.action_frame)
             agent, _ = load_policy(policy_file, env, task)
             pipe = instruction_pipeline(subset.make_encoder(), planner, agent.actor) \
                 if pipeline_of == "instruction" else oracle_pipeline(agent.actor)

@@ -33,6 +33,9 @@ def _parser() -> argparse.ArgumentParser:
         p.add_argument("recipe", help="recipe YAML file (see recipes/)")
         p.add_argument("overrides", nargs="*", help="section.key=value overrides")
         p.add_argument("--out", default=None, help="run directory (default: runs/<recipe>-<time>)")
+        if name == "evaluate":
+            p.add_argument("--distance-from", default=None,
+                           help="use this run directory's distance head unchanged (e.g. after a new action space)")
         if name in ("train-policy", "run"):
             p.add_argument("--resume", action="store_true",
                            help="continue policy training from the run directory's last checkpoint")
@@ -157,7 +160,8 @@ def _main(argv) -> int:
     if args.command in ("train-distance", "run"):
         print(json.dumps({"train_distance": workflows.stage_train_distance(recipe, run_dir)}))
     if args.command in ("evaluate", "run"):
-        _print_summary(workflows.stage_evaluate(recipe, run_dir))
+        head_dir = getattr(args, "distance_from", None)
+        _print_summary(workflows.stage_evaluate(recipe, run_dir, Path(head_dir) if head_dir else None))
         print(f"summary: {run_dir / workflows.SUMMARY_FILE}")
     return 0
 

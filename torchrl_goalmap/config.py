@@ -28,6 +28,7 @@ def doc(default, text: str):
 @dataclass
 class EnvConfig:
     task: str = doc("FetchReach-v4", "Fetch task: FetchReach-v4, FetchPush-v4, FetchPickAndPlace-v4 or FetchSlide-v4.")
+    action_frame: str = doc("identity", "Action space the policy acts in: identity, mirror_y, rotate_z_90, rotate_z_45, permute_xyz, half_gain (retrain only the policy).")
 
 
 @dataclass

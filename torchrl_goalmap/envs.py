@@ -25,6 +25,7 @@ from torchrl.envs import (
 from torchrl.envs.libs.gym import default_info_dict_reader
 
 from torchrl_goalmap import keys
+from torchrl_goalmap.action_spaces import make_action_frame
 from torchrl_goalmap.errors import UnknownTaskError
 from torchrl_goalmap.instructions import InstructionSet
 
@@ -136,6 +137,7 @@ def make_env(
     instruction_order: str = "random",
     device: str = "cpu",
     render_mode: str | None = None,
+    action_frame: str = "identity",
 ) -> TransformedEnv:
     """A Fetch env as TorchRL sees it.
 
@@ -166,6 +168,9 @@ def make_env(
             InitTracker(),
         ),
     )
+    frame = make_action_frame(action_frame)
+    if frame is not None:
+        env.append_transform(frame)
     if seed is not None:
         env.set_seed(seed)
     return env

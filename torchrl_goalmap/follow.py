@@ -46,7 +46,8 @@ def follow(recipe: Recipe, instruction, *, run_dir: str | None = None, policy_so
     target = demos.goals[known[0]] if known else None
     single = demos.subset([instruction], [(target if target is not None else goal_box(task)[0]).tolist()])
     env = make_env(task, seed=recipe.seed, instructions=single,
-                   render_mode="rgb_array" if video else None)
+                   render_mode="rgb_array" if video else None,
+                   action_frame=recipe.env.action_frame)
     agent, _ = load_policy(policy_file, env, task)
     pipe = instruction_pipeline(demos.make_encoder(), planner, agent.actor)
     frames = []

@@ -132,7 +132,8 @@ def load_initial_policy(init_from: str, env, task: str) -> GoalAgent:
     return agent
 
 
-def make_collector(env, task: str, seed: int, policy, cfg, total_frames: int):
+def make_collector(env, task: str, seed: int, policy, cfg, total_frames: int,
+                   action_frame: str = "identity"):
     """One env in this process (``workers=1``), or one env in each of ``workers`` processes.
 
     Each worker steps its own env; a batch comes back stacked ``[workers, T]`` and is flattened
@@ -142,7 +143,8 @@ def make_collector(env, task: str, seed: int, policy, cfg, total_frames: int):
     if cfg.workers == 1:
         return Collector(env, policy, frames_per_batch=cfg.frames_per_batch,
                          total_frames=total_frames)
-    factories = [partial(make_env, task, seed=seed + 1 + i) for i in range(cfg.workers)]
+    factories = [partial(make_env, task, seed=seed + 1 + i, action_frame=action_frame)
+                 for i in range(cfg.workers)]
     return MultiSyncCollector(factories, policy, frames_per_batch=cfg.frames_per_batch,
                               total_frames=total_frames, cat_results="stack")
 
@@ -184,8 +186,8 @@ def train_policy(
     task = recipe.env.task
 
     # --- environments: one for training, one for deterministic evaluation
-    env = make_env(task, seed=recipe.seed)
-    eval_env = make_env(task, seed=recipe.seed + 10_000)
+    env = make_env(task, seed=recipe.seed, action_frame=recipe.env.action_frame)
+    eval_env = make_env(task, seed=recipe.seed + 10_000, action_frame=recipe.env.action_frame)
 
     # --- agent; the collection policy normalises with a snapshot it can ship to workers
     agent = make_agent(env, cfg.num_cells)
@@ -218,7 +220,8 @@ def train_policy(
     remaining = cfg.total_frames - env_steps
 
     # --- collector
-    collector = make_collector(env, task, recipe.seed + env_steps, exploration, cfg, remaining) \
+    collector = make_collector(env, task, recipe.seed + env_steps, exploration, cfg, remaining,
+                               action_frame=recipe.env.action_frame) \
         if remaining > 0 else None
 
     logger = make_logger(recipe.logger.backend, run_dir, "policy", recipe.logger.project) \
@@ -278,7 +281,8 @@ def train_policy(
     if run_dir is not None:
         run_dir = Path(run_dir)
         save_policy(agent, run_dir / POLICY_FILE, task=task, num_cells=agent.actor.num_cells,
-                    env_steps=env_steps, success_rate=evals[-1]["success_rate"])
+                    env_steps=env_steps, success_rate=evals[-1]["success_rate"],
+                    action_frame=recipe.env.action_frame)
         # The distance head learns from where the policy really gets: (asked g, reached g′).
         if cfg.goal_pairs_episodes:
             pairs = goal_pairs(run_episodes(eval_env, agent.actor, cfg.goal_pairs_episodes))

@@ -128,22 +128,24 @@ def _per_instruction(rollouts, instructions: InstructionSet) -> list[dict]:
     return out
 
 
-def stage_evaluate(recipe: Recipe, run_dir: Path) -> dict:
+def stage_evaluate(recipe: Recipe, run_dir: Path, distance_from: Path | None = None) -> dict:
+    """Pipeline and oracle on the recipe's instructions. ``distance_from``: take the distance
+    head from another run directory, unchanged (a new action space retrains only the policy)."""
     start = time.perf_counter()
     seed_everything(recipe.seed)  # CEM samples from torch's generator
     task, episodes = recipe.env.task, recipe.evaluation.episodes
     instructions = load_demonstrations(recipe.instructions.demonstrations)
     env = make_env(task, seed=recipe.seed + 20_000, instructions=instructions,
-                   instruction_order="cycle")
+                   instruction_order="cycle", action_frame=recipe.env.action_frame)
     agent, policy_info = load_policy(run_dir / POLICY_FILE, env, task)
-    head = load_distance_head(run_dir / DISTANCE_FILE, instructions)
+    head = load_distance_head((distance_from or run_dir) / DISTANCE_FILE, instructions)
     planner = make_planner(head, recipe, refusal_threshold(recipe, head, instructions))
     pipeline = instruction_pipeline(instructions.make_encoder(), planner, agent.actor)
     rollouts = run_episodes(env, pipeline, episodes)
     metrics = episode_metrics(rollouts)
     # The oracle: the same actor given g*, on the same instructions and seeds.
     oracle_env = make_env(task, seed=recipe.seed + 20_000, instructions=instructions,
-                          instruction_order="cycle")
+                          instruction_order="cycle", action_frame=recipe.env.action_frame)
     oracle = episode_metrics(run_episodes(oracle_env, oracle_pipeline(agent.actor), episodes))
     env.close()
     oracle_env.close()

@@ -20,6 +20,13 @@ ZOO_DIR = Path(__file__).parent / "zoo"
 INDEX = ZOO_DIR / "index.json"
 
 
+def _frame_of(policy_file) -> str:
+    from torchrl_goalmap import checkpoint
+
+    return checkpoint.load(policy_file, checkpoint.POLICY_FORMAT).get("info", {}).get(
+        "action_frame", "identity")
+
+
 def zoo_index() -> dict:
     return json.loads(INDEX.read_text()) if INDEX.exists() else {}
 
@@ -47,7 +54,7 @@ def load_zoo_policy(task: str, env) -> tuple[GoalAgent, dict]:
 
 def evaluate_policy_file(path, task: str, episodes: int, seed: int = 12345) -> dict:
     """Deterministic success of a policy file on ``episodes`` fresh true goals."""
-    env = make_env(task, seed=seed)
+    env = make_env(task, seed=seed, action_frame=_frame_of(path))
     agent, _ = load_policy(path, env, task)
     metrics = episode_metrics(run_episodes(env, agent.actor, episodes))
     env.close()
@@ -58,7 +65,7 @@ def add_to_zoo(policy_file: str | Path, task: str, *, episodes: int, command: st
                seed: int = 12345) -> dict:
     """Evaluates a trained policy and stores its actor + normaliser in the zoo with the figure."""
     check_task(task)
-    env = make_env(task, seed=seed)
+    env = make_env(task, seed=seed, action_frame=_frame_of(policy_file))
     agent, info = load_policy(policy_file, env, task)
     metrics = episode_metrics(run_episodes(env, agent.actor, episodes))
     env.close()

@@ -1,0 +1,50 @@
+"""New action spaces as TorchRL transforms: the policy acts in another Cartesian frame.
+
+Fetch actions are ``(dx, dy, dz, gripper)`` in [-1, 1]. ``ActionFrame`` maps the policy's
+displacement through a fixed matrix before the env sees it (rotated or mirrored frame, permuted
+axes, another gain), clipped back to the action box; the gripper command passes unchanged. Only
+the policy has to be retrained for one: goals, demonstrations and the distance head live in the
+goal space, which does not change.
+"""
+from __future__ import annotations
+
+import math
+
+import torch
+from torchrl.envs.transforms import Transform
+
+from torchrl_goalmap import keys
+from torchrl_goalmap.errors import ConfigError
+
+
+def _rotation_z(deg: float) -> list[list[float]]:
+    c, s = math.cos(math.radians(deg)), math.sin(math.radians(deg))
+    return [[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]]
+
+
+FRAMES: dict[str, list[list[float]]] = {
+    "identity": [[1.0, 0, 0], [0, 1.0, 0], [0, 0, 1.0]],
+    "mirror_y": [[1.0, 0, 0], [0, -1.0, 0], [0, 0, 1.0]],
+    "rotate_z_90": _rotation_z(90),
+    "rotate_z_45": _rotation_z(45),
+    "permute_xyz": [[0, 1.0, 0], [0, 0, 1.0], [1.0, 0, 0]],
+    "half_gain": [[0.5, 0, 0], [0, 0.5, 0], [0, 0, 0.5]],
+}
+
+
+class ActionFrame(Transform):
+    """``env_action[:3] = clip(M @ policy_action[:3])``; ``env_action[3:]`` unchanged."""
+
+    def __init__(self, matrix, action_key=keys.ACTION):
+        super().__init__(in_keys_inv=[action_key], out_keys_inv=[action_key])
+        self.register_buffer("matrix", torch.as_tensor(matrix, dtype=torch.float32))
+
+    def _inv_apply_transform(self, action: torch.Tensor) -> torch.Tensor:
+        xyz = action[..., :3] @ self.matrix.T
+        return torch.cat([xyz.clamp(-1.0, 1.0), action[..., 3:]], -1)
+
+
+def make_action_frame(name: str) -> ActionFrame | None:
+    if name not in FRAMES:
+        raise ConfigError(f"unknown env.action_frame {name!r}; valid: {', '.join(FRAMES)}")
+    return None if name == "identity" else ActionFrame(FRAMES[name])
