@@ -1,0 +1,11 @@
+#!/usr/bin/env bash
+# Issue-4 measurements on FetchReach with the zoo policy: symbolic places (one demonstration per
+# place, 8 in all) and continuous codes (8 demonstrations, 100 unseen codes), each with
+# out-of-domain instructions that must be refused. Writes benchmarks/results/adapt_*/summary.json.
+set -euo pipefail
+cd "$(dirname "$0")/.."
+G=.venv/bin/goalmap
+$G adapt recipes/fetch_reach.yaml --demos fetch_reach_places_train8.jsonl \
+   --eval fetch_reach_places_eval.jsonl --episodes-per-instruction 13 --out benchmarks/results/adapt_places
+$G adapt recipes/fetch_reach.yaml --demos fetch_reach_codes_train.jsonl \
+   --eval fetch_reach_codes_test.jsonl --out benchmarks/results/adapt_codes
