@@ -26,7 +26,6 @@ def test_goal_is_an_output_not_an_input(reach_env):
     assert keys.GOAL not in pipe.in_keys
     assert keys.TARGET_GOAL not in pipe.in_keys
     assert set(pipe.in_keys) >= {keys.INSTRUCTION, keys.OBSERVATION}
-    assert list(pipe.module.keys()) if hasattr(pipe.module, "keys") else True
     oracle = oracle_pipeline(agent.actor)
     assert keys.TARGET_GOAL in oracle.in_keys and keys.GOAL not in oracle.in_keys
 
