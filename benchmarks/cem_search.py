@@ -1,11 +1,15 @@
 """CEM goal search against a dense grid search of the same distance head, and its latency.
 
     python benchmarks/cem_search.py [--run runs/demo] [--instructions 200]
+        [--population N] [--elites K] [--first-population N0] [--threads T]
 
 Without ``--run``, the distance head is trained here on synthetic goal-reaching data (a policy
 that lands 2 cm short in x, 5 mm noise) for ``--instructions`` numeric instructions whose codes
 are an invertible map of their goals. With ``--run DIR``, the head and demonstrations of that
-run directory are used. Writes benchmarks/results/cem_search.json and cem_search.png.
+run directory are used. CEM settings are the recipe defaults unless given. Latency is measured
+twice per batch size: under the recipe's time budget T_S (how many iterations fit is reported),
+and with every iteration run (no T_S, no tolerance stop). Writes
+benchmarks/results/cem_search.json and cem_search.png.
 """
 from __future__ import annotations
 
@@ -86,6 +90,10 @@ def main(argv=None) -> int:
     parser.add_argument("--instructions", type=int, default=200)
     parser.add_argument("--batch-sizes", type=int, nargs="+", default=[1, 16, 256, 1024])
     parser.add_argument("--threads", type=int, default=1)
+    parser.add_argument("--population", type=int, default=None)
+    parser.add_argument("--elites", type=int, default=None)
+    parser.add_argument("--first-population", type=int, default=None)
+    parser.add_argument("--out-name", default="cem_search", help="results file stem")
     args = parser.parse_args(argv)
     torch.manual_seed(0)
     torch.set_num_threads(args.threads)
@@ -98,8 +106,16 @@ def main(argv=None) -> int:
         head, iset = synthetic_head(args.instructions, low, high)
     low, high = goal_box(task)
     cfg = PlannerConfig()
-    planner = CEMGoalPlanner(head, low, high, population=cfg.population, elites=cfg.elites,
-                             iterations=cfg.iterations, time_budget_s=10.0, tolerance=cfg.tolerance)
+    for name in ("population", "elites", "first_population"):
+        if getattr(args, name) is not None:
+            setattr(cfg, name, getattr(args, name))
+
+    def planner_with(time_budget_s, tolerance):
+        return CEMGoalPlanner(head, low, high, population=cfg.population, elites=cfg.elites,
+                              first_population=cfg.first_population, iterations=cfg.iterations,
+                              time_budget_s=time_budget_s, tolerance=tolerance)
+
+    planner = planner_with(10.0, cfg.tolerance)
     embeddings = iset.make_encoder()(TensorDict({keys.INSTRUCTION: iset.codes}, [len(iset)]))[
         keys.INSTRUCTION_EMBEDDING]
 
@@ -112,18 +128,19 @@ def main(argv=None) -> int:
     within = sum(e <= 0.005 for e in errors) / len(errors)
 
     # Latency as the pipeline uses it: the recipe's CEM settings and time budget.
-    timed = CEMGoalPlanner(head, low, high, population=cfg.population, elites=cfg.elites,
-                           iterations=cfg.iterations, time_budget_s=cfg.time_budget_s,
-                           tolerance=cfg.tolerance)
-    latency, iterations_run = {}, {}
+    timed = planner_with(cfg.time_budget_s, cfg.tolerance)
+    full = planner_with(float("inf"), 0.0)
+    latency, iterations_run, latency_full = {}, {}, {}
     for b in args.batch_sizes:
         emb = embeddings[torch.randint(len(iset), (b,))]
         latency_ms(timed, emb, 3)  # warm-up
         latency[str(b)] = latency_ms(timed, emb, 50 if b <= 16 else 10)
         iterations_run[str(b)] = timed.last_iterations  # < iterations: stopped by T_S or tolerance
-        print(f"batch {b}: {latency[str(b)]:.2f} ms, {iterations_run[str(b)]} iterations", flush=True)
+        latency_full[str(b)] = latency_ms(full, emb, 50 if b <= 16 else 10)
+        print(f"batch {b}: {latency[str(b)]:.2f} ms under T_S ({iterations_run[str(b)]} iterations), "
+              f"{latency_full[str(b)]:.2f} ms for all {cfg.iterations}", flush=True)
 
-    path = write_json("cem_search.json", {
+    path = write_json(f"{args.out_name}.json", {
         "command": "python benchmarks/cem_search.py " + " ".join(sys.argv[1:] if argv is None else argv),
         "task": task, "head": args.run or "synthetic", "instructions": len(iset),
         "planner": vars(cfg), "torch_threads": args.threads,
@@ -132,6 +149,7 @@ def main(argv=None) -> int:
         "distance_gap_to_grid": {"median": statistics.median(gaps), "max": max(gaps)},
         "latency_ms": latency,
         "iterations_run": iterations_run,
+        "latency_all_iterations_ms": latency_full,
     })
 
     fig, axes = plt.subplots(1, 2, figsize=(10, 4))
@@ -140,12 +158,15 @@ def main(argv=None) -> int:
     axes[0].set_xlabel("‖CEM goal − grid optimum‖ (mm)")
     axes[0].set_ylabel("instructions")
     xs = [int(b) for b in latency]
-    axes[1].loglog(xs, list(latency.values()), marker="o")
+    axes[1].loglog(xs, list(latency.values()), marker="o", label=f"under T_S={cfg.time_budget_s}s")
+    axes[1].loglog(xs, list(latency_full.values()), marker="s", label=f"all {cfg.iterations} iterations")
+    axes[1].axhline(300, color="red", ls="--", lw=0.8)
+    axes[1].legend()
     axes[1].set_xlabel("instructions planned at once")
     axes[1].set_ylabel("latency (ms, median)")
     axes[1].grid(alpha=0.3, which="both")
     fig.tight_layout()
-    fig.savefig(RESULTS / "cem_search.png", dpi=120)
+    fig.savefig(RESULTS / f"{args.out_name}.png", dpi=120)
     print(f"wrote {path}: within_5mm_fraction={within:.3f}, latency_ms={latency}")
     return 0
 

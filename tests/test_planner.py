@@ -55,3 +55,39 @@ def test_tolerance_stops_early():
     planner = _planner(KnownDistance(), iterations=1000)
     planner.plan(torch.full((1, 3), 0.9))
     assert planner.last_iterations < 1000
+
+
+class SharedKnownDistance(KnownDistance):
+    """The same cost, with the shared-generation form a separable head offers; counts its calls."""
+
+    def __init__(self):
+        super().__init__()
+        self.shared_calls = 0
+
+    def shared_cost_fn(self, embedding):
+        def cost(goals):
+            self.shared_calls += 1
+            return torch.cdist(embedding, goals)
+        return cost
+
+
+def test_shared_first_generation_serves_the_whole_batch():
+    torch.manual_seed(0)
+    targets = LOW + (HIGH - LOW) * torch.rand(64, 3)
+    head = SharedKnownDistance()
+    goal, dist = _planner(head, population=32, elites=8, first_population=2048).plan(targets)
+    assert head.shared_calls == 1
+    assert all(q.shape[:2] == (64, 32) for q in head.queries), "later generations are per instruction"
+    assert (goal - targets).norm(dim=-1).max() < 0.005
+
+
+def test_real_separable_head_shared_cost_matches_its_cost():
+    from torchrl_goalmap.distance_head import DistanceHead
+
+    torch.manual_seed(0)
+    head = DistanceHead(5, LOW, HIGH, output="separable")
+    emb, goals = torch.randn(4, 5), LOW + (HIGH - LOW) * torch.rand(7, 3)
+    shared = head.shared_cost_fn(emb)(goals)
+    per = head.cost_fn(emb)(goals.expand(4, -1, -1)).squeeze(-1)
+    torch.testing.assert_close(shared, per, atol=1e-5, rtol=1e-5)
+    assert DistanceHead(5, LOW, HIGH, output="norm").shared_cost_fn(emb) is None

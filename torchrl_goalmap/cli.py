@@ -9,6 +9,7 @@
     goalmap keys                                                (every recipe key, documented)
     goalmap evaluate-zoo [TASK ...] [--episodes N] [--out DIR]  (zoo policies on true goals)
     goalmap zoo-add RUN_DIR --train-command "..." [--episodes N] (store a trained policy in the zoo)
+    goalmap train-language-prior [--demos english_prior.jsonl] [--out FILE]  (extra: language)
 
 Bad input (recipe, demonstrations, task, checkpoint) prints one line and exits with status 2.
 """
@@ -63,6 +64,12 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("run_dir", help="run directory holding policy.pt and recipe.yaml")
     p.add_argument("--episodes", type=int, default=100)
     p.add_argument("--train-command", required=True, help="the command that trained it, recorded with it")
+    p = sub.add_parser("train-language-prior",
+                       help="train the spatial-language prior for English instructions")
+    p.add_argument("--demos", default="english_prior.jsonl", help="English demonstrations (JSON lines)")
+    p.add_argument("--task", default="FetchReach-v4", help="task whose goal box the goals lie in")
+    p.add_argument("--steps", type=int, default=800)
+    p.add_argument("--out", default=None, help="prior file (default: the bundled zoo/spatial_language_prior.pt)")
     return parser
 
 
@@ -80,7 +87,22 @@ def _print_summary(summary: dict) -> None:
 
 
 def _main(argv) -> int:
-    args = _parser().parse_args(argv)
+    parser = _parser()
+    args, extra = parser.parse_known_args(argv)
+    # overrides may also follow the options (… RECIPE --resume key=value)
+    if extra and (not hasattr(args, "overrides") or any(e.startswith("-") for e in extra)):
+        parser.error(f"unrecognized arguments: {' '.join(extra)}")
+    if extra:
+        args.overrides += extra
+    if args.command == "train-language-prior":
+        from torchrl_goalmap.language import DEFAULT_PRIOR_FILE, build_prior
+
+        out = Path(args.out) if args.out else DEFAULT_PRIOR_FILE
+        command = "goalmap " + " ".join(argv)
+        meta = build_prior(args.demos, args.task, out, steps=args.steps, command=command)
+        print(f"language prior: {out} ({meta['sentences']} sentences, "
+              f"training axis accuracy {meta['train_axis_accuracy']:.3f})")
+        return 0
     if args.command == "keys":
         from torchrl_goalmap.config import describe_keys
 
@@ -148,12 +170,12 @@ def _main(argv) -> int:
     from torchrl_goalmap import workflows
     from torchrl_goalmap.config import load_recipe
     from torchrl_goalmap.envs import check_task
-    from torchrl_goalmap.instructions import load_demonstrations
+    from torchrl_goalmap.instructions import load_instructions
 
     recipe = load_recipe(args.recipe, args.overrides)
     check_task(recipe.env.task)
     # Validate the demonstrations before any training time is spent.
-    load_demonstrations(recipe.instructions.demonstrations)
+    load_instructions(recipe)
     run_dir = workflows.prepare_run_dir(recipe, args.out or _default_out(args.recipe))
     if args.command in ("train-policy", "run"):
         print(json.dumps({"train_policy": workflows.stage_train_policy(recipe, run_dir, resume=args.resume)}))

@@ -60,6 +60,9 @@ class PolicyConfig:
 @dataclass
 class InstructionsConfig:
     demonstrations: str = doc("fetch_reach_places.jsonl", "Demonstrations file (JSON lines of instruction, goal); a bare name looks in the bundled data/ folder.")
+    encoder: str = doc("auto", "auto: numbers are numeric codes, strings symbolic names; language: strings are English sentences (extra 'language'); or symbolic / numeric.")
+    familiarity_threshold: float = doc(0.5, "language: least cosine similarity of a sentence to a taught one (prior set or demonstrations) for it to be read at all.")
+    prior: str = doc("", "language: spatial-language prior file; empty: the bundled zoo/spatial_language_prior.pt.")
 
 
 @dataclass
@@ -76,6 +79,7 @@ class PlannerConfig:
     population: int = doc(256, "CEM candidates per iteration and instruction.")
     elites: int = doc(32, "Lowest-distance candidates refitted each iteration.")
     iterations: int = doc(10, "Maximum CEM iterations.")
+    first_population: int = doc(0, "Size of a first, uniform generation shared by every instruction planned at once (separable head: r(g) computed once for all); 0: per instruction, of size population.")
     time_budget_s: float = doc(0.05, "Planning time budget T_S in seconds (checked after each iteration).")
     tolerance: float = doc(1e-3, "Stop once every coordinate's elite std is below this (metres).")
     refusal: bool = doc(True, "Refuse instructions whose planned distance exceeds the threshold: understood=False, the arm holds.")

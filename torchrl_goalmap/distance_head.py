@@ -63,6 +63,17 @@ class _DistanceNet(nn.Module):
         # the policy would land on g* — even between the sparse (g, g′) samples.
         return torch.linalg.vector_norm(out, dim=-1, keepdim=True)
 
+    def shared_cost_fn(self, embedding: torch.Tensor):
+        """``goals (N, G) → Dist (B, N)``: one set of goals for every instruction, or ``None``.
+
+        Only the separable head can share work across instructions: r(g) is computed once per
+        goal and compared with every s(c), so a batch costs N + B MLP passes instead of N × B.
+        """
+        if self.output != "separable":
+            return None
+        target = self._demonstrated(embedding)  # (B, G)
+        return lambda goals: torch.cdist(target.unsqueeze(0), self._reached(goals).unsqueeze(0))[0]
+
     def cost_fn(self, embedding: torch.Tensor):
         """``goals (B, N, G) → Dist (B, N, 1)`` for fixed embeddings ``(B, E)``.
 
@@ -124,3 +135,7 @@ class DistanceHead(TensorDictModule):
     def cost_fn(self, embedding: torch.Tensor):
         """A fast ``goals (B, N, G) → Dist (B, N, 1)`` for fixed embeddings ``(B, E)``."""
         return self.module.cost_fn(embedding)
+
+    def shared_cost_fn(self, embedding: torch.Tensor):
+        """``goals (N, G) → Dist (B, N)`` with goals shared by all instructions, or ``None``."""
+        return self.module.shared_cost_fn(embedding)

@@ -20,7 +20,9 @@ class CEMGoalPlanner(TensorDictModuleBase):
     """``instruction_embedding`` → ``goal`` (and its predicted ``distance``), once per episode.
 
     Cross-entropy method: sample ``population`` goals per instruction from a Gaussian clipped to
-    the goal box (the first generation uniform over the box), keep the ``elites`` with the lowest
+    the goal box (the first generation uniform over the box; with ``first_population`` and a head
+    that can share work across instructions, one uniform generation of that size serves the whole
+    batch), keep the ``elites`` with the lowest
     Dist(c, g), refit mean and std, repeat for ``iterations`` or until every std is below
     ``tolerance`` or ``time_budget_s`` (T_S) has passed. Returns the best goal seen.
 
@@ -31,9 +33,14 @@ class CEMGoalPlanner(TensorDictModuleBase):
         distance_head: the cost, Dist(c, g).
         goal_low, goal_high: the goal box; no sample ever leaves it.
         population, elites, iterations, time_budget_s, tolerance: CEM settings.
+        first_population: size of a first generation shared by every instruction of a batch
+            (used when the head has ``shared_cost_fn``; 0: per-instruction like the others).
         refusal_threshold: a planned distance above it means the instruction is not understood
-            (``understood=False``); ``None``: every instruction is understood.
-        in_keys: ``[instruction_embedding]`` by default (``is_init`` read when present).
+            (``understood=False``); ``None``: every instruction is understood. Where the
+            encoder wrote ``instruction_known=False`` (an unfamiliar sentence) it is not
+            understood either.
+        in_keys: ``[instruction_embedding]`` by default (``is_init`` and ``instruction_known``
+            read when present).
         out_keys: ``[goal, distance, understood]`` by default.
     """
 
@@ -49,10 +56,12 @@ class CEMGoalPlanner(TensorDictModuleBase):
         time_budget_s: float = 0.05,
         tolerance: float = 1e-3,
         min_std: float = 0.0,
+        first_population: int = 0,
         refusal_threshold: float | None = None,
         in_keys: tuple[NestedKey, ...] = (keys.INSTRUCTION_EMBEDDING,),
         out_keys: tuple[NestedKey, ...] = (keys.GOAL, keys.DISTANCE, keys.UNDERSTOOD),
         init_key: NestedKey = keys.IS_INIT,
+        known_key: NestedKey = keys.INSTRUCTION_KNOWN,
     ):
         super().__init__()
         if not 0 < elites <= population:
@@ -62,8 +71,10 @@ class CEMGoalPlanner(TensorDictModuleBase):
         self.register_buffer("goal_high", torch.as_tensor(goal_high, dtype=torch.float32))
         self.population, self.elites, self.iterations = population, elites, iterations
         self.time_budget_s, self.tolerance, self.min_std = time_budget_s, tolerance, min_std
+        self.first_population = first_population
         self.refusal_threshold = refusal_threshold
         self.in_keys, self.out_keys, self.init_key = list(in_keys), list(out_keys), init_key
+        self.known_key = known_key
         self._plan: tuple[torch.Tensor, torch.Tensor] | None = None
         self.last_iterations = 0
 
@@ -74,13 +85,21 @@ class CEMGoalPlanner(TensorDictModuleBase):
         b, n, k = embedding.shape[0], self.population, self.elites
         low, high = self.goal_low, self.goal_high
         cost = self._cost_fn(embedding)
+        shared = getattr(self.distance_head, "shared_cost_fn", None)
+        shared = shared(embedding) if shared is not None and self.first_population else None
         # Generation 0 is uniform over the box; the best goal so far is kept in every later
         # generation (elitism), so the best of the last generation is the best seen.
-        goals = low + (high - low) * torch.rand(b, n, low.numel())
+        if shared is not None:
+            goals = low + (high - low) * torch.rand(self.first_population, low.numel())
+            dist = shared(goals)  # (B, N0): r(g) once per goal, compared with every s(c)
+        else:
+            goals = low + (high - low) * torch.rand(b, n, low.numel())
         for it in range(self.iterations):
-            dist = cost(goals).squeeze(-1)  # (B, N)
+            if it > 0 or shared is None:
+                dist = cost(goals).squeeze(-1)  # (B, N)
             elite_dist, elite_idx = dist.topk(k, dim=1, largest=False, sorted=True)
-            elite = goals.gather(1, elite_idx.unsqueeze(-1).expand(-1, -1, goals.shape[-1]))
+            elite = goals[elite_idx] if goals.dim() == 2 else \
+                goals.gather(1, elite_idx.unsqueeze(-1).expand(-1, -1, goals.shape[-1]))
             self.last_iterations = it + 1
             std = elite.std(1)
             if (it + 1 == self.iterations or std.max() < self.tolerance
@@ -116,7 +135,11 @@ class CEMGoalPlanner(TensorDictModuleBase):
         dist = dist.reshape(*batch, 1)
         tensordict.set(self.out_keys[1], dist)
         threshold = float("inf") if self.refusal_threshold is None else self.refusal_threshold
-        tensordict.set(self.out_keys[2], dist <= threshold)
+        understood = dist <= threshold
+        known = tensordict.get(self.known_key, None)
+        if known is not None:
+            understood = understood & known.reshape(understood.shape).bool()
+        tensordict.set(self.out_keys[2], understood)
         return tensordict
 
     def reset_plan(self) -> None:
