@@ -19,7 +19,7 @@ from torchrl_goalmap.agent import load_policy
 from torchrl_goalmap.config import Recipe
 from torchrl_goalmap.envs import goal_box, make_env
 from torchrl_goalmap.evaluate import load_goal_pairs, run_episodes
-from torchrl_goalmap.instructions import InstructionSet, load_demonstrations, read_eval_lines
+from torchrl_goalmap.instructions import InstructionSet, load_instructions, read_eval_lines
 from torchrl_goalmap.pipeline import instruction_pipeline, oracle_pipeline
 from torchrl_goalmap.planner import CEMGoalPlanner
 from torchrl_goalmap.train_distance import build_tuples, train_distance_head
@@ -46,10 +46,30 @@ def calibrate_refusal(planner: CEMGoalPlanner, instructions: InstructionSet, mar
     return max(floor, margin * dist.max().item())
 
 
+def plan_instructions(train_set: InstructionSet, planner: CEMGoalPlanner, instructions: list) -> list[dict]:
+    """Encodes and plans each instruction (encoded like ``train_set``): chosen goal, predicted
+    distance and the planner's verdict; one it cannot encode at all is not understood."""
+    rows = [{"instruction": i} for i in instructions]
+    encodable = [r for r in rows if train_set.understands(r["instruction"])]
+    for r in rows:
+        r["understood"] = False  # cannot even be encoded: an unknown word, a wrong-size code
+    if encodable:
+        probe = train_set.subset([r["instruction"] for r in encodable],
+                                 [[0.0] * train_set.goals.shape[-1]] * len(encodable))
+        td = probe.make_encoder()(TensorDict({keys.INSTRUCTION: probe.codes}, [len(probe)]))
+        planner.reset_plan()
+        td = planner(td)
+        planner.reset_plan()
+        for r, goal, dist, ok in zip(encodable, td[keys.GOAL], td[keys.DISTANCE], td[keys.UNDERSTOOD], strict=True):
+            r.update(chosen_goal=goal.tolist(), predicted_distance=dist.item(), understood=bool(ok.item()))
+    return rows
+
+
 def make_planner(head, recipe: Recipe, threshold: float | None) -> CEMGoalPlanner:
     p = recipe.planner
     low, high = goal_box(recipe.env.task)
     return CEMGoalPlanner(head, low, high, population=p.population, elites=p.elites,
+                          first_population=p.first_population,
                           iterations=p.iterations, time_budget_s=p.time_budget_s,
                           tolerance=p.tolerance, refusal_threshold=threshold)
 
@@ -69,10 +89,11 @@ def adapt(recipe: Recipe, demos: str, eval_path: str | None, out_dir: Path,
     seed_everything(recipe.seed)
     task = recipe.env.task
     policy_file, pairs_file = policy_files(policy_source, task)
-    train_set = load_demonstrations(demos)
-
-    # --- stage 1 only: the head, from the new demonstrations and the stored (g, g′) pairs
+    # --- stage 1 only: the head, from the new demonstrations and the stored (g, g′) pairs.
+    # The clock includes reading and encoding the demonstrations (for English: loading the
+    # sentence model and the prior).
     start = time.perf_counter()
+    train_set = load_instructions(recipe, demos)
     tuples = build_tuples(train_set, load_goal_pairs(pairs_file), train_set.make_encoder())
     low, high = goal_box(task)
     head = train_distance_head(tuples, low, high, recipe.distance, progress=False).head
@@ -92,20 +113,10 @@ def evaluate_instructions(recipe, train_set: InstructionSet, head, threshold, po
                           lines, episodes_per_instruction: int) -> dict:
     task = recipe.env.task
     planner = make_planner(head, recipe, threshold)
-    encoder = train_set.make_encoder()
-    rows, follow, refuse = [], [], []
-    for instruction, goal in lines:
-        encodable = train_set.understands(instruction)
-        row = {"instruction": instruction, "goal": goal}
-        if encodable:
-            emb = encoder(TensorDict({keys.INSTRUCTION: train_set.code_of(instruction)[None]}, [1]))
-            chosen, dist = planner.plan(emb[keys.INSTRUCTION_EMBEDDING])
-            understood = threshold is None or dist.item() <= threshold
-            row.update(chosen_goal=chosen[0].tolist(), predicted_distance=dist.item())
-        else:
-            understood = False  # cannot even be encoded: an unknown word, a wrong-size code
-        row["understood"] = understood
-        rows.append(row)
+    rows = plan_instructions(train_set, planner, [instruction for instruction, _ in lines])
+    follow, refuse = [], []
+    for row, (_, goal) in zip(rows, lines, strict=True):
+        row["goal"] = goal
         (follow if goal is not None else refuse).append(row)
 
     to_run = [r for r in follow if train_set.understands(r["instruction"])]

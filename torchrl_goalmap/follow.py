@@ -13,7 +13,7 @@ from torchrl_goalmap.config import Recipe
 from torchrl_goalmap.envs import goal_box, make_env
 from torchrl_goalmap.errors import GoalmapError
 from torchrl_goalmap.evaluate import load_goal_pairs
-from torchrl_goalmap.instructions import load_demonstrations
+from torchrl_goalmap.instructions import load_instructions
 from torchrl_goalmap.pipeline import instruction_pipeline
 from torchrl_goalmap.train_distance import build_tuples, train_distance_head
 from torchrl_goalmap.train_policy import seed_everything
@@ -31,8 +31,9 @@ def follow(recipe: Recipe, instruction, *, run_dir: str | None = None, policy_so
     """
     seed_everything(recipe.seed)
     task = recipe.env.task
-    demos = load_demonstrations(recipe.instructions.demonstrations)
-    code = demos.code_of(instruction)  # an unknown word is an error naming the known ones
+    demos = load_instructions(recipe)
+    if not demos.understands(instruction):
+        demos.code_of(instruction)  # an unknown word is an error naming the known ones
     if run_dir is not None:
         policy_file = Path(run_dir) / "policy.pt"
         head = load_distance_head(Path(run_dir) / DISTANCE_FILE, demos)
@@ -42,14 +43,14 @@ def follow(recipe: Recipe, instruction, *, run_dir: str | None = None, policy_so
         tuples = build_tuples(demos, load_goal_pairs(pairs_file), demos.make_encoder())
         head = train_distance_head(tuples, low, high, recipe.distance, progress=False).head
     planner = make_planner(head, recipe, refusal_threshold(recipe, head, demos))
-    known = [i for i, c in enumerate(demos.codes) if torch.equal(c, code)]
+    known = [i for i, c in enumerate(demos.instructions) if c == instruction]
     target = demos.goals[known[0]] if known else None
     single = demos.subset([instruction], [(target if target is not None else goal_box(task)[0]).tolist()])
     env = make_env(task, seed=recipe.seed, instructions=single,
                    render_mode="rgb_array" if video else None,
                    action_frame=recipe.env.action_frame)
     agent, _ = load_policy(policy_file, env, task)
-    pipe = instruction_pipeline(demos.make_encoder(), planner, agent.actor)
+    pipe = instruction_pipeline(single.make_encoder(), planner, agent.actor)
     frames = []
     gym_env = env.base_env._env
     with set_exploration_type(ExplorationType.DETERMINISTIC), torch.no_grad():

@@ -5,9 +5,17 @@ A demonstrations file is JSON lines, one demonstration a line::
     {"instruction": "above the table's left corner", "goal": [1.25, 0.60, 0.55]}
     {"instruction": [0.3, -1.2], "goal": [1.40, 0.80, 0.50]}
 
-String instructions get a vocabulary (one index per distinct string, in file order) and a one-hot
-encoder; numeric instructions (lists of numbers, all the same length) are used as vectors as they
-are. One file holds one kind.
+Three encoders; which one follows from the file (numbers → numeric) or from the recipe
+(``instructions.encoder``: strings are symbolic unless it says ``language``):
+
+- **symbolic**: a vocabulary (one index per distinct string, in file order) and a one-hot encoder;
+  an unknown string cannot be encoded.
+- **numeric**: lists of numbers, all the same length, used as vectors as they are.
+- **language**: English sentences; the encoder is the spatial-language prior over MiniLM phrase
+  embeddings (:mod:`torchrl_goalmap.language`), so any sentence can be encoded, and one that is
+  unlike every taught sentence is flagged unfamiliar (``instruction_known=False``).
+
+One file holds one kind.
 """
 from __future__ import annotations
 
@@ -24,7 +32,8 @@ from torchrl_goalmap import keys
 from torchrl_goalmap.errors import DemonstrationsError
 
 DATA_DIR = Path(__file__).parent / "data"
-SYMBOLIC, NUMERIC = "symbolic", "numeric"
+SYMBOLIC, NUMERIC, LANGUAGE = "symbolic", "numeric", "language"
+ENCODERS = ("auto", SYMBOLIC, NUMERIC, LANGUAGE)
 
 
 @dataclass
@@ -32,12 +41,14 @@ class InstructionSet:
     """Demonstrations (c, g*) read from one file.
 
     Attributes:
-        kind: ``"symbolic"`` (strings, vocabulary-encoded) or ``"numeric"`` (vectors).
+        kind: ``"symbolic"`` (strings, vocabulary-encoded), ``"numeric"`` (vectors) or
+            ``"language"`` (English sentences).
         instructions: the raw instructions, one per demonstration, in file order.
         codes: what the env exposes as ``instruction``: int64 vocabulary indices of shape
-            ``(n, 1)`` for symbolic sets, float32 vectors ``(n, d)`` for numeric ones.
+            ``(n, 1)`` for symbolic and language sets, float32 vectors ``(n, d)`` for numeric ones.
         goals: the demonstrated goals g*, float32 ``(n, goal_dim)``.
-        vocabulary: the distinct string instructions (symbolic sets only).
+        vocabulary: the distinct string instructions (symbolic and language sets).
+        language: the sentence featuriser (language sets only), shared by subsets.
     """
 
     kind: str
@@ -45,17 +56,26 @@ class InstructionSet:
     codes: torch.Tensor
     goals: torch.Tensor
     vocabulary: tuple[str, ...] = ()
+    language: object = None
 
     def __len__(self) -> int:
         return len(self.instructions)
 
     @property
     def embedding_dim(self) -> int:
+        if self.kind == LANGUAGE:
+            from torchrl_goalmap.language import AXES, LEVELS
+
+            return AXES * LEVELS
         return len(self.vocabulary) if self.kind == SYMBOLIC else self.codes.shape[-1]
 
     def code_of(self, instruction) -> torch.Tensor:
-        """The code of one raw instruction; an unknown string is an error naming the valid ones."""
-        if self.kind == SYMBOLIC:
+        """The code of one raw instruction; an unknown string is an error naming the valid ones
+        (a language set encodes the sentences of its vocabulary; :meth:`subset` makes a set of
+        any sentences)."""
+        if self.kind == LANGUAGE and not isinstance(instruction, str):
+            raise DemonstrationsError(f"instruction {instruction!r} is not a sentence")
+        if self.kind in (SYMBOLIC, LANGUAGE):
             if instruction not in self.vocabulary:
                 raise DemonstrationsError(
                     f"unknown instruction {instruction!r}; known: {', '.join(map(repr, self.vocabulary))}"
@@ -75,8 +95,11 @@ class InstructionSet:
         return code
 
     def understands(self, instruction) -> bool:
-        """Whether ``instruction`` can be encoded at all (a known string, or a vector of the
-        right size); whether it is *understood* is the planner's verdict."""
+        """Whether ``instruction`` can be encoded at all (a known string, any sentence for a
+        language set, or a vector of the right size); whether it is *understood* is the
+        planner's verdict."""
+        if self.kind == LANGUAGE:
+            return isinstance(instruction, str)
         try:
             self.code_of(instruction)
         except DemonstrationsError:
@@ -84,13 +107,29 @@ class InstructionSet:
         return True
 
     def subset(self, instructions: list, goals: list) -> InstructionSet:
-        """Another list of (instruction, goal) encoded with this set's vocabulary."""
-        codes = torch.stack([self.code_of(i) for i in instructions])
+        """Another list of (instruction, goal) encoded like this set: with its vocabulary
+        (symbolic), or with a vocabulary of the given sentences and the same featuriser
+        (language)."""
+        vocabulary = self.vocabulary
+        if self.kind == LANGUAGE:
+            for i in instructions:
+                if not isinstance(i, str):
+                    raise DemonstrationsError(f"instruction {i!r} is not a sentence")
+            vocabulary = tuple(dict.fromkeys(instructions))
+        encoding = InstructionSet(self.kind, [], self.codes, self.goals, vocabulary, self.language)
+        codes = torch.stack([encoding.code_of(i) for i in instructions])
         return InstructionSet(self.kind, list(instructions), codes,
-                              torch.tensor(goals, dtype=torch.float32), self.vocabulary)
+                              torch.tensor(goals, dtype=torch.float32), vocabulary, self.language)
 
     def make_encoder(self) -> TensorDictModule:
-        """``instruction`` → ``instruction_embedding`` for this set's kind."""
+        """``instruction`` → ``instruction_embedding`` for this set's kind (language sets also
+        write ``instruction_known``)."""
+        if self.kind == LANGUAGE:
+            from torchrl_goalmap.language import SentenceLookup
+
+            features, familiar = self.language(self.vocabulary)
+            return TensorDictModule(SentenceLookup(features, familiar), in_keys=[keys.INSTRUCTION],
+                                    out_keys=[keys.INSTRUCTION_EMBEDDING, keys.INSTRUCTION_KNOWN])
         if self.kind == SYMBOLIC:
             return TensorDictModule(
                 OneHotInstruction(len(self.vocabulary)),
@@ -161,8 +200,16 @@ def _parse_line(line: str, where: str) -> dict:
     return record
 
 
-def load_demonstrations(path: str | Path, goal_dim: int = 3) -> InstructionSet:
-    """Reads and validates a demonstrations file; every problem names the line and the value."""
+def load_demonstrations(path: str | Path, goal_dim: int = 3, encoder: str = "auto",
+                        familiarity_threshold: float = 0.5, prior: str | None = None) -> InstructionSet:
+    """Reads and validates a demonstrations file; every problem names the line and the value.
+
+    ``encoder``: ``auto`` (numbers → numeric, strings → symbolic), or one of ``symbolic``,
+    ``numeric``, ``language``. A language set loads the spatial-language prior (``prior``: a
+    file; the bundled one by default) and teaches it the demonstrations' sentences.
+    """
+    if encoder not in ENCODERS:
+        raise DemonstrationsError(f"instruction encoder {encoder!r}; valid: {', '.join(ENCODERS)}")
     path = resolve_demos_path(path)
     instructions, goals = [], []
     with open(path, encoding="utf-8") as f:
@@ -179,7 +226,23 @@ def load_demonstrations(path: str | Path, goal_dim: int = 3) -> InstructionSet:
     if len(kinds) > 1:
         raise DemonstrationsError(f"{path}: mixes string and numeric instructions; use one kind")
     goals_t = torch.tensor(goals, dtype=torch.float32)
-    if kinds == {SYMBOLIC}:
+    found = next(iter(kinds))
+    wanted = {"auto": found, LANGUAGE: SYMBOLIC}.get(encoder, encoder)
+    if wanted != found:
+        raise DemonstrationsError(
+            f"{path}: encoder {encoder!r} needs {'string' if wanted == SYMBOLIC else 'numeric'} "
+            f"instructions; this file has {'string' if found == SYMBOLIC else 'numeric'} ones"
+        )
+    if encoder == LANGUAGE:
+        from torchrl_goalmap.language import LanguageFeatures, load_prior
+
+        net, known, _ = load_prior(prior)
+        features = LanguageFeatures(net, known, familiarity_threshold)
+        vocabulary = tuple(dict.fromkeys(instructions))
+        features.teach(vocabulary)
+        codes = torch.tensor([[vocabulary.index(i)] for i in instructions], dtype=torch.int64)
+        return InstructionSet(LANGUAGE, instructions, codes, goals_t, vocabulary, features)
+    if found == SYMBOLIC:
         vocabulary = tuple(dict.fromkeys(instructions))
         codes = torch.tensor([[vocabulary.index(i)] for i in instructions], dtype=torch.int64)
         return InstructionSet(SYMBOLIC, instructions, codes, goals_t, vocabulary)
@@ -189,6 +252,13 @@ def load_demonstrations(path: str | Path, goal_dim: int = 3) -> InstructionSet:
             f"{path}: numeric instructions have different lengths {sorted(lengths)}"
         )
     return InstructionSet(NUMERIC, instructions, torch.tensor(instructions), goals_t)
+
+
+def load_instructions(recipe, path: str | Path | None = None) -> InstructionSet:
+    """The demonstrations of ``recipe`` (or ``path``) with the recipe's encoder settings."""
+    cfg = recipe.instructions
+    return load_demonstrations(path if path is not None else cfg.demonstrations, encoder=cfg.encoder,
+                               familiarity_threshold=cfg.familiarity_threshold, prior=cfg.prior or None)
 
 
 def _check_instruction(value, where: str):

@@ -8,7 +8,8 @@
 | ``instruction``          | raw instruction code (vocabulary index or numeric vector)  | env in instruction mode |
 | ``instruction_embedding``| encoded instruction fed to the distance head               | encoder               |
 | ``distance``             | Dist(c, g), predicted ‖g′ − g*‖                            | distance head, planner |
-| ``understood``           | planner's verdict: planned distance under the threshold    | planner               |
+| ``instruction_known``    | the encoder can read it (a familiar sentence)              | language encoder      |
+| ``understood``           | planner's verdict: planned distance under the threshold (and the instruction known) | planner |
 | ``target_goal``          | the demonstrated g*; metrics only, never a policy input    | env in instruction mode |
 | ``is_success``           | the env's own success flag                                 | env                   |
 | ``is_init``              | first step of an episode (the planner replans there)       | ``InitTracker``       |
@@ -23,6 +24,7 @@ INSTRUCTION = "instruction"
 INSTRUCTION_EMBEDDING = "instruction_embedding"
 DISTANCE = "distance"
 UNDERSTOOD = "understood"
+INSTRUCTION_KNOWN = "instruction_known"
 TARGET_GOAL = "target_goal"
 SUCCESS = "is_success"
 IS_INIT = "is_init"

@@ -64,8 +64,11 @@ class GoalDDPGLoss(DDPGLoss):
         td = tensordict.select(*self.actor_in_keys, *self.value_exclusive_keys, strict=False).detach()
         with self.actor_network_params.to_module(self.actor_network):
             td = self.actor_network(td)
-        # The critic is used, not trained, here: detached parameters keep its gradients untouched.
-        with self._cached_detached_value_params.to_module(self.value_network):
+        # The critic is used, not trained, here. Its parameters enter as plain tensors that do not
+        # require grad: no gradient is computed for them at all. (DDPGLoss's cached "detached"
+        # copies still require grad in torchrl 0.14.1: every actor backward would compute and
+        # accumulate critic weight gradients nobody reads, two extra 256x256 matmuls an update.)
+        with self.value_network_params.data.to_module(self.value_network):
             td = self.value_network(td)
         q = td.get(self.tensor_keys.state_action_value).squeeze(-1)
         action = td.get(self._action_key) / self._action_max

@@ -25,7 +25,7 @@ from torchrl_goalmap.distance_head import DistanceHead
 from torchrl_goalmap.envs import goal_box, make_env
 from torchrl_goalmap.errors import CheckpointError
 from torchrl_goalmap.evaluate import episode_metrics, load_goal_pairs, run_episodes
-from torchrl_goalmap.instructions import InstructionSet, load_demonstrations
+from torchrl_goalmap.instructions import InstructionSet, load_instructions
 from torchrl_goalmap.metrics import make_logger
 from torchrl_goalmap.pipeline import instruction_pipeline, oracle_pipeline
 from torchrl_goalmap.train_distance import build_tuples, train_distance_head
@@ -65,7 +65,7 @@ def stage_train_policy(recipe: Recipe, run_dir: Path, resume: bool = False) -> d
 
 def stage_train_distance(recipe: Recipe, run_dir: Path) -> dict:
     seed_everything(recipe.seed)
-    instructions = load_demonstrations(recipe.instructions.demonstrations)
+    instructions = load_instructions(recipe)
     pairs_path = run_dir / GOAL_PAIRS_FILE
     if not pairs_path.exists():
         raise CheckpointError(
@@ -134,7 +134,7 @@ def stage_evaluate(recipe: Recipe, run_dir: Path, distance_from: Path | None = N
     start = time.perf_counter()
     seed_everything(recipe.seed)  # CEM samples from torch's generator
     task, episodes = recipe.env.task, recipe.evaluation.episodes
-    instructions = load_demonstrations(recipe.instructions.demonstrations)
+    instructions = load_instructions(recipe)
     env = make_env(task, seed=recipe.seed + 20_000, instructions=instructions,
                    instruction_order="cycle", action_frame=recipe.env.action_frame)
     agent, policy_info = load_policy(run_dir / POLICY_FILE, env, task)
