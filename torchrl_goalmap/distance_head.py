@@ -13,6 +13,10 @@ from torchrl.modules import MLP
 from torchrl_goalmap import keys
 
 OUTPUTS = ("separable", "norm", "softplus")
+# The planner evaluates the head on B x N goals at once; past ~10^4 points the hidden
+# activations fall out of cache and each point costs ~4.7x more (measured on this machine:
+# 160 ns/point at 8,192 points, 756 ns/point at 262,144). So goals go through in chunks.
+CHUNK_POINTS = 8192
 
 
 class _DistanceNet(nn.Module):
@@ -72,7 +76,11 @@ class _DistanceNet(nn.Module):
         if self.output != "separable":
             return None
         target = self._demonstrated(embedding)  # (B, G)
-        return lambda goals: torch.cdist(target.unsqueeze(0), self._reached(goals).unsqueeze(0))[0]
+        return lambda goals: torch.cdist(target.unsqueeze(0), self._reached_chunked(goals).unsqueeze(0))[0]
+
+    def _reached_chunked(self, goals: torch.Tensor) -> torch.Tensor:
+        flat = goals.reshape(-1, goals.shape[-1])
+        return torch.cat([self._reached(c) for c in flat.split(CHUNK_POINTS)]).view_as(goals)
 
     def cost_fn(self, embedding: torch.Tensor):
         """``goals (B, N, G) → Dist (B, N, 1)`` for fixed embeddings ``(B, E)``.
@@ -82,18 +90,23 @@ class _DistanceNet(nn.Module):
         """
         if self.output == "separable":
             target = self._demonstrated(embedding).unsqueeze(1)  # (B, 1, G), once per plan
-            return lambda goals: torch.linalg.vector_norm(self._reached(goals) - target, dim=-1,
-                                                          keepdim=True)
+            return lambda goals: torch.linalg.vector_norm(self._reached_chunked(goals) - target,
+                                                          dim=-1, keepdim=True)
         first, *rest = self.mlp.children()
         e = embedding.shape[-1]
         w_goal = first.weight[:, e:] / self.goal_half_width
         pre = embedding @ first.weight[:, :e].T + first.bias - self.goal_center @ w_goal.T
 
-        def cost(goals: torch.Tensor) -> torch.Tensor:
+        def rows(goals: torch.Tensor, pre: torch.Tensor) -> torch.Tensor:
             h = torch.baddbmm(pre.unsqueeze(1), goals, w_goal.T.expand(goals.shape[0], -1, -1))
             for layer in rest:
                 h = layer(h)
             return self._finish(h)
+
+        def cost(goals: torch.Tensor) -> torch.Tensor:
+            step = max(1, CHUNK_POINTS // goals.shape[1])
+            return torch.cat([rows(goals[i:i + step], pre[i:i + step])
+                              for i in range(0, goals.shape[0], step)])
 
         return cost
 
