@@ -1,7 +1,8 @@
 #!/usr/bin/env bash
 # Issue-4 measurements on FetchReach with the zoo policy: symbolic places (one demonstration per
 # place, 8 in all) and continuous codes (8 demonstrations, 100 unseen codes), each with
-# out-of-domain instructions that must be refused. Writes benchmarks/results/adapt_*/summary.json.
+# out-of-domain instructions that must be refused, and English (8 held-out places, one phrasing
+# each; 96 unseen paraphrases). Writes benchmarks/results/adapt_*/summary.json.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 G=.venv/bin/goalmap
@@ -9,3 +10,5 @@ $G adapt recipes/fetch_reach.yaml --demos fetch_reach_places_train8.jsonl \
    --eval fetch_reach_places_eval.jsonl --episodes-per-instruction 13 --out benchmarks/results/adapt_places
 $G adapt recipes/fetch_reach.yaml --demos fetch_reach_codes_train.jsonl \
    --eval fetch_reach_codes_test.jsonl --out benchmarks/results/adapt_codes
+$G adapt recipes/fetch_reach.yaml instructions.encoder=language --demos fetch_reach_english_train.jsonl \
+   --eval fetch_reach_english_test.jsonl --out benchmarks/results/adapt_english

@@ -3,6 +3,9 @@ base: base.yaml
 env:
   task: FetchReach-v4
 policy:
+  # The zoo's FetchReach policy: the demo needs no policy training. policy.source=train trains
+  # one here with the settings below (~75 s); the zoo's was trained that way.
+  source: zoo
   total_frames: 8000
   # A 3 cm training radius (the env's success radius is 5 cm): the policy then stops ~1 cm from
   # its goal instead of ~3.5 cm, which the instruction stage needs (measured: 36 mm at 5 cm,

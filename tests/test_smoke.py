@@ -8,7 +8,7 @@ from torchrl_goalmap.cli import main
 
 RECIPES = [p for p in sorted((Path(__file__).parents[1] / "recipes").glob("*.yaml"))
            if p.name != "base.yaml"]
-TINY = ["policy.total_frames=100", "policy.frames_per_batch=100", "policy.eval_every_frames=0", "policy.eval_episodes=1",
+TINY = ["policy.source=train", "policy.total_frames=100", "policy.frames_per_batch=100", "policy.eval_every_frames=0", "policy.eval_episodes=1",
         "policy.goal_pairs_episodes=3", "policy.updates_per_batch=2", "policy.batch_size=16",
         "policy.num_cells=[16]", "distance.steps=5", "evaluation.episodes=2"]
 SUMMARY_KEYS = {"task", "env_steps", "wall_time_s", "success_rate", "oracle_success_rate",
@@ -32,3 +32,24 @@ def test_wandb_offline_backend(tmp_path, monkeypatch):
     out = tmp_path / "run"
     assert main(["train-policy", str(RECIPES[0]), *TINY, "logger.backend=wandb", "--out", str(out)]) == 0
     assert list((out / "metrics").rglob("*.wandb")), "an offline wandb run was written"
+
+
+def test_zoo_source_needs_no_policy_training(tmp_path):
+    out = tmp_path / "run"
+    reach = next(p for p in RECIPES if p.name == "fetch_reach.yaml")
+    assert main(["run", str(reach), "policy.source=zoo", "distance.steps=5", "evaluation.episodes=2",
+                 "--out", str(out)]) == 0
+    stages = json.loads((out / "stages.json").read_text())
+    assert stages["train_policy"]["source"] == "zoo" and stages["train_policy"]["wall_time_s"] == 0.0
+    assert not list((out / "metrics").rglob("policy/**/*.csv")), "no policy training ran"
+    assert json.loads((out / "summary.json").read_text())["oracle_success_rate"] == 1.0
+
+
+@pytest.mark.parametrize("override, message", [
+    ("env.task=FetchSlide-v4", "no zoo policy for 'FetchSlide-v4'"),
+    ("policy.source=borrow", "policy.source='borrow'; valid: 'train', 'zoo'"),
+])
+def test_bad_policy_source_is_a_clear_error(tmp_path, capsys, override, message):
+    reach = next(p for p in RECIPES if p.name == "fetch_reach.yaml")
+    assert main(["train-policy", str(reach), "policy.source=zoo", override, "--out", str(tmp_path)]) == 2
+    assert message in capsys.readouterr().err

@@ -33,6 +33,7 @@ class EnvConfig:
 
 @dataclass
 class PolicyConfig:
+    source: str = doc("train", "train: train the policy here; zoo: use the zoo's trained policy and its goal-reaching pairs for this task (no policy training).")
     init_from: str = doc("", "Start from a trained policy: 'zoo' (the zoo's policy for env.task) or a policy.pt path; '' trains from scratch. With total_frames=0 no training happens.")
     num_cells: list = doc([256, 256, 256], "Hidden widths of actor and critic MLPs (HER paper: 3 x 256).")
     lr_actor: float = doc(1e-3, "Adam learning rate of the actor.")

@@ -12,6 +12,7 @@
 from __future__ import annotations
 
 import json
+import shutil
 import time
 from pathlib import Path
 
@@ -23,7 +24,7 @@ from torchrl_goalmap.agent import load_policy
 from torchrl_goalmap.config import Recipe, recipe_to_dict
 from torchrl_goalmap.distance_head import DistanceHead
 from torchrl_goalmap.envs import goal_box, make_env
-from torchrl_goalmap.errors import CheckpointError
+from torchrl_goalmap.errors import CheckpointError, ConfigError
 from torchrl_goalmap.evaluate import episode_metrics, load_goal_pairs, run_episodes
 from torchrl_goalmap.instructions import InstructionSet, load_instructions
 from torchrl_goalmap.metrics import make_logger
@@ -56,6 +57,22 @@ def _stages(run_dir: Path) -> dict:
 
 
 def stage_train_policy(recipe: Recipe, run_dir: Path, resume: bool = False) -> dict:
+    """Trains the policy, or with ``policy.source: zoo`` takes the zoo's (policy and goal pairs
+    copied into the run directory, so that the later stages read them as if trained here)."""
+    source = recipe.policy.source
+    if source == "zoo":
+        from torchrl_goalmap.zoo import zoo_entry, zoo_goal_pairs_path, zoo_path
+
+        shutil.copy(zoo_path(recipe.env.task), run_dir / POLICY_FILE)
+        shutil.copy(zoo_goal_pairs_path(recipe.env.task), run_dir / GOAL_PAIRS_FILE)
+        entry = zoo_entry(recipe.env.task)
+        figures = {"source": "zoo", "env_steps": entry["env_steps"], "wall_time_s": 0.0,
+                   "success_rate": entry["recorded_success_rate"],
+                   "train_command": entry["train_command"]}
+        _record_stage(run_dir, "train_policy", **figures)
+        return figures
+    if source != "train":
+        raise ConfigError(f"policy.source={source!r}; valid: 'train', 'zoo'")
     result = train_policy(recipe, run_dir, resume=resume)
     figures = {"env_steps": result.env_steps, "wall_time_s": result.wall_time_s,
                "success_rate": result.evals[-1]["success_rate"]}

@@ -36,8 +36,15 @@ def zoo_path(task: str) -> Path:
     entry = zoo_index().get(task)
     if entry is None:
         available = ", ".join(zoo_index()) or "none"
-        raise CheckpointError(f"no zoo policy for {task!r}; the zoo has: {available}")
+        raise CheckpointError(f"no zoo policy for {task!r}; the zoo has: {available} "
+                              f"(train one with policy.source=train)")
     return ZOO_DIR / entry["file"]
+
+
+def zoo_entry(task: str) -> dict:
+    """The index entry of ``task`` (file, recorded success, env steps, training command)."""
+    zoo_path(task)
+    return zoo_index()[task]
 
 
 def zoo_goal_pairs_path(task: str) -> Path:
