@@ -62,15 +62,31 @@ class GoalDDPGLoss(DDPGLoss):
 
     def loss_actor(self, tensordict: TensorDictBase):
         td = tensordict.select(*self.actor_in_keys, *self.value_exclusive_keys, strict=False).detach()
-        with self.actor_network_params.to_module(self.actor_network):
-            td = self.actor_network(td)
-        # The critic is used, not trained, here. Its parameters enter as plain tensors that do not
-        # require grad: no gradient is computed for them at all. (DDPGLoss's cached "detached"
-        # copies still require grad in torchrl 0.14.1: every actor backward would compute and
-        # accumulate critic weight gradients nobody reads, two extra 256x256 matmuls an update.)
-        with self.value_network_params.data.to_module(self.value_network):
+        # The networks' own parameters are the live ones (``actor_network_params`` shares their
+        # storage), so no functional swap is needed for a forward with them.
+        td = self.actor_network(td)
+        # The critic is used, not trained, here: its parameters stop requiring grad while this
+        # graph is recorded, so the backward computes no gradient for them at all. (DDPGLoss's
+        # cached "detached" copies still require grad in torchrl 0.14.1: every actor backward
+        # would compute and accumulate critic weight gradients that nobody reads.)
+        with _no_grad_for(self.value_network):
             td = self.value_network(td)
         q = td.get(self.tensor_keys.state_action_value).squeeze(-1)
         action = td.get(self._action_key) / self._action_max
         loss = -q.mean() + self.action_l2 * action.pow(2).mean()
         return loss, {"action_l2": action.pow(2).mean().detach()}
+
+
+class _no_grad_for:
+    """Within the block, ``module``'s parameters do not require grad (restored on exit)."""
+
+    def __init__(self, module: torch.nn.Module):
+        self.params = [p for p in module.parameters() if p.requires_grad]
+
+    def __enter__(self):
+        for p in self.params:
+            p.requires_grad_(False)
+
+    def __exit__(self, *exc):
+        for p in self.params:
+            p.requires_grad_(True)
