@@ -53,3 +53,26 @@ def test_corrupt_checkpoint(tmp_path):
 def test_keys_lists_documented_keys(tmp_path):
     out = _goalmap("keys", cwd=tmp_path)
     assert out.returncode == 0 and "env.task" in out.stdout and "seed" in out.stdout
+
+
+def test_overrides_may_follow_the_options(monkeypatch):
+    from torchrl_goalmap import cli
+
+    seen = {}
+
+    def fake_stage(recipe, run_dir, resume=False):
+        seen.update(frames=recipe.policy.total_frames, resume=resume)
+        return {}
+
+    monkeypatch.setattr("torchrl_goalmap.workflows.stage_train_policy", fake_stage)
+    monkeypatch.setattr("torchrl_goalmap.workflows.prepare_run_dir", lambda recipe, out: out)
+    assert cli.main(["train-policy", RECIPE, "--out", "x", "--resume", "policy.total_frames=123"]) == 0
+    assert seen == {"frames": 123, "resume": True}
+
+
+def test_unknown_option_is_still_an_error(capsys):
+    from torchrl_goalmap import cli
+
+    with pytest.raises(SystemExit):
+        cli.main(["train-policy", RECIPE, "--bogus"])
+    assert "unrecognized arguments: --bogus" in capsys.readouterr().err
