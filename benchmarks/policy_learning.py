@@ -1,12 +1,18 @@
 """Deterministic success of DDPG + HER against env steps and training wall seconds.
 
     python benchmarks/policy_learning.py --tasks FetchReach-v4 --seeds 3 --env-steps 5000
+    python benchmarks/policy_learning.py --tasks --keep --add-run FetchPush-v4:0:runs/push
 
-Writes benchmarks/results/policy_learning.json and policy_learning.png.
+Trains ``--tasks`` × ``--seeds`` here. Long runs are trained in the background with
+``goalmap train-policy RECIPE --out DIR`` (checkpointed, resumable) and added with
+``--add-run TASK:SEED:DIR``: their evaluations (env steps, training wall seconds, success) come
+from the run's ``train_state.pt``. ``--keep`` keeps the runs already in the results file (of
+tasks and seeds not given again). Writes benchmarks/results/policy_learning.json and .png.
 """
 from __future__ import annotations
 
 import argparse
+import json
 import statistics
 import sys
 from pathlib import Path
@@ -17,25 +23,39 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt
 from _common import RESULTS, write_json
 
+from torchrl_goalmap import checkpoint
 from torchrl_goalmap.config import load_recipe
-from torchrl_goalmap.train_policy import train_policy
+from torchrl_goalmap.train_policy import TRAIN_STATE_FILE, train_policy
 
 RECIPES = Path(__file__).parents[1] / "recipes"
 RECIPE = {"FetchReach-v4": RECIPES / "fetch_reach.yaml"}
+# the success each task is asked to reach (issue 3)
+TARGETS = {"FetchReach-v4": 0.95, "FetchPush-v4": 0.9, "FetchPickAndPlace-v4": 0.8, "FetchSlide-v4": 0.5}
 
 
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    parser.add_argument("--tasks", nargs="+", default=["FetchReach-v4"])
+    parser.add_argument("--tasks", nargs="*", default=["FetchReach-v4"])
+    parser.add_argument("--add-run", action="append", default=[], metavar="TASK:SEED:DIR",
+                        help="add a background run's evaluations (its train_state.pt)")
+    parser.add_argument("--keep", action="store_true", help="keep the runs already in the results file")
     parser.add_argument("--seeds", type=int, default=3)
     parser.add_argument("--env-steps", type=int, default=5000)
     parser.add_argument("--eval-every", type=int, default=500)
     parser.add_argument("--eval-episodes", type=int, default=100)
-    parser.add_argument("--target", type=float, default=0.95, help="success level to report reaching")
+    parser.add_argument("--target", type=float, default=None,
+                        help="success level to report reaching (default: per task, TARGETS)")
     parser.add_argument("overrides", nargs="*", help="recipe overrides, section.key=value")
     args = parser.parse_args(argv)
 
     runs = []
+    for spec in args.add_run:
+        task, seed, run_dir = spec.split(":", 2)
+        state = checkpoint.load(Path(run_dir) / TRAIN_STATE_FILE, checkpoint.TRAIN_STATE_FORMAT)
+        recipe = load_recipe(Path(run_dir) / "recipe.yaml")
+        runs.append({"task": task, "seed": int(seed), "source": run_dir,
+                     "eval_episodes": recipe.policy.eval_episodes, "evals": [
+                         {k: e[k] for k in ("env_steps", "wall_s", "success_rate")} for e in state["evals"]]})
     for task in args.tasks:
         for seed in range(args.seeds):
             recipe = load_recipe(RECIPE.get(task, RECIPES / "base.yaml"), [
@@ -44,38 +64,57 @@ def main(argv=None) -> int:
                 f"policy.eval_episodes={args.eval_episodes}", "policy.goal_pairs_episodes=0",
                 *args.overrides])
             result = train_policy(recipe, progress=False, on_eval=lambda e, t=task, s=seed: print(t, s, e, flush=True))
-            runs.append({"task": task, "seed": seed, "evals": [
+            runs.append({"task": task, "seed": seed, "eval_episodes": args.eval_episodes, "evals": [
                 {k: e[k] for k in ("env_steps", "wall_s", "success_rate")} for e in result.evals]})
 
+    previous = RESULTS / "policy_learning.json"
+    if args.keep and previous.exists():
+        given = {(r["task"], r["seed"]) for r in runs}
+        old = json.loads(previous.read_text())
+        for r in old["runs"]:
+            r.setdefault("eval_episodes", old.get("eval_episodes"))
+            if (r["task"], r["seed"]) not in given:
+                runs.append(r)
+
     summary = {}
-    for task in args.tasks:
+    for task in dict.fromkeys(r["task"] for r in runs):
         task_runs = [r for r in runs if r["task"] == task]
-        steps = [e["env_steps"] for e in task_runs[0]["evals"]]
-        median = [statistics.median(r["evals"][i]["success_rate"] for r in task_runs)
-                  for i in range(len(steps))]
-        reached = next((s for s, m in zip(steps, median, strict=True) if m >= args.target), None)
-        summary[task] = {"median_success": dict(zip(map(str, steps), median, strict=True)),
-                         f"env_steps_to_median_{args.target}": reached}
+        # the median over seeds at the env steps every run of the task evaluated at
+        common = sorted(set.intersection(*({e["env_steps"] for e in r["evals"]} for r in task_runs)))
+        at = [{e["env_steps"]: e for e in r["evals"]} for r in task_runs]
+        median = [statistics.median(a[s]["success_rate"] for a in at) for s in common]
+        target = args.target if args.target is not None else TARGETS.get(task, 0.95)
+        reached = next((s for s, m in zip(common, median, strict=True) if m >= target), None)
+        first = {s: min(a[s]["wall_s"] for a in at) for s in common}
+        summary[task] = {"seeds": len(task_runs),
+                         "eval_episodes": sorted({r.get("eval_episodes") for r in task_runs}),
+                         "median_success": dict(zip(map(str, common), median, strict=True)),
+                         "target": target, f"env_steps_to_median_{target}": reached,
+                         "wall_s_at_target": first.get(reached),
+                         "best_median_success": max(median) if median else None}
 
     path = write_json("policy_learning.json", {
         "command": "python benchmarks/policy_learning.py " + " ".join(sys.argv[1:] if argv is None else argv),
-        "eval_episodes": args.eval_episodes, "runs": runs, "summary": summary})
+        "runs": runs, "summary": summary})
 
-    fig, axes = plt.subplots(1, 2, figsize=(11, 4))
-    for r in runs:
-        xs = [e["env_steps"] for e in r["evals"]]
-        ws = [e["wall_s"] for e in r["evals"]]
-        ys = [e["success_rate"] for e in r["evals"]]
-        label = f"{r['task']} seed {r['seed']}"
-        axes[0].plot(xs, ys, marker=".", label=label)
-        axes[1].plot(ws, ys, marker=".", label=label)
-    for ax, xlabel in zip(axes, ("env steps", "training wall seconds"), strict=True):
-        ax.axhline(args.target, color="grey", lw=0.8, ls="--")
-        ax.set_xlabel(xlabel)
-        ax.set_ylabel(f"deterministic success ({args.eval_episodes} episodes)")
-        ax.set_ylim(-0.02, 1.02)
-        ax.grid(alpha=0.3)
-    axes[0].legend(fontsize=7)
+    tasks = list(summary)
+    fig, axes = plt.subplots(len(tasks), 2, figsize=(11, 3.6 * len(tasks)), squeeze=False)
+    for row, task in zip(axes, tasks, strict=True):
+        for r in (r for r in runs if r["task"] == task):
+            xs = [e["env_steps"] for e in r["evals"]]
+            ws = [e["wall_s"] for e in r["evals"]]
+            ys = [e["success_rate"] for e in r["evals"]]
+            label = f"seed {r['seed']} ({r.get('eval_episodes')} episodes per point)"
+            row[0].plot(xs, ys, marker=".", label=label)
+            row[1].plot(ws, ys, marker=".", label=label)
+        for ax, xlabel in zip(row, ("env steps", "training wall seconds"), strict=True):
+            ax.axhline(summary[task]["target"], color="grey", lw=0.8, ls="--")
+            ax.set_xlabel(xlabel)
+            ax.set_ylabel("deterministic success")
+            ax.set_title(task, fontsize=9)
+            ax.set_ylim(-0.02, 1.02)
+            ax.grid(alpha=0.3)
+        row[0].legend(fontsize=7)
     fig.suptitle("DDPG + HER (torchrl_goalmap)")
     fig.tight_layout()
     fig.savefig(RESULTS / "policy_learning.png", dpi=120)
