@@ -7,7 +7,7 @@ from tensordict import TensorDict
 
 from torchrl_goalmap import keys
 from torchrl_goalmap.errors import DemonstrationsError
-from torchrl_goalmap.instructions import load_demonstrations
+from torchrl_goalmap.instructions import DATA_DIR, load_demonstrations
 
 
 def _write(tmp_path, lines):
@@ -61,3 +61,24 @@ def test_unknown_instruction_names_the_valid_ones():
 def test_missing_file_lists_bundled_sets():
     with pytest.raises(DemonstrationsError, match="fetch_reach_places.jsonl"):
         load_demonstrations("no_such_file.jsonl")
+
+
+def _task_of(name: str) -> str:
+    for stem, task in (("fetch_reach", "FetchReach-v4"), ("fetch_push", "FetchPush-v4"),
+                       ("fetch_pick_and_place", "FetchPickAndPlace-v4"), ("fetch_slide", "FetchSlide-v4"),
+                       ("english_prior", "FetchReach-v4")):
+        if name.startswith(stem):
+            return task
+    raise AssertionError(f"bundled file {name} names no task")
+
+
+@pytest.mark.parametrize("path", sorted(DATA_DIR.glob("*.jsonl")), ids=lambda p: p.name)
+def test_every_bundled_set_reads_and_its_goals_lie_in_the_task_box(path):
+    from torchrl_goalmap.envs import goal_box
+    from torchrl_goalmap.instructions import read_eval_lines
+
+    low, high = goal_box(_task_of(path.name))
+    goals = [g for _, g in read_eval_lines(path) if g is not None]
+    assert goals
+    goals = torch.tensor(goals)
+    assert torch.all(goals >= low - 1e-3) and torch.all(goals <= high + 1e-3), path.name
