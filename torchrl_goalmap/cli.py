@@ -154,7 +154,8 @@ def _main(argv) -> int:
         goal = ", ".join(f"{x:.3f}" for x in r["chosen_goal"])
         print(f"instruction {r['instruction']!r}: goal ({goal}), predicted distance "
               f"{r['predicted_distance'] * 1000:.1f} mm, understood {r['understood']}, "
-              f"{'reached it' if r['success'] else 'did not get there'}"
+              + ("reached it" if r["success"] else "did not get there" if r["understood"]
+                 else "the arm held its position")
               + (f"; video: {r['video']}" if r.get("video") else ""))
         return 0
     if args.command == "zoo-add":
