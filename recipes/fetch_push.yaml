@@ -4,10 +4,14 @@ base: base.yaml
 env:
   task: FetchPush-v4
 policy:
+  # The zoo's FetchPush policy (0.97 over 100 episodes) was trained with these settings for 700k
+  # env steps (seed 0: 0.24 at 400k, first 0.9 at 600k, 50 episodes per evaluation;
+  # benchmarks/results/policy_learning.json). policy.source=train trains one here.
+  source: zoo
   workers: 2
   frames_per_batch: 200
   updates_per_batch: 40
-  total_frames: 400000
+  total_frames: 700000
   buffer_size: 1000000
   eval_every_frames: 10000
   eval_episodes: 50
