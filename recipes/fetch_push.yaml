@@ -16,5 +16,9 @@ policy:
   eval_every_frames: 10000
   eval_episodes: 50
   checkpoint_every_frames: 50000
+  # Push ends ~3 cm from its goal (median), so the distance head needs many (g, g') pairs to
+  # average that scatter out (measured, places: 200 pairs 0.89 vs oracle 0.97, goal error 16 mm;
+  # 1000 pairs 0.98 vs 0.97, 9 mm).
+  goal_pairs_episodes: 1000
 instructions:
   demonstrations: fetch_push_places.jsonl
