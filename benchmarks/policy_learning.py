@@ -68,9 +68,12 @@ def main(argv=None) -> int:
                 {k: e[k] for k in ("env_steps", "wall_s", "success_rate")} for e in result.evals]})
 
     previous = RESULTS / "policy_learning.json"
+    earlier_commands = []
     if args.keep and previous.exists():
         given = {(r["task"], r["seed"]) for r in runs}
         old = json.loads(previous.read_text())
+        earlier_commands = old.get("earlier_commands", []) + [
+            {"command": old.get("command"), "commit": old.get("commit")}]
         for r in old["runs"]:
             r.setdefault("eval_episodes", old.get("eval_episodes"))
             if (r["task"], r["seed"]) not in given:
@@ -95,7 +98,7 @@ def main(argv=None) -> int:
 
     path = write_json("policy_learning.json", {
         "command": "python benchmarks/policy_learning.py " + " ".join(sys.argv[1:] if argv is None else argv),
-        "runs": runs, "summary": summary})
+        "earlier_commands": earlier_commands, "runs": runs, "summary": summary})
 
     tasks = list(summary)
     fig, axes = plt.subplots(len(tasks), 2, figsize=(11, 3.6 * len(tasks)), squeeze=False)
