@@ -3,6 +3,8 @@ DDPG update next to the same update written in plain PyTorch — in one run, on 
 
     python benchmarks/throughput.py [--task FetchPush-v4] [--steps 5000] [--workers 2]
 
+Also the whole training loop's env steps/s with the sync and the async collector.
+
 Writes benchmarks/results/throughput.json and throughput.png.
 """
 from __future__ import annotations
@@ -154,6 +156,25 @@ def update_times(task: str, repeats: int) -> dict:
         "her_sample_256": time_ms(rb.sample, repeats)}
 
 
+def training_loop(task: str, steps: int, workers: int) -> dict:
+    """Env steps per second of the whole training loop (collection + 40 updates per 200 steps,
+    the Push recipe's cycle), sync and async collectors, evaluation off."""
+    from torchrl_goalmap.train_policy import train_policy
+
+    out = {}
+    for mode, threads in (("sync", 2), ("async", 1)):  # async: one core for the learner
+        torch.set_num_threads(threads)
+        recipe = load_recipe(None, [f"env.task={task}", f"policy.workers={workers}",
+                                    "policy.frames_per_batch=200", "policy.updates_per_batch=40",
+                                    f"policy.total_frames={steps}", "policy.eval_every_frames=0",
+                                    "policy.eval_episodes=1", "policy.goal_pairs_episodes=0",
+                                    "policy.buffer_size=100000", f"policy.collector={mode}"])
+        result = train_policy(recipe, progress=False)
+        out[mode] = result.env_steps / result.wall_time_s
+        out[f"{mode}_torch_threads"] = threads
+    return out
+
+
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--task", default="FetchPush-v4")
@@ -167,6 +188,7 @@ def main(argv=None) -> int:
     raw = raw_gymnasium(args.task, args.steps)
     single = training_path(args.task, args.steps, 1)
     multi = training_path(args.task, args.steps, args.workers) if args.workers > 1 else None
+    loop = training_loop(args.task, args.steps, args.workers) if args.workers > 1 else None
     torch.set_num_threads(1)
     updates = update_times(args.task, args.repeats)
     collect = {"raw_gymnasium": raw, "training_path": multi or single, "workers": args.workers,
@@ -179,6 +201,7 @@ def main(argv=None) -> int:
         "collect_steps_per_s": collect,
         "update_ms": {"plain_torch": updates["plain_torch"], "goalmap": updates["goalmap"],
                       "her_sample_256": updates["her_sample_256"], "torch_threads": 1},
+        "training_loop_steps_per_s": loop,
     })
     fig, axes = plt.subplots(1, 2, figsize=(10, 4))
     names = ["raw gymnasium", "training path\n1 worker", f"training path\n{args.workers} workers"]
@@ -189,7 +212,7 @@ def main(argv=None) -> int:
     fig.tight_layout()
     fig.savefig(RESULTS / "throughput.png", dpi=120)
     print(f"wrote {path}")
-    print(collect, updates)
+    print(collect, updates, loop)
     return 0
 
 

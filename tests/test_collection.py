@@ -1,5 +1,6 @@
 """Multi-process collection keeps every episode contiguous once flattened, and ships the
 normaliser statistics to the workers with the weights."""
+import pytest
 import torch
 from tensordict.nn import TensorDictSequential
 
@@ -12,14 +13,16 @@ from torchrl_goalmap.normalizer import NormalizerSnapshot
 from torchrl_goalmap.train_policy import make_collector, shutdown_collector
 
 
-def test_two_workers_store_whole_contiguous_episodes():
-    cfg = load_recipe(None, ["policy.workers=2", "policy.frames_per_batch=200"]).policy
+@pytest.mark.parametrize("mode", ["sync", "async"])
+def test_two_workers_store_whole_contiguous_episodes(mode):
+    cfg = load_recipe(None, ["policy.workers=2", "policy.frames_per_batch=200",
+                             f"policy.collector={mode}"]).policy
     env = make_env("FetchReach-v4", seed=0)
     agent = make_agent(env, (16,))
     snapshot = NormalizerSnapshot(agent.normalizer)
     policy = TensorDictSequential(agent.actor.collection_copy(snapshot),
                                   GaussianEpsilonNoise(env.action_spec))
-    collector = make_collector(env, "FetchReach-v4", 0, policy, cfg, total_frames=400)
+    collector = make_collector(env, "FetchReach-v4", 0, policy, cfg, total_frames=600)
     try:
         batches = [b.reshape(-1) for b in collector]
     finally:
@@ -30,7 +33,7 @@ def test_two_workers_store_whole_contiguous_episodes():
         assert done.tolist() == [49, 99, 149, 199]
         goals = flat[keys.GOAL].reshape(4, 50, 3)
         assert torch.all(goals == goals[:, :1]), "one goal per stored episode"
-        assert not torch.equal(goals[0, 0], goals[2, 0]), "the two workers' episodes differ"
+        assert len({tuple(g.tolist()) for g in goals[:, 0]}) == 4, "four different episodes"
 
 
 def test_snapshot_holds_current_statistics_as_buffers():

@@ -16,7 +16,7 @@ import numpy as np
 import torch
 from tensordict import TensorDict
 from tensordict.nn import TensorDictSequential
-from torchrl.collectors import Collector, MultiSyncCollector
+from torchrl.collectors import Collector, MultiAsyncCollector, MultiSyncCollector
 from torchrl.objectives import SoftUpdate
 from tqdm import tqdm
 
@@ -136,15 +136,20 @@ def make_collector(env, task: str, seed: int, policy, cfg, total_frames: int,
                    action_frame: str = "identity"):
     """One env in this process (``workers=1``), or one env in each of ``workers`` processes.
 
-    Each worker steps its own env; a batch comes back stacked ``[workers, T]`` and is flattened
-    worker by worker, so that every stored episode is contiguous, as HER requires (``T`` is a
-    whole number of episodes: all Fetch v4 episodes last 50 steps and start aligned).
+    Each worker steps its own env. ``collector="sync"``: a batch comes back stacked
+    ``[workers, T]`` and is flattened worker by worker, so that every stored episode is
+    contiguous, as HER requires (``T`` is a whole number of episodes: all Fetch v4 episodes last
+    50 steps and start aligned). ``collector="async"``: the workers keep collecting while the
+    learner updates, and each batch is one worker's ``[T]``, contiguous as it is.
     """
     if cfg.workers == 1:
         return Collector(env, policy, frames_per_batch=cfg.frames_per_batch,
                          total_frames=total_frames)
     factories = [partial(make_env, task, seed=seed + 1 + i, action_frame=action_frame)
                  for i in range(cfg.workers)]
+    if cfg.collector == "async":
+        return MultiAsyncCollector(factories, policy, frames_per_batch=cfg.frames_per_batch,
+                                   total_frames=total_frames)
     return MultiSyncCollector(factories, policy, frames_per_batch=cfg.frames_per_batch,
                               total_frames=total_frames, cat_results="stack")
 
@@ -176,11 +181,14 @@ def train_policy(
     ``resume=True`` continues from it.
     """
     cfg = recipe.policy
-    if cfg.workers < 1 or cfg.frames_per_batch % (EPISODE_STEPS * cfg.workers):
+    if cfg.collector not in ("sync", "async"):
+        raise ConfigError(f"policy.collector={cfg.collector!r}; valid: 'sync', 'async'")
+    per_batch_workers = cfg.workers if cfg.collector == "sync" else 1
+    if cfg.workers < 1 or cfg.frames_per_batch % (EPISODE_STEPS * per_batch_workers):
         raise ConfigError(
             f"policy.frames_per_batch={cfg.frames_per_batch} must be a multiple of "
-            f"{EPISODE_STEPS} x policy.workers={cfg.workers}, so that every stored episode "
-            f"stays whole for HER"
+            f"{EPISODE_STEPS} x {per_batch_workers} (policy.workers={cfg.workers}, "
+            f"collector {cfg.collector}), so that every stored episode stays whole for HER"
         )
     seed_everything(recipe.seed)
     task = recipe.env.task
