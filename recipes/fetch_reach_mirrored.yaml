@@ -6,3 +6,6 @@
 base: fetch_reach.yaml
 env:
   action_frame: mirror_y
+policy:
+  source: train   # the zoo's policy acts in the original frame
+

@@ -50,3 +50,11 @@ def test_follow_unknown_instruction_names_the_known_ones(capsys):
     recipe = str(Path(__file__).parents[1] / "recipes" / "fetch_reach.yaml")
     assert main(["follow", recipe, "--instruction", "bake a cake"]) == 2
     assert "unknown instruction 'bake a cake'; known: 'centre'" in capsys.readouterr().err
+
+
+def test_adapt_refuses_a_policy_trained_in_another_action_frame(tmp_path, capsys):
+    recipe = str(Path(__file__).parents[1] / "recipes" / "fetch_reach.yaml")
+    train = _write(tmp_path / "train.jsonl", [{"instruction": k, "goal": v} for k, v in PLACES.items()])
+    assert main(["adapt", recipe, "env.action_frame=mirror_y", "--demos", train,
+                 "--out", str(tmp_path / "adapt")]) == 2
+    assert "acts in action frame 'identity'" in capsys.readouterr().err

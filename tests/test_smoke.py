@@ -48,6 +48,7 @@ def test_zoo_source_needs_no_policy_training(tmp_path):
 @pytest.mark.parametrize("override, message", [
     ("env.task=FetchSlide-v4", "no zoo policy for 'FetchSlide-v4'"),
     ("policy.source=borrow", "policy.source='borrow'; valid: 'train', 'zoo'"),
+    ("env.action_frame=mirror_y", "acts in action frame 'identity'; this recipe asks for env.action_frame='mirror_y'"),
 ])
 def test_bad_policy_source_is_a_clear_error(tmp_path, capsys, override, message):
     reach = next(p for p in RECIPES if p.name == "fetch_reach.yaml")

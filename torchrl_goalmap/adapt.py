@@ -15,7 +15,7 @@ import torch
 from tensordict import TensorDict
 
 from torchrl_goalmap import keys
-from torchrl_goalmap.agent import load_policy
+from torchrl_goalmap.agent import check_action_frame, load_policy
 from torchrl_goalmap.config import Recipe
 from torchrl_goalmap.envs import goal_box, make_env
 from torchrl_goalmap.evaluate import load_goal_pairs, run_episodes
@@ -89,6 +89,7 @@ def adapt(recipe: Recipe, demos: str, eval_path: str | None, out_dir: Path,
     seed_everything(recipe.seed)
     task = recipe.env.task
     policy_file, pairs_file = policy_files(policy_source, task)
+    check_action_frame(policy_file, recipe.env.action_frame)
     # --- stage 1 only: the head, from the new demonstrations and the stored (g, g′) pairs.
     # The clock includes reading and encoding the demonstrations (for English: loading the
     # sentence model and the prior).

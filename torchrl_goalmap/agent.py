@@ -7,7 +7,7 @@ from pathlib import Path
 from torchrl_goalmap import checkpoint, keys
 from torchrl_goalmap.actor import GoalConditionedActor
 from torchrl_goalmap.critic import GoalConditionedCritic
-from torchrl_goalmap.errors import CheckpointError
+from torchrl_goalmap.errors import CheckpointError, ConfigError
 from torchrl_goalmap.normalizer import GoalObsNormalizer
 
 
@@ -65,3 +65,18 @@ def load_policy(path: str | Path, env, task: str) -> tuple[GoalAgent, dict]:
     except (RuntimeError, ValueError, KeyError) as err:
         raise CheckpointError(f"policy {str(path)!r} does not fit this env: {str(err).splitlines()[0]}") from None
     return agent, state.get("info", {})
+
+
+def policy_action_frame(path: str | Path) -> str:
+    """The action frame (``env.action_frame``) a policy file was trained in."""
+    return checkpoint.load(path, checkpoint.POLICY_FORMAT).get("info", {}).get("action_frame", "identity")
+
+
+def check_action_frame(path: str | Path, frame: str) -> None:
+    """A policy acts only in the frame it was trained in: anything else is a clear error."""
+    trained = policy_action_frame(path)
+    if trained != frame:
+        raise ConfigError(
+            f"policy {str(path)!r} acts in action frame {trained!r}; this recipe asks for "
+            f"env.action_frame={frame!r}: train one for it (policy.source=train) or use its run"
+        )

@@ -8,7 +8,7 @@ from torchrl.envs.utils import ExplorationType, set_exploration_type
 
 from torchrl_goalmap import keys
 from torchrl_goalmap.adapt import make_planner, policy_files, refusal_threshold
-from torchrl_goalmap.agent import load_policy
+from torchrl_goalmap.agent import check_action_frame, load_policy
 from torchrl_goalmap.config import Recipe
 from torchrl_goalmap.envs import goal_box, make_env
 from torchrl_goalmap.errors import GoalmapError
@@ -42,6 +42,7 @@ def follow(recipe: Recipe, instruction, *, run_dir: str | None = None, policy_so
         low, high = goal_box(task)
         tuples = build_tuples(demos, load_goal_pairs(pairs_file), demos.make_encoder())
         head = train_distance_head(tuples, low, high, recipe.distance, progress=False).head
+    check_action_frame(policy_file, recipe.env.action_frame)
     planner = make_planner(head, recipe, refusal_threshold(recipe, head, demos))
     known = [i for i, c in enumerate(demos.instructions) if c == instruction]
     target = demos.goals[known[0]] if known else None

@@ -20,7 +20,7 @@ import yaml
 
 from torchrl_goalmap import checkpoint, keys
 from torchrl_goalmap.adapt import make_planner, refusal_threshold
-from torchrl_goalmap.agent import load_policy
+from torchrl_goalmap.agent import check_action_frame, load_policy
 from torchrl_goalmap.config import Recipe, recipe_to_dict
 from torchrl_goalmap.distance_head import DistanceHead
 from torchrl_goalmap.envs import goal_box, make_env
@@ -63,6 +63,7 @@ def stage_train_policy(recipe: Recipe, run_dir: Path, resume: bool = False) -> d
     if source == "zoo":
         from torchrl_goalmap.zoo import zoo_entry, zoo_goal_pairs_path, zoo_path
 
+        check_action_frame(zoo_path(recipe.env.task), recipe.env.action_frame)
         shutil.copy(zoo_path(recipe.env.task), run_dir / POLICY_FILE)
         shutil.copy(zoo_goal_pairs_path(recipe.env.task), run_dir / GOAL_PAIRS_FILE)
         entry = zoo_entry(recipe.env.task)

@@ -10,7 +10,7 @@ import json
 import shutil
 from pathlib import Path
 
-from torchrl_goalmap.agent import GoalAgent, load_policy, save_policy
+from torchrl_goalmap.agent import GoalAgent, load_policy, policy_action_frame, save_policy
 from torchrl_goalmap.envs import TASKS, check_task, make_env
 from torchrl_goalmap.errors import CheckpointError
 from torchrl_goalmap.evaluate import episode_metrics, run_episodes
@@ -18,13 +18,6 @@ from torchrl_goalmap.train_policy import GOAL_PAIRS_FILE
 
 ZOO_DIR = Path(__file__).parent / "zoo"
 INDEX = ZOO_DIR / "index.json"
-
-
-def _frame_of(policy_file) -> str:
-    from torchrl_goalmap import checkpoint
-
-    return checkpoint.load(policy_file, checkpoint.POLICY_FORMAT).get("info", {}).get(
-        "action_frame", "identity")
 
 
 def zoo_index() -> dict:
@@ -61,7 +54,7 @@ def load_zoo_policy(task: str, env) -> tuple[GoalAgent, dict]:
 
 def evaluate_policy_file(path, task: str, episodes: int, seed: int = 12345) -> dict:
     """Deterministic success of a policy file on ``episodes`` fresh true goals."""
-    env = make_env(task, seed=seed, action_frame=_frame_of(path))
+    env = make_env(task, seed=seed, action_frame=policy_action_frame(path))
     agent, _ = load_policy(path, env, task)
     metrics = episode_metrics(run_episodes(env, agent.actor, episodes))
     env.close()
@@ -72,7 +65,7 @@ def add_to_zoo(policy_file: str | Path, task: str, *, episodes: int, command: st
                seed: int = 12345) -> dict:
     """Evaluates a trained policy and stores its actor + normaliser in the zoo with the figure."""
     check_task(task)
-    env = make_env(task, seed=seed, action_frame=_frame_of(policy_file))
+    env = make_env(task, seed=seed, action_frame=policy_action_frame(policy_file))
     agent, info = load_policy(policy_file, env, task)
     metrics = episode_metrics(run_episodes(env, agent.actor, episodes))
     env.close()
