@@ -111,11 +111,8 @@ class InstructionSet:
         (symbolic), or with a vocabulary of the given sentences and the same featuriser
         (language)."""
         vocabulary = self.vocabulary
-        if self.kind == LANGUAGE:
-            for i in instructions:
-                if not isinstance(i, str):
-                    raise DemonstrationsError(f"instruction {i!r} is not a sentence")
-            vocabulary = tuple(dict.fromkeys(instructions))
+        if self.kind == LANGUAGE:  # a non-sentence is left out here and refused by code_of
+            vocabulary = tuple(dict.fromkeys(i for i in instructions if isinstance(i, str)))
         encoding = InstructionSet(self.kind, [], self.codes, self.goals, vocabulary, self.language)
         codes = torch.stack([encoding.code_of(i) for i in instructions])
         return InstructionSet(self.kind, list(instructions), codes,
@@ -233,19 +230,17 @@ def load_demonstrations(path: str | Path, goal_dim: int = 3, encoder: str = "aut
             f"{path}: encoder {encoder!r} needs {'string' if wanted == SYMBOLIC else 'numeric'} "
             f"instructions; this file has {'string' if found == SYMBOLIC else 'numeric'} ones"
         )
-    if encoder == LANGUAGE:
+    if found == SYMBOLIC:
+        vocabulary = tuple(dict.fromkeys(instructions))
+        codes = torch.tensor([[vocabulary.index(i)] for i in instructions], dtype=torch.int64)
+        if encoder != LANGUAGE:
+            return InstructionSet(SYMBOLIC, instructions, codes, goals_t, vocabulary)
         from torchrl_goalmap.language import LanguageFeatures, load_prior
 
         net, known, _ = load_prior(prior)
         features = LanguageFeatures(net, known, familiarity_threshold)
-        vocabulary = tuple(dict.fromkeys(instructions))
         features.teach(vocabulary)
-        codes = torch.tensor([[vocabulary.index(i)] for i in instructions], dtype=torch.int64)
         return InstructionSet(LANGUAGE, instructions, codes, goals_t, vocabulary, features)
-    if found == SYMBOLIC:
-        vocabulary = tuple(dict.fromkeys(instructions))
-        codes = torch.tensor([[vocabulary.index(i)] for i in instructions], dtype=torch.int64)
-        return InstructionSet(SYMBOLIC, instructions, codes, goals_t, vocabulary)
     lengths = {len(i) for i in instructions}
     if len(lengths) > 1:
         raise DemonstrationsError(
