@@ -3,7 +3,9 @@ DDPG update next to the same update written in plain PyTorch — in one run, on 
 
     python benchmarks/throughput.py [--task FetchPush-v4] [--steps 5000] [--workers 2]
 
-Also the whole training loop's env steps/s with the sync and the async collector.
+Collection is measured for one worker, ``--workers`` workers with one env each, and ``--workers``
+workers with ``--envs-per-worker`` envs each (gymnasium ``SyncVectorEnv`` inside each worker);
+also the whole training loop's env steps/s with the sync and the async collector.
 
 Writes benchmarks/results/throughput.json and throughput.png.
 """
@@ -50,14 +52,18 @@ def raw_gymnasium(task: str, steps: int) -> float:
     return rate
 
 
-def training_path(task: str, steps: int, workers: int) -> float:
+def training_path(task: str, steps: int, workers: int, envs: int = 1) -> float:
+    """Env steps/s of the training path's collector (exploration policy included), ``workers``
+    processes of ``envs`` envs each, two episodes per env per batch."""
     recipe = load_recipe(None, [f"env.task={task}", f"policy.workers={workers}",
-                                f"policy.frames_per_batch={100 * workers}"])
+                                f"policy.envs_per_worker={envs}",
+                                f"policy.frames_per_batch={100 * workers * envs}"])
     env = make_env(task, seed=0)
     agent = make_agent(env)
     policy = TensorDictSequential(agent.actor.collection_copy(NormalizerSnapshot(agent.normalizer)),
                                   GaussianEpsilonNoise(env.action_spec))
-    collector = make_collector(env, task, 0, policy, recipe.policy, steps + 2 * 100 * workers)
+    collector = make_collector(env, task, 0, policy, recipe.policy,
+                               steps + 2 * 100 * workers * envs)
     it = iter(collector)
     next(it)  # start-up (process spawn, first reset) is not throughput
     n, t0 = 0, time.perf_counter()
@@ -113,8 +119,8 @@ class PlainDDPG:
                 pt.lerp_(p, tau)
 
 
-def time_ms(fn, repeats: int) -> float:
-    for _ in range(10):
+def time_ms(fn, repeats: int, warmup: int = 3) -> float:
+    for _ in range(warmup):
         fn()
     times = []
     for _ in range(repeats):
@@ -124,54 +130,76 @@ def time_ms(fn, repeats: int) -> float:
     return statistics.median(times)
 
 
-def update_times(task: str, repeats: int) -> dict:
+def update_times(task: str, repeats: int, batch_size: int = 256) -> dict:
+    """Milliseconds per update, as the training loop runs them: cycles of 40 updates and one
+    target update, divided by 40 — for torchrl_goalmap, TorchRL's own ``DDPGLoss.forward`` route
+    to the same losses, and plain PyTorch. Interleaved, so that machine noise hits all alike."""
     env = make_env(task, seed=0)
-    batch = env.rollout(256, break_when_any_done=False)
-    batch["next", keys.REWARD] = -torch.ones(256, 1)
+    batch = env.rollout(batch_size, break_when_any_done=False)
+    batch["next", keys.REWARD] = -torch.ones(batch_size, 1)
     recipe = load_recipe(None, [f"env.task={task}"])
     agent = make_agent(env)
-    updater = DDPGUpdater(GoalDDPGLoss(agent.actor, agent.critic), recipe.policy)
+    loss = GoalDDPGLoss(agent.actor, agent.critic)
+    updater = DDPGUpdater(loss, recipe.policy)
     obs_dim, goal_dim = batch[keys.OBSERVATION].shape[-1], batch[keys.GOAL].shape[-1]
     plain = PlainDDPG(obs_dim, goal_dim, batch[keys.ACTION].shape[-1])
     t = (batch[keys.OBSERVATION], batch[keys.GOAL], batch[keys.ACTION], batch["next", keys.REWARD],
          batch["next", keys.OBSERVATION], batch["next", keys.GOAL])
+    cycle = 40
 
-    def goalmap_update():
-        updater.update(batch)
+    def goalmap_cycle():
+        for _ in range(cycle):
+            updater.update(batch)
         updater.update_targets()
 
-    def plain_update():
-        plain.update(*t)
+    def torchrl_loss_cycle():
+        for _ in range(cycle):
+            out = loss.reference_forward(batch)
+            (out["loss_actor"] + out["loss_value"]).backward()
+            for optim in (updater.optim_actor, updater.optim_critic):
+                optim.step()
+                optim.zero_grad(set_to_none=True)
+        updater.update_targets()
+
+    def plain_cycle():
+        for _ in range(cycle):
+            plain.update(*t)
         plain.polyak()
 
-    # interleave the two so that machine noise hits both alike
-    out = {"goalmap": [], "plain_torch": []}
+    out = {"goalmap": [], "torchrl_ddpg_loss": [], "plain_torch": []}
+    cycles = max(1, repeats // cycle)
     for _ in range(5):
-        out["goalmap"].append(time_ms(goalmap_update, repeats // 5))
-        out["plain_torch"].append(time_ms(plain_update, repeats // 5))
-    rb = make_her_buffer(100_000, 256)
+        out["goalmap"].append(time_ms(goalmap_cycle, cycles, warmup=1) / cycle)
+        out["torchrl_ddpg_loss"].append(time_ms(torchrl_loss_cycle, cycles, warmup=1) / cycle)
+        out["plain_torch"].append(time_ms(plain_cycle, cycles, warmup=1) / cycle)
+    rb = make_her_buffer(100_000, batch_size)
     rb.extend(env.rollout(5000, break_when_any_done=False).reshape(-1))
     rb.sample()
     return {k: statistics.median(v) for k, v in out.items()} | {
-        "her_sample_256": time_ms(rb.sample, repeats)}
+        f"her_sample_{batch_size}": time_ms(rb.sample, repeats)}
 
 
-def training_loop(task: str, steps: int, workers: int) -> dict:
+def training_loop(task: str, steps: int, workers: int, envs: int) -> dict:
     """Env steps per second of the whole training loop (collection + 40 updates per 200 steps,
-    the Push recipe's cycle), sync and async collectors, evaluation off."""
-    from torchrl_goalmap.train_policy import train_policy
+    the Push recipe's cycle), evaluation off: sync and async collectors with one env per worker,
+    and sync with ``envs`` envs per worker."""
+    from torchrl_goalmap.train_policy import learner_threads, train_policy
 
     out = {}
-    for mode, threads in (("sync", 2), ("async", 1)):  # async: one core for the learner
-        torch.set_num_threads(threads)
+    runs = [("sync", 1), ("async", 1)] + ([("sync", envs)] if envs > 1 else [])
+    for mode, k in runs:
+        frames = 100 * workers * k if mode == "sync" else 100 * k
         recipe = load_recipe(None, [f"env.task={task}", f"policy.workers={workers}",
-                                    "policy.frames_per_batch=200", "policy.updates_per_batch=40",
+                                    f"policy.envs_per_worker={k}",
+                                    f"policy.frames_per_batch={frames}",
+                                    f"policy.updates_per_batch={frames // 5}",
                                     f"policy.total_frames={steps}", "policy.eval_every_frames=0",
                                     "policy.eval_episodes=1", "policy.goal_pairs_episodes=0",
                                     "policy.buffer_size=100000", f"policy.collector={mode}"])
         result = train_policy(recipe, progress=False)
-        out[mode] = result.env_steps / result.wall_time_s
-        out[f"{mode}_torch_threads"] = threads
+        name = mode if k == 1 else f"{mode}_{k}_envs_per_worker"
+        out[name] = result.env_steps / result.wall_time_s
+        out[f"{name}_learner_threads"] = learner_threads(recipe.policy)
     return out
 
 
@@ -180,35 +208,45 @@ def main(argv=None) -> int:
     parser.add_argument("--task", default="FetchPush-v4")
     parser.add_argument("--steps", type=int, default=5000)
     parser.add_argument("--workers", type=int, default=2)
+    parser.add_argument("--envs-per-worker", type=int, default=8)
     parser.add_argument("--repeats", type=int, default=200)
     args = parser.parse_args(argv)
     torch.manual_seed(0)
     np.random.seed(0)
+    w, k = args.workers, args.envs_per_worker
 
     raw = raw_gymnasium(args.task, args.steps)
     single = training_path(args.task, args.steps, 1)
-    multi = training_path(args.task, args.steps, args.workers) if args.workers > 1 else None
-    loop = training_loop(args.task, args.steps, args.workers) if args.workers > 1 else None
+    multi = training_path(args.task, args.steps, w) if w > 1 else single
+    vector = training_path(args.task, args.steps, w, k) if k > 1 else multi
+    loop = training_loop(args.task, args.steps, w, k) if w > 1 else None
     torch.set_num_threads(1)
     updates = update_times(args.task, args.repeats)
-    collect = {"raw_gymnasium": raw, "training_path": multi or single, "workers": args.workers,
-               "training_path_per_worker": (multi or single) / args.workers,
-               "training_path_1_worker": single,
-               "ratio_per_core_to_raw": (multi or single) / args.workers / raw}
+    collect = {"raw_gymnasium": raw, "training_path": vector, "workers": w, "envs_per_worker": k,
+               "training_path_per_worker": vector / w,
+               "ratio_per_core_to_raw": vector / w / raw,
+               "training_path_1_env_per_worker": multi,
+               "training_path_1_worker_1_env": single}
     path = write_json("throughput.json", {
         "command": "python benchmarks/throughput.py " + " ".join(sys.argv[1:] if argv is None else argv),
         "task": args.task, "steps": args.steps,
         "collect_steps_per_s": collect,
         "update_ms": {"plain_torch": updates["plain_torch"], "goalmap": updates["goalmap"],
-                      "her_sample_256": updates["her_sample_256"], "torch_threads": 1},
+                      "torchrl_ddpg_loss": updates["torchrl_ddpg_loss"],
+                      "her_sample_256": updates["her_sample_256"], "torch_threads": 1,
+                      "measured_as": "cycles of 40 updates (batch 256) + 1 target update, / 40"},
         "training_loop_steps_per_s": loop,
     })
-    fig, axes = plt.subplots(1, 2, figsize=(10, 4))
-    names = ["raw gymnasium", "training path\n1 worker", f"training path\n{args.workers} workers"]
-    axes[0].bar(names, [raw, single, multi or 0])
+    fig, axes = plt.subplots(1, 2, figsize=(11, 4))
+    names = ["raw gymnasium\n(1 core)", "training path\n1 worker", f"training path\n{w} workers",
+             f"training path\n{w} workers x {k} envs"]
+    axes[0].bar(names, [raw, single, multi, vector])
+    axes[0].axhline(raw * w, color="k", ls="--", lw=1, label=f"raw x {w} cores")
+    axes[0].legend()
     axes[0].set_ylabel(f"{args.task} steps/s")
-    axes[1].bar(["plain PyTorch", "torchrl_goalmap"], [updates["plain_torch"], updates["goalmap"]])
-    axes[1].set_ylabel("one DDPG update incl. target update (ms)")
+    axes[1].bar(["plain PyTorch", "TorchRL\nDDPGLoss.forward", "torchrl_goalmap"],
+                [updates["plain_torch"], updates["torchrl_ddpg_loss"], updates["goalmap"]])
+    axes[1].set_ylabel("one DDPG update, batch 256, 1 thread (ms)")
     fig.tight_layout()
     fig.savefig(RESULTS / "throughput.png", dpi=120)
     print(f"wrote {path}")

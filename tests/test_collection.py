@@ -13,10 +13,11 @@ from torchrl_goalmap.normalizer import NormalizerSnapshot
 from torchrl_goalmap.train_policy import make_collector, shutdown_collector
 
 
-@pytest.mark.parametrize("mode", ["sync", "async"])
-def test_two_workers_store_whole_contiguous_episodes(mode):
-    cfg = load_recipe(None, ["policy.workers=2", "policy.frames_per_batch=200",
-                             f"policy.collector={mode}"]).policy
+@pytest.mark.parametrize("mode,workers,envs", [("sync", 2, 1), ("async", 2, 1), ("sync", 2, 2),
+                                               ("async", 2, 2), ("sync", 1, 4)])
+def test_workers_store_whole_contiguous_episodes(mode, workers, envs):
+    cfg = load_recipe(None, [f"policy.workers={workers}", "policy.frames_per_batch=200",
+                             f"policy.collector={mode}", f"policy.envs_per_worker={envs}"]).policy
     env = make_env("FetchReach-v4", seed=0)
     agent = make_agent(env, (16,))
     snapshot = NormalizerSnapshot(agent.normalizer)
@@ -34,6 +35,11 @@ def test_two_workers_store_whole_contiguous_episodes(mode):
         goals = flat[keys.GOAL].reshape(4, 50, 3)
         assert torch.all(goals == goals[:, :1]), "one goal per stored episode"
         assert len({tuple(g.tolist()) for g in goals[:, 0]}) == 4, "four different episodes"
+        # within an episode each step starts where the previous one ended
+        episodes = flat.reshape(4, 50)
+        torch.testing.assert_close(episodes["next", keys.OBSERVATION][:, :-1],
+                                   episodes[keys.OBSERVATION][:, 1:])
+        assert episodes[keys.IS_INIT][:, 0].all() and not episodes[keys.IS_INIT][:, 1:].any()
 
 
 def test_snapshot_holds_current_statistics_as_buffers():

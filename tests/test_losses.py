@@ -79,3 +79,37 @@ def test_action_penalty_raises_actor_loss(reach_env):
     batch = _batch(reach_env)
     a0, a1 = loss0.loss_actor(batch)[0], loss1.loss_actor(batch)[0]
     assert a1 > a0
+
+
+def test_fast_forward_equals_torchrl_ddpg_loss(reach_env):
+    """``GoalDDPGLoss.forward`` (tensors, the modules called directly) gives the losses and the
+    gradients of ``DDPGLoss.forward`` (TorchRL's route), with targets that differ from the online
+    networks, some terminated transitions and a target clip that binds."""
+    agent, loss = _setup(reach_env, gamma=0.9)
+    batch = _batch(reach_env)
+    batch["next", keys.REWARD] = -(torch.rand(32, 1) < 0.5).float()
+    batch["next", "terminated"] = torch.rand(32, 1) < 0.3
+    with torch.no_grad():
+        agent.critic.module.mlp[-1].bias.add_(-12.0)  # some targets below -1/(1-γ): the clip binds
+        loss.target_value_network_params.update_(loss.value_network_params.data)
+        # targets that lag: the online nets move after the targets were made
+        for p in list(agent.actor.parameters()) + list(agent.critic.parameters()):
+            p.add_(0.05 * torch.randn_like(p))
+
+    def run(forward):
+        for p in list(agent.actor.parameters()) + list(agent.critic.parameters()):
+            p.grad = None
+        out = forward(batch.clone())
+        (out["loss_actor"] + out["loss_value"]).backward()
+        grads = [p.grad.clone() for p in list(agent.actor.parameters()) + list(agent.critic.parameters())]
+        return out, grads
+
+    fast, fast_grads = run(loss.forward)
+    ref, ref_grads = run(loss.reference_forward)
+    target = ref["target_value"]
+    assert (target == -1 / (1 - 0.9)).any() and (target > -1 / (1 - 0.9)).any(), \
+        "the clip should bind for some transitions, not all"
+    for key in ("loss_actor", "loss_value", "target_value", "pred_value"):
+        torch.testing.assert_close(fast[key], ref[key])
+    for g_fast, g_ref in zip(fast_grads, ref_grads, strict=True):
+        torch.testing.assert_close(g_fast, g_ref)

@@ -9,10 +9,12 @@ metrics. Nothing the policy reads carries g*: its ``goal`` must come from the pl
 from __future__ import annotations
 
 import difflib
+from functools import partial
 
 import gymnasium as gym
 import numpy as np
 import torch
+from torchrl.data import Composite, Unbounded
 from torchrl.envs import (
     Compose,
     DoubleToFloat,
@@ -138,16 +140,34 @@ def make_env(
     device: str = "cpu",
     render_mode: str | None = None,
     action_frame: str = "identity",
+    num_envs: int = 1,
 ) -> TransformedEnv:
     """A Fetch env as TorchRL sees it.
 
     Keys: ``observation``, ``achieved_goal``, ``is_success`` and either ``goal`` (training) or,
     with ``instructions``, ``instruction`` + ``target_goal`` (instruction mode). ``is_init``
     marks each episode's first step, where the planner replans.
+
+    ``num_envs > 1`` (training mode only): that many copies stepped one after another in this
+    process by gymnasium's ``SyncVectorEnv`` (batch size ``[num_envs]``), so that TorchRL's
+    per-step cost and the policy's forward pass are paid once for all of them. Its autoreset is
+    disabled: TorchRL resets the envs that are done, as for a single env. Sub-env ``i`` is
+    seeded ``seed + i``.
     """
     check_task(task)
     _register_fetch()
-    if instructions is None:
+    info_spec = None
+    if num_envs > 1:
+        if instructions is not None:
+            raise ValueError(f"num_envs={num_envs}: instruction mode steps one env; use num_envs=1")
+        vector = gym.vector.SyncVectorEnv(
+            [partial(_make_gym, task, render_mode)] * num_envs,
+            autoreset_mode=gym.vector.AutoresetMode.DISABLED)
+        base = GymWrapper(vector, device=device)
+        info_spec = Composite({keys.SUCCESS: Unbounded((num_envs,))},
+                              shape=[num_envs])
+        goal_out = keys.GOAL
+    elif instructions is None:
         base = GymEnv(task, device=device, render_mode=render_mode)
         goal_out = keys.GOAL
     else:
@@ -159,7 +179,7 @@ def make_env(
         )
         base = GymWrapper(gym_env, device=device)
         goal_out = keys.TARGET_GOAL
-    base.set_info_dict_reader(default_info_dict_reader([keys.SUCCESS]))
+    base.set_info_dict_reader(default_info_dict_reader([keys.SUCCESS], spec=info_spec))
     env = TransformedEnv(
         base,
         Compose(

@@ -12,7 +12,7 @@ Use ``delay_actor=True``: the target actor picks a′ in the TD target.
 from __future__ import annotations
 
 import torch
-from tensordict import TensorDictBase
+from tensordict import TensorDict, TensorDictBase
 from torchrl.objectives import DDPGLoss
 from torchrl.objectives.value import TD0Estimator
 
@@ -57,8 +57,50 @@ class GoalDDPGLoss(DDPGLoss):
         )
         action_key = actor_network.out_keys[0]
         self._action_key = action_key
+        self._obs_key, self._goal_key = actor_network.in_keys[:2]
+        self._gamma = gamma
         high_t = torch.as_tensor(actor_network.action_spec.space.high, dtype=torch.float32)
         self.register_buffer("_action_max", high_t.reshape(-1).abs().clamp_min(1e-6))
+
+    def forward(self, tensordict: TensorDictBase) -> TensorDict:
+        """Both losses, computed on the batch's tensors with the networks' own modules.
+
+        The same losses, gradients and target parameters as ``DDPGLoss.forward`` (which
+        :meth:`reference_forward` still runs; a test holds them equal), without its per-call
+        TensorDict work: selecting and copying sub-tensordicts, four functional parameter swaps,
+        a value estimator that rebuilds the next-state tensordict, writing back priorities. That
+        work cost about as much as the update's arithmetic on two CPU cores.
+        """
+        k = self.tensor_keys
+        obs, goal = tensordict.get(self._obs_key), tensordict.get(self._goal_key)
+        action = tensordict.get(self._action_key)
+        next_obs = tensordict.get(("next", self._obs_key))
+        next_goal = tensordict.get(("next", self._goal_key))
+        reward = tensordict.get(("next", k.reward)).reshape(-1)
+        terminated = tensordict.get(("next", k.terminated)).reshape(-1)
+        actor, critic = self.actor_network.module, self.value_network.module
+        with torch.no_grad():
+            with self.target_actor_network_params.to_module(self.actor_network):
+                next_action = actor(next_obs, next_goal)
+            with self.target_value_network_params.to_module(self.value_network):
+                next_q = critic(next_obs, next_goal, next_action).reshape(-1)
+            target = (reward + self._gamma * (~terminated).float() * next_q).clamp(
+                self._value_estimator.clip_min, self._value_estimator.clip_max)
+        pred = critic(obs, goal, action).reshape(-1)
+        loss_value = (pred - target).pow(2).mean()
+        pi = actor(obs, goal)
+        with _no_grad_for(critic):
+            q = critic(obs, goal, pi).reshape(-1)
+        scaled = pi / self._action_max
+        l2 = scaled.pow(2).mean()
+        loss_actor = -q.mean() + self.action_l2 * l2
+        return TensorDict({"loss_actor": loss_actor, "loss_value": loss_value,
+                           "pred_value": pred.detach(), "target_value": target,
+                           "action_l2": l2.detach()}, batch_size=[])
+
+    def reference_forward(self, tensordict: TensorDictBase) -> TensorDict:
+        """``DDPGLoss.forward``: TorchRL's route to the same losses (see :meth:`forward`)."""
+        return super().forward(tensordict)
 
     def loss_actor(self, tensordict: TensorDictBase):
         td = tensordict.select(*self.actor_in_keys, *self.value_exclusive_keys, strict=False).detach()

@@ -5,6 +5,7 @@ with deterministic evaluation on a separate env.
 """
 from __future__ import annotations
 
+import os
 import time
 from collections.abc import Callable
 from contextlib import contextmanager
@@ -141,17 +142,38 @@ def make_collector(env, task: str, seed: int, policy, cfg, total_frames: int,
     contiguous, as HER requires (``T`` is a whole number of episodes: all Fetch v4 episodes last
     50 steps and start aligned). ``collector="async"``: the workers keep collecting while the
     learner updates, and each batch is one worker's ``[T]``, contiguous as it is.
+    ``envs_per_worker = k > 1``: each worker steps ``k`` envs as one batched env; batches gain
+    an env dim before ``T`` (``[workers, k, T]``), and flattening keeps each env's episodes whole.
     """
+    k = cfg.envs_per_worker
     if cfg.workers == 1:
+        if k > 1:  # the training env is replaced by a vector of k copies
+            env = make_env(task, seed=seed + 1, action_frame=action_frame, num_envs=k)
         return Collector(env, policy, frames_per_batch=cfg.frames_per_batch,
                          total_frames=total_frames)
-    factories = [partial(make_env, task, seed=seed + 1 + i, action_frame=action_frame)
+    factories = [partial(make_env, task, seed=seed + 1 + i * k, action_frame=action_frame,
+                         num_envs=k)
                  for i in range(cfg.workers)]
     if cfg.collector == "async":
         return MultiAsyncCollector(factories, policy, frames_per_batch=cfg.frames_per_batch,
-                                   total_frames=total_frames)
+                                   total_frames=total_frames, num_threads=learner_threads(cfg))
     return MultiSyncCollector(factories, policy, frames_per_batch=cfg.frames_per_batch,
-                              total_frames=total_frames, cat_results="stack")
+                              total_frames=total_frames, cat_results="stack",
+                              num_threads=learner_threads(cfg))
+
+
+def learner_threads(cfg) -> int:
+    """Torch threads for the learner process of a multi-process collector.
+
+    torchrl's multi-process collectors set the main process to ``cores − workers`` threads (1 on
+    two cores). That suits async collection, where the workers keep stepping during updates; a
+    sync collector's workers wait while the learner updates, so the update may use every core
+    (measured on 2 cores, batch 1024: 23.7 ms per update with 2 threads, 50.9 ms with 1).
+    """
+    if cfg.learner_threads:
+        return cfg.learner_threads
+    cores = os.cpu_count() or 1
+    return cores if cfg.collector == "sync" else max(1, cores - cfg.workers)
 
 
 def shutdown_collector(collector) -> None:
@@ -184,11 +206,16 @@ def train_policy(
     if cfg.collector not in ("sync", "async"):
         raise ConfigError(f"policy.collector={cfg.collector!r}; valid: 'sync', 'async'")
     per_batch_workers = cfg.workers if cfg.collector == "sync" else 1
-    if cfg.workers < 1 or cfg.frames_per_batch % (EPISODE_STEPS * per_batch_workers):
+    if cfg.workers < 1 or cfg.envs_per_worker < 1:
+        raise ConfigError(f"policy.workers={cfg.workers}, policy.envs_per_worker="
+                          f"{cfg.envs_per_worker}; both must be at least 1")
+    per_batch_envs = per_batch_workers * cfg.envs_per_worker
+    if cfg.frames_per_batch % (EPISODE_STEPS * per_batch_envs):
         raise ConfigError(
             f"policy.frames_per_batch={cfg.frames_per_batch} must be a multiple of "
-            f"{EPISODE_STEPS} x {per_batch_workers} (policy.workers={cfg.workers}, "
-            f"collector {cfg.collector}), so that every stored episode stays whole for HER"
+            f"{EPISODE_STEPS} x {per_batch_envs} (policy.workers={cfg.workers}, "
+            f"policy.envs_per_worker={cfg.envs_per_worker}, collector {cfg.collector}), so that "
+            f"every stored episode stays whole for HER"
         )
     seed_everything(recipe.seed)
     task = recipe.env.task
