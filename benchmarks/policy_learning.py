@@ -33,6 +33,13 @@ RECIPE = {"FetchReach-v4": RECIPES / "fetch_reach.yaml"}
 TARGETS = {"FetchReach-v4": 0.95, "FetchPush-v4": 0.9, "FetchPickAndPlace-v4": 0.8, "FetchSlide-v4": 0.5}
 
 
+def settings_of(recipe) -> dict:
+    """The policy settings that tell runs of one task apart."""
+    p = recipe.policy
+    return {k: getattr(p, k) for k in ("batch_size", "workers", "envs_per_worker", "collector",
+                                       "frames_per_batch", "updates_per_batch")}
+
+
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--tasks", nargs="*", default=["FetchReach-v4"])
@@ -54,7 +61,8 @@ def main(argv=None) -> int:
         state = checkpoint.load(Path(run_dir) / TRAIN_STATE_FILE, checkpoint.TRAIN_STATE_FORMAT)
         recipe = load_recipe(Path(run_dir) / "recipe.yaml")
         runs.append({"task": task, "seed": int(seed), "source": run_dir,
-                     "eval_episodes": recipe.policy.eval_episodes, "evals": [
+                     "eval_episodes": recipe.policy.eval_episodes,
+                     "settings": settings_of(recipe), "evals": [
                          {k: e[k] for k in ("env_steps", "wall_s", "success_rate")} for e in state["evals"]]})
     for task in args.tasks:
         for seed in range(args.seeds):
@@ -64,7 +72,8 @@ def main(argv=None) -> int:
                 f"policy.eval_episodes={args.eval_episodes}", "policy.goal_pairs_episodes=0",
                 *args.overrides])
             result = train_policy(recipe, progress=False, on_eval=lambda e, t=task, s=seed: print(t, s, e, flush=True))
-            runs.append({"task": task, "seed": seed, "eval_episodes": args.eval_episodes, "evals": [
+            runs.append({"task": task, "seed": seed, "eval_episodes": args.eval_episodes,
+                         "settings": settings_of(recipe), "evals": [
                 {k: e[k] for k in ("env_steps", "wall_s", "success_rate")} for e in result.evals]})
 
     previous = RESULTS / "policy_learning.json"
@@ -88,12 +97,15 @@ def main(argv=None) -> int:
         median = [statistics.median(a[s]["success_rate"] for a in at) for s in common]
         target = args.target if args.target is not None else TARGETS.get(task, 0.95)
         reached = next((s for s, m in zip(common, median, strict=True) if m >= target), None)
-        first = {s: min(a[s]["wall_s"] for a in at) for s in common}
+        # training wall seconds at that step: the median over seeds, and each seed's
+        wall = {s: statistics.median(a[s]["wall_s"] for a in at) for s in common}
         summary[task] = {"seeds": len(task_runs),
                          "eval_episodes": sorted({r.get("eval_episodes") for r in task_runs}),
                          "median_success": dict(zip(map(str, common), median, strict=True)),
                          "target": target, f"env_steps_to_median_{target}": reached,
-                         "wall_s_at_target": first.get(reached),
+                         "median_wall_s_at_target": wall.get(reached),
+                         "wall_s_at_target_per_seed": [a[reached]["wall_s"] for a in at]
+                         if reached is not None else None,
                          "best_median_success": max(median) if median else None}
 
     path = write_json("policy_learning.json", {

@@ -113,3 +113,29 @@ def test_fast_forward_equals_torchrl_ddpg_loss(reach_env):
         torch.testing.assert_close(fast[key], ref[key])
     for g_fast, g_ref in zip(fast_grads, ref_grads, strict=True):
         torch.testing.assert_close(g_fast, g_ref)
+
+
+def test_other_actor_modules_take_torchrls_route(reach_env):
+    """A user's own actor module (not this package's) still trains: the loss falls back to
+    ``DDPGLoss.forward``."""
+    from tensordict.nn import TensorDictModule
+    from torch import nn
+
+    agent = make_agent(reach_env, (32, 32))
+
+    class Linear(nn.Module):
+        def __init__(self):
+            super().__init__()
+            self.net = nn.Linear(13, 4)
+
+        def forward(self, observation, goal):
+            return torch.tanh(self.net(torch.cat([observation, goal], -1)))
+
+    actor = TensorDictModule(Linear(), in_keys=[keys.OBSERVATION, keys.GOAL], out_keys=[keys.ACTION])
+    actor.action_spec = reach_env.action_spec
+    loss = GoalDDPGLoss(actor, agent.critic)
+    batch = _batch(reach_env)
+    out, ref = loss(batch.clone()), loss.reference_forward(batch.clone())
+    torch.testing.assert_close(out["loss_actor"], ref["loss_actor"])
+    out["loss_actor"].backward()
+    assert actor.module.net.weight.grad.abs().sum() > 0

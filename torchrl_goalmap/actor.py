@@ -31,7 +31,13 @@ class _ActorNet(nn.Module):
         self.normalizer = normalizer
 
     def forward(self, observation: torch.Tensor, goal: torch.Tensor) -> torch.Tensor:
-        x = torch.cat([self.normalizer.observation(observation), self.normalizer.goal(goal)], -1)
+        return self.from_input(self.input(observation, goal))
+
+    def input(self, observation: torch.Tensor, goal: torch.Tensor) -> torch.Tensor:
+        """The normalised (observation, goal) the MLP reads; the critic reads the same."""
+        return torch.cat([self.normalizer.observation(observation), self.normalizer.goal(goal)], -1)
+
+    def from_input(self, x: torch.Tensor) -> torch.Tensor:
         return torch.tanh(self.mlp(x)) * self.action_scale + self.action_bias
 
 

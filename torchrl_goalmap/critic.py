@@ -26,12 +26,12 @@ class _CriticNet(nn.Module):
         self.normalizer = normalizer  # plain attribute: see normalizer.py
 
     def forward(self, observation, goal, action) -> torch.Tensor:
-        x = torch.cat(
-            [self.normalizer.observation(observation), self.normalizer.goal(goal),
-             action / self.action_scale],
-            -1,
-        )
-        return self.mlp(x)
+        x = torch.cat([self.normalizer.observation(observation), self.normalizer.goal(goal)], -1)
+        return self.from_input(x, action)
+
+    def from_input(self, x: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
+        """Q from the normalised (observation, goal) ``x`` (``_ActorNet.input``) and the action."""
+        return self.mlp(torch.cat([x, action / self.action_scale], -1))
 
 
 class GoalConditionedCritic(TensorDictModule):

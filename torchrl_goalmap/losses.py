@@ -16,6 +16,9 @@ from tensordict import TensorDict, TensorDictBase
 from torchrl.objectives import DDPGLoss
 from torchrl.objectives.value import TD0Estimator
 
+from torchrl_goalmap.actor import _ActorNet
+from torchrl_goalmap.critic import _CriticNet
+
 
 class ClippedTD0Estimator(TD0Estimator):
     """TD(0) target ``r + γ (1 − terminated) Q′(s′, π′(s′))`` clipped to ``[clip_min, clip_max]``."""
@@ -69,28 +72,33 @@ class GoalDDPGLoss(DDPGLoss):
         :meth:`reference_forward` still runs; a test holds them equal), without its per-call
         TensorDict work: selecting and copying sub-tensordicts, four functional parameter swaps,
         a value estimator that rebuilds the next-state tensordict, writing back priorities. That
-        work cost about as much as the update's arithmetic on two CPU cores.
+        work cost about as much as the update's arithmetic on two CPU cores. Networks other
+        than this package's actor and critic (a user's own module) take TorchRL's route.
         """
+        actor, critic = self.actor_network.module, self.value_network.module
+        if not (isinstance(actor, _ActorNet) and isinstance(critic, _CriticNet)
+                and actor.normalizer is critic.normalizer):
+            return self.reference_forward(tensordict)  # other networks: TorchRL's route
         k = self.tensor_keys
-        obs, goal = tensordict.get(self._obs_key), tensordict.get(self._goal_key)
         action = tensordict.get(self._action_key)
-        next_obs = tensordict.get(("next", self._obs_key))
-        next_goal = tensordict.get(("next", self._goal_key))
+        # actor and critic share the normaliser: each state is normalised once
+        x = actor.input(tensordict.get(self._obs_key), tensordict.get(self._goal_key))
+        next_x = actor.input(tensordict.get(("next", self._obs_key)),
+                             tensordict.get(("next", self._goal_key)))
         reward = tensordict.get(("next", k.reward)).reshape(-1)
         terminated = tensordict.get(("next", k.terminated)).reshape(-1)
-        actor, critic = self.actor_network.module, self.value_network.module
         with torch.no_grad():
             with self.target_actor_network_params.to_module(self.actor_network):
-                next_action = actor(next_obs, next_goal)
+                next_action = actor.from_input(next_x)
             with self.target_value_network_params.to_module(self.value_network):
-                next_q = critic(next_obs, next_goal, next_action).reshape(-1)
+                next_q = critic.from_input(next_x, next_action).reshape(-1)
             target = (reward + self._gamma * (~terminated).float() * next_q).clamp(
                 self._value_estimator.clip_min, self._value_estimator.clip_max)
-        pred = critic(obs, goal, action).reshape(-1)
+        pred = critic.from_input(x, action).reshape(-1)
         loss_value = (pred - target).pow(2).mean()
-        pi = actor(obs, goal)
+        pi = actor.from_input(x)
         with _no_grad_for(critic):
-            q = critic(obs, goal, pi).reshape(-1)
+            q = critic.from_input(x, pi).reshape(-1)
         scaled = pi / self._action_max
         l2 = scaled.pow(2).mean()
         loss_actor = -q.mean() + self.action_l2 * l2
