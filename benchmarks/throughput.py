@@ -79,14 +79,14 @@ def training_path(task: str, steps: int, workers: int, envs: int = 1) -> float:
 class PlainDDPG:
     """The same update in plain PyTorch: normalise, clipped TD(0) target, action L2, Polyak."""
 
-    def __init__(self, obs_dim, goal_dim, act_dim, gamma=0.98, cells=256):
+    def __init__(self, obs_dim, goal_dim, act_dim, gamma=0.98, cells=256, foreach=None):
         def mlp(i, o):
             return nn.Sequential(nn.Linear(i, cells), nn.ReLU(), nn.Linear(cells, cells), nn.ReLU(),
                                  nn.Linear(cells, cells), nn.ReLU(), nn.Linear(cells, o))
         self.actor, self.critic = mlp(obs_dim + goal_dim, act_dim), mlp(obs_dim + goal_dim + act_dim, 1)
         self.actor_t, self.critic_t = copy.deepcopy(self.actor), copy.deepcopy(self.critic)
-        self.oa = torch.optim.Adam(self.actor.parameters(), 1e-3)
-        self.oc = torch.optim.Adam(self.critic.parameters(), 1e-3)
+        self.oa = torch.optim.Adam(self.actor.parameters(), 1e-3, foreach=foreach)
+        self.oc = torch.optim.Adam(self.critic.parameters(), 1e-3, foreach=foreach)
         self.gamma = gamma
         self.obs_mean, self.obs_std = torch.zeros(obs_dim), torch.ones(obs_dim)
         self.goal_mean, self.goal_std = torch.zeros(goal_dim), torch.ones(goal_dim)
@@ -143,6 +143,8 @@ def update_times(task: str, repeats: int, batch_size: int = 256) -> dict:
     updater = DDPGUpdater(loss, recipe.policy)
     obs_dim, goal_dim = batch[keys.OBSERVATION].shape[-1], batch[keys.GOAL].shape[-1]
     plain = PlainDDPG(obs_dim, goal_dim, batch[keys.ACTION].shape[-1])
+    # the same, with the multi-tensor Adam torchrl_goalmap uses (plain Adam's CPU default loops)
+    plain_foreach = PlainDDPG(obs_dim, goal_dim, batch[keys.ACTION].shape[-1], foreach=True)
     t = (batch[keys.OBSERVATION], batch[keys.GOAL], batch[keys.ACTION], batch["next", keys.REWARD],
          batch["next", keys.OBSERVATION], batch["next", keys.GOAL])
     cycle = 40
@@ -161,17 +163,21 @@ def update_times(task: str, repeats: int, batch_size: int = 256) -> dict:
                 optim.zero_grad(set_to_none=True)
         updater.update_targets()
 
-    def plain_cycle():
+    def plain_cycle(impl=plain):
         for _ in range(cycle):
-            plain.update(*t)
-        plain.polyak()
+            impl.update(*t)
+        impl.polyak()
 
-    out = {"goalmap": [], "torchrl_ddpg_loss": [], "plain_torch": []}
+    def plain_foreach_cycle():
+        plain_cycle(plain_foreach)
+
+    out = {"goalmap": [], "torchrl_ddpg_loss": [], "plain_torch": [], "plain_torch_foreach_adam": []}
     cycles = max(1, repeats // cycle)
     for _ in range(5):
         out["goalmap"].append(time_ms(goalmap_cycle, cycles, warmup=1) / cycle)
         out["torchrl_ddpg_loss"].append(time_ms(torchrl_loss_cycle, cycles, warmup=1) / cycle)
         out["plain_torch"].append(time_ms(plain_cycle, cycles, warmup=1) / cycle)
+        out["plain_torch_foreach_adam"].append(time_ms(plain_foreach_cycle, cycles, warmup=1) / cycle)
     rb = make_her_buffer(100_000, batch_size)
     rb.extend(env.rollout(5000, break_when_any_done=False).reshape(-1))
     rb.sample()
@@ -233,6 +239,7 @@ def main(argv=None) -> int:
         "collect_steps_per_s": collect,
         "update_ms": {"plain_torch": updates["plain_torch"], "goalmap": updates["goalmap"],
                       "torchrl_ddpg_loss": updates["torchrl_ddpg_loss"],
+                      "plain_torch_foreach_adam": updates["plain_torch_foreach_adam"],
                       "her_sample_256": updates["her_sample_256"], "torch_threads": 1,
                       "measured_as": "cycles of 40 updates (batch 256) + 1 target update, / 40"},
         "training_loop_steps_per_s": loop,
@@ -244,8 +251,10 @@ def main(argv=None) -> int:
     axes[0].axhline(raw * w, color="k", ls="--", lw=1, label=f"raw x {w} cores")
     axes[0].legend()
     axes[0].set_ylabel(f"{args.task} steps/s")
-    axes[1].bar(["plain PyTorch", "TorchRL\nDDPGLoss.forward", "torchrl_goalmap"],
-                [updates["plain_torch"], updates["torchrl_ddpg_loss"], updates["goalmap"]])
+    axes[1].bar(["plain PyTorch", "plain PyTorch\nforeach Adam", "TorchRL\nDDPGLoss.forward",
+                 "torchrl_goalmap"],
+                [updates["plain_torch"], updates["plain_torch_foreach_adam"],
+                 updates["torchrl_ddpg_loss"], updates["goalmap"]])
     axes[1].set_ylabel("one DDPG update, batch 256, 1 thread (ms)")
     fig.tight_layout()
     fig.savefig(RESULTS / "throughput.png", dpi=120)

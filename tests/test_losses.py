@@ -139,3 +139,24 @@ def test_other_actor_modules_take_torchrls_route(reach_env):
     torch.testing.assert_close(out["loss_actor"], ref["loss_actor"])
     out["loss_actor"].backward()
     assert actor.module.net.weight.grad.abs().sum() > 0
+
+
+def test_fast_forward_follows_target_updates_and_loads(reach_env):
+    """The fast route's target networks track ``SoftUpdate`` steps and ``load_state_dict``, and
+    the loss's state dict holds no extra copies."""
+    agent, loss = _setup(reach_env)
+    batch = _batch(reach_env)
+    keys_before = set(loss.state_dict())
+    loss(batch.clone())  # builds the fast route's target copies
+    assert set(loss.state_dict()) == keys_before
+    updater = SoftUpdate(loss, tau=0.5)
+    saved = {k: v.clone() for k, v in loss.state_dict().items()}
+    with torch.no_grad():
+        for p in list(agent.actor.parameters()) + list(agent.critic.parameters()):
+            p.add_(0.1 * torch.randn_like(p))
+    updater.step()
+    torch.testing.assert_close(loss(batch.clone())["target_value"],
+                               loss.reference_forward(batch.clone())["target_value"])
+    loss.load_state_dict(saved)
+    torch.testing.assert_close(loss(batch.clone())["target_value"],
+                               loss.reference_forward(batch.clone())["target_value"])

@@ -11,6 +11,8 @@ Use ``delay_actor=True``: the target actor picks a′ in the TD target.
 """
 from __future__ import annotations
 
+import copy
+
 import torch
 from tensordict import TensorDict, TensorDictBase
 from torchrl.objectives import DDPGLoss
@@ -87,11 +89,10 @@ class GoalDDPGLoss(DDPGLoss):
                              tensordict.get(("next", self._goal_key)))
         reward = tensordict.get(("next", k.reward)).reshape(-1)
         terminated = tensordict.get(("next", k.terminated)).reshape(-1)
+        target_actor, target_critic = self._target_nets()
         with torch.no_grad():
-            with self.target_actor_network_params.to_module(self.actor_network):
-                next_action = actor.from_input(next_x)
-            with self.target_value_network_params.to_module(self.value_network):
-                next_q = critic.from_input(next_x, next_action).reshape(-1)
+            next_action = target_actor.from_input(next_x)
+            next_q = target_critic.from_input(next_x, next_action).reshape(-1)
             target = (reward + self._gamma * (~terminated).float() * next_q).clamp(
                 self._value_estimator.clip_min, self._value_estimator.clip_max)
         pred = critic.from_input(x, action).reshape(-1)
@@ -105,6 +106,25 @@ class GoalDDPGLoss(DDPGLoss):
         return TensorDict({"loss_actor": loss_actor, "loss_value": loss_value,
                            "pred_value": pred.detach(), "target_value": target,
                            "action_l2": l2.detach()}, batch_size=[])
+
+    def _target_nets(self) -> tuple[_ActorNet, _CriticNet]:
+        """Copies of actor and critic whose tensors *are* DDPGLoss's target parameters.
+
+        ``SoftUpdate`` and ``load_state_dict`` write those in place, so the copies are always
+        current and no parameter swap is needed per update. They share the live normaliser, and
+        are held in a tuple, not as submodules: the loss's state dict does not change.
+        """
+        nets = self.__dict__.get("_target_net_copies")
+        if nets is None:
+            normalizer = self.actor_network.module.normalizer
+            nets = []
+            for module, params in ((self.actor_network, self.target_actor_network_params),
+                                   (self.value_network, self.target_value_network_params)):
+                twin = copy.deepcopy(module, memo={id(normalizer): normalizer})
+                params.to_module(twin)
+                nets.append(twin.module)
+            nets = self.__dict__["_target_net_copies"] = tuple(nets)
+        return nets
 
     def reference_forward(self, tensordict: TensorDictBase) -> TensorDict:
         """``DDPGLoss.forward``: TorchRL's route to the same losses (see :meth:`forward`)."""

@@ -58,10 +58,12 @@ class DDPGUpdater:
 
     def __init__(self, loss: GoalDDPGLoss, cfg):
         self.loss = loss
+        # foreach: one multi-tensor kernel launch per step instead of a loop over the tensors
+        # (CPU Adam defaults to the loop); the same arithmetic.
         self.optim_actor = torch.optim.Adam(list(loss.actor_network_params.values(True, True)),
-                                            lr=cfg.lr_actor)
+                                            lr=cfg.lr_actor, foreach=True)
         self.optim_critic = torch.optim.Adam(list(loss.value_network_params.values(True, True)),
-                                             lr=cfg.lr_critic)
+                                             lr=cfg.lr_critic, foreach=True)
         self.target_update = SoftUpdate(loss, tau=cfg.tau)
 
     def update(self, batch: TensorDict) -> TensorDict:
