@@ -22,6 +22,7 @@ import matplotlib
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt
 from _common import RESULTS, write_json
+from matplotlib.ticker import FuncFormatter
 
 from torchrl_goalmap import checkpoint
 from torchrl_goalmap.config import load_recipe
@@ -36,8 +37,40 @@ TARGETS = {"FetchReach-v4": 0.95, "FetchPush-v4": 0.9, "FetchPickAndPlace-v4": 0
 def settings_of(recipe) -> dict:
     """The policy settings that tell runs of one task apart."""
     p = recipe.policy
-    return {k: getattr(p, k) for k in ("batch_size", "workers", "envs_per_worker", "collector",
-                                       "frames_per_batch", "updates_per_batch")}
+    return {k: getattr(p, k) for k in ("batch_size", "gamma", "workers", "envs_per_worker",
+                                       "collector", "frames_per_batch", "updates_per_batch")}
+
+
+def variant_of(run: dict) -> str:
+    """A run's settings as a short label; runs with one label are seeds of one variant."""
+    st = run.get("settings")
+    if not st:
+        return "recipe"
+    return (f"batch {st['batch_size']}, gamma {st.get('gamma', 0.98)}, {st['workers']} workers x "
+            f"{st.get('envs_per_worker', 1)} envs, {st['updates_per_batch']} updates per "
+            f"{st['frames_per_batch']} steps")
+
+
+def summarise(task_runs: list[dict], target: float) -> dict:
+    """The median over seeds at the env steps every run evaluated at; when it first reaches
+    ``target``, and the training wall seconds there (median over seeds, and each seed's)."""
+    common = sorted(set.intersection(*({e["env_steps"] for e in r["evals"]} for r in task_runs)))
+    at = [{e["env_steps"]: e for e in r["evals"]} for r in task_runs]
+    median = [statistics.median(a[s]["success_rate"] for a in at) for s in common]
+    # success rates are float32 (45/50 is stored as 0.89999998): compare with a tolerance
+    reached = next((s for s, m in zip(common, median, strict=True) if m >= target - 1e-6), None)
+    wall = {s: statistics.median(a[s]["wall_s"] for a in at) for s in common}
+    last = common[-1] if common else None
+    return {"seeds": len(task_runs), "seed_ids": [r["seed"] for r in task_runs],
+            "eval_episodes": sorted({r.get("eval_episodes") for r in task_runs}),
+            "median_success": dict(zip(map(str, common), median, strict=True)),
+            "target": target, f"env_steps_to_median_{target}": reached,
+            "median_wall_s_at_target": wall.get(reached),
+            "wall_s_at_target_per_seed": [a[reached]["wall_s"] for a in at]
+            if reached is not None else None,
+            "last_common_env_steps": last,
+            "median_wall_s_at_last": wall.get(last),
+            "best_median_success": max(median) if median else None}
 
 
 def main(argv=None) -> int:
@@ -79,47 +112,45 @@ def main(argv=None) -> int:
     previous = RESULTS / "policy_learning.json"
     earlier_commands = []
     if args.keep and previous.exists():
-        given = {(r["task"], r["seed"]) for r in runs}
+        given = {(r["task"], r["seed"], variant_of(r)) for r in runs}
+        sources = {Path(r["source"]).resolve() for r in runs if "source" in r}
         old = json.loads(previous.read_text())
         earlier_commands = old.get("earlier_commands", []) + [
             {"command": old.get("command"), "commit": old.get("commit")}]
         for r in old["runs"]:
             r.setdefault("eval_episodes", old.get("eval_episodes"))
-            if (r["task"], r["seed"]) not in given:
+            # a run given again (same task, seed and settings, or the same run directory)
+            # replaces its old entry
+            if (r["task"], r["seed"], variant_of(r)) not in given and \
+                    Path(r.get("source", "-")).resolve() not in sources:
                 runs.append(r)
 
-    summary = {}
+    for r in runs:
+        r["variant"] = variant_of(r)
+    summary, variants = {}, {}
     for task in dict.fromkeys(r["task"] for r in runs):
-        task_runs = [r for r in runs if r["task"] == task]
-        # the median over seeds at the env steps every run of the task evaluated at
-        common = sorted(set.intersection(*({e["env_steps"] for e in r["evals"]} for r in task_runs)))
-        at = [{e["env_steps"]: e for e in r["evals"]} for r in task_runs]
-        median = [statistics.median(a[s]["success_rate"] for a in at) for s in common]
         target = args.target if args.target is not None else TARGETS.get(task, 0.95)
-        reached = next((s for s, m in zip(common, median, strict=True) if m >= target), None)
-        # training wall seconds at that step: the median over seeds, and each seed's
-        wall = {s: statistics.median(a[s]["wall_s"] for a in at) for s in common}
-        summary[task] = {"seeds": len(task_runs),
-                         "eval_episodes": sorted({r.get("eval_episodes") for r in task_runs}),
-                         "median_success": dict(zip(map(str, common), median, strict=True)),
-                         "target": target, f"env_steps_to_median_{target}": reached,
-                         "median_wall_s_at_target": wall.get(reached),
-                         "wall_s_at_target_per_seed": [a[reached]["wall_s"] for a in at]
-                         if reached is not None else None,
-                         "best_median_success": max(median) if median else None}
+        by_variant = {}
+        for r in (r for r in runs if r["task"] == task):
+            by_variant.setdefault(r["variant"], []).append(r)
+        variants[task] = {v: summarise(rs, target) for v, rs in by_variant.items()}
+        # the task's headline: the variant with the most seeds (the last added among equals)
+        main_variant = max(reversed(list(by_variant)), key=lambda v: len(by_variant[v]))
+        summary[task] = {"variant": main_variant, **variants[task][main_variant]}
 
     path = write_json("policy_learning.json", {
         "command": "python benchmarks/policy_learning.py " + " ".join(sys.argv[1:] if argv is None else argv),
-        "earlier_commands": earlier_commands, "runs": runs, "summary": summary})
+        "earlier_commands": earlier_commands, "runs": runs, "summary": summary,
+        "variants": variants})
 
     tasks = list(summary)
-    fig, axes = plt.subplots(len(tasks), 2, figsize=(11, 3.6 * len(tasks)), squeeze=False)
+    fig, axes = plt.subplots(len(tasks), 2, figsize=(13, 4 * len(tasks)), squeeze=False)
     for row, task in zip(axes, tasks, strict=True):
         for r in (r for r in runs if r["task"] == task):
             xs = [e["env_steps"] for e in r["evals"]]
             ws = [e["wall_s"] for e in r["evals"]]
             ys = [e["success_rate"] for e in r["evals"]]
-            label = f"seed {r['seed']} ({r.get('eval_episodes')} episodes per point)"
+            label = f"{r['variant']}, seed {r['seed']} ({r.get('eval_episodes')} episodes per point)"
             row[0].plot(xs, ys, marker=".", label=label)
             row[1].plot(ws, ys, marker=".", label=label)
         for ax, xlabel in zip(row, ("env steps", "training wall seconds"), strict=True):
@@ -129,7 +160,9 @@ def main(argv=None) -> int:
             ax.set_title(task, fontsize=9)
             ax.set_ylim(-0.02, 1.02)
             ax.grid(alpha=0.3)
-        row[0].legend(fontsize=7)
+        row[0].xaxis.set_major_formatter(FuncFormatter(
+            lambda x, _: f"{x / 1000:.0f}k" if abs(x) >= 10_000 else f"{x:.0f}"))
+        row[0].legend(fontsize=6, loc="upper left")
     fig.suptitle("DDPG + HER (torchrl_goalmap)")
     fig.tight_layout()
     fig.savefig(RESULTS / "policy_learning.png", dpi=120)
