@@ -30,6 +30,9 @@ from torchrl_goalmap.train_policy import TRAIN_STATE_FILE, train_policy
 
 RECIPES = Path(__file__).parents[1] / "recipes"
 RECIPE = {"FetchReach-v4": RECIPES / "fetch_reach.yaml"}
+TASK_RECIPES = {"FetchReach-v4": RECIPES / "fetch_reach.yaml", "FetchPush-v4": RECIPES / "fetch_push.yaml",
+                "FetchPickAndPlace-v4": RECIPES / "fetch_pick_and_place.yaml",
+                "FetchSlide-v4": RECIPES / "fetch_slide.yaml"}
 # the success each task is asked to reach (issue 3)
 TARGETS = {"FetchReach-v4": 0.95, "FetchPush-v4": 0.9, "FetchPickAndPlace-v4": 0.8, "FetchSlide-v4": 0.5}
 
@@ -134,8 +137,13 @@ def main(argv=None) -> int:
         for r in (r for r in runs if r["task"] == task):
             by_variant.setdefault(r["variant"], []).append(r)
         variants[task] = {v: summarise(rs, target) for v, rs in by_variant.items()}
-        # the task's headline: the variant with the most seeds (the last added among equals)
-        main_variant = max(reversed(list(by_variant)), key=lambda v: len(by_variant[v]))
+        # the task's headline: the variant of the task's recipe as it is now, else the one with
+        # the most seeds
+        recipe_path = TASK_RECIPES.get(task)
+        current = variant_of({"settings": settings_of(load_recipe(recipe_path))}) \
+            if recipe_path is not None and recipe_path.exists() else None
+        main_variant = current if current in by_variant else \
+            max(by_variant, key=lambda v: len(by_variant[v]))
         summary[task] = {"variant": main_variant, **variants[task][main_variant]}
 
     path = write_json("policy_learning.json", {

@@ -1,10 +1,12 @@
-# FetchPickAndPlace-v4: both cores collect (one env per worker, 2 episodes each per cycle, as the HER
-# paper's per-worker cycle), 40 updates per cycle.
+# FetchPickAndPlace-v4: the FetchPush settings (2 workers x 2 envs, 40 updates of batch 1024 per 200
+# steps); not yet trained to its target here.
 base: base.yaml
 env:
   task: FetchPickAndPlace-v4
 policy:
+  batch_size: 1024
   workers: 2
+  envs_per_worker: 2
   frames_per_batch: 200
   updates_per_batch: 40
   total_frames: 1000000

@@ -1,14 +1,18 @@
-# FetchPush-v4: both cores collect (one env per worker, 2 episodes each per cycle, as the HER
-# paper's per-worker cycle), 40 updates per cycle.
+# FetchPush-v4: both cores collect (2 workers x 2 envs, one episode each per cycle), 40 updates
+# of batch 1024 per cycle of 200 steps, the learner on both cores while the workers wait.
 base: base.yaml
 env:
   task: FetchPush-v4
 policy:
-  # The zoo's FetchPush policy (0.97 over 100 episodes) was trained with these settings for 700k
-  # env steps (seed 0: 0.24 at 400k, first 0.9 at 600k, 50 episodes per evaluation;
-  # benchmarks/results/policy_learning.json). policy.source=train trains one here.
+  # The zoo's FetchPush policy (0.97 over 100 episodes) was trained for 700k env steps with the
+  # earlier settings: batch 256, one env per worker (seed 0: 0.24 at 400k, first 0.9 at 600k).
+  # policy.source=train trains one here, with these settings.
   source: zoo
+  # Measured, seed 0 each (benchmarks/results/policy_learning.json): batch 1024 0.87 at 400k
+  # (100 episodes per evaluation; 2,940 s of training); batch 512 0.52, batch 256 0.24 (50).
+  batch_size: 1024
   workers: 2
+  envs_per_worker: 2
   frames_per_batch: 200
   updates_per_batch: 40
   total_frames: 700000
