@@ -5,10 +5,12 @@ from pathlib import Path
 import pytest
 
 from torchrl_goalmap.cli import main
+from torchrl_goalmap.config import load_recipe
 
 RECIPES = [p for p in sorted((Path(__file__).parents[1] / "recipes").glob("*.yaml"))
            if p.name != "base.yaml"]
-TINY = ["policy.source=train", "policy.total_frames=100", "policy.frames_per_batch=100", "policy.eval_every_frames=0", "policy.eval_episodes=1",
+TINY = ["policy.source=train", "policy.total_frames=100", "policy.frames_per_batch=100",
+        "policy.eval_every_frames=0", "policy.eval_episodes=1",
         "policy.goal_pairs_episodes=3", "policy.updates_per_batch=2", "policy.batch_size=16",
         "policy.num_cells=[16]", "distance.steps=5", "evaluation.episodes=2"]
 SUMMARY_KEYS = {"task", "env_steps", "wall_time_s", "success_rate", "oracle_success_rate",
@@ -18,10 +20,15 @@ SUMMARY_KEYS = {"task", "env_steps", "wall_time_s", "success_rate", "oracle_succ
 @pytest.mark.parametrize("recipe", RECIPES, ids=lambda p: p.name)
 def test_recipe_smoke_runs(recipe, tmp_path):
     out = tmp_path / "run"
-    assert main(["run", str(recipe), *TINY, "--out", str(out)]) == 0
+    # one episode per env of the recipe's collection layout (workers x envs per worker)
+    policy = load_recipe(recipe).policy
+    frames = 50 * policy.workers * policy.envs_per_worker
+    frames = max(frames, 100)
+    sized = [f"policy.total_frames={frames}", f"policy.frames_per_batch={frames}"]
+    assert main(["run", str(recipe), *TINY, *sized, "--out", str(out)]) == 0
     summary = json.loads((out / "summary.json").read_text())
     assert SUMMARY_KEYS <= set(summary)
-    assert summary["episodes"] == 2 and summary["env_steps"] == 100
+    assert summary["episodes"] == 2 and summary["env_steps"] == frames
     for name in ("recipe.yaml", "policy.pt", "goal_pairs.pt", "distance_head.pt"):
         assert (out / name).exists(), name
     assert list((out / "metrics").rglob("*.csv")), "CSV metrics written"
@@ -30,7 +37,8 @@ def test_recipe_smoke_runs(recipe, tmp_path):
 def test_wandb_offline_backend(tmp_path, monkeypatch):
     monkeypatch.setenv("WANDB_MODE", "offline")
     out = tmp_path / "run"
-    assert main(["train-policy", str(RECIPES[0]), *TINY, "logger.backend=wandb", "--out", str(out)]) == 0
+    reach = next(p for p in RECIPES if p.name == "fetch_reach.yaml")
+    assert main(["train-policy", str(reach), *TINY, "logger.backend=wandb", "--out", str(out)]) == 0
     assert list((out / "metrics").rglob("*.wandb")), "an offline wandb run was written"
 
 
