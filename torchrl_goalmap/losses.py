@@ -63,7 +63,6 @@ class GoalDDPGLoss(DDPGLoss):
         action_key = actor_network.out_keys[0]
         self._action_key = action_key
         self._obs_key, self._goal_key = actor_network.in_keys[:2]
-        self._gamma = gamma
         high_t = torch.as_tensor(actor_network.action_spec.space.high, dtype=torch.float32)
         self.register_buffer("_action_max", high_t.reshape(-1).abs().clamp_min(1e-6))
 
@@ -93,19 +92,22 @@ class GoalDDPGLoss(DDPGLoss):
         with torch.no_grad():
             next_action = target_actor.from_input(next_x)
             next_q = target_critic.from_input(next_x, next_action).reshape(-1)
-            target = (reward + self._gamma * (~terminated).float() * next_q).clamp(
+            target = (reward + self._value_estimator.gamma * (~terminated).float() * next_q).clamp(
                 self._value_estimator.clip_min, self._value_estimator.clip_max)
         pred = critic.from_input(x, action).reshape(-1)
         loss_value = (pred - target).pow(2).mean()
         pi = actor.from_input(x)
         with _no_grad_for(critic):
             q = critic.from_input(x, pi).reshape(-1)
-        scaled = pi / self._action_max
-        l2 = scaled.pow(2).mean()
-        loss_actor = -q.mean() + self.action_l2 * l2
+        loss_actor, l2 = self._actor_objective(q, pi)
         return TensorDict({"loss_actor": loss_actor, "loss_value": loss_value,
                            "pred_value": pred.detach(), "target_value": target,
-                           "action_l2": l2.detach()}, batch_size=[])
+                           "action_l2": l2}, batch_size=[])
+
+    def _actor_objective(self, q: torch.Tensor, action: torch.Tensor):
+        """``−mean(Q) + action_l2 · mean((a / a_max)²)``, and the detached penalty term."""
+        l2 = (action / self._action_max).pow(2).mean()
+        return -q.mean() + self.action_l2 * l2, l2.detach()
 
     def _target_nets(self) -> tuple[_ActorNet, _CriticNet]:
         """Copies of actor and critic whose tensors *are* DDPGLoss's target parameters.
@@ -142,9 +144,8 @@ class GoalDDPGLoss(DDPGLoss):
         with _no_grad_for(self.value_network):
             td = self.value_network(td)
         q = td.get(self.tensor_keys.state_action_value).squeeze(-1)
-        action = td.get(self._action_key) / self._action_max
-        loss = -q.mean() + self.action_l2 * action.pow(2).mean()
-        return loss, {"action_l2": action.pow(2).mean().detach()}
+        loss, l2 = self._actor_objective(q, td.get(self._action_key))
+        return loss, {"action_l2": l2}
 
 
 class _no_grad_for:
