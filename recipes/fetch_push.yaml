@@ -8,8 +8,9 @@ policy:
   # earlier settings: batch 256, one env per worker (seed 0: 0.24 at 400k, first 0.9 at 600k).
   # policy.source=train trains one here, with these settings.
   source: zoo
-  # Measured, seed 0 each (benchmarks/results/policy_learning.json): batch 1024 0.87 at 400k
-  # (100 episodes per evaluation; 2,940 s of training); batch 512 0.52, batch 256 0.24 (50).
+  # Measured (benchmarks/results/policy_learning.json), success at 400k: batch 1024 seeds 0/1/2
+  # 0.87/0.85/0.94, median 0.87 (100 episodes per evaluation; ~2,960 s of training each);
+  # seed 0 only: batch 512 0.52, batch 256 0.24 (50 episodes).
   batch_size: 1024
   workers: 2
   envs_per_worker: 2
