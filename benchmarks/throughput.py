@@ -3,9 +3,11 @@ DDPG update next to the same update written in plain PyTorch — in one run, on 
 
     python benchmarks/throughput.py [--task FetchPush-v4] [--steps 5000] [--workers 2]
 
-Collection is measured for one worker, ``--workers`` workers with one env each, and ``--workers``
-workers with ``--envs-per-worker`` envs each (gymnasium ``SyncVectorEnv`` inside each worker);
-also the whole training loop's env steps/s with the sync and the async collector.
+Collection is measured for one worker with one env, and ``--workers`` workers with each number of
+envs in ``--envs-per-worker`` (a comma list; gymnasium ``SyncVectorEnv`` inside each worker; the
+last is the headline ``training_path``); also the whole training loop's env steps/s with the sync
+and the async collector. Raw gymnasium is measured before and after the collection runs, and
+the ratio uses their mean: the machine's speed drifts.
 
 Writes benchmarks/results/throughput.json and throughput.png.
 """
@@ -13,6 +15,7 @@ from __future__ import annotations
 
 import argparse
 import copy
+import os
 import statistics
 import sys
 import time
@@ -54,16 +57,17 @@ def raw_gymnasium(task: str, steps: int) -> float:
 
 def training_path(task: str, steps: int, workers: int, envs: int = 1) -> float:
     """Env steps/s of the training path's collector (exploration policy included), ``workers``
-    processes of ``envs`` envs each, two episodes per env per batch."""
+    processes of ``envs`` envs each, one episode per env per batch, at least 4 batches."""
+    per_batch = 50 * workers * envs
+    steps = max(steps, 4 * per_batch)
     recipe = load_recipe(None, [f"env.task={task}", f"policy.workers={workers}",
                                 f"policy.envs_per_worker={envs}",
-                                f"policy.frames_per_batch={100 * workers * envs}"])
+                                f"policy.frames_per_batch={per_batch}"])
     env = make_env(task, seed=0)
     agent = make_agent(env)
     policy = TensorDictSequential(agent.actor.collection_copy(NormalizerSnapshot(agent.normalizer)),
                                   GaussianEpsilonNoise(env.action_spec))
-    collector = make_collector(env, task, 0, policy, recipe.policy,
-                               steps + 2 * 100 * workers * envs)
+    collector = make_collector(env, task, 0, policy, recipe.policy, steps + 2 * per_batch)
     it = iter(collector)
     next(it)  # start-up (process spawn, first reset) is not throughput
     n, t0 = 0, time.perf_counter()
@@ -186,9 +190,9 @@ def update_times(task: str, repeats: int, batch_size: int = 256) -> dict:
 
 
 def training_loop(task: str, steps: int, workers: int, envs: int) -> dict:
-    """Env steps per second of the whole training loop (collection + 40 updates per 200 steps,
-    the Push recipe's cycle), evaluation off: sync and async collectors with one env per worker,
-    and sync with ``envs`` envs per worker."""
+    """Env steps per second of the whole training loop (collection + 40 updates of batch 1024
+    per 200 steps, the Push recipe's cycle), evaluation off: sync and async collectors with one
+    env per worker, and sync with ``envs`` envs per worker (2: the recipes' layout)."""
     from torchrl_goalmap.train_policy import learner_threads, train_policy
 
     out = {}
@@ -199,6 +203,7 @@ def training_loop(task: str, steps: int, workers: int, envs: int) -> dict:
                                     f"policy.envs_per_worker={k}",
                                     f"policy.frames_per_batch={frames}",
                                     f"policy.updates_per_batch={frames // 5}",
+                                    "policy.batch_size=1024",
                                     f"policy.total_frames={steps}", "policy.eval_every_frames=0",
                                     "policy.eval_episodes=1", "policy.goal_pairs_episodes=0",
                                     "policy.buffer_size=100000", f"policy.collector={mode}"])
@@ -209,45 +214,57 @@ def training_loop(task: str, steps: int, workers: int, envs: int) -> dict:
     return out
 
 
+def _update_row(updates: dict, batch_size: int, threads: int) -> dict:
+    return {**updates, "batch_size": batch_size, "torch_threads": threads,
+            "measured_as": f"cycles of 40 updates (batch {batch_size}) + 1 target update, / 40"}
+
+
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--task", default="FetchPush-v4")
     parser.add_argument("--steps", type=int, default=5000)
     parser.add_argument("--workers", type=int, default=2)
-    parser.add_argument("--envs-per-worker", type=int, default=8)
+    parser.add_argument("--envs-per-worker", default="2,8,32",
+                        help="comma list of envs per worker; the last is the headline")
     parser.add_argument("--repeats", type=int, default=200)
     args = parser.parse_args(argv)
     torch.manual_seed(0)
     np.random.seed(0)
-    w, k = args.workers, args.envs_per_worker
+    w = args.workers
+    ks = [int(k) for k in str(args.envs_per_worker).split(",")]
+    k = ks[-1]
 
-    raw = raw_gymnasium(args.task, args.steps)
+    raw_before = raw_gymnasium(args.task, args.steps)
     single = training_path(args.task, args.steps, 1)
-    multi = training_path(args.task, args.steps, w) if w > 1 else single
-    vector = training_path(args.task, args.steps, w, k) if k > 1 else multi
-    loop = training_loop(args.task, args.steps, w, k) if w > 1 else None
+    by_k = {kk: training_path(args.task, args.steps, w, kk) for kk in ks}
+    raw_after = raw_gymnasium(args.task, args.steps)
+    raw = (raw_before + raw_after) / 2
+    vector = by_k[k]
+    loop = training_loop(args.task, args.steps, w, ks[0]) if w > 1 else None
+    # the recipes' update (batch 1024, the learner on every core), and batch 256 on one thread
+    cores = os.cpu_count() or 1
+    torch.set_num_threads(cores)
+    updates = update_times(args.task, args.repeats, 1024)
     torch.set_num_threads(1)
-    updates = update_times(args.task, args.repeats)
+    updates_256 = update_times(args.task, args.repeats, 256)
     collect = {"raw_gymnasium": raw, "training_path": vector, "workers": w, "envs_per_worker": k,
                "training_path_per_worker": vector / w,
                "ratio_per_core_to_raw": vector / w / raw,
-               "training_path_1_env_per_worker": multi,
+               "raw_gymnasium_before_after": [raw_before, raw_after],
+               "by_envs_per_worker": {str(kk): {"steps_per_s": v, "ratio_per_core_to_raw": v / w / raw}
+                                      for kk, v in by_k.items()},
                "training_path_1_worker_1_env": single}
     path = write_json("throughput.json", {
         "command": "python benchmarks/throughput.py " + " ".join(sys.argv[1:] if argv is None else argv),
         "task": args.task, "steps": args.steps,
         "collect_steps_per_s": collect,
-        "update_ms": {"plain_torch": updates["plain_torch"], "goalmap": updates["goalmap"],
-                      "torchrl_ddpg_loss": updates["torchrl_ddpg_loss"],
-                      "plain_torch_foreach_adam": updates["plain_torch_foreach_adam"],
-                      "her_sample_256": updates["her_sample_256"], "torch_threads": 1,
-                      "measured_as": "cycles of 40 updates (batch 256) + 1 target update, / 40"},
+        "update_ms": {**_update_row(updates, 1024, cores), "batch_256_1_thread": _update_row(updates_256, 256, 1)},
         "training_loop_steps_per_s": loop,
     })
     fig, axes = plt.subplots(1, 2, figsize=(11, 4))
-    names = ["raw gymnasium\n(1 core)", "training path\n1 worker", f"training path\n{w} workers",
-             f"training path\n{w} workers x {k} envs"]
-    axes[0].bar(names, [raw, single, multi, vector])
+    names = ["raw gymnasium\n(1 core)", "training path\n1 worker"] + [
+        f"{w} workers\nx {kk} envs" for kk in ks]
+    axes[0].bar(names, [raw, single] + [by_k[kk] for kk in ks])
     axes[0].axhline(raw * w, color="k", ls="--", lw=1, label=f"raw x {w} cores")
     axes[0].legend()
     axes[0].set_ylabel(f"{args.task} steps/s")
@@ -255,7 +272,7 @@ def main(argv=None) -> int:
                  "torchrl_goalmap"],
                 [updates["plain_torch"], updates["plain_torch_foreach_adam"],
                  updates["torchrl_ddpg_loss"], updates["goalmap"]])
-    axes[1].set_ylabel("one DDPG update, batch 256, 1 thread (ms)")
+    axes[1].set_ylabel(f"one DDPG update, batch 1024, {cores} threads (ms)")
     fig.tight_layout()
     fig.savefig(RESULTS / "throughput.png", dpi=120)
     print(f"wrote {path}")
