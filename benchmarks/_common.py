@@ -9,6 +9,8 @@ from pathlib import Path
 
 import torch
 
+from torchrl_goalmap.metrics import cpu_model
+
 RESULTS = Path(__file__).parent / "results"
 
 
@@ -25,6 +27,7 @@ def commit() -> str:
 
 def machine() -> dict:
     return {"platform": platform.platform(), "processor": platform.processor() or platform.machine(),
+            "cpu_model": cpu_model(),
             "cpus": os.cpu_count(), "torch": torch.__version__, "torch_threads": torch.get_num_threads()}
 
 

@@ -54,6 +54,14 @@ def variant_of(run: dict) -> str:
             f"{st['frames_per_batch']} steps")
 
 
+def evals_of(records: list[dict]) -> dict:
+    """A run's evaluation curve, and the processors its wall seconds were measured on (runs
+    recorded before evaluations named their machine have none)."""
+    cpus = sorted({e["cpu"] for e in records if e.get("cpu")})
+    return {"evals": [{k: e[k] for k in ("env_steps", "wall_s", "success_rate")} for e in records],
+            **({"cpus": cpus} if cpus else {})}
+
+
 def summarise(task_runs: list[dict], target: float) -> dict:
     """The median over seeds at the env steps every run evaluated at; when it first reaches
     ``target``, and the training wall seconds there (median over seeds, and each seed's)."""
@@ -98,8 +106,7 @@ def main(argv=None) -> int:
         recipe = load_recipe(Path(run_dir) / "recipe.yaml")
         runs.append({"task": task, "seed": int(seed), "source": run_dir,
                      "eval_episodes": recipe.policy.eval_episodes,
-                     "settings": settings_of(recipe), "evals": [
-                         {k: e[k] for k in ("env_steps", "wall_s", "success_rate")} for e in state["evals"]]})
+                     "settings": settings_of(recipe), **evals_of(state["evals"])})
     for task in args.tasks:
         for seed in range(args.seeds):
             recipe = load_recipe(RECIPE.get(task, RECIPES / "base.yaml"), [
@@ -109,8 +116,7 @@ def main(argv=None) -> int:
                 *args.overrides])
             result = train_policy(recipe, progress=False, on_eval=lambda e, t=task, s=seed: print(t, s, e, flush=True))
             runs.append({"task": task, "seed": seed, "eval_episodes": args.eval_episodes,
-                         "settings": settings_of(recipe), "evals": [
-                {k: e[k] for k in ("env_steps", "wall_s", "success_rate")} for e in result.evals]})
+                         "settings": settings_of(recipe), **evals_of(result.evals)})
 
     previous = RESULTS / "policy_learning.json"
     earlier_commands = []
@@ -158,7 +164,8 @@ def main(argv=None) -> int:
             xs = [e["env_steps"] for e in r["evals"]]
             ws = [e["wall_s"] for e in r["evals"]]
             ys = [e["success_rate"] for e in r["evals"]]
-            label = f"{r['variant']}, seed {r['seed']} ({r.get('eval_episodes')} episodes per point)"
+            on = f", on {' + '.join(r['cpus'])}" if r.get("cpus") else ""
+            label = f"{r['variant']}, seed {r['seed']} ({r.get('eval_episodes')} episodes per point{on})"
             row[0].plot(xs, ys, marker=".", label=label)
             row[1].plot(ws, ys, marker=".", label=label)
         for ax, xlabel in zip(row, ("env steps", "training wall seconds"), strict=True):

@@ -2,6 +2,7 @@
 import torch
 
 from torchrl_goalmap.config import load_recipe
+from torchrl_goalmap.metrics import cpu_model
 from torchrl_goalmap.train_policy import TRAIN_STATE_FILE, train_policy
 
 TINY = ["policy.eval_every_frames=100", "policy.eval_episodes=1", "policy.goal_pairs_episodes=0",
@@ -20,6 +21,8 @@ def test_resume_continues_where_the_checkpoint_left(tmp_path):
     assert second.env_steps == 400
     assert [e["env_steps"] for e in second.evals] == [100, 200, 300, 400]
     assert [e["env_steps"] for e in seen] == [300, 400], "only new steps are trained"
+    # the restored evaluations keep the processor that measured their wall seconds
+    assert {e["cpu"] for e in second.evals} == {cpu_model()} and cpu_model()
     changed = any(not torch.equal(saved[k], v) for k, v in second.agent.actor.state_dict().items())
     assert changed
 

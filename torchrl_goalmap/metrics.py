@@ -2,11 +2,30 @@
 from __future__ import annotations
 
 import os
+import platform
+from functools import cache
 from pathlib import Path
 
 from torchrl_goalmap.errors import ConfigError
 
 BACKENDS = ("csv", "wandb", "none")
+
+
+@cache
+def cpu_model() -> str:
+    """The processor's model name (``/proc/cpuinfo``), so that wall-clock figures say what ran them.
+
+    Seconds measured on one machine do not carry over to another: the same FetchPush run steps
+    136/s on one 2-core machine of this project and ~220/s on another.
+    """
+    try:
+        with open("/proc/cpuinfo") as f:
+            for line in f:
+                if line.startswith("model name"):
+                    return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor() or platform.machine()
 
 
 class _NoLogger:

@@ -30,7 +30,7 @@ from torchrl_goalmap.evaluate import episode_metrics, goal_pairs, run_episodes, 
 from torchrl_goalmap.exploration import GaussianEpsilonNoise
 from torchrl_goalmap.her import make_her_buffer
 from torchrl_goalmap.losses import GoalDDPGLoss
-from torchrl_goalmap.metrics import make_logger
+from torchrl_goalmap.metrics import cpu_model, make_logger
 from torchrl_goalmap.normalizer import NormalizerSnapshot
 
 POLICY_FILE = "policy.pt"
@@ -270,8 +270,9 @@ def train_policy(
     def evaluate() -> dict:
         with clock.paused():
             metrics = episode_metrics(run_episodes(eval_env, agent.actor, cfg.eval_episodes))
-        # wall_s counts training (collection + updates), not the evaluations themselves
-        record = {"env_steps": env_steps, "wall_s": clock.train_s(), **metrics}
+        # wall_s counts training (collection + updates), not the evaluations themselves; cpu
+        # names the machine that ran it (a resumed run may span machines)
+        record = {"env_steps": env_steps, "wall_s": clock.train_s(), "cpu": cpu_model(), **metrics}
         evals.append(record)
         if logger is not None:
             logger.log_scalar("eval/success_rate", metrics["success_rate"], step=env_steps)
