@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import argparse
 import copy
+import json
 import os
 import statistics
 import sys
@@ -219,6 +220,31 @@ def _update_row(updates: dict, batch_size: int, threads: int) -> dict:
             "measured_as": f"cycles of 40 updates (batch {batch_size}) + 1 target update, / 40"}
 
 
+def plot(result: dict) -> None:
+    """throughput.png from a throughput.json result (``--replot`` redraws a committed one)."""
+    collect, updates = result["collect_steps_per_s"], result["update_ms"]
+    raw, w = collect["raw_gymnasium"], collect["workers"]
+    by_k = collect["by_envs_per_worker"]
+    fig, axes = plt.subplots(1, 2, figsize=(13, 4.5))
+    names = ["raw\ngymnasium\n(1 core)", "training\npath\n1 worker"] + [
+        f"{w} workers\nx {kk} envs" for kk in by_k]
+    axes[0].bar(names, [raw, collect["training_path_1_worker_1_env"]] +
+                [v["steps_per_s"] for v in by_k.values()])
+    axes[0].axhline(raw * w, color="k", ls="--", lw=1, label=f"raw x {w} cores")
+    axes[0].legend()
+    axes[0].set_ylabel(f"{result['task']} steps/s")
+    axes[1].bar(["plain\nPyTorch", "plain PyTorch\nforeach Adam", "TorchRL\nDDPGLoss\n.forward",
+                 "torchrl_goalmap"],
+                [updates["plain_torch"], updates["plain_torch_foreach_adam"],
+                 updates["torchrl_ddpg_loss"], updates["goalmap"]])
+    axes[1].set_ylabel(f"one DDPG update, batch {updates['batch_size']}, "
+                       f"{updates['torch_threads']} threads (ms)")
+    for ax in axes:
+        ax.tick_params(axis="x", labelsize=8)
+    fig.tight_layout()
+    fig.savefig(RESULTS / "throughput.png", dpi=120)
+
+
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--task", default="FetchPush-v4")
@@ -227,7 +253,12 @@ def main(argv=None) -> int:
     parser.add_argument("--envs-per-worker", default="2,8,32",
                         help="comma list of envs per worker; the last is the headline")
     parser.add_argument("--repeats", type=int, default=200)
+    parser.add_argument("--replot", action="store_true",
+                        help="only redraw throughput.png from the committed throughput.json")
     args = parser.parse_args(argv)
+    if args.replot:
+        plot(json.loads((RESULTS / "throughput.json").read_text()))
+        return 0
     torch.manual_seed(0)
     np.random.seed(0)
     w = args.workers
@@ -247,6 +278,7 @@ def main(argv=None) -> int:
     updates = update_times(args.task, args.repeats, 1024)
     torch.set_num_threads(1)
     updates_256 = update_times(args.task, args.repeats, 256)
+    torch.set_num_threads(cores)
     collect = {"raw_gymnasium": raw, "training_path": vector, "workers": w, "envs_per_worker": k,
                "training_path_per_worker": vector / w,
                "ratio_per_core_to_raw": vector / w / raw,
@@ -261,20 +293,7 @@ def main(argv=None) -> int:
         "update_ms": {**_update_row(updates, 1024, cores), "batch_256_1_thread": _update_row(updates_256, 256, 1)},
         "training_loop_steps_per_s": loop,
     })
-    fig, axes = plt.subplots(1, 2, figsize=(11, 4))
-    names = ["raw gymnasium\n(1 core)", "training path\n1 worker"] + [
-        f"{w} workers\nx {kk} envs" for kk in ks]
-    axes[0].bar(names, [raw, single] + [by_k[kk] for kk in ks])
-    axes[0].axhline(raw * w, color="k", ls="--", lw=1, label=f"raw x {w} cores")
-    axes[0].legend()
-    axes[0].set_ylabel(f"{args.task} steps/s")
-    axes[1].bar(["plain PyTorch", "plain PyTorch\nforeach Adam", "TorchRL\nDDPGLoss.forward",
-                 "torchrl_goalmap"],
-                [updates["plain_torch"], updates["plain_torch_foreach_adam"],
-                 updates["torchrl_ddpg_loss"], updates["goalmap"]])
-    axes[1].set_ylabel(f"one DDPG update, batch 1024, {cores} threads (ms)")
-    fig.tight_layout()
-    fig.savefig(RESULTS / "throughput.png", dpi=120)
+    plot(json.loads(path.read_text()))
     print(f"wrote {path}")
     print(collect, updates, loop)
     return 0
