@@ -1,13 +1,16 @@
-"""Would bfloat16 pay for the DDPG update on this CPU? The plain-PyTorch update of
-``throughput.py`` timed in float32 and under ``torch.autocast("cpu", dtype=torch.bfloat16)``.
+"""Does bfloat16 pay for the DDPG update on this CPU? One update timed in float32 and in bfloat16,
+both as plain PyTorch (the ``throughput.py`` reference) and as torchrl_goalmap's own update
+(``policy.update_precision``, ``torchrl_goalmap/precision.py``).
 
     python benchmarks/update_precision.py [--batch-sizes 256,1024] [--repeats 200]
 
-A speed probe only: whether bf16 keeps learning intact is not measured here (nothing in
-torchrl_goalmap uses bf16). Cycles of 40 updates + one target update, / 40, as the training loop
-runs them; float32 and bf16 interleaved five times (median), on every core. The processor's bf16
-instruction sets (``avx512_bf16``, ``amx_bf16``) are recorded beside the times: they decide the
-ratio. Writes benchmarks/results/update_precision.json and update_precision.png.
+A speed probe only: whether bfloat16 keeps learning intact is measured by training runs (README).
+Plain PyTorch runs the whole update under ``torch.autocast("cpu", dtype=torch.bfloat16)``;
+torchrl_goalmap runs only the hidden layers so (output layers, losses, optimiser in float32), on
+a batch of FetchPush-v4 transitions. Cycles of 40 updates + one target update, / 40, as the
+training loop runs them; the four interleaved five times (median), on every core. The processor's
+bfloat16 instruction sets (``avx512_bf16``, ``amx_bf16``) are recorded beside the times: they
+decide the ratio. Writes benchmarks/results/update_precision.json and update_precision.png.
 """
 from __future__ import annotations
 
@@ -24,8 +27,16 @@ import torch
 from _common import RESULTS, write_json
 from throughput import PlainDDPG, time_ms
 
-OBS_DIM, GOAL_DIM, ACT_DIM = 25, 3, 4  # FetchPush-v4
+from torchrl_goalmap import keys
+from torchrl_goalmap.agent import make_agent
+from torchrl_goalmap.config import load_recipe
+from torchrl_goalmap.envs import make_env
+from torchrl_goalmap.losses import GoalDDPGLoss
+from torchrl_goalmap.train_policy import DDPGUpdater
+
+TASK = "FetchPush-v4"
 CYCLE = 40
+NAMES = ("plain_float32", "plain_bf16_autocast", "goalmap_float32", "goalmap_bfloat16")
 
 
 def bf16_flags() -> list[str]:
@@ -38,26 +49,40 @@ def bf16_flags() -> list[str]:
 
 
 def update_ms(batch_size: int, repeats: int) -> dict:
-    g = torch.Generator().manual_seed(0)
-    o, o2 = torch.randn(batch_size, OBS_DIM, generator=g), torch.randn(batch_size, OBS_DIM, generator=g)
-    goal = torch.randn(batch_size, GOAL_DIM, generator=g)
-    a = torch.rand(batch_size, ACT_DIM, generator=g) * 2 - 1
-    r = -torch.ones(batch_size, 1)
-    nets = {"float32": PlainDDPG(OBS_DIM, GOAL_DIM, ACT_DIM, foreach=True),
-            "bf16_autocast": PlainDDPG(OBS_DIM, GOAL_DIM, ACT_DIM, foreach=True)}
+    env = make_env(TASK, seed=0)
+    batch = env.rollout(batch_size, break_when_any_done=False)
+    env.close()
+    batch["next", keys.REWARD] = -torch.ones(batch_size, 1)
+    t = (batch[keys.OBSERVATION], batch[keys.GOAL], batch[keys.ACTION], batch["next", keys.REWARD],
+         batch["next", keys.OBSERVATION], batch["next", keys.GOAL])
+    obs_dim, goal_dim, act_dim = (x.shape[-1] for x in t[:3])
+    plain = {"plain_float32": PlainDDPG(obs_dim, goal_dim, act_dim, foreach=True),
+             "plain_bf16_autocast": PlainDDPG(obs_dim, goal_dim, act_dim, foreach=True)}
+    cfg = load_recipe(None, [f"env.task={TASK}"]).policy
+    updaters = {}
+    for name, dtype in (("goalmap_float32", None), ("goalmap_bfloat16", torch.bfloat16)):
+        agent = make_agent(make_env(TASK, seed=0))
+        agent.normalizer.update(t[0], t[1])
+        updaters[name] = DDPGUpdater(GoalDDPGLoss(agent.actor, agent.critic, hidden_dtype=dtype), cfg)
 
     def cycle(name):
-        with torch.autocast("cpu", dtype=torch.bfloat16, enabled=name == "bf16_autocast"):
+        if name in updaters:
             for _ in range(CYCLE):
-                nets[name].update(o, goal, a, r, o2, goal)
-        nets[name].polyak()
+                updaters[name].update(batch)
+            updaters[name].update_targets()
+            return
+        with torch.autocast("cpu", dtype=torch.bfloat16, enabled=name == "plain_bf16_autocast"):
+            for _ in range(CYCLE):
+                plain[name].update(*t)
+        plain[name].polyak()
 
-    out = {name: [] for name in nets}
+    out = {name: [] for name in NAMES}
     for _ in range(5):
-        for name in nets:
+        for name in NAMES:
             out[name].append(time_ms(lambda n=name: cycle(n), max(1, repeats // CYCLE), warmup=1) / CYCLE)
     ms = {name: statistics.median(v) for name, v in out.items()}
-    return {**ms, "ratio_bf16_to_float32": ms["bf16_autocast"] / ms["float32"]}
+    return {**ms, "ratio_plain": ms["plain_bf16_autocast"] / ms["plain_float32"],
+            "ratio_goalmap": ms["goalmap_bfloat16"] / ms["goalmap_float32"]}
 
 
 def main(argv=None) -> int:
@@ -71,15 +96,15 @@ def main(argv=None) -> int:
     by_batch = {str(b): update_ms(b, args.repeats) for b in sizes}
     path = write_json("update_precision.json", {
         "command": "python benchmarks/update_precision.py " + " ".join(sys.argv[1:] if argv is None else argv),
-        "cpu_bf16_flags": bf16_flags(), "measured_as": f"cycles of {CYCLE} updates + 1 target update, / {CYCLE}",
+        "cpu_bf16_flags": bf16_flags(), "task": TASK, "measured_as": f"cycles of {CYCLE} updates + 1 target update, / {CYCLE}",
         "update_ms_by_batch_size": by_batch})
     fig, ax = plt.subplots(figsize=(6, 4))
-    width = 0.38
+    width = 0.2
     xs = range(len(sizes))
-    for i, name in enumerate(("float32", "bf16_autocast")):
-        ax.bar([x + (i - 0.5) * width for x in xs], [by_batch[str(b)][name] for b in sizes], width, label=name)
+    for i, name in enumerate(NAMES):
+        ax.bar([x + (i - 1.5) * width for x in xs], [by_batch[str(b)][name] for b in sizes], width, label=name)
     ax.set_xticks(list(xs), [f"batch {b}" for b in sizes])
-    ax.set_ylabel(f"one plain-PyTorch DDPG update, {torch.get_num_threads()} threads (ms)")
+    ax.set_ylabel(f"one DDPG update, {torch.get_num_threads()} threads (ms)")
     ax.set_title(f"bf16 flags: {', '.join(bf16_flags()) or 'none'}", fontsize=9)
     ax.legend()
     fig.tight_layout()

@@ -11,6 +11,7 @@ from torchrl.modules import MLP
 
 from torchrl_goalmap import keys
 from torchrl_goalmap.normalizer import GoalObsNormalizer, NormalizerSnapshot
+from torchrl_goalmap.precision import mlp_forward
 
 
 class _ActorNet(nn.Module):
@@ -37,8 +38,9 @@ class _ActorNet(nn.Module):
         """The normalised (observation, goal) the MLP reads; the critic reads the same."""
         return torch.cat([self.normalizer.observation(observation), self.normalizer.goal(goal)], -1)
 
-    def from_input(self, x: torch.Tensor) -> torch.Tensor:
-        return torch.tanh(self.mlp(x)) * self.action_scale + self.action_bias
+    def from_input(self, x: torch.Tensor, hidden_dtype: torch.dtype | None = None) -> torch.Tensor:
+        """The action from the normalised input ``x``; ``hidden_dtype``: see ``precision.py``."""
+        return torch.tanh(mlp_forward(self.mlp, x, hidden_dtype)) * self.action_scale + self.action_bias
 
 
 class GoalConditionedActor(TensorDictModule):

@@ -11,6 +11,7 @@ from torchrl.modules import MLP
 
 from torchrl_goalmap import keys
 from torchrl_goalmap.normalizer import GoalObsNormalizer
+from torchrl_goalmap.precision import mlp_forward
 
 
 class _CriticNet(nn.Module):
@@ -29,9 +30,11 @@ class _CriticNet(nn.Module):
         x = torch.cat([self.normalizer.observation(observation), self.normalizer.goal(goal)], -1)
         return self.from_input(x, action)
 
-    def from_input(self, x: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
-        """Q from the normalised (observation, goal) ``x`` (``_ActorNet.input``) and the action."""
-        return self.mlp(torch.cat([x, action / self.action_scale], -1))
+    def from_input(self, x: torch.Tensor, action: torch.Tensor,
+                   hidden_dtype: torch.dtype | None = None) -> torch.Tensor:
+        """Q from the normalised (observation, goal) ``x`` (``_ActorNet.input``) and the action;
+        ``hidden_dtype``: see ``precision.py``."""
+        return mlp_forward(self.mlp, torch.cat([x, action / self.action_scale], -1), hidden_dtype)
 
 
 class GoalConditionedCritic(TensorDictModule):

@@ -41,15 +41,19 @@ class GoalDDPGLoss(DDPGLoss):
         gamma: discount.
         action_l2: coefficient of ``mean((a / a_max)²)`` added to the actor loss.
         clip_target: clip the TD target to [−1/(1−γ), 0] (rewards in {−1, 0}).
+        hidden_dtype: ``torch.bfloat16`` runs the networks' hidden layers under autocast in this
+            loss (``precision.py``); ``None``: float32 throughout.
         **kwargs: forwarded to ``DDPGLoss`` (``delay_actor``, ``delay_value`` …).
     """
 
     def __init__(self, actor_network, value_network, *, gamma: float = 0.98,
-                 action_l2: float = 1.0, clip_target: bool = True, **kwargs):
+                 action_l2: float = 1.0, clip_target: bool = True,
+                 hidden_dtype: torch.dtype | None = None, **kwargs):
         kwargs.setdefault("delay_actor", True)
         kwargs.setdefault("delay_value", True)
         super().__init__(actor_network, value_network, **kwargs)
         self.action_l2 = action_l2
+        self.hidden_dtype = hidden_dtype
         low, high = (-1.0 / (1.0 - gamma), 0.0) if clip_target else (-float("inf"), float("inf"))
         self._value_estimator = ClippedTD0Estimator(
             gamma=gamma, value_network=self.actor_critic, clip_min=low, clip_max=high
@@ -74,12 +78,17 @@ class GoalDDPGLoss(DDPGLoss):
         TensorDict work: selecting and copying sub-tensordicts, four functional parameter swaps,
         a value estimator that rebuilds the next-state tensordict, writing back priorities. That
         work cost about as much as the update's arithmetic on two CPU cores. Networks other
-        than this package's actor and critic (a user's own module) take TorchRL's route.
+        than this package's actor and critic (a user's own module) take TorchRL's route (with
+        ``hidden_dtype``, wholly under autocast, the losses returned in float32).
         """
         actor, critic = self.actor_network.module, self.value_network.module
+        h = self.hidden_dtype
         if not (isinstance(actor, _ActorNet) and isinstance(critic, _CriticNet)
-                and actor.normalizer is critic.normalizer):
-            return self.reference_forward(tensordict)  # other networks: TorchRL's route
+                and actor.normalizer is critic.normalizer):  # other networks: TorchRL's route
+            with torch.autocast(self._action_max.device.type, dtype=h or torch.bfloat16,
+                                enabled=h is not None):
+                out = self.reference_forward(tensordict)
+            return out.apply(lambda t: t.float() if t.is_floating_point() else t) if h else out
         k = self.tensor_keys
         action = tensordict.get(self._action_key)
         # actor and critic share the normaliser: each state is normalised once
@@ -90,15 +99,15 @@ class GoalDDPGLoss(DDPGLoss):
         terminated = tensordict.get(("next", k.terminated)).reshape(-1)
         target_actor, target_critic = self._target_nets()
         with torch.no_grad():
-            next_action = target_actor.from_input(next_x)
-            next_q = target_critic.from_input(next_x, next_action).reshape(-1)
+            next_action = target_actor.from_input(next_x, h)
+            next_q = target_critic.from_input(next_x, next_action, h).reshape(-1)
             target = (reward + self._value_estimator.gamma * (~terminated).float() * next_q).clamp(
                 self._value_estimator.clip_min, self._value_estimator.clip_max)
-        pred = critic.from_input(x, action).reshape(-1)
+        pred = critic.from_input(x, action, h).reshape(-1)
         loss_value = (pred - target).pow(2).mean()
-        pi = actor.from_input(x)
+        pi = actor.from_input(x, h)
         with _no_grad_for(critic):
-            q = critic.from_input(x, pi).reshape(-1)
+            q = critic.from_input(x, pi, h).reshape(-1)
         loss_actor, l2 = self._actor_objective(q, pi)
         return TensorDict({"loss_actor": loss_actor, "loss_value": loss_value,
                            "pred_value": pred.detach(), "target_value": target,

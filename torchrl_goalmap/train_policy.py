@@ -32,6 +32,7 @@ from torchrl_goalmap.her import make_her_buffer
 from torchrl_goalmap.losses import GoalDDPGLoss
 from torchrl_goalmap.metrics import cpu_model, make_logger
 from torchrl_goalmap.normalizer import NormalizerSnapshot
+from torchrl_goalmap.precision import hidden_dtype
 
 POLICY_FILE = "policy.pt"
 TRAIN_STATE_FILE = "train_state.pt"
@@ -212,6 +213,7 @@ def train_policy(
         raise ConfigError(f"policy.workers={cfg.workers}, policy.envs_per_worker="
                           f"{cfg.envs_per_worker}; both must be at least 1")
     per_batch_envs = per_batch_workers * cfg.envs_per_worker
+    update_dtype = hidden_dtype(cfg.update_precision)  # validates the key before any work
     if cfg.frames_per_batch % (EPISODE_STEPS * per_batch_envs):
         raise ConfigError(
             f"policy.frames_per_batch={cfg.frames_per_batch} must be a multiple of "
@@ -237,7 +239,8 @@ def train_policy(
     )
 
     # --- loss, optimisers, target updates
-    loss = GoalDDPGLoss(agent.actor, agent.critic, gamma=cfg.gamma, action_l2=cfg.action_l2)
+    loss = GoalDDPGLoss(agent.actor, agent.critic, gamma=cfg.gamma, action_l2=cfg.action_l2,
+                        hidden_dtype=update_dtype)
     updater = DDPGUpdater(loss, cfg)
 
     # --- replay buffer with hindsight relabelling
