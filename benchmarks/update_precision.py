@@ -32,20 +32,12 @@ from torchrl_goalmap.agent import make_agent
 from torchrl_goalmap.config import load_recipe
 from torchrl_goalmap.envs import make_env
 from torchrl_goalmap.losses import GoalDDPGLoss
+from torchrl_goalmap.precision import cpu_bf16_flags
 from torchrl_goalmap.train_policy import DDPGUpdater
 
 TASK = "FetchPush-v4"
 CYCLE = 40
 NAMES = ("plain_float32", "plain_bf16_autocast", "goalmap_float32", "goalmap_bfloat16")
-
-
-def bf16_flags() -> list[str]:
-    try:
-        with open("/proc/cpuinfo") as f:
-            flags = next((line.split(":", 1)[1].split() for line in f if line.startswith("flags")), [])
-    except OSError:
-        flags = []
-    return sorted(f for f in flags if "bf16" in f)
 
 
 def update_ms(batch_size: int, repeats: int) -> dict:
@@ -96,7 +88,7 @@ def main(argv=None) -> int:
     by_batch = {str(b): update_ms(b, args.repeats) for b in sizes}
     path = write_json("update_precision.json", {
         "command": "python benchmarks/update_precision.py " + " ".join(sys.argv[1:] if argv is None else argv),
-        "cpu_bf16_flags": bf16_flags(), "task": TASK, "measured_as": f"cycles of {CYCLE} updates + 1 target update, / {CYCLE}",
+        "cpu_bf16_flags": list(cpu_bf16_flags()), "task": TASK, "measured_as": f"cycles of {CYCLE} updates + 1 target update, / {CYCLE}",
         "update_ms_by_batch_size": by_batch})
     fig, ax = plt.subplots(figsize=(6, 4))
     width = 0.2
@@ -105,7 +97,7 @@ def main(argv=None) -> int:
         ax.bar([x + (i - 1.5) * width for x in xs], [by_batch[str(b)][name] for b in sizes], width, label=name)
     ax.set_xticks(list(xs), [f"batch {b}" for b in sizes])
     ax.set_ylabel(f"one DDPG update, {torch.get_num_threads()} threads (ms)")
-    ax.set_title(f"bf16 flags: {', '.join(bf16_flags()) or 'none'}", fontsize=9)
+    ax.set_title(f"bf16 flags: {', '.join(cpu_bf16_flags()) or 'none'}", fontsize=9)
     ax.legend()
     fig.tight_layout()
     fig.savefig(RESULTS / "update_precision.png", dpi=120)

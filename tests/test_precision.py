@@ -2,7 +2,7 @@
 import pytest
 import torch
 
-from torchrl_goalmap import keys
+from torchrl_goalmap import keys, precision
 from torchrl_goalmap.agent import make_agent
 from torchrl_goalmap.config import load_recipe
 from torchrl_goalmap.errors import ConfigError
@@ -96,5 +96,15 @@ def test_other_networks_run_under_autocast_and_return_float32(reach_env):
 
 def test_unknown_precision_names_the_valid_ones():
     recipe = load_recipe(None, ["policy.update_precision=float16"])
-    with pytest.raises(ConfigError, match=r"update_precision='float16'; valid: 'float32', 'bfloat16'"):
+    with pytest.raises(ConfigError,
+                       match=r"update_precision='float16'; valid: 'float32', 'bfloat16', 'auto'"):
         train_policy(recipe, progress=False)
+
+
+@pytest.mark.parametrize(("flags", "expected"), [((), None), (("avx512_bf16",), None),
+                                                  (("amx_bf16", "avx512_bf16"), torch.bfloat16)])
+def test_auto_picks_bfloat16_only_with_amx(monkeypatch, flags, expected):
+    monkeypatch.setattr(precision, "cpu_bf16_flags", lambda: flags)
+    assert precision.hidden_dtype("auto") is expected
+    assert precision.hidden_dtype("float32") is None
+    assert precision.hidden_dtype("bfloat16") is torch.bfloat16

@@ -50,7 +50,7 @@ class PolicyConfig:
     collector: str = doc("sync", "With workers > 1 — sync: MultiSyncCollector, the workers wait while the learner updates; async: MultiAsyncCollector, they keep collecting (each batch from one worker, policy weights up to a batch old).")
     learner_threads: int = doc(0, "Torch threads of the learner process; 0: every core for sync (the workers wait during updates), the cores left after the workers for async.")
     updates_per_batch: int = doc(40, "Gradient updates per update cycle.")
-    update_precision: str = doc("float32", "float32, or bfloat16: the update's hidden layers under torch.autocast(bfloat16); weights, optimiser, output layers and losses stay float32 (precision.py). Pays on CPUs with amx_bf16/avx512_bf16 (benchmarks/update_precision.py); emulated and slower elsewhere.")
+    update_precision: str = doc("float32", "float32, or bfloat16: the update's hidden layers under torch.autocast(bfloat16); weights, optimiser, output layers and losses stay float32 (precision.py). Pays on CPUs with amx_bf16/avx512_bf16 (benchmarks/update_precision.py); emulated and slower elsewhere. auto: bfloat16 where the CPU has amx_bf16, else float32.")
     total_frames: int = doc(5000, "Env steps of policy training.")
     buffer_size: int = doc(200_000, "Replay capacity in transitions (a multiple of the episode length).")
     her_ratio: float = doc(0.8, "Fraction of replayed transitions relabelled with a future achieved goal; 0 disables HER.")
