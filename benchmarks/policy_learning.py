@@ -41,7 +41,8 @@ def settings_of(recipe) -> dict:
     """The policy settings that tell runs of one task apart."""
     p = recipe.policy
     return {k: getattr(p, k) for k in ("batch_size", "gamma", "workers", "envs_per_worker",
-                                       "collector", "frames_per_batch", "updates_per_batch")}
+                                       "collector", "frames_per_batch", "updates_per_batch",
+                                       "update_precision")}
 
 
 def variant_of(run: dict) -> str:
@@ -49,9 +50,10 @@ def variant_of(run: dict) -> str:
     st = run.get("settings")
     if not st:
         return "recipe"
+    precision = st.get("update_precision", "float32")  # runs recorded before it was a key: float32
     return (f"batch {st['batch_size']}, gamma {st.get('gamma', 0.98)}, {st['workers']} workers x "
             f"{st.get('envs_per_worker', 1)} envs, {st['updates_per_batch']} updates per "
-            f"{st['frames_per_batch']} steps")
+            f"{st['frames_per_batch']} steps" + ("" if precision == "float32" else f", {precision} updates"))
 
 
 def evals_of(records: list[dict]) -> dict:
