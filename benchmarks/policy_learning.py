@@ -26,6 +26,7 @@ from matplotlib.ticker import FuncFormatter
 
 from torchrl_goalmap import checkpoint
 from torchrl_goalmap.config import load_recipe
+from torchrl_goalmap.precision import AUTO, hidden_dtype
 from torchrl_goalmap.train_policy import TRAIN_STATE_FILE, train_policy
 
 RECIPES = Path(__file__).parents[1] / "recipes"
@@ -38,11 +39,16 @@ TARGETS = {"FetchReach-v4": 0.95, "FetchPush-v4": 0.9, "FetchPickAndPlace-v4": 0
 
 
 def settings_of(recipe) -> dict:
-    """The policy settings that tell runs of one task apart."""
+    """The policy settings that tell runs of one task apart. ``update_precision: auto`` is
+    resolved on the machine that reads the recipe (float32 or bfloat16), as training there would
+    resolve it: give background runs an explicit precision, as benchmarks/results/ COMMANDs do."""
     p = recipe.policy
-    return {k: getattr(p, k) for k in ("batch_size", "gamma", "workers", "envs_per_worker",
-                                       "collector", "frames_per_batch", "updates_per_batch",
-                                       "update_precision")}
+    out = {k: getattr(p, k) for k in ("batch_size", "gamma", "workers", "envs_per_worker",
+                                      "collector", "frames_per_batch", "updates_per_batch",
+                                      "update_precision")}
+    if out["update_precision"] == AUTO:
+        out["update_precision"] = "float32" if hidden_dtype(AUTO) is None else "bfloat16"
+    return out
 
 
 def variant_of(run: dict) -> str:
