@@ -11,6 +11,10 @@ policy:
   # Measured (benchmarks/results/policy_learning.json), success at 400k: batch 1024 seeds 0/1/2
   # 0.87/0.85/0.94, median 0.87 (100 episodes per evaluation; ~2,960 s of training each);
   # seed 0 only: batch 512 0.52, batch 256 0.24 (50 episodes).
+  # auto: bfloat16 hidden layers in the update where the CPU has amx_bf16 (precision.py), float32
+  # elsewhere. Measured on a 2-core Intel Xeon with amx_bf16 (push_bf16/): seeds 0/1 0.95/0.92 at
+  # 400k in 1,368/1,383 s of training, where float32 took 1,895 s (seed 3: 0.96).
+  update_precision: auto
   batch_size: 1024
   workers: 2
   envs_per_worker: 2
