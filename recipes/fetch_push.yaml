@@ -8,8 +8,9 @@ policy:
   # earlier settings: batch 256, one env per worker (seed 0: 0.24 at 400k, first 0.9 at 600k).
   # policy.source=train trains one here, with these settings.
   source: zoo
-  # Measured (benchmarks/results/policy_learning.json), success at 400k: batch 1024 seeds 0/1/2
-  # 0.87/0.85/0.94, median 0.87 (100 episodes per evaluation; ~2,960 s of training each);
+  # Measured (benchmarks/results/policy_learning.json), success at 400k: batch 1024 in float32
+  # seeds 0/1/2 0.87/0.85/0.94, median 0.87 (100 episodes per evaluation; ~2,960 s of training
+  # each on a 2-core AMD EPYC);
   # seed 0 only: batch 512 0.52, batch 256 0.24 (50 episodes).
   # auto: bfloat16 hidden layers in the update where the CPU has amx_bf16 (precision.py), float32
   # elsewhere. Measured on a 2-core Intel Xeon with amx_bf16 (push_bf16/): seeds 0/1 0.95/0.92 at
