@@ -7,7 +7,10 @@ Collection is measured for one worker with one env, and ``--workers`` workers wi
 envs in ``--envs-per-worker`` (a comma list; gymnasium ``SyncVectorEnv`` inside each worker; the
 last is the headline ``training_path``); also the whole training loop's env steps/s with the sync
 and the async collector. Raw gymnasium is measured before and after the collection runs, and
-the ratio uses their mean: the machine's speed drifts.
+the ratio uses their mean: the machine's speed drifts. Between them, ``--workers`` raw loops run
+at once, one process each (``raw_gymnasium_concurrent``): what a core gives when every core
+steps, the most a ``--workers``-worker collector could reach; its ratio is reported beside the
+headline, which stays against the single raw loop.
 
 Writes benchmarks/results/throughput.json and throughput.png.
 """
@@ -16,6 +19,7 @@ from __future__ import annotations
 import argparse
 import copy
 import json
+import multiprocessing as mp
 import os
 import statistics
 import sys
@@ -43,23 +47,53 @@ from torchrl_goalmap.normalizer import NormalizerSnapshot
 from torchrl_goalmap.train_policy import DDPGUpdater, make_collector, shutdown_collector
 
 
-def raw_gymnasium(task: str, steps: int) -> float:
-    env: gym.Env = _make_gym(task)
-    env.reset(seed=0)
+def _raw_loop(env: gym.Env, steps: int) -> float:
     t0 = time.perf_counter()
     for _ in range(steps):
         _, _, terminated, truncated, _ = env.step(env.action_space.sample())
         if terminated or truncated:
             env.reset()
-    rate = steps / (time.perf_counter() - t0)
+    return steps / (time.perf_counter() - t0)
+
+
+def raw_gymnasium(task: str, steps: int) -> float:
+    """Steps/s of one env stepped with random actions in a plain gymnasium loop, on one core."""
+    env: gym.Env = _make_gym(task)
+    env.reset(seed=0)
+    rate = _raw_loop(env, steps)
     env.close()
     return rate
 
 
-def training_path(task: str, steps: int, workers: int, envs: int = 1) -> float:
+def _raw_process(task: str, steps: int, barrier, out) -> None:
+    env: gym.Env = _make_gym(task)
+    env.reset(seed=0)
+    barrier.wait()  # every loop starts together, after its process's start-up
+    out.put(_raw_loop(env, steps))
+    env.close()
+
+
+def raw_gymnasium_concurrent(task: str, steps: int, processes: int) -> list[float]:
+    """Steps/s of each of ``processes`` raw loops run at once, one process each: what one core
+    gives when every core steps (shared caches, memory, clock), the ceiling of a
+    ``processes``-worker collector. Not the headline ratio's baseline (that is one raw loop)."""
+    ctx = mp.get_context("spawn")
+    barrier, out = ctx.Barrier(processes), ctx.Queue()
+    procs = [ctx.Process(target=_raw_process, args=(task, steps, barrier, out))
+             for _ in range(processes)]
+    for proc in procs:
+        proc.start()
+    rates = [out.get(timeout=600) for _ in procs]
+    for proc in procs:
+        proc.join()
+    return rates
+
+
+def training_path(task: str, steps: int, workers: int, envs: int = 1, episodes: int = 1) -> float:
     """Env steps/s of the training path's collector (exploration policy included), ``workers``
-    processes of ``envs`` envs each, one episode per env per batch, at least 4 batches."""
-    per_batch = 50 * workers * envs
+    processes of ``envs`` envs each, ``episodes`` episodes per env per batch, at least 4
+    batches."""
+    per_batch = 50 * workers * envs * episodes
     steps = max(steps, 4 * per_batch)
     recipe = load_recipe(None, [f"env.task={task}", f"policy.workers={workers}",
                                 f"policy.envs_per_worker={envs}",
@@ -228,8 +262,11 @@ def plot(result: dict) -> None:
     fig, axes = plt.subplots(1, 2, figsize=(13, 4.5))
     names = ["raw\ngymnasium\n(1 core)", "training\npath\n1 worker"] + [
         f"{w} workers\nx {kk} envs" for kk in by_k]
-    axes[0].bar(names, [raw, collect["training_path_1_worker_1_env"]] +
-                [v["steps_per_s"] for v in by_k.values()])
+    heights = [raw, collect["training_path_1_worker_1_env"]] + [v["steps_per_s"] for v in by_k.values()]
+    if "raw_gymnasium_concurrent" in collect:  # older results lack it
+        names.insert(1, f"raw x {w}\nat once")
+        heights.insert(1, sum(collect["raw_gymnasium_concurrent"]))
+    axes[0].bar(names, heights)
     axes[0].axhline(raw * w, color="k", ls="--", lw=1, label=f"raw x {w} cores")
     axes[0].legend()
     axes[0].set_ylabel(f"{result['task']} steps/s")
@@ -252,6 +289,8 @@ def main(argv=None) -> int:
     parser.add_argument("--workers", type=int, default=2)
     parser.add_argument("--envs-per-worker", default="2,8,32",
                         help="comma list of envs per worker; the last is the headline")
+    parser.add_argument("--episodes-per-batch", type=int, default=1,
+                        help="episodes per env in each collected batch (a sync point each)")
     parser.add_argument("--repeats", type=int, default=200)
     parser.add_argument("--replot", action="store_true",
                         help="only redraw throughput.png from the committed throughput.json")
@@ -267,7 +306,8 @@ def main(argv=None) -> int:
 
     raw_before = raw_gymnasium(args.task, args.steps)
     single = training_path(args.task, args.steps, 1)
-    by_k = {kk: training_path(args.task, args.steps, w, kk) for kk in ks}
+    by_k = {kk: training_path(args.task, args.steps, w, kk, args.episodes_per_batch) for kk in ks}
+    concurrent = raw_gymnasium_concurrent(args.task, args.steps, w) if w > 1 else None
     raw_after = raw_gymnasium(args.task, args.steps)
     raw = (raw_before + raw_after) / 2
     vector = by_k[k]
@@ -285,7 +325,13 @@ def main(argv=None) -> int:
                "raw_gymnasium_before_after": [raw_before, raw_after],
                "by_envs_per_worker": {str(kk): {"steps_per_s": v, "ratio_per_core_to_raw": v / w / raw}
                                       for kk, v in by_k.items()},
-               "training_path_1_worker_1_env": single}
+               "training_path_1_worker_1_env": single,
+               "episodes_per_env_per_batch": args.episodes_per_batch}
+    if concurrent:
+        per_core = statistics.mean(concurrent)
+        collect |= {"raw_gymnasium_concurrent_per_core": per_core,
+                    "raw_gymnasium_concurrent": concurrent,
+                    "ratio_per_core_to_raw_concurrent": vector / w / per_core}
     path = write_json("throughput.json", {
         "command": "python benchmarks/throughput.py " + " ".join(sys.argv[1:] if argv is None else argv),
         "task": args.task, "steps": args.steps,
