@@ -5,6 +5,7 @@ relabel (the stock default) and a post-step one can be told apart.
 """
 import torch
 from tensordict import TensorDict
+from torchrl.data import HERReplayBuffer
 
 from torchrl_goalmap import keys
 from torchrl_goalmap.her import make_her_buffer
@@ -84,3 +85,16 @@ def test_sampling_after_the_storage_wraps_around():
 def test_no_relabelling_without_her():
     batch = _filled(her_ratio=0.0, reward_threshold=None).sample()
     assert torch.all(batch[keys.GOAL][:, 0] >= 100)
+
+
+def test_relabelling_matches_the_stock_buffer_draw_for_draw():
+    """The one-column goal read changes the cost, not the batch: same seed, same batch as
+    ``HERReplayBuffer``'s own relabelling on the same storage (wrapped around, too)."""
+    for rb in (_filled(her_ratio=0.8, reward_threshold=None),
+               _filled(capacity=2 * T + 2, episodes=5, her_ratio=0.8, reward_threshold=None)):
+        torch.manual_seed(0)
+        ours = rb.sample()
+        torch.manual_seed(0)
+        stock, _ = HERReplayBuffer._sample(rb, 512)
+        assert (ours == stock).all()
+        assert (ours[keys.GOAL][:, 0] < 100).any(), "nothing was relabelled"

@@ -13,6 +13,9 @@ Two traps, both handled here:
   tensor, which fails ("Boolean value of Tensor … ambiguous") once the storage is full. This
   subclass keys it on the number of writes instead.
 
+Sampling also reads the goal sources' achieved goal alone, not their whole transitions (the
+stock buffer gathers every key and keeps one; measured in ``benchmarks/her_sampling.py``).
+
 Episodes must be stored contiguously and end in ``("next", "done")``: one env per collector
 batch, or batches flattened env by env.
 """
@@ -39,11 +42,41 @@ class GoalHERReplayBuffer(HERReplayBuffer):
         self.relabel_all_rewards = relabel_all_rewards
 
     def _sample(self, batch_size):
-        data, info = super()._sample(batch_size)
+        # TorchRL's relabelling (its episode cache, goal-source draw and reward_fn), except that
+        # the goal sources' achieved goal is read as one column, where the stock buffer gathers
+        # every key of every source transition and keeps one.
+        data, info = super(HERReplayBuffer, self)._sample(batch_size)
+        self._relabel(data, info["index"])
         if self.relabel_all_rewards:
             with data.unlock_():
                 data.set_(self.reward_key, self.reward_fn(data).to(data.get(self.reward_key).dtype))
         return data, info
+
+    def _relabel(self, data: TensorDictBase, index) -> None:
+        """Gives the first ``her_ratio`` of a sampled batch HER goals and their rewards, in place."""
+        self._validate_storage_keys()
+        index = torch.as_tensor(index[0] if isinstance(index, tuple) else index)
+        n_her = int(index.shape[0] * self.her_ratio)
+        ends = self._get_episode_ends(self._storage)
+        if n_her == 0 or len(ends) == 0:
+            return
+        steps = index[:n_her]
+        starts, stops = self._get_episode_range(steps, ends)
+        goals = self._achieved_goals(
+            self._sample_goal_indices(steps, starts, stops, len(self._storage)))
+        relabelled = data[:n_her]
+        with data.unlock_():
+            relabelled.set_(self.goal_key, goals)
+            if relabelled.get(self._next_key(self.goal_key), None) is not None:
+                relabelled.set_(self._next_key(self.goal_key), goals)
+            relabelled.set_(self.reward_key, self.reward_fn(relabelled).to(
+                relabelled.get(self.reward_key).dtype))
+
+    def _achieved_goals(self, index: torch.Tensor) -> torch.Tensor:
+        columns = getattr(self._storage, "_storage", None)  # a tensor storage's TensorDict
+        if isinstance(columns, TensorDictBase):
+            return columns.get(self.achieved_goal_key)[index]
+        return self._storage.get(index).get(self.achieved_goal_key)
 
     def extend(self, data, *args, **kwargs):
         self._writes += 1
