@@ -1,14 +1,16 @@
-"""One HER sample (batch 1024) against how full the buffer is: torchrl_goalmap's buffer next to
-the stock ``torchrl.data.HERReplayBuffer`` relabelling, on the same storage.
+"""One HER sample (batch 1024) against how full the buffer is: torchrl_goalmap's buffer as
+training fills it, next to the stock ``torchrl.data.HERReplayBuffer`` relabelling.
 
     python benchmarks/her_sampling.py [--fills 5000,100000,1000000] [--repeats 200]
 
-The storage is filled with FetchPush-v4 transitions (one 5,000-step rollout, repeated: 50-step
-episodes), the training loop's keys and capacity 1M. At each fill both relabellings sample
-from the same buffer, interleaved five times (median); the stock one is ``HERReplayBuffer._sample``
-called on it, which gathers every key of each goal-source transition, where torchrl_goalmap reads
-their achieved goal alone. One thread, as a sync learner's sampling runs between updates.
-Writes benchmarks/results/her_sampling.json and her_sampling.png.
+Two buffers of capacity 1M are filled with the same FetchPush-v4 transitions (one 5,000-step
+rollout, repeated: 50-step episodes): one with every key an env step yields, one with the keys
+training stores (``her.stored_keys``: what the loss reads and HER relabels). At each fill, on the
+first buffer: ``stock_her`` (``HERReplayBuffer._sample``, which gathers every key of each
+goal-source transition) and ``goalmap_all_keys`` (the goal sources' achieved goal read alone);
+on the second, ``goalmap`` (the training path). Interleaved five times (median), one thread, as a
+sync learner samples between updates. Writes benchmarks/results/her_sampling.json and
+her_sampling.png.
 """
 from __future__ import annotations
 
@@ -25,8 +27,10 @@ from _common import RESULTS, write_json
 from throughput import time_ms
 from torchrl.data import HERReplayBuffer
 
+from torchrl_goalmap.agent import make_agent
 from torchrl_goalmap.envs import make_env
-from torchrl_goalmap.her import make_her_buffer
+from torchrl_goalmap.her import make_her_buffer, stored_keys
+from torchrl_goalmap.losses import GoalDDPGLoss
 
 TASK = "FetchPush-v4"
 
@@ -40,34 +44,36 @@ def main(argv=None) -> int:
     fills = [int(f) for f in args.fills.split(",")]
     torch.manual_seed(0)
     torch.set_num_threads(1)
-    chunk = make_env(TASK, seed=0).rollout(5000, break_when_any_done=False).reshape(-1)
-    rb = make_her_buffer(max(fills), args.batch_size)
-
-    def goalmap():
-        rb.sample()
-
-    def stock():
-        HERReplayBuffer._sample(rb, args.batch_size)
+    env = make_env(TASK, seed=0)
+    chunk = env.rollout(5000, break_when_any_done=False).reshape(-1)
+    agent = make_agent(env)
+    keep = stored_keys(chunk, GoalDDPGLoss(agent.actor, agent.critic).in_keys)
+    full, kept = (make_her_buffer(max(fills), args.batch_size) for _ in range(2))
+    samplers = {"stock_her": lambda: HERReplayBuffer._sample(full, args.batch_size),
+                "goalmap_all_keys": full.sample, "goalmap": kept.sample}
 
     rows, stored = [], 0
     for fill in fills:
         while stored < fill:
-            rb.extend(chunk[: fill - stored])
-            stored = len(rb)
-        runs = {"goalmap": [], "stock_her": []}
+            part = chunk[: fill - stored]
+            full.extend(part)
+            kept.extend(part.select(*keep))
+            stored = len(full)
+        runs = {name: [] for name in samplers}
         for _ in range(5):
-            runs["goalmap"].append(time_ms(goalmap, args.repeats // 5))
-            runs["stock_her"].append(time_ms(stock, args.repeats // 5))
+            for name, fn in samplers.items():
+                runs[name].append(time_ms(fn, args.repeats // 5))
         row = {"fill": stored, **{k: statistics.median(v) for k, v in runs.items()}}
-        row["ratio"] = row["goalmap"] / row["stock_her"]
+        row["ratio_to_stock"] = row["goalmap"] / row["stock_her"]
         rows.append(row)
         print(row, flush=True)
     path = write_json("her_sampling.json", {
         "command": "python benchmarks/her_sampling.py " + " ".join(sys.argv[1:] if argv is None else argv),
         "task": TASK, "batch_size": args.batch_size, "torch_threads": 1,
+        "keys_all": len(list(chunk.keys(True, True))), "keys_stored": len(keep),
         "unit": "ms per sample()", "by_fill": rows})
     fig, ax = plt.subplots(figsize=(6, 4))
-    for name in ("stock_her", "goalmap"):
+    for name in samplers:
         ax.plot([r["fill"] for r in rows], [r[name] for r in rows], "o-", label=name)
     ax.set_xscale("log")
     ax.set_xlabel("transitions stored")

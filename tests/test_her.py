@@ -98,3 +98,24 @@ def test_relabelling_matches_the_stock_buffer_draw_for_draw():
         stock, _ = HERReplayBuffer._sample(rb, 512)
         assert (ours == stock).all()
         assert (ours[keys.GOAL][:, 0] < 100).any(), "nothing was relabelled"
+
+
+def test_stored_keys_are_what_the_loss_and_her_read():
+    from torchrl_goalmap.agent import make_agent
+    from torchrl_goalmap.envs import make_env
+    from torchrl_goalmap.her import stored_keys
+    from torchrl_goalmap.losses import GoalDDPGLoss
+
+    env = make_env("FetchReach-v4", seed=0)
+    agent = make_agent(env, (16,))
+    loss = GoalDDPGLoss(agent.actor, agent.critic)
+    batch = env.rollout(100, break_when_any_done=False)
+    keep = stored_keys(batch, loss.in_keys)
+    assert keys.ACHIEVED_GOAL not in keep and keys.SUCCESS not in keep and keys.IS_INIT not in keep
+    assert keys.NEXT_ACHIEVED_GOAL in keep and (keys.NEXT, keys.DONE) in keep
+    rb = make_her_buffer(1000, 64)
+    rb.extend(batch.select(*keep))
+    sample = rb.sample()
+    assert set(sample.keys(True, True)) - {"index"} == set(keep)
+    out = loss(sample)  # everything the loss reads is there
+    assert torch.isfinite(out["loss_actor"]) and torch.isfinite(out["loss_value"])

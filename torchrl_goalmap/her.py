@@ -13,8 +13,9 @@ Two traps, both handled here:
   tensor, which fails ("Boolean value of Tensor … ambiguous") once the storage is full. This
   subclass keys it on the number of writes instead.
 
-Sampling also reads the goal sources' achieved goal alone, not their whole transitions (the
-stock buffer gathers every key and keeps one; measured in ``benchmarks/her_sampling.py``).
+Sampling is cheaper than the stock buffer's (``benchmarks/her_sampling.py``): training stores
+only the keys the loss and HER read (``stored_keys``), and the goal sources' achieved goal is
+read alone, not their whole transitions.
 
 Episodes must be stored contiguously and end in ``("next", "done")``: one env per collector
 batch, or batches flattened env by env.
@@ -93,6 +94,18 @@ class GoalHERReplayBuffer(HERReplayBuffer):
 
     def _storage_cache_key(self, storage) -> tuple:
         return (self._writes, len(storage))
+
+
+def stored_keys(batch: TensorDictBase, loss_keys) -> list:
+    """The keys of a collected ``batch`` a HER buffer needs: what the loss reads (its
+    ``in_keys``) and what HER relabels and finds episode ends with. The rest (the pre-step
+    achieved goal, success and ``is_init`` flags, truncation, collector ids: half the leaves)
+    would be gathered at every sample only to be dropped."""
+    her = [keys.GOAL, (keys.NEXT, keys.GOAL), keys.NEXT_ACHIEVED_GOAL, (keys.NEXT, keys.REWARD),
+           (keys.NEXT, keys.DONE), (keys.NEXT, "terminated")]
+    wanted = [k[0] if isinstance(k, tuple) and len(k) == 1 else k for k in (*her, *loss_keys)]
+    present = set(batch.keys(True, True))
+    return [k for k in dict.fromkeys(wanted) if k in present]
 
 
 class SparseGoalReward:

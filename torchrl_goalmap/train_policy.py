@@ -28,7 +28,7 @@ from torchrl_goalmap.envs import make_env
 from torchrl_goalmap.errors import ConfigError
 from torchrl_goalmap.evaluate import episode_metrics, goal_pairs, run_episodes, save_goal_pairs
 from torchrl_goalmap.exploration import GaussianEpsilonNoise
-from torchrl_goalmap.her import make_her_buffer
+from torchrl_goalmap.her import make_her_buffer, stored_keys
 from torchrl_goalmap.losses import GoalDDPGLoss
 from torchrl_goalmap.metrics import cpu_model, make_logger
 from torchrl_goalmap.normalizer import NormalizerSnapshot
@@ -285,11 +285,13 @@ def train_policy(
         return record
 
     next_checkpoint = env_steps + cfg.checkpoint_every_frames
+    keep = None
     for batch in collector or ():
         batch = batch.reshape(-1)  # worker by worker: episodes stay contiguous
         agent.normalizer.update(batch[keys.OBSERVATION], batch[keys.GOAL],
                                 batch[keys.NEXT_ACHIEVED_GOAL])
-        buffer.extend(batch)
+        keep = keep or stored_keys(batch, loss.in_keys)
+        buffer.extend(batch.select(*keep))
         for _ in range(cfg.updates_per_batch):
             out = updater.update(buffer.sample())
         updater.update_targets()
