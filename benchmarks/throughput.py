@@ -10,7 +10,9 @@ and the async collector. Raw gymnasium is measured before and after the collecti
 the ratio uses their mean: the machine's speed drifts. Between them, ``--workers`` raw loops run
 at once, one process each (``raw_gymnasium_concurrent``): what a core gives when every core
 steps, the most a ``--workers``-worker collector could reach; its ratio is reported beside the
-headline, which stays against the single raw loop.
+headline, which stays against the single raw loop. Also ``k`` (the headline's envs per worker)
+plain gymnasium envs stepped in turn on one core: a worker's simulators without a vector env or
+TorchRL, whose larger working set costs on its own.
 
 Writes benchmarks/results/throughput.json and throughput.png.
 """
@@ -62,6 +64,26 @@ def raw_gymnasium(task: str, steps: int) -> float:
     env.reset(seed=0)
     rate = _raw_loop(env, steps)
     env.close()
+    return rate
+
+
+def raw_gymnasium_envs(task: str, steps: int, envs: int) -> float:
+    """Steps/s of ``envs`` plain gymnasium envs stepped in turn with random actions, on one core:
+    what a worker's ``envs`` simulators cost with no vector env and no TorchRL (more memory in
+    play than one env: the working set grows with ``envs``)."""
+    pool = [_make_gym(task) for _ in range(envs)]
+    for i, env in enumerate(pool):
+        env.reset(seed=i)
+    n, t0 = 0, time.perf_counter()
+    while n < steps:
+        for env in pool:
+            _, _, terminated, truncated, _ = env.step(env.action_space.sample())
+            if terminated or truncated:
+                env.reset()
+        n += envs
+    rate = n / (time.perf_counter() - t0)
+    for env in pool:
+        env.close()
     return rate
 
 
@@ -263,9 +285,12 @@ def plot(result: dict) -> None:
     names = ["raw\ngymnasium\n(1 core)", "training\npath\n1 worker"] + [
         f"{w} workers\nx {kk} envs" for kk in by_k]
     heights = [raw, collect["training_path_1_worker_1_env"]] + [v["steps_per_s"] for v in by_k.values()]
-    if "raw_gymnasium_concurrent" in collect:  # older results lack it
+    if "raw_gymnasium_concurrent" in collect:  # older results lack these
         names.insert(1, f"raw x {w}\nat once")
         heights.insert(1, sum(collect["raw_gymnasium_concurrent"]))
+        k = collect["envs_per_worker"]
+        names.insert(2, f"raw, {k} envs\nin turn\n(1 core)")
+        heights.insert(2, collect[f"raw_gymnasium_{k}_envs_in_turn"])
     axes[0].bar(names, heights)
     axes[0].axhline(raw * w, color="k", ls="--", lw=1, label=f"raw x {w} cores")
     axes[0].legend()
@@ -308,6 +333,7 @@ def main(argv=None) -> int:
     single = training_path(args.task, args.steps, 1)
     by_k = {kk: training_path(args.task, args.steps, w, kk, args.episodes_per_batch) for kk in ks}
     concurrent = raw_gymnasium_concurrent(args.task, args.steps, w) if w > 1 else None
+    raw_k = raw_gymnasium_envs(args.task, args.steps, k)
     raw_after = raw_gymnasium(args.task, args.steps)
     raw = (raw_before + raw_after) / 2
     vector = by_k[k]
@@ -327,6 +353,8 @@ def main(argv=None) -> int:
                                       for kk, v in by_k.items()},
                "training_path_1_worker_1_env": single,
                "episodes_per_env_per_batch": args.episodes_per_batch}
+    collect |= {f"raw_gymnasium_{k}_envs_in_turn": raw_k,
+                "ratio_per_core_to_raw_envs_in_turn": vector / w / raw_k}
     if concurrent:
         per_core = statistics.mean(concurrent)
         collect |= {"raw_gymnasium_concurrent_per_core": per_core,
