@@ -1,6 +1,7 @@
 # FetchPickAndPlace-v4: the FetchPush settings (2 workers x 2 envs, 40 updates of batch 1024 per 200
-# steps). Measured, seed 0 (100 episodes per evaluation): 0.33 at 400k, first 0.81 at 920k, 0.77 at
-# 1M, 4,823 s of training on a 2-core Intel Xeon; that policy is the zoo's (recorded 0.74).
+# steps). Measured, seeds 0, 1, 2 (100 episodes per evaluation): 0.77, 0.77, 0.76 at 1M (best
+# 0.83, 0.81, 0.78; the median of the three peaks at 0.78), ~4,800-5,100 s of training each on a
+# 2-core Intel Xeon. Seed 0's policy is the zoo's (recorded 0.74).
 base: base.yaml
 env:
   task: FetchPickAndPlace-v4
