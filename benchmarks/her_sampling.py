@@ -47,8 +47,8 @@ def main(argv=None) -> int:
     env = make_env(TASK, seed=0)
     chunk = env.rollout(5000, break_when_any_done=False).reshape(-1)
     agent = make_agent(env)
-    keep = stored_keys(chunk, GoalDDPGLoss(agent.actor, agent.critic).in_keys)
     full, kept = (make_her_buffer(max(fills), args.batch_size) for _ in range(2))
+    keep = stored_keys(chunk, GoalDDPGLoss(agent.actor, agent.critic).in_keys, kept)
     samplers = {"stock_her": lambda: HERReplayBuffer._sample(full, args.batch_size),
                 "goalmap_all_keys": full.sample, "goalmap": kept.sample}
 

@@ -110,10 +110,10 @@ def test_stored_keys_are_what_the_loss_and_her_read():
     agent = make_agent(env, (16,))
     loss = GoalDDPGLoss(agent.actor, agent.critic)
     batch = env.rollout(100, break_when_any_done=False)
-    keep = stored_keys(batch, loss.in_keys)
+    rb = make_her_buffer(1000, 64)
+    keep = stored_keys(batch, loss.in_keys, rb)
     assert keys.ACHIEVED_GOAL not in keep and keys.SUCCESS not in keep and keys.IS_INIT not in keep
     assert keys.NEXT_ACHIEVED_GOAL in keep and (keys.NEXT, keys.DONE) in keep
-    rb = make_her_buffer(1000, 64)
     rb.extend(batch.select(*keep))
     sample = rb.sample()
     assert set(sample.keys(True, True)) - {"index"} == set(keep)

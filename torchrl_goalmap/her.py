@@ -70,8 +70,9 @@ class GoalHERReplayBuffer(HERReplayBuffer):
             relabelled.set_(self.goal_key, goals)
             if relabelled.get(self._next_key(self.goal_key), None) is not None:
                 relabelled.set_(self._next_key(self.goal_key), goals)
-            relabelled.set_(self.reward_key, self.reward_fn(relabelled).to(
-                relabelled.get(self.reward_key).dtype))
+            if not self.relabel_all_rewards:  # else _sample recomputes the whole batch's
+                relabelled.set_(self.reward_key, self.reward_fn(relabelled).to(
+                    relabelled.get(self.reward_key).dtype))
 
     def _achieved_goals(self, index: torch.Tensor) -> torch.Tensor:
         columns = getattr(self._storage, "_storage", None)  # a tensor storage's TensorDict
@@ -96,13 +97,13 @@ class GoalHERReplayBuffer(HERReplayBuffer):
         return (self._writes, len(storage))
 
 
-def stored_keys(batch: TensorDictBase, loss_keys) -> list:
-    """The keys of a collected ``batch`` a HER buffer needs: what the loss reads (its
-    ``in_keys``) and what HER relabels and finds episode ends with. The rest (the pre-step
-    achieved goal, success and ``is_init`` flags, truncation, collector ids: half the leaves)
-    would be gathered at every sample only to be dropped."""
-    her = [keys.GOAL, (keys.NEXT, keys.GOAL), keys.NEXT_ACHIEVED_GOAL, (keys.NEXT, keys.REWARD),
-           (keys.NEXT, keys.DONE), (keys.NEXT, "terminated")]
+def stored_keys(batch: TensorDictBase, loss_keys, buffer: HERReplayBuffer) -> list:
+    """The keys of a collected ``batch`` that ``buffer`` needs: what the loss reads (its
+    ``in_keys``) and what HER relabels and finds episode ends with (the buffer's own keys). The
+    rest (the pre-step achieved goal, success and ``is_init`` flags, truncation, collector ids:
+    half the leaves) would be gathered at every sample only to be dropped."""
+    her = [buffer.goal_key, buffer._next_key(buffer.goal_key), buffer.achieved_goal_key,
+           buffer.reward_key, buffer.end_key, buffer._terminated_key()]
     wanted = [k[0] if isinstance(k, tuple) and len(k) == 1 else k for k in (*her, *loss_keys)]
     present = set(batch.keys(True, True))
     return [k for k in dict.fromkeys(wanted) if k in present]

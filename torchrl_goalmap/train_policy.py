@@ -290,7 +290,7 @@ def train_policy(
         batch = batch.reshape(-1)  # worker by worker: episodes stay contiguous
         agent.normalizer.update(batch[keys.OBSERVATION], batch[keys.GOAL],
                                 batch[keys.NEXT_ACHIEVED_GOAL])
-        keep = keep or stored_keys(batch, loss.in_keys)
+        keep = keep or stored_keys(batch, loss.in_keys, buffer)
         buffer.extend(batch.select(*keep))
         for _ in range(cfg.updates_per_batch):
             out = updater.update(buffer.sample())
