@@ -12,7 +12,7 @@ at once, one process each (``raw_gymnasium_concurrent``): what a core gives when
 steps, the most a ``--workers``-worker collector could reach; its ratio is reported beside the
 headline, which stays against the single raw loop. Also ``k`` (the headline's envs per worker)
 plain gymnasium envs stepped in turn on one core: a worker's simulators without a vector env or
-TorchRL, whose larger working set costs on its own.
+TorchRL.
 
 Writes benchmarks/results/throughput.json and throughput.png.
 """
@@ -49,39 +49,26 @@ from torchrl_goalmap.normalizer import NormalizerSnapshot
 from torchrl_goalmap.train_policy import DDPGUpdater, make_collector, shutdown_collector
 
 
-def _raw_loop(env: gym.Env, steps: int) -> float:
-    t0 = time.perf_counter()
-    for _ in range(steps):
-        _, _, terminated, truncated, _ = env.step(env.action_space.sample())
-        if terminated or truncated:
-            env.reset()
-    return steps / (time.perf_counter() - t0)
-
-
-def raw_gymnasium(task: str, steps: int) -> float:
-    """Steps/s of one env stepped with random actions in a plain gymnasium loop, on one core."""
-    env: gym.Env = _make_gym(task)
-    env.reset(seed=0)
-    rate = _raw_loop(env, steps)
-    env.close()
-    return rate
-
-
-def raw_gymnasium_envs(task: str, steps: int, envs: int) -> float:
-    """Steps/s of ``envs`` plain gymnasium envs stepped in turn with random actions, on one core:
-    what a worker's ``envs`` simulators cost with no vector env and no TorchRL (more memory in
-    play than one env: the working set grows with ``envs``)."""
-    pool = [_make_gym(task) for _ in range(envs)]
-    for i, env in enumerate(pool):
-        env.reset(seed=i)
+def _raw_loop(pool: list[gym.Env], steps: int) -> float:
+    """Steps/s of the envs of ``pool`` stepped in turn with random actions (at least ``steps``)."""
     n, t0 = 0, time.perf_counter()
     while n < steps:
         for env in pool:
             _, _, terminated, truncated, _ = env.step(env.action_space.sample())
             if terminated or truncated:
                 env.reset()
-        n += envs
-    rate = n / (time.perf_counter() - t0)
+        n += len(pool)
+    return n / (time.perf_counter() - t0)
+
+
+def raw_gymnasium(task: str, steps: int, envs: int = 1) -> float:
+    """Steps/s of ``envs`` plain gymnasium envs stepped in turn with random actions, on one core:
+    one env is the headline's baseline; ``envs`` of them are a worker's simulators with no vector
+    env and no TorchRL."""
+    pool = [_make_gym(task) for _ in range(envs)]
+    for i, env in enumerate(pool):
+        env.reset(seed=i)
+    rate = _raw_loop(pool, steps)
     for env in pool:
         env.close()
     return rate
@@ -91,7 +78,7 @@ def _raw_process(task: str, steps: int, barrier, out) -> None:
     env: gym.Env = _make_gym(task)
     env.reset(seed=0)
     barrier.wait()  # every loop starts together, after its process's start-up
-    out.put(_raw_loop(env, steps))
+    out.put(_raw_loop([env], steps))
     env.close()
 
 
@@ -333,7 +320,7 @@ def main(argv=None) -> int:
     single = training_path(args.task, args.steps, 1)
     by_k = {kk: training_path(args.task, args.steps, w, kk, args.episodes_per_batch) for kk in ks}
     concurrent = raw_gymnasium_concurrent(args.task, args.steps, w) if w > 1 else None
-    raw_k = raw_gymnasium_envs(args.task, args.steps, k)
+    raw_k = raw_gymnasium(args.task, args.steps, k)
     raw_after = raw_gymnasium(args.task, args.steps)
     raw = (raw_before + raw_after) / 2
     vector = by_k[k]
