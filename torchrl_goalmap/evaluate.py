@@ -1,11 +1,14 @@
 """Deterministic evaluation: success, goal error, and the (asked goal, reached goal) pairs."""
 from __future__ import annotations
 
+from pathlib import Path
+
 import torch
 from tensordict import TensorDict
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 
 from torchrl_goalmap import keys
+from torchrl_goalmap.errors import CheckpointError
 
 
 @torch.no_grad()
@@ -40,5 +43,19 @@ def save_goal_pairs(pairs: TensorDict, path) -> None:
 
 
 def load_goal_pairs(path) -> TensorDict:
-    data = torch.load(path, weights_only=True)
-    return TensorDict(data, batch_size=[data["asked_goal"].shape[0]])
+    """The (asked, reached) goal pairs of ``save_goal_pairs``; a bad file is a ``CheckpointError``."""
+    path = Path(path)
+    if not path.exists():
+        raise CheckpointError(f"goal pairs {str(path)!r} not found")
+    try:
+        data = torch.load(path, map_location="cpu", weights_only=True)
+    except Exception as err:  # noqa: BLE001 - any unpickling failure means a bad file
+        raise CheckpointError(f"goal pairs {str(path)!r} are corrupt or not a torch file ({type(err).__name__})") from None
+    found = sorted(data) if isinstance(data, dict) else type(data).__name__
+    if not isinstance(data, dict) or not {"asked_goal", "reached_goal"} <= set(data):
+        raise CheckpointError(f"goal pairs {str(path)!r} hold {found}; expected 'asked_goal' and 'reached_goal'")
+    asked, reached = data["asked_goal"], data["reached_goal"]
+    if asked.ndim != 2 or asked.shape != reached.shape:
+        raise CheckpointError(f"goal pairs {str(path)!r}: asked_goal {tuple(asked.shape)} and reached_goal "
+                              f"{tuple(reached.shape)} must both be [pairs, goal_dim]")
+    return TensorDict(data, batch_size=[asked.shape[0]])

@@ -1,0 +1,78 @@
+"""The checkpoint zoo: every committed entry is complete, loads with weights_only=True into its
+task's env, and every recipe that defaults to the zoo has a policy there."""
+from pathlib import Path
+
+import pytest
+import torch
+
+from torchrl_goalmap import checkpoint
+from torchrl_goalmap.config import load_recipe
+from torchrl_goalmap.envs import TASKS, make_env
+from torchrl_goalmap.errors import CheckpointError
+from torchrl_goalmap.evaluate import load_goal_pairs, run_episodes
+from torchrl_goalmap.zoo import ZOO_DIR, load_zoo_policy, zoo_goal_pairs_path, zoo_index, zoo_path
+
+INDEX = zoo_index()
+RECIPES = sorted((Path(__file__).parents[1] / "recipes").glob("*.yaml"))
+
+
+@pytest.mark.parametrize("task", sorted(INDEX))
+def test_zoo_entry_is_complete_and_loads_weights_only(task):
+    entry = INDEX[task]
+    assert task in TASKS
+    assert 0.0 <= entry["recorded_success_rate"] <= 1.0
+    assert entry["recorded_episodes"] >= 100 and entry["env_steps"] > 0
+    assert entry["train_command"].startswith("goalmap ")
+    state = torch.load(zoo_path(task), map_location="cpu", weights_only=True)
+    assert state["format"] == checkpoint.POLICY_FORMAT and state["task"] == task
+    assert "critic" not in state, "the zoo ships the actor and normaliser only"
+    pairs = load_goal_pairs(zoo_goal_pairs_path(task))
+    assert pairs.batch_size[0] >= 100 and pairs["asked_goal"].shape[-1] == 3
+
+
+@pytest.mark.parametrize("task", sorted(INDEX))
+def test_zoo_policy_acts_in_its_env(task):
+    env = make_env(task, seed=0)
+    agent, info = load_zoo_policy(task, env)
+    assert info["env_steps"] == INDEX[task]["env_steps"]
+    (episode,) = run_episodes(env, agent.actor, 1, max_steps=5)
+    env.close()
+    action = episode["action"]
+    assert action.shape == (5, 4) and torch.isfinite(action).all() and action.abs().max() <= 1.0
+
+
+@pytest.mark.parametrize("path", RECIPES, ids=lambda p: p.name)
+def test_recipes_that_default_to_the_zoo_have_a_zoo_policy(path):
+    recipe = load_recipe(path)
+    if recipe.policy.source == "zoo":
+        assert recipe.env.task in INDEX, f"{path.name} uses the zoo, which has no {recipe.env.task}"
+
+
+def test_every_task_is_in_the_zoo():
+    assert sorted(INDEX) == sorted(TASKS)
+
+
+def test_task_not_in_zoo_is_a_clear_error(monkeypatch):
+    monkeypatch.setattr("torchrl_goalmap.zoo.zoo_index", lambda: {})
+    with pytest.raises(CheckpointError, match="no zoo policy for 'FetchSlide-v4'; the zoo has: none"):
+        zoo_path("FetchSlide-v4")
+
+
+@pytest.mark.parametrize("content, message", [
+    (b"not a torch file", "corrupt or not a torch file"),
+    (None, "expected 'asked_goal' and 'reached_goal'"),
+])
+def test_bad_goal_pairs_file_is_a_clear_error(tmp_path, content, message):
+    path = tmp_path / "pairs.pt"
+    if content is None:
+        torch.save({"asked": torch.zeros(3, 3)}, path)
+    else:
+        path.write_bytes(content)
+    with pytest.raises(CheckpointError, match=message):
+        load_goal_pairs(path)
+    with pytest.raises(CheckpointError, match="not found"):
+        load_goal_pairs(tmp_path / "missing.pt")
+
+
+def test_zoo_files_are_small():
+    assert sum(p.stat().st_size for p in ZOO_DIR.glob("*.pt")) < 10 * 2**20
