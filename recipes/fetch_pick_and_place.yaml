@@ -6,6 +6,8 @@ base: base.yaml
 env:
   task: FetchPickAndPlace-v4
 policy:
+  # The zoo's policy by default (no policy training); policy.source=train trains one here.
+  source: zoo
   batch_size: 1024
   workers: 2
   envs_per_worker: 2

@@ -1,12 +1,18 @@
 # FetchSlide-v4: the FetchPush settings (2 workers x 2 envs, 40 updates of batch 1024 per 200
-# steps); not yet trained to its target here.
+# steps), bfloat16 updates where the CPU has amx_bf16 (auto). Measured on a 2-core Intel Xeon
+# (bfloat16 there), 100 episodes per evaluation: seed 0 first >= 0.5 at 340k, 0.72 at 700k;
+# seed 1 first >= 0.5 at 360k, 0.56 at 700k (benchmarks/results/slide_auto/). Seed 0's 700k
+# policy is the zoo's (recorded 0.60 over 500 episodes).
 base: base.yaml
 env:
   task: FetchSlide-v4
 policy:
+  # The zoo's policy by default (no policy training); policy.source=train trains one here.
+  source: zoo
   batch_size: 1024
   workers: 2
   envs_per_worker: 2
+  update_precision: auto
   frames_per_batch: 200
   updates_per_batch: 40
   total_frames: 2000000
