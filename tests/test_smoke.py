@@ -6,6 +6,7 @@ import pytest
 
 from torchrl_goalmap.cli import main
 from torchrl_goalmap.config import load_recipe
+from torchrl_goalmap.zoo import zoo_index
 
 RECIPES = [p for p in sorted((Path(__file__).parents[1] / "recipes").glob("*.yaml"))
            if p.name != "base.yaml"]
@@ -42,19 +43,29 @@ def test_wandb_offline_backend(tmp_path, monkeypatch):
     assert list((out / "metrics").rglob("*.wandb")), "an offline wandb run was written"
 
 
-def test_zoo_source_needs_no_policy_training(tmp_path):
+ZOO_RECIPES = [p for p in RECIPES if load_recipe(p).policy.source == "zoo"]
+
+
+@pytest.mark.parametrize("recipe", ZOO_RECIPES, ids=lambda p: p.name)
+def test_zoo_recipes_run_with_no_policy_training(recipe, tmp_path):
     out = tmp_path / "run"
-    reach = next(p for p in RECIPES if p.name == "fetch_reach.yaml")
-    assert main(["run", str(reach), "policy.source=zoo", "distance.steps=5", "evaluation.episodes=2",
-                 "--out", str(out)]) == 0
+    assert main(["run", str(recipe), "distance.steps=5", "evaluation.episodes=2", "--out", str(out)]) == 0
     stages = json.loads((out / "stages.json").read_text())
     assert stages["train_policy"]["source"] == "zoo" and stages["train_policy"]["wall_time_s"] == 0.0
     assert not list((out / "metrics").rglob("policy/**/*.csv")), "no policy training ran"
-    assert json.loads((out / "summary.json").read_text())["oracle_success_rate"] == 1.0
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["episodes"] == 2
+    assert summary["env_steps"] == zoo_index()[load_recipe(recipe).env.task]["env_steps"], "the zoo policy's"
+    if recipe.name == "fetch_reach.yaml":
+        assert summary["oracle_success_rate"] == 1.0
+
+
+def test_every_task_recipe_defaults_to_the_zoo():
+    tasks = {load_recipe(p).env.task for p in ZOO_RECIPES}
+    assert tasks == {"FetchReach-v4", "FetchPush-v4", "FetchPickAndPlace-v4", "FetchSlide-v4"}
 
 
 @pytest.mark.parametrize("override, message", [
-    ("env.task=FetchSlide-v4", "no zoo policy for 'FetchSlide-v4'"),
     ("policy.source=borrow", "policy.source='borrow'; valid: 'train', 'zoo'"),
     ("env.action_frame=mirror_y", "acts in action frame 'identity'; this recipe asks for env.action_frame='mirror_y'"),
 ])
@@ -62,3 +73,12 @@ def test_bad_policy_source_is_a_clear_error(tmp_path, capsys, override, message)
     reach = next(p for p in RECIPES if p.name == "fetch_reach.yaml")
     assert main(["train-policy", str(reach), "policy.source=zoo", override, "--out", str(tmp_path)]) == 2
     assert message in capsys.readouterr().err
+
+
+def test_task_missing_from_the_zoo_is_a_clear_error(tmp_path, capsys, monkeypatch):
+    index = {k: v for k, v in zoo_index().items() if k != "FetchSlide-v4"}
+    monkeypatch.setattr("torchrl_goalmap.zoo.zoo_index", lambda: index)
+    reach = next(p for p in RECIPES if p.name == "fetch_reach.yaml")
+    assert main(["train-policy", str(reach), "policy.source=zoo", "env.task=FetchSlide-v4",
+                 "--out", str(tmp_path)]) == 2
+    assert "no zoo policy for 'FetchSlide-v4'; the zoo has: FetchReach-v4" in capsys.readouterr().err

@@ -52,12 +52,6 @@ def test_every_task_is_in_the_zoo():
     assert sorted(INDEX) == sorted(TASKS)
 
 
-def test_task_not_in_zoo_is_a_clear_error(monkeypatch):
-    monkeypatch.setattr("torchrl_goalmap.zoo.zoo_index", lambda: {})
-    with pytest.raises(CheckpointError, match="no zoo policy for 'FetchSlide-v4'; the zoo has: none"):
-        zoo_path("FetchSlide-v4")
-
-
 @pytest.mark.parametrize("content, message", [
     (b"not a torch file", "corrupt or not a torch file"),
     (None, "expected 'asked_goal' and 'reached_goal'"),
