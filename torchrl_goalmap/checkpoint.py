@@ -21,14 +21,19 @@ def save(obj: dict, path: str | Path) -> None:
     tmp.replace(path)  # atomic: a crash mid-write never leaves a half-written checkpoint
 
 
-def load(path: str | Path, expected_format: str) -> dict:
+def read(path: str | Path, what: str = "checkpoint"):
+    """``torch.load(weights_only=True)`` of ``path``; missing or unreadable is a ``CheckpointError``."""
     path = Path(path)
     if not path.exists():
-        raise CheckpointError(f"checkpoint {str(path)!r} not found")
+        raise CheckpointError(f"{what} {str(path)!r} not found")
     try:
-        obj = torch.load(path, map_location="cpu", weights_only=True)
+        return torch.load(path, map_location="cpu", weights_only=True)
     except Exception as err:  # noqa: BLE001 - any unpickling failure means a bad file
-        raise CheckpointError(f"checkpoint {str(path)!r} is corrupt or not a torch file ({type(err).__name__})") from None
+        raise CheckpointError(f"{what} {str(path)!r} is corrupt or not a torch file ({type(err).__name__})") from None
+
+
+def load(path: str | Path, expected_format: str) -> dict:
+    obj = read(path)
     fmt = obj.get("format") if isinstance(obj, dict) else None
     if fmt != expected_format:
         raise CheckpointError(f"checkpoint {str(path)!r} has format {fmt!r}; expected {expected_format!r}")

@@ -1,13 +1,11 @@
 """Deterministic evaluation: success, goal error, and the (asked goal, reached goal) pairs."""
 from __future__ import annotations
 
-from pathlib import Path
-
 import torch
 from tensordict import TensorDict
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 
-from torchrl_goalmap import keys
+from torchrl_goalmap import checkpoint, keys
 from torchrl_goalmap.errors import CheckpointError
 
 
@@ -44,13 +42,7 @@ def save_goal_pairs(pairs: TensorDict, path) -> None:
 
 def load_goal_pairs(path) -> TensorDict:
     """The (asked, reached) goal pairs of ``save_goal_pairs``; a bad file is a ``CheckpointError``."""
-    path = Path(path)
-    if not path.exists():
-        raise CheckpointError(f"goal pairs {str(path)!r} not found")
-    try:
-        data = torch.load(path, map_location="cpu", weights_only=True)
-    except Exception as err:  # noqa: BLE001 - any unpickling failure means a bad file
-        raise CheckpointError(f"goal pairs {str(path)!r} are corrupt or not a torch file ({type(err).__name__})") from None
+    data = checkpoint.read(path, "goal pairs")
     found = sorted(data) if isinstance(data, dict) else type(data).__name__
     if not isinstance(data, dict) or not {"asked_goal", "reached_goal"} <= set(data):
         raise CheckpointError(f"goal pairs {str(path)!r} hold {found}; expected 'asked_goal' and 'reached_goal'")
