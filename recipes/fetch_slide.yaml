@@ -1,8 +1,8 @@
 # FetchSlide-v4: the FetchPush settings (2 workers x 2 envs, 40 updates of batch 1024 per 200
 # steps), bfloat16 updates where the CPU has amx_bf16 (auto). Measured on a 2-core Intel Xeon
-# (bfloat16 there), 100 episodes per evaluation: seed 0 first >= 0.5 at 340k, 0.72 at 700k;
-# seed 1 first >= 0.5 at 360k, 0.56 at 700k (benchmarks/results/slide_auto/). Seed 0's 700k
-# policy is the zoo's (recorded 0.60 over 500 episodes).
+# (bfloat16 there), 100 episodes per evaluation, seeds 0/1/2: first >= 0.5 at 340k/360k/300k,
+# 0.72/0.56/0.54 at 700k; median first >= 0.5 at 340k (benchmarks/results/slide_auto/). Seed 0's
+# 700k policy is the zoo's (recorded 0.60 over 500 episodes).
 base: base.yaml
 env:
   task: FetchSlide-v4
