@@ -54,14 +54,16 @@ def test_every_task_is_in_the_zoo():
 
 @pytest.mark.parametrize("content, message", [
     (b"not a torch file", "corrupt or not a torch file"),
-    (None, "expected 'asked_goal' and 'reached_goal'"),
+    ({"asked": torch.zeros(3, 3)}, "hold \\['asked'\\]; expected 'asked_goal' and 'reached_goal'"),
+    ({"asked_goal": torch.zeros(3, 3), "reached_goal": torch.zeros(2, 3)},
+     "asked_goal \\(3, 3\\) and reached_goal \\(2, 3\\) must both be \\[pairs, goal_dim\\]"),
 ])
 def test_bad_goal_pairs_file_is_a_clear_error(tmp_path, content, message):
     path = tmp_path / "pairs.pt"
-    if content is None:
-        torch.save({"asked": torch.zeros(3, 3)}, path)
-    else:
+    if isinstance(content, bytes):
         path.write_bytes(content)
+    else:
+        torch.save(content, path)
     with pytest.raises(CheckpointError, match=message):
         load_goal_pairs(path)
     with pytest.raises(CheckpointError, match="not found"):
