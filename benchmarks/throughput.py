@@ -14,6 +14,10 @@ headline, which stays against the single raw loop. Also ``k`` (the headline's en
 plain gymnasium envs stepped in turn on one core: a worker's simulators without a vector env or
 TorchRL.
 
+The update is timed for torchrl_goalmap (``DDPGUpdater``), TorchRL's own ``DDPGLoss.forward``
+route to the same losses, and plain PyTorch with each Adam implementation (default per-tensor
+loop, foreach, fused) and with its losses under ``torch.compile``.
+
 Writes benchmarks/results/throughput.json and throughput.png.
 """
 from __future__ import annotations
@@ -127,36 +131,52 @@ def training_path(task: str, steps: int, workers: int, envs: int = 1, episodes: 
 class PlainDDPG:
     """The same update in plain PyTorch: normalise, clipped TD(0) target, action L2, Polyak."""
 
-    def __init__(self, obs_dim, goal_dim, act_dim, gamma=0.98, cells=256, foreach=None):
+    def __init__(self, obs_dim, goal_dim, act_dim, gamma=0.98, cells=256, foreach=None,
+                 fused=None, compile=False):
         def mlp(i, o):
             return nn.Sequential(nn.Linear(i, cells), nn.ReLU(), nn.Linear(cells, cells), nn.ReLU(),
                                  nn.Linear(cells, cells), nn.ReLU(), nn.Linear(cells, o))
         self.actor, self.critic = mlp(obs_dim + goal_dim, act_dim), mlp(obs_dim + goal_dim + act_dim, 1)
         self.actor_t, self.critic_t = copy.deepcopy(self.actor), copy.deepcopy(self.critic)
-        self.oa = torch.optim.Adam(self.actor.parameters(), 1e-3, foreach=foreach)
-        self.oc = torch.optim.Adam(self.critic.parameters(), 1e-3, foreach=foreach)
+        adam = {"foreach": foreach, "fused": fused}
+        self.oa = torch.optim.Adam(self.actor.parameters(), 1e-3, **adam)
+        self.oc = torch.optim.Adam(self.critic.parameters(), 1e-3, **adam)
         self.gamma = gamma
         self.obs_mean, self.obs_std = torch.zeros(obs_dim), torch.ones(obs_dim)
         self.goal_mean, self.goal_std = torch.zeros(goal_dim), torch.ones(goal_dim)
+        # torch.compile (inductor) of the forward and backward of both losses
+        self.compiled = compile
+        self.losses = torch.compile(self._losses, dynamic=False) if compile else self._losses
 
     def _x(self, o, g):
         o = ((o.clamp(-200, 200) - self.obs_mean) / self.obs_std).clamp(-5, 5)
         g = ((g.clamp(-200, 200) - self.goal_mean) / self.goal_std).clamp(-5, 5)
         return torch.cat([o, g], -1)
 
-    def update(self, o, g, a, r, o2, g2):
+    def _losses(self, o, g, a, r, o2, g2):
         x, x2 = self._x(o, g), self._x(o2, g2)
         with torch.no_grad():
             a2 = torch.tanh(self.actor_t(x2))
             target = (r + self.gamma * self.critic_t(torch.cat([x2, a2], -1))).clamp(-1 / (1 - self.gamma), 0)
         loss_c = (self.critic(torch.cat([x, a], -1)) - target).pow(2).mean()
         pi = torch.tanh(self.actor(x))
-        q = self.critic(torch.cat([x, pi], -1))
+        if self.compiled:  # one backward of the sum: the actor loss reads detached critic weights
+            frozen = {n: p.detach() for n, p in self.critic.named_parameters()}
+            q = torch.func.functional_call(self.critic, frozen, (torch.cat([x, pi], -1),))
+        else:
+            q = self.critic(torch.cat([x, pi], -1))
         loss_a = -q.mean() + pi.pow(2).mean()
+        return loss_c, loss_a
+
+    def update(self, o, g, a, r, o2, g2):
+        loss_c, loss_a = self.losses(o, g, a, r, o2, g2)
         self.oc.zero_grad()
         self.oa.zero_grad()
-        loss_c.backward(inputs=list(self.critic.parameters()))
-        loss_a.backward(inputs=list(self.actor.parameters()))
+        if self.compiled:  # a compiled graph is one autograd node for both losses
+            (loss_c + loss_a).backward()
+        else:
+            loss_c.backward(inputs=list(self.critic.parameters()))
+            loss_a.backward(inputs=list(self.actor.parameters()))
         self.oc.step()
         self.oa.step()
 
@@ -191,8 +211,13 @@ def update_times(task: str, repeats: int, batch_size: int = 256) -> dict:
     updater = DDPGUpdater(loss, recipe.policy)
     obs_dim, goal_dim = batch[keys.OBSERVATION].shape[-1], batch[keys.GOAL].shape[-1]
     plain = PlainDDPG(obs_dim, goal_dim, batch[keys.ACTION].shape[-1])
-    # the same, with the multi-tensor Adam torchrl_goalmap uses (plain Adam's CPU default loops)
-    plain_foreach = PlainDDPG(obs_dim, goal_dim, batch[keys.ACTION].shape[-1], foreach=True)
+    # the same with Adam's multi-tensor and fused implementations (CPU Adam's default loops over
+    # the tensors; torchrl_goalmap uses fused, train_policy.adam_implementation), and the losses
+    # under torch.compile (default Adam)
+    act_dim = batch[keys.ACTION].shape[-1]
+    plain_foreach = PlainDDPG(obs_dim, goal_dim, act_dim, foreach=True)
+    plain_fused = PlainDDPG(obs_dim, goal_dim, act_dim, fused=True)
+    plain_compiled = PlainDDPG(obs_dim, goal_dim, act_dim, fused=True, compile=True)
     t = (batch[keys.OBSERVATION], batch[keys.GOAL], batch[keys.ACTION], batch["next", keys.REWARD],
          batch["next", keys.OBSERVATION], batch["next", keys.GOAL])
     cycle = 40
@@ -216,21 +241,24 @@ def update_times(task: str, repeats: int, batch_size: int = 256) -> dict:
             impl.update(*t)
         impl.polyak()
 
-    def plain_foreach_cycle():
-        plain_cycle(plain_foreach)
-
-    out = {"goalmap": [], "torchrl_ddpg_loss": [], "plain_torch": [], "plain_torch_foreach_adam": []}
+    variants = {"goalmap": goalmap_cycle, "torchrl_ddpg_loss": torchrl_loss_cycle,
+                "plain_torch": plain_cycle,
+                "plain_torch_foreach_adam": lambda: plain_cycle(plain_foreach),
+                "plain_torch_fused_adam": lambda: plain_cycle(plain_fused),
+                "plain_torch_compiled_fused_adam": lambda: plain_cycle(plain_compiled)}
+    t0 = time.perf_counter()
+    plain_compiled.update(*t)  # compiles
+    compile_s = time.perf_counter() - t0
+    out = {name: [] for name in variants}
     cycles = max(1, repeats // cycle)
     for _ in range(5):
-        out["goalmap"].append(time_ms(goalmap_cycle, cycles, warmup=1) / cycle)
-        out["torchrl_ddpg_loss"].append(time_ms(torchrl_loss_cycle, cycles, warmup=1) / cycle)
-        out["plain_torch"].append(time_ms(plain_cycle, cycles, warmup=1) / cycle)
-        out["plain_torch_foreach_adam"].append(time_ms(plain_foreach_cycle, cycles, warmup=1) / cycle)
+        for name, fn in variants.items():
+            out[name].append(time_ms(fn, cycles, warmup=1) / cycle)
     rb = make_her_buffer(100_000, batch_size)
     rb.extend(env.rollout(5000, break_when_any_done=False).reshape(-1))
     rb.sample()
     return {k: statistics.median(v) for k, v in out.items()} | {
-        f"her_sample_{batch_size}": time_ms(rb.sample, repeats)}
+        f"her_sample_{batch_size}": time_ms(rb.sample, repeats), "compile_s": compile_s}
 
 
 def training_loop(task: str, steps: int, workers: int, envs: int) -> dict:
@@ -259,7 +287,11 @@ def training_loop(task: str, steps: int, workers: int, envs: int) -> dict:
 
 
 def _update_row(updates: dict, batch_size: int, threads: int) -> dict:
-    return {**updates, "batch_size": batch_size, "torch_threads": threads,
+    # goalmap's time over plain PyTorch's as one writes it (default Adam), and over plain PyTorch
+    # with the Adam implementation goalmap uses (fused): like for like
+    ratios = {"goalmap_over_plain_torch": updates["goalmap"] / updates["plain_torch"],
+              "goalmap_over_plain_torch_same_adam": updates["goalmap"] / updates["plain_torch_fused_adam"]}
+    return {**updates, **ratios, "batch_size": batch_size, "torch_threads": threads,
             "measured_as": f"cycles of 40 updates (batch {batch_size}) + 1 target update, / 40"}
 
 
@@ -282,10 +314,12 @@ def plot(result: dict) -> None:
     axes[0].axhline(raw * w, color="k", ls="--", lw=1, label=f"raw x {w} cores")
     axes[0].legend()
     axes[0].set_ylabel(f"{result['task']} steps/s")
-    axes[1].bar(["plain\nPyTorch", "plain PyTorch\nforeach Adam", "TorchRL\nDDPGLoss\n.forward",
-                 "torchrl_goalmap"],
-                [updates["plain_torch"], updates["plain_torch_foreach_adam"],
-                 updates["torchrl_ddpg_loss"], updates["goalmap"]])
+    bars = {"plain_torch": "plain\nPyTorch", "plain_torch_foreach_adam": "plain\nforeach\nAdam",
+            "plain_torch_fused_adam": "plain\nfused\nAdam",
+            "plain_torch_compiled_fused_adam": "plain\ncompiled,\nfused Adam",
+            "torchrl_ddpg_loss": "TorchRL\nDDPGLoss\n.forward", "goalmap": "torchrl_\ngoalmap"}
+    bars = {label: updates[key] for key, label in bars.items() if key in updates}  # older: fewer
+    axes[1].bar(list(bars), list(bars.values()))
     axes[1].set_ylabel(f"one DDPG update, batch {updates['batch_size']}, "
                        f"{updates['torch_threads']} threads (ms)")
     for ax in axes:

@@ -160,3 +160,48 @@ def test_fast_forward_follows_target_updates_and_loads(reach_env):
     loss.load_state_dict(saved)
     torch.testing.assert_close(loss(batch.clone())["target_value"],
                                loss.reference_forward(batch.clone())["target_value"])
+
+
+def test_updater_adam_matches_default_adam_and_resumes_older_states(reach_env):
+    """``DDPGUpdater``'s Adam (fused on CPU) moves the parameters as ``torch.optim.Adam``'s default
+    implementation does over several updates, and a state saved by the earlier foreach optimiser
+    loads and continues with the updater's implementation."""
+    import copy
+    from types import SimpleNamespace
+
+    from torchrl_goalmap.train_policy import DDPGUpdater, adam_implementation
+
+    cfg = SimpleNamespace(lr_actor=1e-3, lr_critic=1e-3, tau=0.05)
+    torch.manual_seed(0)
+    agent, loss = _setup(reach_env)
+    torch.manual_seed(0)
+    _, ref_loss = _setup(reach_env)
+    start = copy.deepcopy(list(loss.parameters()))
+    updater = DDPGUpdater(loss, cfg)
+    assert adam_implementation(list(loss.parameters())) == {"fused": True, "foreach": False}
+    params = list(ref_loss.actor_network_params.values(True, True)) + \
+        list(ref_loss.value_network_params.values(True, True))
+    ref_optim = torch.optim.Adam(params, lr=1e-3)  # the default (per-tensor loop on CPU)
+    batch = _batch(reach_env)
+    for _ in range(5):
+        updater.update(batch.clone())
+        out = ref_loss(batch.clone())
+        (out["loss_actor"] + out["loss_value"]).backward()
+        ref_optim.step()
+        ref_optim.zero_grad(set_to_none=True)
+    moved = False
+    for p, q in zip(loss.parameters(), ref_loss.parameters(), strict=True):
+        torch.testing.assert_close(p, q, rtol=1e-5, atol=1e-6)
+    for p, q in zip(loss.parameters(), start, strict=True):
+        moved |= not torch.equal(p, q)
+    assert moved, "five updates should move the parameters"
+
+    state = updater.state_dict()
+    for name in ("optim_actor", "optim_critic"):  # as a foreach-era checkpoint holds it
+        for group in state[name]["param_groups"]:
+            group.update(fused=None, foreach=True)
+    resumed = DDPGUpdater(_setup(reach_env)[1], cfg)
+    resumed.load_state_dict(state)
+    for optim in (resumed.optim_actor, resumed.optim_critic):
+        assert all(g["fused"] and not g["foreach"] for g in optim.param_groups)
+    resumed.update(batch.clone())
