@@ -6,8 +6,9 @@ DDPG update next to the same update written in plain PyTorch — in one run, on 
 Collection is measured for one worker with one env, and ``--workers`` workers with each number of
 envs in ``--envs-per-worker`` (a comma list; gymnasium ``SyncVectorEnv`` inside each worker; the
 last is the headline ``training_path``); also the whole training loop's env steps/s with the sync
-and the async collector. Raw gymnasium is measured before and after the collection runs, and
-the ratio uses their mean: the machine's speed drifts. Between them, ``--workers`` raw loops run
+and the async collector. The headline ratio comes from ``--rounds`` rounds of a raw gymnasium
+loop, the headline training path and the raw loop again, each ratio against the mean of its own
+round's raw loops (the machine's speed drifts), and is their median. Also ``--workers`` raw loops run
 at once, one process each (``raw_gymnasium_concurrent``): what a core gives when every core
 steps, the most a ``--workers``-worker collector could reach; its ratio is reported beside the
 headline, which stays against the single raw loop. Also ``k`` (the headline's envs per worker)
@@ -338,6 +339,8 @@ def main(argv=None) -> int:
     parser.add_argument("--episodes-per-batch", type=int, default=1,
                         help="episodes per env in each collected batch (a sync point each)")
     parser.add_argument("--repeats", type=int, default=200)
+    parser.add_argument("--rounds", type=int, default=3,
+                        help="raw / training path / raw rounds for the headline ratio (median)")
     parser.add_argument("--replot", action="store_true",
                         help="only redraw throughput.png from the committed throughput.json")
     args = parser.parse_args(argv)
@@ -350,14 +353,26 @@ def main(argv=None) -> int:
     ks = [int(k) for k in str(args.envs_per_worker).split(",")]
     k = ks[-1]
 
-    raw_before = raw_gymnasium(args.task, args.steps)
+    # The headline pair, in rounds: a raw loop just before and just after each training-path run,
+    # the ratio taken within the round and its median over rounds. The machine's speed drifts
+    # (a shared VM: one earlier run's raw loop fell from 1,192 to 641 steps/s between its start
+    # and end), so only measurements seconds apart are compared.
+    rounds = []
+    for _ in range(args.rounds):
+        before = raw_gymnasium(args.task, args.steps)
+        path = training_path(args.task, args.steps, w, k, args.episodes_per_batch)
+        after = raw_gymnasium(args.task, args.steps)
+        rounds.append({"raw_before": before, "training_path": path, "raw_after": after,
+                       "ratio_per_core_to_raw": path / w / ((before + after) / 2)})
+    ratio = statistics.median(r["ratio_per_core_to_raw"] for r in rounds)
+    middle = min(rounds, key=lambda r: abs(r["ratio_per_core_to_raw"] - ratio))  # the median round
+    raw_before, vector, raw_after = middle["raw_before"], middle["training_path"], middle["raw_after"]
+    raw = (raw_before + raw_after) / 2
     single = training_path(args.task, args.steps, 1)
-    by_k = {kk: training_path(args.task, args.steps, w, kk, args.episodes_per_batch) for kk in ks}
+    by_k = {kk: training_path(args.task, args.steps, w, kk, args.episodes_per_batch) for kk in ks[:-1]}
+    by_k[k] = vector
     concurrent = raw_gymnasium_concurrent(args.task, args.steps, w) if w > 1 else None
     raw_k = raw_gymnasium(args.task, args.steps, k)
-    raw_after = raw_gymnasium(args.task, args.steps)
-    raw = (raw_before + raw_after) / 2
-    vector = by_k[k]
     loop = training_loop(args.task, args.steps, w, ks[0]) if w > 1 else None
     # the recipes' update (batch 1024, the learner on every core), and batch 256 on one thread
     cores = os.cpu_count() or 1
@@ -368,8 +383,9 @@ def main(argv=None) -> int:
     torch.set_num_threads(cores)
     collect = {"raw_gymnasium": raw, "training_path": vector, "workers": w, "envs_per_worker": k,
                "training_path_per_worker": vector / w,
-               "ratio_per_core_to_raw": vector / w / raw,
+               "ratio_per_core_to_raw": ratio,
                "raw_gymnasium_before_after": [raw_before, raw_after],
+               "rounds": rounds,
                "by_envs_per_worker": {str(kk): {"steps_per_s": v, "ratio_per_core_to_raw": v / w / raw}
                                       for kk, v in by_k.items()},
                "training_path_1_worker_1_env": single,

@@ -6,6 +6,7 @@ import pytest
 
 from torchrl_goalmap.cli import main
 from torchrl_goalmap.config import load_recipe
+from torchrl_goalmap.envs import TASKS
 from torchrl_goalmap.zoo import zoo_index
 
 RECIPES = [p for p in sorted((Path(__file__).parents[1] / "recipes").glob("*.yaml"))
@@ -62,7 +63,7 @@ def test_zoo_recipes_run_with_no_policy_training(recipe, tmp_path):
 
 def test_every_task_recipe_defaults_to_the_zoo():
     tasks = {load_recipe(p).env.task for p in ZOO_RECIPES}
-    assert tasks == {"FetchReach-v4", "FetchPush-v4", "FetchPickAndPlace-v4", "FetchSlide-v4"}
+    assert tasks == set(TASKS)
 
 
 @pytest.mark.parametrize("override, message", [

@@ -1,0 +1,51 @@
+"""The benchmarks compare like with like: throughput.py's plain-PyTorch DDPG update computes the
+losses torchrl_goalmap's update does, eager and under torch.compile."""
+import sys
+from pathlib import Path
+
+import pytest
+import torch
+
+from torchrl_goalmap import keys
+from torchrl_goalmap.agent import make_agent
+from torchrl_goalmap.losses import GoalDDPGLoss
+
+sys.path.insert(0, str(Path(__file__).parents[1] / "benchmarks"))
+throughput = pytest.importorskip("throughput")
+
+
+def _plain_like(agent, **kw):
+    """A ``PlainDDPG`` holding the agent's weights (targets: the same weights, as the loss's are
+    before any update) and its normaliser statistics."""
+    obs_dim, goal_dim = agent.normalizer.observation.size, agent.normalizer.goal.size
+    plain = throughput.PlainDDPG(obs_dim, goal_dim, 4, cells=32, **kw)
+    for src, dst in ((agent.actor.module.mlp, plain.actor), (agent.critic.module.mlp, plain.critic)):
+        dst.load_state_dict({k: v.clone() for k, v in src.state_dict().items()})
+    plain.actor_t.load_state_dict(plain.actor.state_dict())
+    plain.critic_t.load_state_dict(plain.critic.state_dict())
+    n = agent.normalizer
+    plain.obs_mean, plain.obs_std = n.observation.mean.clone(), n.observation.std.clone()
+    plain.goal_mean, plain.goal_std = n.goal.mean.clone(), n.goal.std.clone()
+    return plain
+
+
+@pytest.mark.parametrize("compile", [False, True])
+def test_plain_update_computes_goalmaps_losses(reach_env, compile):
+    torch.manual_seed(0)
+    agent = make_agent(reach_env, (32, 32, 32))
+    agent.normalizer.update(torch.randn(100, 10) * 3, torch.randn(100, 3))
+    loss = GoalDDPGLoss(agent.actor, agent.critic)
+    batch = reach_env.rollout(64, break_when_any_done=False)
+    batch["next", keys.REWARD] = -(torch.rand(64, 1) < 0.5).float()
+    plain = _plain_like(agent, compile=compile)
+    t = (batch[keys.OBSERVATION], batch[keys.GOAL], batch[keys.ACTION], batch["next", keys.REWARD],
+         batch["next", keys.OBSERVATION], batch["next", keys.GOAL])
+    loss_c, loss_a = plain.losses(*t)
+    out = loss(batch)
+    torch.testing.assert_close(loss_c, out["loss_value"])
+    torch.testing.assert_close(loss_a, out["loss_actor"])
+    # and one update moves both networks (the compiled route's single backward reaches both)
+    before = [p.clone() for p in [*plain.actor.parameters(), *plain.critic.parameters()]]
+    plain.update(*t)
+    after = [*plain.actor.parameters(), *plain.critic.parameters()]
+    assert all(not torch.equal(b, a) for b, a in zip(before, after, strict=True))
