@@ -58,8 +58,9 @@ def adam_implementation(params: list[torch.Tensor]) -> dict:
     """Adam's keyword for its fastest implementation on these parameters' device: ``fused`` (one
     kernel per step for all tensors: CPU and CUDA) or ``foreach`` (one multi-tensor launch per
     operation). Both compute the same update as the default per-tensor loop, which CPU Adam
-    otherwise uses; on two CPU cores fused made a whole DDPG update ~7 % faster than foreach
-    (benchmarks/throughput.py, ``update_ms``)."""
+    otherwise uses. On two CPU cores, batch 1024, a whole plain-PyTorch DDPG update took 15.6 ms
+    with fused, 16.2 ms with foreach and 16.5 ms with the default (benchmarks/throughput.py,
+    ``update_ms``)."""
     if all(p.device.type in ("cpu", "cuda") and p.dtype in (torch.float32, torch.float64)
            for p in params):
         return {"fused": True, "foreach": False}
