@@ -214,7 +214,7 @@ def update_times(task: str, repeats: int, batch_size: int = 256) -> dict:
     plain = PlainDDPG(obs_dim, goal_dim, batch[keys.ACTION].shape[-1])
     # the same with Adam's multi-tensor and fused implementations (CPU Adam's default loops over
     # the tensors; torchrl_goalmap uses fused, train_policy.adam_implementation), and the losses
-    # under torch.compile (default Adam)
+    # under torch.compile (with fused Adam)
     act_dim = batch[keys.ACTION].shape[-1]
     plain_foreach = PlainDDPG(obs_dim, goal_dim, act_dim, foreach=True)
     plain_fused = PlainDDPG(obs_dim, goal_dim, act_dim, fused=True)
