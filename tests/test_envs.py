@@ -3,9 +3,11 @@ import pytest
 import torch
 
 from torchrl_goalmap import keys
-from torchrl_goalmap.envs import TASKS, goal_box, make_env
-from torchrl_goalmap.errors import UnknownTaskError
+from torchrl_goalmap.config import load_recipe
+from torchrl_goalmap.envs import TASKS, env_goal_box, goal_box, make_env
+from torchrl_goalmap.errors import ConfigError, UnknownTaskError
 from torchrl_goalmap.instructions import load_demonstrations
+from torchrl_goalmap.train_policy import train_policy
 
 
 def test_training_env_exposes_goal(reach_env):
@@ -52,3 +54,52 @@ def test_goal_box_contains_sampled_goals(task):
 def test_unknown_task_suggests():
     with pytest.raises(UnknownTaskError, match="did you mean 'FetchReach-v4'"):
         make_env("FetchReach-v3")
+
+
+# Observation slice of the object's position relative to the gripper (FetchEnv._get_obs).
+_OBJECT_REL = slice(6, 9)
+
+
+@pytest.mark.parametrize("num_envs", [1, 2])
+def test_grasped_start_holds_the_object_as_the_gripper_lifts(num_envs):
+    env = make_env("FetchPickAndPlace-v4", seed=0, num_envs=num_envs, grasped_start=1.0)
+    td = env.reset()
+    table = env_goal_box(env)[0][2] if num_envs == 1 else None
+    start_z = td[keys.ACHIEVED_GOAL][..., 2].clone()
+    assert torch.all(td[keys.OBSERVATION][..., _OBJECT_REL].norm(dim=-1) < 0.04)
+    for _ in range(8):  # straight up, fingers closed
+        td["action"] = torch.tensor([0.0, 0.0, 1.0, -1.0]).expand(*td.batch_size, 4).clone()
+        td = env.step(td)[keys.NEXT]
+    assert torch.all(td[keys.ACHIEVED_GOAL][..., 2] > start_z + 0.2)  # it came along
+    assert torch.all(td[keys.OBSERVATION][..., _OBJECT_REL].norm(dim=-1) < 0.04)
+    if table is not None:
+        assert start_z.item() > table + 0.05  # the task itself starts the object on the table
+    env.close()
+
+
+def test_grasped_start_draws_its_fraction_and_leaves_the_rest_as_the_task_starts():
+    env = make_env("FetchPickAndPlace-v4", seed=0, grasped_start=0.5)
+    table = env_goal_box(env)[0][2]
+    held = []
+    for _ in range(200):
+        td = env.reset()
+        grasped = td[keys.OBSERVATION][_OBJECT_REL].norm().item() < 0.04
+        if not grasped:  # the task's own start: on the table
+            assert abs(td[keys.ACHIEVED_GOAL][2].item() - table.item()) < 0.01
+        held.append(grasped)
+    assert 0.4 < sum(held) / len(held) < 0.6
+    env.close()
+
+
+@pytest.mark.parametrize("task", ["FetchPush-v4", "FetchReach-v4"])
+def test_grasped_start_refuses_tasks_that_cannot_grasp(task, tmp_path):
+    with pytest.raises(ValueError, match=f"grasped_start=0.5: {task} has no object to grasp or a "
+                                         "blocked gripper; only FetchPickAndPlace-v4"):
+        make_env(task, grasped_start=0.5)
+    recipe = load_recipe(None, [f"env.task={task}", "policy.grasped_start=0.5"])
+    with pytest.raises(ConfigError, match=f"policy.grasped_start=0.5 with env.task='{task}'"):
+        train_policy(recipe, tmp_path, progress=False)
+    recipe = load_recipe(None, ["env.task=FetchPickAndPlace-v4", "policy.grasped_start=1.5"])
+    with pytest.raises(ConfigError, match=r"a probability in \(0, 1\]"):
+        train_policy(recipe, tmp_path, progress=False)
+    assert not any(tmp_path.iterdir())  # refused before any work

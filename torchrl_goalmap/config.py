@@ -56,6 +56,7 @@ class PolicyConfig:
     her_ratio: float = doc(0.8, "Fraction of replayed transitions relabelled with a future achieved goal; 0 disables HER.")
     reward_threshold: float = doc(0.05, "Success radius (m) of the training reward -[d > radius]; the env's own is 0.05. Smaller trains a more precise policy.")
     her_strategy: str = doc("future", "HER goal selection: future, final, episode or random.")
+    grasped_start: float = doc(0.0, "FetchPickAndPlace only: fraction of training episodes that start with the object held in the closed gripper (the HER paper's pick-and-place curriculum: 0.5); evaluation always starts as the task does. 0: off.")
     eval_every_frames: int = doc(1000, "Deterministic evaluation every this many env steps (0: only at the end).")
     eval_episodes: int = doc(20, "Episodes of each deterministic evaluation during training.")
     checkpoint_every_frames: int = doc(50_000, "Save the whole training state (buffer included) every this many env steps, for resuming; 0: never.")

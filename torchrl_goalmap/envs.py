@@ -32,6 +32,8 @@ from torchrl_goalmap.errors import UnknownTaskError
 from torchrl_goalmap.instructions import InstructionSet
 
 TASKS = ("FetchReach-v4", "FetchPush-v4", "FetchPickAndPlace-v4", "FetchSlide-v4")
+# Tasks with an object and a gripper that opens: those that can start grasped (GraspedStart).
+GRASPABLE_TASKS = ("FetchPickAndPlace-v4",)
 DESIRED_GOAL = "desired_goal"
 # Fetch tasks sample goals up to 0.45 m above the table when the target may be in the air.
 _AIR_HEIGHT = 0.45
@@ -52,9 +54,10 @@ def _register_fetch() -> None:
     gym.register_envs(gymnasium_robotics)
 
 
-def _make_gym(task: str, render_mode: str | None = None) -> gym.Env:
+def _make_gym(task: str, render_mode: str | None = None, grasped_start: float = 0.0) -> gym.Env:
     _register_fetch()
-    return gym.make(check_task(task), render_mode=render_mode)
+    env = gym.make(check_task(task), render_mode=render_mode)
+    return GraspedStart(env, grasped_start) if grasped_start > 0 else env
 
 
 def goal_box_of(unwrapped) -> tuple[torch.Tensor, torch.Tensor]:
@@ -131,6 +134,60 @@ class InstructedGoal(gym.Wrapper):
         return obs, reward, terminated, truncated, info
 
 
+class GraspedStart(gym.Wrapper):
+    """A training curriculum for FetchPickAndPlace: a fraction of episodes start with the object
+    already held in the closed gripper, where the task starts it on the table.
+
+    The HER paper started half of its pick-and-place training episodes from a grasped state, so
+    that lifting to goals in the air is seen long before grasping is learned. At such a reset the
+    object is put between the fingers at the gripper's start position and the gripper closes for
+    :attr:`SETTLE_STEPS` simulator steps (not env steps: the episode's 50 steps start after it).
+    The goal is the task's own draw. Only for training: evaluation starts as the task does.
+
+    Args:
+        env: a FetchPickAndPlace env (an object and a gripper that is not blocked).
+        probability: the chance that a reset starts grasped, in ``(0, 1]``.
+    """
+
+    SETTLE_STEPS = 5  # the fingers close on the object in 2 steps, it settles in 3 more
+    _CLOSE = np.array([0.0, 0.0, 0.0, -1.0])
+
+    def __init__(self, env: gym.Env, probability: float):
+        super().__init__(env)
+        unwrapped = env.unwrapped
+        if not getattr(unwrapped, "has_object", False) or getattr(unwrapped, "block_gripper", True):
+            raise ValueError(
+                f"policy.grasped_start={probability}: {env.spec.id if env.spec else env} has no "
+                f"object to grasp or a blocked gripper; only FetchPickAndPlace-v4 can start grasped "
+                f"(use 0 for the other tasks)")
+        if not 0.0 < probability <= 1.0:
+            raise ValueError(f"policy.grasped_start={probability}: a probability in (0, 1] (0: off)")
+        self.probability = probability
+        self._rng = np.random.default_rng()
+
+    def reset(self, *, seed=None, options=None):
+        if seed is not None:
+            self._rng = np.random.default_rng(seed)
+        obs, info = self.env.reset(seed=seed, options=options)
+        if self._rng.random() < self.probability:
+            obs = self._grasp()
+        return obs, info
+
+    def _grasp(self) -> dict:
+        u = self.env.unwrapped
+        model, data, utils = u.model, u.data, u._utils
+        qpos = utils.get_joint_qpos(model, data, "object0:joint").copy()
+        qpos[:3] = utils.get_site_xpos(model, data, "robot0:grip")
+        utils.set_joint_qpos(model, data, "object0:joint", qpos)
+        utils.set_joint_qvel(model, data, "object0:joint", np.zeros(6))
+        u._mujoco.mj_forward(model, data)
+        for _ in range(self.SETTLE_STEPS):  # FetchEnv.step's simulation, without its time step
+            u._set_action(self._CLOSE.copy())
+            u._mujoco_step(self._CLOSE)
+            u._step_callback()
+        return u._get_obs()
+
+
 def make_env(
     task: str,
     *,
@@ -141,6 +198,7 @@ def make_env(
     render_mode: str | None = None,
     action_frame: str = "identity",
     num_envs: int = 1,
+    grasped_start: float = 0.0,
 ) -> TransformedEnv:
     """A Fetch env as TorchRL sees it.
 
@@ -153,19 +211,28 @@ def make_env(
     per-step cost and the policy's forward pass are paid once for all of them. Its autoreset is
     disabled: TorchRL resets the envs that are done, as for a single env. Sub-env ``i`` is
     seeded ``seed + i``.
+
+    ``grasped_start > 0`` (training mode only): that fraction of episodes starts with the object
+    held (:class:`GraspedStart`, FetchPickAndPlace only).
     """
     check_task(task)
     _register_fetch()
     info_spec = None
+    if grasped_start and instructions is not None:
+        raise ValueError(f"grasped_start={grasped_start}: a training curriculum; instruction mode "
+                         f"starts episodes as the task does (use 0)")
     if num_envs > 1:
         if instructions is not None:
             raise ValueError(f"num_envs={num_envs}: instruction mode steps one env; use num_envs=1")
         vector = gym.vector.SyncVectorEnv(
-            [partial(_make_gym, task, render_mode)] * num_envs,
+            [partial(_make_gym, task, render_mode, grasped_start)] * num_envs,
             autoreset_mode=gym.vector.AutoresetMode.DISABLED)
         base = GymWrapper(vector, device=device)
         info_spec = Composite({keys.SUCCESS: Unbounded((num_envs,))},
                               shape=[num_envs])
+        goal_out = keys.GOAL
+    elif grasped_start:
+        base = GymWrapper(_make_gym(task, render_mode, grasped_start), device=device)
         goal_out = keys.GOAL
     elif instructions is None:
         base = GymEnv(task, device=device, render_mode=render_mode)

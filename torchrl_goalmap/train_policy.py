@@ -24,7 +24,7 @@ from tqdm import tqdm
 from torchrl_goalmap import checkpoint, keys
 from torchrl_goalmap.agent import GoalAgent, load_policy, make_agent, save_policy
 from torchrl_goalmap.config import Recipe
-from torchrl_goalmap.envs import make_env
+from torchrl_goalmap.envs import GRASPABLE_TASKS, make_env
 from torchrl_goalmap.errors import ConfigError
 from torchrl_goalmap.evaluate import episode_metrics, goal_pairs, run_episodes, save_goal_pairs
 from torchrl_goalmap.exploration import GaussianEpsilonNoise
@@ -168,11 +168,12 @@ def make_collector(env, task: str, seed: int, policy, cfg, total_frames: int,
     k = cfg.envs_per_worker
     if cfg.workers == 1:
         if k > 1:  # the training env is replaced by a vector of k copies
-            env = make_env(task, seed=seed + 1, action_frame=action_frame, num_envs=k)
+            env = make_env(task, seed=seed + 1, action_frame=action_frame, num_envs=k,
+                           grasped_start=cfg.grasped_start)
         return Collector(env, policy, frames_per_batch=cfg.frames_per_batch,
                          total_frames=total_frames)
     factories = [partial(make_env, task, seed=seed + 1 + i * k, action_frame=action_frame,
-                         num_envs=k)
+                         num_envs=k, grasped_start=cfg.grasped_start)
                  for i in range(cfg.workers)]
     if cfg.collector == "async":
         return MultiAsyncCollector(factories, policy, frames_per_batch=cfg.frames_per_batch,
@@ -231,6 +232,12 @@ def train_policy(
                           f"{cfg.envs_per_worker}; both must be at least 1")
     per_batch_envs = per_batch_workers * cfg.envs_per_worker
     update_dtype = hidden_dtype(cfg.update_precision)  # validates the key before any work
+    if cfg.grasped_start and (recipe.env.task not in GRASPABLE_TASKS
+                              or not 0.0 < cfg.grasped_start <= 1.0):
+        raise ConfigError(
+            f"policy.grasped_start={cfg.grasped_start} with env.task={recipe.env.task!r}: a "
+            f"probability in (0, 1] for {', '.join(GRASPABLE_TASKS)} only (the other tasks block "
+            f"the gripper); 0 turns it off")
     if cfg.frames_per_batch % (EPISODE_STEPS * per_batch_envs):
         raise ConfigError(
             f"policy.frames_per_batch={cfg.frames_per_batch} must be a multiple of "
@@ -242,7 +249,8 @@ def train_policy(
     task = recipe.env.task
 
     # --- environments: one for training, one for deterministic evaluation
-    env = make_env(task, seed=recipe.seed, action_frame=recipe.env.action_frame)
+    env = make_env(task, seed=recipe.seed, action_frame=recipe.env.action_frame,
+                   grasped_start=cfg.grasped_start)
     eval_env = make_env(task, seed=recipe.seed + 10_000, action_frame=recipe.env.action_frame)
 
     # --- agent; the collection policy normalises with a snapshot it can ship to workers
