@@ -45,7 +45,7 @@ def settings_of(recipe) -> dict:
     p = recipe.policy
     out = {k: getattr(p, k) for k in ("batch_size", "gamma", "workers", "envs_per_worker",
                                       "collector", "frames_per_batch", "updates_per_batch",
-                                      "update_precision")}
+                                      "update_precision", "grasped_start")}
     if out["update_precision"] == AUTO:
         out["update_precision"] = "float32" if hidden_dtype(AUTO) is None else "bfloat16"
     return out
@@ -59,7 +59,9 @@ def variant_of(run: dict) -> str:
     precision = st.get("update_precision", "float32")  # runs recorded before it was a key: float32
     return (f"batch {st['batch_size']}, gamma {st.get('gamma', 0.98)}, {st['workers']} workers x "
             f"{st.get('envs_per_worker', 1)} envs, {st['updates_per_batch']} updates per "
-            f"{st['frames_per_batch']} steps" + ("" if precision == "float32" else f", {precision} updates"))
+            f"{st['frames_per_batch']} steps" + ("" if precision == "float32" else f", {precision} updates")
+            # runs recorded before it was a key started as the task does
+            + (f", {st['grasped_start']:g} of episodes start grasped" if st.get("grasped_start") else ""))
 
 
 def evals_of(records: list[dict]) -> dict:

@@ -49,3 +49,21 @@ def test_plain_update_computes_goalmaps_losses(reach_env, compile):
     plain.update(*t)
     after = [*plain.actor.parameters(), *plain.critic.parameters()]
     assert all(not torch.equal(b, a) for b, a in zip(before, after, strict=True))
+
+
+def test_policy_learning_tells_grasped_start_runs_apart():
+    policy_learning = pytest.importorskip("policy_learning")
+    from torchrl_goalmap.config import load_recipe
+
+    recipe = Path(__file__).parents[1] / "recipes" / "fetch_pick_and_place.yaml"
+    plain = policy_learning.settings_of(load_recipe(recipe, ["policy.update_precision=float32"]))
+    grasped = policy_learning.settings_of(load_recipe(recipe, ["policy.update_precision=float32",
+                                                               "policy.grasped_start=0.5"]))
+    label = policy_learning.variant_of({"settings": grasped})
+    assert label.endswith(", 0.5 of episodes start grasped")
+    assert policy_learning.variant_of({"settings": plain}) == label.removesuffix(
+        ", 0.5 of episodes start grasped")
+    # runs recorded before the key existed are runs that started as the task does
+    older = {k: v for k, v in plain.items() if k != "grasped_start"}
+    assert policy_learning.variant_of({"settings": older}) == policy_learning.variant_of(
+        {"settings": plain})
