@@ -199,10 +199,12 @@ def time_ms(fn, repeats: int, warmup: int = 3) -> float:
     return statistics.median(times)
 
 
-def update_times(task: str, repeats: int, batch_size: int = 256) -> dict:
+def update_times(task: str, repeats: int, batch_size: int = 256, rounds: int = 7) -> dict:
     """Milliseconds per update, as the training loop runs them: cycles of 40 updates and one
     target update, divided by 40 — for torchrl_goalmap, TorchRL's own ``DDPGLoss.forward`` route
-    to the same losses, and plain PyTorch. Interleaved, so that machine noise hits all alike."""
+    to the same losses, and plain PyTorch. Interleaved in ``rounds`` rounds, every other round in
+    reverse order, so that machine drift and order hit all alike; each variant's median, and
+    every round's times (``per_round_ms``: the ratios are taken within rounds)."""
     env = make_env(task, seed=0)
     batch = env.rollout(batch_size, break_when_any_done=False)
     batch["next", keys.REWARD] = -torch.ones(batch_size, 1)
@@ -252,14 +254,15 @@ def update_times(task: str, repeats: int, batch_size: int = 256) -> dict:
     compile_s = time.perf_counter() - t0
     out = {name: [] for name in variants}
     cycles = max(1, repeats // cycle)
-    for _ in range(5):
-        for name, fn in variants.items():
-            out[name].append(time_ms(fn, cycles, warmup=1) / cycle)
+    for i in range(rounds):
+        for name in (list(variants) if i % 2 == 0 else list(variants)[::-1]):
+            out[name].append(time_ms(variants[name], cycles, warmup=1) / cycle)
     rb = make_her_buffer(100_000, batch_size)
     rb.extend(env.rollout(5000, break_when_any_done=False).reshape(-1))
     rb.sample()
     return {k: statistics.median(v) for k, v in out.items()} | {
-        f"her_sample_{batch_size}": time_ms(rb.sample, repeats), "compile_s": compile_s}
+        f"her_sample_{batch_size}": time_ms(rb.sample, repeats), "compile_s": compile_s,
+        "per_round_ms": out}
 
 
 def training_loop(task: str, steps: int, workers: int, envs: int) -> dict:
@@ -287,11 +290,19 @@ def training_loop(task: str, steps: int, workers: int, envs: int) -> dict:
     return out
 
 
+def _round_ratio(updates: dict, a: str, b: str) -> float:
+    """The median over rounds of ``a``'s time over ``b``'s in the same round."""
+    per_round = updates["per_round_ms"]
+    return statistics.median(x / y for x, y in zip(per_round[a], per_round[b], strict=True))
+
+
 def _update_row(updates: dict, batch_size: int, threads: int) -> dict:
     # goalmap's time over plain PyTorch's as one writes it (default Adam), and over plain PyTorch
-    # with the Adam implementation goalmap uses (fused): like for like
-    ratios = {"goalmap_over_plain_torch": updates["goalmap"] / updates["plain_torch"],
-              "goalmap_over_plain_torch_same_adam": updates["goalmap"] / updates["plain_torch_fused_adam"]}
+    # with the Adam implementation goalmap uses (fused): like for like. Medians of the in-round
+    # ratios (results before 2026-12-15: the ratio of the two medians).
+    ratios = {"goalmap_over_plain_torch": _round_ratio(updates, "goalmap", "plain_torch"),
+              "goalmap_over_plain_torch_same_adam": _round_ratio(updates, "goalmap",
+                                                                 "plain_torch_fused_adam")}
     return {**updates, **ratios, "batch_size": batch_size, "torch_threads": threads,
             "measured_as": f"cycles of 40 updates (batch {batch_size}) + 1 target update, / 40"}
 
@@ -341,6 +352,8 @@ def main(argv=None) -> int:
     parser.add_argument("--repeats", type=int, default=200)
     parser.add_argument("--rounds", type=int, default=3,
                         help="raw / training path / raw rounds for the headline ratio (median)")
+    parser.add_argument("--update-rounds", type=int, default=7,
+                        help="interleaved rounds of the update timings (ratios: in-round median)")
     parser.add_argument("--replot", action="store_true",
                         help="only redraw throughput.png from the committed throughput.json")
     args = parser.parse_args(argv)
@@ -377,9 +390,9 @@ def main(argv=None) -> int:
     # the recipes' update (batch 1024, the learner on every core), and batch 256 on one thread
     cores = os.cpu_count() or 1
     torch.set_num_threads(cores)
-    updates = update_times(args.task, args.repeats, 1024)
+    updates = update_times(args.task, args.repeats, 1024, args.update_rounds)
     torch.set_num_threads(1)
-    updates_256 = update_times(args.task, args.repeats, 256)
+    updates_256 = update_times(args.task, args.repeats, 256, args.update_rounds)
     torch.set_num_threads(cores)
     collect = {"raw_gymnasium": raw, "training_path": vector, "workers": w, "envs_per_worker": k,
                "training_path_per_worker": vector / w,

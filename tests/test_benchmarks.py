@@ -56,7 +56,8 @@ def test_policy_learning_tells_grasped_start_runs_apart():
     from torchrl_goalmap.config import load_recipe
 
     recipe = Path(__file__).parents[1] / "recipes" / "fetch_pick_and_place.yaml"
-    plain = policy_learning.settings_of(load_recipe(recipe, ["policy.update_precision=float32"]))
+    plain = policy_learning.settings_of(load_recipe(recipe, ["policy.update_precision=float32",
+                                                             "policy.grasped_start=0"]))
     grasped = policy_learning.settings_of(load_recipe(recipe, ["policy.update_precision=float32",
                                                                "policy.grasped_start=0.5"]))
     label = policy_learning.variant_of({"settings": grasped})
@@ -67,3 +68,14 @@ def test_policy_learning_tells_grasped_start_runs_apart():
     older = {k: v for k, v in plain.items() if k != "grasped_start"}
     assert policy_learning.variant_of({"settings": older}) == policy_learning.variant_of(
         {"settings": plain})
+
+
+def test_update_ratios_are_taken_within_rounds():
+    # the machine slows down 2x in the last round: the in-round ratios stay 1.1, the ratio of
+    # medians would not
+    per_round = {"goalmap": [11.0, 11.0, 22.0], "plain_torch": [10.0, 10.0, 20.0],
+                 "plain_torch_fused_adam": [11.0, 22.0, 22.0]}
+    updates = {k: sorted(v)[1] for k, v in per_round.items()} | {"per_round_ms": per_round}
+    row = throughput._update_row(updates, 1024, 2)
+    assert row["goalmap_over_plain_torch"] == pytest.approx(1.1)
+    assert row["goalmap_over_plain_torch_same_adam"] == pytest.approx(1.0)
