@@ -129,13 +129,17 @@ def main(argv=None) -> int:
                          "settings": settings_of(recipe), **evals_of(result.evals)})
 
     previous = RESULTS / "policy_learning.json"
+    this_command = "python benchmarks/policy_learning.py " + " ".join(
+        sys.argv[1:] if argv is None else argv)
     earlier_commands = []
     if args.keep and previous.exists():
         given = {(r["task"], r["seed"], variant_of(r)) for r in runs}
         sources = {Path(r["source"]).resolve() for r in runs if "source" in r}
         old = json.loads(previous.read_text())
-        earlier_commands = old.get("earlier_commands", []) + [
-            {"command": old.get("command"), "commit": old.get("commit")}]
+        earlier_commands = old.get("earlier_commands", [])
+        if old.get("command") != this_command:  # the same command again re-reads the same runs
+            earlier_commands = earlier_commands + [{"command": old.get("command"),
+                                                    "commit": old.get("commit")}]
         for r in old["runs"]:
             r.setdefault("eval_episodes", old.get("eval_episodes"))
             # a run given again (same task, seed and settings, or the same run directory)
@@ -163,12 +167,13 @@ def main(argv=None) -> int:
         summary[task] = {"variant": main_variant, **variants[task][main_variant]}
 
     path = write_json("policy_learning.json", {
-        "command": "python benchmarks/policy_learning.py " + " ".join(sys.argv[1:] if argv is None else argv),
+        "command": this_command,
         "earlier_commands": earlier_commands, "runs": runs, "summary": summary,
         "variants": variants})
 
     tasks = list(summary)
     fig, axes = plt.subplots(len(tasks), 2, figsize=(13, 4 * len(tasks)), squeeze=False)
+    legends = []
     for row, task in zip(axes, tasks, strict=True):
         for r in (r for r in runs if r["task"] == task):
             xs = [e["env_steps"] for e in r["evals"]]
@@ -187,10 +192,15 @@ def main(argv=None) -> int:
             ax.grid(alpha=0.3)
         row[0].xaxis.set_major_formatter(FuncFormatter(
             lambda x, _: f"{x / 1000:.0f}k" if abs(x) >= 10_000 else f"{x:.0f}"))
-        row[0].legend(fontsize=6, loc="upper left")
+        # beside the row, not over its curves
+        legend = row[1].legend(fontsize=6, loc="upper left", bbox_to_anchor=(1.02, 1.0),
+                               borderaxespad=0)
+        legend.set_in_layout(False)  # the axes keep their size; the saved image widens instead
+        legends.append(legend)
     fig.suptitle("DDPG + HER (torchrl_goalmap)")
-    fig.tight_layout()
-    fig.savefig(RESULTS / "policy_learning.png", dpi=120)
+    fig.tight_layout(rect=(0, 0, 1, 0.98))  # room for the title
+    fig.savefig(RESULTS / "policy_learning.png", dpi=120, bbox_inches="tight",
+                bbox_extra_artists=legends)
     print(f"wrote {path}")
     print(summary)
     return 0
