@@ -96,6 +96,8 @@ def test_grasped_start_refuses_tasks_that_cannot_grasp(task, tmp_path):
     with pytest.raises(ValueError, match=f"grasped_start=0.5: {task} has no object to grasp or a "
                                          "blocked gripper; only FetchPickAndPlace-v4"):
         make_env(task, grasped_start=0.5)
+    with pytest.raises(ValueError, match=r"grasped_start=-0.5: a probability in \(0, 1\]"):
+        make_env("FetchPickAndPlace-v4", grasped_start=-0.5)
     recipe = load_recipe(None, [f"env.task={task}", "policy.grasped_start=0.5"])
     with pytest.raises(ConfigError, match=f"policy.grasped_start=0.5 with env.task='{task}'"):
         train_policy(recipe, tmp_path, progress=False)

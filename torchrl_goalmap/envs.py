@@ -57,7 +57,7 @@ def _register_fetch() -> None:
 def _make_gym(task: str, render_mode: str | None = None, grasped_start: float = 0.0) -> gym.Env:
     _register_fetch()
     env = gym.make(check_task(task), render_mode=render_mode)
-    return GraspedStart(env, grasped_start) if grasped_start > 0 else env
+    return GraspedStart(env, grasped_start) if grasped_start else env  # < 0: its error
 
 
 def goal_box_of(unwrapped) -> tuple[torch.Tensor, torch.Tensor]:
@@ -143,6 +143,9 @@ class GraspedStart(gym.Wrapper):
     object is put between the fingers at the gripper's start position and the gripper closes for
     :attr:`SETTLE_STEPS` simulator steps (not env steps: the episode's 50 steps start after it).
     The goal is the task's own draw. Only for training: evaluation starts as the task does.
+    It drives the simulation through FetchEnv's own methods (``_set_action``, ``_mujoco_step``,
+    ``_step_callback``, ``_get_obs``: gymnasium-robotics 1.4's MuJoCo Fetch envs); the tests in
+    ``tests/test_envs.py`` catch a version that changes them.
 
     Args:
         env: a FetchPickAndPlace env (an object and a gripper that is not blocked).
