@@ -345,7 +345,7 @@ def main(argv=None) -> int:
     parser.add_argument("--task", default="FetchPush-v4")
     parser.add_argument("--steps", type=int, default=5000)
     parser.add_argument("--workers", type=int, default=2)
-    parser.add_argument("--envs-per-worker", default="2,8,32",
+    parser.add_argument("--envs-per-worker", default="2,8,32,64",
                         help="comma list of envs per worker; the last is the headline")
     parser.add_argument("--episodes-per-batch", type=int, default=1,
                         help="episodes per env in each collected batch (a sync point each)")
