@@ -234,11 +234,9 @@ def make_env(
         info_spec = Composite({keys.SUCCESS: Unbounded((num_envs,))},
                               shape=[num_envs])
         goal_out = keys.GOAL
-    elif grasped_start:
-        base = GymWrapper(_make_gym(task, render_mode, grasped_start), device=device)
-        goal_out = keys.GOAL
     elif instructions is None:
-        base = GymEnv(task, device=device, render_mode=render_mode)
+        base = (GymWrapper(_make_gym(task, render_mode, grasped_start), device=device)
+                if grasped_start else GymEnv(task, device=device, render_mode=render_mode))
         goal_out = keys.GOAL
     else:
         gym_env = InstructedGoal(
