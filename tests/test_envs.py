@@ -1,10 +1,11 @@
 """Env factory: float32 goal-based envs; instruction mode hides g* from the policy."""
+import numpy as np
 import pytest
 import torch
 
 from torchrl_goalmap import keys
 from torchrl_goalmap.config import load_recipe
-from torchrl_goalmap.envs import TASKS, env_goal_box, goal_box, make_env
+from torchrl_goalmap.envs import TASKS, _make_gym, env_goal_box, goal_box, make_env, share_model
 from torchrl_goalmap.errors import ConfigError, UnknownTaskError
 from torchrl_goalmap.instructions import load_demonstrations
 from torchrl_goalmap.train_policy import train_policy
@@ -105,3 +106,52 @@ def test_grasped_start_refuses_tasks_that_cannot_grasp(task, tmp_path):
     with pytest.raises(ConfigError, match=r"a probability in \(0, 1\]"):
         train_policy(recipe, tmp_path, progress=False)
     assert not any(tmp_path.iterdir())  # refused before any work
+
+
+def _trajectories(envs, actions, interleaved):
+    """Observations of each env over ``actions`` (one row per step; reset at the time limit),
+    the envs stepped in turn (``interleaved``) or each to its end before the next."""
+    out = [[env.reset(seed=i)[0]["observation"]] for i, env in enumerate(envs)]
+
+    def step(i, t):
+        obs, _, terminated, truncated, _ = envs[i].step(actions[i, t])
+        if terminated or truncated:
+            obs = envs[i].reset()[0]
+        out[i].append(obs["observation"])
+
+    order = ([(i, t) for t in range(actions.shape[1]) for i in range(len(envs))] if interleaved
+             else [(i, t) for i in range(len(envs)) for t in range(actions.shape[1])])
+    for i, t in order:
+        step(i, t)
+    return np.stack([np.stack(o) for o in out])
+
+
+def test_shared_model_envs_step_exactly_as_with_their_own_models():
+    actions = np.random.default_rng(0).uniform(-1, 1, size=(3, 120, 4))  # 2 resets each
+    own = [_make_gym("FetchPush-v4") for _ in range(3)]
+    shared = [_make_gym("FetchPush-v4") for _ in range(3)]
+    share_model(shared)
+    assert all(e.unwrapped.model is shared[0].unwrapped.model for e in shared)
+    assert len({id(e.unwrapped.data) for e in shared}) == 3
+    # One after another with their own models, in turn with one model: a state that leaked
+    # through the shared model would change the interleaved run.
+    expected = _trajectories(own, actions, interleaved=False)
+    got = _trajectories(shared, actions, interleaved=True)
+    # Contacts are in it: a gripper pushed its object within the first episode (steps 0-49).
+    assert np.abs(expected[:, 49, 3:6] - expected[:, 0, 3:6]).max() > 0.01
+    np.testing.assert_array_equal(got, expected)
+
+
+def test_vector_training_env_shares_one_model():
+    env = make_env("FetchPush-v4", seed=0, num_envs=3)
+    subs = env.base_env._env.envs
+    assert all(e.unwrapped.model is subs[0].unwrapped.model for e in subs)
+    assert len({id(e.unwrapped.data) for e in subs}) == 3
+    env.rollout(3)
+    env.close()
+
+
+def test_share_model_refuses_different_models():
+    envs = [_make_gym("FetchPush-v4"), _make_gym("FetchReach-v4")]
+    with pytest.raises(ValueError, match="same MuJoCo model"):
+        share_model(envs)
