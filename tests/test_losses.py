@@ -115,6 +115,66 @@ def test_fast_forward_equals_torchrl_ddpg_loss(reach_env):
         torch.testing.assert_close(g_fast, g_ref)
 
 
+def test_in_place_relus_give_the_losses_and_gradients_of_plain_ones(reach_env):
+    """The actor's and critic's ReLUs run in place (a speed-up); the same weights with ordinary
+    ReLUs give the same losses and gradients."""
+    agent, loss = _setup(reach_env)
+    relus = [m for net in (agent.actor, agent.critic) for m in net.modules()
+             if isinstance(m, torch.nn.ReLU)]
+    assert len(relus) == 4 and all(m.inplace for m in relus)  # 2 hidden layers each
+    batch = _batch(reach_env)
+    params = list(agent.actor.parameters()) + list(agent.critic.parameters())
+
+    def run():
+        for p in params:
+            p.grad = None
+        out = loss(batch.clone())
+        (out["loss_actor"] + out["loss_value"]).backward()
+        return out, [p.grad.clone() for p in params]
+
+    fast, fast_grads = run()
+    for m in relus:
+        m.inplace = False
+    ref, ref_grads = run()
+    for key in ("loss_actor", "loss_value", "target_value", "pred_value"):
+        torch.testing.assert_close(fast[key], ref[key], rtol=0, atol=0)
+    for g_fast, g_ref in zip(fast_grads, ref_grads, strict=True):
+        torch.testing.assert_close(g_fast, g_ref, rtol=0, atol=0)
+
+
+def test_actor_and_critic_scale_a_non_unit_box_and_recheck_it_on_load():
+    """Fetch's [-1, 1] box skips the actor's scale and bias and the critic's division; any other
+    box keeps them, and ``load_state_dict`` re-decides from the loaded buffers."""
+    from torchrl.data import Bounded
+
+    from torchrl_goalmap.actor import GoalConditionedActor
+    from torchrl_goalmap.critic import GoalConditionedCritic
+    from torchrl_goalmap.normalizer import GoalObsNormalizer
+
+    def nets(low, high):
+        spec = Bounded(low, high, shape=(4,))
+        norm = GoalObsNormalizer(10, 3)
+        return (GoalConditionedActor(spec, 10, 3, norm, num_cells=(16,)),
+                GoalConditionedCritic(spec, 10, 3, norm, num_cells=(16,)))
+
+    unit_actor, unit_critic = nets(-1.0, 1.0)
+    box_actor, box_critic = nets(0.0, 4.0)
+    assert unit_actor.module.unit_box and unit_critic.module.unit_box
+    assert not box_actor.module.unit_box and not box_critic.module.unit_box
+    obs, goal = torch.randn(64, 10) * 3, torch.randn(64, 3) * 3
+    a = box_actor.module(obs, goal)
+    assert (a >= 0).all() and (a <= 4).all() and (a > 1).any()
+    x = box_critic.module.normalizer.observation(obs), box_critic.module.normalizer.goal(goal)
+    q = box_critic.module(obs, goal, a)
+    torch.testing.assert_close(q, box_critic.module.mlp(torch.cat([*x, a / 4], -1)))  # by |high|
+    box_actor.load_state_dict(unit_actor.state_dict())  # now the unit box's buffers
+    box_critic.load_state_dict(unit_critic.state_dict())
+    assert box_actor.module.unit_box and box_critic.module.unit_box
+    torch.testing.assert_close(box_actor.module(obs, goal), unit_actor.module(obs, goal))
+    unit_actor.load_state_dict(nets(0.0, 4.0)[0].state_dict())
+    assert not unit_actor.module.unit_box and (unit_actor.module(obs, goal) >= 0).all()
+
+
 def test_other_actor_modules_take_torchrls_route(reach_env):
     """A user's own actor module (not this package's) still trains: the loss falls back to
     ``DDPGLoss.forward``."""

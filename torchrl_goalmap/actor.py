@@ -23,10 +23,15 @@ class _ActorNet(nn.Module):
             out_features=action_low.numel(),
             num_cells=list(num_cells),
             activation_class=nn.ReLU,
+            # In place: no new tensor per hidden layer (~3 % of an update at batch 256,
+            # benchmarks/throughput.py); the layers after it read the output only.
+            activation_kwargs={"inplace": True},
         )
         # Constants of the action box, not learned; harmless in the target copy.
         self.register_buffer("action_scale", (action_high - action_low) / 2)
         self.register_buffer("action_bias", (action_high + action_low) / 2)
+        refresh_unit_box(self)
+        self.register_load_state_dict_post_hook(refresh_unit_box)
         # A plain GoalObsNormalizer stays a plain attribute, out of the parameters (normalizer.py);
         # a NormalizerSnapshot (an nn.Module) registers as a submodule, for collection workers.
         self.normalizer = normalizer
@@ -40,7 +45,16 @@ class _ActorNet(nn.Module):
 
     def from_input(self, x: torch.Tensor, hidden_dtype: torch.dtype | None = None) -> torch.Tensor:
         """The action from the normalised input ``x``; ``hidden_dtype``: see ``precision.py``."""
-        return torch.tanh(mlp_forward(self.mlp, x, hidden_dtype)) * self.action_scale + self.action_bias
+        action = torch.tanh(mlp_forward(self.mlp, x, hidden_dtype))
+        # the unit box (Fetch's) skips two ops that would change nothing (~1 % of an update)
+        return action if self.unit_box else action * self.action_scale + self.action_bias
+
+
+def refresh_unit_box(module: nn.Module, *_) -> None:
+    """Sets ``module.unit_box``: whether its action box is [-1, 1] (scale 1, bias 0, where it
+    has a bias). Run at construction and, as a post-hook, after each ``load_state_dict``."""
+    bias = getattr(module, "action_bias", None)
+    module.unit_box = bool((module.action_scale == 1).all() and (bias is None or (bias == 0).all()))
 
 
 class GoalConditionedActor(TensorDictModule):

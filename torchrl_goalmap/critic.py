@@ -10,6 +10,7 @@ from torch import nn
 from torchrl.modules import MLP
 
 from torchrl_goalmap import keys
+from torchrl_goalmap.actor import refresh_unit_box
 from torchrl_goalmap.normalizer import GoalObsNormalizer
 from torchrl_goalmap.precision import mlp_forward
 
@@ -22,8 +23,13 @@ class _CriticNet(nn.Module):
             out_features=1,
             num_cells=list(num_cells),
             activation_class=nn.ReLU,
+            # In place: no new tensor per hidden layer (~3 % of an update at batch 256,
+            # benchmarks/throughput.py); the layers after it read the output only.
+            activation_kwargs={"inplace": True},
         )
         self.register_buffer("action_scale", action_scale)
+        refresh_unit_box(self)
+        self.register_load_state_dict_post_hook(refresh_unit_box)
         self.normalizer = normalizer  # plain attribute: see normalizer.py
 
     def forward(self, observation, goal, action) -> torch.Tensor:
@@ -34,7 +40,8 @@ class _CriticNet(nn.Module):
                    hidden_dtype: torch.dtype | None = None) -> torch.Tensor:
         """Q from the normalised (observation, goal) ``x`` (``_ActorNet.input``) and the action;
         ``hidden_dtype``: see ``precision.py``."""
-        return mlp_forward(self.mlp, torch.cat([x, action / self.action_scale], -1), hidden_dtype)
+        action = action if self.unit_box else action / self.action_scale
+        return mlp_forward(self.mlp, torch.cat([x, action], -1), hidden_dtype)
 
 
 class GoalConditionedCritic(TensorDictModule):
