@@ -79,6 +79,9 @@ def share_model(envs: list[gym.Env]) -> None:
         data = mujoco.MjData(model)
         mujoco.mj_copyData(data, model, u.data)
         u.model, u.data = model, data
+        renderer = getattr(u, "mujoco_renderer", None)
+        if renderer is not None:  # it held the env's own model and data: let them go
+            renderer.model, renderer.data = model, data
 
 
 def goal_box_of(unwrapped) -> tuple[torch.Tensor, torch.Tensor]:
