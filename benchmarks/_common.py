@@ -14,12 +14,16 @@ from torchrl_goalmap.metrics import cpu_model
 RESULTS = Path(__file__).parent / "results"
 
 
-def commit() -> str:
+def commit(cwd: Path = Path(__file__).parent) -> str:
+    """The short commit of ``cwd``'s repository, ``-dirty`` when a tracked file differs from it.
+    Files under ``benchmarks/results/`` do not count: a benchmark rewrites them as it runs, and
+    they are not the code measured."""
     try:
         sha = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True,
-                             text=True, cwd=Path(__file__).parent, check=True).stdout.strip()
-        dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"],
-                               capture_output=True, text=True, cwd=Path(__file__).parent).stdout.strip()
+                             text=True, cwd=cwd, check=True).stdout.strip()
+        dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no", "--",
+                                ":(top)", ":(top,exclude)benchmarks/results"],
+                               capture_output=True, text=True, cwd=cwd).stdout.strip()
         return sha + ("-dirty" if dirty else "")
     except (OSError, subprocess.CalledProcessError):
         return "unknown"

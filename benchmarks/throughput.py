@@ -25,6 +25,7 @@ from __future__ import annotations
 
 import argparse
 import copy
+import gc
 import json
 import multiprocessing as mp
 import os
@@ -133,10 +134,12 @@ class PlainDDPG:
     """The same update in plain PyTorch: normalise, clipped TD(0) target, action L2, Polyak."""
 
     def __init__(self, obs_dim, goal_dim, act_dim, gamma=0.98, cells=256, foreach=None,
-                 fused=None, compile=False):
+                 fused=None, compile=False, inplace_relu=False):
         def mlp(i, o):
-            return nn.Sequential(nn.Linear(i, cells), nn.ReLU(), nn.Linear(cells, cells), nn.ReLU(),
-                                 nn.Linear(cells, cells), nn.ReLU(), nn.Linear(cells, o))
+            def relu():
+                return nn.ReLU(inplace=inplace_relu)
+            return nn.Sequential(nn.Linear(i, cells), relu(), nn.Linear(cells, cells), relu(),
+                                 nn.Linear(cells, cells), relu(), nn.Linear(cells, o))
         self.actor, self.critic = mlp(obs_dim + goal_dim, act_dim), mlp(obs_dim + goal_dim + act_dim, 1)
         self.actor_t, self.critic_t = copy.deepcopy(self.actor), copy.deepcopy(self.critic)
         adam = {"foreach": foreach, "fused": fused}
@@ -189,13 +192,22 @@ class PlainDDPG:
 
 
 def time_ms(fn, repeats: int, warmup: int = 3) -> float:
+    """The median milliseconds of ``fn()`` over ``repeats`` calls, with Python's cyclic garbage
+    collector off, as ``timeit`` runs: otherwise the garbage one variant leaves is collected on
+    the next one's clock (a probe: just after TorchRL's ``DDPGLoss.forward`` route, goalmap's
+    update over plain PyTorch's ranged 0.86x-1.43x with the collector on, 0.98x-1.05x off)."""
     for _ in range(warmup):
         fn()
-    times = []
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        fn()
-        times.append((time.perf_counter() - t0) * 1000)
+    gc.collect()
+    gc.disable()
+    try:
+        times = []
+        for _ in range(repeats):
+            t0 = time.perf_counter()
+            fn()
+            times.append((time.perf_counter() - t0) * 1000)
+    finally:
+        gc.enable()
     return statistics.median(times)
 
 
@@ -220,6 +232,8 @@ def update_times(task: str, repeats: int, batch_size: int = 256, rounds: int = 7
     act_dim = batch[keys.ACTION].shape[-1]
     plain_foreach = PlainDDPG(obs_dim, goal_dim, act_dim, foreach=True)
     plain_fused = PlainDDPG(obs_dim, goal_dim, act_dim, fused=True)
+    # and with in-place ReLUs, as goalmap's networks: the same operations throughout
+    plain_same_ops = PlainDDPG(obs_dim, goal_dim, act_dim, fused=True, inplace_relu=True)
     plain_compiled = PlainDDPG(obs_dim, goal_dim, act_dim, fused=True, compile=True)
     t = (batch[keys.OBSERVATION], batch[keys.GOAL], batch[keys.ACTION], batch["next", keys.REWARD],
          batch["next", keys.OBSERVATION], batch["next", keys.GOAL])
@@ -248,6 +262,7 @@ def update_times(task: str, repeats: int, batch_size: int = 256, rounds: int = 7
                 "plain_torch": plain_cycle,
                 "plain_torch_foreach_adam": lambda: plain_cycle(plain_foreach),
                 "plain_torch_fused_adam": lambda: plain_cycle(plain_fused),
+                "plain_torch_fused_adam_inplace_relu": lambda: plain_cycle(plain_same_ops),
                 "plain_torch_compiled_fused_adam": lambda: plain_cycle(plain_compiled)}
     t0 = time.perf_counter()
     plain_compiled.update(*t)  # compiles
@@ -297,12 +312,15 @@ def _round_ratio(updates: dict, a: str, b: str) -> float:
 
 
 def _update_row(updates: dict, batch_size: int, threads: int) -> dict:
-    # goalmap's time over plain PyTorch's as one writes it (default Adam), and over plain PyTorch
-    # with the Adam implementation goalmap uses (fused): like for like. Medians of the in-round
-    # ratios (results before 2026-12-15: the ratio of the two medians).
+    # goalmap's time over plain PyTorch's as one writes it (default Adam), over plain PyTorch
+    # with the Adam implementation goalmap uses (fused), and over plain PyTorch with fused Adam and
+    # in-place ReLUs, as goalmap's networks: the same operations. Medians of the in-round ratios
+    # (results before 2026-12-15: the ratio of the two medians; the last ratio is newer).
     ratios = {"goalmap_over_plain_torch": _round_ratio(updates, "goalmap", "plain_torch"),
               "goalmap_over_plain_torch_same_adam": _round_ratio(updates, "goalmap",
-                                                                 "plain_torch_fused_adam")}
+                                                                 "plain_torch_fused_adam"),
+              "goalmap_over_plain_torch_same_ops": _round_ratio(
+                  updates, "goalmap", "plain_torch_fused_adam_inplace_relu")}
     return {**updates, **ratios, "batch_size": batch_size, "torch_threads": threads,
             "measured_as": f"cycles of 40 updates (batch {batch_size}) + 1 target update, / 40"}
 
@@ -328,6 +346,7 @@ def plot(result: dict) -> None:
     axes[0].set_ylabel(f"{result['task']} steps/s")
     bars = {"plain_torch": "plain\nPyTorch", "plain_torch_foreach_adam": "plain\nforeach\nAdam",
             "plain_torch_fused_adam": "plain\nfused\nAdam",
+            "plain_torch_fused_adam_inplace_relu": "plain\nfused Adam,\nin-place\nReLU",
             "plain_torch_compiled_fused_adam": "plain\ncompiled,\nfused Adam",
             "torchrl_ddpg_loss": "TorchRL\nDDPGLoss\n.forward", "goalmap": "torchrl_\ngoalmap"}
     bars = {label: updates[key] for key, label in bars.items() if key in updates}  # older: fewer

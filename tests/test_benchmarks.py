@@ -74,8 +74,46 @@ def test_update_ratios_are_taken_within_rounds():
     # the machine slows down 2x in the last round: the in-round ratios stay 1.1, the ratio of
     # medians would not
     per_round = {"goalmap": [11.0, 11.0, 22.0], "plain_torch": [10.0, 10.0, 20.0],
-                 "plain_torch_fused_adam": [11.0, 22.0, 22.0]}
+                 "plain_torch_fused_adam": [11.0, 22.0, 22.0],
+                 "plain_torch_fused_adam_inplace_relu": [10.0, 20.0, 20.0]}
     updates = {k: sorted(v)[1] for k, v in per_round.items()} | {"per_round_ms": per_round}
     row = throughput._update_row(updates, 1024, 2)
     assert row["goalmap_over_plain_torch"] == pytest.approx(1.1)
     assert row["goalmap_over_plain_torch_same_adam"] == pytest.approx(1.0)
+    assert row["goalmap_over_plain_torch_same_ops"] == pytest.approx(1.1)
+
+
+def test_commit_is_dirty_for_code_changes_anywhere_but_not_for_results(tmp_path):
+    import subprocess
+
+    from _common import commit
+
+    def git(*args):
+        subprocess.run(["git", "-c", "user.name=t", "-c", "user.email=t@t", *args], cwd=tmp_path,
+                       check=True, capture_output=True)
+
+    (tmp_path / "benchmarks" / "results").mkdir(parents=True)
+    (tmp_path / "pkg").mkdir()
+    (tmp_path / "pkg" / "code.py").write_text("x = 1\n")
+    (tmp_path / "benchmarks" / "results" / "r.json").write_text("{}\n")
+    git("init", "-q")
+    git("add", ".")
+    git("commit", "-qm", "init")
+    bench = tmp_path / "benchmarks"
+    assert not commit(bench).endswith("-dirty")
+    (bench / "results" / "r.json").write_text('{"new": 1}\n')  # a benchmark rewrote its result
+    assert not commit(bench).endswith("-dirty")
+    (tmp_path / "pkg" / "code.py").write_text("x = 2\n")  # code outside benchmarks/ changed
+    assert commit(bench).endswith("-dirty")
+
+
+def test_time_ms_times_with_the_garbage_collector_off_and_turns_it_back_on():
+    import gc
+
+    seen = []
+    assert throughput.time_ms(lambda: seen.append(gc.isenabled()), repeats=3, warmup=1) >= 0
+    assert seen == [True, False, False, False]  # the warm-up call runs as usual
+    assert gc.isenabled()
+    with pytest.raises(ZeroDivisionError):
+        throughput.time_ms(lambda: 1 / 0, repeats=2, warmup=0)
+    assert gc.isenabled()
