@@ -369,7 +369,7 @@ def main(argv=None) -> int:
     parser.add_argument("--episodes-per-batch", type=int, default=1,
                         help="episodes per env in each collected batch (a sync point each)")
     parser.add_argument("--repeats", type=int, default=200)
-    parser.add_argument("--rounds", type=int, default=3,
+    parser.add_argument("--rounds", type=int, default=5,
                         help="raw / training path / raw rounds for the headline ratio (median)")
     parser.add_argument("--update-rounds", type=int, default=7,
                         help="interleaved rounds of the update timings (ratios: in-round median)")
