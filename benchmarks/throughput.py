@@ -104,15 +104,17 @@ def raw_gymnasium_concurrent(task: str, steps: int, processes: int) -> list[floa
     return rates
 
 
-def training_path(task: str, steps: int, workers: int, envs: int = 1, episodes: int = 1) -> float:
+def training_path(task: str, steps: int, workers: int, envs: int = 1, episodes: int = 1,
+                  share_model: bool = True) -> float:
     """Env steps/s of the training path's collector (exploration policy included), ``workers``
     processes of ``envs`` envs each, ``episodes`` episodes per env per batch, at least 4
-    batches."""
+    batches; ``share_model``: ``policy.share_model`` (False: a MuJoCo model per env)."""
     per_batch = 50 * workers * envs * episodes
     steps = max(steps, 4 * per_batch)
     recipe = load_recipe(None, [f"env.task={task}", f"policy.workers={workers}",
                                 f"policy.envs_per_worker={envs}",
-                                f"policy.frames_per_batch={per_batch}"])
+                                f"policy.frames_per_batch={per_batch}",
+                                f"policy.share_model={str(share_model).lower()}"])
     env = make_env(task, seed=0)
     agent = make_agent(env)
     policy = TensorDictSequential(agent.actor.collection_copy(NormalizerSnapshot(agent.normalizer)),
@@ -340,6 +342,9 @@ def plot(result: dict) -> None:
         k = collect["envs_per_worker"]
         names.insert(2, f"raw, {k} envs\nin turn\n(1 core)")
         heights.insert(2, collect[f"raw_gymnasium_{k}_envs_in_turn"])
+    if "training_path_own_models" in collect:  # older results lack it
+        names.append(f"{w} workers\nx {collect['envs_per_worker']} envs,\na model\nper env")
+        heights.append(collect["training_path_own_models"])
     axes[0].bar(names, heights)
     axes[0].axhline(raw * w, color="k", ls="--", lw=1, label=f"raw x {w} cores")
     axes[0].legend()
@@ -389,13 +394,21 @@ def main(argv=None) -> int:
     # the ratio taken within the round and its median over rounds. The machine's speed drifts
     # (a shared VM: one earlier run's raw loop fell from 1,192 to 641 steps/s between its start
     # and end), so only measurements seconds apart are compared.
+    # Also in each round, the same collector with a MuJoCo model per env (policy.share_model=
+    # false): what sharing one model per worker gains, in the same rounds (order alternating).
     rounds = []
-    for _ in range(args.rounds):
+    for i in range(args.rounds):
         before = raw_gymnasium(args.task, args.steps)
-        path = training_path(args.task, args.steps, w, k, args.episodes_per_batch)
+        paths = {}
+        for share in ((True, False) if i % 2 == 0 else (False, True)):
+            paths[share] = training_path(args.task, args.steps, w, k, args.episodes_per_batch,
+                                         share_model=share)
         after = raw_gymnasium(args.task, args.steps)
-        rounds.append({"raw_before": before, "training_path": path, "raw_after": after,
-                       "ratio_per_core_to_raw": path / w / ((before + after) / 2)})
+        raw_round = (before + after) / 2
+        rounds.append({"raw_before": before, "training_path": paths[True], "raw_after": after,
+                       "ratio_per_core_to_raw": paths[True] / w / raw_round,
+                       "training_path_own_models": paths[False],
+                       "ratio_per_core_to_raw_own_models": paths[False] / w / raw_round})
     ratio = statistics.median(r["ratio_per_core_to_raw"] for r in rounds)
     middle = min(rounds, key=lambda r: abs(r["ratio_per_core_to_raw"] - ratio))  # the median round
     raw_before, vector, raw_after = middle["raw_before"], middle["training_path"], middle["raw_after"]
@@ -416,6 +429,9 @@ def main(argv=None) -> int:
     collect = {"raw_gymnasium": raw, "training_path": vector, "workers": w, "envs_per_worker": k,
                "training_path_per_worker": vector / w,
                "ratio_per_core_to_raw": ratio,
+               "ratio_per_core_to_raw_own_models": statistics.median(
+                   r["ratio_per_core_to_raw_own_models"] for r in rounds),
+               "training_path_own_models": middle["training_path_own_models"],
                "raw_gymnasium_before_after": [raw_before, raw_after],
                "rounds": rounds,
                "by_envs_per_worker": {str(kk): {"steps_per_s": v, "ratio_per_core_to_raw": v / w / raw}

@@ -5,7 +5,7 @@ import torch
 
 from torchrl_goalmap import keys
 from torchrl_goalmap.config import load_recipe
-from torchrl_goalmap.envs import TASKS, _make_gym, env_goal_box, goal_box, make_env, share_model
+from torchrl_goalmap.envs import TASKS, _make_gym, env_goal_box, goal_box, make_env, share_mujoco_model
 from torchrl_goalmap.errors import ConfigError, UnknownTaskError
 from torchrl_goalmap.instructions import load_demonstrations
 from torchrl_goalmap.train_policy import train_policy
@@ -130,7 +130,7 @@ def test_shared_model_envs_step_exactly_as_with_their_own_models():
     actions = np.random.default_rng(0).uniform(-1, 1, size=(3, 120, 4))  # 2 resets each
     own = [_make_gym("FetchPush-v4") for _ in range(3)]
     shared = [_make_gym("FetchPush-v4") for _ in range(3)]
-    share_model(shared)
+    share_mujoco_model(shared)
     assert all(e.unwrapped.model is shared[0].unwrapped.model for e in shared)
     assert len({id(e.unwrapped.data) for e in shared}) == 3
     # One after another with their own models, in turn with one model: a state that leaked
@@ -142,16 +142,22 @@ def test_shared_model_envs_step_exactly_as_with_their_own_models():
     np.testing.assert_array_equal(got, expected)
 
 
-def test_vector_training_env_shares_one_model():
+def test_vector_training_env_shares_one_model_unless_told_not_to():
     env = make_env("FetchPush-v4", seed=0, num_envs=3)
     subs = env.base_env._env.envs
     assert all(e.unwrapped.model is subs[0].unwrapped.model for e in subs)
     assert len({id(e.unwrapped.data) for e in subs}) == 3
     env.rollout(3)
     env.close()
+    # policy.share_model=false (a model per env, e.g. for per-env domain randomisation)
+    cfg = load_recipe(None, ["policy.share_model=false"]).policy
+    assert cfg.share_model is False
+    env = make_env("FetchPush-v4", seed=0, num_envs=3, share_model=cfg.share_model)
+    assert len({id(e.unwrapped.model) for e in env.base_env._env.envs}) == 3
+    env.close()
 
 
-def test_share_model_refuses_different_models():
+def test_share_mujoco_model_refuses_different_models():
     envs = [_make_gym("FetchPush-v4"), _make_gym("FetchReach-v4")]
     with pytest.raises(ValueError, match="same MuJoCo model"):
-        share_model(envs)
+        share_mujoco_model(envs)

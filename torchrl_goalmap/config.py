@@ -46,6 +46,7 @@ class PolicyConfig:
     batch_size: int = doc(256, "Replay batch size of one update.")
     workers: int = doc(1, "Collector processes, one env each (MultiSyncCollector when > 1).")
     envs_per_worker: int = doc(1, "Envs each collector process steps together (gymnasium SyncVectorEnv): TorchRL's per-step cost and the policy forward are paid once for all of them.")
+    share_model: bool = doc(True, "With envs_per_worker > 1: a worker's envs step one MuJoCo model, each with its own state (envs.share_mujoco_model: the same trajectories, faster collection; benchmarks/throughput.py). false: a model per env, for code that changes the model per env (domain randomisation).")
     frames_per_batch: int = doc(100, "Env steps collected per update cycle, over all workers and envs (a multiple of 50 x workers x envs_per_worker); async: of one worker (a multiple of 50 x envs_per_worker).")
     collector: str = doc("sync", "With workers > 1 — sync: MultiSyncCollector, the workers wait while the learner updates; async: MultiAsyncCollector, they keep collecting (each batch from one worker, policy weights up to a batch old).")
     learner_threads: int = doc(0, "Torch threads of the learner process; 0: every core for sync (the workers wait during updates), the cores left after the workers for async.")

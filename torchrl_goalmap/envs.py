@@ -60,7 +60,7 @@ def _make_gym(task: str, render_mode: str | None = None, grasped_start: float = 
     return GraspedStart(env, grasped_start) if grasped_start else env  # < 0: its error
 
 
-def share_model(envs: list[gym.Env]) -> None:
+def share_mujoco_model(envs: list[gym.Env]) -> None:
     """Makes the MuJoCo envs of ``envs`` (one task, one process) step one ``MjModel``, the
     first's, each keeping its own ``MjData`` and so its own state.
 
@@ -75,7 +75,7 @@ def share_model(envs: list[gym.Env]) -> None:
     for env in envs[1:]:
         u = env.unwrapped
         if u.model.nq != model.nq or u.model.nbody != model.nbody:
-            raise ValueError(f"share_model: {env} is not the same MuJoCo model as {envs[0]}")
+            raise ValueError(f"share_mujoco_model: {env} is not the same MuJoCo model as {envs[0]}")
         data = mujoco.MjData(model)
         mujoco.mj_copyData(data, model, u.data)
         u.model, u.data = model, data
@@ -226,6 +226,7 @@ def make_env(
     action_frame: str = "identity",
     num_envs: int = 1,
     grasped_start: float = 0.0,
+    share_model: bool = True,
 ) -> TransformedEnv:
     """A Fetch env as TorchRL sees it.
 
@@ -237,8 +238,8 @@ def make_env(
     process by gymnasium's ``SyncVectorEnv`` (batch size ``[num_envs]``), so that TorchRL's
     per-step cost and the policy's forward pass are paid once for all of them. Its autoreset is
     disabled: TorchRL resets the envs that are done, as for a single env. Sub-env ``i`` is
-    seeded ``seed + i``. Unless they render, the sub-envs step one MuJoCo model
-    (:func:`share_model`).
+    seeded ``seed + i``. Unless they render or ``share_model=False``, the sub-envs step one
+    MuJoCo model (:func:`share_mujoco_model`).
 
     ``grasped_start > 0`` (training mode only): that fraction of episodes starts with the object
     held (:class:`GraspedStart`, FetchPickAndPlace only).
@@ -255,8 +256,8 @@ def make_env(
         vector = gym.vector.SyncVectorEnv(
             [partial(_make_gym, task, render_mode, grasped_start)] * num_envs,
             autoreset_mode=gym.vector.AutoresetMode.DISABLED)
-        if render_mode is None:
-            share_model(vector.envs)
+        if share_model and render_mode is None:
+            share_mujoco_model(vector.envs)
         base = GymWrapper(vector, device=device)
         info_spec = Composite({keys.SUCCESS: Unbounded((num_envs,))},
                               shape=[num_envs])

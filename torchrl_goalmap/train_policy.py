@@ -169,11 +169,12 @@ def make_collector(env, task: str, seed: int, policy, cfg, total_frames: int,
     if cfg.workers == 1:
         if k > 1:  # the training env is replaced by a vector of k copies
             env = make_env(task, seed=seed + 1, action_frame=action_frame, num_envs=k,
-                           grasped_start=cfg.grasped_start)
+                           grasped_start=cfg.grasped_start, share_model=cfg.share_model)
         return Collector(env, policy, frames_per_batch=cfg.frames_per_batch,
                          total_frames=total_frames)
     factories = [partial(make_env, task, seed=seed + 1 + i * k, action_frame=action_frame,
-                         num_envs=k, grasped_start=cfg.grasped_start)
+                         num_envs=k, grasped_start=cfg.grasped_start,
+                         share_model=cfg.share_model)
                  for i in range(cfg.workers)]
     if cfg.collector == "async":
         return MultiAsyncCollector(factories, policy, frames_per_batch=cfg.frames_per_batch,
