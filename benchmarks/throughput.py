@@ -213,12 +213,15 @@ def time_ms(fn, repeats: int, warmup: int = 3) -> float:
     return statistics.median(times)
 
 
-def update_times(task: str, repeats: int, batch_size: int = 256, rounds: int = 7) -> dict:
+def update_times(task: str, repeats: int, batch_size: int = 256, rounds: int = 21) -> dict:
     """Milliseconds per update, as the training loop runs them: cycles of 40 updates and one
     target update, divided by 40 — for torchrl_goalmap, TorchRL's own ``DDPGLoss.forward`` route
     to the same losses, and plain PyTorch. Interleaved in ``rounds`` rounds, every other round in
-    reverse order, so that machine drift and order hit all alike; each variant's median, and
-    every round's times (``per_round_ms``: the ratios are taken within rounds)."""
+    reverse order, so that machine drift and order hit all alike: in each round each variant
+    runs one warm-up cycle and one timed cycle (under a second), so that a burst of the shared
+    machine's load hits few rounds; each variant's median, and every round's times
+    (``per_round_ms``: the ratios are taken within rounds). ``repeats``: calls of the timed HER
+    sample."""
     env = make_env(task, seed=0)
     batch = env.rollout(batch_size, break_when_any_done=False)
     batch["next", keys.REWARD] = -torch.ones(batch_size, 1)
@@ -270,7 +273,7 @@ def update_times(task: str, repeats: int, batch_size: int = 256, rounds: int = 7
     plain_compiled.update(*t)  # compiles
     compile_s = time.perf_counter() - t0
     out = {name: [] for name in variants}
-    cycles = max(1, repeats // cycle)
+    cycles = 1  # per round (results up to 05f01ce: 7 rounds of repeats // 40 = 5 cycles each)
     for i in range(rounds):
         for name in (list(variants) if i % 2 == 0 else list(variants)[::-1]):
             out[name].append(time_ms(variants[name], cycles, warmup=1) / cycle)
@@ -324,7 +327,8 @@ def _update_row(updates: dict, batch_size: int, threads: int) -> dict:
               "goalmap_over_plain_torch_same_ops": _round_ratio(
                   updates, "goalmap", "plain_torch_fused_adam_inplace_relu")}
     return {**updates, **ratios, "batch_size": batch_size, "torch_threads": threads,
-            "measured_as": f"cycles of 40 updates (batch {batch_size}) + 1 target update, / 40"}
+            "measured_as": f"cycles of 40 updates (batch {batch_size}) + 1 target update, / 40; "
+                           f"{len(updates['per_round_ms']['goalmap'])} interleaved rounds"}
 
 
 def plot(result: dict) -> None:
@@ -376,7 +380,7 @@ def main(argv=None) -> int:
     parser.add_argument("--repeats", type=int, default=200)
     parser.add_argument("--rounds", type=int, default=5,
                         help="raw / training path / raw rounds for the headline ratio (median)")
-    parser.add_argument("--update-rounds", type=int, default=7,
+    parser.add_argument("--update-rounds", type=int, default=21,
                         help="interleaved rounds of the update timings (ratios: in-round median)")
     parser.add_argument("--replot", action="store_true",
                         help="only redraw throughput.png from the committed throughput.json")
