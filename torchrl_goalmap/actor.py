@@ -23,8 +23,8 @@ class _ActorNet(nn.Module):
             out_features=action_low.numel(),
             num_cells=list(num_cells),
             activation_class=nn.ReLU,
-            # In place: no new tensor per hidden layer (~3 % of an update at batch 256,
-            # benchmarks/throughput.py); the layers after it read the output only.
+            # In place: no new tensor per hidden layer (1-3 % of an update: plain PyTorch with
+            # and without it in benchmarks/throughput.py); the next layer reads the output only.
             activation_kwargs={"inplace": True},
         )
         # Constants of the action box, not learned; harmless in the target copy.

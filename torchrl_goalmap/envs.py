@@ -65,8 +65,9 @@ def share_mujoco_model(envs: list[gym.Env]) -> None:
     first's, each keeping its own ``MjData`` and so its own state.
 
     Physics only reads the model, so every env steps exactly as with its own copy; but one model
-    in the cache instead of ``len(envs)`` makes stepping them in turn ~6 % faster at 64 envs (a
-    Fetch model holds 8.6 MB). Not for envs that render: rendering writes the target's site into
+    in the cache instead of ``len(envs)`` (a Fetch model holds 8.6 MB) makes stepping 64 in turn
+    6-9 % faster in a raw loop, and the training path's collection ~4 % faster
+    (``benchmarks/throughput.py``, ``ratio_per_core_to_raw_own_models``). Not for envs that render: rendering writes the target's site into
     the model and draws through a renderer bound to the env's own model.
     """
     import mujoco
