@@ -1,10 +1,11 @@
 """DDPG loss properties: separated gradients, lagging targets, the clipped TD target."""
+import pytest
 import torch
 from torchrl.objectives import SoftUpdate
 
 from torchrl_goalmap import keys
 from torchrl_goalmap.agent import make_agent
-from torchrl_goalmap.losses import GoalDDPGLoss
+from torchrl_goalmap.losses import LOSS_TERMS, GoalDDPGLoss
 
 
 def _batch(env, n=32):
@@ -199,6 +200,16 @@ def test_other_actor_modules_take_torchrls_route(reach_env):
     torch.testing.assert_close(out["loss_actor"], ref["loss_actor"])
     out["loss_actor"].backward()
     assert actor.module.net.weight.grad.abs().sum() > 0
+    # and the updater takes the same route: the terms are DDPGLoss.forward's
+    for term, value in zip(LOSS_TERMS, loss.loss_terms(batch.clone()), strict=True):
+        torch.testing.assert_close(value, ref[term])
+    from types import SimpleNamespace
+
+    from torchrl_goalmap.train_policy import DDPGUpdater
+
+    before = actor.module.net.weight.detach().clone()
+    DDPGUpdater(loss, SimpleNamespace(lr_actor=1e-3, lr_critic=1e-3, tau=0.05)).update(batch)
+    assert not torch.equal(actor.module.net.weight, before)
 
 
 def test_fast_forward_follows_target_updates_and_loads(reach_env):
@@ -256,12 +267,73 @@ def test_updater_adam_matches_default_adam_and_resumes_older_states(reach_env):
         moved |= not torch.equal(p, q)
     assert moved, "five updates should move the parameters"
 
-    state = updater.state_dict()
-    for name in ("optim_actor", "optim_critic"):  # as a foreach-era checkpoint holds it
-        for group in state[name]["param_groups"]:
-            group.update(fused=None, foreach=True)
-    resumed = DDPGUpdater(_setup(reach_env)[1], cfg)
-    resumed.load_state_dict(state)
-    for optim in (resumed.optim_actor, resumed.optim_critic):
-        assert all(g["fused"] and not g["foreach"] for g in optim.param_groups)
+    def fresh_updater(normalizer):  # the normaliser is saved beside the updater (train state)
+        new_agent, new_loss = _setup(reach_env)
+        new_agent.normalizer.load_state_dict(normalizer.state_dict())
+        return DDPGUpdater(new_loss, cfg)
+
+    # a state of this updater resumes exactly: the next update is the uninterrupted run's
+    resumed = fresh_updater(agent.normalizer)
+    resumed.load_state_dict(copy.deepcopy(updater.state_dict()))
+    for u in (updater, resumed):
+        u.update(batch.clone())
+    for p, q in zip(updater.loss.parameters(), resumed.loss.parameters(), strict=True):
+        torch.testing.assert_close(p, q)
+
+    # an older updater's state (an Adam per network, foreach) resumes with one fused Adam: its
+    # next update is the one the two foreach Adams would have made
+    torch.manual_seed(1)
+    old_agent, old_loss = _setup(reach_env)
+    old = [torch.optim.Adam(list(net.values(True, True)), lr=1e-3, foreach=True)
+           for net in (old_loss.actor_network_params, old_loss.value_network_params)]
+
+    def old_update():
+        out = old_loss(batch.clone())
+        (out["loss_actor"] + out["loss_value"]).backward()
+        for optim in old:
+            optim.step()
+            optim.zero_grad(set_to_none=True)
+
+    for _ in range(3):
+        old_update()
+    state = {"loss": copy.deepcopy(old_loss.state_dict()), "optim_actor": old[0].state_dict(),
+             "optim_critic": old[1].state_dict()}
+    resumed = fresh_updater(old_agent.normalizer)
+    resumed.load_state_dict(copy.deepcopy(state))
+    assert all(g["fused"] and not g["foreach"] for g in resumed.optim.param_groups)
+    old_update()
     resumed.update(batch.clone())
+    for p, q in zip(resumed.loss.parameters(), old_loss.parameters(), strict=True):
+        torch.testing.assert_close(p, q, rtol=1e-5, atol=1e-6)
+
+
+def test_updater_uses_a_group_per_network_when_learning_rates_differ(reach_env):
+    """Different learning rates: one Adam, a group per network, each network at its own rate
+    (a first Adam step moves each parameter by about its learning rate)."""
+    from types import SimpleNamespace
+
+    from torchrl_goalmap.train_policy import DDPGUpdater
+
+    _, loss = _setup(reach_env)
+    updater = DDPGUpdater(loss, SimpleNamespace(lr_actor=1e-4, lr_critic=1e-2, tau=0.05))
+    assert [g["lr"] for g in updater.optim.param_groups] == [1e-4, 1e-2]
+    actor_w = loss.actor_network.module.mlp[0].weight
+    critic_w = loss.value_network.module.mlp[0].weight
+    before = actor_w.detach().clone(), critic_w.detach().clone()
+    updater.update(_batch(reach_env))
+    steps = [(w - b).abs().max().item() for w, b in zip((actor_w, critic_w), before, strict=True)]
+    assert steps[0] == pytest.approx(1e-4, rel=0.05) and steps[1] == pytest.approx(1e-2, rel=0.05)
+
+
+def test_updater_refuses_a_state_of_other_networks(reach_env):
+    from types import SimpleNamespace
+
+    from torchrl_goalmap.errors import CheckpointError
+    from torchrl_goalmap.train_policy import DDPGUpdater
+
+    cfg = SimpleNamespace(lr_actor=1e-3, lr_critic=1e-3, tau=0.05)
+    state = DDPGUpdater(_setup(reach_env)[1], cfg).state_dict()
+    state["optim"]["param_groups"][0]["params"] = state["optim"]["param_groups"][0]["params"][:-2]
+    target = DDPGUpdater(_setup(reach_env)[1], cfg)
+    with pytest.raises(CheckpointError, match="saved optimiser state holds"):
+        target.load_state_dict(state)

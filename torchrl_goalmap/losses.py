@@ -22,6 +22,10 @@ from torchrl_goalmap.actor import _ActorNet
 from torchrl_goalmap.critic import _CriticNet
 
 
+# what GoalDDPGLoss.forward returns, in the order of GoalDDPGLoss.loss_terms
+LOSS_TERMS = ("loss_actor", "loss_value", "pred_value", "target_value", "action_l2")
+
+
 class ClippedTD0Estimator(TD0Estimator):
     """TD(0) target ``r + γ (1 − terminated) Q′(s′, π′(s′))`` clipped to ``[clip_min, clip_max]``."""
 
@@ -81,37 +85,63 @@ class GoalDDPGLoss(DDPGLoss):
         than this package's actor and critic (a user's own module) take TorchRL's route (with
         ``hidden_dtype``, wholly under autocast, the losses returned in float32).
         """
-        actor, critic = self.actor_network.module, self.value_network.module
-        h = self.hidden_dtype
-        if not (isinstance(actor, _ActorNet) and isinstance(critic, _CriticNet)
-                and actor.normalizer is critic.normalizer):  # other networks: TorchRL's route
+        if not self.own_networks():  # other networks: TorchRL's route
+            h = self.hidden_dtype
             with torch.autocast(self._action_max.device.type, dtype=h or torch.bfloat16,
                                 enabled=h is not None):
                 out = self.reference_forward(tensordict)
             return out.apply(lambda t: t.float() if t.is_floating_point() else t) if h else out
-        k = self.tensor_keys
-        action = tensordict.get(self._action_key)
+        return TensorDict(dict(zip(LOSS_TERMS, self.loss_terms(tensordict), strict=True)),
+                          batch_size=[])
+
+    def own_networks(self) -> bool:
+        """Whether actor and critic are this package's, sharing one normaliser: the networks
+        :meth:`forward` computes the losses with directly."""
+        actor, critic = self.actor_network.module, self.value_network.module
+        return (isinstance(actor, _ActorNet) and isinstance(critic, _CriticNet)
+                and actor.normalizer is critic.normalizer)
+
+    def loss_terms(self, tensordict: TensorDictBase) -> tuple[torch.Tensor, ...]:
+        """``(loss_actor, loss_value, pred_value, target_value, action_l2)`` of :meth:`forward`,
+        as a tuple of tensors (what ``DDPGUpdater`` reads, without building a TensorDict). The
+        last three are detached; values and targets have the batch's shape."""
+        if not self.own_networks():
+            out = self(tensordict)
+            return tuple(out.get(name) for name in LOSS_TERMS)
+        actor, critic = self.actor_network.module, self.value_network.module
+        h, k, get = self.hidden_dtype, self.tensor_keys, tensordict.get
         # actor and critic share the normaliser: each state is normalised once
-        x = actor.input(tensordict.get(self._obs_key), tensordict.get(self._goal_key))
-        next_x = actor.input(tensordict.get(("next", self._obs_key)),
-                             tensordict.get(("next", self._goal_key)))
-        reward = tensordict.get(("next", k.reward)).reshape(-1)
-        terminated = tensordict.get(("next", k.terminated)).reshape(-1)
+        x = actor.input(get(self._obs_key), get(self._goal_key))
+        next_x = actor.input(get(("next", self._obs_key)), get(("next", self._goal_key)))
         target_actor, target_critic = self._target_nets()
-        with torch.no_grad():
-            next_action = target_actor.from_input(next_x, h)
-            next_q = target_critic.from_input(next_x, next_action, h).reshape(-1)
-            target = (reward + self._value_estimator.gamma * (~terminated).float() * next_q).clamp(
-                self._value_estimator.clip_min, self._value_estimator.clip_max)
-        pred = critic.from_input(x, action, h).reshape(-1)
-        loss_value = (pred - target).pow(2).mean()
+        estimator = self._value_estimator
+        with torch.no_grad():  # the clipped TD(0) target, in place on the target critic's output
+            next_q = target_critic.from_input(next_x, target_actor.from_input(next_x, h), h)
+            shape = next_q.shape  # (..., 1), as the batch's reward and terminated
+            target = next_q.masked_fill_(get(("next", k.terminated)).reshape(shape), 0.0).mul_(
+                estimator.gamma).add_(get(("next", k.reward)).reshape(shape)).clamp_(
+                estimator.clip_min, estimator.clip_max)
+        pred = critic.from_input(x, get(self._action_key), h)
+        loss_value = (pred - target).pow(2).mean()  # F.mse_loss: the same, ~30 us slower
         pi = actor.from_input(x, h)
-        with _no_grad_for(critic):
-            q = critic.from_input(x, pi, h).reshape(-1)
-        loss_actor, l2 = self._actor_objective(q, pi)
-        return TensorDict({"loss_actor": loss_actor, "loss_value": loss_value,
-                           "pred_value": pred.detach(), "target_value": target,
-                           "action_l2": l2}, batch_size=[])
+        # the critic is used, not trained, by the actor loss: see loss_actor
+        with _no_grad_for(critic, self._critic_params()):
+            q = critic.from_input(x, pi, h)
+        # the action penalty on actions scaled to [-1, 1] (the critic's scale is the loss's a_max)
+        scaled = pi if critic.unit_box else pi / critic.action_scale
+        l2 = scaled.pow(2).mean()
+        loss_actor = torch.add(-q.mean(), l2, alpha=self.action_l2)
+        return (loss_actor, loss_value, pred.detach().squeeze(-1), target.squeeze(-1),
+                l2.detach())
+
+    def _critic_params(self) -> list[torch.Tensor]:
+        """The critic's trainable parameters, listed once (walking the module costs ~10 us per
+        update; ``load_state_dict`` and the optimiser update them in place)."""
+        params = self.__dict__.get("_critic_param_list")
+        if params is None:
+            params = self.__dict__["_critic_param_list"] = [
+                p for p in self.value_network.parameters() if p.requires_grad]
+        return params
 
     def _actor_objective(self, q: torch.Tensor, action: torch.Tensor):
         """``−mean(Q) + action_l2 · mean((a / a_max)²)``, and the detached penalty term."""
@@ -158,10 +188,11 @@ class GoalDDPGLoss(DDPGLoss):
 
 
 class _no_grad_for:
-    """Within the block, ``module``'s parameters do not require grad (restored on exit)."""
+    """Within the block, ``module``'s parameters (or ``params``, the ones of them that require
+    grad) do not require grad (restored on exit)."""
 
-    def __init__(self, module: torch.nn.Module):
-        self.params = [p for p in module.parameters() if p.requires_grad]
+    def __init__(self, module: torch.nn.Module, params: list[torch.Tensor] | None = None):
+        self.params = [p for p in module.parameters() if p.requires_grad] if params is None else params
 
     def __enter__(self):
         for p in self.params:

@@ -25,7 +25,7 @@ from torchrl_goalmap import checkpoint, keys
 from torchrl_goalmap.agent import GoalAgent, load_policy, make_agent, save_policy
 from torchrl_goalmap.config import Recipe
 from torchrl_goalmap.envs import GRASPABLE_TASKS, make_env
-from torchrl_goalmap.errors import ConfigError
+from torchrl_goalmap.errors import CheckpointError, ConfigError
 from torchrl_goalmap.evaluate import episode_metrics, goal_pairs, run_episodes, save_goal_pairs
 from torchrl_goalmap.exploration import GaussianEpsilonNoise
 from torchrl_goalmap.her import make_her_buffer, stored_keys
@@ -68,44 +68,54 @@ def adam_implementation(params: list[torch.Tensor]) -> dict:
 
 
 class DDPGUpdater:
-    """One DDPG update step (both optimisers) and the soft target update, with a state dict."""
+    """One DDPG update step and the soft target update, with a state dict.
+
+    One Adam steps both networks: a single parameter group when the two learning rates agree
+    (one fused kernel per step), else one group per network. The arithmetic is that of an Adam
+    per network; one optimiser saves its per-step overhead (~20-45 us of an update at batch 1024
+    on two cores, ~70 us on one thread: runs/ probes, 2026-12-15).
+    """
 
     def __init__(self, loss: GoalDDPGLoss, cfg):
         self.loss = loss
         actor = list(loss.actor_network_params.values(True, True))
         critic = list(loss.value_network_params.values(True, True))
         self._adam_impl = adam_implementation(actor + critic)
-        self.optim_actor = torch.optim.Adam(actor, lr=cfg.lr_actor, **self._adam_impl)
-        self.optim_critic = torch.optim.Adam(critic, lr=cfg.lr_critic, **self._adam_impl)
+        groups = ([{"params": actor + critic, "lr": cfg.lr_actor}] if cfg.lr_actor == cfg.lr_critic
+                  else [{"params": actor, "lr": cfg.lr_actor}, {"params": critic, "lr": cfg.lr_critic}])
+        self.optim = torch.optim.Adam(groups, **self._adam_impl)
         self.target_update = SoftUpdate(loss, tau=cfg.tau)
 
-    def update(self, batch: TensorDict) -> TensorDict:
-        out = self.loss(batch)
+    def update(self, batch: TensorDict) -> dict[str, torch.Tensor]:
+        """One update on ``batch``; its ``loss_actor`` and ``loss_value``, detached."""
+        loss_actor, loss_value = self.loss.loss_terms(batch)[:2]
         # One backward over the sum is exact: each loss reaches only its own network's gradients
         # (the actor loss reads detached critic parameters, the critic loss a detached action).
-        (out["loss_actor"] + out["loss_value"]).backward()
-        self.optim_actor.step()
-        self.optim_critic.step()
-        self.optim_actor.zero_grad(set_to_none=True)
-        self.optim_critic.zero_grad(set_to_none=True)
-        return out.detach()
+        (loss_actor + loss_value).backward()
+        self.optim.step()
+        self.optim.zero_grad(set_to_none=True)
+        return {"loss_actor": loss_actor.detach(), "loss_value": loss_value.detach()}
 
     def update_targets(self) -> None:
         self.target_update.step()
 
     def state_dict(self) -> dict:
-        return {"loss": self.loss.state_dict(), "optim_actor": self.optim_actor.state_dict(),
-                "optim_critic": self.optim_critic.state_dict()}
+        return {"loss": self.loss.state_dict(), "optim": self.optim.state_dict()}
 
     def load_state_dict(self, state: dict) -> None:
+        """Loads a state of this updater, or of an older one (an Adam per network, foreach or
+        fused): the loss and each parameter's Adam moments; the learning rates and the Adam
+        implementation stay this updater's."""
+        saved = [state["optim"]] if "optim" in state else [state["optim_actor"], state["optim_critic"]]
+        moments = [sd["state"].get(i) for sd in saved for g in sd["param_groups"] for i in g["params"]]
+        current = self.optim.state_dict()
+        n = sum(len(g["params"]) for g in current["param_groups"])
+        if len(moments) != n:
+            raise CheckpointError(f"the saved optimiser state holds {len(moments)} parameters; "
+                                  f"this actor and critic have {n}")
         self.loss.load_state_dict(state["loss"])
-        self.optim_actor.load_state_dict(state["optim_actor"])
-        self.optim_critic.load_state_dict(state["optim_critic"])
-        # A saved state carries the implementation it was written with (an older run: foreach);
-        # the arithmetic is the same, so a resumed run takes this updater's.
-        for optim in (self.optim_actor, self.optim_critic):
-            for group in optim.param_groups:
-                group.update(self._adam_impl)
+        current["state"] = {i: m for i, m in enumerate(moments) if m is not None}
+        self.optim.load_state_dict(current)
 
 
 class _TrainClock:
