@@ -17,7 +17,8 @@ TorchRL.
 
 The update is timed for torchrl_goalmap (``DDPGUpdater``), TorchRL's own ``DDPGLoss.forward``
 route to the same losses, and plain PyTorch with each Adam implementation (default per-tensor
-loop, foreach, fused) and with its losses under ``torch.compile``.
+loop, foreach, fused), with in-place ReLUs, with its losses under ``torch.compile``, and with
+every choice torchrl_goalmap's update makes (one fused Adam for both networks, one backward).
 
 Writes benchmarks/results/throughput.json and throughput.png.
 """
@@ -136,7 +137,7 @@ class PlainDDPG:
     """The same update in plain PyTorch: normalise, clipped TD(0) target, action L2, Polyak."""
 
     def __init__(self, obs_dim, goal_dim, act_dim, gamma=0.98, cells=256, foreach=None,
-                 fused=None, compile=False, inplace_relu=False):
+                 fused=None, compile=False, inplace_relu=False, one_adam=False):
         def mlp(i, o):
             def relu():
                 return nn.ReLU(inplace=inplace_relu)
@@ -145,8 +146,16 @@ class PlainDDPG:
         self.actor, self.critic = mlp(obs_dim + goal_dim, act_dim), mlp(obs_dim + goal_dim + act_dim, 1)
         self.actor_t, self.critic_t = copy.deepcopy(self.actor), copy.deepcopy(self.critic)
         adam = {"foreach": foreach, "fused": fused}
-        self.oa = torch.optim.Adam(self.actor.parameters(), 1e-3, **adam)
-        self.oc = torch.optim.Adam(self.critic.parameters(), 1e-3, **adam)
+        # one_adam: as torchrl_goalmap's updater, one Adam (one parameter group) for both networks
+        # and one backward of the sum, the critic's parameters not requiring grad while the
+        # actor loss reads them; else an Adam per network and a backward per loss
+        self.one_adam = one_adam
+        if one_adam:
+            self.oa = torch.optim.Adam([*self.actor.parameters(), *self.critic.parameters()], 1e-3, **adam)
+            self.critic_params = list(self.critic.parameters())
+        else:
+            self.oa = torch.optim.Adam(self.actor.parameters(), 1e-3, **adam)
+            self.oc = torch.optim.Adam(self.critic.parameters(), 1e-3, **adam)
         self.gamma = gamma
         self.obs_mean, self.obs_std = torch.zeros(obs_dim), torch.ones(obs_dim)
         self.goal_mean, self.goal_std = torch.zeros(goal_dim), torch.ones(goal_dim)
@@ -169,6 +178,12 @@ class PlainDDPG:
         if self.compiled:  # one backward of the sum: the actor loss reads detached critic weights
             frozen = {n: p.detach() for n, p in self.critic.named_parameters()}
             q = torch.func.functional_call(self.critic, frozen, (torch.cat([x, pi], -1),))
+        elif self.one_adam:
+            for p in self.critic_params:
+                p.requires_grad_(False)
+            q = self.critic(torch.cat([x, pi], -1))
+            for p in self.critic_params:
+                p.requires_grad_(True)
         else:
             q = self.critic(torch.cat([x, pi], -1))
         loss_a = -q.mean() + pi.pow(2).mean()
@@ -176,6 +191,11 @@ class PlainDDPG:
 
     def update(self, o, g, a, r, o2, g2):
         loss_c, loss_a = self.losses(o, g, a, r, o2, g2)
+        if self.one_adam:
+            (loss_c + loss_a).backward()
+            self.oa.step()
+            self.oa.zero_grad()
+            return
         self.oc.zero_grad()
         self.oa.zero_grad()
         if self.compiled:  # a compiled graph is one autograd node for both losses
@@ -237,9 +257,12 @@ def update_times(task: str, repeats: int, batch_size: int = 256, rounds: int = 2
     act_dim = batch[keys.ACTION].shape[-1]
     plain_foreach = PlainDDPG(obs_dim, goal_dim, act_dim, foreach=True)
     plain_fused = PlainDDPG(obs_dim, goal_dim, act_dim, fused=True)
-    # and with in-place ReLUs, as goalmap's networks: the same operations throughout
+    # and with in-place ReLUs, as goalmap's networks
     plain_same_ops = PlainDDPG(obs_dim, goal_dim, act_dim, fused=True, inplace_relu=True)
     plain_compiled = PlainDDPG(obs_dim, goal_dim, act_dim, fused=True, compile=True)
+    # and with each of goalmap's choices: one fused Adam for both networks, one backward
+    plain_as_goalmap = PlainDDPG(obs_dim, goal_dim, act_dim, fused=True, inplace_relu=True,
+                                 one_adam=True)
     t = (batch[keys.OBSERVATION], batch[keys.GOAL], batch[keys.ACTION], batch["next", keys.REWARD],
          batch["next", keys.OBSERVATION], batch["next", keys.GOAL])
     cycle = 40
@@ -253,9 +276,8 @@ def update_times(task: str, repeats: int, batch_size: int = 256, rounds: int = 2
         for _ in range(cycle):
             out = loss.reference_forward(batch)
             (out["loss_actor"] + out["loss_value"]).backward()
-            for optim in (updater.optim_actor, updater.optim_critic):
-                optim.step()
-                optim.zero_grad(set_to_none=True)
+            updater.optim.step()
+            updater.optim.zero_grad(set_to_none=True)
         updater.update_targets()
 
     def plain_cycle(impl=plain):
@@ -263,12 +285,15 @@ def update_times(task: str, repeats: int, batch_size: int = 256, rounds: int = 2
             impl.update(*t)
         impl.polyak()
 
-    variants = {"goalmap": goalmap_cycle, "torchrl_ddpg_loss": torchrl_loss_cycle,
-                "plain_torch": plain_cycle,
+    # goalmap runs between its two closest plain variants, seconds apart in every round (a
+    # round of all eight lasts ~10 s; the shared machine's load changes within that)
+    variants = {"torchrl_ddpg_loss": torchrl_loss_cycle, "plain_torch": plain_cycle,
                 "plain_torch_foreach_adam": lambda: plain_cycle(plain_foreach),
                 "plain_torch_fused_adam": lambda: plain_cycle(plain_fused),
+                "plain_torch_compiled_fused_adam": lambda: plain_cycle(plain_compiled),
                 "plain_torch_fused_adam_inplace_relu": lambda: plain_cycle(plain_same_ops),
-                "plain_torch_compiled_fused_adam": lambda: plain_cycle(plain_compiled)}
+                "goalmap": goalmap_cycle,
+                "plain_torch_as_goalmap": lambda: plain_cycle(plain_as_goalmap)}
     t0 = time.perf_counter()
     plain_compiled.update(*t)  # compiles
     compile_s = time.perf_counter() - t0
@@ -318,14 +343,23 @@ def _round_ratio(updates: dict, a: str, b: str) -> float:
 
 def _update_row(updates: dict, batch_size: int, threads: int) -> dict:
     # goalmap's time over plain PyTorch's as one writes it (default Adam), over plain PyTorch
-    # with the Adam implementation goalmap uses (fused), and over plain PyTorch with fused Adam and
-    # in-place ReLUs, as goalmap's networks: the same operations. Medians of the in-round ratios
-    # (results before 2026-12-15: the ratio of the two medians; the last ratio is newer).
+    # with the Adam implementation goalmap uses (fused), over plain PyTorch with fused Adam and
+    # in-place ReLUs, as goalmap's networks (an Adam and a backward per network), and over plain
+    # PyTorch with every one of goalmap's choices (one fused Adam, one backward: the same
+    # operations). Medians of the in-round ratios (results before 2026-12-15: the ratio of the
+    # two medians; the last two ratios are newer).
     ratios = {"goalmap_over_plain_torch": _round_ratio(updates, "goalmap", "plain_torch"),
               "goalmap_over_plain_torch_same_adam": _round_ratio(updates, "goalmap",
                                                                  "plain_torch_fused_adam"),
               "goalmap_over_plain_torch_same_ops": _round_ratio(
-                  updates, "goalmap", "plain_torch_fused_adam_inplace_relu")}
+                  updates, "goalmap", "plain_torch_fused_adam_inplace_relu"),
+              "goalmap_over_plain_torch_as_goalmap": _round_ratio(
+                  updates, "goalmap", "plain_torch_as_goalmap"),
+              # the fastest round's over the fastest round's: the shared machine's load only
+              # ever slows a cycle down, so each variant's minimum is its least disturbed time
+              "goalmap_over_plain_torch_as_goalmap_fastest_rounds": min(
+                  updates["per_round_ms"]["goalmap"]) / min(
+                  updates["per_round_ms"]["plain_torch_as_goalmap"])}
     return {**updates, **ratios, "batch_size": batch_size, "torch_threads": threads,
             "measured_as": f"cycles of 40 updates (batch {batch_size}) + 1 target update, / 40; "
                            f"{len(updates['per_round_ms']['goalmap'])} interleaved rounds"}
@@ -357,6 +391,7 @@ def plot(result: dict) -> None:
             "plain_torch_fused_adam": "plain\nfused\nAdam",
             "plain_torch_fused_adam_inplace_relu": "plain\nfused Adam,\nin-place\nReLU",
             "plain_torch_compiled_fused_adam": "plain\ncompiled,\nfused Adam",
+            "plain_torch_as_goalmap": "plain, as\ngoalmap: one\nfused Adam,\nin-place ReLU",
             "torchrl_ddpg_loss": "TorchRL\nDDPGLoss\n.forward", "goalmap": "torchrl_\ngoalmap"}
     bars = {label: updates[key] for key, label in bars.items() if key in updates}  # older: fewer
     axes[1].bar(list(bars), list(bars.values()))

@@ -29,15 +29,17 @@ def _plain_like(agent, **kw):
     return plain
 
 
-@pytest.mark.parametrize("compile", [False, True])
-def test_plain_update_computes_goalmaps_losses(reach_env, compile):
+@pytest.mark.parametrize("kw", [{}, {"compile": True},
+                                {"fused": True, "inplace_relu": True, "one_adam": True}],
+                         ids=["eager", "compiled", "as_goalmap"])
+def test_plain_update_computes_goalmaps_losses(reach_env, kw):
     torch.manual_seed(0)
     agent = make_agent(reach_env, (32, 32, 32))
     agent.normalizer.update(torch.randn(100, 10) * 3, torch.randn(100, 3))
     loss = GoalDDPGLoss(agent.actor, agent.critic)
     batch = reach_env.rollout(64, break_when_any_done=False)
     batch["next", keys.REWARD] = -(torch.rand(64, 1) < 0.5).float()
-    plain = _plain_like(agent, compile=compile)
+    plain = _plain_like(agent, **kw)
     t = (batch[keys.OBSERVATION], batch[keys.GOAL], batch[keys.ACTION], batch["next", keys.REWARD],
          batch["next", keys.OBSERVATION], batch["next", keys.GOAL])
     loss_c, loss_a = plain.losses(*t)
@@ -49,6 +51,15 @@ def test_plain_update_computes_goalmaps_losses(reach_env, compile):
     plain.update(*t)
     after = [*plain.actor.parameters(), *plain.critic.parameters()]
     assert all(not torch.equal(b, a) for b, a in zip(before, after, strict=True))
+    if kw.get("one_adam"):  # the very update torchrl_goalmap's updater makes
+        from types import SimpleNamespace
+
+        from torchrl_goalmap.train_policy import DDPGUpdater
+
+        DDPGUpdater(loss, SimpleNamespace(lr_actor=1e-3, lr_critic=1e-3, tau=0.05)).update(batch)
+        goalmap = [*agent.actor.module.mlp.parameters(), *agent.critic.module.mlp.parameters()]
+        for a, g in zip(after, goalmap, strict=True):
+            torch.testing.assert_close(a, g)
 
 
 def test_policy_learning_tells_grasped_start_runs_apart():
@@ -75,12 +86,16 @@ def test_update_ratios_are_taken_within_rounds():
     # medians would not
     per_round = {"goalmap": [11.0, 11.0, 22.0], "plain_torch": [10.0, 10.0, 20.0],
                  "plain_torch_fused_adam": [11.0, 22.0, 22.0],
-                 "plain_torch_fused_adam_inplace_relu": [10.0, 20.0, 20.0]}
+                 "plain_torch_fused_adam_inplace_relu": [10.0, 20.0, 20.0],
+                 "plain_torch_as_goalmap": [12.0, 24.0, 22.0]}
     updates = {k: sorted(v)[1] for k, v in per_round.items()} | {"per_round_ms": per_round}
     row = throughput._update_row(updates, 1024, 2)
     assert row["goalmap_over_plain_torch"] == pytest.approx(1.1)
     assert row["goalmap_over_plain_torch_same_adam"] == pytest.approx(1.0)
     assert row["goalmap_over_plain_torch_same_ops"] == pytest.approx(1.1)
+    assert row["goalmap_over_plain_torch_as_goalmap"] == pytest.approx(11 / 12)
+    # and the fastest rounds' ratio: 11 ms over 12 ms
+    assert row["goalmap_over_plain_torch_as_goalmap_fastest_rounds"] == pytest.approx(11 / 12)
 
 
 def test_commit_is_dirty_for_code_changes_anywhere_but_not_for_results(tmp_path):
