@@ -12,6 +12,7 @@ Use ``delay_actor=True``: the target actor picks a′ in the TD target.
 from __future__ import annotations
 
 import copy
+from typing import NamedTuple
 
 import torch
 from tensordict import TensorDict, TensorDictBase
@@ -20,6 +21,17 @@ from torchrl.objectives.value import TD0Estimator
 
 from torchrl_goalmap.actor import _ActorNet
 from torchrl_goalmap.critic import _CriticNet
+
+
+class _Direct(NamedTuple):
+    """The networks, the critic's trainable parameters and the batch keys of the direct route."""
+
+    actor: _ActorNet
+    critic: _CriticNet
+    target_actor: _ActorNet
+    target_critic: _CriticNet
+    critic_params: list
+    keys: tuple  # observation, goal, action, next observation, next goal, reward, terminated
 
 
 # what GoalDDPGLoss.forward returns, in the order of GoalDDPGLoss.loss_terms
@@ -97,35 +109,50 @@ class GoalDDPGLoss(DDPGLoss):
     def own_networks(self) -> bool:
         """Whether actor and critic are this package's, sharing one normaliser: the networks
         :meth:`forward` computes the losses with directly."""
-        actor, critic = self.actor_network.module, self.value_network.module
-        return (isinstance(actor, _ActorNet) and isinstance(critic, _CriticNet)
-                and actor.normalizer is critic.normalizer)
+        return self._direct() is not None
+
+    def _direct(self) -> _Direct | None:
+        """What the direct computation reads, gathered at the first call (the networks are
+        fixed at construction, as ``DDPGLoss``'s parameters are): ``None`` for other networks.
+        Gathering it per update cost ~50 us (attribute lookups through ``nn.Module``)."""
+        direct = self.__dict__.get("_direct_route", False)
+        if direct is False:
+            actor, critic = self.actor_network.module, self.value_network.module
+            direct = None
+            if (isinstance(actor, _ActorNet) and isinstance(critic, _CriticNet)
+                    and actor.normalizer is critic.normalizer):
+                k = self.tensor_keys
+                direct = _Direct(
+                    actor, critic, *self._target_nets(),
+                    [p for p in self.value_network.parameters() if p.requires_grad],
+                    (self._obs_key, self._goal_key, self._action_key, ("next", self._obs_key),
+                     ("next", self._goal_key), ("next", k.reward), ("next", k.terminated)))
+            self.__dict__["_direct_route"] = direct
+        return direct
 
     def loss_terms(self, tensordict: TensorDictBase) -> tuple[torch.Tensor, ...]:
         """``(loss_actor, loss_value, pred_value, target_value, action_l2)`` of :meth:`forward`,
         as a tuple of tensors (what ``DDPGUpdater`` reads, without building a TensorDict). The
         last three are detached; values and targets have the batch's shape."""
-        if not self.own_networks():
+        d = self._direct()
+        if d is None:
             out = self(tensordict)
             return tuple(out.get(name) for name in LOSS_TERMS)
-        actor, critic = self.actor_network.module, self.value_network.module
-        h, k, get = self.hidden_dtype, self.tensor_keys, tensordict.get
+        actor, critic, h = d.actor, d.critic, self.hidden_dtype
+        obs, goal, action, next_obs, next_goal, reward, terminated = map(tensordict.get, d.keys)
         # actor and critic share the normaliser: each state is normalised once
-        x = actor.input(get(self._obs_key), get(self._goal_key))
-        next_x = actor.input(get(("next", self._obs_key)), get(("next", self._goal_key)))
-        target_actor, target_critic = self._target_nets()
+        x, next_x = actor.input(obs, goal), actor.input(next_obs, next_goal)
         estimator = self._value_estimator
         with torch.no_grad():  # the clipped TD(0) target, in place on the target critic's output
-            next_q = target_critic.from_input(next_x, target_actor.from_input(next_x, h), h)
+            next_q = d.target_critic.from_input(next_x, d.target_actor.from_input(next_x, h), h)
             shape = next_q.shape  # (..., 1), as the batch's reward and terminated
-            target = next_q.masked_fill_(get(("next", k.terminated)).reshape(shape), 0.0).mul_(
-                estimator.gamma).add_(get(("next", k.reward)).reshape(shape)).clamp_(
-                estimator.clip_min, estimator.clip_max)
-        pred = critic.from_input(x, get(self._action_key), h)
+            target = next_q.masked_fill_(terminated.reshape(shape), 0.0).mul_(estimator.gamma).add_(
+                reward.reshape(shape)).clamp_(estimator.clip_min, estimator.clip_max)
+        pred = critic.from_input(x, action, h)
         loss_value = (pred - target).pow(2).mean()  # F.mse_loss: the same, ~30 us slower
         pi = actor.from_input(x, h)
         # the critic is used, not trained, by the actor loss: see loss_actor
-        with _no_grad_for(critic, self._critic_params()):
+        with _no_grad_for(critic, d.critic_params):
             q = critic.from_input(x, pi, h)
         # the action penalty on actions scaled to [-1, 1] (the critic's scale is the loss's a_max)
         scaled = pi if critic.unit_box else pi / critic.action_scale
@@ -133,15 +160,6 @@ class GoalDDPGLoss(DDPGLoss):
         loss_actor = torch.add(-q.mean(), l2, alpha=self.action_l2)
         return (loss_actor, loss_value, pred.detach().squeeze(-1), target.squeeze(-1),
                 l2.detach())
-
-    def _critic_params(self) -> list[torch.Tensor]:
-        """The critic's trainable parameters, listed once (walking the module costs ~10 us per
-        update; ``load_state_dict`` and the optimiser update them in place)."""
-        params = self.__dict__.get("_critic_param_list")
-        if params is None:
-            params = self.__dict__["_critic_param_list"] = [
-                p for p in self.value_network.parameters() if p.requires_grad]
-        return params
 
     def _actor_objective(self, q: torch.Tensor, action: torch.Tensor):
         """``−mean(Q) + action_l2 · mean((a / a_max)²)``, and the detached penalty term."""

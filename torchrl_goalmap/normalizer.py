@@ -40,8 +40,10 @@ class RunningNormalizer:
         self.std = var.sqrt().float()
 
     def __call__(self, x: torch.Tensor) -> torch.Tensor:
-        x = x.clamp(-self.clip_obs, self.clip_obs)
-        return ((x - self.mean) / self.std).clamp(-self.clip_range, self.clip_range)
+        # one new tensor (the clamp's), the rest in place on it: the same values as
+        # ((clamp(x) - mean) / std).clamp(...), three allocations fewer per call
+        return x.clamp(-self.clip_obs, self.clip_obs).sub_(self.mean).div_(self.std).clamp_(
+            -self.clip_range, self.clip_range)
 
     def state_dict(self) -> dict[str, torch.Tensor]:
         return {"count": self.count, "sum": self.sum, "sumsq": self.sumsq,
@@ -108,9 +110,8 @@ class NormalizerSnapshot(torch.nn.Module):
 
     def _apply_norm(self, name: str, x: torch.Tensor) -> torch.Tensor:
         clip_obs, clip_range = self._clip[name]
-        x = x.clamp(-clip_obs, clip_obs)
         mean, std = getattr(self, f"{name}_mean"), getattr(self, f"{name}_std")
-        return ((x - mean) / std).clamp(-clip_range, clip_range)
+        return x.clamp(-clip_obs, clip_obs).sub_(mean).div_(std).clamp_(-clip_range, clip_range)
 
     def observation(self, x: torch.Tensor) -> torch.Tensor:
         return self._apply_norm("observation", x)
