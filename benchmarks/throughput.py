@@ -391,7 +391,7 @@ def plot(result: dict) -> None:
             "plain_torch_fused_adam": "plain\nfused\nAdam",
             "plain_torch_fused_adam_inplace_relu": "plain\nfused Adam,\nin-place\nReLU",
             "plain_torch_compiled_fused_adam": "plain\ncompiled,\nfused Adam",
-            "plain_torch_as_goalmap": "plain, as\ngoalmap: one\nfused Adam,\nin-place ReLU",
+            "plain_torch_as_goalmap": "plain, every\ngoalmap\nchoice",
             "torchrl_ddpg_loss": "TorchRL\nDDPGLoss\n.forward", "goalmap": "torchrl_\ngoalmap"}
     bars = {label: updates[key] for key, label in bars.items() if key in updates}  # older: fewer
     axes[1].bar(list(bars), list(bars.values()))
