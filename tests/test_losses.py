@@ -337,3 +337,17 @@ def test_updater_refuses_a_state_of_other_networks(reach_env):
     target = DDPGUpdater(_setup(reach_env)[1], cfg)
     with pytest.raises(CheckpointError, match="saved optimiser state holds"):
         target.load_state_dict(state)
+
+
+def test_renamed_keys_reach_the_direct_route_after_a_first_update(reach_env):
+    """``set_keys`` after the loss has run: the direct route reads the new reward key, as
+    TorchRL's route does."""
+    _, loss = _setup(reach_env)
+    batch = _batch(reach_env)
+    loss(batch.clone())
+    batch["next", "bonus"] = torch.zeros(32, 1)  # reward 0 instead of -1: other targets
+    loss.set_keys(reward="bonus")
+    fast, ref = loss(batch.clone()), loss.reference_forward(batch.clone())
+    torch.testing.assert_close(fast["target_value"], ref["target_value"])
+    loss.set_keys(reward="reward")
+    assert not torch.allclose(loss(batch.clone())["target_value"], fast["target_value"])

@@ -106,6 +106,11 @@ class GoalDDPGLoss(DDPGLoss):
         return TensorDict(dict(zip(LOSS_TERMS, self.loss_terms(tensordict), strict=True)),
                           batch_size=[])
 
+    def set_keys(self, **kwargs) -> None:
+        """``DDPGLoss.set_keys``; the direct route then reads the new keys."""
+        super().set_keys(**kwargs)
+        self.__dict__.pop("_direct_route", None)
+
     def own_networks(self) -> bool:
         """Whether actor and critic are this package's, sharing one normaliser: the networks
         :meth:`forward` computes the losses with directly."""
