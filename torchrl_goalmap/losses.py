@@ -30,7 +30,7 @@ class _Direct(NamedTuple):
     critic: _CriticNet
     target_actor: _ActorNet
     target_critic: _CriticNet
-    critic_params: list
+    freeze_critic: _no_grad_for  # reusable: the critic's parameters stop requiring grad
     keys: tuple  # observation, goal, action, next observation, next goal, reward, terminated
 
 
@@ -129,7 +129,7 @@ class GoalDDPGLoss(DDPGLoss):
                 k = self.tensor_keys
                 direct = _Direct(
                     actor, critic, *self._target_nets(),
-                    [p for p in self.value_network.parameters() if p.requires_grad],
+                    _no_grad_for(self.value_network),
                     (self._obs_key, self._goal_key, self._action_key, ("next", self._obs_key),
                      ("next", self._goal_key), ("next", k.reward), ("next", k.terminated)))
             self.__dict__["_direct_route"] = direct
@@ -157,19 +157,18 @@ class GoalDDPGLoss(DDPGLoss):
         loss_value = (pred - target).pow(2).mean()  # F.mse_loss: the same, ~30 us slower
         pi = actor.from_input(x, h)
         # the critic is used, not trained, by the actor loss: see loss_actor
-        with _no_grad_for(critic, d.critic_params):
+        with d.freeze_critic:
             q = critic.from_input(x, pi, h)
-        # the action penalty on actions scaled to [-1, 1] (the critic's scale is the loss's a_max)
-        scaled = pi if critic.unit_box else pi / critic.action_scale
-        l2 = scaled.pow(2).mean()
-        loss_actor = torch.add(-q.mean(), l2, alpha=self.action_l2)
-        return (loss_actor, loss_value, pred.detach().squeeze(-1), target.squeeze(-1),
-                l2.detach())
+        # the critic's action scale is the loss's a_max; the unit box needs no divide
+        loss_actor, l2 = self._actor_objective(q, pi, None if critic.unit_box else critic.action_scale)
+        return loss_actor, loss_value, pred.detach().squeeze(-1), target.squeeze(-1), l2
 
-    def _actor_objective(self, q: torch.Tensor, action: torch.Tensor):
-        """``−mean(Q) + action_l2 · mean((a / a_max)²)``, and the detached penalty term."""
-        l2 = (action / self._action_max).pow(2).mean()
-        return -q.mean() + self.action_l2 * l2, l2.detach()
+    def _actor_objective(self, q: torch.Tensor, action: torch.Tensor,
+                         a_max: torch.Tensor | None):
+        """``−mean(Q) + action_l2 · mean((a / a_max)²)`` (``a_max=None``: actions already in
+        [-1, 1]), and the detached penalty term."""
+        l2 = (action if a_max is None else action / a_max).pow(2).mean()
+        return torch.add(-q.mean(), l2, alpha=self.action_l2), l2.detach()
 
     def _target_nets(self) -> tuple[_ActorNet, _CriticNet]:
         """Copies of actor and critic whose tensors *are* DDPGLoss's target parameters.
@@ -206,16 +205,16 @@ class GoalDDPGLoss(DDPGLoss):
         with _no_grad_for(self.value_network):
             td = self.value_network(td)
         q = td.get(self.tensor_keys.state_action_value).squeeze(-1)
-        loss, l2 = self._actor_objective(q, td.get(self._action_key))
+        loss, l2 = self._actor_objective(q, td.get(self._action_key), self._action_max)
         return loss, {"action_l2": l2}
 
 
 class _no_grad_for:
-    """Within the block, ``module``'s parameters (or ``params``, the ones of them that require
-    grad) do not require grad (restored on exit)."""
+    """Within the block, ``module``'s parameters that require grad do not (restored on exit).
+    Reusable: the parameters are listed once, at construction."""
 
-    def __init__(self, module: torch.nn.Module, params: list[torch.Tensor] | None = None):
-        self.params = [p for p in module.parameters() if p.requires_grad] if params is None else params
+    def __init__(self, module: torch.nn.Module):
+        self.params = [p for p in module.parameters() if p.requires_grad]
 
     def __enter__(self):
         for p in self.params:

@@ -10,6 +10,13 @@ from __future__ import annotations
 import torch
 
 
+def normalise(x: torch.Tensor, mean: torch.Tensor, std: torch.Tensor, clip_obs: float,
+              clip_range: float) -> torch.Tensor:
+    """``clip((clip(x, ±clip_obs) − mean) / std, ±clip_range)``: one new tensor (the first
+    clamp's), the rest in place on it; ``x`` is left alone."""
+    return x.clamp(-clip_obs, clip_obs).sub_(mean).div_(std).clamp_(-clip_range, clip_range)
+
+
 class RunningNormalizer:
     """``clip((clip(x, ±clip_obs) − mean) / std, ±clip_range)`` with running statistics.
 
@@ -40,10 +47,7 @@ class RunningNormalizer:
         self.std = var.sqrt().float()
 
     def __call__(self, x: torch.Tensor) -> torch.Tensor:
-        # one new tensor (the clamp's), the rest in place on it: the same values as
-        # ((clamp(x) - mean) / std).clamp(...), three allocations fewer per call
-        return x.clamp(-self.clip_obs, self.clip_obs).sub_(self.mean).div_(self.std).clamp_(
-            -self.clip_range, self.clip_range)
+        return normalise(x, self.mean, self.std, self.clip_obs, self.clip_range)
 
     def state_dict(self) -> dict[str, torch.Tensor]:
         return {"count": self.count, "sum": self.sum, "sumsq": self.sumsq,
@@ -110,8 +114,8 @@ class NormalizerSnapshot(torch.nn.Module):
 
     def _apply_norm(self, name: str, x: torch.Tensor) -> torch.Tensor:
         clip_obs, clip_range = self._clip[name]
-        mean, std = getattr(self, f"{name}_mean"), getattr(self, f"{name}_std")
-        return x.clamp(-clip_obs, clip_obs).sub_(mean).div_(std).clamp_(-clip_range, clip_range)
+        return normalise(x, getattr(self, f"{name}_mean"), getattr(self, f"{name}_std"), clip_obs,
+                         clip_range)
 
     def observation(self, x: torch.Tensor) -> torch.Tensor:
         return self._apply_norm("observation", x)
