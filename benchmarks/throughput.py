@@ -3,6 +3,12 @@ DDPG update next to the same update written in plain PyTorch — in one run, on 
 
     python benchmarks/throughput.py [--task FetchPush-v4] [--steps 5000] [--workers 2]
 
+The raw loop is gymnasium's own env (``gym.make``). torchrl_goalmap's env is the same simulator
+with its robot joints read by address (``envs.JointReadout``: the same observations, ~20 % less
+time per FetchPush step); a raw loop of it runs in each round too, so the ratio against it
+(``ratio_per_core_to_raw_goalmap_env``) shows what TorchRL, the vector env and the policy cost
+with the readout's gain taken out.
+
 Collection is measured for one worker with one env, and ``--workers`` workers with each number of
 envs in ``--envs-per-worker`` (a comma list; gymnasium ``SyncVectorEnv`` inside each worker; the
 last is the headline ``training_path``); also the whole training loop's env steps/s with the sync
@@ -12,8 +18,9 @@ round's raw loops (the machine's speed drifts), and is their median. Also ``--wo
 at once, one process each (``raw_gymnasium_concurrent``): what a core gives when every core
 steps, the most a ``--workers``-worker collector could reach; its ratio is reported beside the
 headline, which stays against the single raw loop. Also ``k`` (the headline's envs per worker)
-plain gymnasium envs stepped in turn on one core: a worker's simulators without a vector env or
-TorchRL.
+of torchrl_goalmap's envs, stepping one MuJoCo model, in turn on one core: a worker's
+simulators without a vector env or TorchRL (results up to 9b2497c: ``k`` plain gymnasium envs,
+a model each).
 
 The update is timed for torchrl_goalmap (``DDPGUpdater``), TorchRL's own ``DDPGLoss.forward``
 route to the same losses, and plain PyTorch with each Adam implementation (default per-tensor
@@ -48,7 +55,7 @@ from torch import nn
 from torchrl_goalmap import keys
 from torchrl_goalmap.agent import make_agent
 from torchrl_goalmap.config import load_recipe
-from torchrl_goalmap.envs import _make_gym, make_env
+from torchrl_goalmap.envs import _make_gym, _register_fetch, make_env, share_mujoco_model
 from torchrl_goalmap.exploration import GaussianEpsilonNoise
 from torchrl_goalmap.her import make_her_buffer
 from torchrl_goalmap.losses import GoalDDPGLoss
@@ -68,11 +75,22 @@ def _raw_loop(pool: list[gym.Env], steps: int) -> float:
     return n / (time.perf_counter() - t0)
 
 
-def raw_gymnasium(task: str, steps: int, envs: int = 1) -> float:
-    """Steps/s of ``envs`` plain gymnasium envs stepped in turn with random actions, on one core:
-    one env is the headline's baseline; ``envs`` of them are a worker's simulators with no vector
-    env and no TorchRL."""
-    pool = [_make_gym(task) for _ in range(envs)]
+def _gym(task: str, goalmap_readout: bool) -> gym.Env:
+    """gymnasium's own env for ``task`` (``gym.make``), or torchrl_goalmap's (the same env, its
+    robot joints read by address: ``envs.JointReadout``, bit-identical observations)."""
+    _register_fetch()
+    return _make_gym(task) if goalmap_readout else gym.make(task)
+
+
+def raw_gymnasium(task: str, steps: int, envs: int = 1, goalmap_readout: bool = False,
+                  share_model: bool = False) -> float:
+    """Steps/s of ``envs`` gymnasium envs stepped in turn with random actions, on one core: one
+    plain gymnasium env is the headline's baseline; with ``goalmap_readout`` the env as
+    torchrl_goalmap makes it; ``envs`` of those with ``share_model`` are a worker's simulators
+    with no vector env and no TorchRL."""
+    pool = [_gym(task, goalmap_readout) for _ in range(envs)]
+    if share_model and envs > 1:
+        share_mujoco_model(pool)
     for i, env in enumerate(pool):
         env.reset(seed=i)
     rate = _raw_loop(pool, steps)
@@ -82,7 +100,7 @@ def raw_gymnasium(task: str, steps: int, envs: int = 1) -> float:
 
 
 def _raw_process(task: str, steps: int, barrier, out) -> None:
-    env: gym.Env = _make_gym(task)
+    env: gym.Env = _gym(task, goalmap_readout=False)
     env.reset(seed=0)
     barrier.wait()  # every loop starts together, after its process's start-up
     out.put(_raw_loop([env], steps))
@@ -374,12 +392,17 @@ def plot(result: dict) -> None:
     names = ["raw\ngymnasium\n(1 core)", "training\npath\n1 worker"] + [
         f"{w} workers\nx {kk} envs" for kk in by_k]
     heights = [raw, collect["training_path_1_worker_1_env"]] + [v["steps_per_s"] for v in by_k.values()]
+    k = collect["envs_per_worker"]
     if "raw_gymnasium_concurrent" in collect:  # older results lack these
         names.insert(1, f"raw x {w}\nat once")
         heights.insert(1, sum(collect["raw_gymnasium_concurrent"]))
-        k = collect["envs_per_worker"]
-        names.insert(2, f"raw, {k} envs\nin turn\n(1 core)")
-        heights.insert(2, collect[f"raw_gymnasium_{k}_envs_in_turn"])
+        in_turn = collect.get(f"raw_goalmap_env_{k}_envs_in_turn_one_model")
+        names.insert(2, f"goalmap's env,\n{k} in turn,\none model\n(1 core)" if in_turn
+                     else f"raw, {k} envs\nin turn\n(1 core)")
+        heights.insert(2, in_turn or collect[f"raw_gymnasium_{k}_envs_in_turn"])
+    if "raw_goalmap_env" in collect:  # results after 9b2497c
+        names.insert(1, "goalmap's\nenv, raw\n(1 core)")
+        heights.insert(1, collect["raw_goalmap_env"])
     if "training_path_own_models" in collect:  # older results lack it
         names.append(f"{w} workers\nx {collect['envs_per_worker']} envs,\na model\nper env")
         heights.append(collect["training_path_own_models"])
@@ -434,20 +457,27 @@ def main(argv=None) -> int:
     # (a shared VM: one earlier run's raw loop fell from 1,192 to 641 steps/s between its start
     # and end), so only measurements seconds apart are compared.
     # Also in each round, the same collector with a MuJoCo model per env (policy.share_model=
-    # false): what sharing one model per worker gains, in the same rounds (order alternating).
+    # false): what sharing one model per worker gains, in the same rounds (order alternating);
+    # and a raw loop of the env as torchrl_goalmap makes it (the same simulator, its joints
+    # read by address), just inside each plain raw loop: against it, the ratio is what TorchRL,
+    # the vector env and the policy cost, with the readout's gain taken out.
     rounds = []
     for i in range(args.rounds):
         before = raw_gymnasium(args.task, args.steps)
+        same_before = raw_gymnasium(args.task, args.steps, goalmap_readout=True)
         paths = {}
         for share in ((True, False) if i % 2 == 0 else (False, True)):
             paths[share] = training_path(args.task, args.steps, w, k, args.episodes_per_batch,
                                          share_model=share)
+        same_after = raw_gymnasium(args.task, args.steps, goalmap_readout=True)
         after = raw_gymnasium(args.task, args.steps)
-        raw_round = (before + after) / 2
+        raw_round, same_round = (before + after) / 2, (same_before + same_after) / 2
         rounds.append({"raw_before": before, "training_path": paths[True], "raw_after": after,
                        "ratio_per_core_to_raw": paths[True] / w / raw_round,
                        "training_path_own_models": paths[False],
-                       "ratio_per_core_to_raw_own_models": paths[False] / w / raw_round})
+                       "ratio_per_core_to_raw_own_models": paths[False] / w / raw_round,
+                       "raw_goalmap_env_before_after": [same_before, same_after],
+                       "ratio_per_core_to_raw_goalmap_env": paths[True] / w / same_round})
     ratio = statistics.median(r["ratio_per_core_to_raw"] for r in rounds)
     middle = min(rounds, key=lambda r: abs(r["ratio_per_core_to_raw"] - ratio))  # the median round
     raw_before, vector, raw_after = middle["raw_before"], middle["training_path"], middle["raw_after"]
@@ -456,7 +486,7 @@ def main(argv=None) -> int:
     by_k = {kk: training_path(args.task, args.steps, w, kk, args.episodes_per_batch) for kk in ks[:-1]}
     by_k[k] = vector
     concurrent = raw_gymnasium_concurrent(args.task, args.steps, w) if w > 1 else None
-    raw_k = raw_gymnasium(args.task, args.steps, k)
+    raw_k = raw_gymnasium(args.task, args.steps, k, goalmap_readout=True, share_model=True)
     loop = training_loop(args.task, args.steps, w, ks[0]) if w > 1 else None
     # the recipes' update (batch 1024, the learner on every core), and batch 256 on one thread
     cores = os.cpu_count() or 1
@@ -470,6 +500,9 @@ def main(argv=None) -> int:
                "ratio_per_core_to_raw": ratio,
                "ratio_per_core_to_raw_own_models": statistics.median(
                    r["ratio_per_core_to_raw_own_models"] for r in rounds),
+               "raw_goalmap_env": statistics.mean(middle["raw_goalmap_env_before_after"]),
+               "ratio_per_core_to_raw_goalmap_env": statistics.median(
+                   r["ratio_per_core_to_raw_goalmap_env"] for r in rounds),
                "training_path_own_models": middle["training_path_own_models"],
                "raw_gymnasium_before_after": [raw_before, raw_after],
                "rounds": rounds,
@@ -477,8 +510,8 @@ def main(argv=None) -> int:
                                       for kk, v in by_k.items()},
                "training_path_1_worker_1_env": single,
                "episodes_per_env_per_batch": args.episodes_per_batch}
-    collect |= {f"raw_gymnasium_{k}_envs_in_turn": raw_k,
-                "ratio_per_core_to_raw_envs_in_turn": vector / w / raw_k}
+    collect |= {f"raw_goalmap_env_{k}_envs_in_turn_one_model": raw_k,
+                "ratio_per_core_to_raw_goalmap_envs_in_turn": vector / w / raw_k}
     if concurrent:
         per_core = statistics.mean(concurrent)
         collect |= {"raw_gymnasium_concurrent_per_core": per_core,

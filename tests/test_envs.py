@@ -5,7 +5,16 @@ import torch
 
 from torchrl_goalmap import keys
 from torchrl_goalmap.config import load_recipe
-from torchrl_goalmap.envs import TASKS, _make_gym, env_goal_box, goal_box, make_env, share_mujoco_model
+from torchrl_goalmap.envs import (
+    TASKS,
+    JointReadout,
+    _make_gym,
+    _register_fetch,
+    env_goal_box,
+    goal_box,
+    make_env,
+    share_mujoco_model,
+)
 from torchrl_goalmap.errors import ConfigError, UnknownTaskError
 from torchrl_goalmap.instructions import load_demonstrations
 from torchrl_goalmap.train_policy import train_policy
@@ -124,6 +133,52 @@ def _trajectories(envs, actions, interleaved):
     for i, t in order:
         step(i, t)
     return np.stack([np.stack(o) for o in out])
+
+
+@pytest.mark.parametrize("task", TASKS)
+def test_joint_readout_gives_gymnasiums_own_steps(task):
+    import gymnasium as gym
+
+    _register_fetch()
+    plain, ours = gym.make(task), _make_gym(task)
+    assert isinstance(ours.unwrapped._utils, JointReadout)
+    assert not isinstance(plain.unwrapped._utils, JointReadout)
+    actions = np.random.default_rng(0).uniform(-1, 1, size=(120, 4))
+    for env in (plain, ours):
+        env.reset(seed=3)
+    for t, action in enumerate(actions):  # 2 resets
+        expected, got = plain.step(action), ours.step(action)
+        for key, value in expected[0].items():
+            assert got[0][key].dtype == value.dtype and got[0][key].shape == value.shape
+            np.testing.assert_array_equal(got[0][key], value)
+        assert got[1:] == expected[1:]
+        if t % 50 == 49:
+            expected_obs, got_obs = plain.reset()[0], ours.reset()[0]
+            for key, value in expected_obs.items():
+                np.testing.assert_array_equal(got_obs[key], value)
+    assert ours.unwrapped._utils._index is not None  # the indexed route ran, not the fallback
+
+
+def test_joint_readout_reindexes_a_new_model_and_defers_what_it_cannot_read():
+    from gymnasium_robotics.utils import mujoco_utils
+
+    envs = [_make_gym("FetchPush-v4"), _make_gym("FetchPush-v4")]
+    envs[1].reset(seed=1)
+    u = envs[0].unwrapped
+    u._get_obs()  # indexed against its own model
+    share_mujoco_model(envs[::-1])  # env 0 now steps env 1's model
+    names = u._model_names.joint_names
+    for got, expected in zip(u._utils.robot_get_obs(u.model, u.data, names),
+                             mujoco_utils.robot_get_obs(u.model, u.data, names), strict=True):
+        np.testing.assert_array_equal(got, expected)
+    assert u._utils._model is u.model
+    # no robot joints, or a name the model lacks: gymnasium-robotics' own route and answer
+    for names in ((), ("object0:joint",)):
+        for got, expected in zip(u._utils.robot_get_obs(u.model, u.data, names),
+                                 mujoco_utils.robot_get_obs(u.model, u.data, names), strict=True):
+            np.testing.assert_array_equal(got, expected)
+    with pytest.raises(AssertionError, match="robot0:no_such_joint"):
+        u._utils.robot_get_obs(u.model, u.data, ("robot0:no_such_joint",))
 
 
 def test_shared_model_envs_step_exactly_as_with_their_own_models():

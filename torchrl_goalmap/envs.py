@@ -1,4 +1,4 @@
-"""Fetch environments through TorchRL's ``GymEnv``: float32, the desired goal exposed as ``goal``,
+"""Fetch environments through TorchRL's ``GymWrapper``: float32, the desired goal exposed as ``goal``,
 success read from the env's own ``info["is_success"]``.
 
 In *instruction mode* the env is handed an :class:`~torchrl_goalmap.instructions.InstructionSet`:
@@ -18,7 +18,6 @@ from torchrl.data import Composite, Unbounded
 from torchrl.envs import (
     Compose,
     DoubleToFloat,
-    GymEnv,
     GymWrapper,
     InitTracker,
     RenameTransform,
@@ -55,9 +54,61 @@ def _register_fetch() -> None:
 
 
 def _make_gym(task: str, render_mode: str | None = None, grasped_start: float = 0.0) -> gym.Env:
+    """gymnasium's env for ``task``, its robot joints read by address (:class:`JointReadout`)."""
     _register_fetch()
     env = gym.make(check_task(task), render_mode=render_mode)
+    JointReadout.install(env)
     return GraspedStart(env, grasped_start) if grasped_start else env  # < 0: its error
+
+
+class JointReadout:
+    """gymnasium-robotics' ``mujoco_utils`` for one Fetch env, whose ``robot_get_obs`` reads the
+    robot's joint positions and velocities by addresses looked up once per model.
+
+    gymnasium-robotics 1.4's ``robot_get_obs`` looks every robot joint up by name, twice, at
+    every step (30 ``mj_name2id`` calls and 30 small copies, about a fifth of a FetchPush step:
+    ~160 us of ~820 us, ``benchmarks/throughput.py``). This gives the same arrays (values, dtype,
+    shape; ``tests/test_envs.py`` holds every task's observations equal) with two indexed reads.
+    Everything else is the module's own. Joints other than hinges and slides (whose arrays
+    the original could not stack either) take the original route.
+    """
+
+    def __init__(self, utils):
+        self._utils = utils
+        self._model = self._names = self._index = None
+
+    @classmethod
+    def install(cls, env: gym.Env) -> None:
+        """Gives ``env``'s MuJoCo Fetch env a readout of its own (no-op for other envs)."""
+        from gymnasium_robotics.utils import mujoco_utils
+
+        u = env.unwrapped
+        if getattr(u, "_utils", None) is mujoco_utils:
+            u._utils = cls(mujoco_utils)
+
+    def __getattr__(self, name):  # the rest of mujoco_utils
+        return getattr(self._utils, name)
+
+    def robot_get_obs(self, model, data, joint_names):
+        if model is not self._model or joint_names is not self._names:
+            self._model, self._names, self._index = model, joint_names, self._addresses(model, joint_names)
+        if self._index is None or data.qpos is None:
+            return self._utils.robot_get_obs(model, data, joint_names)
+        qpos, qvel = self._index
+        return np.squeeze(data.qpos[qpos]), np.squeeze(data.qvel[qvel])
+
+    @staticmethod
+    def _addresses(model, joint_names):
+        """The qpos and qvel indices of the robot's joints, in ``robot_get_obs``'s order; ``None``
+        where it must take the original route."""
+        import mujoco
+
+        names = [n for n in joint_names or () if n.startswith("robot")]
+        ids = [mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_JOINT, n) for n in names]
+        one_dof = (mujoco.mjtJoint.mjJNT_HINGE, mujoco.mjtJoint.mjJNT_SLIDE)
+        if not ids or any(i < 0 or model.jnt_type[i] not in one_dof for i in ids):
+            return None
+        return model.jnt_qposadr[ids].copy(), model.jnt_dofadr[ids].copy()
 
 
 def share_mujoco_model(envs: list[gym.Env]) -> None:
@@ -264,8 +315,7 @@ def make_env(
                               shape=[num_envs])
         goal_out = keys.GOAL
     elif instructions is None:
-        base = (GymWrapper(_make_gym(task, render_mode, grasped_start), device=device)
-                if grasped_start else GymEnv(task, device=device, render_mode=render_mode))
+        base = GymWrapper(_make_gym(task, render_mode, grasped_start), device=device)
         goal_out = keys.GOAL
     else:
         gym_env = InstructedGoal(
