@@ -179,6 +179,9 @@ def test_joint_readout_reindexes_a_new_model_and_defers_what_it_cannot_read():
             np.testing.assert_array_equal(got, expected)
     with pytest.raises(AssertionError, match="robot0:no_such_joint"):
         u._utils.robot_get_obs(u.model, u.data, ("robot0:no_such_joint",))
+    # an instance made without __init__ (as unpickling does) fails plainly, without recursing
+    with pytest.raises(AttributeError, match="_utils"):
+        getattr(JointReadout.__new__(JointReadout), "get_site_xpos")  # noqa: B009
 
 
 def test_shared_model_envs_step_exactly_as_with_their_own_models():

@@ -87,6 +87,8 @@ class JointReadout:
             u._utils = cls(mujoco_utils)
 
     def __getattr__(self, name):  # the rest of mujoco_utils
+        if name == "_utils":  # not set yet (an object made without __init__): no recursion
+            raise AttributeError(name)
         return getattr(self._utils, name)
 
     def robot_get_obs(self, model, data, joint_names):
