@@ -67,10 +67,11 @@ class JointReadout:
 
     gymnasium-robotics 1.4's ``robot_get_obs`` looks every robot joint up by name, twice, at
     every step (30 ``mj_name2id`` calls and 30 small copies, about a fifth of a FetchPush step:
-    ~160 us of ~820 us, ``benchmarks/throughput.py``). This gives the same arrays (values, dtype,
-    shape; ``tests/test_envs.py`` holds every task's observations equal) with two indexed reads.
-    Everything else is the module's own. Joints other than hinges and slides (whose arrays
-    the original could not stack either) take the original route.
+    ~160 us of ~820 us with ``timeit``; ``benchmarks/throughput.py`` times a raw loop of both
+    envs). This gives the same arrays (values, dtype, shape; ``tests/test_envs.py`` holds every
+    task's observations equal) with two indexed reads. Everything else is the module's own.
+    Joints other than hinges and slides (whose arrays the original could not stack either) take
+    the original route.
     """
 
     def __init__(self, utils):
