@@ -250,6 +250,12 @@ def test_updater_adam_matches_default_adam_and_resumes_older_states(reach_env):
     start = copy.deepcopy(list(loss.parameters()))
     updater = DDPGUpdater(loss, cfg)
     assert adam_implementation(list(loss.parameters())) == {"fused": True, "foreach": False}
+    # the trainable tensors only: not the action-box buffers beside them
+    stepped = [p for g in updater.optim.param_groups for p in g["params"]]
+    tensors = [*loss.actor_network_params.values(True, True),
+               *loss.value_network_params.values(True, True)]
+    assert any(not t.requires_grad for t in tensors)
+    assert [id(p) for p in stepped] == [id(t) for t in tensors if t.requires_grad]
     params = list(ref_loss.actor_network_params.values(True, True)) + \
         list(ref_loss.value_network_params.values(True, True))
     ref_optim = torch.optim.Adam(params, lr=1e-3)  # the default (per-tensor loop on CPU)
@@ -304,6 +310,27 @@ def test_updater_adam_matches_default_adam_and_resumes_older_states(reach_env):
     old_update()
     resumed.update(batch.clone())
     for p, q in zip(resumed.loss.parameters(), old_loss.parameters(), strict=True):
+        torch.testing.assert_close(p, q, rtol=1e-5, atol=1e-6)
+
+    # a state of the one-Adam updater that still listed the buffers (up to 9b2497c) resumes too
+    torch.manual_seed(2)
+    one_agent, one_loss = _setup(reach_env)
+    everything = [*one_loss.actor_network_params.values(True, True),
+                  *one_loss.value_network_params.values(True, True)]
+    one = torch.optim.Adam(everything, lr=1e-3, fused=True)
+    for _ in range(3):
+        out = one_loss(batch.clone())
+        (out["loss_actor"] + out["loss_value"]).backward()
+        one.step()
+        one.zero_grad(set_to_none=True)
+    assert len(one.state_dict()["param_groups"][0]["params"]) == len(everything)
+    resumed = fresh_updater(one_agent.normalizer)
+    resumed.load_state_dict(copy.deepcopy({"loss": one_loss.state_dict(), "optim": one.state_dict()}))
+    out = one_loss(batch.clone())
+    (out["loss_actor"] + out["loss_value"]).backward()
+    one.step()
+    resumed.update(batch.clone())
+    for p, q in zip(resumed.loss.parameters(), one_loss.parameters(), strict=True):
         torch.testing.assert_close(p, q, rtol=1e-5, atol=1e-6)
 
 

@@ -108,3 +108,91 @@ def test_auto_picks_bfloat16_only_with_amx(monkeypatch, flags, expected):
     assert precision.hidden_dtype("auto") is expected
     assert precision.hidden_dtype("float32") is None
     assert precision.hidden_dtype("bfloat16") is torch.bfloat16
+
+
+def _modules_forward(mlp, x, dtype):
+    """``mlp_forward`` as it ran before the functional route: through the modules."""
+    if dtype is None:
+        return mlp(x)
+    layers = list(mlp)
+    with torch.autocast("cpu", dtype=dtype):
+        for layer in layers[:-1]:
+            x = layer(x)
+    return layers[-1](x.float())
+
+
+@pytest.mark.parametrize("dtype", [None, torch.bfloat16])
+@pytest.mark.parametrize("kind", ["torchrl", "sequential", "sequential_inplace"])
+def test_mlp_forward_through_functionals_is_the_modules_computation(kind, dtype):
+    """The same outputs and gradients, bit for bit, as the modules give."""
+    from torch import nn
+    from torchrl.modules import MLP
+
+    torch.manual_seed(0)
+    if kind == "torchrl":
+        mlp = MLP(in_features=7, out_features=3, num_cells=[32, 32], activation_class=nn.ReLU,
+                  activation_kwargs={"inplace": True})
+    else:
+        inplace = kind == "sequential_inplace"
+        mlp = nn.Sequential(nn.Linear(7, 32), nn.ReLU(inplace), nn.Linear(32, 3))
+    assert precision._linear_relu_layers(mlp) is not None  # the functional route
+    x = torch.randn(5, 7)
+    grads = []
+    for run in (precision.mlp_forward, _modules_forward):
+        mlp.zero_grad(set_to_none=True)
+        out = run(mlp, x, dtype)
+        out.square().sum().backward()
+        grads.append((out.detach(), [p.grad.clone() for p in mlp.parameters()]))
+    (out_f, g_f), (out_m, g_m) = grads
+    assert out_f.dtype == torch.float32
+    assert torch.equal(out_f, out_m)
+    assert all(torch.equal(a, b) for a, b in zip(g_f, g_m, strict=True))
+
+
+def test_mlp_forward_runs_hooks_and_other_layers_as_modules():
+    from torch import nn
+
+    torch.manual_seed(0)
+    mlp = nn.Sequential(nn.Linear(4, 8), nn.ReLU(), nn.Linear(8, 2))
+    x = torch.randn(3, 4)
+    seen = []
+    handle = mlp[2].register_forward_hook(lambda module, args, out: seen.append(out.shape))
+    assert precision._linear_relu_layers(mlp) is None
+    precision.mlp_forward(mlp, x)
+    assert seen == [torch.Size([3, 2])]  # the hook ran
+    handle.remove()
+    assert precision._linear_relu_layers(mlp) is not None
+    # a global hook, too
+    handle = nn.modules.module.register_module_forward_hook(lambda *a: seen.append("global"))
+    try:
+        precision.mlp_forward(mlp, x)
+    finally:
+        handle.remove()
+    assert "global" in seen
+    # other activations, another layout, a shaped output: the module's own forward
+    for other in (nn.Sequential(nn.Linear(4, 8), nn.Tanh(), nn.Linear(8, 2)),
+                  nn.Sequential(nn.Linear(4, 8), nn.ReLU()), nn.Sequential()):
+        assert precision._linear_relu_layers(other) is None
+    from torchrl.modules import MLP
+    shaped = MLP(in_features=4, out_features=(2, 3), num_cells=[8])
+    assert precision._linear_relu_layers(shaped) is None
+    assert precision.mlp_forward(shaped, x).shape == (3, 2, 3)
+
+
+def test_actor_reads_swapped_parameters(reach_env):
+    """``functional_call`` and ``to_module`` swaps reach the functional route: each parameter
+    is read at the call, as the module reads it."""
+    from tensordict import TensorDict
+
+    agent = make_agent(reach_env, (16, 16))
+    td = reach_env.reset()
+    net = agent.actor.module
+    zeros = {name: torch.zeros_like(p) for name, p in net.named_parameters()}
+    # all weights and biases zero: tanh(0) = 0
+    out = torch.func.functional_call(net, zeros, (td[keys.OBSERVATION], td[keys.GOAL]))
+    assert torch.equal(out, torch.zeros_like(out))
+    params = TensorDict.from_module(agent.actor)
+    with params.apply(torch.zeros_like).to_module(agent.actor):
+        swapped = agent.actor(td.clone())[keys.ACTION]
+    assert torch.equal(swapped, torch.zeros_like(swapped))
+    assert not torch.equal(agent.actor(td.clone())[keys.ACTION], swapped)  # restored

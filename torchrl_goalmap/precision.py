@@ -14,7 +14,10 @@ from __future__ import annotations
 from functools import cache
 
 import torch
+import torch.nn.functional as F
 from torch import nn
+from torch.nn.modules import module as _module
+from torchrl.modules import MLP
 
 from torchrl_goalmap.errors import ConfigError
 
@@ -45,7 +48,19 @@ def hidden_dtype(name: str) -> torch.dtype | None:
 
 def mlp_forward(mlp: nn.Module, x: torch.Tensor, dtype: torch.dtype | None = None) -> torch.Tensor:
     """``mlp(x)``; with ``dtype``, every layer but the last under autocast to ``dtype``, the last
-    (a ``Linear``) in float32. A module that is not such a sequence runs wholly under autocast."""
+    (a ``Linear``) in float32. A module that is not such a sequence runs wholly under autocast.
+
+    An MLP of ``Linear (ReLU Linear)*`` with no hooks (the actor's and critic's) runs through
+    the layers' functionals: the same operations on the same tensors (each layer's parameters
+    read at the call, so ``functional_call`` and ``to_module`` swaps hold), without ``nn.Module``
+    calls. Seven module calls per MLP, five MLPs per update, cost more than a plain-PyTorch
+    update's whole Python overhead (``runs/flat.py``, batch 8: the loss forward 433 us this way,
+    549 us through the modules, 479 us for plain PyTorch's ``nn.Sequential``s). Anything else,
+    or a hook anywhere on it, runs as the module does.
+    """
+    layers = _linear_relu_layers(mlp)
+    if layers is not None:
+        return _run_linear_relu(layers, x, dtype)
     if dtype is None:
         return mlp(x)
     layers = list(mlp) if isinstance(mlp, nn.Sequential) else []
@@ -56,3 +71,45 @@ def mlp_forward(mlp: nn.Module, x: torch.Tensor, dtype: torch.dtype | None = Non
         for layer in layers[:-1]:
             x = layer(x)
     return layers[-1](x.float())
+
+
+def _linear_relu_layers(mlp: nn.Module) -> tuple[nn.Module, ...] | None:
+    """``mlp``'s layers if it computes exactly ``Linear (ReLU Linear)*`` (an ``nn.Sequential``,
+    or torchrl's ``MLP`` with an unshaped output) and no hook would run; else ``None``."""
+    if type(mlp) is not nn.Sequential and not (type(mlp) is MLP and not mlp._reshape_out):
+        return None
+    layers = tuple(mlp)
+    if len(layers) % 2 == 0 or _hooked(mlp) or (
+            _module._global_forward_hooks or _module._global_forward_pre_hooks
+            or _module._global_backward_hooks or _module._global_backward_pre_hooks):
+        return None
+    for i, layer in enumerate(layers):
+        if type(layer) is not (nn.ReLU if i % 2 else nn.Linear) or _hooked(layer):
+            return None
+    return layers
+
+
+def _hooked(module: nn.Module) -> bool:
+    return bool(module._forward_hooks or module._forward_pre_hooks or module._backward_hooks
+                or module._backward_pre_hooks)
+
+
+def _run_linear_relu(layers: tuple[nn.Module, ...], x: torch.Tensor,
+                     dtype: torch.dtype | None) -> torch.Tensor:
+    """What the modules compute, layer by layer (``dtype``: as :func:`mlp_forward`)."""
+    *hidden, last = layers
+    if dtype is None:
+        return F.linear(_hidden_layers(hidden, x), last.weight, last.bias)
+    with torch.autocast(x.device.type, dtype=dtype):
+        x = _hidden_layers(hidden, x)
+    return F.linear(x.float(), last.weight, last.bias)
+
+
+def _hidden_layers(hidden: list[nn.Module], x: torch.Tensor) -> torch.Tensor:
+    # each parameter read as the module reads it (``functional_call`` and ``to_module`` swaps,
+    # which move tensors between a module's dicts, hold)
+    for i in range(0, len(hidden), 2):
+        linear = hidden[i]
+        x = F.linear(x, linear.weight, linear.bias)
+        x = x.relu_() if hidden[i + 1].inplace else x.relu()
+    return x

@@ -78,8 +78,10 @@ class DDPGUpdater:
 
     def __init__(self, loss: GoalDDPGLoss, cfg):
         self.loss = loss
-        actor = list(loss.actor_network_params.values(True, True))
-        critic = list(loss.value_network_params.values(True, True))
+        # The networks' parameter TensorDicts also hold the action-box buffers: Adam would skip
+        # them at every step, and that skipping cost ~16-20 us per fused step (one thread).
+        actor = [p for p in loss.actor_network_params.values(True, True) if p.requires_grad]
+        critic = [p for p in loss.value_network_params.values(True, True) if p.requires_grad]
         self._adam_impl = adam_implementation(actor + critic)
         groups = ([{"params": actor + critic, "lr": cfg.lr_actor}] if cfg.lr_actor == cfg.lr_critic
                   else [{"params": actor, "lr": cfg.lr_actor}, {"params": critic, "lr": cfg.lr_critic}])
@@ -104,12 +106,18 @@ class DDPGUpdater:
 
     def load_state_dict(self, state: dict) -> None:
         """Loads a state of this updater, or of an older one (an Adam per network, foreach or
-        fused): the loss and each parameter's Adam moments; the learning rates and the Adam
-        implementation stay this updater's."""
+        fused; an Adam listing the action-box buffers): the loss and each parameter's Adam
+        moments; the learning rates and the Adam implementation stay this updater's."""
         saved = [state["optim"]] if "optim" in state else [state["optim_actor"], state["optim_critic"]]
         moments = [sd["state"].get(i) for sd in saved for g in sd["param_groups"] for i in g["params"]]
         current = self.optim.state_dict()
         n = sum(len(g["params"]) for g in current["param_groups"])
+        # states saved before the buffers left the optimiser list them too, with no moments
+        tensors = [*self.loss.actor_network_params.values(True, True),
+                   *self.loss.value_network_params.values(True, True)]
+        if len(moments) == len(tensors) != n and all(
+                m is None for m, t in zip(moments, tensors, strict=True) if not t.requires_grad):
+            moments = [m for m, t in zip(moments, tensors, strict=True) if t.requires_grad]
         if len(moments) != n:
             raise CheckpointError(f"the saved optimiser state holds {len(moments)} parameters; "
                                   f"this actor and critic have {n}")
