@@ -58,3 +58,32 @@ def test_snapshot_holds_current_statistics_as_buffers():
         "the learner's actor keeps them out of its parameters"
     shared = dict(copy.named_parameters())
     assert all(p is shared[n] for n, p in agent.actor.named_parameters())
+
+
+@pytest.mark.parametrize("mode", ["sync", "async"])
+def test_workers_act_with_the_learners_weights_after_an_update(mode):
+    """The learner's in-place weight changes reach the workers' actors, as train_policy makes
+    them (Adam steps in place, then ``update_policy_weights_``). torchrl keeps the weights in
+    shared memory: the test passes without the call too (checked), so it holds that property,
+    and that the actor's MLP reads its parameters at each call (precision.mlp_forward)."""
+    cfg = load_recipe(None, ["policy.workers=2", "policy.frames_per_batch=100",
+                             f"policy.collector={mode}"]).policy
+    env = make_env("FetchReach-v4", seed=0)
+    agent = make_agent(env, (16,))
+    policy = TensorDictSequential(agent.actor.collection_copy(NormalizerSnapshot(agent.normalizer)))
+    collector = make_collector(env, "FetchReach-v4", 0, policy, cfg, total_frames=800)
+    last = agent.actor.module.mlp[-1]
+    try:
+        actions = []
+        for i, batch in enumerate(collector):
+            actions.append(batch[keys.ACTION].reshape(-1, 4))
+            if i == 0:  # every action becomes tanh(0.5): the output layer's weights zero
+                with torch.no_grad():
+                    last.weight.zero_()
+                    last.bias.fill_(0.5)
+                collector.update_policy_weights_(policy)
+    finally:
+        shutdown_collector(collector)
+    constant = torch.full((4,), 0.5).tanh()
+    assert not torch.allclose(actions[0], constant.expand_as(actions[0]))
+    torch.testing.assert_close(actions[-1], constant.expand_as(actions[-1]))
