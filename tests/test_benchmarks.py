@@ -1,5 +1,6 @@
 """The benchmarks compare like with like: throughput.py's plain-PyTorch DDPG update computes the
 losses torchrl_goalmap's update does, eager and under torch.compile."""
+import json
 import sys
 from pathlib import Path
 
@@ -132,3 +133,20 @@ def test_time_ms_times_with_the_garbage_collector_off_and_turns_it_back_on():
     with pytest.raises(ZeroDivisionError):
         throughput.time_ms(lambda: 1 / 0, repeats=2, warmup=0)
     assert gc.isenabled()
+
+
+def test_update_pairs_times_every_variant_and_reports_ratios_to_plain(monkeypatch, tmp_path):
+    import _common
+    import update_pairs
+
+    monkeypatch.setattr(_common, "RESULTS", tmp_path)
+    monkeypatch.setattr(update_pairs, "RESULTS", tmp_path)
+    assert update_pairs.main(["--batch-sizes", "8", "--pairs", "6"]) == 0
+    result = json.loads((tmp_path / "update_pairs.json").read_text())
+    row = result["by_batch_size"]["8"]
+    assert set(row["ms"]) == set(update_pairs.VARIANTS) and row["pairs"] == 6
+    for name in ("goalmap", "plain_code_on_goalmap_networks"):
+        ratios = row[f"{name}_over_plain"]
+        assert ratios["min_over_min"] == pytest.approx(
+            row["ms"][name]["min"] / row["ms"]["plain_torch_as_goalmap"]["min"])
+    assert (tmp_path / "update_pairs.png").exists()
