@@ -15,7 +15,8 @@ garbage collector off:
   what its code around them costs.
 
 A shared machine's load only ever slows a call down, so beside the median of the paired ratios
-the minima's and the lower quartiles' ratios are reported. At batch 8 the arithmetic is small and
+the minima's ratio is reported (quartiles are not: under this VM's bursts an update's times are
+bimodal, and a quartile can fall in either mode). At batch 8 the arithmetic is small and
 the difference is Python overhead. Writes benchmarks/results/update_pairs.json and .png.
 """
 from __future__ import annotations
@@ -44,10 +45,6 @@ from torchrl_goalmap.train_policy import DDPGUpdater
 
 TASK = "FetchPush-v4"
 VARIANTS = ("goalmap", "plain_torch_as_goalmap", "plain_code_on_goalmap_networks")
-
-
-def _quartile(xs: list[float]) -> float:
-    return sorted(xs)[len(xs) // 4]
 
 
 def pairs(batch_size: int, n: int) -> dict:
@@ -88,15 +85,13 @@ def pairs(batch_size: int, n: int) -> dict:
     finally:
         gc.enable()
     base = times["plain_torch_as_goalmap"]
-    out = {"pairs": n, "ms": {name: {"min": min(v) * 1e3, "lower_quartile": _quartile(v) * 1e3,
-                                     "median": statistics.median(v) * 1e3}
+    out = {"pairs": n, "ms": {name: {"min": min(v) * 1e3, "median": statistics.median(v) * 1e3}
                               for name, v in times.items()}}
     for name in ("goalmap", "plain_code_on_goalmap_networks"):
         v = times[name]
         out[f"{name}_over_plain"] = {
             "paired_median": statistics.median(a / b for a, b in zip(v, base, strict=True)),
-            "min_over_min": min(v) / min(base),
-            "lower_quartile_over_lower_quartile": _quartile(v) / _quartile(base)}
+            "min_over_min": min(v) / min(base)}
     return out
 
 
@@ -104,10 +99,10 @@ def plot(result: dict) -> None:
     fig, ax = plt.subplots(figsize=(7, 4))
     sizes = list(result["by_batch_size"])
     width = 0.12
-    stats = ("paired_median", "min_over_min", "lower_quartile_over_lower_quartile")
+    stats = ("paired_median", "min_over_min")
     for j, name in enumerate(("goalmap", "plain_code_on_goalmap_networks")):
         for k, stat in enumerate(stats):
-            xs = [i + (j * len(stats) + k - 2.5) * width for i in range(len(sizes))]
+            xs = [i + (j * len(stats) + k - 1.5) * width for i in range(len(sizes))]
             ys = [result["by_batch_size"][s][f"{name}_over_plain"][stat] for s in sizes]
             ax.bar(xs, ys, width, label=f"{name}: {stat.replace('_', ' ')}",
                    color=f"C{j}", alpha=0.4 + 0.3 * k)
