@@ -1,7 +1,7 @@
 """One DDPG update of torchrl_goalmap next to plain PyTorch with every goalmap choice, update by
 update: the finer A/B behind throughput.py's cycle timings.
 
-    python benchmarks/update_pairs.py [--batch-sizes 8,256] [--pairs 400] [--threads 1]
+    python benchmarks/update_pairs.py [--batch-sizes 8,256] [--pairs 400] [--threads 1] [--out-name N]
 
 Three updates on the same batch, timed one after another in each of ``--pairs`` rounds (every
 other round in reverse order), a target update every 40 rounds (not timed), Python's cyclic
@@ -95,7 +95,7 @@ def pairs(batch_size: int, n: int) -> dict:
     return out
 
 
-def plot(result: dict) -> None:
+def plot(result: dict, name: str = "update_pairs") -> None:
     fig, ax = plt.subplots(figsize=(7, 4))
     sizes = list(result["by_batch_size"])
     width = 0.12
@@ -112,7 +112,7 @@ def plot(result: dict) -> None:
     ax.set_ylim(0.9, 1.1)
     ax.legend(fontsize=7)
     fig.tight_layout()
-    fig.savefig(RESULTS / "update_pairs.png", dpi=120)
+    fig.savefig(RESULTS / f"{name}.png", dpi=120)
 
 
 def main(argv=None) -> int:
@@ -120,14 +120,16 @@ def main(argv=None) -> int:
     parser.add_argument("--batch-sizes", default="8,256")
     parser.add_argument("--pairs", type=int, default=400)
     parser.add_argument("--threads", type=int, default=1)
+    parser.add_argument("--out-name", default="update_pairs",
+                        help="results/<name>.json and .png (another layout beside the default's)")
     args = parser.parse_args(argv)
     torch.manual_seed(0)
     torch.set_num_threads(args.threads)
     by_size = {s: pairs(int(s), args.pairs) for s in args.batch_sizes.split(",")}
-    path = write_json("update_pairs.json", {
+    path = write_json(f"{args.out_name}.json", {
         "command": "python benchmarks/update_pairs.py " + " ".join(sys.argv[1:] if argv is None else argv),
         "task": TASK, "torch_threads": args.threads, "by_batch_size": by_size})
-    plot(json.loads(path.read_text()))
+    plot(json.loads(path.read_text()), args.out_name)
     for size, r in by_size.items():
         print(size, {k: v for k, v in r.items() if k.endswith("_over_plain")})
     print(f"wrote {path}")
