@@ -95,7 +95,7 @@ def pairs(batch_size: int, n: int) -> dict:
     return out
 
 
-def plot(result: dict, name: str = "update_pairs") -> None:
+def plot(result: dict, out_name: str = "update_pairs") -> None:
     fig, ax = plt.subplots(figsize=(7, 4))
     sizes = list(result["by_batch_size"])
     width = 0.12
@@ -112,7 +112,7 @@ def plot(result: dict, name: str = "update_pairs") -> None:
     ax.set_ylim(0.9, 1.1)
     ax.legend(fontsize=7)
     fig.tight_layout()
-    fig.savefig(RESULTS / f"{name}.png", dpi=120)
+    fig.savefig(RESULTS / f"{out_name}.png", dpi=120)
 
 
 def main(argv=None) -> int:
