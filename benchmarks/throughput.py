@@ -78,8 +78,10 @@ def _raw_loop(pool: list[gym.Env], steps: int) -> float:
 def _gym(task: str, goalmap_readout: bool) -> gym.Env:
     """gymnasium's own env for ``task`` (``gym.make``), or torchrl_goalmap's (the same env, its
     robot joints read by address: ``envs.JointReadout``, bit-identical observations)."""
+    if goalmap_readout:
+        return _make_gym(task)
     _register_fetch()
-    return _make_gym(task) if goalmap_readout else gym.make(task)
+    return gym.make(task)
 
 
 def raw_gymnasium(task: str, steps: int, envs: int = 1, goalmap_readout: bool = False,

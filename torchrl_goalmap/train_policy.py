@@ -80,8 +80,7 @@ class DDPGUpdater:
         self.loss = loss
         # The networks' parameter TensorDicts also hold the action-box buffers: Adam would skip
         # them at every step, and that skipping cost ~16-20 us per fused step (one thread).
-        actor = [p for p in loss.actor_network_params.values(True, True) if p.requires_grad]
-        critic = [p for p in loss.value_network_params.values(True, True) if p.requires_grad]
+        actor, critic = ([t for t in ts if t.requires_grad] for ts in self._network_tensors())
         self._adam_impl = adam_implementation(actor + critic)
         groups = ([{"params": actor + critic, "lr": cfg.lr_actor}] if cfg.lr_actor == cfg.lr_critic
                   else [{"params": actor, "lr": cfg.lr_actor}, {"params": critic, "lr": cfg.lr_critic}])
@@ -101,6 +100,12 @@ class DDPGUpdater:
     def update_targets(self) -> None:
         self.target_update.step()
 
+    def _network_tensors(self) -> tuple[list[torch.Tensor], list[torch.Tensor]]:
+        """Every tensor of the actor's and the critic's parameter TensorDicts (action-box
+        buffers included), in the order the optimisers up to 9b2497c listed them."""
+        return (list(self.loss.actor_network_params.values(True, True)),
+                list(self.loss.value_network_params.values(True, True)))
+
     def state_dict(self) -> dict:
         return {"loss": self.loss.state_dict(), "optim": self.optim.state_dict()}
 
@@ -113,8 +118,7 @@ class DDPGUpdater:
         current = self.optim.state_dict()
         n = sum(len(g["params"]) for g in current["param_groups"])
         # states saved before the buffers left the optimiser list them too, with no moments
-        tensors = [*self.loss.actor_network_params.values(True, True),
-                   *self.loss.value_network_params.values(True, True)]
+        tensors = [t for ts in self._network_tensors() for t in ts]
         if len(moments) == len(tensors) != n and all(
                 m is None for m, t in zip(moments, tensors, strict=True) if not t.requires_grad):
             moments = [m for m, t in zip(moments, tensors, strict=True) if t.requires_grad]
