@@ -5,7 +5,7 @@ from torchrl.objectives import SoftUpdate
 
 from torchrl_goalmap import keys
 from torchrl_goalmap.agent import make_agent
-from torchrl_goalmap.losses import LOSS_TERMS, GoalDDPGLoss
+from torchrl_goalmap.losses import LOSS_TERMS, ForeachSoftUpdate, GoalDDPGLoss
 
 
 def _batch(env, n=32):
@@ -107,6 +107,11 @@ def test_fast_forward_equals_torchrl_ddpg_loss(reach_env):
 
     fast, fast_grads = run(loss.forward)
     ref, ref_grads = run(loss.reference_forward)
+    # the updater's two terms: the same losses and gradients
+    two, two_grads = run(lambda td: dict(zip(("loss_actor", "loss_value"), loss.update_losses(td), strict=True)))
+    for key in ("loss_actor", "loss_value"):
+        assert torch.equal(two[key], fast[key])
+    assert all(torch.equal(a, b) for a, b in zip(two_grads, fast_grads, strict=True))
     target = ref["target_value"]
     assert (target == -1 / (1 - 0.9)).any() and (target > -1 / (1 - 0.9)).any(), \
         "the clip should bind for some transitions, not all"
@@ -210,6 +215,47 @@ def test_other_actor_modules_take_torchrls_route(reach_env):
     before = actor.module.net.weight.detach().clone()
     DDPGUpdater(loss, SimpleNamespace(lr_actor=1e-3, lr_critic=1e-3, tau=0.05)).update(batch)
     assert not torch.equal(actor.module.net.weight, before)
+
+
+def test_foreach_soft_update_is_torchrl_soft_update(reach_env):
+    """``ForeachSoftUpdate`` moves every target tensor exactly as TorchRL's ``SoftUpdate`` does,
+    step after step, leaves the buffers alone, follows ``load_state_dict`` (which writes the
+    targets in place) and keeps ``SoftUpdate``'s errors."""
+    torch.manual_seed(0)
+    agent, loss = _setup(reach_env)
+    torch.manual_seed(0)
+    ref_agent, ref_loss = _setup(reach_env)
+    ours, ref = ForeachSoftUpdate(loss, tau=0.05), SoftUpdate(ref_loss, tau=0.05)
+    for step in range(4):
+        for a, b in zip([*agent.actor.parameters(), *agent.critic.parameters()],
+                        [*ref_agent.actor.parameters(), *ref_agent.critic.parameters()], strict=True):
+            with torch.no_grad():
+                noise = torch.randn_like(a)
+                a.add_(noise), b.add_(noise)
+        before = loss.target_value_network_params.clone()
+        ours.step(), ref.step()
+        for name in ("target_actor_network_params", "target_value_network_params"):
+            got, want = getattr(loss, name), getattr(ref_loss, name)
+            for key in want.keys(True, True):
+                assert torch.equal(got[key], want[key]), (step, name, key)
+        moved = [k for k in before.keys(True, True)
+                 if not torch.equal(before[k], loss.target_value_network_params[k])]
+        assert moved and all("mlp" in str(k) for k in moved)  # the learned tensors, not buffers
+    loss.load_state_dict(ref_loss.state_dict() | {
+        k: torch.zeros_like(v) for k, v in ref_loss.state_dict().items() if k.startswith("target_")
+        and v.is_floating_point() and "mlp" in k})
+    ours.step()
+    online = loss.value_network_params
+    for key in online.keys(True, True):
+        if "mlp" in str(key):  # from zero, a twentieth of the way to the online tensors
+            torch.testing.assert_close(loss.target_value_network_params[key], 0.05 * online[key].data)
+    uninitialised = ForeachSoftUpdate(loss, tau=0.05)
+    uninitialised.initialized = False
+    with pytest.raises(Exception, match="initialized"):
+        uninitialised.step()
+    loss.target_value_network_params["module", "mlp", "0", "weight"].requires_grad_(True)
+    with pytest.raises(RuntimeError, match="part of a graph"):
+        ours.step()
 
 
 def test_fast_forward_follows_target_updates_and_loads(reach_env):

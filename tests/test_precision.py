@@ -179,6 +179,40 @@ def test_mlp_forward_runs_hooks_and_other_layers_as_modules():
     assert precision.mlp_forward(shaped, x).shape == (3, 2, 3)
 
 
+def test_mlp_forward_sees_hooks_and_layers_changed_after_its_first_call():
+    """The layout is kept between calls: a hook registered later (forward, pre-forward, backward;
+    on a layer or the MLP), a layer swapped in, and a deep copy's own hooks all take effect."""
+    import copy
+
+    from torch import nn
+
+    torch.manual_seed(0)
+    mlp = nn.Sequential(nn.Linear(4, 8), nn.ReLU(), nn.Linear(8, 2))
+    x = torch.randn(3, 4, requires_grad=True)
+    precision.mlp_forward(mlp, x)  # the layout is worked out and kept
+    assert precision._linear_relu_layers(mlp) is not None
+    seen = []
+    for register in (lambda: mlp[2].register_forward_hook(lambda *a: seen.append("forward")),
+                     lambda: mlp.register_forward_pre_hook(lambda *a: seen.append("pre")),
+                     lambda: mlp[0].register_full_backward_hook(lambda *a: seen.append("backward"))):
+        handle = register()
+        precision.mlp_forward(mlp, x).sum().backward()
+        handle.remove()
+    assert seen == ["forward", "pre", "backward"]
+    assert precision._linear_relu_layers(mlp) is not None  # hooks gone: the functional route
+    twin = copy.deepcopy(mlp)
+    precision.mlp_forward(twin, x)
+    twin[2].register_forward_hook(lambda *a: seen.append("twin"))
+    precision.mlp_forward(mlp, x)
+    precision.mlp_forward(twin, x)
+    assert seen[3:] == ["twin"]  # the copy's hook ran, on the copy's calls only
+    mlp[1] = nn.Tanh()  # a layer swapped in: the module computes from then on
+    assert precision._linear_relu_layers(mlp) is None
+    torch.testing.assert_close(precision.mlp_forward(mlp, x), mlp(x), rtol=0, atol=0)
+    mlp[1] = nn.ReLU()
+    assert precision._linear_relu_layers(mlp) is not None
+
+
 def test_actor_reads_swapped_parameters(reach_env):
     """``functional_call`` and ``to_module`` swaps reach the functional route: each parameter
     is read at the call, as the module reads it."""

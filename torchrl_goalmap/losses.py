@@ -16,7 +16,7 @@ from typing import NamedTuple
 
 import torch
 from tensordict import TensorDict, TensorDictBase
-from torchrl.objectives import DDPGLoss
+from torchrl.objectives import DDPGLoss, SoftUpdate
 from torchrl.objectives.value import TD0Estimator
 
 from torchrl_goalmap.actor import _ActorNet
@@ -137,12 +137,26 @@ class GoalDDPGLoss(DDPGLoss):
 
     def loss_terms(self, tensordict: TensorDictBase) -> tuple[torch.Tensor, ...]:
         """``(loss_actor, loss_value, pred_value, target_value, action_l2)`` of :meth:`forward`,
-        as a tuple of tensors (what ``DDPGUpdater`` reads, without building a TensorDict). The
-        last three are detached; values and targets have the batch's shape."""
+        as a tuple of tensors, without building a TensorDict. The last three are detached;
+        values and targets have the batch's shape."""
         d = self._direct()
         if d is None:
             out = self(tensordict)
             return tuple(out.get(name) for name in LOSS_TERMS)
+        loss_actor, loss_value, pred, target, l2 = self._direct_losses(d, tensordict)
+        return loss_actor, loss_value, pred.detach().squeeze(-1), target.squeeze(-1), l2.detach()
+
+    def update_losses(self, tensordict: TensorDictBase) -> tuple[torch.Tensor, torch.Tensor]:
+        """``(loss_actor, loss_value)``: the two terms an update steps on (``DDPGUpdater``),
+        without the detached values :meth:`loss_terms` also returns (~4 us at batch 8)."""
+        d = self._direct()
+        if d is None:
+            return self.loss_terms(tensordict)[:2]
+        return self._direct_losses(d, tensordict)[:2]
+
+    def _direct_losses(self, d: _Direct, tensordict: TensorDictBase) -> tuple[torch.Tensor, ...]:
+        """Both losses, the critic's prediction ``(..., 1)``, the TD target ``(..., 1)`` and the
+        action penalty (not detached), computed with the networks' own modules."""
         actor, critic, h = d.actor, d.critic, self.hidden_dtype
         obs, goal, action, next_obs, next_goal, reward, terminated = map(tensordict.get, d.keys)
         # actor and critic share the normaliser: each state is normalised once
@@ -151,8 +165,12 @@ class GoalDDPGLoss(DDPGLoss):
         with torch.no_grad():  # the clipped TD(0) target, in place on the target critic's output
             next_q = d.target_critic.from_input(next_x, d.target_actor.from_input(next_x, h), h)
             shape = next_q.shape  # (..., 1), as the batch's reward and terminated
-            target = next_q.masked_fill_(terminated.reshape(shape), 0.0).mul_(estimator.gamma).add_(
-                reward.reshape(shape)).clamp_(estimator.clip_min, estimator.clip_max)
+            if reward.shape != shape:
+                reward = reward.reshape(shape)
+            if terminated.shape != shape:
+                terminated = terminated.reshape(shape)
+            target = next_q.masked_fill_(terminated, 0.0).mul_(estimator.gamma).add_(
+                reward).clamp_(estimator.clip_min, estimator.clip_max)
         pred = critic.from_input(x, action, h)
         loss_value = (pred - target).pow(2).mean()  # F.mse_loss: the same, ~30 us slower
         pi = actor.from_input(x, h)
@@ -161,14 +179,14 @@ class GoalDDPGLoss(DDPGLoss):
             q = critic.from_input(x, pi, h)
         # the critic's action scale is the loss's a_max; the unit box needs no divide
         loss_actor, l2 = self._actor_objective(q, pi, None if critic.unit_box else critic.action_scale)
-        return loss_actor, loss_value, pred.detach().squeeze(-1), target.squeeze(-1), l2
+        return loss_actor, loss_value, pred, target, l2
 
     def _actor_objective(self, q: torch.Tensor, action: torch.Tensor,
                          a_max: torch.Tensor | None):
         """``−mean(Q) + action_l2 · mean((a / a_max)²)`` (``a_max=None``: actions already in
-        [-1, 1]), and the detached penalty term."""
+        [-1, 1]), and the penalty term."""
         l2 = (action if a_max is None else action / a_max).pow(2).mean()
-        return torch.add(-q.mean(), l2, alpha=self.action_l2), l2.detach()
+        return torch.add(-q.mean(), l2, alpha=self.action_l2), l2
 
     def _target_nets(self) -> tuple[_ActorNet, _CriticNet]:
         """Copies of actor and critic whose tensors *are* DDPGLoss's target parameters.
@@ -206,7 +224,40 @@ class GoalDDPGLoss(DDPGLoss):
             td = self.value_network(td)
         q = td.get(self.tensor_keys.state_action_value).squeeze(-1)
         loss, l2 = self._actor_objective(q, td.get(self._action_key), self._action_max)
-        return loss, {"action_l2": l2}
+        return loss, {"action_l2": l2.detach()}
+
+
+class ForeachSoftUpdate(SoftUpdate):
+    """TorchRL's ``SoftUpdate`` (``θ′ ← θ′ + τ (θ − θ′)``) as one ``torch._foreach_lerp_`` over
+    every target tensor: the same tensors, the same arithmetic, bit-identical targets.
+
+    ``SoftUpdate.step`` lerps each network's parameter TensorDict through ``.data``, which builds
+    new TensorDicts at each step: 529 us per step for the actor and critic of FetchPush against
+    78 us for the lerp itself (one thread; ``runs/soft.py``, 2026-12-15), ~11 us of every update
+    in the training loop's cycles of 40 updates and one target update. The tensor lists are taken
+    once, at ``init_``, from the TensorDicts ``SoftUpdate`` itself keeps (whose tensors ``SoftUpdate``
+    and the loss's ``load_state_dict`` write in place).
+    """
+
+    def init_(self) -> None:
+        super().init_()
+        sources, targets = [], []
+        for key, source in self._sources.items(True, True):
+            key = (key,) if isinstance(key, str) else key
+            sources.append(source)
+            targets.append(self._targets.get(("target_" + key[0], *key[1:])))
+        self._lists = (targets, sources)
+
+    @torch.no_grad()
+    def step(self) -> None:
+        if not self.initialized:  # SoftUpdate's own error
+            return super().step()
+        for name in self._target_names:  # as SoftUpdate.step: the loss's properties run
+            getattr(self.loss_module, name)
+        targets, sources = self._lists
+        if any(t.requires_grad for t in targets):
+            raise RuntimeError("the target parameter is part of a graph.")
+        torch._foreach_lerp_(targets, sources, 1 - self.eps)
 
 
 class _no_grad_for:

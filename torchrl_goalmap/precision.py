@@ -12,6 +12,7 @@ Elsewhere bfloat16 is emulated and slower. ``auto`` picks bfloat16 where the pro
 from __future__ import annotations
 
 from functools import cache
+from weakref import WeakKeyDictionary
 
 import torch
 import torch.nn.functional as F
@@ -74,23 +75,41 @@ def mlp_forward(mlp: nn.Module, x: torch.Tensor, dtype: torch.dtype | None = Non
 
 def _linear_relu_layers(mlp: nn.Module) -> tuple[nn.Module, ...] | None:
     """``mlp``'s layers if it computes exactly ``Linear (ReLU Linear)*`` (an ``nn.Sequential``,
-    or torchrl's ``MLP`` with an unshaped output) and no hook would run; else ``None``."""
-    if type(mlp) is not nn.Sequential and not (type(mlp) is MLP and not mlp._reshape_out):
+    or torchrl's ``MLP`` with an unshaped output) and no hook would run; else ``None``.
+
+    The layout is worked out once per MLP and re-checked at each call by what can change it:
+    the same layer objects in the MLP, and every hook dictionary ``nn.Module.__call__`` reads
+    (the MLP's, each layer's, the global ones) still empty. A hook added later, or a layer
+    swapped in, takes the module's route from that call on.
+    """
+    if type(mlp) is MLP and mlp._reshape_out:
         return None
-    layers = tuple(mlp)
-    if len(layers) % 2 == 0 or _hooked(mlp) or (
+    entry = _LAYOUTS.get(mlp)
+    if entry is None or entry[0] != tuple(mlp._modules.values()):
+        entry = _LAYOUTS[mlp] = _layout(mlp)
+    layers, hook_dicts = entry[1:]
+    if layers is None or any(hook_dicts) or (
             _module._global_forward_hooks or _module._global_forward_pre_hooks
             or _module._global_backward_hooks or _module._global_backward_pre_hooks):
         return None
-    for i, layer in enumerate(layers):
-        if type(layer) is not (nn.ReLU if i % 2 else nn.Linear) or _hooked(layer):
-            return None
     return layers
 
 
-def _hooked(module: nn.Module) -> bool:
-    return bool(module._forward_hooks or module._forward_pre_hooks or module._backward_hooks
-                or module._backward_pre_hooks)
+# per MLP: (its child modules, its Linear/ReLU layers or None, the hook dicts to watch)
+_LAYOUTS: WeakKeyDictionary = WeakKeyDictionary()
+
+
+def _layout(mlp: nn.Module) -> tuple:
+    modules = tuple(mlp._modules.values())
+    if type(mlp) is not nn.Sequential and type(mlp) is not MLP:
+        return modules, None, ()
+    layers = tuple(mlp)
+    if len(layers) % 2 == 0 or any(type(layer) is not (nn.ReLU if i % 2 else nn.Linear)
+                                   for i, layer in enumerate(layers)):
+        return modules, None, ()
+    hook_dicts = tuple(getattr(m, name) for m in (mlp, *layers) for name in (
+        "_forward_hooks", "_forward_pre_hooks", "_backward_hooks", "_backward_pre_hooks"))
+    return modules, layers, hook_dicts
 
 
 def _run_linear_relu(layers: tuple[nn.Module, ...], x: torch.Tensor,

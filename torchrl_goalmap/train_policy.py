@@ -18,7 +18,6 @@ import torch
 from tensordict import TensorDict
 from tensordict.nn import TensorDictSequential
 from torchrl.collectors import Collector, MultiAsyncCollector, MultiSyncCollector
-from torchrl.objectives import SoftUpdate
 from tqdm import tqdm
 
 from torchrl_goalmap import checkpoint, keys
@@ -29,7 +28,7 @@ from torchrl_goalmap.errors import CheckpointError, ConfigError
 from torchrl_goalmap.evaluate import episode_metrics, goal_pairs, run_episodes, save_goal_pairs
 from torchrl_goalmap.exploration import GaussianEpsilonNoise
 from torchrl_goalmap.her import make_her_buffer, stored_keys
-from torchrl_goalmap.losses import GoalDDPGLoss
+from torchrl_goalmap.losses import ForeachSoftUpdate, GoalDDPGLoss
 from torchrl_goalmap.metrics import cpu_model, make_logger
 from torchrl_goalmap.normalizer import NormalizerSnapshot
 from torchrl_goalmap.precision import hidden_dtype
@@ -85,11 +84,11 @@ class DDPGUpdater:
         groups = ([{"params": actor + critic, "lr": cfg.lr_actor}] if cfg.lr_actor == cfg.lr_critic
                   else [{"params": actor, "lr": cfg.lr_actor}, {"params": critic, "lr": cfg.lr_critic}])
         self.optim = torch.optim.Adam(groups, **self._adam_impl)
-        self.target_update = SoftUpdate(loss, tau=cfg.tau)
+        self.target_update = ForeachSoftUpdate(loss, tau=cfg.tau)
 
     def update(self, batch: TensorDict) -> dict[str, torch.Tensor]:
         """One update on ``batch``; its ``loss_actor`` and ``loss_value``, detached."""
-        loss_actor, loss_value = self.loss.loss_terms(batch)[:2]
+        loss_actor, loss_value = self.loss.update_losses(batch)
         # One backward over the sum is exact: each loss reaches only its own network's gradients
         # (the actor loss reads detached critic parameters, the critic loss a detached action).
         (loss_actor + loss_value).backward()
