@@ -154,10 +154,18 @@ def training_path(task: str, steps: int, workers: int, envs: int = 1, episodes: 
 
 
 class PlainDDPG:
-    """The same update in plain PyTorch: normalise, clipped TD(0) target, action L2, Polyak."""
+    """The same update in plain PyTorch: normalise, clipped TD(0) target ``r + γ (1 − terminated)
+    Q′(s′, π′(s′))``, action L2, Polyak. Inputs: :func:`plain_inputs` (results up to a888c5e:
+    without the terminal mask, which Fetch, never terminating, does not need).
+
+    ``inplace_arith``: the normaliser and the TD target computed in place on fresh tensors, as
+    torchrl_goalmap's; ``foreach_polyak``: the target update as one ``torch._foreach_lerp_``, as
+    torchrl_goalmap's ``ForeachSoftUpdate`` (else a ``lerp_`` per tensor, as one writes it).
+    """
 
     def __init__(self, obs_dim, goal_dim, act_dim, gamma=0.98, cells=256, foreach=None,
-                 fused=None, compile=False, inplace_relu=False, one_adam=False):
+                 fused=None, compile=False, inplace_relu=False, one_adam=False,
+                 inplace_arith=False, foreach_polyak=False):
         def mlp(i, o):
             def relu():
                 return nn.ReLU(inplace=inplace_relu)
@@ -179,20 +187,29 @@ class PlainDDPG:
         self.gamma = gamma
         self.obs_mean, self.obs_std = torch.zeros(obs_dim), torch.ones(obs_dim)
         self.goal_mean, self.goal_std = torch.zeros(goal_dim), torch.ones(goal_dim)
+        self.inplace_arith, self.foreach_polyak = inplace_arith, foreach_polyak
         # torch.compile (inductor) of the forward and backward of both losses
         self.compiled = compile
         self.losses = torch.compile(self._losses, dynamic=False) if compile else self._losses
 
     def _x(self, o, g):
-        o = ((o.clamp(-200, 200) - self.obs_mean) / self.obs_std).clamp(-5, 5)
-        g = ((g.clamp(-200, 200) - self.goal_mean) / self.goal_std).clamp(-5, 5)
+        if self.inplace_arith:
+            o = o.clamp(-200, 200).sub_(self.obs_mean).div_(self.obs_std).clamp_(-5, 5)
+            g = g.clamp(-200, 200).sub_(self.goal_mean).div_(self.goal_std).clamp_(-5, 5)
+        else:
+            o = ((o.clamp(-200, 200) - self.obs_mean) / self.obs_std).clamp(-5, 5)
+            g = ((g.clamp(-200, 200) - self.goal_mean) / self.goal_std).clamp(-5, 5)
         return torch.cat([o, g], -1)
 
-    def _losses(self, o, g, a, r, o2, g2):
+    def _losses(self, o, g, a, r, o2, g2, d):
         x, x2 = self._x(o, g), self._x(o2, g2)
         with torch.no_grad():
             a2 = torch.tanh(self.actor_t(x2))
-            target = (r + self.gamma * self.critic_t(torch.cat([x2, a2], -1))).clamp(-1 / (1 - self.gamma), 0)
+            q2 = self.critic_t(torch.cat([x2, a2], -1))
+            if self.inplace_arith:
+                target = q2.masked_fill_(d, 0.0).mul_(self.gamma).add_(r).clamp_(-1 / (1 - self.gamma), 0)
+            else:
+                target = (r + self.gamma * q2.masked_fill(d, 0.0)).clamp(-1 / (1 - self.gamma), 0)
         loss_c = (self.critic(torch.cat([x, a], -1)) - target).pow(2).mean()
         pi = torch.tanh(self.actor(x))
         if self.compiled:  # one backward of the sum: the actor loss reads detached critic weights
@@ -209,8 +226,8 @@ class PlainDDPG:
         loss_a = -q.mean() + pi.pow(2).mean()
         return loss_c, loss_a
 
-    def update(self, o, g, a, r, o2, g2):
-        loss_c, loss_a = self.losses(o, g, a, r, o2, g2)
+    def update(self, o, g, a, r, o2, g2, d):
+        loss_c, loss_a = self.losses(o, g, a, r, o2, g2, d)
         if self.one_adam:
             (loss_c + loss_a).backward()
             self.oa.step()
@@ -228,9 +245,23 @@ class PlainDDPG:
 
     @torch.no_grad()
     def polyak(self, tau=0.05):
+        if self.foreach_polyak:  # the tensor lists taken once, as ForeachSoftUpdate's
+            if "_lerp_lists" not in self.__dict__:
+                self._lerp_lists = (
+                    [*self.actor_t.parameters(), *self.critic_t.parameters()],
+                    [*self.actor.parameters(), *self.critic.parameters()])
+            torch._foreach_lerp_(*self._lerp_lists, tau)
+            return
         for net, tgt in ((self.actor, self.actor_t), (self.critic, self.critic_t)):
             for p, pt in zip(net.parameters(), tgt.parameters(), strict=True):
                 pt.lerp_(p, tau)
+
+
+def plain_inputs(batch) -> tuple[torch.Tensor, ...]:
+    """``PlainDDPG.update``'s arguments from a TorchRL batch: observation, goal, action, reward,
+    next observation, next goal, terminated."""
+    return (batch[keys.OBSERVATION], batch[keys.GOAL], batch[keys.ACTION], batch["next", keys.REWARD],
+            batch["next", keys.OBSERVATION], batch["next", keys.GOAL], batch["next", "terminated"])
 
 
 def time_ms(fn, repeats: int, warmup: int = 3) -> float:
@@ -282,9 +313,8 @@ def update_times(task: str, repeats: int, batch_size: int = 256, rounds: int = 2
     plain_compiled = PlainDDPG(obs_dim, goal_dim, act_dim, fused=True, compile=True)
     # and with each of goalmap's choices: one fused Adam for both networks, one backward
     plain_as_goalmap = PlainDDPG(obs_dim, goal_dim, act_dim, fused=True, inplace_relu=True,
-                                 one_adam=True)
-    t = (batch[keys.OBSERVATION], batch[keys.GOAL], batch[keys.ACTION], batch["next", keys.REWARD],
-         batch["next", keys.OBSERVATION], batch["next", keys.GOAL])
+                                 one_adam=True, inplace_arith=True, foreach_polyak=True)
+    t = plain_inputs(batch)
     cycle = 40
 
     def goalmap_cycle():

@@ -34,7 +34,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt
 import torch
 from _common import RESULTS, write_json
-from throughput import PlainDDPG
+from throughput import PlainDDPG, plain_inputs
 
 from torchrl_goalmap import keys
 from torchrl_goalmap.agent import make_agent
@@ -56,14 +56,15 @@ def pairs(batch_size: int, n: int) -> dict:
     loss = GoalDDPGLoss(agent.actor, agent.critic)
     updater = DDPGUpdater(loss, load_recipe(None, [f"env.task={TASK}"]).policy)
     dims = batch[keys.OBSERVATION].shape[-1], batch[keys.GOAL].shape[-1], batch[keys.ACTION].shape[-1]
-    plain = PlainDDPG(*dims, fused=True, inplace_relu=True, one_adam=True)
-    on_ours = PlainDDPG(*dims, fused=True, inplace_relu=True, one_adam=True)
+    plain = PlainDDPG(*dims, fused=True, inplace_relu=True, one_adam=True, inplace_arith=True,
+                      foreach_polyak=True)
+    on_ours = PlainDDPG(*dims, fused=True, inplace_relu=True, one_adam=True, inplace_arith=True,
+                        foreach_polyak=True)
     target_actor, target_critic = loss._target_nets()
     on_ours.actor, on_ours.critic = agent.actor.module.mlp, agent.critic.module.mlp
     on_ours.actor_t, on_ours.critic_t = target_actor.mlp, target_critic.mlp
     on_ours.oa, on_ours.critic_params = updater.optim, list(on_ours.critic.parameters())
-    t = (batch[keys.OBSERVATION], batch[keys.GOAL], batch[keys.ACTION], batch["next", keys.REWARD],
-         batch["next", keys.OBSERVATION], batch["next", keys.GOAL])
+    t = plain_inputs(batch)
     calls = {"goalmap": lambda: updater.update(batch), "plain_torch_as_goalmap": lambda: plain.update(*t),
              "plain_code_on_goalmap_networks": lambda: on_ours.update(*t)}
     for _ in range(20):  # warm-up

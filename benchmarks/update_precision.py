@@ -25,7 +25,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt
 import torch
 from _common import RESULTS, write_json
-from throughput import PlainDDPG, time_ms
+from throughput import PlainDDPG, plain_inputs, time_ms
 
 from torchrl_goalmap import keys
 from torchrl_goalmap.agent import make_agent
@@ -45,8 +45,7 @@ def update_ms(batch_size: int, repeats: int) -> dict:
     batch = env.rollout(batch_size, break_when_any_done=False)
     env.close()
     batch["next", keys.REWARD] = -torch.ones(batch_size, 1)
-    t = (batch[keys.OBSERVATION], batch[keys.GOAL], batch[keys.ACTION], batch["next", keys.REWARD],
-         batch["next", keys.OBSERVATION], batch["next", keys.GOAL])
+    t = plain_inputs(batch)
     obs_dim, goal_dim, act_dim = (x.shape[-1] for x in t[:3])
     plain = {"plain_float32": PlainDDPG(obs_dim, goal_dim, act_dim, foreach=True),
              "plain_bf16_autocast": PlainDDPG(obs_dim, goal_dim, act_dim, foreach=True)}

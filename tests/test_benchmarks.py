@@ -31,7 +31,8 @@ def _plain_like(agent, **kw):
 
 
 @pytest.mark.parametrize("kw", [{}, {"compile": True},
-                                {"fused": True, "inplace_relu": True, "one_adam": True}],
+                                {"fused": True, "inplace_relu": True, "one_adam": True,
+                                 "inplace_arith": True, "foreach_polyak": True}],
                          ids=["eager", "compiled", "as_goalmap"])
 def test_plain_update_computes_goalmaps_losses(reach_env, kw):
     torch.manual_seed(0)
@@ -40,10 +41,12 @@ def test_plain_update_computes_goalmaps_losses(reach_env, kw):
     loss = GoalDDPGLoss(agent.actor, agent.critic)
     batch = reach_env.rollout(64, break_when_any_done=False)
     batch["next", keys.REWARD] = -(torch.rand(64, 1) < 0.5).float()
+    batch["next", "terminated"] = torch.rand(64, 1) < 0.3  # the TD target's mask matters
     plain = _plain_like(agent, **kw)
-    t = (batch[keys.OBSERVATION], batch[keys.GOAL], batch[keys.ACTION], batch["next", keys.REWARD],
-         batch["next", keys.OBSERVATION], batch["next", keys.GOAL])
+    t = throughput.plain_inputs(batch)
+    inputs = [x.clone() for x in t]
     loss_c, loss_a = plain.losses(*t)
+    assert all(torch.equal(a, b) for a, b in zip(t, inputs, strict=True))  # inputs left alone
     out = loss(batch)
     torch.testing.assert_close(loss_c, out["loss_value"])
     torch.testing.assert_close(loss_a, out["loss_actor"])
@@ -61,6 +64,22 @@ def test_plain_update_computes_goalmaps_losses(reach_env, kw):
         goalmap = [*agent.actor.module.mlp.parameters(), *agent.critic.module.mlp.parameters()]
         for a, g in zip(after, goalmap, strict=True):
             torch.testing.assert_close(a, g)
+    # the target update: a lerp per tensor or one foreach lerp, the same targets
+    reference = _plain_like(agent)
+    plain.actor_t.load_state_dict(reference.actor_t.state_dict())
+    plain.critic_t.load_state_dict(reference.critic_t.state_dict())
+    for a, b in ((plain.actor, reference.actor), (plain.critic, reference.critic)):
+        a.load_state_dict(b.state_dict())
+    with torch.no_grad():
+        for p in [*reference.actor.parameters(), *reference.critic.parameters(),
+                  *plain.actor.parameters(), *plain.critic.parameters()]:
+            p.mul_(1.5)
+    before = [p.clone() for p in plain.critic_t.parameters()]
+    plain.polyak(), reference.polyak()
+    assert not any(torch.equal(a, b) for a, b in zip(before, plain.critic_t.parameters(), strict=True))
+    for a, b in zip([*plain.actor_t.parameters(), *plain.critic_t.parameters()],
+                    [*reference.actor_t.parameters(), *reference.critic_t.parameters()], strict=True):
+        assert torch.equal(a, b)
 
 
 def test_policy_learning_tells_grasped_start_runs_apart():
