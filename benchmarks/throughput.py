@@ -322,13 +322,21 @@ def update_times(task: str, repeats: int, batch_size: int = 256, rounds: int = 2
             updater.update(batch)
         updater.update_targets()
 
+    # TorchRL's route trains networks of its own: each variant's networks see as many updates
+    # (results up to 1f5c3fe: it trained goalmap's, which saw twice as many as any plain
+    # variant's; trained on this one batch, networks pass through phases where an update runs
+    # ~20-40 % slower unless denormals are flushed: runs/denorm.py, 2026-12-15)
+    trl_agent = make_agent(env)
+    trl_loss = GoalDDPGLoss(trl_agent.actor, trl_agent.critic)
+    trl_updater = DDPGUpdater(trl_loss, recipe.policy)
+
     def torchrl_loss_cycle():
         for _ in range(cycle):
-            out = loss.reference_forward(batch)
+            out = trl_loss.reference_forward(batch)
             (out["loss_actor"] + out["loss_value"]).backward()
-            updater.optim.step()
-            updater.optim.zero_grad(set_to_none=True)
-        updater.update_targets()
+            trl_updater.optim.step()
+            trl_updater.optim.zero_grad(set_to_none=True)
+        trl_updater.update_targets()
 
     def plain_cycle(impl=plain):
         for _ in range(cycle):

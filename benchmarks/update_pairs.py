@@ -9,10 +9,12 @@ garbage collector off:
 
 * ``goalmap``: ``DDPGUpdater.update``;
 * ``plain_torch_as_goalmap``: throughput.py's plain PyTorch with one fused Adam, one backward,
-  in-place ReLUs (its update is held equal to goalmap's in tests/test_benchmarks.py);
-* ``plain_code_on_goalmap_networks``: the same plain code run on goalmap's own actor and critic
-  MLPs, target networks and Adam: it separates what goalmap's networks and optimiser cost from
-  what its code around them costs.
+  in-place ReLUs, the normaliser and TD target in place (its update is held equal to goalmap's
+  in tests/test_benchmarks.py);
+* ``plain_code_on_goalmap_networks``: the same plain code run on an actor, critic, target
+  networks and Adam that goalmap builds (another set than the ``goalmap`` variant trains, so
+  that every set sees as many updates): it separates what goalmap's networks and optimiser cost
+  from what its code around them costs.
 
 A shared machine's load only ever slows a call down, so beside the median of the paired ratios
 the minima's ratio is reported (quartiles are not: under this VM's bursts an update's times are
@@ -54,16 +56,22 @@ def pairs(batch_size: int, n: int) -> dict:
     batch["next", keys.REWARD] = -torch.ones(batch_size, 1)
     agent = make_agent(env)
     loss = GoalDDPGLoss(agent.actor, agent.critic)
-    updater = DDPGUpdater(loss, load_recipe(None, [f"env.task={TASK}"]).policy)
+    updater_cfg = load_recipe(None, [f"env.task={TASK}"]).policy
+    updater = DDPGUpdater(loss, updater_cfg)
     dims = batch[keys.OBSERVATION].shape[-1], batch[keys.GOAL].shape[-1], batch[keys.ACTION].shape[-1]
     plain = PlainDDPG(*dims, fused=True, inplace_relu=True, one_adam=True, inplace_arith=True,
                       foreach_polyak=True)
     on_ours = PlainDDPG(*dims, fused=True, inplace_relu=True, one_adam=True, inplace_arith=True,
                         foreach_polyak=True)
-    target_actor, target_critic = loss._target_nets()
-    on_ours.actor, on_ours.critic = agent.actor.module.mlp, agent.critic.module.mlp
+    # the control runs on networks and an Adam goalmap builds, not on the very ones goalmap's
+    # variant trains: each set of networks sees as many updates (results up to 1f5c3fe: the
+    # same objects, which then saw twice as many; see throughput.update_times)
+    ours = make_agent(env)
+    ours_updater = DDPGUpdater(GoalDDPGLoss(ours.actor, ours.critic), updater_cfg)
+    target_actor, target_critic = ours_updater.loss._target_nets()
+    on_ours.actor, on_ours.critic = ours.actor.module.mlp, ours.critic.module.mlp
     on_ours.actor_t, on_ours.critic_t = target_actor.mlp, target_critic.mlp
-    on_ours.oa, on_ours.critic_params = updater.optim, list(on_ours.critic.parameters())
+    on_ours.oa, on_ours.critic_params = ours_updater.optim, list(on_ours.critic.parameters())
     t = plain_inputs(batch)
     calls = {"goalmap": lambda: updater.update(batch), "plain_torch_as_goalmap": lambda: plain.update(*t),
              "plain_code_on_goalmap_networks": lambda: on_ours.update(*t)}
@@ -83,6 +91,7 @@ def pairs(batch_size: int, n: int) -> dict:
             if i % 40 == 39:
                 updater.update_targets()
                 plain.polyak()
+                on_ours.polyak()
     finally:
         gc.enable()
     base = times["plain_torch_as_goalmap"]
