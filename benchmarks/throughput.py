@@ -325,7 +325,7 @@ def update_times(task: str, repeats: int, batch_size: int = 256, rounds: int = 2
     # TorchRL's route trains networks of its own: each variant's networks see as many updates
     # (results up to 1f5c3fe: it trained goalmap's, which saw twice as many as any plain
     # variant's; trained on this one batch, networks pass through phases where an update runs
-    # ~20-40 % slower unless denormals are flushed: runs/denorm.py, 2026-12-15)
+    # ~20-40 % slower unless denormals are flushed: a probe, runs/denorm.py, not committed)
     trl_agent = make_agent(env)
     trl_loss = GoalDDPGLoss(trl_agent.actor, trl_agent.critic)
     trl_updater = DDPGUpdater(trl_loss, recipe.policy)
