@@ -7,7 +7,8 @@ TorchRL's ``DDPGLoss`` gives the critic loss (TD(0) against target networks) and
   the clip stops early over-estimation from feeding on itself;
 * an L2 penalty on the (pre-bound, scaled) actions, coefficient 1.0, in the actor loss.
 
-Use ``delay_actor=True``: the target actor picks a′ in the TD target.
+Use ``delay_actor=True``: the target actor picks a′ in the TD target. ``ForeachSoftUpdate`` is
+TorchRL's ``SoftUpdate`` of the target networks with one multi-tensor lerp per step.
 """
 from __future__ import annotations
 
