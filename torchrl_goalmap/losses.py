@@ -233,11 +233,11 @@ class ForeachSoftUpdate(SoftUpdate):
     every target tensor: the same tensors, the same arithmetic, bit-identical targets.
 
     ``SoftUpdate.step`` lerps each network's parameter TensorDict through ``.data``, which builds
-    new TensorDicts at each step: 529 us per step for the actor and critic of FetchPush against
-    78 us for the lerp itself (one thread; ``runs/soft.py``, 2026-12-15), ~11 us of every update
-    in the training loop's cycles of 40 updates and one target update. The tensor lists are taken
-    once, at ``init_``, from the TensorDicts ``SoftUpdate`` itself keeps (whose tensors ``SoftUpdate``
-    and the loss's ``load_state_dict`` write in place).
+    new TensorDicts at each step: 529 us per step for FetchPush's actor and critic against 77 us
+    for this one (one thread, timeit, 2026-12-15), ~11 us of every update in the training loop's
+    cycles of 40 updates and one target update. The tensor lists are taken once, at ``init_``,
+    from the TensorDicts ``SoftUpdate`` itself keeps (whose tensors ``SoftUpdate`` and the loss's
+    ``load_state_dict`` write in place).
     """
 
     def init_(self) -> None:

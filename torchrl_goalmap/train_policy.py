@@ -1,7 +1,7 @@
 """Stage 2: train the goal-conditioned policy with DDPG + HER.
 
-collector (actor + exploration noise) → HER replay buffer → GoalDDPGLoss → Adam → ForeachSoftUpdate (TorchRL's SoftUpdate, one foreach lerp),
-with deterministic evaluation on a separate env.
+collector (actor + exploration noise) → HER replay buffer → GoalDDPGLoss → Adam →
+ForeachSoftUpdate (TorchRL's SoftUpdate), with deterministic evaluation on a separate env.
 """
 from __future__ import annotations
 
