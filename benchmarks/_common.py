@@ -9,7 +9,7 @@ from pathlib import Path
 
 import torch
 
-from torchrl_goalmap.metrics import cpu_model
+from torchrl_goalmap.record import cpu_model
 
 RESULTS = Path(__file__).parent / "results"
 

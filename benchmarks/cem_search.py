@@ -28,10 +28,10 @@ from tensordict import TensorDict
 
 from torchrl_goalmap import keys
 from torchrl_goalmap.config import DistanceConfig, PlannerConfig
+from torchrl_goalmap.data.instructions import NUMERIC, InstructionSet
 from torchrl_goalmap.envs import goal_box
-from torchrl_goalmap.instructions import NUMERIC, InstructionSet
-from torchrl_goalmap.planner import CEMGoalPlanner
-from torchrl_goalmap.train_distance import build_tuples, train_distance_head
+from torchrl_goalmap.modules.planner import CEMGoalPlanner
+from torchrl_goalmap.training.distance import build_tuples, train_distance_head
 
 
 def synthetic_head(n_instructions: int, low, high, seed: int = 0):
@@ -52,8 +52,9 @@ def run_head(run_dir: str):
     from pathlib import Path
 
     from torchrl_goalmap.config import load_recipe
-    from torchrl_goalmap.instructions import load_demonstrations
-    from torchrl_goalmap.workflows import DISTANCE_FILE, load_distance_head
+    from torchrl_goalmap.data.instructions import load_demonstrations
+    from torchrl_goalmap.modules.distance_head import load_distance_head
+    from torchrl_goalmap.run_files import DISTANCE_FILE
 
     recipe = load_recipe(Path(run_dir) / "recipe.yaml")
     iset = load_demonstrations(recipe.instructions.demonstrations)

@@ -27,10 +27,10 @@ from _common import RESULTS, write_json
 from throughput import time_ms
 from torchrl.data import HERReplayBuffer
 
-from torchrl_goalmap.agent import make_agent
+from torchrl_goalmap.data.her import make_her_buffer, stored_keys
 from torchrl_goalmap.envs import make_env
-from torchrl_goalmap.her import make_her_buffer, stored_keys
-from torchrl_goalmap.losses import GoalDDPGLoss
+from torchrl_goalmap.modules.agent import make_agent
+from torchrl_goalmap.objectives.ddpg import GoalDDPGLoss
 
 TASK = "FetchPush-v4"
 

@@ -19,7 +19,7 @@ import torch
 
 from torchrl_goalmap.envs import TASKS, goal_box
 
-DATA = Path(__file__).resolve().parent.parent / "torchrl_goalmap" / "data"
+DATA = Path(__file__).resolve().parent.parent / "torchrl_goalmap" / "assets" / "demonstrations"
 STEM = {"FetchReach-v4": "fetch_reach", "FetchPush-v4": "fetch_push",
         "FetchPickAndPlace-v4": "fetch_pick_and_place", "FetchSlide-v4": "fetch_slide"}
 MIX = torch.tensor([[2.0, -1.0, 0.5], [0.3, 1.5, -0.7], [-0.4, 0.2, 1.8]])

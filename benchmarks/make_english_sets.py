@@ -24,7 +24,7 @@ import json
 import random
 from pathlib import Path
 
-DATA = Path(__file__).resolve().parent.parent / "torchrl_goalmap" / "data"
+DATA = Path(__file__).resolve().parent.parent / "torchrl_goalmap" / "assets" / "demonstrations"
 
 TASKS = {"fetch_reach": "FetchReach-v4", "fetch_push": "FetchPush-v4",
          "fetch_pick_and_place": "FetchPickAndPlace-v4", "fetch_slide": "FetchSlide-v4"}

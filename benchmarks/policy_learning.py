@@ -26,8 +26,9 @@ from matplotlib.ticker import FuncFormatter
 
 from torchrl_goalmap import checkpoint
 from torchrl_goalmap.config import load_recipe
-from torchrl_goalmap.precision import AUTO, hidden_dtype
-from torchrl_goalmap.train_policy import TRAIN_STATE_FILE, train_policy
+from torchrl_goalmap.modules.precision import AUTO, hidden_dtype
+from torchrl_goalmap.run_files import TRAIN_STATE_FILE
+from torchrl_goalmap.training.policy import train_policy
 
 RECIPES = Path(__file__).parents[1] / "recipes"
 RECIPE = {"FetchReach-v4": RECIPES / "fetch_reach.yaml"}

@@ -53,14 +53,16 @@ from tensordict.nn import TensorDictSequential
 from torch import nn
 
 from torchrl_goalmap import keys
-from torchrl_goalmap.agent import make_agent
+from torchrl_goalmap.collectors.local import make_collector, shutdown_collector
 from torchrl_goalmap.config import load_recipe
-from torchrl_goalmap.envs import _make_gym, _register_fetch, make_env, share_mujoco_model
-from torchrl_goalmap.exploration import GaussianEpsilonNoise
-from torchrl_goalmap.her import make_her_buffer
-from torchrl_goalmap.losses import GoalDDPGLoss
-from torchrl_goalmap.normalizer import NormalizerSnapshot
-from torchrl_goalmap.train_policy import DDPGUpdater, make_collector, shutdown_collector
+from torchrl_goalmap.data.her import make_her_buffer
+from torchrl_goalmap.envs import make_env
+from torchrl_goalmap.envs.fetch import _make_gym, _register_fetch, share_mujoco_model
+from torchrl_goalmap.modules.agent import make_agent
+from torchrl_goalmap.modules.exploration import GaussianEpsilonNoise
+from torchrl_goalmap.modules.normalizer import NormalizerSnapshot
+from torchrl_goalmap.objectives.ddpg import GoalDDPGLoss
+from torchrl_goalmap.training.policy import DDPGUpdater
 
 
 def _raw_loop(pool: list[gym.Env], steps: int) -> float:
@@ -372,7 +374,8 @@ def training_loop(task: str, steps: int, workers: int, envs: int) -> dict:
     """Env steps per second of the whole training loop (collection + 40 updates of batch 1024
     per 200 steps, the Push recipe's cycle), evaluation off: sync and async collectors with one
     env per worker, and sync with ``envs`` envs per worker (2: the recipes' layout)."""
-    from torchrl_goalmap.train_policy import learner_threads, train_policy
+    from torchrl_goalmap.collectors.local import learner_threads
+    from torchrl_goalmap.training.policy import train_policy
 
     out = {}
     runs = [("sync", 1), ("async", 1)] + ([("sync", envs)] if envs > 1 else [])

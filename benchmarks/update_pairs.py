@@ -39,11 +39,11 @@ from _common import RESULTS, write_json
 from throughput import PlainDDPG, plain_inputs
 
 from torchrl_goalmap import keys
-from torchrl_goalmap.agent import make_agent
 from torchrl_goalmap.config import load_recipe
 from torchrl_goalmap.envs import make_env
-from torchrl_goalmap.losses import GoalDDPGLoss
-from torchrl_goalmap.train_policy import DDPGUpdater
+from torchrl_goalmap.modules.agent import make_agent
+from torchrl_goalmap.objectives.ddpg import GoalDDPGLoss
+from torchrl_goalmap.training.policy import DDPGUpdater
 
 TASK = "FetchPush-v4"
 VARIANTS = ("goalmap", "plain_torch_as_goalmap", "plain_code_on_goalmap_networks")

@@ -28,12 +28,12 @@ from _common import RESULTS, write_json
 from throughput import PlainDDPG, plain_inputs, time_ms
 
 from torchrl_goalmap import keys
-from torchrl_goalmap.agent import make_agent
 from torchrl_goalmap.config import load_recipe
 from torchrl_goalmap.envs import make_env
-from torchrl_goalmap.losses import GoalDDPGLoss
-from torchrl_goalmap.precision import cpu_bf16_flags
-from torchrl_goalmap.train_policy import DDPGUpdater
+from torchrl_goalmap.modules.agent import make_agent
+from torchrl_goalmap.modules.precision import cpu_bf16_flags
+from torchrl_goalmap.objectives.ddpg import GoalDDPGLoss
+from torchrl_goalmap.training.policy import DDPGUpdater
 
 TASK = "FetchPush-v4"
 CYCLE = 40

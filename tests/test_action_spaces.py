@@ -3,8 +3,8 @@ import pytest
 import torch
 
 from torchrl_goalmap import keys
-from torchrl_goalmap.action_spaces import FRAMES
 from torchrl_goalmap.envs import make_env
+from torchrl_goalmap.envs.action_spaces import FRAMES
 from torchrl_goalmap.errors import ConfigError
 
 

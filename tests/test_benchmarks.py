@@ -8,8 +8,8 @@ import pytest
 import torch
 
 from torchrl_goalmap import keys
-from torchrl_goalmap.agent import make_agent
-from torchrl_goalmap.losses import GoalDDPGLoss
+from torchrl_goalmap.modules.agent import make_agent
+from torchrl_goalmap.objectives.ddpg import GoalDDPGLoss
 
 sys.path.insert(0, str(Path(__file__).parents[1] / "benchmarks"))
 throughput = pytest.importorskip("throughput")
@@ -58,7 +58,7 @@ def test_plain_update_computes_goalmaps_losses(reach_env, kw):
     if kw.get("one_adam"):  # the very update torchrl_goalmap's updater makes
         from types import SimpleNamespace
 
-        from torchrl_goalmap.train_policy import DDPGUpdater
+        from torchrl_goalmap.training.policy import DDPGUpdater
 
         DDPGUpdater(loss, SimpleNamespace(lr_actor=1e-3, lr_critic=1e-3, tau=0.05)).update(batch)
         goalmap = [*agent.actor.module.mlp.parameters(), *agent.critic.module.mlp.parameters()]

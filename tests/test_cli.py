@@ -64,8 +64,8 @@ def test_overrides_may_follow_the_options(monkeypatch):
         seen.update(frames=recipe.policy.total_frames, resume=resume)
         return {}
 
-    monkeypatch.setattr("torchrl_goalmap.workflows.stage_train_policy", fake_stage)
-    monkeypatch.setattr("torchrl_goalmap.workflows.prepare_run_dir", lambda recipe, out: out)
+    monkeypatch.setattr("torchrl_goalmap.workflows.run.stage_train_policy", fake_stage)
+    monkeypatch.setattr("torchrl_goalmap.workflows.run.prepare_run_dir", lambda recipe, out: out)
     assert cli.main(["train-policy", RECIPE, "--out", "x", "--resume", "policy.total_frames=123"]) == 0
     assert seen == {"frames": 123, "resume": True}
 

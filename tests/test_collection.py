@@ -5,12 +5,12 @@ import torch
 from tensordict.nn import TensorDictSequential
 
 from torchrl_goalmap import keys
-from torchrl_goalmap.agent import make_agent
+from torchrl_goalmap.collectors.local import make_collector, shutdown_collector
 from torchrl_goalmap.config import load_recipe
 from torchrl_goalmap.envs import make_env
-from torchrl_goalmap.exploration import GaussianEpsilonNoise
-from torchrl_goalmap.normalizer import NormalizerSnapshot
-from torchrl_goalmap.train_policy import make_collector, shutdown_collector
+from torchrl_goalmap.modules.agent import make_agent
+from torchrl_goalmap.modules.exploration import GaussianEpsilonNoise
+from torchrl_goalmap.modules.normalizer import NormalizerSnapshot
 
 
 @pytest.mark.parametrize("mode,workers,envs", [("sync", 2, 1), ("async", 2, 1), ("sync", 2, 2),

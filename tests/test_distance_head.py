@@ -4,9 +4,9 @@ from tensordict import TensorDict
 
 from torchrl_goalmap import keys
 from torchrl_goalmap.config import DistanceConfig
-from torchrl_goalmap.instructions import load_demonstrations
-from torchrl_goalmap.planner import CEMGoalPlanner
-from torchrl_goalmap.train_distance import build_tuples, train_distance_head
+from torchrl_goalmap.data.instructions import load_demonstrations
+from torchrl_goalmap.modules.planner import CEMGoalPlanner
+from torchrl_goalmap.training.distance import build_tuples, train_distance_head
 
 LOW, HIGH = torch.tensor([1.1918, 0.5991, 0.3847]), torch.tensor([1.4918, 0.8991, 0.6847])
 

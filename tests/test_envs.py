@@ -5,19 +5,11 @@ import torch
 
 from torchrl_goalmap import keys
 from torchrl_goalmap.config import load_recipe
-from torchrl_goalmap.envs import (
-    TASKS,
-    JointReadout,
-    _make_gym,
-    _register_fetch,
-    env_goal_box,
-    goal_box,
-    make_env,
-    share_mujoco_model,
-)
+from torchrl_goalmap.data.instructions import load_demonstrations
+from torchrl_goalmap.envs import TASKS, env_goal_box, goal_box, make_env
+from torchrl_goalmap.envs.fetch import JointReadout, _make_gym, _register_fetch, share_mujoco_model
 from torchrl_goalmap.errors import ConfigError, UnknownTaskError
-from torchrl_goalmap.instructions import load_demonstrations
-from torchrl_goalmap.train_policy import train_policy
+from torchrl_goalmap.training.policy import train_policy
 
 
 def test_training_env_exposes_goal(reach_env):

@@ -8,7 +8,7 @@ from tensordict import TensorDict
 from torchrl.data import HERReplayBuffer
 
 from torchrl_goalmap import keys
-from torchrl_goalmap.her import make_her_buffer
+from torchrl_goalmap.data.her import make_her_buffer
 
 T = 5
 
@@ -101,10 +101,10 @@ def test_relabelling_matches_the_stock_buffer_draw_for_draw():
 
 
 def test_stored_keys_are_what_the_loss_and_her_read():
-    from torchrl_goalmap.agent import make_agent
+    from torchrl_goalmap.data.her import stored_keys
     from torchrl_goalmap.envs import make_env
-    from torchrl_goalmap.her import stored_keys
-    from torchrl_goalmap.losses import GoalDDPGLoss
+    from torchrl_goalmap.modules.agent import make_agent
+    from torchrl_goalmap.objectives.ddpg import GoalDDPGLoss
 
     env = make_env("FetchReach-v4", seed=0)
     agent = make_agent(env, (16,))

@@ -6,8 +6,9 @@ import torch
 from tensordict import TensorDict
 
 from torchrl_goalmap import keys
+from torchrl_goalmap.assets import DEMOS_DIR
+from torchrl_goalmap.data.instructions import load_demonstrations
 from torchrl_goalmap.errors import DemonstrationsError
-from torchrl_goalmap.instructions import DATA_DIR, load_demonstrations
 
 
 def _write(tmp_path, lines):
@@ -72,10 +73,10 @@ def _task_of(name: str) -> str:
     raise AssertionError(f"bundled file {name} names no task")
 
 
-@pytest.mark.parametrize("path", sorted(DATA_DIR.glob("*.jsonl")), ids=lambda p: p.name)
+@pytest.mark.parametrize("path", sorted(DEMOS_DIR.glob("*.jsonl")), ids=lambda p: p.name)
 def test_every_bundled_set_reads_and_its_goals_lie_in_the_task_box(path):
+    from torchrl_goalmap.data.instructions import read_eval_lines
     from torchrl_goalmap.envs import goal_box
-    from torchrl_goalmap.instructions import read_eval_lines
 
     low, high = goal_box(_task_of(path.name))
     goals = [g for _, g in read_eval_lines(path) if g is not None]

@@ -7,12 +7,14 @@ import pytest
 import torch
 from tensordict import TensorDict
 
-from torchrl_goalmap import keys, language
+from torchrl_goalmap import keys
+from torchrl_goalmap.assets import DEMOS_DIR
 from torchrl_goalmap.cli import main
+from torchrl_goalmap.data.instructions import load_demonstrations
 from torchrl_goalmap.envs import goal_box
 from torchrl_goalmap.errors import DemonstrationsError
-from torchrl_goalmap.instructions import load_demonstrations
-from torchrl_goalmap.planner import CEMGoalPlanner
+from torchrl_goalmap.modules import language
+from torchrl_goalmap.modules.planner import CEMGoalPlanner
 
 RECIPE = str(Path(__file__).parents[1] / "recipes" / "fetch_reach.yaml")
 
@@ -102,7 +104,7 @@ def test_corrupt_prior_file_is_a_checkpoint_error(tmp_path):
 
 def test_adapt_english_follows_unseen_paraphrases_and_refuses_nonsense(tmp_path):
     test_lines = [json.loads(x) for x in
-                  (Path(language.__file__).parent / "data" / "fetch_reach_english_test.jsonl").open()]
+                  (DEMOS_DIR / "fetch_reach_english_test.jsonl").open()]
     valid = [x for x in test_lines if x["goal"] is not None][::6]  # 2 paraphrases per place
     refuse = [x for x in test_lines if x["goal"] is None][:6]
     evaluation = _write(tmp_path / "eval.jsonl", valid + refuse)

@@ -2,7 +2,7 @@
 import pytest
 
 from torchrl_goalmap.config import load_recipe
-from torchrl_goalmap.train_policy import train_policy
+from torchrl_goalmap.training.policy import train_policy
 
 BUDGET = ["policy.total_frames=4000", "policy.eval_every_frames=0", "policy.eval_episodes=50",
           "policy.goal_pairs_episodes=0"]

@@ -4,8 +4,8 @@ import torch
 from torchrl.objectives import SoftUpdate
 
 from torchrl_goalmap import keys
-from torchrl_goalmap.agent import make_agent
-from torchrl_goalmap.losses import LOSS_TERMS, ForeachSoftUpdate, GoalDDPGLoss
+from torchrl_goalmap.modules.agent import make_agent
+from torchrl_goalmap.objectives.ddpg import LOSS_TERMS, ForeachSoftUpdate, GoalDDPGLoss
 
 
 def _batch(env, n=32):
@@ -153,9 +153,9 @@ def test_actor_and_critic_scale_a_non_unit_box_and_recheck_it_on_load():
     box keeps them, and ``load_state_dict`` re-decides from the loaded buffers."""
     from torchrl.data import Bounded
 
-    from torchrl_goalmap.actor import GoalConditionedActor
-    from torchrl_goalmap.critic import GoalConditionedCritic
-    from torchrl_goalmap.normalizer import GoalObsNormalizer
+    from torchrl_goalmap.modules.actor import GoalConditionedActor
+    from torchrl_goalmap.modules.critic import GoalConditionedCritic
+    from torchrl_goalmap.modules.normalizer import GoalObsNormalizer
 
     def nets(low, high):
         spec = Bounded(low, high, shape=(4,))
@@ -210,7 +210,7 @@ def test_other_actor_modules_take_torchrls_route(reach_env):
         torch.testing.assert_close(value, ref[term])
     from types import SimpleNamespace
 
-    from torchrl_goalmap.train_policy import DDPGUpdater
+    from torchrl_goalmap.training.policy import DDPGUpdater
 
     before = actor.module.net.weight.detach().clone()
     DDPGUpdater(loss, SimpleNamespace(lr_actor=1e-3, lr_critic=1e-3, tau=0.05)).update(batch)
@@ -286,7 +286,7 @@ def test_updater_adam_matches_default_adam_and_resumes_older_states(reach_env):
     import copy
     from types import SimpleNamespace
 
-    from torchrl_goalmap.train_policy import DDPGUpdater, adam_implementation
+    from torchrl_goalmap.training.policy import DDPGUpdater, adam_implementation
 
     cfg = SimpleNamespace(lr_actor=1e-3, lr_critic=1e-3, tau=0.05)
     torch.manual_seed(0)
@@ -385,7 +385,7 @@ def test_updater_uses_a_group_per_network_when_learning_rates_differ(reach_env):
     (a first Adam step moves each parameter by about its learning rate)."""
     from types import SimpleNamespace
 
-    from torchrl_goalmap.train_policy import DDPGUpdater
+    from torchrl_goalmap.training.policy import DDPGUpdater
 
     _, loss = _setup(reach_env)
     updater = DDPGUpdater(loss, SimpleNamespace(lr_actor=1e-4, lr_critic=1e-2, tau=0.05))
@@ -402,7 +402,7 @@ def test_updater_refuses_a_state_of_other_networks(reach_env):
     from types import SimpleNamespace
 
     from torchrl_goalmap.errors import CheckpointError
-    from torchrl_goalmap.train_policy import DDPGUpdater
+    from torchrl_goalmap.training.policy import DDPGUpdater
 
     cfg = SimpleNamespace(lr_actor=1e-3, lr_critic=1e-3, tau=0.05)
     state = DDPGUpdater(_setup(reach_env)[1], cfg).state_dict()

@@ -1,7 +1,7 @@
 """The running normaliser: HER's clip((clip(x, ±200) − mean) / std, ±5), the input untouched."""
 import torch
 
-from torchrl_goalmap.normalizer import GoalObsNormalizer, NormalizerSnapshot
+from torchrl_goalmap.modules.normalizer import GoalObsNormalizer, NormalizerSnapshot
 
 
 def test_normalised_values_follow_the_formula_and_leave_the_input_alone():

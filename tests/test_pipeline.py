@@ -3,12 +3,12 @@ import torch
 from tensordict import TensorDict
 
 from torchrl_goalmap import keys
-from torchrl_goalmap.agent import make_agent
-from torchrl_goalmap.distance_head import DistanceHead
+from torchrl_goalmap.data.instructions import load_demonstrations
 from torchrl_goalmap.envs import env_goal_box
-from torchrl_goalmap.instructions import load_demonstrations
-from torchrl_goalmap.pipeline import instruction_pipeline, oracle_pipeline
-from torchrl_goalmap.planner import CEMGoalPlanner
+from torchrl_goalmap.modules.agent import make_agent
+from torchrl_goalmap.modules.distance_head import DistanceHead
+from torchrl_goalmap.modules.pipeline import instruction_pipeline, oracle_pipeline
+from torchrl_goalmap.modules.planner import CEMGoalPlanner
 
 
 def _pipeline(env):

@@ -2,7 +2,7 @@
 import torch
 from torch import nn
 
-from torchrl_goalmap.planner import CEMGoalPlanner
+from torchrl_goalmap.modules.planner import CEMGoalPlanner
 
 LOW, HIGH = torch.tensor([1.0, 0.5, 0.4]), torch.tensor([1.3, 0.9, 0.7])
 
@@ -82,7 +82,7 @@ def test_shared_first_generation_serves_the_whole_batch():
 
 
 def test_real_separable_head_shared_cost_matches_its_cost():
-    from torchrl_goalmap.distance_head import DistanceHead
+    from torchrl_goalmap.modules.distance_head import DistanceHead
 
     torch.manual_seed(0)
     head = DistanceHead(5, LOW, HIGH, output="separable")

@@ -2,12 +2,13 @@
 import pytest
 import torch
 
-from torchrl_goalmap import keys, precision
-from torchrl_goalmap.agent import make_agent
+from torchrl_goalmap import keys
 from torchrl_goalmap.config import load_recipe
 from torchrl_goalmap.errors import ConfigError
-from torchrl_goalmap.losses import GoalDDPGLoss
-from torchrl_goalmap.train_policy import train_policy
+from torchrl_goalmap.modules import precision
+from torchrl_goalmap.modules.agent import make_agent
+from torchrl_goalmap.objectives.ddpg import GoalDDPGLoss
+from torchrl_goalmap.training.policy import train_policy
 
 
 def _batch(env, n=256):

@@ -2,8 +2,9 @@
 import torch
 
 from torchrl_goalmap.config import load_recipe
-from torchrl_goalmap.metrics import cpu_model
-from torchrl_goalmap.train_policy import TRAIN_STATE_FILE, train_policy
+from torchrl_goalmap.record import cpu_model
+from torchrl_goalmap.run_files import TRAIN_STATE_FILE
+from torchrl_goalmap.training.policy import train_policy
 
 TINY = ["policy.eval_every_frames=100", "policy.eval_episodes=1", "policy.goal_pairs_episodes=0",
         "policy.updates_per_batch=2", "policy.batch_size=16", "policy.num_cells=[16]",

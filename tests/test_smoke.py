@@ -4,10 +4,10 @@ from pathlib import Path
 
 import pytest
 
+from torchrl_goalmap.assets import zoo_index
 from torchrl_goalmap.cli import main
 from torchrl_goalmap.config import load_recipe
 from torchrl_goalmap.envs import TASKS
-from torchrl_goalmap.zoo import zoo_index
 
 RECIPES = [p for p in sorted((Path(__file__).parents[1] / "recipes").glob("*.yaml"))
            if p.name != "base.yaml"]
@@ -78,7 +78,7 @@ def test_bad_policy_source_is_a_clear_error(tmp_path, capsys, override, message)
 
 def test_task_missing_from_the_zoo_is_a_clear_error(tmp_path, capsys, monkeypatch):
     index = {k: v for k, v in zoo_index().items() if k != "FetchSlide-v4"}
-    monkeypatch.setattr("torchrl_goalmap.zoo.zoo_index", lambda: index)
+    monkeypatch.setattr("torchrl_goalmap.assets.zoo_index", lambda: index)
     reach = next(p for p in RECIPES if p.name == "fetch_reach.yaml")
     assert main(["train-policy", str(reach), "policy.source=zoo", "env.task=FetchSlide-v4",
                  "--out", str(tmp_path)]) == 2

@@ -6,11 +6,13 @@ import pytest
 import torch
 
 from torchrl_goalmap import checkpoint
+from torchrl_goalmap.assets import ZOO_DIR, zoo_goal_pairs_path, zoo_index, zoo_path
+from torchrl_goalmap.collectors.episodes import run_episodes
 from torchrl_goalmap.config import load_recipe
+from torchrl_goalmap.data.goal_pairs import load_goal_pairs
 from torchrl_goalmap.envs import TASKS, make_env
 from torchrl_goalmap.errors import CheckpointError
-from torchrl_goalmap.evaluate import load_goal_pairs, run_episodes
-from torchrl_goalmap.zoo import ZOO_DIR, load_zoo_policy, zoo_goal_pairs_path, zoo_index, zoo_path
+from torchrl_goalmap.workflows.zoo import load_zoo_policy
 
 INDEX = zoo_index()
 RECIPES = sorted((Path(__file__).parents[1] / "recipes").glob("*.yaml"))

@@ -95,7 +95,8 @@ def _main(argv) -> int:
     if extra:
         args.overrides += extra
     if args.command == "train-language-prior":
-        from torchrl_goalmap.language import DEFAULT_PRIOR_FILE, build_prior
+        from torchrl_goalmap.assets import DEFAULT_PRIOR_FILE
+        from torchrl_goalmap.training.language_prior import build_prior
 
         out = Path(args.out) if args.out else DEFAULT_PRIOR_FILE
         command = "goalmap " + " ".join(argv)
@@ -109,7 +110,7 @@ def _main(argv) -> int:
         print("\n".join(describe_keys()))
         return 0
     if args.command == "evaluate-zoo":
-        from torchrl_goalmap.zoo import evaluate_zoo
+        from torchrl_goalmap.workflows.zoo import evaluate_zoo
 
         results = evaluate_zoo(args.tasks, args.episodes)
         out = Path(args.out) if args.out else Path("runs") / f"zoo-{time.strftime('%Y%m%d-%H%M%S')}"
@@ -121,9 +122,9 @@ def _main(argv) -> int:
         print(f"summary: {out / 'summary.json'}")
         return 0
     if args.command == "adapt":
-        from torchrl_goalmap.adapt import adapt
         from torchrl_goalmap.config import load_recipe
         from torchrl_goalmap.envs import check_task
+        from torchrl_goalmap.workflows.adapt import adapt
 
         recipe = load_recipe(args.recipe, args.overrides)
         check_task(recipe.env.task)
@@ -142,7 +143,7 @@ def _main(argv) -> int:
         import os
 
         from torchrl_goalmap.config import load_recipe
-        from torchrl_goalmap.follow import follow
+        from torchrl_goalmap.workflows.follow import follow
 
         if args.video:
             os.environ.setdefault("MUJOCO_GL", "egl")
@@ -160,7 +161,7 @@ def _main(argv) -> int:
         return 0
     if args.command == "zoo-add":
         from torchrl_goalmap.config import load_recipe
-        from torchrl_goalmap.zoo import add_to_zoo
+        from torchrl_goalmap.workflows.zoo import add_to_zoo
 
         run_dir = Path(args.run_dir)
         recipe = load_recipe(run_dir / "recipe.yaml")
@@ -168,24 +169,25 @@ def _main(argv) -> int:
                            command=args.train_command)
         print(json.dumps({recipe.env.task: entry}))
         return 0
-    from torchrl_goalmap import workflows
     from torchrl_goalmap.config import load_recipe
+    from torchrl_goalmap.data.instructions import load_instructions
     from torchrl_goalmap.envs import check_task
-    from torchrl_goalmap.instructions import load_instructions
+    from torchrl_goalmap.run_files import SUMMARY_FILE
+    from torchrl_goalmap.workflows import run
 
     recipe = load_recipe(args.recipe, args.overrides)
     check_task(recipe.env.task)
     # Validate the demonstrations before any training time is spent.
     load_instructions(recipe)
-    run_dir = workflows.prepare_run_dir(recipe, args.out or _default_out(args.recipe))
+    run_dir = run.prepare_run_dir(recipe, args.out or _default_out(args.recipe))
     if args.command in ("train-policy", "run"):
-        print(json.dumps({"train_policy": workflows.stage_train_policy(recipe, run_dir, resume=args.resume)}))
+        print(json.dumps({"train_policy": run.stage_train_policy(recipe, run_dir, resume=args.resume)}))
     if args.command in ("train-distance", "run"):
-        print(json.dumps({"train_distance": workflows.stage_train_distance(recipe, run_dir)}))
+        print(json.dumps({"train_distance": run.stage_train_distance(recipe, run_dir)}))
     if args.command in ("evaluate", "run"):
         head_dir = getattr(args, "distance_from", None)
-        _print_summary(workflows.stage_evaluate(recipe, run_dir, Path(head_dir) if head_dir else None))
-        print(f"summary: {run_dir / workflows.SUMMARY_FILE}")
+        _print_summary(run.stage_evaluate(recipe, run_dir, Path(head_dir) if head_dir else None))
+        print(f"summary: {run_dir / SUMMARY_FILE}")
     return 0
 
 

@@ -10,9 +10,9 @@ from torch import nn
 from torchrl.modules import MLP
 
 from torchrl_goalmap import keys
-from torchrl_goalmap.actor import refresh_unit_box
-from torchrl_goalmap.normalizer import GoalObsNormalizer
-from torchrl_goalmap.precision import mlp_forward
+from torchrl_goalmap.modules.actor import refresh_unit_box
+from torchrl_goalmap.modules.normalizer import GoalObsNormalizer
+from torchrl_goalmap.modules.precision import mlp_forward
 
 
 class _CriticNet(nn.Module):

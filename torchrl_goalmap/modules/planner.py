@@ -13,7 +13,8 @@ from tensordict.nn import TensorDictModuleBase
 from tensordict.utils import NestedKey
 
 from torchrl_goalmap import keys
-from torchrl_goalmap.distance_head import DistanceHead
+from torchrl_goalmap.config import PlannerConfig
+from torchrl_goalmap.modules.distance_head import DistanceHead
 
 
 class CEMGoalPlanner(TensorDictModuleBase):
@@ -145,3 +146,33 @@ class CEMGoalPlanner(TensorDictModuleBase):
     def reset_plan(self) -> None:
         """Forget the current plan: the next call plans for every entry."""
         self._plan = None
+
+
+def make_planner(head: DistanceHead, cfg: PlannerConfig, goal_low: torch.Tensor,
+                 goal_high: torch.Tensor, threshold: float | None) -> CEMGoalPlanner:
+    """The planner of a recipe's ``planner`` section over ``head`` and the goal box."""
+    return CEMGoalPlanner(head, goal_low, goal_high, population=cfg.population, elites=cfg.elites,
+                          first_population=cfg.first_population, iterations=cfg.iterations,
+                          time_budget_s=cfg.time_budget_s, tolerance=cfg.tolerance,
+                          refusal_threshold=threshold)
+
+
+def calibrate_refusal(planner: CEMGoalPlanner, embeddings: torch.Tensor, margin: float,
+                      floor: float) -> float:
+    """Threshold = ``margin`` × the largest planned distance over the demonstrations'
+    ``embeddings``, at least ``floor``: every demonstrated instruction is understood, with room
+    for unseen phrasings."""
+    _, dist = planner.plan(embeddings)
+    return max(floor, margin * dist.max().item())
+
+
+def refusal_threshold(head: DistanceHead, cfg: PlannerConfig, goal_low: torch.Tensor,
+                      goal_high: torch.Tensor, embeddings: torch.Tensor) -> float | None:
+    """The threshold the ``planner`` section asks for: none, a fixed one, or calibrated on the
+    demonstrations' ``embeddings`` (:func:`calibrate_refusal`)."""
+    if not cfg.refusal:
+        return None
+    if cfg.refusal_threshold > 0:
+        return cfg.refusal_threshold
+    planner = make_planner(head, cfg, goal_low, goal_high, None)
+    return calibrate_refusal(planner, embeddings, cfg.refusal_margin, cfg.refusal_floor)

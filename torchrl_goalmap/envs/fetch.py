@@ -1,14 +1,14 @@
 """Fetch environments through TorchRL's ``GymWrapper``: float32, the desired goal exposed as ``goal``,
 success read from the env's own ``info["is_success"]``.
 
-In *instruction mode* the env is handed an :class:`~torchrl_goalmap.instructions.InstructionSet`:
+In *instruction mode* the env is handed an instruction set (anything with ``codes`` ``(n, k)``
+and ``goals`` ``(n, 3)`` tensors, such as :class:`~torchrl_goalmap.data.InstructionSet`):
 at each reset it draws one demonstration (c, g*), makes g* the env's real goal (so reward and
 success stay the env's own), exposes c as ``instruction`` and g* as ``target_goal`` only, for
 metrics. Nothing the policy reads carries g*: its ``goal`` must come from the planner.
 """
 from __future__ import annotations
 
-import difflib
 from functools import partial
 
 import gymnasium as gym
@@ -26,24 +26,12 @@ from torchrl.envs import (
 from torchrl.envs.libs.gym import default_info_dict_reader
 
 from torchrl_goalmap import keys
-from torchrl_goalmap.action_spaces import make_action_frame
-from torchrl_goalmap.errors import UnknownTaskError
-from torchrl_goalmap.instructions import InstructionSet
+from torchrl_goalmap.envs.action_spaces import make_action_frame
+from torchrl_goalmap.tasks import EPISODE_STEPS, GRASPABLE_TASKS, TASKS, check_task  # noqa: F401 (re-exported)
 
-TASKS = ("FetchReach-v4", "FetchPush-v4", "FetchPickAndPlace-v4", "FetchSlide-v4")
-# Tasks with an object and a gripper that opens: those that can start grasped (GraspedStart).
-GRASPABLE_TASKS = ("FetchPickAndPlace-v4",)
 DESIRED_GOAL = "desired_goal"
 # Fetch tasks sample goals up to 0.45 m above the table when the target may be in the air.
 _AIR_HEIGHT = 0.45
-
-
-def check_task(task: str) -> str:
-    if task not in TASKS:
-        close = difflib.get_close_matches(task, TASKS, n=1)
-        hint = f" (did you mean {close[0]!r}?)" if close else ""
-        raise UnknownTaskError(f"unknown task {task!r}{hint}; valid tasks: {', '.join(TASKS)}")
-    return task
 
 
 def _register_fetch() -> None:
@@ -274,7 +262,7 @@ def make_env(
     task: str,
     *,
     seed: int | None = None,
-    instructions: InstructionSet | None = None,
+    instructions=None,
     instruction_order: str = "random",
     device: str = "cpu",
     render_mode: str | None = None,

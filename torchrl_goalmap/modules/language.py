@@ -30,13 +30,13 @@ import torch
 from torch import nn
 
 from torchrl_goalmap import checkpoint
+from torchrl_goalmap.assets import DEFAULT_PRIOR_FILE
 from torchrl_goalmap.errors import GoalmapError
 
 PRIOR_FORMAT = "torchrl_goalmap.language_prior/1"
 EMBEDDING_DIM = 384  # all-MiniLM-L6-v2
 AXES, LEVELS = 3, 3
 MAX_NGRAM = 3
-DEFAULT_PRIOR_FILE = Path(__file__).parent / "zoo" / "spatial_language_prior.pt"
 _WORD = re.compile(r"[a-z0-9'-]+")
 
 
@@ -231,25 +231,3 @@ class SentenceLookup(nn.Module):
     def forward(self, index: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         i = index.squeeze(-1).long()
         return self.features[i], self.familiar[i]
-
-
-def build_prior(demos: str | Path, task: str, out: str | Path, *, steps: int = 800, hidden: int = 64,
-                seed: int = 0, command: str = "") -> dict:
-    """Trains the prior on an English demonstrations file and saves it with the familiarity set."""
-    from torchrl_goalmap.envs import goal_box
-    from torchrl_goalmap.instructions import load_demonstrations
-
-    demos_set = load_demonstrations(demos)  # read as plain strings: the prior is what is built
-    if demos_set.kind != "symbolic":
-        raise GoalmapError(f"{demos}: the language prior needs English sentences, not {demos_set.kind} codes")
-    embedder = SentenceEmbedder()
-    low, high = goal_box(task)
-    prior = train_prior(demos_set.instructions, demos_set.goals, low, high, steps=steps, hidden=hidden,
-                        seed=seed, embedder=embedder)
-    with torch.no_grad():
-        phrases, mask = embedder.phrases(demos_set.instructions)
-        accuracy = (prior(phrases, mask).argmax(-1) == axis_levels(demos_set.goals, low, high)).float().mean()
-    meta = {"trained_on": Path(demos).name, "task_box": task, "sentences": len(demos_set),
-            "train_axis_accuracy": accuracy.item(), "command": command}
-    save_prior(prior, embedder(list(dict.fromkeys(demos_set.instructions))), out, **meta)
-    return meta

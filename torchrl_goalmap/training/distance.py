@@ -18,8 +18,8 @@ from tqdm import tqdm
 
 from torchrl_goalmap import keys
 from torchrl_goalmap.config import DistanceConfig
-from torchrl_goalmap.distance_head import DistanceHead
-from torchrl_goalmap.instructions import InstructionSet
+from torchrl_goalmap.data.instructions import InstructionSet
+from torchrl_goalmap.modules.distance_head import DistanceHead
 
 
 def build_tuples(instructions: InstructionSet, pairs: TensorDict, encoder) -> TensorDict:

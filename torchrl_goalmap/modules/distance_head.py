@@ -10,7 +10,8 @@ from tensordict.utils import NestedKey
 from torch import nn
 from torchrl.modules import MLP
 
-from torchrl_goalmap import keys
+from torchrl_goalmap import checkpoint, keys
+from torchrl_goalmap.errors import CheckpointError
 
 OUTPUTS = ("separable", "norm", "softplus")
 # The planner evaluates the head on B x N goals at once; past ~10^4 points the hidden
@@ -28,6 +29,9 @@ class _DistanceNet(nn.Module):
         # Goals enter as coordinates in [-1, 1] of the goal box: a fixed affine map, not learned.
         self.register_buffer("goal_center", (goal_high + goal_low) / 2)
         self.register_buffer("goal_half_width", ((goal_high - goal_low) / 2).clamp_min(1e-3))
+        # the box as given, for saving the head (not in its state dict)
+        self.register_buffer("goal_low", goal_low.clone(), persistent=False)
+        self.register_buffer("goal_high", goal_high.clone(), persistent=False)
         n = goal_low.numel()
         if output == "separable":
             # Dist(c, g) = ‖reached(g) − demonstrated(c)‖: one MLP predicts where the policy gets
@@ -140,6 +144,15 @@ class DistanceHead(TensorDictModule):
                            torch.as_tensor(goal_high, dtype=torch.float32), num_cells, output)
         super().__init__(net, in_keys=list(in_keys), out_keys=list(out_keys))
         self.embedding_dim, self.output = embedding_dim, output
+        self.num_cells = list(num_cells)
+
+    @property
+    def goal_low(self) -> torch.Tensor:
+        return self.module.goal_low
+
+    @property
+    def goal_high(self) -> torch.Tensor:
+        return self.module.goal_high
 
     def distance(self, embedding: torch.Tensor, goal: torch.Tensor) -> torch.Tensor:
         """Dist(c, g) on plain tensors (the planner's inner loop skips tensordict overhead)."""
@@ -152,3 +165,34 @@ class DistanceHead(TensorDictModule):
     def shared_cost_fn(self, embedding: torch.Tensor):
         """``goals (N, G) → Dist (B, N)`` with goals shared by all instructions, or ``None``."""
         return self.module.shared_cost_fn(embedding)
+
+
+def save_distance_head(head: DistanceHead, path, *, task: str) -> None:
+    """The head's weights with what rebuilding it needs (sizes, output form, goal box)."""
+    checkpoint.save({
+        "format": checkpoint.DISTANCE_FORMAT,
+        "task": task,
+        "embedding_dim": head.embedding_dim,
+        "num_cells": head.num_cells,
+        "output": head.output,
+        "goal_low": head.goal_low,
+        "goal_high": head.goal_high,
+        "state_dict": head.state_dict(),
+    }, path)
+
+
+def load_distance_head(path, embedding_dim: int) -> DistanceHead:
+    """Rebuilds a head saved by :func:`save_distance_head` for embeddings of ``embedding_dim``."""
+    state = checkpoint.load(path, checkpoint.DISTANCE_FORMAT)
+    if state["embedding_dim"] != embedding_dim:
+        raise CheckpointError(
+            f"distance head {str(path)!r} expects embeddings of size {state['embedding_dim']}; "
+            f"this instruction set gives {embedding_dim}"
+        )
+    head = DistanceHead(state["embedding_dim"], state["goal_low"], state["goal_high"],
+                        state["num_cells"], state["output"])
+    try:
+        head.load_state_dict(state["state_dict"])
+    except RuntimeError as err:
+        raise CheckpointError(f"distance head {str(path)!r}: {str(err).splitlines()[0]}") from None
+    return head

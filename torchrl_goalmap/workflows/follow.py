@@ -7,17 +7,21 @@ import torch
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 
 from torchrl_goalmap import keys
-from torchrl_goalmap.adapt import make_planner, policy_files, refusal_threshold
-from torchrl_goalmap.agent import check_action_frame, load_policy
 from torchrl_goalmap.config import Recipe
+from torchrl_goalmap.data.instructions import load_instructions
 from torchrl_goalmap.envs import goal_box, make_env
 from torchrl_goalmap.errors import GoalmapError
-from torchrl_goalmap.evaluate import load_goal_pairs
-from torchrl_goalmap.instructions import load_instructions
-from torchrl_goalmap.pipeline import instruction_pipeline
-from torchrl_goalmap.train_distance import build_tuples, train_distance_head
-from torchrl_goalmap.train_policy import seed_everything
-from torchrl_goalmap.workflows import DISTANCE_FILE, load_distance_head
+from torchrl_goalmap.modules.agent import check_action_frame, load_policy
+from torchrl_goalmap.modules.distance_head import load_distance_head
+from torchrl_goalmap.modules.pipeline import instruction_pipeline
+from torchrl_goalmap.run_files import DISTANCE_FILE, POLICY_FILE
+from torchrl_goalmap.seeding import seed_everything
+from torchrl_goalmap.workflows.common import (
+    calibrated_threshold,
+    fit_distance_head,
+    policy_files,
+    recipe_planner,
+)
 
 
 def follow(recipe: Recipe, instruction, *, run_dir: str | None = None, policy_source: str = "zoo",
@@ -35,15 +39,13 @@ def follow(recipe: Recipe, instruction, *, run_dir: str | None = None, policy_so
     if not demos.understands(instruction):
         demos.code_of(instruction)  # an unknown word is an error naming the known ones
     if run_dir is not None:
-        policy_file = Path(run_dir) / "policy.pt"
-        head = load_distance_head(Path(run_dir) / DISTANCE_FILE, demos)
+        policy_file = Path(run_dir) / POLICY_FILE
+        head = load_distance_head(Path(run_dir) / DISTANCE_FILE, demos.embedding_dim)
     else:
         policy_file, pairs_file = policy_files(policy_source, task)
-        low, high = goal_box(task)
-        tuples = build_tuples(demos, load_goal_pairs(pairs_file), demos.make_encoder())
-        head = train_distance_head(tuples, low, high, recipe.distance, progress=False).head
+        head = fit_distance_head(recipe, demos, pairs_file).head
     check_action_frame(policy_file, recipe.env.action_frame)
-    planner = make_planner(head, recipe, refusal_threshold(recipe, head, demos))
+    planner = recipe_planner(recipe, head, calibrated_threshold(recipe, head, demos))
     known = [i for i, c in enumerate(demos.instructions) if c == instruction]
     target = demos.goals[known[0]] if known else None
     single = demos.subset([instruction], [(target if target is not None else goal_box(task)[0]).tolist()])

@@ -1,49 +1,65 @@
-"""Adapting to a new instruction set: retrain only the distance head, reuse the policy.
+"""What the use cases share: where a policy's files are, fitting and planning stage 1 from a
+recipe, and following a list of instructions with the pipeline and the oracle.
 
-The policy and its stored goal-reaching pairs (g, g′) are reused as they are — no new env
-interaction for the head — and the new demonstrations (c, g*) give the 4-tuples. With an
-evaluation file, the pipeline then follows each of its instructions with that line's goal as the
-env's real goal; a line whose goal is ``null`` should be refused (``understood=False``).
+``evaluate``, ``adapt`` and ``follow`` each compose these; none calls another use case.
 """
 from __future__ import annotations
 
-import json
-import time
 from pathlib import Path
 
 import torch
 from tensordict import TensorDict
 
 from torchrl_goalmap import keys
-from torchrl_goalmap.agent import check_action_frame, load_policy
+from torchrl_goalmap.assets import zoo_goal_pairs_path, zoo_path
+from torchrl_goalmap.collectors.episodes import run_episodes
 from torchrl_goalmap.config import Recipe
+from torchrl_goalmap.data.goal_pairs import load_goal_pairs
+from torchrl_goalmap.data.instructions import InstructionSet
 from torchrl_goalmap.envs import goal_box, make_env
-from torchrl_goalmap.evaluate import load_goal_pairs, run_episodes
-from torchrl_goalmap.instructions import InstructionSet, load_instructions, read_eval_lines
-from torchrl_goalmap.pipeline import instruction_pipeline, oracle_pipeline
-from torchrl_goalmap.planner import CEMGoalPlanner
-from torchrl_goalmap.train_distance import build_tuples, train_distance_head
-from torchrl_goalmap.train_policy import GOAL_PAIRS_FILE, POLICY_FILE, seed_everything
+from torchrl_goalmap.modules.agent import load_policy
+from torchrl_goalmap.modules.distance_head import DistanceHead
+from torchrl_goalmap.modules.pipeline import instruction_pipeline, oracle_pipeline
+from torchrl_goalmap.modules.planner import CEMGoalPlanner, make_planner, refusal_threshold
+from torchrl_goalmap.run_files import GOAL_PAIRS_FILE, POLICY_FILE
+from torchrl_goalmap.training.distance import DistanceResult, build_tuples, train_distance_head
 
 
 def policy_files(source: str, task: str) -> tuple[Path, Path]:
     """(policy file, goal-pairs file) of ``"zoo"`` or of a run directory."""
     if source == "zoo":
-        from torchrl_goalmap.zoo import zoo_goal_pairs_path, zoo_path
-
         return zoo_path(task), zoo_goal_pairs_path(task)
     run = Path(source)
     return run / POLICY_FILE, run / GOAL_PAIRS_FILE
 
 
-def calibrate_refusal(planner: CEMGoalPlanner, instructions: InstructionSet, margin: float,
-                      floor: float) -> float:
-    """Threshold = ``margin`` × the largest planned distance over the demonstrations, at least
-    ``floor``: every demonstrated instruction is understood, with room for unseen phrasings."""
-    embedding = instructions.make_encoder()(
-        TensorDict({keys.INSTRUCTION: instructions.codes}, [len(instructions)]))
-    _, dist = planner.plan(embedding[keys.INSTRUCTION_EMBEDDING])
-    return max(floor, margin * dist.max().item())
+def fit_distance_head(recipe: Recipe, instructions: InstructionSet, pairs_file: Path,
+                      logger=None, progress: bool = False) -> DistanceResult:
+    """Stage 1 from the demonstrations and the policy's stored (g, g′) pairs."""
+    tuples = build_tuples(instructions, load_goal_pairs(pairs_file), instructions.make_encoder())
+    low, high = goal_box(recipe.env.task)
+    return train_distance_head(tuples, low, high, recipe.distance, logger=logger,
+                               progress=progress)
+
+
+def demonstration_embeddings(instructions: InstructionSet) -> torch.Tensor:
+    """The instruction embeddings of a set's own demonstrations."""
+    td = TensorDict({keys.INSTRUCTION: instructions.codes}, [len(instructions)])
+    return instructions.make_encoder()(td)[keys.INSTRUCTION_EMBEDDING]
+
+
+def calibrated_threshold(recipe: Recipe, head: DistanceHead,
+                         instructions: InstructionSet) -> float | None:
+    """The refusal threshold the recipe's ``planner`` section asks for, calibrated on
+    ``instructions`` where it says so."""
+    low, high = goal_box(recipe.env.task)
+    return refusal_threshold(head, recipe.planner, low, high,
+                             demonstration_embeddings(instructions))
+
+
+def recipe_planner(recipe: Recipe, head: DistanceHead, threshold: float | None) -> CEMGoalPlanner:
+    low, high = goal_box(recipe.env.task)
+    return make_planner(head, recipe.planner, low, high, threshold)
 
 
 def plan_instructions(train_set: InstructionSet, planner: CEMGoalPlanner, instructions: list) -> list[dict]:
@@ -65,55 +81,10 @@ def plan_instructions(train_set: InstructionSet, planner: CEMGoalPlanner, instru
     return rows
 
 
-def make_planner(head, recipe: Recipe, threshold: float | None) -> CEMGoalPlanner:
-    p = recipe.planner
-    low, high = goal_box(recipe.env.task)
-    return CEMGoalPlanner(head, low, high, population=p.population, elites=p.elites,
-                          first_population=p.first_population,
-                          iterations=p.iterations, time_budget_s=p.time_budget_s,
-                          tolerance=p.tolerance, refusal_threshold=threshold)
-
-
-def refusal_threshold(recipe: Recipe, head, instructions: InstructionSet) -> float | None:
-    p = recipe.planner
-    if not p.refusal:
-        return None
-    if p.refusal_threshold > 0:
-        return p.refusal_threshold
-    return calibrate_refusal(make_planner(head, recipe, None), instructions, p.refusal_margin,
-                             p.refusal_floor)
-
-
-def adapt(recipe: Recipe, demos: str, eval_path: str | None, out_dir: Path,
-          policy_source: str = "zoo", episodes_per_instruction: int = 1) -> dict:
-    seed_everything(recipe.seed)
-    task = recipe.env.task
-    policy_file, pairs_file = policy_files(policy_source, task)
-    check_action_frame(policy_file, recipe.env.action_frame)
-    # --- stage 1 only: the head, from the new demonstrations and the stored (g, g′) pairs.
-    # The clock includes reading and encoding the demonstrations (for English: loading the
-    # sentence model and the prior).
-    start = time.perf_counter()
-    train_set = load_instructions(recipe, demos)
-    tuples = build_tuples(train_set, load_goal_pairs(pairs_file), train_set.make_encoder())
-    low, high = goal_box(task)
-    head = train_distance_head(tuples, low, high, recipe.distance, progress=False).head
-    threshold = refusal_threshold(recipe, head, train_set)
-    adapt_s = time.perf_counter() - start
-    summary = {"task": task, "demonstrations": len(train_set), "adapt_wall_time_s": adapt_s,
-               "refusal_threshold": threshold, "policy": str(policy_file)}
-    if eval_path is not None:
-        summary.update(evaluate_instructions(recipe, train_set, head, threshold, policy_file,
-                                             read_eval_lines(eval_path), episodes_per_instruction))
-    out_dir.mkdir(parents=True, exist_ok=True)
-    (out_dir / "summary.json").write_text(json.dumps(summary, indent=2))
-    return summary
-
-
 def evaluate_instructions(recipe, train_set: InstructionSet, head, threshold, policy_file,
                           lines, episodes_per_instruction: int) -> dict:
     task = recipe.env.task
-    planner = make_planner(head, recipe, threshold)
+    planner = recipe_planner(recipe, head, threshold)
     rows = plan_instructions(train_set, planner, [instruction for instruction, _ in lines])
     follow, refuse = [], []
     for row, (_, goal) in zip(rows, lines, strict=True):

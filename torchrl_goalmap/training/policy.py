@@ -5,39 +5,35 @@ ForeachSoftUpdate (TorchRL's SoftUpdate), with deterministic evaluation on a sep
 """
 from __future__ import annotations
 
-import os
 import time
 from collections.abc import Callable
 from contextlib import contextmanager
 from dataclasses import dataclass
-from functools import partial
 from pathlib import Path
 
-import numpy as np
 import torch
 from tensordict import TensorDict
 from tensordict.nn import TensorDictSequential
-from torchrl.collectors import Collector, MultiAsyncCollector, MultiSyncCollector
 from tqdm import tqdm
 
 from torchrl_goalmap import checkpoint, keys
-from torchrl_goalmap.agent import GoalAgent, load_policy, make_agent, save_policy
+from torchrl_goalmap.assets import zoo_path
+from torchrl_goalmap.collectors.episodes import episode_metrics, run_episodes
+from torchrl_goalmap.collectors.local import make_collector, shutdown_collector
 from torchrl_goalmap.config import Recipe
+from torchrl_goalmap.data.goal_pairs import goal_pairs, save_goal_pairs
+from torchrl_goalmap.data.her import make_her_buffer, stored_keys
 from torchrl_goalmap.envs import GRASPABLE_TASKS, make_env
 from torchrl_goalmap.errors import CheckpointError, ConfigError
-from torchrl_goalmap.evaluate import episode_metrics, goal_pairs, run_episodes, save_goal_pairs
-from torchrl_goalmap.exploration import GaussianEpsilonNoise
-from torchrl_goalmap.her import make_her_buffer, stored_keys
-from torchrl_goalmap.losses import ForeachSoftUpdate, GoalDDPGLoss
-from torchrl_goalmap.metrics import cpu_model, make_logger
-from torchrl_goalmap.normalizer import NormalizerSnapshot
-from torchrl_goalmap.precision import hidden_dtype
-
-POLICY_FILE = "policy.pt"
-TRAIN_STATE_FILE = "train_state.pt"
-BUFFER_DIR = "replay_buffer"
-GOAL_PAIRS_FILE = "goal_pairs.pt"
-EPISODE_STEPS = 50  # every Fetch v4 task truncates at 50 steps
+from torchrl_goalmap.modules.agent import GoalAgent, load_policy, make_agent, save_policy
+from torchrl_goalmap.modules.exploration import GaussianEpsilonNoise
+from torchrl_goalmap.modules.normalizer import NormalizerSnapshot
+from torchrl_goalmap.modules.precision import hidden_dtype
+from torchrl_goalmap.objectives.ddpg import ForeachSoftUpdate, GoalDDPGLoss
+from torchrl_goalmap.record import cpu_model, make_logger
+from torchrl_goalmap.run_files import BUFFER_DIR, GOAL_PAIRS_FILE, POLICY_FILE, TRAIN_STATE_FILE
+from torchrl_goalmap.seeding import seed_everything
+from torchrl_goalmap.tasks import EPISODE_STEPS
 
 
 @dataclass
@@ -46,11 +42,6 @@ class PolicyResult:
     env_steps: int
     wall_time_s: float
     evals: list[dict]
-
-
-def seed_everything(seed: int) -> None:
-    torch.manual_seed(seed)
-    np.random.seed(seed)
 
 
 def adam_implementation(params: list[torch.Tensor]) -> dict:
@@ -167,68 +158,9 @@ def load_train_state(path: Path, agent: GoalAgent, updater: DDPGUpdater, buffer)
 def load_initial_policy(init_from: str, env, task: str) -> GoalAgent:
     """``"zoo"``: the zoo's policy for ``task``; otherwise a path to a ``policy.pt``."""
     if init_from == "zoo":
-        from torchrl_goalmap.zoo import zoo_path
-
         init_from = zoo_path(task)
     agent, _ = load_policy(init_from, env, task)
     return agent
-
-
-def make_collector(env, task: str, seed: int, policy, cfg, total_frames: int,
-                   action_frame: str = "identity"):
-    """One env in this process (``workers=1``), or one env in each of ``workers`` processes.
-
-    Each worker steps its own env. ``collector="sync"``: a batch comes back stacked
-    ``[workers, T]`` and is flattened worker by worker, so that every stored episode is
-    contiguous, as HER requires (``T`` is a whole number of episodes: all Fetch v4 episodes last
-    50 steps and start aligned). ``collector="async"``: the workers keep collecting while the
-    learner updates, and each batch is one worker's ``[T]``, contiguous as it is.
-    ``envs_per_worker = k > 1``: each worker steps ``k`` envs as one batched env; batches gain
-    an env dim before ``T`` (``[workers, k, T]``), and flattening keeps each env's episodes whole.
-    """
-    k = cfg.envs_per_worker
-    if cfg.workers == 1:
-        if k > 1:  # the training env is replaced by a vector of k copies
-            env = make_env(task, seed=seed + 1, action_frame=action_frame, num_envs=k,
-                           grasped_start=cfg.grasped_start, share_model=cfg.share_model)
-        return Collector(env, policy, frames_per_batch=cfg.frames_per_batch,
-                         total_frames=total_frames)
-    factories = [partial(make_env, task, seed=seed + 1 + i * k, action_frame=action_frame,
-                         num_envs=k, grasped_start=cfg.grasped_start,
-                         share_model=cfg.share_model)
-                 for i in range(cfg.workers)]
-    if cfg.collector == "async":
-        return MultiAsyncCollector(factories, policy, frames_per_batch=cfg.frames_per_batch,
-                                   total_frames=total_frames, num_threads=learner_threads(cfg))
-    return MultiSyncCollector(factories, policy, frames_per_batch=cfg.frames_per_batch,
-                              total_frames=total_frames, cat_results="stack",
-                              num_threads=learner_threads(cfg))
-
-
-def learner_threads(cfg) -> int:
-    """Torch threads for the learner process of a multi-process collector.
-
-    torchrl's multi-process collectors set the main process to ``cores − workers`` threads (1 on
-    two cores). That suits async collection, where the workers keep stepping during updates; a
-    sync collector's workers wait while the learner updates, so the update may use every core
-    (measured on 2 cores, batch 1024: 23.7 ms per update with 2 threads, 50.9 ms with 1).
-    """
-    if cfg.learner_threads:
-        return cfg.learner_threads
-    cores = os.cpu_count() or 1
-    return cores if cfg.collector == "sync" else max(1, cores - cfg.workers)
-
-
-def shutdown_collector(collector) -> None:
-    """``collector.shutdown()``, then its weight-sync schemes' own shutdown.
-
-    torchrl 0.14.1's ``MultiSyncCollector.shutdown`` leaves its ``SharedMemWeightSyncScheme``
-    open; the scheme's ``__del__`` then shuts it down whenever the garbage collector runs, and
-    starting a queue thread from there can deadlock the process (seen in the test suite).
-    """
-    collector.shutdown()
-    for scheme in (getattr(collector, "_weight_sync_schemes", None) or {}).values():
-        scheme.shutdown()
 
 
 def train_policy(

@@ -5,10 +5,10 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from torchrl_goalmap import checkpoint, keys
-from torchrl_goalmap.actor import GoalConditionedActor
-from torchrl_goalmap.critic import GoalConditionedCritic
 from torchrl_goalmap.errors import CheckpointError, ConfigError
-from torchrl_goalmap.normalizer import GoalObsNormalizer
+from torchrl_goalmap.modules.actor import GoalConditionedActor
+from torchrl_goalmap.modules.critic import GoalConditionedCritic
+from torchrl_goalmap.modules.normalizer import GoalObsNormalizer
 
 
 @dataclass
@@ -25,10 +25,26 @@ def env_dims(env) -> tuple[int, int]:
 
 
 def make_agent(env, num_cells=(256, 256, 256)) -> GoalAgent:
+    """Stage 2's agent: actor π(observation, goal) and critic Q(observation, goal, action)."""
     obs_dim, goal_dim = env_dims(env)
     normalizer = GoalObsNormalizer(obs_dim, goal_dim)
     actor = GoalConditionedActor(env.action_spec, obs_dim, goal_dim, normalizer, num_cells)
     critic = GoalConditionedCritic(env.action_spec, obs_dim, goal_dim, normalizer, num_cells)
+    return GoalAgent(actor, critic, normalizer)
+
+
+def make_instruction_agent(env, embedding_dim: int, num_cells=(256, 256, 256)) -> GoalAgent:
+    """The end-to-end baselines' agent: the very networks of :func:`make_agent` (widths,
+    normaliser, action bounds), reading the ``instruction_embedding`` where stage 2 reads its
+    ``goal``: actor π(observation, e(c)), critic Q(observation, e(c), action). No goal reaches
+    them."""
+    obs_dim, _ = env_dims(env)
+    normalizer = GoalObsNormalizer(obs_dim, embedding_dim)
+    emb = keys.INSTRUCTION_EMBEDDING
+    actor = GoalConditionedActor(env.action_spec, obs_dim, embedding_dim, normalizer, num_cells,
+                                 in_keys=(keys.OBSERVATION, emb))
+    critic = GoalConditionedCritic(env.action_spec, obs_dim, embedding_dim, normalizer, num_cells,
+                                   in_keys=(keys.OBSERVATION, emb, keys.ACTION))
     return GoalAgent(actor, critic, normalizer)
 
 

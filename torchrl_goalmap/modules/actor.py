@@ -10,8 +10,8 @@ from torch import nn
 from torchrl.modules import MLP
 
 from torchrl_goalmap import keys
-from torchrl_goalmap.normalizer import GoalObsNormalizer, NormalizerSnapshot
-from torchrl_goalmap.precision import mlp_forward
+from torchrl_goalmap.modules.normalizer import GoalObsNormalizer, NormalizerSnapshot
+from torchrl_goalmap.modules.precision import mlp_forward
 
 
 class _ActorNet(nn.Module):

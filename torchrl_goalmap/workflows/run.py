@@ -1,14 +1,5 @@
-"""The three stages a run directory goes through, each reading what the previous one wrote.
-
-    run_dir/
-      recipe.yaml        the resolved recipe
-      policy.pt          stage 2: actor, critic, normaliser statistics   (train-policy)
-      goal_pairs.pt      the policy's (asked goal, reached goal) pairs   (train-policy)
-      distance_head.pt   stage 1: the distance head                      (train-distance)
-      stages.json        wall time and figures of each stage
-      metrics/           TorchRL logger output (CSV, or wandb offline)
-      summary.json       the evaluation                                  (evaluate)
-"""
+"""The three stages a run directory goes through, each reading what the previous one wrote
+(file names: :mod:`torchrl_goalmap.run_files`)."""
 from __future__ import annotations
 
 import json
@@ -18,29 +9,38 @@ from pathlib import Path
 
 import yaml
 
-from torchrl_goalmap import checkpoint, keys
-from torchrl_goalmap.adapt import make_planner, refusal_threshold
-from torchrl_goalmap.agent import check_action_frame, load_policy
+from torchrl_goalmap import keys
+from torchrl_goalmap.assets import zoo_entry, zoo_goal_pairs_path, zoo_path
+from torchrl_goalmap.collectors.episodes import episode_metrics, run_episodes
 from torchrl_goalmap.config import Recipe, recipe_to_dict
-from torchrl_goalmap.distance_head import DistanceHead
-from torchrl_goalmap.envs import goal_box, make_env
+from torchrl_goalmap.data.instructions import InstructionSet, load_instructions
+from torchrl_goalmap.envs import make_env
 from torchrl_goalmap.errors import CheckpointError, ConfigError
-from torchrl_goalmap.evaluate import episode_metrics, load_goal_pairs, run_episodes
-from torchrl_goalmap.instructions import InstructionSet, load_instructions
-from torchrl_goalmap.metrics import make_logger
-from torchrl_goalmap.pipeline import instruction_pipeline, oracle_pipeline
-from torchrl_goalmap.train_distance import build_tuples, train_distance_head
-from torchrl_goalmap.train_policy import GOAL_PAIRS_FILE, POLICY_FILE, seed_everything, train_policy
-
-DISTANCE_FILE = "distance_head.pt"
-STAGES_FILE = "stages.json"
-SUMMARY_FILE = "summary.json"
+from torchrl_goalmap.modules.agent import check_action_frame, load_policy
+from torchrl_goalmap.modules.distance_head import load_distance_head, save_distance_head
+from torchrl_goalmap.modules.pipeline import instruction_pipeline, oracle_pipeline
+from torchrl_goalmap.record import make_logger
+from torchrl_goalmap.run_files import (
+    DISTANCE_FILE,
+    GOAL_PAIRS_FILE,
+    POLICY_FILE,
+    RECIPE_FILE,
+    STAGES_FILE,
+    SUMMARY_FILE,
+)
+from torchrl_goalmap.seeding import seed_everything
+from torchrl_goalmap.training.policy import train_policy
+from torchrl_goalmap.workflows.common import (
+    calibrated_threshold,
+    fit_distance_head,
+    recipe_planner,
+)
 
 
 def prepare_run_dir(recipe: Recipe, run_dir: str | Path) -> Path:
     run_dir = Path(run_dir)
     run_dir.mkdir(parents=True, exist_ok=True)
-    (run_dir / "recipe.yaml").write_text(yaml.safe_dump(recipe_to_dict(recipe), sort_keys=False))
+    (run_dir / RECIPE_FILE).write_text(yaml.safe_dump(recipe_to_dict(recipe), sort_keys=False))
     return run_dir
 
 
@@ -61,8 +61,6 @@ def stage_train_policy(recipe: Recipe, run_dir: Path, resume: bool = False) -> d
     copied into the run directory, so that the later stages read them as if trained here)."""
     source = recipe.policy.source
     if source == "zoo":
-        from torchrl_goalmap.zoo import zoo_entry, zoo_goal_pairs_path, zoo_path
-
         check_action_frame(zoo_path(recipe.env.task), recipe.env.action_frame)
         shutil.copy(zoo_path(recipe.env.task), run_dir / POLICY_FILE)
         shutil.copy(zoo_goal_pairs_path(recipe.env.task), run_dir / GOAL_PAIRS_FILE)
@@ -89,44 +87,13 @@ def stage_train_distance(recipe: Recipe, run_dir: Path) -> dict:
         raise CheckpointError(
             f"{str(pairs_path)!r} not found: run 'goalmap train-policy' on this run directory first"
         )
-    pairs = load_goal_pairs(pairs_path)
-    low, high = goal_box(recipe.env.task)
-    tuples = build_tuples(instructions, pairs, instructions.make_encoder())
     logger = make_logger(recipe.logger.backend, run_dir, "distance", recipe.logger.project)
-    result = train_distance_head(tuples, low, high, recipe.distance, logger=logger)
-    checkpoint.save(
-        {
-            "format": checkpoint.DISTANCE_FORMAT,
-            "task": recipe.env.task,
-            "embedding_dim": result.head.embedding_dim,
-            "num_cells": list(recipe.distance.num_cells),
-            "output": recipe.distance.output,
-            "goal_low": low,
-            "goal_high": high,
-            "state_dict": result.head.state_dict(),
-        },
-        run_dir / DISTANCE_FILE,
-    )
+    result = fit_distance_head(recipe, instructions, pairs_path, logger=logger, progress=True)
+    save_distance_head(result.head, run_dir / DISTANCE_FILE, task=recipe.env.task)
     figures = {"tuples": result.tuples, "final_loss": result.final_loss,
                "wall_time_s": result.wall_time_s}
     _record_stage(run_dir, "train_distance", **figures)
     return figures
-
-
-def load_distance_head(path: Path, instructions: InstructionSet) -> DistanceHead:
-    state = checkpoint.load(path, checkpoint.DISTANCE_FORMAT)
-    if state["embedding_dim"] != instructions.embedding_dim:
-        raise CheckpointError(
-            f"distance head {str(path)!r} expects embeddings of size {state['embedding_dim']}; "
-            f"this instruction set gives {instructions.embedding_dim}"
-        )
-    head = DistanceHead(state["embedding_dim"], state["goal_low"], state["goal_high"],
-                        state["num_cells"], state["output"])
-    try:
-        head.load_state_dict(state["state_dict"])
-    except RuntimeError as err:
-        raise CheckpointError(f"distance head {str(path)!r}: {str(err).splitlines()[0]}") from None
-    return head
 
 
 def _per_instruction(rollouts, instructions: InstructionSet) -> list[dict]:
@@ -156,8 +123,8 @@ def stage_evaluate(recipe: Recipe, run_dir: Path, distance_from: Path | None = N
     env = make_env(task, seed=recipe.seed + 20_000, instructions=instructions,
                    instruction_order="cycle", action_frame=recipe.env.action_frame)
     agent, policy_info = load_policy(run_dir / POLICY_FILE, env, task)
-    head = load_distance_head((distance_from or run_dir) / DISTANCE_FILE, instructions)
-    planner = make_planner(head, recipe, refusal_threshold(recipe, head, instructions))
+    head = load_distance_head((distance_from or run_dir) / DISTANCE_FILE, instructions.embedding_dim)
+    planner = recipe_planner(recipe, head, calibrated_threshold(recipe, head, instructions))
     pipeline = instruction_pipeline(instructions.make_encoder(), planner, agent.actor)
     rollouts = run_episodes(env, pipeline, episodes)
     metrics = episode_metrics(rollouts)

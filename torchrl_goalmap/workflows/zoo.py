@@ -1,8 +1,6 @@
-"""The checkpoint zoo: trained policies committed with the package, one per task.
+"""The checkpoint zoo's use cases: evaluate its policies, and add a trained one to it.
 
-``zoo/index.json`` records, per task, the file, the deterministic success it was recorded at
-(over how many episodes), the env steps it was trained for, and the command that trained it.
-Files hold actor weights and normaliser statistics only and load with ``weights_only=True``.
+Where the zoo's files are and what its index records: :mod:`torchrl_goalmap.assets`.
 """
 from __future__ import annotations
 
@@ -10,42 +8,12 @@ import json
 import shutil
 from pathlib import Path
 
-from torchrl_goalmap.agent import GoalAgent, load_policy, policy_action_frame, save_policy
-from torchrl_goalmap.envs import TASKS, check_task, make_env
-from torchrl_goalmap.errors import CheckpointError
-from torchrl_goalmap.evaluate import episode_metrics, run_episodes
-from torchrl_goalmap.train_policy import GOAL_PAIRS_FILE
-
-ZOO_DIR = Path(__file__).parent / "zoo"
-INDEX = ZOO_DIR / "index.json"
-
-
-def zoo_index() -> dict:
-    return json.loads(INDEX.read_text()) if INDEX.exists() else {}
-
-
-def zoo_path(task: str) -> Path:
-    check_task(task)
-    entry = zoo_index().get(task)
-    if entry is None:
-        available = ", ".join(zoo_index()) or "none"
-        raise CheckpointError(f"no zoo policy for {task!r}; the zoo has: {available} "
-                              f"(train one with policy.source=train)")
-    return ZOO_DIR / entry["file"]
-
-
-def zoo_entry(task: str) -> dict:
-    """The index entry of ``task`` (file, recorded success, env steps, training command)."""
-    zoo_path(task)
-    return zoo_index()[task]
-
-
-def zoo_goal_pairs_path(task: str) -> Path:
-    zoo_path(task)
-    name = zoo_index()[task].get("goal_pairs")
-    if not name:
-        raise CheckpointError(f"the zoo policy for {task!r} has no goal-reaching pairs stored")
-    return ZOO_DIR / name
+from torchrl_goalmap.assets import ZOO_DIR, ZOO_INDEX, zoo_index, zoo_path
+from torchrl_goalmap.collectors.episodes import episode_metrics, run_episodes
+from torchrl_goalmap.envs import make_env
+from torchrl_goalmap.modules.agent import GoalAgent, load_policy, policy_action_frame, save_policy
+from torchrl_goalmap.run_files import GOAL_PAIRS_FILE
+from torchrl_goalmap.tasks import TASKS, check_task
 
 
 def load_zoo_policy(task: str, env) -> tuple[GoalAgent, dict]:
@@ -82,7 +50,7 @@ def add_to_zoo(policy_file: str | Path, task: str, *, episodes: int, command: st
              "train_command": command, "eval_seed": seed}
     index = zoo_index()
     index[task] = entry
-    INDEX.write_text(json.dumps(index, indent=2) + "\n")
+    ZOO_INDEX.write_text(json.dumps(index, indent=2) + "\n")
     return entry
 
 

@@ -20,8 +20,8 @@ from tensordict import TensorDict, TensorDictBase
 from torchrl.objectives import DDPGLoss, SoftUpdate
 from torchrl.objectives.value import TD0Estimator
 
-from torchrl_goalmap.actor import _ActorNet
-from torchrl_goalmap.critic import _CriticNet
+from torchrl_goalmap.modules.actor import _ActorNet
+from torchrl_goalmap.modules.critic import _CriticNet
 
 
 class _Direct(NamedTuple):

@@ -29,9 +29,16 @@ from tensordict.nn import TensorDictModule
 from torch import nn
 
 from torchrl_goalmap import keys
+from torchrl_goalmap.assets import DEMOS_DIR
 from torchrl_goalmap.errors import DemonstrationsError
+from torchrl_goalmap.modules.language import (
+    AXES,
+    LEVELS,
+    LanguageFeatures,
+    SentenceLookup,
+    load_prior,
+)
 
-DATA_DIR = Path(__file__).parent / "data"
 SYMBOLIC, NUMERIC, LANGUAGE = "symbolic", "numeric", "language"
 ENCODERS = ("auto", SYMBOLIC, NUMERIC, LANGUAGE)
 
@@ -64,8 +71,6 @@ class InstructionSet:
     @property
     def embedding_dim(self) -> int:
         if self.kind == LANGUAGE:
-            from torchrl_goalmap.language import AXES, LEVELS
-
             return AXES * LEVELS
         return len(self.vocabulary) if self.kind == SYMBOLIC else self.codes.shape[-1]
 
@@ -122,8 +127,6 @@ class InstructionSet:
         """``instruction`` → ``instruction_embedding`` for this set's kind (language sets also
         write ``instruction_known``)."""
         if self.kind == LANGUAGE:
-            from torchrl_goalmap.language import SentenceLookup
-
             features, familiar = self.language(self.vocabulary)
             return TensorDictModule(SentenceLookup(features, familiar), in_keys=[keys.INSTRUCTION],
                                     out_keys=[keys.INSTRUCTION_EMBEDDING, keys.INSTRUCTION_KNOWN])
@@ -154,10 +157,10 @@ def resolve_demos_path(path: str | Path) -> Path:
     p = Path(path)
     if p.exists():
         return p
-    bundled = DATA_DIR / p.name
+    bundled = DEMOS_DIR / p.name
     if bundled.exists():
         return bundled
-    available = sorted(f.name for f in DATA_DIR.glob("*.jsonl"))
+    available = sorted(f.name for f in DEMOS_DIR.glob("*.jsonl"))
     raise DemonstrationsError(
         f"demonstrations file {str(path)!r} not found; bundled sets: {', '.join(available)}"
     )
@@ -235,8 +238,6 @@ def load_demonstrations(path: str | Path, goal_dim: int = 3, encoder: str = "aut
         codes = torch.tensor([[vocabulary.index(i)] for i in instructions], dtype=torch.int64)
         if encoder != LANGUAGE:
             return InstructionSet(SYMBOLIC, instructions, codes, goals_t, vocabulary)
-        from torchrl_goalmap.language import LanguageFeatures, load_prior
-
         net, known, _ = load_prior(prior)
         features = LanguageFeatures(net, known, familiarity_threshold)
         features.teach(vocabulary)

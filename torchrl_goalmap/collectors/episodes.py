@@ -1,0 +1,28 @@
+"""Deterministic episodes of a policy and their metrics: success and goal error."""
+from __future__ import annotations
+
+import torch
+from tensordict import TensorDict
+from torchrl.envs.utils import ExplorationType, set_exploration_type
+
+from torchrl_goalmap import keys
+
+
+@torch.no_grad()
+def run_episodes(env, policy, episodes: int, max_steps: int = 50) -> list[TensorDict]:
+    """``episodes`` deterministic rollouts, one tensordict ``[T]`` each."""
+    out = []
+    with set_exploration_type(ExplorationType.DETERMINISTIC):
+        for _ in range(episodes):
+            out.append(env.rollout(max_steps, policy, break_when_any_done=True))
+    return out
+
+
+def episode_metrics(rollouts: list[TensorDict]) -> dict:
+    """Success of the final step (the HER convention), and ‖goal − target_goal‖ when known."""
+    success = torch.stack([td["next", keys.SUCCESS][-1].float().reshape(()) for td in rollouts])
+    metrics = {"success_rate": success.mean().item(), "episodes": len(rollouts)}
+    if keys.TARGET_GOAL in rollouts[0].keys() and keys.GOAL in rollouts[0].keys():
+        err = torch.stack([(td[keys.GOAL][0] - td[keys.TARGET_GOAL][0]).norm() for td in rollouts])
+        metrics["goal_error_m"] = err.mean().item()
+    return metrics

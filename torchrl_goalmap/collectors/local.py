@@ -1,0 +1,67 @@
+"""Local collection: TorchRL's ``Collector`` in this process, or ``MultiSyncCollector`` /
+``MultiAsyncCollector`` over worker processes, each stepping its own env(s)."""
+from __future__ import annotations
+
+import os
+from functools import partial
+
+from torchrl.collectors import Collector, MultiAsyncCollector, MultiSyncCollector
+
+from torchrl_goalmap.envs import make_env
+
+
+def make_collector(env, task: str, seed: int, policy, cfg, total_frames: int,
+                   action_frame: str = "identity"):
+    """One env in this process (``workers=1``), or one env in each of ``workers`` processes.
+
+    Each worker steps its own env. ``collector="sync"``: a batch comes back stacked
+    ``[workers, T]`` and is flattened worker by worker, so that every stored episode is
+    contiguous, as HER requires (``T`` is a whole number of episodes: all Fetch v4 episodes last
+    50 steps and start aligned). ``collector="async"``: the workers keep collecting while the
+    learner updates, and each batch is one worker's ``[T]``, contiguous as it is.
+    ``envs_per_worker = k > 1``: each worker steps ``k`` envs as one batched env; batches gain
+    an env dim before ``T`` (``[workers, k, T]``), and flattening keeps each env's episodes whole.
+    """
+    k = cfg.envs_per_worker
+    if cfg.workers == 1:
+        if k > 1:  # the training env is replaced by a vector of k copies
+            env = make_env(task, seed=seed + 1, action_frame=action_frame, num_envs=k,
+                           grasped_start=cfg.grasped_start, share_model=cfg.share_model)
+        return Collector(env, policy, frames_per_batch=cfg.frames_per_batch,
+                         total_frames=total_frames)
+    factories = [partial(make_env, task, seed=seed + 1 + i * k, action_frame=action_frame,
+                         num_envs=k, grasped_start=cfg.grasped_start,
+                         share_model=cfg.share_model)
+                 for i in range(cfg.workers)]
+    if cfg.collector == "async":
+        return MultiAsyncCollector(factories, policy, frames_per_batch=cfg.frames_per_batch,
+                                   total_frames=total_frames, num_threads=learner_threads(cfg))
+    return MultiSyncCollector(factories, policy, frames_per_batch=cfg.frames_per_batch,
+                              total_frames=total_frames, cat_results="stack",
+                              num_threads=learner_threads(cfg))
+
+
+def learner_threads(cfg) -> int:
+    """Torch threads for the learner process of a multi-process collector.
+
+    torchrl's multi-process collectors set the main process to ``cores − workers`` threads (1 on
+    two cores). That suits async collection, where the workers keep stepping during updates; a
+    sync collector's workers wait while the learner updates, so the update may use every core
+    (measured on 2 cores, batch 1024: 23.7 ms per update with 2 threads, 50.9 ms with 1).
+    """
+    if cfg.learner_threads:
+        return cfg.learner_threads
+    cores = os.cpu_count() or 1
+    return cores if cfg.collector == "sync" else max(1, cores - cfg.workers)
+
+
+def shutdown_collector(collector) -> None:
+    """``collector.shutdown()``, then its weight-sync schemes' own shutdown.
+
+    torchrl 0.14.1's ``MultiSyncCollector.shutdown`` leaves its ``SharedMemWeightSyncScheme``
+    open; the scheme's ``__del__`` then shuts it down whenever the garbage collector runs, and
+    starting a queue thread from there can deadlock the process (seen in the test suite).
+    """
+    collector.shutdown()
+    for scheme in (getattr(collector, "_weight_sync_schemes", None) or {}).values():
+        scheme.shutdown()
