@@ -7,7 +7,7 @@ BIN := $(VENV)/bin
 TORCH_SPEC ?= torch==2.13.0
 STAMP := $(VENV)/.installed
 
-.PHONY: demo test install clean
+.PHONY: demo test test-fast lint install clean
 
 $(BIN)/python:
 	$(PYTHON) -m venv $(VENV)
@@ -23,8 +23,17 @@ install: $(STAMP)
 demo: $(STAMP)
 	MUJOCO_GL=egl WANDB_MODE=offline $(BIN)/goalmap run recipes/fetch_reach.yaml --out runs/demo
 
-test: $(STAMP)
+lint: $(STAMP)
+	$(BIN)/ruff check .
+	$(BIN)/ruff format --check .
+
+# everything: lint, then every test (training, worker processes, the CLI in subprocesses)
+test: lint
 	MUJOCO_GL=egl WANDB_MODE=offline $(BIN)/python -m pytest -q
+
+# the edit loop: no training, no worker processes
+test-fast: $(STAMP)
+	MUJOCO_GL=egl WANDB_MODE=offline $(BIN)/python -m pytest -q -m "not slow"
 
 clean:
 	rm -rf runs

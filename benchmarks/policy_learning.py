@@ -43,10 +43,12 @@ def settings_of(recipe) -> dict:
     """The policy settings that tell runs of one task apart. ``update_precision: auto`` is
     resolved on the machine that reads the recipe (float32 or bfloat16), as training there would
     resolve it: give background runs an explicit precision, as benchmarks/results/ COMMANDs do."""
-    p = recipe.policy
-    out = {k: getattr(p, k) for k in ("batch_size", "gamma", "workers", "envs_per_worker",
-                                      "collector", "frames_per_batch", "updates_per_batch",
-                                      "update_precision", "grasped_start")}
+    r = recipe
+    out = {"batch_size": r.buffer.batch_size, "gamma": r.loss.gamma, "workers": r.collector.workers,
+           "envs_per_worker": r.collector.envs_per_worker, "collector": r.collector.kind,
+           "frames_per_batch": r.collector.frames_per_batch,
+           "updates_per_batch": r.optim.updates_per_batch, "update_precision": r.optim.precision,
+           "grasped_start": r.policy.grasped_start}
     if out["update_precision"] == AUTO:
         out["update_precision"] = "float32" if hidden_dtype(AUTO) is None else "bfloat16"
     return out
@@ -116,14 +118,14 @@ def main(argv=None) -> int:
         state = checkpoint.load(Path(run_dir) / TRAIN_STATE_FILE, checkpoint.TRAIN_STATE_FORMAT)
         recipe = load_recipe(Path(run_dir) / "recipe.yaml")
         runs.append({"task": task, "seed": int(seed), "source": run_dir,
-                     "eval_episodes": recipe.policy.eval_episodes,
+                     "eval_episodes": recipe.evaluation.train_episodes,
                      "settings": settings_of(recipe), **evals_of(state["evals"])})
     for task in args.tasks:
         for seed in range(args.seeds):
             recipe = load_recipe(RECIPE.get(task, RECIPES / "base.yaml"), [
-                f"env.task={task}", f"seed={seed}", f"policy.total_frames={args.env_steps}",
-                f"policy.eval_every_frames={args.eval_every}",
-                f"policy.eval_episodes={args.eval_episodes}", "policy.goal_pairs_episodes=0",
+                f"env.task={task}", f"seed={seed}", f"collector.total_frames={args.env_steps}",
+                f"evaluation.every_frames={args.eval_every}",
+                f"evaluation.train_episodes={args.eval_episodes}", "evaluation.goal_pairs_episodes=0",
                 *args.overrides])
             result = train_policy(recipe, progress=False, on_eval=lambda e, t=task, s=seed: print(t, s, e, flush=True))
             runs.append({"task": task, "seed": seed, "eval_episodes": args.eval_episodes,

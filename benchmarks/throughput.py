@@ -131,18 +131,18 @@ def training_path(task: str, steps: int, workers: int, envs: int = 1, episodes: 
                   share_model: bool = True) -> float:
     """Env steps/s of the training path's collector (exploration policy included), ``workers``
     processes of ``envs`` envs each, ``episodes`` episodes per env per batch, at least 4
-    batches; ``share_model``: ``policy.share_model`` (False: a MuJoCo model per env)."""
+    batches; ``share_model``: ``collector.share_model`` (False: a MuJoCo model per env)."""
     per_batch = 50 * workers * envs * episodes
     steps = max(steps, 4 * per_batch)
-    recipe = load_recipe(None, [f"env.task={task}", f"policy.workers={workers}",
-                                f"policy.envs_per_worker={envs}",
-                                f"policy.frames_per_batch={per_batch}",
-                                f"policy.share_model={str(share_model).lower()}"])
+    recipe = load_recipe(None, [f"env.task={task}", f"collector.workers={workers}",
+                                f"collector.envs_per_worker={envs}",
+                                f"collector.frames_per_batch={per_batch}",
+                                f"collector.share_model={str(share_model).lower()}"])
     env = make_env(task, seed=0)
     agent = make_agent(env)
     policy = TensorDictSequential(agent.actor.collection_copy(NormalizerSnapshot(agent.normalizer)),
                                   GaussianEpsilonNoise(env.action_spec))
-    collector = make_collector(env, task, 0, policy, recipe.policy, steps + 2 * per_batch)
+    collector = make_collector(env, task, 0, policy, recipe.collector, steps + 2 * per_batch)
     it = iter(collector)
     next(it)  # start-up (process spawn, first reset) is not throughput
     n, t0 = 0, time.perf_counter()
@@ -301,7 +301,7 @@ def update_times(task: str, repeats: int, batch_size: int = 256, rounds: int = 2
     recipe = load_recipe(None, [f"env.task={task}"])
     agent = make_agent(env)
     loss = GoalDDPGLoss(agent.actor, agent.critic)
-    updater = DDPGUpdater(loss, recipe.policy)
+    updater = DDPGUpdater.from_recipe(loss, recipe)
     obs_dim, goal_dim = batch[keys.OBSERVATION].shape[-1], batch[keys.GOAL].shape[-1]
     plain = PlainDDPG(obs_dim, goal_dim, batch[keys.ACTION].shape[-1])
     # the same with Adam's multi-tensor and fused implementations (CPU Adam's default loops over
@@ -330,7 +330,7 @@ def update_times(task: str, repeats: int, batch_size: int = 256, rounds: int = 2
     # ~20-40 % slower unless denormals are flushed: a probe, runs/denorm.py, not committed)
     trl_agent = make_agent(env)
     trl_loss = GoalDDPGLoss(trl_agent.actor, trl_agent.critic)
-    trl_updater = DDPGUpdater(trl_loss, recipe.policy)
+    trl_updater = DDPGUpdater.from_recipe(trl_loss, recipe)
 
     def torchrl_loss_cycle():
         for _ in range(cycle):
@@ -381,18 +381,18 @@ def training_loop(task: str, steps: int, workers: int, envs: int) -> dict:
     runs = [("sync", 1), ("async", 1)] + ([("sync", envs)] if envs > 1 else [])
     for mode, k in runs:
         frames = 100 * workers * k if mode == "sync" else 100 * k
-        recipe = load_recipe(None, [f"env.task={task}", f"policy.workers={workers}",
-                                    f"policy.envs_per_worker={k}",
-                                    f"policy.frames_per_batch={frames}",
-                                    f"policy.updates_per_batch={frames // 5}",
-                                    "policy.batch_size=1024",
-                                    f"policy.total_frames={steps}", "policy.eval_every_frames=0",
-                                    "policy.eval_episodes=1", "policy.goal_pairs_episodes=0",
-                                    "policy.buffer_size=100000", f"policy.collector={mode}"])
+        recipe = load_recipe(None, [f"env.task={task}", f"collector.workers={workers}",
+                                    f"collector.envs_per_worker={k}",
+                                    f"collector.frames_per_batch={frames}",
+                                    f"optim.updates_per_batch={frames // 5}",
+                                    "buffer.batch_size=1024",
+                                    f"collector.total_frames={steps}", "evaluation.every_frames=0",
+                                    "evaluation.train_episodes=1", "evaluation.goal_pairs_episodes=0",
+                                    "buffer.size=100000", f"collector.kind={mode}"])
         result = train_policy(recipe, progress=False)
         name = mode if k == 1 else f"{mode}_{k}_envs_per_worker"
         out[name] = result.env_steps / result.wall_time_s
-        out[f"{name}_learner_threads"] = learner_threads(recipe.policy)
+        out[f"{name}_learner_threads"] = learner_threads(recipe.collector)
     return out
 
 
@@ -499,7 +499,7 @@ def main(argv=None) -> int:
     # the ratio taken within the round and its median over rounds. The machine's speed drifts
     # (a shared VM: one earlier run's raw loop fell from 1,192 to 641 steps/s between its start
     # and end), so only measurements seconds apart are compared.
-    # Also in each round, the same collector with a MuJoCo model per env (policy.share_model=
+    # Also in each round, the same collector with a MuJoCo model per env (collector.share_model=
     # false): what sharing one model per worker gains, in the same rounds (order alternating);
     # and a raw loop of the env as torchrl_goalmap makes it (the same simulator, its joints
     # read by address), just inside each plain raw loop: against it, the ratio is what TorchRL,

@@ -56,8 +56,8 @@ def pairs(batch_size: int, n: int) -> dict:
     batch["next", keys.REWARD] = -torch.ones(batch_size, 1)
     agent = make_agent(env)
     loss = GoalDDPGLoss(agent.actor, agent.critic)
-    updater_cfg = load_recipe(None, [f"env.task={TASK}"]).policy
-    updater = DDPGUpdater(loss, updater_cfg)
+    updater_recipe = load_recipe(None, [f"env.task={TASK}"])
+    updater = DDPGUpdater.from_recipe(loss, updater_recipe)
     dims = batch[keys.OBSERVATION].shape[-1], batch[keys.GOAL].shape[-1], batch[keys.ACTION].shape[-1]
     plain = PlainDDPG(*dims, fused=True, inplace_relu=True, one_adam=True, inplace_arith=True,
                       foreach_polyak=True)
@@ -67,7 +67,7 @@ def pairs(batch_size: int, n: int) -> dict:
     # variant trains: each set of networks sees as many updates (results up to 1f5c3fe: the
     # same objects, which then saw twice as many; see throughput.update_times)
     ours = make_agent(env)
-    ours_updater = DDPGUpdater(GoalDDPGLoss(ours.actor, ours.critic), updater_cfg)
+    ours_updater = DDPGUpdater.from_recipe(GoalDDPGLoss(ours.actor, ours.critic), updater_recipe)
     target_actor, target_critic = ours_updater.loss._target_nets()
     on_ours.actor, on_ours.critic = ours.actor.module.mlp, ours.critic.module.mlp
     on_ours.actor_t, on_ours.critic_t = target_actor.mlp, target_critic.mlp

@@ -1,6 +1,6 @@
 """Does bfloat16 pay for the DDPG update on this CPU? One update timed in float32 and in bfloat16,
 both as plain PyTorch (the ``throughput.py`` reference) and as torchrl_goalmap's own update
-(``policy.update_precision``, ``torchrl_goalmap/precision.py``).
+(``optim.precision``, ``torchrl_goalmap/precision.py``).
 
     python benchmarks/update_precision.py [--batch-sizes 256,1024] [--repeats 200]
 
@@ -49,12 +49,12 @@ def update_ms(batch_size: int, repeats: int) -> dict:
     obs_dim, goal_dim, act_dim = (x.shape[-1] for x in t[:3])
     plain = {"plain_float32": PlainDDPG(obs_dim, goal_dim, act_dim, foreach=True),
              "plain_bf16_autocast": PlainDDPG(obs_dim, goal_dim, act_dim, foreach=True)}
-    cfg = load_recipe(None, [f"env.task={TASK}"]).policy
+    cfg = load_recipe(None, [f"env.task={TASK}"])
     updaters = {}
     for name, dtype in (("goalmap_float32", None), ("goalmap_bfloat16", torch.bfloat16)):
         agent = make_agent(make_env(TASK, seed=0))
         agent.normalizer.update(t[0], t[1])
-        updaters[name] = DDPGUpdater(GoalDDPGLoss(agent.actor, agent.critic, hidden_dtype=dtype), cfg)
+        updaters[name] = DDPGUpdater.from_recipe(GoalDDPGLoss(agent.actor, agent.critic, hidden_dtype=dtype), cfg)
 
     def cycle(name):
         if name in updaters:

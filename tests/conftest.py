@@ -15,3 +15,15 @@ def reach_env():
     env = make_env("FetchReach-v4", seed=0)
     yield env
     env.close()
+
+
+# The fast tier (`make test-fast`): no training beyond a few updates, no worker processes, no
+# subprocess CLI runs. These files hold the rest and run in `make test`.
+SLOW_FILES = {"test_learning.py", "test_collection.py", "test_smoke.py", "test_resume.py",
+              "test_benchmarks.py", "test_zoo.py", "test_baselines_slow.py", "test_experiments.py"}
+
+
+def pytest_collection_modifyitems(config, items):
+    for item in items:
+        if item.path.name in SLOW_FILES:
+            item.add_marker(pytest.mark.slow)

@@ -2,6 +2,8 @@
 import json
 from pathlib import Path
 
+import pytest
+
 from torchrl_goalmap.cli import main
 
 PLACES = {"far left high": [1.4418, 0.8491, 0.6147], "near right low": [1.2418, 0.6491, 0.4547]}
@@ -36,6 +38,7 @@ def test_adapt_retrains_the_head_and_counts_refusals(tmp_path):
     assert not (out / "policy.pt").exists(), "the policy is reused, not retrained"
 
 
+@pytest.mark.slow
 def test_follow_one_instruction(tmp_path, capsys):
     recipe = str(Path(__file__).parents[1] / "recipes" / "fetch_reach.yaml")
     video = tmp_path / "out.mp4"

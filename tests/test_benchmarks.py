@@ -56,11 +56,10 @@ def test_plain_update_computes_goalmaps_losses(reach_env, kw):
     after = [*plain.actor.parameters(), *plain.critic.parameters()]
     assert all(not torch.equal(b, a) for b, a in zip(before, after, strict=True))
     if kw.get("one_adam"):  # the very update torchrl_goalmap's updater makes
-        from types import SimpleNamespace
 
         from torchrl_goalmap.training.policy import DDPGUpdater
 
-        DDPGUpdater(loss, SimpleNamespace(lr_actor=1e-3, lr_critic=1e-3, tau=0.05)).update(batch)
+        DDPGUpdater(loss, lr_actor=1e-3, lr_critic=1e-3, tau=0.05).update(batch)
         goalmap = [*agent.actor.module.mlp.parameters(), *agent.critic.module.mlp.parameters()]
         for a, g in zip(after, goalmap, strict=True):
             torch.testing.assert_close(a, g)
@@ -87,9 +86,9 @@ def test_policy_learning_tells_grasped_start_runs_apart():
     from torchrl_goalmap.config import load_recipe
 
     recipe = Path(__file__).parents[1] / "recipes" / "fetch_pick_and_place.yaml"
-    plain = policy_learning.settings_of(load_recipe(recipe, ["policy.update_precision=float32",
+    plain = policy_learning.settings_of(load_recipe(recipe, ["optim.precision=float32",
                                                              "policy.grasped_start=0"]))
-    grasped = policy_learning.settings_of(load_recipe(recipe, ["policy.update_precision=float32",
+    grasped = policy_learning.settings_of(load_recipe(recipe, ["optim.precision=float32",
                                                                "policy.grasped_start=0.5"]))
     label = policy_learning.variant_of({"settings": grasped})
     assert label.endswith(", 0.5 of episodes start grasped")

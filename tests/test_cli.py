@@ -24,22 +24,33 @@ def _bad(tmp_path, lines):
 @pytest.mark.parametrize(
     "make_args, message",
     [
-        (lambda p: [RECIPE, "policy.lr_actr=1"], "unknown recipe key 'policy.lr_actr'"),
-        (lambda p: [RECIPE, "env.task=FetchPush-v9"], "unknown task 'FetchPush-v9'"),
+        (lambda p: [RECIPE, "optim.lr_actr=1"], "unknown recipe key 'optim.lr_actr'"),
+        (lambda p: [RECIPE, "env.task=FetchPush-v9"], "'FetchPush-v9' is not a valid choice"),
         (lambda p: [RECIPE, _bad(p, [{"instruction": "a", "goal": [1, 2]}])], "expected 3"),
         (lambda p: [RECIPE, _bad(p, [{"instruction": "a", "goal": ["x", 2, 3]}])], "list of 3 numbers"),
         (lambda p: [RECIPE, _bad(p, [])], "no demonstrations"),
     ],
 )
-def test_bad_input_is_one_line_and_status_2(tmp_path, make_args, message):
-    out = _goalmap("run", *make_args(tmp_path), "--out", str(tmp_path / "run"), cwd=tmp_path)
-    assert out.returncode == 2, out.stderr
-    errors = [line for line in out.stderr.splitlines() if line.startswith("goalmap: error:")]
-    assert len(errors) == 1 and message in errors[0], out.stderr
-    assert "Traceback" not in out.stderr
+def test_bad_input_is_one_line_and_status_2(tmp_path, make_args, message, capsys):
+    from torchrl_goalmap.cli import main
+
+    assert main(["run", *make_args(tmp_path), "--out", str(tmp_path / "run")]) == 2
+    err = capsys.readouterr().err
+    errors = [line for line in err.splitlines() if line.startswith("goalmap: error:")]
+    assert len(errors) == 1 and message in errors[0], err
+    assert "Traceback" not in err
     assert not (tmp_path / "run" / "policy.pt").exists()
 
 
+@pytest.mark.slow
+def test_bad_input_from_a_real_process_is_one_line(tmp_path):
+    out = _goalmap("run", RECIPE, "optim.lr_actr=1", "--out", str(tmp_path / "run"), cwd=tmp_path)
+    assert out.returncode == 2 and "Traceback" not in out.stderr
+    assert [line for line in out.stderr.splitlines() if line.strip()] == [
+        line for line in out.stderr.splitlines() if line.startswith("goalmap: error:")]
+
+
+@pytest.mark.slow
 def test_corrupt_checkpoint(tmp_path):
     run = tmp_path / "run"
     run.mkdir()
@@ -50,6 +61,7 @@ def test_corrupt_checkpoint(tmp_path):
     assert (run / "policy.pt").read_bytes() == b"not a checkpoint", "bad input must lose nothing"
 
 
+@pytest.mark.slow
 def test_keys_lists_documented_keys(tmp_path):
     out = _goalmap("keys", cwd=tmp_path)
     assert out.returncode == 0 and "env.task" in out.stdout and "seed" in out.stdout
@@ -61,12 +73,12 @@ def test_overrides_may_follow_the_options(monkeypatch):
     seen = {}
 
     def fake_stage(recipe, run_dir, resume=False):
-        seen.update(frames=recipe.policy.total_frames, resume=resume)
+        seen.update(frames=recipe.collector.total_frames, resume=resume)
         return {}
 
     monkeypatch.setattr("torchrl_goalmap.workflows.run.stage_train_policy", fake_stage)
     monkeypatch.setattr("torchrl_goalmap.workflows.run.prepare_run_dir", lambda recipe, out: out)
-    assert cli.main(["train-policy", RECIPE, "--out", "x", "--resume", "policy.total_frames=123"]) == 0
+    assert cli.main(["train-policy", RECIPE, "--out", "x", "--resume", "collector.total_frames=123"]) == 0
     assert seen == {"frames": 123, "resume": True}
 
 

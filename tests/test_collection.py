@@ -16,8 +16,8 @@ from torchrl_goalmap.modules.normalizer import NormalizerSnapshot
 @pytest.mark.parametrize("mode,workers,envs", [("sync", 2, 1), ("async", 2, 1), ("sync", 2, 2),
                                                ("async", 2, 2), ("sync", 1, 4)])
 def test_workers_store_whole_contiguous_episodes(mode, workers, envs):
-    cfg = load_recipe(None, [f"policy.workers={workers}", "policy.frames_per_batch=200",
-                             f"policy.collector={mode}", f"policy.envs_per_worker={envs}"]).policy
+    cfg = load_recipe(None, [f"collector.workers={workers}", "collector.frames_per_batch=200",
+                             f"collector.kind={mode}", f"collector.envs_per_worker={envs}"]).collector
     env = make_env("FetchReach-v4", seed=0)
     agent = make_agent(env, (16,))
     snapshot = NormalizerSnapshot(agent.normalizer)
@@ -66,8 +66,8 @@ def test_workers_act_with_the_learners_weights_after_an_update(mode):
     them (Adam steps in place, then ``update_policy_weights_``). torchrl keeps the weights in
     shared memory: the test passes without the call too (checked), so it holds that property,
     and that the actor's MLP reads its parameters at each call (precision.mlp_forward)."""
-    cfg = load_recipe(None, ["policy.workers=2", "policy.frames_per_batch=100",
-                             f"policy.collector={mode}"]).policy
+    cfg = load_recipe(None, ["collector.workers=2", "collector.frames_per_batch=100",
+                             f"collector.kind={mode}"]).collector
     env = make_env("FetchReach-v4", seed=0)
     agent = make_agent(env, (16,))
     policy = TensorDictSequential(agent.actor.collection_copy(NormalizerSnapshot(agent.normalizer)))

@@ -1,4 +1,5 @@
 """The distance head fits a synthetic mapping, and its argmin recovers the demonstrated goals."""
+import pytest
 import torch
 from tensordict import TensorDict
 
@@ -25,6 +26,7 @@ def test_tuples_follow_eq1():
                               (tuples[keys.GOAL] - tuples[keys.TARGET_GOAL]).norm(dim=-1, keepdim=True))
 
 
+@pytest.mark.slow
 def test_fits_a_synthetic_mapping():
     torch.manual_seed(0)
     iset = load_demonstrations("fetch_reach_places.jsonl")

@@ -100,13 +100,16 @@ def test_grasped_start_refuses_tasks_that_cannot_grasp(task, tmp_path):
         make_env(task, grasped_start=0.5)
     with pytest.raises(ValueError, match=r"grasped_start=-0.5: a probability in \(0, 1\]"):
         make_env("FetchPickAndPlace-v4", grasped_start=-0.5)
-    recipe = load_recipe(None, [f"env.task={task}", "policy.grasped_start=0.5"])
-    with pytest.raises(ConfigError, match=f"policy.grasped_start=0.5 with env.task='{task}'"):
+    with pytest.raises(ConfigError, match=f"'policy.grasped_start': 0.5 with env.task='{task}'"):
+        load_recipe(None, [f"env.task={task}", "policy.grasped_start=0.5"])
+    with pytest.raises(ConfigError, match=r"'policy.grasped_start': 1.5 must be <= 1.0"):
+        load_recipe(None, ["env.task=FetchPickAndPlace-v4", "policy.grasped_start=1.5"])
+    # a recipe changed in Python is checked by the training loop before any work
+    recipe = load_recipe(None, [f"env.task={task}"])
+    recipe.policy.grasped_start = 0.5
+    with pytest.raises(ConfigError, match="'policy.grasped_start'"):
         train_policy(recipe, tmp_path, progress=False)
-    recipe = load_recipe(None, ["env.task=FetchPickAndPlace-v4", "policy.grasped_start=1.5"])
-    with pytest.raises(ConfigError, match=r"a probability in \(0, 1\]"):
-        train_policy(recipe, tmp_path, progress=False)
-    assert not any(tmp_path.iterdir())  # refused before any work
+    assert not any(tmp_path.iterdir())
 
 
 def _trajectories(envs, actions, interleaved):
@@ -199,8 +202,8 @@ def test_vector_training_env_shares_one_model_unless_told_not_to():
     assert len({id(e.unwrapped.data) for e in subs}) == 3
     env.rollout(3)
     env.close()
-    # policy.share_model=false (a model per env, e.g. for per-env domain randomisation)
-    cfg = load_recipe(None, ["policy.share_model=false"]).policy
+    # collector.share_model=false (a model per env, e.g. for per-env domain randomisation)
+    cfg = load_recipe(None, ["collector.share_model=false"]).collector
     assert cfg.share_model is False
     env = make_env("FetchPush-v4", seed=0, num_envs=3, share_model=cfg.share_model)
     assert len({id(e.unwrapped.model) for e in env.base_env._env.envs}) == 3

@@ -102,6 +102,7 @@ def test_corrupt_prior_file_is_a_checkpoint_error(tmp_path):
         language.load_prior(bad)
 
 
+@pytest.mark.slow
 def test_adapt_english_follows_unseen_paraphrases_and_refuses_nonsense(tmp_path):
     test_lines = [json.loads(x) for x in
                   (DEMOS_DIR / "fetch_reach_english_test.jsonl").open()]

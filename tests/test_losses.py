@@ -208,12 +208,11 @@ def test_other_actor_modules_take_torchrls_route(reach_env):
     # and the updater takes the same route: the terms are DDPGLoss.forward's
     for term, value in zip(LOSS_TERMS, loss.loss_terms(batch.clone()), strict=True):
         torch.testing.assert_close(value, ref[term])
-    from types import SimpleNamespace
 
     from torchrl_goalmap.training.policy import DDPGUpdater
 
     before = actor.module.net.weight.detach().clone()
-    DDPGUpdater(loss, SimpleNamespace(lr_actor=1e-3, lr_critic=1e-3, tau=0.05)).update(batch)
+    DDPGUpdater(loss, lr_actor=1e-3, lr_critic=1e-3, tau=0.05).update(batch)
     assert not torch.equal(actor.module.net.weight, before)
 
 
@@ -294,7 +293,7 @@ def test_updater_adam_matches_default_adam_and_resumes_older_states(reach_env):
     torch.manual_seed(0)
     _, ref_loss = _setup(reach_env)
     start = copy.deepcopy(list(loss.parameters()))
-    updater = DDPGUpdater(loss, cfg)
+    updater = DDPGUpdater(loss, **vars(cfg))
     assert adam_implementation(list(loss.parameters())) == {"fused": True, "foreach": False}
     # the trainable tensors only: not the action-box buffers beside them
     stepped = [p for g in updater.optim.param_groups for p in g["params"]]
@@ -322,7 +321,7 @@ def test_updater_adam_matches_default_adam_and_resumes_older_states(reach_env):
     def fresh_updater(normalizer):  # the normaliser is saved beside the updater (train state)
         new_agent, new_loss = _setup(reach_env)
         new_agent.normalizer.load_state_dict(normalizer.state_dict())
-        return DDPGUpdater(new_loss, cfg)
+        return DDPGUpdater(new_loss, **vars(cfg))
 
     # a state of this updater resumes exactly: the next update is the uninterrupted run's
     resumed = fresh_updater(agent.normalizer)
@@ -383,12 +382,11 @@ def test_updater_adam_matches_default_adam_and_resumes_older_states(reach_env):
 def test_updater_uses_a_group_per_network_when_learning_rates_differ(reach_env):
     """Different learning rates: one Adam, a group per network, each network at its own rate
     (a first Adam step moves each parameter by about its learning rate)."""
-    from types import SimpleNamespace
 
     from torchrl_goalmap.training.policy import DDPGUpdater
 
     _, loss = _setup(reach_env)
-    updater = DDPGUpdater(loss, SimpleNamespace(lr_actor=1e-4, lr_critic=1e-2, tau=0.05))
+    updater = DDPGUpdater(loss, lr_actor=1e-4, lr_critic=1e-2, tau=0.05)
     assert [g["lr"] for g in updater.optim.param_groups] == [1e-4, 1e-2]
     actor_w = loss.actor_network.module.mlp[0].weight
     critic_w = loss.value_network.module.mlp[0].weight
@@ -405,9 +403,9 @@ def test_updater_refuses_a_state_of_other_networks(reach_env):
     from torchrl_goalmap.training.policy import DDPGUpdater
 
     cfg = SimpleNamespace(lr_actor=1e-3, lr_critic=1e-3, tau=0.05)
-    state = DDPGUpdater(_setup(reach_env)[1], cfg).state_dict()
+    state = DDPGUpdater(_setup(reach_env)[1], **vars(cfg)).state_dict()
     state["optim"]["param_groups"][0]["params"] = state["optim"]["param_groups"][0]["params"][:-2]
-    target = DDPGUpdater(_setup(reach_env)[1], cfg)
+    target = DDPGUpdater(_setup(reach_env)[1], **vars(cfg))
     with pytest.raises(CheckpointError, match="saved optimiser state holds"):
         target.load_state_dict(state)
 

@@ -1,4 +1,4 @@
-"""policy.update_precision=bfloat16: the hidden layers under autocast, everything else float32."""
+"""optim.precision=bfloat16: the hidden layers under autocast, everything else float32."""
 import pytest
 import torch
 
@@ -8,7 +8,6 @@ from torchrl_goalmap.errors import ConfigError
 from torchrl_goalmap.modules import precision
 from torchrl_goalmap.modules.agent import make_agent
 from torchrl_goalmap.objectives.ddpg import GoalDDPGLoss
-from torchrl_goalmap.training.policy import train_policy
 
 
 def _batch(env, n=256):
@@ -96,10 +95,9 @@ def test_other_networks_run_under_autocast_and_return_float32(reach_env):
 
 
 def test_unknown_precision_names_the_valid_ones():
-    recipe = load_recipe(None, ["policy.update_precision=float16"])
-    with pytest.raises(ConfigError,
-                       match=r"update_precision='float16'; valid: 'float32', 'bfloat16', 'auto'"):
-        train_policy(recipe, progress=False)
+    with pytest.raises(ConfigError, match=r"'optim.precision': 'float16' is not a valid choice.*"
+                                          r"valid: float32, bfloat16, auto"):
+        load_recipe(None, ["optim.precision=float16"])
 
 
 @pytest.mark.parametrize(("flags", "expected"), [((), None), (("avx512_bf16",), None),

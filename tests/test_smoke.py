@@ -11,9 +11,9 @@ from torchrl_goalmap.envs import TASKS
 
 RECIPES = [p for p in sorted((Path(__file__).parents[1] / "recipes").glob("*.yaml"))
            if p.name != "base.yaml"]
-TINY = ["policy.source=train", "policy.total_frames=100", "policy.frames_per_batch=100",
-        "policy.eval_every_frames=0", "policy.eval_episodes=1",
-        "policy.goal_pairs_episodes=3", "policy.updates_per_batch=2", "policy.batch_size=16",
+TINY = ["policy.source=train", "collector.total_frames=100", "collector.frames_per_batch=100",
+        "evaluation.every_frames=0", "evaluation.train_episodes=1",
+        "evaluation.goal_pairs_episodes=3", "optim.updates_per_batch=2", "buffer.batch_size=16",
         "policy.num_cells=[16]", "distance.steps=5", "evaluation.episodes=2"]
 SUMMARY_KEYS = {"task", "env_steps", "wall_time_s", "success_rate", "oracle_success_rate",
                 "goal_error_m", "episodes"}
@@ -23,10 +23,10 @@ SUMMARY_KEYS = {"task", "env_steps", "wall_time_s", "success_rate", "oracle_succ
 def test_recipe_smoke_runs(recipe, tmp_path):
     out = tmp_path / "run"
     # one episode per env of the recipe's collection layout (workers x envs per worker)
-    policy = load_recipe(recipe).policy
-    frames = 50 * policy.workers * policy.envs_per_worker
+    collector = load_recipe(recipe).collector
+    frames = 50 * collector.workers * collector.envs_per_worker
     frames = max(frames, 100)
-    sized = [f"policy.total_frames={frames}", f"policy.frames_per_batch={frames}"]
+    sized = [f"collector.total_frames={frames}", f"collector.frames_per_batch={frames}"]
     assert main(["run", str(recipe), *TINY, *sized, "--out", str(out)]) == 0
     summary = json.loads((out / "summary.json").read_text())
     assert SUMMARY_KEYS <= set(summary)

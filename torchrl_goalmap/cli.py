@@ -6,6 +6,7 @@
     goalmap run            RECIPE [--out DIR] [key=value ...]   (all three in turn)
     goalmap adapt RECIPE --demos TRAIN.jsonl [--eval TEST.jsonl] [--policy zoo|RUN] [--out DIR]
     goalmap follow RECIPE --instruction "..." [--video out.mp4] [--run DIR]
+    goalmap baseline       RECIPE [--out DIR] [key=value ...]   (baseline.kind: rl or bc)
     goalmap keys                                                (every recipe key, documented)
     goalmap evaluate-zoo [TASK ...] [--episodes N] [--out DIR]  (zoo policies on true goals)
     goalmap zoo-add RUN_DIR --train-command "..." [--episodes N] (store a trained policy in the zoo)
@@ -40,6 +41,10 @@ def _parser() -> argparse.ArgumentParser:
         if name in ("train-policy", "run"):
             p.add_argument("--resume", action="store_true",
                            help="continue policy training from the run directory's last checkpoint")
+    p = sub.add_parser("baseline", help="train and evaluate an end-to-end baseline (baseline.kind: rl or bc)")
+    p.add_argument("recipe", help="recipe YAML file (see recipes/)")
+    p.add_argument("overrides", nargs="*", help="section.key=value overrides")
+    p.add_argument("--out", default=None, help="run directory (default: runs/<recipe>-baseline-<time>)")
     p = sub.add_parser("adapt", help="retrain only the distance head on new demonstrations")
     p.add_argument("recipe")
     p.add_argument("overrides", nargs="*", help="section.key=value overrides")
@@ -120,6 +125,23 @@ def _main(argv) -> int:
             print(f"{task}: success {r['success_rate']:.3f} over {r['episodes']} episodes "
                   f"(recorded {r['recorded_success_rate']:.3f})")
         print(f"summary: {out / 'summary.json'}")
+        return 0
+    if args.command == "baseline":
+        from torchrl_goalmap.config import load_recipe
+        from torchrl_goalmap.data.instructions import load_instructions
+        from torchrl_goalmap.workflows.baseline import run_baseline
+        from torchrl_goalmap.workflows.run import prepare_run_dir
+
+        recipe = load_recipe(args.recipe, args.overrides)
+        load_instructions(recipe)  # the demonstrations are checked before any training
+        run_dir = prepare_run_dir(recipe, args.out or _default_out(args.recipe + "-baseline"))
+        s = run_baseline(recipe, run_dir)
+        oracle = s["oracle_success_rate"]
+        print(f"{s['task']}: {s['baseline']} baseline success {s['success_rate']:.3f}"
+              + (f", expert {oracle:.3f}" if oracle is not None else "")
+              + f" over {s['episodes']} episodes ({s['env_steps']} env steps, "
+              f"{s['wall_time_s']:.0f} s)")
+        print(f"summary: {run_dir / 'summary.json'}")
         return 0
     if args.command == "adapt":
         from torchrl_goalmap.config import load_recipe

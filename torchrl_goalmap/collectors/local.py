@@ -7,11 +7,12 @@ from functools import partial
 
 from torchrl.collectors import Collector, MultiAsyncCollector, MultiSyncCollector
 
+from torchrl_goalmap.config import CollectorConfig
 from torchrl_goalmap.envs import make_env
 
 
-def make_collector(env, task: str, seed: int, policy, cfg, total_frames: int,
-                   action_frame: str = "identity"):
+def make_collector(env, task: str, seed: int, policy, cfg: CollectorConfig, total_frames: int,
+                   action_frame: str = "identity", grasped_start: float = 0.0, instructions=None):
     """One env in this process (``workers=1``), or one env in each of ``workers`` processes.
 
     Each worker steps its own env. ``collector="sync"``: a batch comes back stacked
@@ -21,19 +22,21 @@ def make_collector(env, task: str, seed: int, policy, cfg, total_frames: int,
     learner updates, and each batch is one worker's ``[T]``, contiguous as it is.
     ``envs_per_worker = k > 1``: each worker steps ``k`` envs as one batched env; batches gain
     an env dim before ``T`` (``[workers, k, T]``), and flattening keeps each env's episodes whole.
+    ``instructions``: every env in instruction mode (the end-to-end baselines).
     """
     k = cfg.envs_per_worker
     if cfg.workers == 1:
         if k > 1:  # the training env is replaced by a vector of k copies
             env = make_env(task, seed=seed + 1, action_frame=action_frame, num_envs=k,
-                           grasped_start=cfg.grasped_start, share_model=cfg.share_model)
+                           grasped_start=grasped_start, share_model=cfg.share_model,
+                           instructions=instructions)
         return Collector(env, policy, frames_per_batch=cfg.frames_per_batch,
                          total_frames=total_frames)
     factories = [partial(make_env, task, seed=seed + 1 + i * k, action_frame=action_frame,
-                         num_envs=k, grasped_start=cfg.grasped_start,
-                         share_model=cfg.share_model)
+                         num_envs=k, grasped_start=grasped_start,
+                         share_model=cfg.share_model, instructions=instructions)
                  for i in range(cfg.workers)]
-    if cfg.collector == "async":
+    if cfg.kind == "async":
         return MultiAsyncCollector(factories, policy, frames_per_batch=cfg.frames_per_batch,
                                    total_frames=total_frames, num_threads=learner_threads(cfg))
     return MultiSyncCollector(factories, policy, frames_per_batch=cfg.frames_per_batch,
@@ -41,7 +44,7 @@ def make_collector(env, task: str, seed: int, policy, cfg, total_frames: int,
                               num_threads=learner_threads(cfg))
 
 
-def learner_threads(cfg) -> int:
+def learner_threads(cfg: CollectorConfig) -> int:
     """Torch threads for the learner process of a multi-process collector.
 
     torchrl's multi-process collectors set the main process to ``cores − workers`` threads (1 on
@@ -52,7 +55,7 @@ def learner_threads(cfg) -> int:
     if cfg.learner_threads:
         return cfg.learner_threads
     cores = os.cpu_count() or 1
-    return cores if cfg.collector == "sync" else max(1, cores - cfg.workers)
+    return cores if cfg.kind == "sync" else max(1, cores - cfg.workers)
 
 
 def shutdown_collector(collector) -> None:

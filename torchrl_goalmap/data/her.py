@@ -24,7 +24,7 @@ from __future__ import annotations
 
 import torch
 from tensordict import TensorDictBase
-from torchrl.data import HERReplayBuffer, LazyTensorStorage
+from torchrl.data import HERReplayBuffer, LazyTensorStorage, TensorDictReplayBuffer
 
 from torchrl_goalmap import keys
 
@@ -148,3 +148,9 @@ def make_her_buffer(
         storage=LazyTensorStorage(capacity),
         batch_size=batch_size,
     )
+
+
+def make_plain_buffer(capacity: int, batch_size: int) -> TensorDictReplayBuffer:
+    """A uniform replay buffer with nothing relabelled: the end-to-end RL baseline's (no goal
+    input, so no hindsight)."""
+    return TensorDictReplayBuffer(storage=LazyTensorStorage(capacity), batch_size=batch_size)

@@ -49,6 +49,12 @@ def _make_gym(task: str, render_mode: str | None = None, grasped_start: float = 
     return GraspedStart(env, grasped_start) if grasped_start else env  # < 0: its error
 
 
+def _make_instructed_gym(task: str, render_mode: str | None, grasped_start: float,
+                         codes: np.ndarray, goals: np.ndarray, order: str) -> gym.Env:
+    """:func:`_make_gym` in instruction mode (:class:`InstructedGoal`); picklable as a partial."""
+    return InstructedGoal(_make_gym(task, render_mode, grasped_start), codes, goals, order=order)
+
+
 class JointReadout:
     """gymnasium-robotics' ``mujoco_utils`` for one Fetch env, whose ``robot_get_obs`` reads the
     robot's joint positions and velocities by addresses looked up once per model.
@@ -277,46 +283,37 @@ def make_env(
     with ``instructions``, ``instruction`` + ``target_goal`` (instruction mode). ``is_init``
     marks each episode's first step, where the planner replans.
 
-    ``num_envs > 1`` (training mode only): that many copies stepped one after another in this
+    ``num_envs > 1``: that many copies stepped one after another in this
     process by gymnasium's ``SyncVectorEnv`` (batch size ``[num_envs]``), so that TorchRL's
     per-step cost and the policy's forward pass are paid once for all of them. Its autoreset is
     disabled: TorchRL resets the envs that are done, as for a single env. Sub-env ``i`` is
     seeded ``seed + i``. Unless they render or ``share_model=False``, the sub-envs step one
     MuJoCo model (:func:`share_mujoco_model`).
 
-    ``grasped_start > 0`` (training mode only): that fraction of episodes starts with the object
-    held (:class:`GraspedStart`, FetchPickAndPlace only).
+    ``grasped_start > 0``: that fraction of episodes starts with the object held
+    (:class:`GraspedStart`, FetchPickAndPlace only): a training curriculum; evaluation starts
+    episodes as the task does.
     """
     check_task(task)
     _register_fetch()
     info_spec = None
-    if grasped_start and instructions is not None:
-        raise ValueError(f"grasped_start={grasped_start}: a training curriculum; instruction mode "
-                         f"starts episodes as the task does (use 0)")
+    if instructions is None:
+        make_one = partial(_make_gym, task, render_mode, grasped_start)
+        goal_out = keys.GOAL
+    else:
+        make_one = partial(_make_instructed_gym, task, render_mode, grasped_start,
+                           instructions.codes.numpy(), instructions.goals.numpy(),
+                           instruction_order)
+        goal_out = keys.TARGET_GOAL
     if num_envs > 1:
-        if instructions is not None:
-            raise ValueError(f"num_envs={num_envs}: instruction mode steps one env; use num_envs=1")
-        vector = gym.vector.SyncVectorEnv(
-            [partial(_make_gym, task, render_mode, grasped_start)] * num_envs,
-            autoreset_mode=gym.vector.AutoresetMode.DISABLED)
+        vector = gym.vector.SyncVectorEnv([make_one] * num_envs,
+                                          autoreset_mode=gym.vector.AutoresetMode.DISABLED)
         if share_model and render_mode is None:
             share_mujoco_model(vector.envs)
         base = GymWrapper(vector, device=device)
-        info_spec = Composite({keys.SUCCESS: Unbounded((num_envs,))},
-                              shape=[num_envs])
-        goal_out = keys.GOAL
-    elif instructions is None:
-        base = GymWrapper(_make_gym(task, render_mode, grasped_start), device=device)
-        goal_out = keys.GOAL
+        info_spec = Composite({keys.SUCCESS: Unbounded((num_envs,))}, shape=[num_envs])
     else:
-        gym_env = InstructedGoal(
-            _make_gym(task, render_mode),
-            instructions.codes.numpy(),
-            instructions.goals.numpy(),
-            order=instruction_order,
-        )
-        base = GymWrapper(gym_env, device=device)
-        goal_out = keys.TARGET_GOAL
+        base = GymWrapper(make_one(), device=device)
     base.set_info_dict_reader(default_info_dict_reader([keys.SUCCESS], spec=info_spec))
     env = TransformedEnv(
         base,

@@ -1,4 +1,4 @@
-"""Precision of the DDPG update: ``policy.update_precision``.
+"""Precision of the DDPG update: ``optim.precision``.
 
 ``float32`` (the default) runs the update in float32 throughout. ``bfloat16`` runs the hidden
 layers of actor and critic under ``torch.autocast(dtype=torch.bfloat16)`` inside the update only:
@@ -38,12 +38,12 @@ def cpu_bf16_flags() -> tuple[str, ...]:
 
 
 def hidden_dtype(name: str) -> torch.dtype | None:
-    """The autocast dtype of ``policy.update_precision=name`` (``None``: float32 throughout)."""
+    """The autocast dtype of ``optim.precision=name`` (``None``: float32 throughout)."""
     if name == AUTO:
         return torch.bfloat16 if "amx_bf16" in cpu_bf16_flags() else None
     if name not in PRECISIONS:
         valid = ", ".join(map(repr, [*PRECISIONS, AUTO]))
-        raise ConfigError(f"policy.update_precision={name!r}; valid: {valid}")
+        raise ConfigError(f"optim.precision={name!r}; valid: {valid}")
     return PRECISIONS[name]
 
 

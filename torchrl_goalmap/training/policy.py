@@ -12,7 +12,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import torch
-from tensordict import TensorDict
+from tensordict import TensorDict, TensorDictBase
 from tensordict.nn import TensorDictSequential
 from tqdm import tqdm
 
@@ -20,12 +20,24 @@ from torchrl_goalmap import checkpoint, keys
 from torchrl_goalmap.assets import zoo_path
 from torchrl_goalmap.collectors.episodes import episode_metrics, run_episodes
 from torchrl_goalmap.collectors.local import make_collector, shutdown_collector
-from torchrl_goalmap.config import Recipe
+from torchrl_goalmap.config import Recipe, check_recipe
 from torchrl_goalmap.data.goal_pairs import goal_pairs, save_goal_pairs
-from torchrl_goalmap.data.her import make_her_buffer, stored_keys
-from torchrl_goalmap.envs import GRASPABLE_TASKS, make_env
-from torchrl_goalmap.errors import CheckpointError, ConfigError
-from torchrl_goalmap.modules.agent import GoalAgent, load_policy, make_agent, save_policy
+from torchrl_goalmap.data.her import (
+    SparseGoalReward,
+    make_her_buffer,
+    make_plain_buffer,
+    stored_keys,
+)
+from torchrl_goalmap.data.instructions import InstructionSet
+from torchrl_goalmap.envs import make_env
+from torchrl_goalmap.errors import CheckpointError
+from torchrl_goalmap.modules.agent import (
+    GoalAgent,
+    load_policy,
+    make_agent,
+    make_instruction_agent,
+    save_policy,
+)
 from torchrl_goalmap.modules.exploration import GaussianEpsilonNoise
 from torchrl_goalmap.modules.normalizer import NormalizerSnapshot
 from torchrl_goalmap.modules.precision import hidden_dtype
@@ -66,16 +78,22 @@ class DDPGUpdater:
     on two cores, ~70 us on one thread: runs/ probes, 2026-12-15).
     """
 
-    def __init__(self, loss: GoalDDPGLoss, cfg):
+    def __init__(self, loss: GoalDDPGLoss, *, lr_actor: float, lr_critic: float, tau: float):
         self.loss = loss
         # The networks' parameter TensorDicts also hold the action-box buffers: Adam would skip
         # them at every step, and that skipping cost ~16-20 us per fused step (one thread).
         actor, critic = ([t for t in ts if t.requires_grad] for ts in self._network_tensors())
         self._adam_impl = adam_implementation(actor + critic)
-        groups = ([{"params": actor + critic, "lr": cfg.lr_actor}] if cfg.lr_actor == cfg.lr_critic
-                  else [{"params": actor, "lr": cfg.lr_actor}, {"params": critic, "lr": cfg.lr_critic}])
+        groups = ([{"params": actor + critic, "lr": lr_actor}] if lr_actor == lr_critic
+                  else [{"params": actor, "lr": lr_actor}, {"params": critic, "lr": lr_critic}])
         self.optim = torch.optim.Adam(groups, **self._adam_impl)
-        self.target_update = ForeachSoftUpdate(loss, tau=cfg.tau)
+        self.target_update = ForeachSoftUpdate(loss, tau=tau)
+
+    @classmethod
+    def from_recipe(cls, loss: GoalDDPGLoss, recipe: Recipe) -> DDPGUpdater:
+        """The updater of a recipe's ``optim`` and ``loss`` sections."""
+        return cls(loss, lr_actor=recipe.optim.lr_actor, lr_critic=recipe.optim.lr_critic,
+                   tau=recipe.loss.tau)
 
     def update(self, batch: TensorDict) -> dict[str, torch.Tensor]:
         """One update on ``batch``; its ``loss_actor`` and ``loss_value``, detached."""
@@ -167,91 +185,108 @@ def train_policy(
     recipe: Recipe,
     run_dir: str | Path | None = None,
     *,
+    instructions: InstructionSet | None = None,
     on_eval: Callable[[dict], None] | None = None,
+    evaluate_with: Callable[[GoalAgent], dict] | None = None,
     progress: bool = True,
     resume: bool = False,
 ) -> PolicyResult:
     """Trains the policy of ``recipe``; writes ``policy.pt`` and ``goal_pairs.pt`` to ``run_dir``.
 
-    Every ``policy.checkpoint_every_frames`` env steps the whole training state (networks,
+    Every ``checkpoint.every_frames`` env steps the whole training state (networks,
     targets, optimisers, normaliser, replay buffer, evaluations) goes to ``run_dir``;
     ``resume=True`` continues from it.
+
+    ``instructions``: train the end-to-end RL baseline on that instruction set instead — the same
+    loop, collectors, exploration, networks, loss and updates, but the envs run in instruction
+    mode (each episode's goal is the demonstrated g* of a drawn instruction, hidden from the
+    networks), the networks read ``(observation, instruction_embedding)``
+    (:func:`make_instruction_agent`), and the replay buffer is a plain one: nothing to relabel
+    without a goal input. Its reward is the env's sparse reward against g* at
+    ``buffer.reward_threshold``, computed before g* is dropped from the batch.
+
+    ``evaluate_with(agent)``: extra figures for each evaluation (the data-efficiency benchmark
+    runs the whole instruction pipeline there); its time is not training time.
     """
-    cfg = recipe.policy
-    if cfg.collector not in ("sync", "async"):
-        raise ConfigError(f"policy.collector={cfg.collector!r}; valid: 'sync', 'async'")
-    per_batch_workers = cfg.workers if cfg.collector == "sync" else 1
-    if cfg.workers < 1 or cfg.envs_per_worker < 1:
-        raise ConfigError(f"policy.workers={cfg.workers}, policy.envs_per_worker="
-                          f"{cfg.envs_per_worker}; both must be at least 1")
-    per_batch_envs = per_batch_workers * cfg.envs_per_worker
-    update_dtype = hidden_dtype(cfg.update_precision)  # validates the key before any work
-    if cfg.grasped_start and (recipe.env.task not in GRASPABLE_TASKS
-                              or not 0.0 < cfg.grasped_start <= 1.0):
-        raise ConfigError(
-            f"policy.grasped_start={cfg.grasped_start} with env.task={recipe.env.task!r}: a "
-            f"probability in (0, 1] for {', '.join(GRASPABLE_TASKS)} only (the other tasks block "
-            f"the gripper); 0 turns it off")
-    if cfg.frames_per_batch % (EPISODE_STEPS * per_batch_envs):
-        raise ConfigError(
-            f"policy.frames_per_batch={cfg.frames_per_batch} must be a multiple of "
-            f"{EPISODE_STEPS} x {per_batch_envs} (policy.workers={cfg.workers}, "
-            f"policy.envs_per_worker={cfg.envs_per_worker}, collector {cfg.collector}), so that "
-            f"every stored episode stays whole for HER"
-        )
+    pcfg, ccfg, bcfg = recipe.policy, recipe.collector, recipe.buffer
+    ocfg, lcfg, ecfg = recipe.optim, recipe.loss, recipe.evaluation
+    check_recipe(recipe)  # a recipe built or changed in Python is checked as a file's would be
+    update_dtype = hidden_dtype(ocfg.precision)
     seed_everything(recipe.seed)
     task = recipe.env.task
 
+    baseline = instructions is not None
+    mode = {"instructions": instructions} if baseline else {}
+
     # --- environments: one for training, one for deterministic evaluation
     env = make_env(task, seed=recipe.seed, action_frame=recipe.env.action_frame,
-                   grasped_start=cfg.grasped_start)
-    eval_env = make_env(task, seed=recipe.seed + 10_000, action_frame=recipe.env.action_frame)
+                   grasped_start=pcfg.grasped_start, **mode)
+    eval_env = make_env(task, seed=recipe.seed + 10_000, action_frame=recipe.env.action_frame,
+                        instruction_order="cycle", **mode)
 
-    # --- agent; the collection policy normalises with a snapshot it can ship to workers
-    agent = make_agent(env, cfg.num_cells)
-    if cfg.init_from:
-        agent = load_initial_policy(cfg.init_from, env, task)
+    # --- agent; the collection policy normalises with a snapshot it can ship to workers.
+    # The baseline's encoder (fixed: one-hot, numeric or the language prior) runs ahead of it.
+    if baseline:
+        agent = make_instruction_agent(env, instructions.embedding_dim, pcfg.num_cells)
+        if pcfg.init_from:
+            load_instruction_agent(agent, pcfg.init_from, task)
+        encoder = [instructions.make_encoder()]
+    else:
+        agent = make_agent(env, pcfg.num_cells)
+        if pcfg.init_from:
+            agent = load_initial_policy(pcfg.init_from, env, task)
+        encoder = []
     snapshot = NormalizerSnapshot(agent.normalizer)
     exploration = TensorDictSequential(
+        *encoder,
         agent.actor.collection_copy(snapshot),
-        GaussianEpsilonNoise(env.action_spec, cfg.noise_std, cfg.random_eps),
+        GaussianEpsilonNoise(env.action_spec, recipe.exploration.noise_std,
+                             recipe.exploration.random_eps),
     )
+    acting = TensorDictSequential(*encoder, agent.actor) if baseline else agent.actor
 
     # --- loss, optimisers, target updates
-    loss = GoalDDPGLoss(agent.actor, agent.critic, gamma=cfg.gamma, action_l2=cfg.action_l2,
+    loss = GoalDDPGLoss(agent.actor, agent.critic, gamma=lcfg.gamma, action_l2=lcfg.action_l2,
                         hidden_dtype=update_dtype)
-    updater = DDPGUpdater(loss, cfg)
+    updater = DDPGUpdater.from_recipe(loss, recipe)
 
-    # --- replay buffer with hindsight relabelling
-    capacity = max(EPISODE_STEPS, cfg.buffer_size // EPISODE_STEPS * EPISODE_STEPS)
-    buffer = make_her_buffer(capacity, cfg.batch_size, her_ratio=cfg.her_ratio,
-                             strategy=cfg.her_strategy,
-                             reward_threshold=cfg.reward_threshold)
+    # --- replay buffer: with hindsight relabelling, or a plain one for the baseline
+    capacity = max(EPISODE_STEPS, bcfg.size // EPISODE_STEPS * EPISODE_STEPS)
+    if baseline:
+        buffer = make_plain_buffer(capacity, bcfg.batch_size)
+        reward_fn = SparseGoalReward(bcfg.reward_threshold, goal_key=keys.TARGET_GOAL)
+    else:
+        buffer = make_her_buffer(capacity, bcfg.batch_size, her_ratio=bcfg.her_ratio,
+                                 strategy=bcfg.her_strategy,
+                                 reward_threshold=bcfg.reward_threshold)
 
     # --- resume: everything a stopped run needs to go on where its last checkpoint left it
-    progress_state = {"env_steps": 0, "train_s": 0.0, "next_eval": cfg.eval_every_frames,
+    progress_state = {"env_steps": 0, "train_s": 0.0, "next_eval": ecfg.every_frames,
                       "evals": []}
     state_path = Path(run_dir) / TRAIN_STATE_FILE if run_dir is not None else None
     if resume and state_path is not None and state_path.exists():
         progress_state = load_train_state(state_path, agent, updater, buffer)
     evals: list[dict] = progress_state["evals"]
     env_steps, next_eval = progress_state["env_steps"], progress_state["next_eval"]
-    remaining = cfg.total_frames - env_steps
+    remaining = ccfg.total_frames - env_steps
 
     # --- collector
-    collector = make_collector(env, task, recipe.seed + env_steps, exploration, cfg, remaining,
-                               action_frame=recipe.env.action_frame) \
+    collector = make_collector(env, task, recipe.seed + env_steps, exploration, ccfg, remaining,
+                               action_frame=recipe.env.action_frame,
+                               grasped_start=pcfg.grasped_start, **mode) \
         if remaining > 0 else None
 
     logger = make_logger(recipe.logger.backend, run_dir, "policy", recipe.logger.project) \
         if run_dir is not None else None
-    bar = tqdm(total=cfg.total_frames, initial=env_steps, desc=f"policy {task}", unit="step",
+    bar = tqdm(total=ccfg.total_frames, initial=env_steps, desc=f"policy {task}", unit="step",
                disable=not progress)
     clock = _TrainClock(progress_state["train_s"])
 
     def evaluate() -> dict:
         with clock.paused():
-            metrics = episode_metrics(run_episodes(eval_env, agent.actor, cfg.eval_episodes))
+            metrics = episode_metrics(run_episodes(eval_env, acting, ecfg.train_episodes))
+            if evaluate_with is not None:
+                metrics.update(evaluate_with(agent))
         # wall_s counts training (collection + updates), not the evaluations themselves; cpu
         # names the machine that ran it (a resumed run may span machines)
         record = {"env_steps": env_steps, "wall_s": clock.train_s(), "cpu": cpu_model(), **metrics}
@@ -263,36 +298,44 @@ def train_policy(
         bar.set_postfix(success=f"{metrics['success_rate']:.2f}")
         return record
 
-    next_checkpoint = env_steps + cfg.checkpoint_every_frames
+    next_checkpoint = env_steps + recipe.checkpoint.every_frames
     keep = None
     for batch in collector or ():
         batch = batch.reshape(-1)  # worker by worker: episodes stay contiguous
-        agent.normalizer.update(batch[keys.OBSERVATION], batch[keys.GOAL],
-                                batch[keys.NEXT_ACHIEVED_GOAL])
-        keep = keep or stored_keys(batch, loss.in_keys, buffer)
+        if baseline:
+            batch["next", keys.REWARD] = reward_fn(batch)
+            # An episode keeps its instruction: the next state's embedding is this one's (the
+            # encoder ran on the state the actor acted in, not on the next one).
+            batch["next", keys.INSTRUCTION_EMBEDDING] = batch[keys.INSTRUCTION_EMBEDDING]
+            agent.normalizer.update(batch[keys.OBSERVATION], batch[keys.INSTRUCTION_EMBEDDING])
+            keep = keep or instruction_keys(batch, loss.in_keys)
+        else:
+            agent.normalizer.update(batch[keys.OBSERVATION], batch[keys.GOAL],
+                                    batch[keys.NEXT_ACHIEVED_GOAL])
+            keep = keep or stored_keys(batch, loss.in_keys, buffer)
         buffer.extend(batch.select(*keep))
-        for _ in range(cfg.updates_per_batch):
+        for _ in range(ocfg.updates_per_batch):
             out = updater.update(buffer.sample())
         updater.update_targets()
         snapshot.sync_from(agent.normalizer)
-        if cfg.workers > 1:
+        if ccfg.workers > 1:
             collector.update_policy_weights_(exploration)
         env_steps += batch.numel()
         bar.update(batch.numel())
-        if logger is not None and cfg.updates_per_batch:
+        if logger is not None and ocfg.updates_per_batch:
             logger.log_scalar("loss/actor", out["loss_actor"].item(), step=env_steps)
             logger.log_scalar("loss/critic", out["loss_value"].item(), step=env_steps)
             done = batch["next", keys.DONE].squeeze(-1)
             logger.log_scalar("train/episode_success",
                               batch["next", keys.SUCCESS][done].float().mean().item(), step=env_steps)
-        if cfg.eval_every_frames and env_steps >= next_eval:
+        if ecfg.every_frames and env_steps >= next_eval:
             evaluate()
-            next_eval += cfg.eval_every_frames
-        if state_path is not None and cfg.checkpoint_every_frames and env_steps >= next_checkpoint:
+            next_eval += ecfg.every_frames
+        if state_path is not None and recipe.checkpoint.every_frames and env_steps >= next_checkpoint:
             with clock.paused():
                 save_train_state(state_path, agent, updater, buffer, env_steps=env_steps,
                                  train_s=clock.train_s(), next_eval=next_eval, evals=evals)
-            next_checkpoint += cfg.checkpoint_every_frames
+            next_checkpoint += recipe.checkpoint.every_frames
     if collector is not None:
         shutdown_collector(collector)
     if not evals or evals[-1]["env_steps"] != env_steps:
@@ -304,11 +347,38 @@ def train_policy(
         run_dir = Path(run_dir)
         save_policy(agent, run_dir / POLICY_FILE, task=task, num_cells=agent.actor.num_cells,
                     env_steps=env_steps, success_rate=evals[-1]["success_rate"],
-                    action_frame=recipe.env.action_frame)
+                    action_frame=recipe.env.action_frame,
+                    inputs="instruction" if baseline else "goal")
         # The distance head learns from where the policy really gets: (asked g, reached g′).
-        if cfg.goal_pairs_episodes:
-            pairs = goal_pairs(run_episodes(eval_env, agent.actor, cfg.goal_pairs_episodes))
+        if ecfg.goal_pairs_episodes and not baseline:
+            pairs = goal_pairs(run_episodes(eval_env, agent.actor, ecfg.goal_pairs_episodes))
             save_goal_pairs(pairs, run_dir / GOAL_PAIRS_FILE)
     env.close()
     eval_env.close()
     return PolicyResult(agent, env_steps, wall, evals)
+
+
+def instruction_keys(batch: TensorDictBase, loss_keys) -> list:
+    """What the baseline's buffer stores: only what its loss reads. The demonstrated goal
+    (``target_goal``) and every goal-space key stay out, so no network can ever read them."""
+    wanted = [k[0] if isinstance(k, tuple) and len(k) == 1 else k for k in loss_keys]
+    present = set(batch.keys(True, True))
+    keep = [k for k in dict.fromkeys(wanted) if k in present]
+    leaks = [k for k in keep if (k[-1] if isinstance(k, tuple) else k)
+             in (keys.TARGET_GOAL, keys.GOAL, keys.ACHIEVED_GOAL)]
+    if leaks:
+        raise ValueError(f"the baseline's loss reads goal keys {leaks}; it must read instructions")
+    return keep
+
+
+def load_instruction_agent(agent: GoalAgent, path, task: str) -> None:
+    """Loads a baseline's ``policy.pt`` into ``agent`` (retraining from set-A weights)."""
+    state = checkpoint.load(path, checkpoint.POLICY_FORMAT)
+    if state["task"] != task or state.get("info", {}).get("inputs") != "instruction":
+        raise CheckpointError(f"policy {str(path)!r} is not an instruction baseline for {task!r}")
+    try:
+        agent.actor.load_state_dict(state["actor"])
+        agent.critic.load_state_dict(state["critic"])
+        agent.normalizer.load_state_dict(state["normalizer"])
+    except (RuntimeError, ValueError, KeyError) as err:
+        raise CheckpointError(f"policy {str(path)!r} does not fit: {str(err).splitlines()[0]}") from None
