@@ -11,6 +11,7 @@ twice per batch size: under the recipe's time budget T_S (how many iterations fi
 and with every iteration run (no T_S, no tolerance stop). Writes
 benchmarks/results/cem_search.json and cem_search.png.
 """
+
 from __future__ import annotations
 
 import argparse
@@ -38,7 +39,9 @@ def synthetic_head(n_instructions: int, low, high, seed: int = 0):
     g = torch.Generator().manual_seed(seed)
     goals = low + (high - low) * torch.rand(n_instructions, 3, generator=g)
     mix = torch.tensor([[2.0, -1.0, 0.5], [0.3, 1.5, -0.7], [-0.4, 0.2, 1.8]])
-    codes = (goals - (low + high) / 2) / ((high - low) / 2) @ mix.T  # invertible, unknown to the model
+    codes = (
+        (goals - (low + high) / 2) / ((high - low) / 2) @ mix.T
+    )  # invertible, unknown to the model
     iset = InstructionSet(NUMERIC, codes.tolist(), codes, goals)
     asked = low + (high - low) * torch.rand(400, 3, generator=g)
     reached = asked - torch.tensor([0.02, 0.0, 0.0]) + 0.005 * torch.randn(400, 3, generator=g)
@@ -64,6 +67,7 @@ def run_head(run_dir: str):
 @torch.no_grad()
 def grid_optimum(head, embedding, low, high, points: int = 41, refine: int = 21):
     """Coarse grid over the box, then a finer grid around the coarse optimum."""
+
     def search(lo, hi, n):
         axes = [torch.linspace(lo[i].item(), hi[i].item(), n) for i in range(3)]
         grid = torch.cartesian_prod(*axes)
@@ -112,18 +116,27 @@ def main(argv=None) -> int:
             setattr(cfg, name, getattr(args, name))
 
     def planner_with(time_budget_s, tolerance):
-        return CEMGoalPlanner(head, low, high, population=cfg.population, elites=cfg.elites,
-                              first_population=cfg.first_population, iterations=cfg.iterations,
-                              time_budget_s=time_budget_s, tolerance=tolerance)
+        return CEMGoalPlanner(
+            head,
+            low,
+            high,
+            population=cfg.population,
+            elites=cfg.elites,
+            first_population=cfg.first_population,
+            iterations=cfg.iterations,
+            time_budget_s=time_budget_s,
+            tolerance=tolerance,
+        )
 
     planner = planner_with(10.0, cfg.tolerance)
     embeddings = iset.make_encoder()(TensorDict({keys.INSTRUCTION: iset.codes}, [len(iset)]))[
-        keys.INSTRUCTION_EMBEDDING]
+        keys.INSTRUCTION_EMBEDDING
+    ]
 
     cem_goals, cem_dist = planner.plan(embeddings)
     errors, gaps = [], []
     for i in range(len(iset)):
-        grid_goal, grid_dist = grid_optimum(head, embeddings[i:i + 1], low, high)
+        grid_goal, grid_dist = grid_optimum(head, embeddings[i : i + 1], low, high)
         errors.append((cem_goals[i] - grid_goal).norm().item())
         gaps.append((cem_dist[i, 0] - grid_dist).item())
     within = sum(e <= 0.005 for e in errors) / len(errors)
@@ -138,20 +151,33 @@ def main(argv=None) -> int:
         latency[str(b)] = latency_ms(timed, emb, 50 if b <= 16 else 10)
         iterations_run[str(b)] = timed.last_iterations  # < iterations: stopped by T_S or tolerance
         latency_full[str(b)] = latency_ms(full, emb, 50 if b <= 16 else 10)
-        print(f"batch {b}: {latency[str(b)]:.2f} ms under T_S ({iterations_run[str(b)]} iterations), "
-              f"{latency_full[str(b)]:.2f} ms for all {cfg.iterations}", flush=True)
+        print(
+            f"batch {b}: {latency[str(b)]:.2f} ms under T_S ({iterations_run[str(b)]} iterations), "
+            f"{latency_full[str(b)]:.2f} ms for all {cfg.iterations}",
+            flush=True,
+        )
 
-    path = write_json(f"{args.out_name}.json", {
-        "command": "python benchmarks/cem_search.py " + " ".join(sys.argv[1:] if argv is None else argv),
-        "task": task, "head": args.run or "synthetic", "instructions": len(iset),
-        "planner": vars(cfg), "torch_threads": args.threads,
-        "within_5mm_fraction": within,
-        "goal_error_to_grid_mm": {"median": 1000 * statistics.median(errors), "max": 1000 * max(errors)},
-        "distance_gap_to_grid": {"median": statistics.median(gaps), "max": max(gaps)},
-        "latency_ms": latency,
-        "iterations_run": iterations_run,
-        "latency_all_iterations_ms": latency_full,
-    })
+    path = write_json(
+        f"{args.out_name}.json",
+        {
+            "command": "python benchmarks/cem_search.py "
+            + " ".join(sys.argv[1:] if argv is None else argv),
+            "task": task,
+            "head": args.run or "synthetic",
+            "instructions": len(iset),
+            "planner": vars(cfg),
+            "torch_threads": args.threads,
+            "within_5mm_fraction": within,
+            "goal_error_to_grid_mm": {
+                "median": 1000 * statistics.median(errors),
+                "max": 1000 * max(errors),
+            },
+            "distance_gap_to_grid": {"median": statistics.median(gaps), "max": max(gaps)},
+            "latency_ms": latency,
+            "iterations_run": iterations_run,
+            "latency_all_iterations_ms": latency_full,
+        },
+    )
 
     fig, axes = plt.subplots(1, 2, figsize=(10, 4))
     axes[0].hist([1000 * e for e in errors], bins=30)
@@ -160,7 +186,9 @@ def main(argv=None) -> int:
     axes[0].set_ylabel("instructions")
     xs = [int(b) for b in latency]
     axes[1].loglog(xs, list(latency.values()), marker="o", label=f"under T_S={cfg.time_budget_s}s")
-    axes[1].loglog(xs, list(latency_full.values()), marker="s", label=f"all {cfg.iterations} iterations")
+    axes[1].loglog(
+        xs, list(latency_full.values()), marker="s", label=f"all {cfg.iterations} iterations"
+    )
     axes[1].axhline(300, color="red", ls="--", lw=0.8)
     axes[1].legend()
     axes[1].set_xlabel("instructions planned at once")

@@ -12,6 +12,7 @@ on the second, ``goalmap`` (the training path). Interleaved five times (median),
 sync learner samples between updates. Writes benchmarks/results/her_sampling.json and
 her_sampling.png.
 """
+
 from __future__ import annotations
 
 import argparse
@@ -49,8 +50,11 @@ def main(argv=None) -> int:
     agent = make_agent(env)
     full, kept = (make_her_buffer(max(fills), args.batch_size) for _ in range(2))
     keep = stored_keys(chunk, GoalDDPGLoss(agent.actor, agent.critic).in_keys, kept)
-    samplers = {"stock_her": lambda: HERReplayBuffer._sample(full, args.batch_size),
-                "goalmap_all_keys": full.sample, "goalmap": kept.sample}
+    samplers = {
+        "stock_her": lambda: HERReplayBuffer._sample(full, args.batch_size),
+        "goalmap_all_keys": full.sample,
+        "goalmap": kept.sample,
+    }
 
     rows, stored = [], 0
     for fill in fills:
@@ -67,11 +71,20 @@ def main(argv=None) -> int:
         row["ratio_to_stock"] = row["goalmap"] / row["stock_her"]
         rows.append(row)
         print(row, flush=True)
-    path = write_json("her_sampling.json", {
-        "command": "python benchmarks/her_sampling.py " + " ".join(sys.argv[1:] if argv is None else argv),
-        "task": TASK, "batch_size": args.batch_size, "torch_threads": 1,
-        "keys_all": len(list(chunk.keys(True, True))), "keys_stored": len(keep),
-        "unit": "ms per sample()", "by_fill": rows})
+    path = write_json(
+        "her_sampling.json",
+        {
+            "command": "python benchmarks/her_sampling.py "
+            + " ".join(sys.argv[1:] if argv is None else argv),
+            "task": TASK,
+            "batch_size": args.batch_size,
+            "torch_threads": 1,
+            "keys_all": len(list(chunk.keys(True, True))),
+            "keys_stored": len(keep),
+            "unit": "ms per sample()",
+            "by_fill": rows,
+        },
+    )
     fig, ax = plt.subplots(figsize=(6, 4))
     for name in samplers:
         ax.plot([r["fill"] for r in rows], [r[name] for r in rows], "o-", label=name)

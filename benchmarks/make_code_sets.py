@@ -9,6 +9,7 @@ over the box; ``<task>_codes_test.jsonl``: 100 unseen codes (goals uniform in th
 the box) and 10 out-of-domain codes (goals far outside the box) with ``"goal": null``.
 Existing files are kept unless ``--force`` (FetchReach's set predates this script).
 """
+
 from __future__ import annotations
 
 import argparse
@@ -20,8 +21,12 @@ import torch
 from torchrl_goalmap.envs import TASKS, goal_box
 
 DATA = Path(__file__).resolve().parent.parent / "torchrl_goalmap" / "assets" / "demonstrations"
-STEM = {"FetchReach-v4": "fetch_reach", "FetchPush-v4": "fetch_push",
-        "FetchPickAndPlace-v4": "fetch_pick_and_place", "FetchSlide-v4": "fetch_slide"}
+STEM = {
+    "FetchReach-v4": "fetch_reach",
+    "FetchPush-v4": "fetch_push",
+    "FetchPickAndPlace-v4": "fetch_pick_and_place",
+    "FetchSlide-v4": "fetch_slide",
+}
 MIX = torch.tensor([[2.0, -1.0, 0.5], [0.3, 1.5, -0.7], [-0.4, 0.2, 1.8]])
 
 
@@ -39,13 +44,27 @@ def code_set(task: str, seed: int = 0):
 
     def row(u, goal):
         code = (u @ mix.T).tolist()
-        return {"instruction": [round(x, 2) for x in code],
-                "goal": None if goal is None else [round(x, 4) for x in goal.tolist()]}
+        return {
+            "instruction": [round(x, 2) for x in code],
+            "goal": None if goal is None else [round(x, 4) for x in goal.tolist()],
+        }
 
-    grid = torch.tensor([[sx, sy, sz] for sx in (-0.6, 0.6) for sy in (-0.6, 0.6) for sz in (-0.6, 0.6)])
+    grid = torch.tensor(
+        [[sx, sy, sz] for sx in (-0.6, 0.6) for sy in (-0.6, 0.6) for sz in (-0.6, 0.6)]
+    )
     if len(axes) == 2:  # corners and edge midpoints of the table's square
-        grid = torch.tensor([[-0.6, -0.6], [-0.6, 0.6], [0.6, -0.6], [0.6, 0.6],
-                             [0.0, -0.6], [0.0, 0.6], [-0.6, 0.0], [0.6, 0.0]])
+        grid = torch.tensor(
+            [
+                [-0.6, -0.6],
+                [-0.6, 0.6],
+                [0.6, -0.6],
+                [0.6, 0.6],
+                [0.0, -0.6],
+                [0.0, 0.6],
+                [-0.6, 0.0],
+                [0.6, 0.0],
+            ]
+        )
     train = [row(u, goal) for u, goal in zip(grid, goals_of(grid), strict=True)]
     u_test = (torch.rand(100, len(axes), generator=g) * 2 - 1) * 0.8
     test = [row(u, goal) for u, goal in zip(u_test, goals_of(u_test), strict=True)]
@@ -61,7 +80,10 @@ def main(argv=None) -> int:
     args = parser.parse_args(argv)
     for task in args.tasks:
         train, test = code_set(task)
-        for name, rows in ((f"{STEM[task]}_codes_train.jsonl", train), (f"{STEM[task]}_codes_test.jsonl", test)):
+        for name, rows in (
+            (f"{STEM[task]}_codes_train.jsonl", train),
+            (f"{STEM[task]}_codes_test.jsonl", test),
+        ):
             path = DATA / name
             if path.exists() and not args.force:
                 print(f"{name}: exists, kept")

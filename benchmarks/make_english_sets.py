@@ -17,6 +17,7 @@ So a test sentence was never seen, its template was never seen and its place was
 prior's data; what carries over is the spatial vocabulary (``SYNONYMS``), which the prior learns.
 Synonyms that appear in no training data are not claimed to work (see the README).
 """
+
 from __future__ import annotations
 
 import itertools
@@ -26,8 +27,12 @@ from pathlib import Path
 
 DATA = Path(__file__).resolve().parent.parent / "torchrl_goalmap" / "assets" / "demonstrations"
 
-TASKS = {"fetch_reach": "FetchReach-v4", "fetch_push": "FetchPush-v4",
-         "fetch_pick_and_place": "FetchPickAndPlace-v4", "fetch_slide": "FetchSlide-v4"}
+TASKS = {
+    "fetch_reach": "FetchReach-v4",
+    "fetch_push": "FetchPush-v4",
+    "fetch_pick_and_place": "FetchPickAndPlace-v4",
+    "fetch_slide": "FetchSlide-v4",
+}
 
 
 def box_of(task: str):
@@ -39,25 +44,58 @@ def box_of(task: str):
 
 # level -1 / 0 / +1 of each axis; 0 may also go unsaid
 SYNONYMS = {
-    "x": {1: ["far", "far away", "at the far end", "away from the robot", "distant"],
-          -1: ["near", "close", "close to the robot", "nearby", "toward the robot"],
-          0: ["in the middle", "halfway out", "at mid distance"]},
-    "y": {1: ["left", "on the left", "to the left side", "leftmost", "on the left-hand side"],
-          -1: ["right", "on the right", "to the right side", "rightmost", "on the right-hand side"],
-          0: ["centered", "in the center", "in line with the base"]},
-    "z": {1: ["high", "up high", "raised", "at the top", "lifted up"],
-          -1: ["low", "down low", "lowered", "at the bottom", "just above the table"],
-          0: ["at middle height", "at half height", "at mid height"]},
+    "x": {
+        1: ["far", "far away", "at the far end", "away from the robot", "distant"],
+        -1: ["near", "close", "close to the robot", "nearby", "toward the robot"],
+        0: ["in the middle", "halfway out", "at mid distance"],
+    },
+    "y": {
+        1: ["left", "on the left", "to the left side", "leftmost", "on the left-hand side"],
+        -1: ["right", "on the right", "to the right side", "rightmost", "on the right-hand side"],
+        0: ["centered", "in the center", "in line with the base"],
+    },
+    "z": {
+        1: ["high", "up high", "raised", "at the top", "lifted up"],
+        -1: ["low", "down low", "lowered", "at the bottom", "just above the table"],
+        0: ["at middle height", "at half height", "at mid height"],
+    },
 }
-PRIOR_TEMPLATES = ["move to the {x} {y} {z}", "go {x} and {y}, {z}", "reach {z}, {x}, {y}",
-                   "put the gripper {y} {x} {z}", "place your hand {x}, {y} and {z}"]
-TEST_TEMPLATES = ["please go {z} {y} {x}", "the spot {x} {y} {z}", "bring the arm {y}, {x}, {z}",
-                  "could you head {x}, then {y}, {z}", "I want the hand {z} and {x} {y}"]
-OUT_OF_DOMAIN = ["bake a cake", "", "xyzzy", "sing me a song", "what is the capital of France",
-                 "asdf qwer zxcv", "open the fridge", "turn off the lights", "tell me a joke",
-                 "how are you today", "banana", "the quick brown fox jumps over the lazy dog",
-                 "delete all files", "order a pizza", "play some music", "qwertyuiop", "2 + 2",
-                 "will it rain tomorrow?", "call mom", "!!!"]
+PRIOR_TEMPLATES = [
+    "move to the {x} {y} {z}",
+    "go {x} and {y}, {z}",
+    "reach {z}, {x}, {y}",
+    "put the gripper {y} {x} {z}",
+    "place your hand {x}, {y} and {z}",
+]
+TEST_TEMPLATES = [
+    "please go {z} {y} {x}",
+    "the spot {x} {y} {z}",
+    "bring the arm {y}, {x}, {z}",
+    "could you head {x}, then {y}, {z}",
+    "I want the hand {z} and {x} {y}",
+]
+OUT_OF_DOMAIN = [
+    "bake a cake",
+    "",
+    "xyzzy",
+    "sing me a song",
+    "what is the capital of France",
+    "asdf qwer zxcv",
+    "open the fridge",
+    "turn off the lights",
+    "tell me a joke",
+    "how are you today",
+    "banana",
+    "the quick brown fox jumps over the lazy dog",
+    "delete all files",
+    "order a pizza",
+    "play some music",
+    "qwertyuiop",
+    "2 + 2",
+    "will it rain tomorrow?",
+    "call mom",
+    "!!!",
+]
 LEVEL_FRACTION = 2 / 3  # places sit at centre ± 2/3 of the box's half width
 
 
@@ -75,8 +113,10 @@ def _tidy(s: str) -> str:
 
 def goal_of(place, box) -> list[float]:
     low, high = box
-    return [round((lo + hi) / 2 + (level or 0) * LEVEL_FRACTION * (hi - lo) / 2, 4)
-            for level, lo, hi in zip(place, low, high, strict=True)]
+    return [
+        round((lo + hi) / 2 + (level or 0) * LEVEL_FRACTION * (hi - lo) / 2, 4)
+        for level, lo, hi in zip(place, low, high, strict=True)
+    ]
 
 
 def phrase(place, template: str, rng: random.Random, synonyms=None, omit_middle=0.5) -> str:
@@ -125,8 +165,10 @@ def main() -> None:
     for task, env_id in TASKS.items():
         box = box_of(env_id)
         corners = [p for p in places_of(box) if is_corner(p)]
-        train = [{"instruction": phrase(p, PRIOR_TEMPLATES[0], rng, synonyms=1), "goal": goal_of(p, box)}
-                 for p in corners]
+        train = [
+            {"instruction": phrase(p, PRIOR_TEMPLATES[0], rng, synonyms=1), "goal": goal_of(p, box)}
+            for p in corners
+        ]
         test, per_place = [], 12 if len(corners) == 8 else 24
         for p in corners:
             seen, added = {t["instruction"] for t in train}, 0

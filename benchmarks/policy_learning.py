@@ -9,6 +9,7 @@ Trains ``--tasks`` × ``--seeds`` here. Long runs are trained in the background 
 from the run's ``train_state.pt``. ``--keep`` keeps the runs already in the results file (of
 tasks and seeds not given again). Writes benchmarks/results/policy_learning.json and .png.
 """
+
 from __future__ import annotations
 
 import argparse
@@ -32,11 +33,19 @@ from torchrl_goalmap.training.policy import train_policy
 
 RECIPES = Path(__file__).parents[1] / "recipes"
 RECIPE = {"FetchReach-v4": RECIPES / "fetch_reach.yaml"}
-TASK_RECIPES = {"FetchReach-v4": RECIPES / "fetch_reach.yaml", "FetchPush-v4": RECIPES / "fetch_push.yaml",
-                "FetchPickAndPlace-v4": RECIPES / "fetch_pick_and_place.yaml",
-                "FetchSlide-v4": RECIPES / "fetch_slide.yaml"}
+TASK_RECIPES = {
+    "FetchReach-v4": RECIPES / "fetch_reach.yaml",
+    "FetchPush-v4": RECIPES / "fetch_push.yaml",
+    "FetchPickAndPlace-v4": RECIPES / "fetch_pick_and_place.yaml",
+    "FetchSlide-v4": RECIPES / "fetch_slide.yaml",
+}
 # the success each task is asked to reach (issue 3)
-TARGETS = {"FetchReach-v4": 0.95, "FetchPush-v4": 0.9, "FetchPickAndPlace-v4": 0.8, "FetchSlide-v4": 0.5}
+TARGETS = {
+    "FetchReach-v4": 0.95,
+    "FetchPush-v4": 0.9,
+    "FetchPickAndPlace-v4": 0.8,
+    "FetchSlide-v4": 0.5,
+}
 
 
 def settings_of(recipe) -> dict:
@@ -44,11 +53,17 @@ def settings_of(recipe) -> dict:
     resolved on the machine that reads the recipe (float32 or bfloat16), as training there would
     resolve it: give background runs an explicit precision, as benchmarks/results/ COMMANDs do."""
     r = recipe
-    out = {"batch_size": r.buffer.batch_size, "gamma": r.loss.gamma, "workers": r.collector.workers,
-           "envs_per_worker": r.collector.envs_per_worker, "collector": r.collector.kind,
-           "frames_per_batch": r.collector.frames_per_batch,
-           "updates_per_batch": r.optim.updates_per_batch, "update_precision": r.optim.precision,
-           "grasped_start": r.policy.grasped_start}
+    out = {
+        "batch_size": r.buffer.batch_size,
+        "gamma": r.loss.gamma,
+        "workers": r.collector.workers,
+        "envs_per_worker": r.collector.envs_per_worker,
+        "collector": r.collector.kind,
+        "frames_per_batch": r.collector.frames_per_batch,
+        "updates_per_batch": r.optim.updates_per_batch,
+        "update_precision": r.optim.precision,
+        "grasped_start": r.policy.grasped_start,
+    }
     if out["update_precision"] == AUTO:
         out["update_precision"] = "float32" if hidden_dtype(AUTO) is None else "bfloat16"
     return out
@@ -60,19 +75,28 @@ def variant_of(run: dict) -> str:
     if not st:
         return "recipe"
     precision = st.get("update_precision", "float32")  # runs recorded before it was a key: float32
-    return (f"batch {st['batch_size']}, gamma {st.get('gamma', 0.98)}, {st['workers']} workers x "
-            f"{st.get('envs_per_worker', 1)} envs, {st['updates_per_batch']} updates per "
-            f"{st['frames_per_batch']} steps" + ("" if precision == "float32" else f", {precision} updates")
-            # runs recorded before it was a key started as the task does
-            + (f", {st['grasped_start']:g} of episodes start grasped" if st.get("grasped_start") else ""))
+    return (
+        f"batch {st['batch_size']}, gamma {st.get('gamma', 0.98)}, {st['workers']} workers x "
+        f"{st.get('envs_per_worker', 1)} envs, {st['updates_per_batch']} updates per "
+        f"{st['frames_per_batch']} steps"
+        + ("" if precision == "float32" else f", {precision} updates")
+        # runs recorded before it was a key started as the task does
+        + (
+            f", {st['grasped_start']:g} of episodes start grasped"
+            if st.get("grasped_start")
+            else ""
+        )
+    )
 
 
 def evals_of(records: list[dict]) -> dict:
     """A run's evaluation curve, and the processors its wall seconds were measured on (runs
     recorded before evaluations named their machine have none)."""
     cpus = sorted({e["cpu"] for e in records if e.get("cpu")})
-    return {"evals": [{k: e[k] for k in ("env_steps", "wall_s", "success_rate")} for e in records],
-            **({"cpus": cpus} if cpus else {})}
+    return {
+        "evals": [{k: e[k] for k in ("env_steps", "wall_s", "success_rate")} for e in records],
+        **({"cpus": cpus} if cpus else {}),
+    }
 
 
 def summarise(task_runs: list[dict], target: float) -> dict:
@@ -85,30 +109,46 @@ def summarise(task_runs: list[dict], target: float) -> dict:
     reached = next((s for s, m in zip(common, median, strict=True) if m >= target - 1e-6), None)
     wall = {s: statistics.median(a[s]["wall_s"] for a in at) for s in common}
     last = common[-1] if common else None
-    return {"seeds": len(task_runs), "seed_ids": [r["seed"] for r in task_runs],
-            "eval_episodes": sorted({r.get("eval_episodes") for r in task_runs}),
-            "median_success": dict(zip(map(str, common), median, strict=True)),
-            "target": target, f"env_steps_to_median_{target}": reached,
-            "median_wall_s_at_target": wall.get(reached),
-            "wall_s_at_target_per_seed": [a[reached]["wall_s"] for a in at]
-            if reached is not None else None,
-            "last_common_env_steps": last,
-            "median_wall_s_at_last": wall.get(last),
-            "best_median_success": max(median) if median else None}
+    return {
+        "seeds": len(task_runs),
+        "seed_ids": [r["seed"] for r in task_runs],
+        "eval_episodes": sorted({r.get("eval_episodes") for r in task_runs}),
+        "median_success": dict(zip(map(str, common), median, strict=True)),
+        "target": target,
+        f"env_steps_to_median_{target}": reached,
+        "median_wall_s_at_target": wall.get(reached),
+        "wall_s_at_target_per_seed": [a[reached]["wall_s"] for a in at]
+        if reached is not None
+        else None,
+        "last_common_env_steps": last,
+        "median_wall_s_at_last": wall.get(last),
+        "best_median_success": max(median) if median else None,
+    }
 
 
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--tasks", nargs="*", default=["FetchReach-v4"])
-    parser.add_argument("--add-run", action="append", default=[], metavar="TASK:SEED:DIR",
-                        help="add a background run's evaluations (its train_state.pt)")
-    parser.add_argument("--keep", action="store_true", help="keep the runs already in the results file")
+    parser.add_argument(
+        "--add-run",
+        action="append",
+        default=[],
+        metavar="TASK:SEED:DIR",
+        help="add a background run's evaluations (its train_state.pt)",
+    )
+    parser.add_argument(
+        "--keep", action="store_true", help="keep the runs already in the results file"
+    )
     parser.add_argument("--seeds", type=int, default=3)
     parser.add_argument("--env-steps", type=int, default=5000)
     parser.add_argument("--eval-every", type=int, default=500)
     parser.add_argument("--eval-episodes", type=int, default=100)
-    parser.add_argument("--target", type=float, default=None,
-                        help="success level to report reaching (default: per task, TARGETS)")
+    parser.add_argument(
+        "--target",
+        type=float,
+        default=None,
+        help="success level to report reaching (default: per task, TARGETS)",
+    )
     parser.add_argument("overrides", nargs="*", help="recipe overrides, section.key=value")
     args = parser.parse_args(argv)
 
@@ -117,23 +157,47 @@ def main(argv=None) -> int:
         task, seed, run_dir = spec.split(":", 2)
         state = checkpoint.load(Path(run_dir) / TRAIN_STATE_FILE, checkpoint.TRAIN_STATE_FORMAT)
         recipe = load_recipe(Path(run_dir) / "recipe.yaml")
-        runs.append({"task": task, "seed": int(seed), "source": run_dir,
-                     "eval_episodes": recipe.evaluation.train_episodes,
-                     "settings": settings_of(recipe), **evals_of(state["evals"])})
+        runs.append(
+            {
+                "task": task,
+                "seed": int(seed),
+                "source": run_dir,
+                "eval_episodes": recipe.evaluation.train_episodes,
+                "settings": settings_of(recipe),
+                **evals_of(state["evals"]),
+            }
+        )
     for task in args.tasks:
         for seed in range(args.seeds):
-            recipe = load_recipe(RECIPE.get(task, RECIPES / "base.yaml"), [
-                f"env.task={task}", f"seed={seed}", f"collector.total_frames={args.env_steps}",
-                f"evaluation.every_frames={args.eval_every}",
-                f"evaluation.train_episodes={args.eval_episodes}", "evaluation.goal_pairs_episodes=0",
-                *args.overrides])
-            result = train_policy(recipe, progress=False, on_eval=lambda e, t=task, s=seed: print(t, s, e, flush=True))
-            runs.append({"task": task, "seed": seed, "eval_episodes": args.eval_episodes,
-                         "settings": settings_of(recipe), **evals_of(result.evals)})
+            recipe = load_recipe(
+                RECIPE.get(task, RECIPES / "base.yaml"),
+                [
+                    f"env.task={task}",
+                    f"seed={seed}",
+                    f"collector.total_frames={args.env_steps}",
+                    f"evaluation.every_frames={args.eval_every}",
+                    f"evaluation.train_episodes={args.eval_episodes}",
+                    "evaluation.goal_pairs_episodes=0",
+                    *args.overrides,
+                ],
+            )
+            result = train_policy(
+                recipe, progress=False, on_eval=lambda e, t=task, s=seed: print(t, s, e, flush=True)
+            )
+            runs.append(
+                {
+                    "task": task,
+                    "seed": seed,
+                    "eval_episodes": args.eval_episodes,
+                    "settings": settings_of(recipe),
+                    **evals_of(result.evals),
+                }
+            )
 
     previous = RESULTS / "policy_learning.json"
     this_command = "python benchmarks/policy_learning.py " + " ".join(
-        sys.argv[1:] if argv is None else argv)
+        sys.argv[1:] if argv is None else argv
+    )
     earlier_commands = []
     if args.keep and previous.exists():
         given = {(r["task"], r["seed"], variant_of(r)) for r in runs}
@@ -141,14 +205,16 @@ def main(argv=None) -> int:
         old = json.loads(previous.read_text())
         earlier_commands = old.get("earlier_commands", [])
         if old.get("command") != this_command:  # the same command again re-reads the same runs
-            earlier_commands = earlier_commands + [{"command": old.get("command"),
-                                                    "commit": old.get("commit")}]
+            earlier_commands = earlier_commands + [
+                {"command": old.get("command"), "commit": old.get("commit")}
+            ]
         for r in old["runs"]:
             r.setdefault("eval_episodes", old.get("eval_episodes"))
             # a run given again (same task, seed and settings, or the same run directory)
             # replaces its old entry
-            if (r["task"], r["seed"], variant_of(r)) not in given and \
-                    Path(r.get("source", "-")).resolve() not in sources:
+            if (r["task"], r["seed"], variant_of(r)) not in given and Path(
+                r.get("source", "-")
+            ).resolve() not in sources:
                 runs.append(r)
 
     for r in runs:
@@ -163,16 +229,26 @@ def main(argv=None) -> int:
         # the task's headline: the variant of the task's recipe as it is now, else the one with
         # the most seeds
         recipe_path = TASK_RECIPES.get(task)
-        current = variant_of({"settings": settings_of(load_recipe(recipe_path))}) \
-            if recipe_path is not None and recipe_path.exists() else None
-        main_variant = current if current in by_variant else \
-            max(by_variant, key=lambda v: len(by_variant[v]))
+        current = (
+            variant_of({"settings": settings_of(load_recipe(recipe_path))})
+            if recipe_path is not None and recipe_path.exists()
+            else None
+        )
+        main_variant = (
+            current if current in by_variant else max(by_variant, key=lambda v: len(by_variant[v]))
+        )
         summary[task] = {"variant": main_variant, **variants[task][main_variant]}
 
-    path = write_json("policy_learning.json", {
-        "command": this_command,
-        "earlier_commands": earlier_commands, "runs": runs, "summary": summary,
-        "variants": variants})
+    path = write_json(
+        "policy_learning.json",
+        {
+            "command": this_command,
+            "earlier_commands": earlier_commands,
+            "runs": runs,
+            "summary": summary,
+            "variants": variants,
+        },
+    )
 
     tasks = list(summary)
     fig, axes = plt.subplots(len(tasks), 2, figsize=(13, 4 * len(tasks)), squeeze=False)
@@ -193,17 +269,20 @@ def main(argv=None) -> int:
             ax.set_title(task, fontsize=9)
             ax.set_ylim(-0.02, 1.02)
             ax.grid(alpha=0.3)
-        row[0].xaxis.set_major_formatter(FuncFormatter(
-            lambda x, _: f"{x / 1000:.0f}k" if abs(x) >= 10_000 else f"{x:.0f}"))
+        row[0].xaxis.set_major_formatter(
+            FuncFormatter(lambda x, _: f"{x / 1000:.0f}k" if abs(x) >= 10_000 else f"{x:.0f}")
+        )
         # beside the row, not over its curves
-        legend = row[1].legend(fontsize=6, loc="upper left", bbox_to_anchor=(1.02, 1.0),
-                               borderaxespad=0)
+        legend = row[1].legend(
+            fontsize=6, loc="upper left", bbox_to_anchor=(1.02, 1.0), borderaxespad=0
+        )
         legend.set_in_layout(False)  # the axes keep their size; the saved image widens instead
         legends.append(legend)
     fig.suptitle("DDPG + HER (torchrl_goalmap)")
     fig.tight_layout(rect=(0, 0, 1, 0.98))  # room for the title
-    fig.savefig(RESULTS / "policy_learning.png", dpi=120, bbox_inches="tight",
-                bbox_extra_artists=legends)
+    fig.savefig(
+        RESULTS / "policy_learning.png", dpi=120, bbox_inches="tight", bbox_extra_artists=legends
+    )
     print(f"wrote {path}")
     print(summary)
     return 0

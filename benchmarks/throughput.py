@@ -29,6 +29,7 @@ every choice torchrl_goalmap's update makes (one fused Adam for both networks, o
 
 Writes benchmarks/results/throughput.json and throughput.png.
 """
+
 from __future__ import annotations
 
 import argparse
@@ -86,8 +87,9 @@ def _gym(task: str, goalmap_readout: bool) -> gym.Env:
     return gym.make(task)
 
 
-def raw_gymnasium(task: str, steps: int, envs: int = 1, goalmap_readout: bool = False,
-                  share_model: bool = False) -> float:
+def raw_gymnasium(
+    task: str, steps: int, envs: int = 1, goalmap_readout: bool = False, share_model: bool = False
+) -> float:
     """Steps/s of ``envs`` gymnasium envs stepped in turn with random actions, on one core: one
     plain gymnasium env is the headline's baseline; with ``goalmap_readout`` the env as
     torchrl_goalmap makes it; ``envs`` of those with ``share_model`` are a worker's simulators
@@ -117,8 +119,9 @@ def raw_gymnasium_concurrent(task: str, steps: int, processes: int) -> list[floa
     ``processes``-worker collector. Not the headline ratio's baseline (that is one raw loop)."""
     ctx = mp.get_context("spawn")
     barrier, out = ctx.Barrier(processes), ctx.Queue()
-    procs = [ctx.Process(target=_raw_process, args=(task, steps, barrier, out))
-             for _ in range(processes)]
+    procs = [
+        ctx.Process(target=_raw_process, args=(task, steps, barrier, out)) for _ in range(processes)
+    ]
     for proc in procs:
         proc.start()
     rates = [out.get(timeout=600) for _ in procs]
@@ -127,21 +130,30 @@ def raw_gymnasium_concurrent(task: str, steps: int, processes: int) -> list[floa
     return rates
 
 
-def training_path(task: str, steps: int, workers: int, envs: int = 1, episodes: int = 1,
-                  share_model: bool = True) -> float:
+def training_path(
+    task: str, steps: int, workers: int, envs: int = 1, episodes: int = 1, share_model: bool = True
+) -> float:
     """Env steps/s of the training path's collector (exploration policy included), ``workers``
     processes of ``envs`` envs each, ``episodes`` episodes per env per batch, at least 4
     batches; ``share_model``: ``collector.share_model`` (False: a MuJoCo model per env)."""
     per_batch = 50 * workers * envs * episodes
     steps = max(steps, 4 * per_batch)
-    recipe = load_recipe(None, [f"env.task={task}", f"collector.workers={workers}",
-                                f"collector.envs_per_worker={envs}",
-                                f"collector.frames_per_batch={per_batch}",
-                                f"collector.share_model={str(share_model).lower()}"])
+    recipe = load_recipe(
+        None,
+        [
+            f"env.task={task}",
+            f"collector.workers={workers}",
+            f"collector.envs_per_worker={envs}",
+            f"collector.frames_per_batch={per_batch}",
+            f"collector.share_model={str(share_model).lower()}",
+        ],
+    )
     env = make_env(task, seed=0)
     agent = make_agent(env)
-    policy = TensorDictSequential(agent.actor.collection_copy(NormalizerSnapshot(agent.normalizer)),
-                                  GaussianEpsilonNoise(env.action_spec))
+    policy = TensorDictSequential(
+        agent.actor.collection_copy(NormalizerSnapshot(agent.normalizer)),
+        GaussianEpsilonNoise(env.action_spec),
+    )
     collector = make_collector(env, task, 0, policy, recipe.collector, steps + 2 * per_batch)
     it = iter(collector)
     next(it)  # start-up (process spawn, first reset) is not throughput
@@ -165,15 +177,39 @@ class PlainDDPG:
     torchrl_goalmap's ``ForeachSoftUpdate`` (else a ``lerp_`` per tensor, as one writes it).
     """
 
-    def __init__(self, obs_dim, goal_dim, act_dim, gamma=0.98, cells=256, foreach=None,
-                 fused=None, compile=False, inplace_relu=False, one_adam=False,
-                 inplace_arith=False, foreach_polyak=False):
+    def __init__(
+        self,
+        obs_dim,
+        goal_dim,
+        act_dim,
+        gamma=0.98,
+        cells=256,
+        foreach=None,
+        fused=None,
+        compile=False,
+        inplace_relu=False,
+        one_adam=False,
+        inplace_arith=False,
+        foreach_polyak=False,
+    ):
         def mlp(i, o):
             def relu():
                 return nn.ReLU(inplace=inplace_relu)
-            return nn.Sequential(nn.Linear(i, cells), relu(), nn.Linear(cells, cells), relu(),
-                                 nn.Linear(cells, cells), relu(), nn.Linear(cells, o))
-        self.actor, self.critic = mlp(obs_dim + goal_dim, act_dim), mlp(obs_dim + goal_dim + act_dim, 1)
+
+            return nn.Sequential(
+                nn.Linear(i, cells),
+                relu(),
+                nn.Linear(cells, cells),
+                relu(),
+                nn.Linear(cells, cells),
+                relu(),
+                nn.Linear(cells, o),
+            )
+
+        self.actor, self.critic = (
+            mlp(obs_dim + goal_dim, act_dim),
+            mlp(obs_dim + goal_dim + act_dim, 1),
+        )
         self.actor_t, self.critic_t = copy.deepcopy(self.actor), copy.deepcopy(self.critic)
         adam = {"foreach": foreach, "fused": fused}
         # one_adam: as torchrl_goalmap's updater, one Adam (one parameter group) for both networks
@@ -181,7 +217,9 @@ class PlainDDPG:
         # actor loss reads them; else an Adam per network and a backward per loss
         self.one_adam = one_adam
         if one_adam:
-            self.oa = torch.optim.Adam([*self.actor.parameters(), *self.critic.parameters()], 1e-3, **adam)
+            self.oa = torch.optim.Adam(
+                [*self.actor.parameters(), *self.critic.parameters()], 1e-3, **adam
+            )
             self.critic_params = list(self.critic.parameters())
         else:
             self.oa = torch.optim.Adam(self.actor.parameters(), 1e-3, **adam)
@@ -209,7 +247,12 @@ class PlainDDPG:
             a2 = torch.tanh(self.actor_t(x2))
             q2 = self.critic_t(torch.cat([x2, a2], -1))
             if self.inplace_arith:
-                target = q2.masked_fill_(d, 0.0).mul_(self.gamma).add_(r).clamp_(-1 / (1 - self.gamma), 0)
+                target = (
+                    q2.masked_fill_(d, 0.0)
+                    .mul_(self.gamma)
+                    .add_(r)
+                    .clamp_(-1 / (1 - self.gamma), 0)
+                )
             else:
                 target = (r + self.gamma * q2.masked_fill(d, 0.0)).clamp(-1 / (1 - self.gamma), 0)
         loss_c = (self.critic(torch.cat([x, a], -1)) - target).pow(2).mean()
@@ -251,7 +294,8 @@ class PlainDDPG:
             if "_lerp_lists" not in self.__dict__:
                 self._lerp_lists = (
                     [*self.actor_t.parameters(), *self.critic_t.parameters()],
-                    [*self.actor.parameters(), *self.critic.parameters()])
+                    [*self.actor.parameters(), *self.critic.parameters()],
+                )
             torch._foreach_lerp_(*self._lerp_lists, tau)
             return
         for net, tgt in ((self.actor, self.actor_t), (self.critic, self.critic_t)):
@@ -262,8 +306,15 @@ class PlainDDPG:
 def plain_inputs(batch) -> tuple[torch.Tensor, ...]:
     """``PlainDDPG.update``'s arguments from a TorchRL batch: observation, goal, action, reward,
     next observation, next goal, terminated."""
-    return (batch[keys.OBSERVATION], batch[keys.GOAL], batch[keys.ACTION], batch["next", keys.REWARD],
-            batch["next", keys.OBSERVATION], batch["next", keys.GOAL], batch["next", "terminated"])
+    return (
+        batch[keys.OBSERVATION],
+        batch[keys.GOAL],
+        batch[keys.ACTION],
+        batch["next", keys.REWARD],
+        batch["next", keys.OBSERVATION],
+        batch["next", keys.GOAL],
+        batch["next", "terminated"],
+    )
 
 
 def time_ms(fn, repeats: int, warmup: int = 3) -> float:
@@ -314,8 +365,16 @@ def update_times(task: str, repeats: int, batch_size: int = 256, rounds: int = 2
     plain_same_ops = PlainDDPG(obs_dim, goal_dim, act_dim, fused=True, inplace_relu=True)
     plain_compiled = PlainDDPG(obs_dim, goal_dim, act_dim, fused=True, compile=True)
     # and with each of goalmap's choices: one fused Adam for both networks, one backward
-    plain_as_goalmap = PlainDDPG(obs_dim, goal_dim, act_dim, fused=True, inplace_relu=True,
-                                 one_adam=True, inplace_arith=True, foreach_polyak=True)
+    plain_as_goalmap = PlainDDPG(
+        obs_dim,
+        goal_dim,
+        act_dim,
+        fused=True,
+        inplace_relu=True,
+        one_adam=True,
+        inplace_arith=True,
+        foreach_polyak=True,
+    )
     t = plain_inputs(batch)
     cycle = 40
 
@@ -347,27 +406,32 @@ def update_times(task: str, repeats: int, batch_size: int = 256, rounds: int = 2
 
     # goalmap runs between its two closest plain variants, seconds apart in every round (a
     # round of all eight lasts ~10 s; the shared machine's load changes within that)
-    variants = {"torchrl_ddpg_loss": torchrl_loss_cycle, "plain_torch": plain_cycle,
-                "plain_torch_foreach_adam": lambda: plain_cycle(plain_foreach),
-                "plain_torch_fused_adam": lambda: plain_cycle(plain_fused),
-                "plain_torch_compiled_fused_adam": lambda: plain_cycle(plain_compiled),
-                "plain_torch_fused_adam_inplace_relu": lambda: plain_cycle(plain_same_ops),
-                "goalmap": goalmap_cycle,
-                "plain_torch_as_goalmap": lambda: plain_cycle(plain_as_goalmap)}
+    variants = {
+        "torchrl_ddpg_loss": torchrl_loss_cycle,
+        "plain_torch": plain_cycle,
+        "plain_torch_foreach_adam": lambda: plain_cycle(plain_foreach),
+        "plain_torch_fused_adam": lambda: plain_cycle(plain_fused),
+        "plain_torch_compiled_fused_adam": lambda: plain_cycle(plain_compiled),
+        "plain_torch_fused_adam_inplace_relu": lambda: plain_cycle(plain_same_ops),
+        "goalmap": goalmap_cycle,
+        "plain_torch_as_goalmap": lambda: plain_cycle(plain_as_goalmap),
+    }
     t0 = time.perf_counter()
     plain_compiled.update(*t)  # compiles
     compile_s = time.perf_counter() - t0
     out = {name: [] for name in variants}
     cycles = 1  # per round (results up to 05f01ce: 7 rounds of repeats // 40 = 5 cycles each)
     for i in range(rounds):
-        for name in (list(variants) if i % 2 == 0 else list(variants)[::-1]):
+        for name in list(variants) if i % 2 == 0 else list(variants)[::-1]:
             out[name].append(time_ms(variants[name], cycles, warmup=1) / cycle)
     rb = make_her_buffer(100_000, batch_size)
     rb.extend(env.rollout(5000, break_when_any_done=False).reshape(-1))
     rb.sample()
     return {k: statistics.median(v) for k, v in out.items()} | {
-        f"her_sample_{batch_size}": time_ms(rb.sample, repeats), "compile_s": compile_s,
-        "per_round_ms": out}
+        f"her_sample_{batch_size}": time_ms(rb.sample, repeats),
+        "compile_s": compile_s,
+        "per_round_ms": out,
+    }
 
 
 def training_loop(task: str, steps: int, workers: int, envs: int) -> dict:
@@ -381,14 +445,23 @@ def training_loop(task: str, steps: int, workers: int, envs: int) -> dict:
     runs = [("sync", 1), ("async", 1)] + ([("sync", envs)] if envs > 1 else [])
     for mode, k in runs:
         frames = 100 * workers * k if mode == "sync" else 100 * k
-        recipe = load_recipe(None, [f"env.task={task}", f"collector.workers={workers}",
-                                    f"collector.envs_per_worker={k}",
-                                    f"collector.frames_per_batch={frames}",
-                                    f"optim.updates_per_batch={frames // 5}",
-                                    "buffer.batch_size=1024",
-                                    f"collector.total_frames={steps}", "evaluation.every_frames=0",
-                                    "evaluation.train_episodes=1", "evaluation.goal_pairs_episodes=0",
-                                    "buffer.size=100000", f"collector.kind={mode}"])
+        recipe = load_recipe(
+            None,
+            [
+                f"env.task={task}",
+                f"collector.workers={workers}",
+                f"collector.envs_per_worker={k}",
+                f"collector.frames_per_batch={frames}",
+                f"optim.updates_per_batch={frames // 5}",
+                "buffer.batch_size=1024",
+                f"collector.total_frames={steps}",
+                "evaluation.every_frames=0",
+                "evaluation.train_episodes=1",
+                "evaluation.goal_pairs_episodes=0",
+                "buffer.size=100000",
+                f"collector.kind={mode}",
+            ],
+        )
         result = train_policy(recipe, progress=False)
         name = mode if k == 1 else f"{mode}_{k}_envs_per_worker"
         out[name] = result.env_steps / result.wall_time_s
@@ -409,21 +482,32 @@ def _update_row(updates: dict, batch_size: int, threads: int) -> dict:
     # PyTorch with every one of goalmap's choices (one fused Adam, one backward: the same
     # operations). Medians of the in-round ratios (results before 2026-12-15: the ratio of the
     # two medians; the last two ratios are newer).
-    ratios = {"goalmap_over_plain_torch": _round_ratio(updates, "goalmap", "plain_torch"),
-              "goalmap_over_plain_torch_same_adam": _round_ratio(updates, "goalmap",
-                                                                 "plain_torch_fused_adam"),
-              "goalmap_over_plain_torch_same_ops": _round_ratio(
-                  updates, "goalmap", "plain_torch_fused_adam_inplace_relu"),
-              "goalmap_over_plain_torch_as_goalmap": _round_ratio(
-                  updates, "goalmap", "plain_torch_as_goalmap"),
-              # the fastest round's over the fastest round's: the shared machine's load only
-              # ever slows a cycle down, so each variant's minimum is its least disturbed time
-              "goalmap_over_plain_torch_as_goalmap_fastest_rounds": min(
-                  updates["per_round_ms"]["goalmap"]) / min(
-                  updates["per_round_ms"]["plain_torch_as_goalmap"])}
-    return {**updates, **ratios, "batch_size": batch_size, "torch_threads": threads,
-            "measured_as": f"cycles of 40 updates (batch {batch_size}) + 1 target update, / 40; "
-                           f"{len(updates['per_round_ms']['goalmap'])} interleaved rounds"}
+    ratios = {
+        "goalmap_over_plain_torch": _round_ratio(updates, "goalmap", "plain_torch"),
+        "goalmap_over_plain_torch_same_adam": _round_ratio(
+            updates, "goalmap", "plain_torch_fused_adam"
+        ),
+        "goalmap_over_plain_torch_same_ops": _round_ratio(
+            updates, "goalmap", "plain_torch_fused_adam_inplace_relu"
+        ),
+        "goalmap_over_plain_torch_as_goalmap": _round_ratio(
+            updates, "goalmap", "plain_torch_as_goalmap"
+        ),
+        # the fastest round's over the fastest round's: the shared machine's load only
+        # ever slows a cycle down, so each variant's minimum is its least disturbed time
+        "goalmap_over_plain_torch_as_goalmap_fastest_rounds": min(
+            updates["per_round_ms"]["goalmap"]
+        )
+        / min(updates["per_round_ms"]["plain_torch_as_goalmap"]),
+    }
+    return {
+        **updates,
+        **ratios,
+        "batch_size": batch_size,
+        "torch_threads": threads,
+        "measured_as": f"cycles of 40 updates (batch {batch_size}) + 1 target update, / 40; "
+        f"{len(updates['per_round_ms']['goalmap'])} interleaved rounds",
+    }
 
 
 def plot(result: dict) -> None:
@@ -433,15 +517,22 @@ def plot(result: dict) -> None:
     by_k = collect["by_envs_per_worker"]
     fig, axes = plt.subplots(1, 2, figsize=(13, 4.5))
     names = ["raw\ngymnasium\n(1 core)", "training\npath\n1 worker"] + [
-        f"{w} workers\nx {kk} envs" for kk in by_k]
-    heights = [raw, collect["training_path_1_worker_1_env"]] + [v["steps_per_s"] for v in by_k.values()]
+        f"{w} workers\nx {kk} envs" for kk in by_k
+    ]
+    heights = [raw, collect["training_path_1_worker_1_env"]] + [
+        v["steps_per_s"] for v in by_k.values()
+    ]
     k = collect["envs_per_worker"]
     if "raw_gymnasium_concurrent" in collect:  # older results lack these
         names.insert(1, f"raw x {w}\nat once")
         heights.insert(1, sum(collect["raw_gymnasium_concurrent"]))
         in_turn = collect.get(f"raw_goalmap_env_{k}_envs_in_turn_one_model")
-        names.insert(2, f"goalmap's env,\n{k} in turn,\none model\n(1 core)" if in_turn
-                     else f"raw, {k} envs\nin turn\n(1 core)")
+        names.insert(
+            2,
+            f"goalmap's env,\n{k} in turn,\none model\n(1 core)"
+            if in_turn
+            else f"raw, {k} envs\nin turn\n(1 core)",
+        )
         heights.insert(2, in_turn or collect[f"raw_gymnasium_{k}_envs_in_turn"])
     if "raw_goalmap_env" in collect:  # results after 9b2497c
         names.insert(1, "goalmap's\nenv, raw\n(1 core)")
@@ -453,16 +544,21 @@ def plot(result: dict) -> None:
     axes[0].axhline(raw * w, color="k", ls="--", lw=1, label=f"raw x {w} cores")
     axes[0].legend()
     axes[0].set_ylabel(f"{result['task']} steps/s")
-    bars = {"plain_torch": "plain\nPyTorch", "plain_torch_foreach_adam": "plain\nforeach\nAdam",
-            "plain_torch_fused_adam": "plain\nfused\nAdam",
-            "plain_torch_fused_adam_inplace_relu": "plain\nfused Adam,\nin-place\nReLU",
-            "plain_torch_compiled_fused_adam": "plain\ncompiled,\nfused Adam",
-            "plain_torch_as_goalmap": "plain, every\ngoalmap\nchoice",
-            "torchrl_ddpg_loss": "TorchRL\nDDPGLoss\n.forward", "goalmap": "torchrl_\ngoalmap"}
+    bars = {
+        "plain_torch": "plain\nPyTorch",
+        "plain_torch_foreach_adam": "plain\nforeach\nAdam",
+        "plain_torch_fused_adam": "plain\nfused\nAdam",
+        "plain_torch_fused_adam_inplace_relu": "plain\nfused Adam,\nin-place\nReLU",
+        "plain_torch_compiled_fused_adam": "plain\ncompiled,\nfused Adam",
+        "plain_torch_as_goalmap": "plain, every\ngoalmap\nchoice",
+        "torchrl_ddpg_loss": "TorchRL\nDDPGLoss\n.forward",
+        "goalmap": "torchrl_\ngoalmap",
+    }
     bars = {label: updates[key] for key, label in bars.items() if key in updates}  # older: fewer
     axes[1].bar(list(bars), list(bars.values()))
-    axes[1].set_ylabel(f"one DDPG update, batch {updates['batch_size']}, "
-                       f"{updates['torch_threads']} threads (ms)")
+    axes[1].set_ylabel(
+        f"one DDPG update, batch {updates['batch_size']}, {updates['torch_threads']} threads (ms)"
+    )
     for ax in axes:
         ax.tick_params(axis="x", labelsize=8)
     fig.tight_layout()
@@ -474,17 +570,35 @@ def main(argv=None) -> int:
     parser.add_argument("--task", default="FetchPush-v4")
     parser.add_argument("--steps", type=int, default=5000)
     parser.add_argument("--workers", type=int, default=2)
-    parser.add_argument("--envs-per-worker", default="2,8,32,64",
-                        help="comma list of envs per worker; the last is the headline")
-    parser.add_argument("--episodes-per-batch", type=int, default=1,
-                        help="episodes per env in each collected batch (a sync point each)")
+    parser.add_argument(
+        "--envs-per-worker",
+        default="2,8,32,64",
+        help="comma list of envs per worker; the last is the headline",
+    )
+    parser.add_argument(
+        "--episodes-per-batch",
+        type=int,
+        default=1,
+        help="episodes per env in each collected batch (a sync point each)",
+    )
     parser.add_argument("--repeats", type=int, default=200)
-    parser.add_argument("--rounds", type=int, default=5,
-                        help="raw / training path / raw rounds for the headline ratio (median)")
-    parser.add_argument("--update-rounds", type=int, default=21,
-                        help="interleaved rounds of the update timings (ratios: in-round median)")
-    parser.add_argument("--replot", action="store_true",
-                        help="only redraw throughput.png from the committed throughput.json")
+    parser.add_argument(
+        "--rounds",
+        type=int,
+        default=5,
+        help="raw / training path / raw rounds for the headline ratio (median)",
+    )
+    parser.add_argument(
+        "--update-rounds",
+        type=int,
+        default=21,
+        help="interleaved rounds of the update timings (ratios: in-round median)",
+    )
+    parser.add_argument(
+        "--replot",
+        action="store_true",
+        help="only redraw throughput.png from the committed throughput.json",
+    )
     args = parser.parse_args(argv)
     if args.replot:
         plot(json.loads((RESULTS / "throughput.json").read_text()))
@@ -509,24 +623,37 @@ def main(argv=None) -> int:
         before = raw_gymnasium(args.task, args.steps)
         same_before = raw_gymnasium(args.task, args.steps, goalmap_readout=True)
         paths = {}
-        for share in ((True, False) if i % 2 == 0 else (False, True)):
-            paths[share] = training_path(args.task, args.steps, w, k, args.episodes_per_batch,
-                                         share_model=share)
+        for share in (True, False) if i % 2 == 0 else (False, True):
+            paths[share] = training_path(
+                args.task, args.steps, w, k, args.episodes_per_batch, share_model=share
+            )
         same_after = raw_gymnasium(args.task, args.steps, goalmap_readout=True)
         after = raw_gymnasium(args.task, args.steps)
         raw_round, same_round = (before + after) / 2, (same_before + same_after) / 2
-        rounds.append({"raw_before": before, "training_path": paths[True], "raw_after": after,
-                       "ratio_per_core_to_raw": paths[True] / w / raw_round,
-                       "training_path_own_models": paths[False],
-                       "ratio_per_core_to_raw_own_models": paths[False] / w / raw_round,
-                       "raw_goalmap_env_before_after": [same_before, same_after],
-                       "ratio_per_core_to_raw_goalmap_env": paths[True] / w / same_round})
+        rounds.append(
+            {
+                "raw_before": before,
+                "training_path": paths[True],
+                "raw_after": after,
+                "ratio_per_core_to_raw": paths[True] / w / raw_round,
+                "training_path_own_models": paths[False],
+                "ratio_per_core_to_raw_own_models": paths[False] / w / raw_round,
+                "raw_goalmap_env_before_after": [same_before, same_after],
+                "ratio_per_core_to_raw_goalmap_env": paths[True] / w / same_round,
+            }
+        )
     ratio = statistics.median(r["ratio_per_core_to_raw"] for r in rounds)
     middle = min(rounds, key=lambda r: abs(r["ratio_per_core_to_raw"] - ratio))  # the median round
-    raw_before, vector, raw_after = middle["raw_before"], middle["training_path"], middle["raw_after"]
+    raw_before, vector, raw_after = (
+        middle["raw_before"],
+        middle["training_path"],
+        middle["raw_after"],
+    )
     raw = (raw_before + raw_after) / 2
     single = training_path(args.task, args.steps, 1)
-    by_k = {kk: training_path(args.task, args.steps, w, kk, args.episodes_per_batch) for kk in ks[:-1]}
+    by_k = {
+        kk: training_path(args.task, args.steps, w, kk, args.episodes_per_batch) for kk in ks[:-1]
+    }
     by_k[k] = vector
     concurrent = raw_gymnasium_concurrent(args.task, args.steps, w) if w > 1 else None
     raw_k = raw_gymnasium(args.task, args.steps, k, goalmap_readout=True, share_model=True)
@@ -538,35 +665,56 @@ def main(argv=None) -> int:
     torch.set_num_threads(1)
     updates_256 = update_times(args.task, args.repeats, 256, args.update_rounds)
     torch.set_num_threads(cores)
-    collect = {"raw_gymnasium": raw, "training_path": vector, "workers": w, "envs_per_worker": k,
-               "training_path_per_worker": vector / w,
-               "ratio_per_core_to_raw": ratio,
-               "ratio_per_core_to_raw_own_models": statistics.median(
-                   r["ratio_per_core_to_raw_own_models"] for r in rounds),
-               "raw_goalmap_env": statistics.mean(middle["raw_goalmap_env_before_after"]),
-               "ratio_per_core_to_raw_goalmap_env": statistics.median(
-                   r["ratio_per_core_to_raw_goalmap_env"] for r in rounds),
-               "training_path_own_models": middle["training_path_own_models"],
-               "raw_gymnasium_before_after": [raw_before, raw_after],
-               "rounds": rounds,
-               "by_envs_per_worker": {str(kk): {"steps_per_s": v, "ratio_per_core_to_raw": v / w / raw}
-                                      for kk, v in by_k.items()},
-               "training_path_1_worker_1_env": single,
-               "episodes_per_env_per_batch": args.episodes_per_batch}
-    collect |= {f"raw_goalmap_env_{k}_envs_in_turn_one_model": raw_k,
-                "ratio_per_core_to_raw_goalmap_envs_in_turn": vector / w / raw_k}
+    collect = {
+        "raw_gymnasium": raw,
+        "training_path": vector,
+        "workers": w,
+        "envs_per_worker": k,
+        "training_path_per_worker": vector / w,
+        "ratio_per_core_to_raw": ratio,
+        "ratio_per_core_to_raw_own_models": statistics.median(
+            r["ratio_per_core_to_raw_own_models"] for r in rounds
+        ),
+        "raw_goalmap_env": statistics.mean(middle["raw_goalmap_env_before_after"]),
+        "ratio_per_core_to_raw_goalmap_env": statistics.median(
+            r["ratio_per_core_to_raw_goalmap_env"] for r in rounds
+        ),
+        "training_path_own_models": middle["training_path_own_models"],
+        "raw_gymnasium_before_after": [raw_before, raw_after],
+        "rounds": rounds,
+        "by_envs_per_worker": {
+            str(kk): {"steps_per_s": v, "ratio_per_core_to_raw": v / w / raw}
+            for kk, v in by_k.items()
+        },
+        "training_path_1_worker_1_env": single,
+        "episodes_per_env_per_batch": args.episodes_per_batch,
+    }
+    collect |= {
+        f"raw_goalmap_env_{k}_envs_in_turn_one_model": raw_k,
+        "ratio_per_core_to_raw_goalmap_envs_in_turn": vector / w / raw_k,
+    }
     if concurrent:
         per_core = statistics.mean(concurrent)
-        collect |= {"raw_gymnasium_concurrent_per_core": per_core,
-                    "raw_gymnasium_concurrent": concurrent,
-                    "ratio_per_core_to_raw_concurrent": vector / w / per_core}
-    path = write_json("throughput.json", {
-        "command": "python benchmarks/throughput.py " + " ".join(sys.argv[1:] if argv is None else argv),
-        "task": args.task, "steps": args.steps,
-        "collect_steps_per_s": collect,
-        "update_ms": {**_update_row(updates, 1024, cores), "batch_256_1_thread": _update_row(updates_256, 256, 1)},
-        "training_loop_steps_per_s": loop,
-    })
+        collect |= {
+            "raw_gymnasium_concurrent_per_core": per_core,
+            "raw_gymnasium_concurrent": concurrent,
+            "ratio_per_core_to_raw_concurrent": vector / w / per_core,
+        }
+    path = write_json(
+        "throughput.json",
+        {
+            "command": "python benchmarks/throughput.py "
+            + " ".join(sys.argv[1:] if argv is None else argv),
+            "task": args.task,
+            "steps": args.steps,
+            "collect_steps_per_s": collect,
+            "update_ms": {
+                **_update_row(updates, 1024, cores),
+                "batch_256_1_thread": _update_row(updates_256, 256, 1),
+            },
+            "training_loop_steps_per_s": loop,
+        },
+    )
     plot(json.loads(path.read_text()))
     print(f"wrote {path}")
     print(collect, updates, loop)

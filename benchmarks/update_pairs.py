@@ -21,6 +21,7 @@ the minima's ratio is reported (quartiles are not: under this VM's bursts an upd
 bimodal, and a quartile can fall in either mode). At batch 8 the arithmetic is small and
 the difference is Python overhead. Writes benchmarks/results/update_pairs.json and .png.
 """
+
 from __future__ import annotations
 
 import argparse
@@ -58,11 +59,17 @@ def pairs(batch_size: int, n: int) -> dict:
     loss = GoalDDPGLoss(agent.actor, agent.critic)
     updater_recipe = load_recipe(None, [f"env.task={TASK}"])
     updater = DDPGUpdater.from_recipe(loss, updater_recipe)
-    dims = batch[keys.OBSERVATION].shape[-1], batch[keys.GOAL].shape[-1], batch[keys.ACTION].shape[-1]
-    plain = PlainDDPG(*dims, fused=True, inplace_relu=True, one_adam=True, inplace_arith=True,
-                      foreach_polyak=True)
-    on_ours = PlainDDPG(*dims, fused=True, inplace_relu=True, one_adam=True, inplace_arith=True,
-                        foreach_polyak=True)
+    dims = (
+        batch[keys.OBSERVATION].shape[-1],
+        batch[keys.GOAL].shape[-1],
+        batch[keys.ACTION].shape[-1],
+    )
+    plain = PlainDDPG(
+        *dims, fused=True, inplace_relu=True, one_adam=True, inplace_arith=True, foreach_polyak=True
+    )
+    on_ours = PlainDDPG(
+        *dims, fused=True, inplace_relu=True, one_adam=True, inplace_arith=True, foreach_polyak=True
+    )
     # the control runs on networks and an Adam goalmap builds, not on the very ones goalmap's
     # variant trains: each set of networks sees as many updates (results up to 1f5c3fe: the
     # same objects, which then saw twice as many; see throughput.update_times)
@@ -73,8 +80,11 @@ def pairs(batch_size: int, n: int) -> dict:
     on_ours.actor_t, on_ours.critic_t = target_actor.mlp, target_critic.mlp
     on_ours.oa, on_ours.critic_params = ours_updater.optim, list(on_ours.critic.parameters())
     t = plain_inputs(batch)
-    calls = {"goalmap": lambda: updater.update(batch), "plain_torch_as_goalmap": lambda: plain.update(*t),
-             "plain_code_on_goalmap_networks": lambda: on_ours.update(*t)}
+    calls = {
+        "goalmap": lambda: updater.update(batch),
+        "plain_torch_as_goalmap": lambda: plain.update(*t),
+        "plain_code_on_goalmap_networks": lambda: on_ours.update(*t),
+    }
     for _ in range(20):  # warm-up
         for call in calls.values():
             call()
@@ -84,7 +94,7 @@ def pairs(batch_size: int, n: int) -> dict:
     gc.disable()
     try:
         for i in range(n):
-            for name in (VARIANTS if i % 2 == 0 else VARIANTS[::-1]):
+            for name in VARIANTS if i % 2 == 0 else VARIANTS[::-1]:
                 t0 = clock()
                 calls[name]()
                 times[name].append(clock() - t0)
@@ -95,13 +105,19 @@ def pairs(batch_size: int, n: int) -> dict:
     finally:
         gc.enable()
     base = times["plain_torch_as_goalmap"]
-    out = {"pairs": n, "ms": {name: {"min": min(v) * 1e3, "median": statistics.median(v) * 1e3}
-                              for name, v in times.items()}}
+    out = {
+        "pairs": n,
+        "ms": {
+            name: {"min": min(v) * 1e3, "median": statistics.median(v) * 1e3}
+            for name, v in times.items()
+        },
+    }
     for name in ("goalmap", "plain_code_on_goalmap_networks"):
         v = times[name]
         out[f"{name}_over_plain"] = {
             "paired_median": statistics.median(a / b for a, b in zip(v, base, strict=True)),
-            "min_over_min": min(v) / min(base)}
+            "min_over_min": min(v) / min(base),
+        }
     return out
 
 
@@ -114,8 +130,14 @@ def plot(result: dict, out_name: str = "update_pairs") -> None:
         for k, stat in enumerate(stats):
             xs = [i + (j * len(stats) + k - 1.5) * width for i in range(len(sizes))]
             ys = [result["by_batch_size"][s][f"{name}_over_plain"][stat] for s in sizes]
-            ax.bar(xs, ys, width, label=f"{name}: {stat.replace('_', ' ')}",
-                   color=f"C{j}", alpha=0.4 + 0.3 * k)
+            ax.bar(
+                xs,
+                ys,
+                width,
+                label=f"{name}: {stat.replace('_', ' ')}",
+                color=f"C{j}",
+                alpha=0.4 + 0.3 * k,
+            )
     ax.axhline(1.0, color="k", lw=1)
     ax.set_xticks(range(len(sizes)), [f"batch {s}" for s in sizes])
     ax.set_ylabel("time over plain PyTorch with every goalmap choice")
@@ -130,15 +152,25 @@ def main(argv=None) -> int:
     parser.add_argument("--batch-sizes", default="8,256")
     parser.add_argument("--pairs", type=int, default=400)
     parser.add_argument("--threads", type=int, default=1)
-    parser.add_argument("--out-name", default="update_pairs",
-                        help="results/<name>.json and .png (another layout beside the default's)")
+    parser.add_argument(
+        "--out-name",
+        default="update_pairs",
+        help="results/<name>.json and .png (another layout beside the default's)",
+    )
     args = parser.parse_args(argv)
     torch.manual_seed(0)
     torch.set_num_threads(args.threads)
     by_size = {s: pairs(int(s), args.pairs) for s in args.batch_sizes.split(",")}
-    path = write_json(f"{args.out_name}.json", {
-        "command": "python benchmarks/update_pairs.py " + " ".join(sys.argv[1:] if argv is None else argv),
-        "task": TASK, "torch_threads": args.threads, "by_batch_size": by_size})
+    path = write_json(
+        f"{args.out_name}.json",
+        {
+            "command": "python benchmarks/update_pairs.py "
+            + " ".join(sys.argv[1:] if argv is None else argv),
+            "task": TASK,
+            "torch_threads": args.threads,
+            "by_batch_size": by_size,
+        },
+    )
     plot(json.loads(path.read_text()), args.out_name)
     for size, r in by_size.items():
         print(size, {k: v for k, v in r.items() if k.endswith("_over_plain")})

@@ -12,6 +12,7 @@ training loop runs them; the four interleaved five times (median), on every core
 bfloat16 instruction sets (``avx512_bf16``, ``amx_bf16``) are recorded beside the times: they
 decide the ratio. Writes benchmarks/results/update_precision.json and update_precision.png.
 """
+
 from __future__ import annotations
 
 import argparse
@@ -47,14 +48,18 @@ def update_ms(batch_size: int, repeats: int) -> dict:
     batch["next", keys.REWARD] = -torch.ones(batch_size, 1)
     t = plain_inputs(batch)
     obs_dim, goal_dim, act_dim = (x.shape[-1] for x in t[:3])
-    plain = {"plain_float32": PlainDDPG(obs_dim, goal_dim, act_dim, foreach=True),
-             "plain_bf16_autocast": PlainDDPG(obs_dim, goal_dim, act_dim, foreach=True)}
+    plain = {
+        "plain_float32": PlainDDPG(obs_dim, goal_dim, act_dim, foreach=True),
+        "plain_bf16_autocast": PlainDDPG(obs_dim, goal_dim, act_dim, foreach=True),
+    }
     cfg = load_recipe(None, [f"env.task={TASK}"])
     updaters = {}
     for name, dtype in (("goalmap_float32", None), ("goalmap_bfloat16", torch.bfloat16)):
         agent = make_agent(make_env(TASK, seed=0))
         agent.normalizer.update(t[0], t[1])
-        updaters[name] = DDPGUpdater.from_recipe(GoalDDPGLoss(agent.actor, agent.critic, hidden_dtype=dtype), cfg)
+        updaters[name] = DDPGUpdater.from_recipe(
+            GoalDDPGLoss(agent.actor, agent.critic, hidden_dtype=dtype), cfg
+        )
 
     def cycle(name):
         if name in updaters:
@@ -70,10 +75,15 @@ def update_ms(batch_size: int, repeats: int) -> dict:
     out = {name: [] for name in NAMES}
     for _ in range(5):
         for name in NAMES:
-            out[name].append(time_ms(lambda n=name: cycle(n), max(1, repeats // CYCLE), warmup=1) / CYCLE)
+            out[name].append(
+                time_ms(lambda n=name: cycle(n), max(1, repeats // CYCLE), warmup=1) / CYCLE
+            )
     ms = {name: statistics.median(v) for name, v in out.items()}
-    return {**ms, "ratio_plain": ms["plain_bf16_autocast"] / ms["plain_float32"],
-            "ratio_goalmap": ms["goalmap_bfloat16"] / ms["goalmap_float32"]}
+    return {
+        **ms,
+        "ratio_plain": ms["plain_bf16_autocast"] / ms["plain_float32"],
+        "ratio_goalmap": ms["goalmap_bfloat16"] / ms["goalmap_float32"],
+    }
 
 
 def main(argv=None) -> int:
@@ -85,15 +95,27 @@ def main(argv=None) -> int:
     torch.set_num_threads(os.cpu_count() or 1)
     sizes = [int(b) for b in args.batch_sizes.split(",")]
     by_batch = {str(b): update_ms(b, args.repeats) for b in sizes}
-    path = write_json("update_precision.json", {
-        "command": "python benchmarks/update_precision.py " + " ".join(sys.argv[1:] if argv is None else argv),
-        "cpu_bf16_flags": list(cpu_bf16_flags()), "task": TASK, "measured_as": f"cycles of {CYCLE} updates + 1 target update, / {CYCLE}",
-        "update_ms_by_batch_size": by_batch})
+    path = write_json(
+        "update_precision.json",
+        {
+            "command": "python benchmarks/update_precision.py "
+            + " ".join(sys.argv[1:] if argv is None else argv),
+            "cpu_bf16_flags": list(cpu_bf16_flags()),
+            "task": TASK,
+            "measured_as": f"cycles of {CYCLE} updates + 1 target update, / {CYCLE}",
+            "update_ms_by_batch_size": by_batch,
+        },
+    )
     fig, ax = plt.subplots(figsize=(6, 4))
     width = 0.2
     xs = range(len(sizes))
     for i, name in enumerate(NAMES):
-        ax.bar([x + (i - 1.5) * width for x in xs], [by_batch[str(b)][name] for b in sizes], width, label=name)
+        ax.bar(
+            [x + (i - 1.5) * width for x in xs],
+            [by_batch[str(b)][name] for b in sizes],
+            width,
+            label=name,
+        )
     ax.set_xticks(list(xs), [f"batch {b}" for b in sizes])
     ax.set_ylabel(f"one DDPG update, {torch.get_num_threads()} threads (ms)")
     ax.set_title(f"bf16 flags: {', '.join(cpu_bf16_flags()) or 'none'}", fontsize=9)

@@ -19,8 +19,16 @@ def reach_env():
 
 # The fast tier (`make test-fast`): no training beyond a few updates, no worker processes, no
 # subprocess CLI runs. These files hold the rest and run in `make test`.
-SLOW_FILES = {"test_learning.py", "test_collection.py", "test_smoke.py", "test_resume.py",
-              "test_benchmarks.py", "test_zoo.py", "test_baselines_slow.py", "test_experiments.py"}
+SLOW_FILES = {
+    "test_learning.py",
+    "test_collection.py",
+    "test_smoke.py",
+    "test_resume.py",
+    "test_benchmarks.py",
+    "test_zoo.py",
+    "test_baselines_slow.py",
+    "test_experiments.py",
+}
 
 
 def pytest_collection_modifyitems(config, items):

@@ -1,4 +1,5 @@
 """New action spaces: the env sees the policy's displacement in another frame."""
+
 import pytest
 import torch
 

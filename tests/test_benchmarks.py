@@ -1,5 +1,6 @@
 """The benchmarks compare like with like: throughput.py's plain-PyTorch DDPG update computes the
 losses torchrl_goalmap's update does, eager and under torch.compile."""
+
 import json
 import sys
 from pathlib import Path
@@ -20,7 +21,10 @@ def _plain_like(agent, **kw):
     before any update) and its normaliser statistics."""
     obs_dim, goal_dim = agent.normalizer.observation.size, agent.normalizer.goal.size
     plain = throughput.PlainDDPG(obs_dim, goal_dim, 4, cells=32, **kw)
-    for src, dst in ((agent.actor.module.mlp, plain.actor), (agent.critic.module.mlp, plain.critic)):
+    for src, dst in (
+        (agent.actor.module.mlp, plain.actor),
+        (agent.critic.module.mlp, plain.critic),
+    ):
         dst.load_state_dict({k: v.clone() for k, v in src.state_dict().items()})
     plain.actor_t.load_state_dict(plain.actor.state_dict())
     plain.critic_t.load_state_dict(plain.critic.state_dict())
@@ -30,10 +34,21 @@ def _plain_like(agent, **kw):
     return plain
 
 
-@pytest.mark.parametrize("kw", [{}, {"compile": True},
-                                {"fused": True, "inplace_relu": True, "one_adam": True,
-                                 "inplace_arith": True, "foreach_polyak": True}],
-                         ids=["eager", "compiled", "as_goalmap"])
+@pytest.mark.parametrize(
+    "kw",
+    [
+        {},
+        {"compile": True},
+        {
+            "fused": True,
+            "inplace_relu": True,
+            "one_adam": True,
+            "inplace_arith": True,
+            "foreach_polyak": True,
+        },
+    ],
+    ids=["eager", "compiled", "as_goalmap"],
+)
 def test_plain_update_computes_goalmaps_losses(reach_env, kw):
     torch.manual_seed(0)
     agent = make_agent(reach_env, (32, 32, 32))
@@ -56,7 +71,6 @@ def test_plain_update_computes_goalmaps_losses(reach_env, kw):
     after = [*plain.actor.parameters(), *plain.critic.parameters()]
     assert all(not torch.equal(b, a) for b, a in zip(before, after, strict=True))
     if kw.get("one_adam"):  # the very update torchrl_goalmap's updater makes
-
         from torchrl_goalmap.training.policy import DDPGUpdater
 
         DDPGUpdater(loss, lr_actor=1e-3, lr_critic=1e-3, tau=0.05).update(batch)
@@ -70,14 +84,23 @@ def test_plain_update_computes_goalmaps_losses(reach_env, kw):
     for a, b in ((plain.actor, reference.actor), (plain.critic, reference.critic)):
         a.load_state_dict(b.state_dict())
     with torch.no_grad():
-        for p in [*reference.actor.parameters(), *reference.critic.parameters(),
-                  *plain.actor.parameters(), *plain.critic.parameters()]:
+        for p in [
+            *reference.actor.parameters(),
+            *reference.critic.parameters(),
+            *plain.actor.parameters(),
+            *plain.critic.parameters(),
+        ]:
             p.mul_(1.5)
     before = [p.clone() for p in plain.critic_t.parameters()]
     plain.polyak(), reference.polyak()
-    assert not any(torch.equal(a, b) for a, b in zip(before, plain.critic_t.parameters(), strict=True))
-    for a, b in zip([*plain.actor_t.parameters(), *plain.critic_t.parameters()],
-                    [*reference.actor_t.parameters(), *reference.critic_t.parameters()], strict=True):
+    assert not any(
+        torch.equal(a, b) for a, b in zip(before, plain.critic_t.parameters(), strict=True)
+    )
+    for a, b in zip(
+        [*plain.actor_t.parameters(), *plain.critic_t.parameters()],
+        [*reference.actor_t.parameters(), *reference.critic_t.parameters()],
+        strict=True,
+    ):
         assert torch.equal(a, b)
 
 
@@ -86,27 +109,34 @@ def test_policy_learning_tells_grasped_start_runs_apart():
     from torchrl_goalmap.config import load_recipe
 
     recipe = Path(__file__).parents[1] / "recipes" / "fetch_pick_and_place.yaml"
-    plain = policy_learning.settings_of(load_recipe(recipe, ["optim.precision=float32",
-                                                             "policy.grasped_start=0"]))
-    grasped = policy_learning.settings_of(load_recipe(recipe, ["optim.precision=float32",
-                                                               "policy.grasped_start=0.5"]))
+    plain = policy_learning.settings_of(
+        load_recipe(recipe, ["optim.precision=float32", "policy.grasped_start=0"])
+    )
+    grasped = policy_learning.settings_of(
+        load_recipe(recipe, ["optim.precision=float32", "policy.grasped_start=0.5"])
+    )
     label = policy_learning.variant_of({"settings": grasped})
     assert label.endswith(", 0.5 of episodes start grasped")
     assert policy_learning.variant_of({"settings": plain}) == label.removesuffix(
-        ", 0.5 of episodes start grasped")
+        ", 0.5 of episodes start grasped"
+    )
     # runs recorded before the key existed are runs that started as the task does
     older = {k: v for k, v in plain.items() if k != "grasped_start"}
     assert policy_learning.variant_of({"settings": older}) == policy_learning.variant_of(
-        {"settings": plain})
+        {"settings": plain}
+    )
 
 
 def test_update_ratios_are_taken_within_rounds():
     # the machine slows down 2x in the last round: the in-round ratios stay 1.1, the ratio of
     # medians would not
-    per_round = {"goalmap": [11.0, 11.0, 22.0], "plain_torch": [10.0, 10.0, 20.0],
-                 "plain_torch_fused_adam": [11.0, 22.0, 22.0],
-                 "plain_torch_fused_adam_inplace_relu": [10.0, 20.0, 20.0],
-                 "plain_torch_as_goalmap": [12.0, 24.0, 22.0]}
+    per_round = {
+        "goalmap": [11.0, 11.0, 22.0],
+        "plain_torch": [10.0, 10.0, 20.0],
+        "plain_torch_fused_adam": [11.0, 22.0, 22.0],
+        "plain_torch_fused_adam_inplace_relu": [10.0, 20.0, 20.0],
+        "plain_torch_as_goalmap": [12.0, 24.0, 22.0],
+    }
     updates = {k: sorted(v)[1] for k, v in per_round.items()} | {"per_round_ms": per_round}
     row = throughput._update_row(updates, 1024, 2)
     assert row["goalmap_over_plain_torch"] == pytest.approx(1.1)
@@ -123,8 +153,12 @@ def test_commit_is_dirty_for_code_changes_anywhere_but_not_for_results(tmp_path)
     from _common import commit
 
     def git(*args):
-        subprocess.run(["git", "-c", "user.name=t", "-c", "user.email=t@t", *args], cwd=tmp_path,
-                       check=True, capture_output=True)
+        subprocess.run(
+            ["git", "-c", "user.name=t", "-c", "user.email=t@t", *args],
+            cwd=tmp_path,
+            check=True,
+            capture_output=True,
+        )
 
     (tmp_path / "benchmarks" / "results").mkdir(parents=True)
     (tmp_path / "pkg").mkdir()
@@ -166,5 +200,6 @@ def test_update_pairs_times_every_variant_and_reports_ratios_to_plain(monkeypatc
     for name in ("goalmap", "plain_code_on_goalmap_networks"):
         ratios = row[f"{name}_over_plain"]
         assert ratios["min_over_min"] == pytest.approx(
-            row["ms"][name]["min"] / row["ms"]["plain_torch_as_goalmap"]["min"])
+            row["ms"][name]["min"] / row["ms"]["plain_torch_as_goalmap"]["min"]
+        )
     assert (tmp_path / "update_pairs.png").exists()

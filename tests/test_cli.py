@@ -1,4 +1,5 @@
 """Bad input on the command line: one line naming the problem, exit status 2, no traceback."""
+
 import json
 import subprocess
 import sys
@@ -11,8 +12,13 @@ RECIPE = str(ROOT / "recipes" / "fetch_reach.yaml")
 
 
 def _goalmap(*args, cwd):
-    return subprocess.run([sys.executable, "-m", "torchrl_goalmap", *args], cwd=cwd,
-                          capture_output=True, text=True, timeout=120)
+    return subprocess.run(
+        [sys.executable, "-m", "torchrl_goalmap", *args],
+        cwd=cwd,
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
 
 
 def _bad(tmp_path, lines):
@@ -27,7 +33,10 @@ def _bad(tmp_path, lines):
         (lambda p: [RECIPE, "optim.lr_actr=1"], "unknown recipe key 'optim.lr_actr'"),
         (lambda p: [RECIPE, "env.task=FetchPush-v9"], "'FetchPush-v9' is not a valid choice"),
         (lambda p: [RECIPE, _bad(p, [{"instruction": "a", "goal": [1, 2]}])], "expected 3"),
-        (lambda p: [RECIPE, _bad(p, [{"instruction": "a", "goal": ["x", 2, 3]}])], "list of 3 numbers"),
+        (
+            lambda p: [RECIPE, _bad(p, [{"instruction": "a", "goal": ["x", 2, 3]}])],
+            "list of 3 numbers",
+        ),
         (lambda p: [RECIPE, _bad(p, [])], "no demonstrations"),
     ],
 )
@@ -47,7 +56,8 @@ def test_bad_input_from_a_real_process_is_one_line(tmp_path):
     out = _goalmap("run", RECIPE, "optim.lr_actr=1", "--out", str(tmp_path / "run"), cwd=tmp_path)
     assert out.returncode == 2 and "Traceback" not in out.stderr
     assert [line for line in out.stderr.splitlines() if line.strip()] == [
-        line for line in out.stderr.splitlines() if line.startswith("goalmap: error:")]
+        line for line in out.stderr.splitlines() if line.startswith("goalmap: error:")
+    ]
 
 
 @pytest.mark.slow
@@ -78,7 +88,10 @@ def test_overrides_may_follow_the_options(monkeypatch):
 
     monkeypatch.setattr("torchrl_goalmap.workflows.run.stage_train_policy", fake_stage)
     monkeypatch.setattr("torchrl_goalmap.workflows.run.prepare_run_dir", lambda recipe, out: out)
-    assert cli.main(["train-policy", RECIPE, "--out", "x", "--resume", "collector.total_frames=123"]) == 0
+    assert (
+        cli.main(["train-policy", RECIPE, "--out", "x", "--resume", "collector.total_frames=123"])
+        == 0
+    )
     assert seen == {"frames": 123, "resume": True}
 
 

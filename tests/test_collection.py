@@ -1,5 +1,6 @@
 """Multi-process collection keeps every episode contiguous once flattened, and ships the
 normaliser statistics to the workers with the weights."""
+
 import pytest
 import torch
 from tensordict.nn import TensorDictSequential
@@ -13,16 +14,26 @@ from torchrl_goalmap.modules.exploration import GaussianEpsilonNoise
 from torchrl_goalmap.modules.normalizer import NormalizerSnapshot
 
 
-@pytest.mark.parametrize("mode,workers,envs", [("sync", 2, 1), ("async", 2, 1), ("sync", 2, 2),
-                                               ("async", 2, 2), ("sync", 1, 4)])
+@pytest.mark.parametrize(
+    "mode,workers,envs",
+    [("sync", 2, 1), ("async", 2, 1), ("sync", 2, 2), ("async", 2, 2), ("sync", 1, 4)],
+)
 def test_workers_store_whole_contiguous_episodes(mode, workers, envs):
-    cfg = load_recipe(None, [f"collector.workers={workers}", "collector.frames_per_batch=200",
-                             f"collector.kind={mode}", f"collector.envs_per_worker={envs}"]).collector
+    cfg = load_recipe(
+        None,
+        [
+            f"collector.workers={workers}",
+            "collector.frames_per_batch=200",
+            f"collector.kind={mode}",
+            f"collector.envs_per_worker={envs}",
+        ],
+    ).collector
     env = make_env("FetchReach-v4", seed=0)
     agent = make_agent(env, (16,))
     snapshot = NormalizerSnapshot(agent.normalizer)
-    policy = TensorDictSequential(agent.actor.collection_copy(snapshot),
-                                  GaussianEpsilonNoise(env.action_spec))
+    policy = TensorDictSequential(
+        agent.actor.collection_copy(snapshot), GaussianEpsilonNoise(env.action_spec)
+    )
     collector = make_collector(env, "FetchReach-v4", 0, policy, cfg, total_frames=600)
     try:
         batches = [b.reshape(-1) for b in collector]
@@ -37,8 +48,9 @@ def test_workers_store_whole_contiguous_episodes(mode, workers, envs):
         assert len({tuple(g.tolist()) for g in goals[:, 0]}) == 4, "four different episodes"
         # within an episode each step starts where the previous one ended
         episodes = flat.reshape(4, 50)
-        torch.testing.assert_close(episodes["next", keys.OBSERVATION][:, :-1],
-                                   episodes[keys.OBSERVATION][:, 1:])
+        torch.testing.assert_close(
+            episodes["next", keys.OBSERVATION][:, :-1], episodes[keys.OBSERVATION][:, 1:]
+        )
         assert episodes[keys.IS_INIT][:, 0].all() and not episodes[keys.IS_INIT][:, 1:].any()
 
 
@@ -54,8 +66,9 @@ def test_snapshot_holds_current_statistics_as_buffers():
     torch.testing.assert_close(copy(td.clone())[keys.ACTION], agent.actor(td.clone())[keys.ACTION])
     names = {name for name, _ in copy.named_buffers()}
     assert any("observation_mean" in n for n in names), "statistics travel with the weights"
-    assert not any("observation_mean" in n for n, _ in agent.actor.named_buffers()), \
+    assert not any("observation_mean" in n for n, _ in agent.actor.named_buffers()), (
         "the learner's actor keeps them out of its parameters"
+    )
     shared = dict(copy.named_parameters())
     assert all(p is shared[n] for n, p in agent.actor.named_parameters())
 
@@ -66,8 +79,9 @@ def test_workers_act_with_the_learners_weights_after_an_update(mode):
     them (Adam steps in place, then ``update_policy_weights_``). torchrl keeps the weights in
     shared memory: the test passes without the call too (checked), so it holds that property,
     and that the actor's MLP reads its parameters at each call (precision.mlp_forward)."""
-    cfg = load_recipe(None, ["collector.workers=2", "collector.frames_per_batch=100",
-                             f"collector.kind={mode}"]).collector
+    cfg = load_recipe(
+        None, ["collector.workers=2", "collector.frames_per_batch=100", f"collector.kind={mode}"]
+    ).collector
     env = make_env("FetchReach-v4", seed=0)
     agent = make_agent(env, (16,))
     policy = TensorDictSequential(agent.actor.collection_copy(NormalizerSnapshot(agent.normalizer)))

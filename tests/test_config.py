@@ -1,4 +1,5 @@
 """Recipes: bases, overrides, and errors that name the key."""
+
 from pathlib import Path
 
 import pytest
@@ -22,7 +23,9 @@ def test_command_line_overrides():
 
 def test_unknown_key_suggests_the_nearest(tmp_path):
     (tmp_path / "r.yaml").write_text("optim:\n  lr_actr: 0.1\n")
-    with pytest.raises(ConfigError, match="unknown recipe key 'optim.lr_actr'; did you mean 'optim.lr_actor'"):
+    with pytest.raises(
+        ConfigError, match="unknown recipe key 'optim.lr_actr'; did you mean 'optim.lr_actor'"
+    ):
         load_recipe(tmp_path / "r.yaml")
     with pytest.raises(ConfigError, match="did you mean 'planner'"):
         load_recipe(None, ["planer.population=3"])
@@ -51,13 +54,31 @@ def test_every_recipe_loads(path):
 
 
 BAD_VALUES = [
-    "buffer.batch_size=-5", "loss.gamma=1.5", "optim.lr_critic=nan", "optim.lr_actor=inf",
-    "buffer.her_strategy=sometimes", "planner.tolerance=-1", "planner.population=0",
-    "planner.elites=300", "planner.elites=0", "planner.iterations=0", "seed=-1",
-    "distance.output=bogus", "distance.batch_size=0", "buffer.her_ratio=7", "policy.num_cells=[]",
-    "loss.tau=0", "collector.kind=ray-ish", "collector.workers=0", "env.task=FetchRech-v4",
-    "env.action_frame=upside_down", "collector.frames_per_batch=75", "policy.grasped_start=0.5",
-    "logger.backend=tensorboardx", "instructions.encoder=bert", "optim.precision=float16",
+    "buffer.batch_size=-5",
+    "loss.gamma=1.5",
+    "optim.lr_critic=nan",
+    "optim.lr_actor=inf",
+    "buffer.her_strategy=sometimes",
+    "planner.tolerance=-1",
+    "planner.population=0",
+    "planner.elites=300",
+    "planner.elites=0",
+    "planner.iterations=0",
+    "seed=-1",
+    "distance.output=bogus",
+    "distance.batch_size=0",
+    "buffer.her_ratio=7",
+    "policy.num_cells=[]",
+    "loss.tau=0",
+    "collector.kind=ray-ish",
+    "collector.workers=0",
+    "env.task=FetchRech-v4",
+    "env.action_frame=upside_down",
+    "collector.frames_per_batch=75",
+    "policy.grasped_start=0.5",
+    "logger.backend=tensorboardx",
+    "instructions.encoder=bert",
+    "optim.precision=float16",
 ]
 
 

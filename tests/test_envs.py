@@ -1,4 +1,5 @@
 """Env factory: float32 goal-based envs; instruction mode hides g* from the policy."""
+
 import numpy as np
 import pytest
 import torch
@@ -28,8 +29,9 @@ def test_instruction_mode_uses_gstar_and_hides_it():
     # the env's own goal is g* of the instruction it exposes
     index = td[keys.INSTRUCTION][0].item()
     torch.testing.assert_close(td[keys.TARGET_GOAL][0], iset.goals[index])
-    torch.testing.assert_close(env.base_env._env.unwrapped.goal, iset.goals[index].double().numpy(),
-                               check_dtype=False)
+    torch.testing.assert_close(
+        env.base_env._env.unwrapped.goal, iset.goals[index].double().numpy(), check_dtype=False
+    )
     d = (td[keys.NEXT, keys.ACHIEVED_GOAL] - td[keys.TARGET_GOAL]).norm(dim=-1, keepdim=True)
     torch.testing.assert_close(td[keys.NEXT, keys.REWARD], -(d > 0.05).float())
     env.close()
@@ -95,8 +97,11 @@ def test_grasped_start_draws_its_fraction_and_leaves_the_rest_as_the_task_starts
 
 @pytest.mark.parametrize("task", ["FetchPush-v4", "FetchReach-v4"])
 def test_grasped_start_refuses_tasks_that_cannot_grasp(task, tmp_path):
-    with pytest.raises(ValueError, match=f"grasped_start=0.5: {task} has no object to grasp or a "
-                                         "blocked gripper; only FetchPickAndPlace-v4"):
+    with pytest.raises(
+        ValueError,
+        match=f"grasped_start=0.5: {task} has no object to grasp or a "
+        "blocked gripper; only FetchPickAndPlace-v4",
+    ):
         make_env(task, grasped_start=0.5)
     with pytest.raises(ValueError, match=r"grasped_start=-0.5: a probability in \(0, 1\]"):
         make_env("FetchPickAndPlace-v4", grasped_start=-0.5)
@@ -123,8 +128,11 @@ def _trajectories(envs, actions, interleaved):
             obs = envs[i].reset()[0]
         out[i].append(obs["observation"])
 
-    order = ([(i, t) for t in range(actions.shape[1]) for i in range(len(envs))] if interleaved
-             else [(i, t) for i in range(len(envs)) for t in range(actions.shape[1])])
+    order = (
+        [(i, t) for t in range(actions.shape[1]) for i in range(len(envs))]
+        if interleaved
+        else [(i, t) for i in range(len(envs)) for t in range(actions.shape[1])]
+    )
     for i, t in order:
         step(i, t)
     return np.stack([np.stack(o) for o in out])
@@ -163,14 +171,20 @@ def test_joint_readout_reindexes_a_new_model_and_defers_what_it_cannot_read():
     u._get_obs()  # indexed against its own model
     share_mujoco_model(envs[::-1])  # env 0 now steps env 1's model
     names = u._model_names.joint_names
-    for got, expected in zip(u._utils.robot_get_obs(u.model, u.data, names),
-                             mujoco_utils.robot_get_obs(u.model, u.data, names), strict=True):
+    for got, expected in zip(
+        u._utils.robot_get_obs(u.model, u.data, names),
+        mujoco_utils.robot_get_obs(u.model, u.data, names),
+        strict=True,
+    ):
         np.testing.assert_array_equal(got, expected)
     assert u._utils._model is u.model
     # no robot joints, or a name the model lacks: gymnasium-robotics' own route and answer
     for names in ((), ("object0:joint",)):
-        for got, expected in zip(u._utils.robot_get_obs(u.model, u.data, names),
-                                 mujoco_utils.robot_get_obs(u.model, u.data, names), strict=True):
+        for got, expected in zip(
+            u._utils.robot_get_obs(u.model, u.data, names),
+            mujoco_utils.robot_get_obs(u.model, u.data, names),
+            strict=True,
+        ):
             np.testing.assert_array_equal(got, expected)
     with pytest.raises(AssertionError, match="robot0:no_such_joint"):
         u._utils.robot_get_obs(u.model, u.data, ("robot0:no_such_joint",))

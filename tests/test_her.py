@@ -3,6 +3,7 @@
 Fixture: achieved_goal before step t is [ep, t, 0] and after it [ep, t + 1, 0], so a pre-step
 relabel (the stock default) and a post-step one can be told apart.
 """
+
 import torch
 from tensordict import TensorDict
 from torchrl.data import HERReplayBuffer
@@ -23,14 +24,16 @@ def _episode(ep: int) -> TensorDict:
             keys.ACHIEVED_GOAL: ag,
             keys.GOAL: torch.full((T, 3), 100.0 + ep),
             keys.ACTION: torch.zeros(T, 2),
-            "ep": torch.full((T,), ep), "t": t.long(),
+            "ep": torch.full((T,), ep),
+            "t": t.long(),
             keys.NEXT: {
                 keys.OBSERVATION: torch.randn(T, 4),
                 keys.ACHIEVED_GOAL: ag + torch.tensor([0.0, 1.0, 0.0]),
                 keys.GOAL: torch.full((T, 3), 100.0 + ep),
                 # An impossible env reward: shows which rewards were recomputed.
                 keys.REWARD: torch.full((T, 1), -7.0),
-                keys.DONE: done, "terminated": torch.zeros(T, 1, dtype=torch.bool),
+                keys.DONE: done,
+                "terminated": torch.zeros(T, 1, dtype=torch.bool),
             },
         },
         batch_size=[T],
@@ -90,8 +93,10 @@ def test_no_relabelling_without_her():
 def test_relabelling_matches_the_stock_buffer_draw_for_draw():
     """The one-column goal read changes the cost, not the batch: same seed, same batch as
     ``HERReplayBuffer``'s own relabelling on the same storage (wrapped around, too)."""
-    for rb in (_filled(her_ratio=0.8, reward_threshold=None),
-               _filled(capacity=2 * T + 2, episodes=5, her_ratio=0.8, reward_threshold=None)):
+    for rb in (
+        _filled(her_ratio=0.8, reward_threshold=None),
+        _filled(capacity=2 * T + 2, episodes=5, her_ratio=0.8, reward_threshold=None),
+    ):
         torch.manual_seed(0)
         ours = rb.sample()
         torch.manual_seed(0)

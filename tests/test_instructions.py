@@ -1,4 +1,5 @@
 """Demonstrations files and instruction encoders."""
+
 import json
 
 import pytest
@@ -13,7 +14,9 @@ from torchrl_goalmap.errors import DemonstrationsError
 
 def _write(tmp_path, lines):
     path = tmp_path / "demos.jsonl"
-    path.write_text("".join((line if isinstance(line, str) else json.dumps(line)) + "\n" for line in lines))
+    path.write_text(
+        "".join((line if isinstance(line, str) else json.dumps(line)) + "\n" for line in lines)
+    )
     return path
 
 
@@ -26,8 +29,15 @@ def test_bundled_set_loads():
 
 
 def test_numeric_instructions_are_vectors(tmp_path):
-    iset = load_demonstrations(_write(tmp_path, [{"instruction": [0.5, -1], "goal": [1, 2, 3]},
-                                                 {"instruction": [2, 3], "goal": [1, 2, 3]}]))
+    iset = load_demonstrations(
+        _write(
+            tmp_path,
+            [
+                {"instruction": [0.5, -1], "goal": [1, 2, 3]},
+                {"instruction": [2, 3], "goal": [1, 2, 3]},
+            ],
+        )
+    )
     assert iset.kind == "numeric" and iset.embedding_dim == 2
     emb = iset.make_encoder()(TensorDict({keys.INSTRUCTION: iset.codes}, [2]))
     torch.testing.assert_close(emb[keys.INSTRUCTION_EMBEDDING], torch.tensor([[0.5, -1], [2, 3.0]]))
@@ -43,8 +53,14 @@ def test_numeric_instructions_are_vectors(tmp_path):
         (["{not json"], "not valid JSON"),
         ([{"goal": [1, 2, 3]}], "keys 'instruction' and 'goal'"),
         ([{"instruction": "", "goal": [1, 2, 3]}], "empty instruction"),
-        ([{"instruction": "a", "goal": [1, 2, 3]}, {"instruction": [1], "goal": [1, 2, 3]}], "mixes"),
-        ([{"instruction": [1], "goal": [1, 2, 3]}, {"instruction": [1, 2], "goal": [1, 2, 3]}], "different lengths"),
+        (
+            [{"instruction": "a", "goal": [1, 2, 3]}, {"instruction": [1], "goal": [1, 2, 3]}],
+            "mixes",
+        ),
+        (
+            [{"instruction": [1], "goal": [1, 2, 3]}, {"instruction": [1, 2], "goal": [1, 2, 3]}],
+            "different lengths",
+        ),
     ],
 )
 def test_malformed_files_name_the_problem(tmp_path, lines, message):
@@ -54,7 +70,9 @@ def test_malformed_files_name_the_problem(tmp_path, lines, message):
 
 def test_unknown_instruction_names_the_valid_ones():
     iset = load_demonstrations("fetch_reach_places.jsonl")
-    with pytest.raises(DemonstrationsError, match="unknown instruction 'bake a cake'; known: 'centre'"):
+    with pytest.raises(
+        DemonstrationsError, match="unknown instruction 'bake a cake'; known: 'centre'"
+    ):
         iset.code_of("bake a cake")
     assert iset.code_of("centre").item() == 0
 
@@ -65,9 +83,13 @@ def test_missing_file_lists_bundled_sets():
 
 
 def _task_of(name: str) -> str:
-    for stem, task in (("fetch_reach", "FetchReach-v4"), ("fetch_push", "FetchPush-v4"),
-                       ("fetch_pick_and_place", "FetchPickAndPlace-v4"), ("fetch_slide", "FetchSlide-v4"),
-                       ("english_prior", "FetchReach-v4")):
+    for stem, task in (
+        ("fetch_reach", "FetchReach-v4"),
+        ("fetch_push", "FetchPush-v4"),
+        ("fetch_pick_and_place", "FetchPickAndPlace-v4"),
+        ("fetch_slide", "FetchSlide-v4"),
+        ("english_prior", "FetchReach-v4"),
+    ):
         if name.startswith(stem):
             return task
     raise AssertionError(f"bundled file {name} names no task")

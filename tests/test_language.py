@@ -1,4 +1,5 @@
 """English instructions: phrases, the spatial-language prior, familiarity, the language encoder."""
+
 import json
 import sys
 from pathlib import Path
@@ -30,8 +31,14 @@ def english():
 
 
 def test_phrases_are_word_ngrams():
-    assert language.phrases_of("Go left, high!") == ["go", "left", "high", "go left", "left high",
-                                                     "go left high"]
+    assert language.phrases_of("Go left, high!") == [
+        "go",
+        "left",
+        "high",
+        "go left",
+        "left high",
+        "go left high",
+    ]
     assert language.phrases_of("  ") == []
 
 
@@ -43,9 +50,13 @@ def test_axis_levels_split_the_box_in_thirds_and_flat_axes_are_middle():
 
 def test_prior_reads_unseen_paraphrases_of_held_out_places(english):
     # the bundled prior never saw these places nor these sentence templates
-    sentences = ["move to the far left high", "please go up high leftmost far away",
-                 "I want the hand raised and distant on the left-hand side",
-                 "move to the near right low", "bring the arm on the right, nearby, at the bottom"]
+    sentences = [
+        "move to the far left high",
+        "please go up high leftmost far away",
+        "I want the hand raised and distant on the left-hand side",
+        "move to the near right low",
+        "bring the arm on the right, nearby, at the bottom",
+    ]
     feats, known = english.language(sentences)
     levels = feats.view(-1, 3, 3).argmax(-1)
     assert levels.tolist() == [[2, 2, 2]] * 3 + [[0, 0, 0]] * 2
@@ -71,8 +82,13 @@ def test_planner_does_not_understand_an_unknown_instruction():
 
     low, high = goal_box("FetchReach-v4")
     planner = CEMGoalPlanner(Zero(), low, high, iterations=2, refusal_threshold=1.0)
-    td = TensorDict({keys.INSTRUCTION_EMBEDDING: torch.zeros(2, 9),
-                     keys.INSTRUCTION_KNOWN: torch.tensor([[True], [False]])}, [2])
+    td = TensorDict(
+        {
+            keys.INSTRUCTION_EMBEDDING: torch.zeros(2, 9),
+            keys.INSTRUCTION_KNOWN: torch.tensor([[True], [False]]),
+        },
+        [2],
+    )
     assert planner(td)[keys.UNDERSTOOD].squeeze(-1).tolist() == [True, False]
 
 
@@ -104,15 +120,28 @@ def test_corrupt_prior_file_is_a_checkpoint_error(tmp_path):
 
 @pytest.mark.slow
 def test_adapt_english_follows_unseen_paraphrases_and_refuses_nonsense(tmp_path):
-    test_lines = [json.loads(x) for x in
-                  (DEMOS_DIR / "fetch_reach_english_test.jsonl").open()]
+    test_lines = [json.loads(x) for x in (DEMOS_DIR / "fetch_reach_english_test.jsonl").open()]
     valid = [x for x in test_lines if x["goal"] is not None][::6]  # 2 paraphrases per place
     refuse = [x for x in test_lines if x["goal"] is None][:6]
     evaluation = _write(tmp_path / "eval.jsonl", valid + refuse)
     out = tmp_path / "adapt"
-    assert main(["adapt", RECIPE, "instructions.encoder=language", "distance.steps=1000",
-                 "--demos", "fetch_reach_english_train.jsonl", "--eval", evaluation,
-                 "--out", str(out)]) == 0
+    assert (
+        main(
+            [
+                "adapt",
+                RECIPE,
+                "instructions.encoder=language",
+                "distance.steps=1000",
+                "--demos",
+                "fetch_reach_english_train.jsonl",
+                "--eval",
+                evaluation,
+                "--out",
+                str(out),
+            ]
+        )
+        == 0
+    )
     s = json.loads((out / "summary.json").read_text())
     assert s["oracle_success_rate"] >= 0.9
     assert s["success_rate"] >= 0.8 * s["oracle_success_rate"], s["per_instruction"]

@@ -1,5 +1,6 @@
 """The package's floors: no import cycle between its modules, counting imports inside functions,
 and no commit hash in the package, recipes or docs."""
+
 import ast
 import re
 from pathlib import Path
@@ -39,7 +40,7 @@ def find_cycle(graph: dict[str, set[str]]) -> list[str] | None:
         stack.append(node)
         for nxt in sorted(graph[node]):
             if state.get(nxt) == 1:
-                return stack[stack.index(nxt):] + [nxt]
+                return stack[stack.index(nxt) :] + [nxt]
             if nxt not in state and (cycle := visit(nxt)):
                 return cycle
         stack.pop()
@@ -69,8 +70,12 @@ HASH = re.compile(r"\b[0-9a-f]{7,40}\b")
 
 
 def test_no_commit_hash_in_code_recipes_or_docs():
-    files = [*PACKAGE.rglob("*.py"), *(ROOT / "recipes").glob("*.yaml"), ROOT / "README.md",
-             *(ROOT / "docs").glob("*.md")]
+    files = [
+        *PACKAGE.rglob("*.py"),
+        *(ROOT / "recipes").glob("*.yaml"),
+        ROOT / "README.md",
+        *(ROOT / "docs").glob("*.md"),
+    ]
     found = []
     for f in files:
         for word in HASH.findall(f.read_text()):

@@ -1,11 +1,16 @@
 """FetchReach learns with DDPG + HER on a small budget; without HER it clearly does worse."""
+
 import pytest
 
 from torchrl_goalmap.config import load_recipe
 from torchrl_goalmap.training.policy import train_policy
 
-BUDGET = ["collector.total_frames=4000", "evaluation.every_frames=0", "evaluation.train_episodes=50",
-          "evaluation.goal_pairs_episodes=0"]
+BUDGET = [
+    "collector.total_frames=4000",
+    "evaluation.every_frames=0",
+    "evaluation.train_episodes=50",
+    "evaluation.goal_pairs_episodes=0",
+]
 
 
 @pytest.fixture(scope="module")
@@ -25,6 +30,5 @@ def test_without_her_it_does_clearly_worse(her_success):
 
 def test_bfloat16_updates_learn_as_well(her_success):
     """optim.precision=bfloat16 (hidden layers under autocast) learns FetchReach too."""
-    result = train_policy(load_recipe(None, [*BUDGET, "optim.precision=bfloat16"]),
-                          progress=False)
+    result = train_policy(load_recipe(None, [*BUDGET, "optim.precision=bfloat16"]), progress=False)
     assert result.evals[-1]["success_rate"] >= min(0.9, her_success - 0.1)

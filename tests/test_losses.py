@@ -1,4 +1,5 @@
 """DDPG loss properties: separated gradients, lagging targets, the clipped TD target."""
+
 import pytest
 import torch
 from torchrl.objectives import SoftUpdate
@@ -102,19 +103,24 @@ def test_fast_forward_equals_torchrl_ddpg_loss(reach_env):
             p.grad = None
         out = forward(batch.clone())
         (out["loss_actor"] + out["loss_value"]).backward()
-        grads = [p.grad.clone() for p in list(agent.actor.parameters()) + list(agent.critic.parameters())]
+        grads = [
+            p.grad.clone() for p in list(agent.actor.parameters()) + list(agent.critic.parameters())
+        ]
         return out, grads
 
     fast, fast_grads = run(loss.forward)
     ref, ref_grads = run(loss.reference_forward)
     # the updater's two terms: the same losses and gradients
-    two, two_grads = run(lambda td: dict(zip(("loss_actor", "loss_value"), loss.update_losses(td), strict=True)))
+    two, two_grads = run(
+        lambda td: dict(zip(("loss_actor", "loss_value"), loss.update_losses(td), strict=True))
+    )
     for key in ("loss_actor", "loss_value"):
         assert torch.equal(two[key], fast[key])
     assert all(torch.equal(a, b) for a, b in zip(two_grads, fast_grads, strict=True))
     target = ref["target_value"]
-    assert (target == -1 / (1 - 0.9)).any() and (target > -1 / (1 - 0.9)).any(), \
+    assert (target == -1 / (1 - 0.9)).any() and (target > -1 / (1 - 0.9)).any(), (
         "the clip should bind for some transitions, not all"
+    )
     for key in ("loss_actor", "loss_value", "target_value", "pred_value"):
         torch.testing.assert_close(fast[key], ref[key])
     for g_fast, g_ref in zip(fast_grads, ref_grads, strict=True):
@@ -125,8 +131,12 @@ def test_in_place_relus_give_the_losses_and_gradients_of_plain_ones(reach_env):
     """The actor's and critic's ReLUs run in place (a speed-up); the same weights with ordinary
     ReLUs give the same losses and gradients."""
     agent, loss = _setup(reach_env)
-    relus = [m for net in (agent.actor, agent.critic) for m in net.modules()
-             if isinstance(m, torch.nn.ReLU)]
+    relus = [
+        m
+        for net in (agent.actor, agent.critic)
+        for m in net.modules()
+        if isinstance(m, torch.nn.ReLU)
+    ]
     assert len(relus) == 4 and all(m.inplace for m in relus)  # 2 hidden layers each
     batch = _batch(reach_env)
     params = list(agent.actor.parameters()) + list(agent.critic.parameters())
@@ -160,8 +170,10 @@ def test_actor_and_critic_scale_a_non_unit_box_and_recheck_it_on_load():
     def nets(low, high):
         spec = Bounded(low, high, shape=(4,))
         norm = GoalObsNormalizer(10, 3)
-        return (GoalConditionedActor(spec, 10, 3, norm, num_cells=(16,)),
-                GoalConditionedCritic(spec, 10, 3, norm, num_cells=(16,)))
+        return (
+            GoalConditionedActor(spec, 10, 3, norm, num_cells=(16,)),
+            GoalConditionedCritic(spec, 10, 3, norm, num_cells=(16,)),
+        )
 
     unit_actor, unit_critic = nets(-1.0, 1.0)
     box_actor, box_critic = nets(0.0, 4.0)
@@ -197,7 +209,9 @@ def test_other_actor_modules_take_torchrls_route(reach_env):
         def forward(self, observation, goal):
             return torch.tanh(self.net(torch.cat([observation, goal], -1)))
 
-    actor = TensorDictModule(Linear(), in_keys=[keys.OBSERVATION, keys.GOAL], out_keys=[keys.ACTION])
+    actor = TensorDictModule(
+        Linear(), in_keys=[keys.OBSERVATION, keys.GOAL], out_keys=[keys.ACTION]
+    )
     actor.action_spec = reach_env.action_spec
     loss = GoalDDPGLoss(actor, agent.critic)
     batch = _batch(reach_env)
@@ -226,8 +240,11 @@ def test_foreach_soft_update_is_torchrl_soft_update(reach_env):
     ref_agent, ref_loss = _setup(reach_env)
     ours, ref = ForeachSoftUpdate(loss, tau=0.05), SoftUpdate(ref_loss, tau=0.05)
     for step in range(4):
-        for a, b in zip([*agent.actor.parameters(), *agent.critic.parameters()],
-                        [*ref_agent.actor.parameters(), *ref_agent.critic.parameters()], strict=True):
+        for a, b in zip(
+            [*agent.actor.parameters(), *agent.critic.parameters()],
+            [*ref_agent.actor.parameters(), *ref_agent.critic.parameters()],
+            strict=True,
+        ):
             with torch.no_grad():
                 noise = torch.randn_like(a)
                 a.add_(noise), b.add_(noise)
@@ -237,17 +254,27 @@ def test_foreach_soft_update_is_torchrl_soft_update(reach_env):
             got, want = getattr(loss, name), getattr(ref_loss, name)
             for key in want.keys(True, True):
                 assert torch.equal(got[key], want[key]), (step, name, key)
-        moved = [k for k in before.keys(True, True)
-                 if not torch.equal(before[k], loss.target_value_network_params[k])]
+        moved = [
+            k
+            for k in before.keys(True, True)
+            if not torch.equal(before[k], loss.target_value_network_params[k])
+        ]
         assert moved and all("mlp" in str(k) for k in moved)  # the learned tensors, not buffers
-    loss.load_state_dict(ref_loss.state_dict() | {
-        k: torch.zeros_like(v) for k, v in ref_loss.state_dict().items() if k.startswith("target_")
-        and v.is_floating_point() and "mlp" in k})
+    loss.load_state_dict(
+        ref_loss.state_dict()
+        | {
+            k: torch.zeros_like(v)
+            for k, v in ref_loss.state_dict().items()
+            if k.startswith("target_") and v.is_floating_point() and "mlp" in k
+        }
+    )
     ours.step()
     online = loss.value_network_params
     for key in online.keys(True, True):
         if "mlp" in str(key):  # from zero, a twentieth of the way to the online tensors
-            torch.testing.assert_close(loss.target_value_network_params[key], 0.05 * online[key].data)
+            torch.testing.assert_close(
+                loss.target_value_network_params[key], 0.05 * online[key].data
+            )
     uninitialised = ForeachSoftUpdate(loss, tau=0.05)
     uninitialised.initialized = False
     with pytest.raises(Exception, match="initialized"):
@@ -271,11 +298,13 @@ def test_fast_forward_follows_target_updates_and_loads(reach_env):
         for p in list(agent.actor.parameters()) + list(agent.critic.parameters()):
             p.add_(0.1 * torch.randn_like(p))
     updater.step()
-    torch.testing.assert_close(loss(batch.clone())["target_value"],
-                               loss.reference_forward(batch.clone())["target_value"])
+    torch.testing.assert_close(
+        loss(batch.clone())["target_value"], loss.reference_forward(batch.clone())["target_value"]
+    )
     loss.load_state_dict(saved)
-    torch.testing.assert_close(loss(batch.clone())["target_value"],
-                               loss.reference_forward(batch.clone())["target_value"])
+    torch.testing.assert_close(
+        loss(batch.clone())["target_value"], loss.reference_forward(batch.clone())["target_value"]
+    )
 
 
 def test_updater_adam_matches_default_adam_and_resumes_older_states(reach_env):
@@ -297,12 +326,15 @@ def test_updater_adam_matches_default_adam_and_resumes_older_states(reach_env):
     assert adam_implementation(list(loss.parameters())) == {"fused": True, "foreach": False}
     # the trainable tensors only: not the action-box buffers beside them
     stepped = [p for g in updater.optim.param_groups for p in g["params"]]
-    tensors = [*loss.actor_network_params.values(True, True),
-               *loss.value_network_params.values(True, True)]
+    tensors = [
+        *loss.actor_network_params.values(True, True),
+        *loss.value_network_params.values(True, True),
+    ]
     assert any(not t.requires_grad for t in tensors)
     assert [id(p) for p in stepped] == [id(t) for t in tensors if t.requires_grad]
-    params = list(ref_loss.actor_network_params.values(True, True)) + \
-        list(ref_loss.value_network_params.values(True, True))
+    params = list(ref_loss.actor_network_params.values(True, True)) + list(
+        ref_loss.value_network_params.values(True, True)
+    )
     ref_optim = torch.optim.Adam(params, lr=1e-3)  # the default (per-tensor loop on CPU)
     batch = _batch(reach_env)
     for _ in range(5):
@@ -335,8 +367,10 @@ def test_updater_adam_matches_default_adam_and_resumes_older_states(reach_env):
     # next update is the one the two foreach Adams would have made
     torch.manual_seed(1)
     old_agent, old_loss = _setup(reach_env)
-    old = [torch.optim.Adam(list(net.values(True, True)), lr=1e-3, foreach=True)
-           for net in (old_loss.actor_network_params, old_loss.value_network_params)]
+    old = [
+        torch.optim.Adam(list(net.values(True, True)), lr=1e-3, foreach=True)
+        for net in (old_loss.actor_network_params, old_loss.value_network_params)
+    ]
 
     def old_update():
         out = old_loss(batch.clone())
@@ -347,8 +381,11 @@ def test_updater_adam_matches_default_adam_and_resumes_older_states(reach_env):
 
     for _ in range(3):
         old_update()
-    state = {"loss": copy.deepcopy(old_loss.state_dict()), "optim_actor": old[0].state_dict(),
-             "optim_critic": old[1].state_dict()}
+    state = {
+        "loss": copy.deepcopy(old_loss.state_dict()),
+        "optim_actor": old[0].state_dict(),
+        "optim_critic": old[1].state_dict(),
+    }
     resumed = fresh_updater(old_agent.normalizer)
     resumed.load_state_dict(copy.deepcopy(state))
     assert all(g["fused"] and not g["foreach"] for g in resumed.optim.param_groups)
@@ -360,8 +397,10 @@ def test_updater_adam_matches_default_adam_and_resumes_older_states(reach_env):
     # a state of the one-Adam updater that still listed the buffers (up to 9b2497c) resumes too
     torch.manual_seed(2)
     one_agent, one_loss = _setup(reach_env)
-    everything = [*one_loss.actor_network_params.values(True, True),
-                  *one_loss.value_network_params.values(True, True)]
+    everything = [
+        *one_loss.actor_network_params.values(True, True),
+        *one_loss.value_network_params.values(True, True),
+    ]
     one = torch.optim.Adam(everything, lr=1e-3, fused=True)
     for _ in range(3):
         out = one_loss(batch.clone())
@@ -370,7 +409,9 @@ def test_updater_adam_matches_default_adam_and_resumes_older_states(reach_env):
         one.zero_grad(set_to_none=True)
     assert len(one.state_dict()["param_groups"][0]["params"]) == len(everything)
     resumed = fresh_updater(one_agent.normalizer)
-    resumed.load_state_dict(copy.deepcopy({"loss": one_loss.state_dict(), "optim": one.state_dict()}))
+    resumed.load_state_dict(
+        copy.deepcopy({"loss": one_loss.state_dict(), "optim": one.state_dict()})
+    )
     out = one_loss(batch.clone())
     (out["loss_actor"] + out["loss_value"]).backward()
     one.step()

@@ -1,4 +1,5 @@
 """The running normaliser: HER's clip((clip(x, ±200) − mean) / std, ±5), the input untouched."""
+
 import torch
 
 from torchrl_goalmap.modules.normalizer import GoalObsNormalizer, NormalizerSnapshot

@@ -1,4 +1,5 @@
 """Key algebra of the evaluation pipelines, and planning once per episode."""
+
 import torch
 from tensordict import TensorDict
 
@@ -42,8 +43,14 @@ def test_plans_once_per_episode(reach_env):
     calls = []
     original = planner.plan
     planner.plan = lambda emb: calls.append(emb.shape[0]) or original(emb)
-    td = TensorDict({keys.INSTRUCTION: iset.codes[:2], keys.OBSERVATION: torch.zeros(2, 10),
-                     keys.IS_INIT: torch.ones(2, 1, dtype=torch.bool)}, [2])
+    td = TensorDict(
+        {
+            keys.INSTRUCTION: iset.codes[:2],
+            keys.OBSERVATION: torch.zeros(2, 10),
+            keys.IS_INIT: torch.ones(2, 1, dtype=torch.bool),
+        },
+        [2],
+    )
     first = pipe(td.clone())[keys.GOAL]
     td[keys.IS_INIT] = torch.zeros(2, 1, dtype=torch.bool)
     again = pipe(td.clone())[keys.GOAL]

@@ -1,4 +1,5 @@
 """CEM over goals: finds the minimum of a known function, never leaves the goal box."""
+
 import torch
 from torch import nn
 
@@ -41,12 +42,15 @@ def test_never_leaves_the_goal_box():
     queried = torch.cat([q.reshape(-1, 3) for q in head.queries])
     assert torch.all(queried >= LOW) and torch.all(queried <= HIGH)
     # the constrained optimum is the box's nearest corner
-    torch.testing.assert_close(goal, torch.maximum(torch.minimum(outside, HIGH), LOW), atol=5e-3, rtol=0)
+    torch.testing.assert_close(
+        goal, torch.maximum(torch.minimum(outside, HIGH), LOW), atol=5e-3, rtol=0
+    )
 
 
 def test_time_budget_stops_early():
-    planner = CEMGoalPlanner(KnownDistance(), LOW, HIGH, iterations=1000, time_budget_s=0.0,
-                             tolerance=0.0)
+    planner = CEMGoalPlanner(
+        KnownDistance(), LOW, HIGH, iterations=1000, time_budget_s=0.0, tolerance=0.0
+    )
     planner.plan(torch.zeros(1, 3))
     assert planner.last_iterations == 1
 
@@ -68,6 +72,7 @@ class SharedKnownDistance(KnownDistance):
         def cost(goals):
             self.shared_calls += 1
             return torch.cdist(embedding, goals)
+
         return cost
 
 
@@ -77,7 +82,9 @@ def test_shared_first_generation_serves_the_whole_batch():
     head = SharedKnownDistance()
     goal, dist = _planner(head, population=32, elites=8, first_population=2048).plan(targets)
     assert head.shared_calls == 1
-    assert all(q.shape[:2] == (64, 32) for q in head.queries), "later generations are per instruction"
+    assert all(q.shape[:2] == (64, 32) for q in head.queries), (
+        "later generations are per instruction"
+    )
     assert (goal - targets).norm(dim=-1).max() < 0.005
 
 

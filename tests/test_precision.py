@@ -1,4 +1,5 @@
 """optim.precision=bfloat16: the hidden layers under autocast, everything else float32."""
+
 import pytest
 import torch
 
@@ -95,13 +96,18 @@ def test_other_networks_run_under_autocast_and_return_float32(reach_env):
 
 
 def test_unknown_precision_names_the_valid_ones():
-    with pytest.raises(ConfigError, match=r"'optim.precision': 'float16' is not a valid choice.*"
-                                          r"valid: float32, bfloat16, auto"):
+    with pytest.raises(
+        ConfigError,
+        match=r"'optim.precision': 'float16' is not a valid choice.*"
+        r"valid: float32, bfloat16, auto",
+    ):
         load_recipe(None, ["optim.precision=float16"])
 
 
-@pytest.mark.parametrize(("flags", "expected"), [((), None), (("avx512_bf16",), None),
-                                                  (("amx_bf16", "avx512_bf16"), torch.bfloat16)])
+@pytest.mark.parametrize(
+    ("flags", "expected"),
+    [((), None), (("avx512_bf16",), None), (("amx_bf16", "avx512_bf16"), torch.bfloat16)],
+)
 def test_auto_picks_bfloat16_only_with_amx(monkeypatch, flags, expected):
     monkeypatch.setattr(precision, "cpu_bf16_flags", lambda: flags)
     assert precision.hidden_dtype("auto") is expected
@@ -129,8 +135,13 @@ def test_mlp_forward_through_functionals_is_the_modules_computation(kind, dtype)
 
     torch.manual_seed(0)
     if kind == "torchrl":
-        mlp = MLP(in_features=7, out_features=3, num_cells=[32, 32], activation_class=nn.ReLU,
-                  activation_kwargs={"inplace": True})
+        mlp = MLP(
+            in_features=7,
+            out_features=3,
+            num_cells=[32, 32],
+            activation_class=nn.ReLU,
+            activation_kwargs={"inplace": True},
+        )
     else:
         inplace = kind == "sequential_inplace"
         mlp = nn.Sequential(nn.Linear(7, 32), nn.ReLU(inplace), nn.Linear(32, 3))
@@ -169,10 +180,14 @@ def test_mlp_forward_runs_hooks_and_other_layers_as_modules():
         handle.remove()
     assert "global" in seen
     # other activations, another layout, a shaped output: the module's own forward
-    for other in (nn.Sequential(nn.Linear(4, 8), nn.Tanh(), nn.Linear(8, 2)),
-                  nn.Sequential(nn.Linear(4, 8), nn.ReLU()), nn.Sequential()):
+    for other in (
+        nn.Sequential(nn.Linear(4, 8), nn.Tanh(), nn.Linear(8, 2)),
+        nn.Sequential(nn.Linear(4, 8), nn.ReLU()),
+        nn.Sequential(),
+    ):
         assert precision._linear_relu_layers(other) is None
     from torchrl.modules import MLP
+
     shaped = MLP(in_features=4, out_features=(2, 3), num_cells=[8])
     assert precision._linear_relu_layers(shaped) is None
     assert precision.mlp_forward(shaped, x).shape == (3, 2, 3)
@@ -191,9 +206,11 @@ def test_mlp_forward_sees_hooks_and_layers_changed_after_its_first_call():
     precision.mlp_forward(mlp, x)  # the layout is worked out and kept
     assert precision._linear_relu_layers(mlp) is not None
     seen = []
-    for register in (lambda: mlp[2].register_forward_hook(lambda *a: seen.append("forward")),
-                     lambda: mlp.register_forward_pre_hook(lambda *a: seen.append("pre")),
-                     lambda: mlp[0].register_full_backward_hook(lambda *a: seen.append("backward"))):
+    for register in (
+        lambda: mlp[2].register_forward_hook(lambda *a: seen.append("forward")),
+        lambda: mlp.register_forward_pre_hook(lambda *a: seen.append("pre")),
+        lambda: mlp[0].register_full_backward_hook(lambda *a: seen.append("backward")),
+    ):
         handle = register()
         precision.mlp_forward(mlp, x).sum().backward()
         handle.remove()

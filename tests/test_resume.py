@@ -1,4 +1,5 @@
 """A stopped policy run resumes from its checkpoint: same weights, same buffer, steps go on."""
+
 import torch
 
 from torchrl_goalmap.config import load_recipe
@@ -6,19 +7,32 @@ from torchrl_goalmap.record import cpu_model
 from torchrl_goalmap.run_files import TRAIN_STATE_FILE
 from torchrl_goalmap.training.policy import train_policy
 
-TINY = ["evaluation.every_frames=100", "evaluation.train_episodes=1", "evaluation.goal_pairs_episodes=0",
-        "optim.updates_per_batch=2", "buffer.batch_size=16", "policy.num_cells=[16]",
-        "checkpoint.every_frames=100", "logger.backend=none"]
+TINY = [
+    "evaluation.every_frames=100",
+    "evaluation.train_episodes=1",
+    "evaluation.goal_pairs_episodes=0",
+    "optim.updates_per_batch=2",
+    "buffer.batch_size=16",
+    "policy.num_cells=[16]",
+    "checkpoint.every_frames=100",
+    "logger.backend=none",
+]
 
 
 def test_resume_continues_where_the_checkpoint_left(tmp_path):
-    first = train_policy(load_recipe(None, [*TINY, "collector.total_frames=200"]), tmp_path,
-                         progress=False)
+    first = train_policy(
+        load_recipe(None, [*TINY, "collector.total_frames=200"]), tmp_path, progress=False
+    )
     assert (tmp_path / TRAIN_STATE_FILE).exists()
     saved = {k: v.clone() for k, v in first.agent.actor.state_dict().items()}
     seen = []
-    second = train_policy(load_recipe(None, [*TINY, "collector.total_frames=400"]), tmp_path,
-                          progress=False, resume=True, on_eval=seen.append)
+    second = train_policy(
+        load_recipe(None, [*TINY, "collector.total_frames=400"]),
+        tmp_path,
+        progress=False,
+        resume=True,
+        on_eval=seen.append,
+    )
     assert second.env_steps == 400
     assert [e["env_steps"] for e in second.evals] == [100, 200, 300, 400]
     assert [e["env_steps"] for e in seen] == [300, 400], "only new steps are trained"
@@ -29,12 +43,18 @@ def test_resume_continues_where_the_checkpoint_left(tmp_path):
 
 
 def test_resume_restores_weights_exactly(tmp_path):
-    first = train_policy(load_recipe(None, [*TINY, "collector.total_frames=200"]), tmp_path,
-                         progress=False)
+    first = train_policy(
+        load_recipe(None, [*TINY, "collector.total_frames=200"]), tmp_path, progress=False
+    )
     # total_frames equal to the checkpoint: nothing left to train, the loaded state is returned
-    again = train_policy(load_recipe(None, [*TINY, "collector.total_frames=200"]), tmp_path,
-                         progress=False, resume=True)
+    again = train_policy(
+        load_recipe(None, [*TINY, "collector.total_frames=200"]),
+        tmp_path,
+        progress=False,
+        resume=True,
+    )
     for k, v in first.agent.actor.state_dict().items():
         torch.testing.assert_close(again.agent.actor.state_dict()[k], v)
-    torch.testing.assert_close(again.agent.normalizer.observation.mean,
-                               first.agent.normalizer.observation.mean)
+    torch.testing.assert_close(
+        again.agent.normalizer.observation.mean, first.agent.normalizer.observation.mean
+    )

@@ -1,4 +1,5 @@
 """Every recipe runs end to end with tiny overrides and leaves a complete run directory."""
+
 import json
 from pathlib import Path
 
@@ -9,14 +10,33 @@ from torchrl_goalmap.cli import main
 from torchrl_goalmap.config import load_recipe
 from torchrl_goalmap.envs import TASKS
 
-RECIPES = [p for p in sorted((Path(__file__).parents[1] / "recipes").glob("*.yaml"))
-           if p.name != "base.yaml"]
-TINY = ["policy.source=train", "collector.total_frames=100", "collector.frames_per_batch=100",
-        "evaluation.every_frames=0", "evaluation.train_episodes=1",
-        "evaluation.goal_pairs_episodes=3", "optim.updates_per_batch=2", "buffer.batch_size=16",
-        "policy.num_cells=[16]", "distance.steps=5", "evaluation.episodes=2"]
-SUMMARY_KEYS = {"task", "env_steps", "wall_time_s", "success_rate", "oracle_success_rate",
-                "goal_error_m", "episodes"}
+RECIPES = [
+    p
+    for p in sorted((Path(__file__).parents[1] / "recipes").glob("*.yaml"))
+    if p.name != "base.yaml"
+]
+TINY = [
+    "policy.source=train",
+    "collector.total_frames=100",
+    "collector.frames_per_batch=100",
+    "evaluation.every_frames=0",
+    "evaluation.train_episodes=1",
+    "evaluation.goal_pairs_episodes=3",
+    "optim.updates_per_batch=2",
+    "buffer.batch_size=16",
+    "policy.num_cells=[16]",
+    "distance.steps=5",
+    "evaluation.episodes=2",
+]
+SUMMARY_KEYS = {
+    "task",
+    "env_steps",
+    "wall_time_s",
+    "success_rate",
+    "oracle_success_rate",
+    "goal_error_m",
+    "episodes",
+}
 
 
 @pytest.mark.parametrize("recipe", RECIPES, ids=lambda p: p.name)
@@ -50,13 +70,20 @@ ZOO_RECIPES = [p for p in RECIPES if load_recipe(p).policy.source == "zoo"]
 @pytest.mark.parametrize("recipe", ZOO_RECIPES, ids=lambda p: p.name)
 def test_zoo_recipes_run_with_no_policy_training(recipe, tmp_path):
     out = tmp_path / "run"
-    assert main(["run", str(recipe), "distance.steps=5", "evaluation.episodes=2", "--out", str(out)]) == 0
+    assert (
+        main(["run", str(recipe), "distance.steps=5", "evaluation.episodes=2", "--out", str(out)])
+        == 0
+    )
     stages = json.loads((out / "stages.json").read_text())
-    assert stages["train_policy"]["source"] == "zoo" and stages["train_policy"]["wall_time_s"] == 0.0
+    assert (
+        stages["train_policy"]["source"] == "zoo" and stages["train_policy"]["wall_time_s"] == 0.0
+    )
     assert not list((out / "metrics").rglob("policy/**/*.csv")), "no policy training ran"
     summary = json.loads((out / "summary.json").read_text())
     assert summary["episodes"] == 2
-    assert summary["env_steps"] == zoo_index()[load_recipe(recipe).env.task]["env_steps"], "the zoo policy's"
+    assert summary["env_steps"] == zoo_index()[load_recipe(recipe).env.task]["env_steps"], (
+        "the zoo policy's"
+    )
     if recipe.name == "fetch_reach.yaml":
         assert summary["oracle_success_rate"] == 1.0
 
@@ -66,13 +93,22 @@ def test_every_task_recipe_defaults_to_the_zoo():
     assert tasks == set(TASKS)
 
 
-@pytest.mark.parametrize("override, message", [
-    ("policy.source=borrow", "policy.source='borrow'; valid: 'train', 'zoo'"),
-    ("env.action_frame=mirror_y", "acts in action frame 'identity'; this recipe asks for env.action_frame='mirror_y'"),
-])
+@pytest.mark.parametrize(
+    "override, message",
+    [
+        ("policy.source=borrow", "policy.source='borrow'; valid: 'train', 'zoo'"),
+        (
+            "env.action_frame=mirror_y",
+            "acts in action frame 'identity'; this recipe asks for env.action_frame='mirror_y'",
+        ),
+    ],
+)
 def test_bad_policy_source_is_a_clear_error(tmp_path, capsys, override, message):
     reach = next(p for p in RECIPES if p.name == "fetch_reach.yaml")
-    assert main(["train-policy", str(reach), "policy.source=zoo", override, "--out", str(tmp_path)]) == 2
+    assert (
+        main(["train-policy", str(reach), "policy.source=zoo", override, "--out", str(tmp_path)])
+        == 2
+    )
     assert message in capsys.readouterr().err
 
 
@@ -80,6 +116,19 @@ def test_task_missing_from_the_zoo_is_a_clear_error(tmp_path, capsys, monkeypatc
     index = {k: v for k, v in zoo_index().items() if k != "FetchSlide-v4"}
     monkeypatch.setattr("torchrl_goalmap.assets.zoo_index", lambda: index)
     reach = next(p for p in RECIPES if p.name == "fetch_reach.yaml")
-    assert main(["train-policy", str(reach), "policy.source=zoo", "env.task=FetchSlide-v4",
-                 "--out", str(tmp_path)]) == 2
-    assert "no zoo policy for 'FetchSlide-v4'; the zoo has: FetchReach-v4" in capsys.readouterr().err
+    assert (
+        main(
+            [
+                "train-policy",
+                str(reach),
+                "policy.source=zoo",
+                "env.task=FetchSlide-v4",
+                "--out",
+                str(tmp_path),
+            ]
+        )
+        == 2
+    )
+    assert (
+        "no zoo policy for 'FetchSlide-v4'; the zoo has: FetchReach-v4" in capsys.readouterr().err
+    )

@@ -1,5 +1,6 @@
 """The checkpoint zoo: every committed entry is complete, loads with weights_only=True into its
 task's env, and every recipe that defaults to the zoo has a policy there."""
+
 from pathlib import Path
 
 import pytest
@@ -54,12 +55,20 @@ def test_every_task_is_in_the_zoo():
     assert sorted(INDEX) == sorted(TASKS)
 
 
-@pytest.mark.parametrize("content, message", [
-    (b"not a torch file", "corrupt or not a torch file"),
-    ({"asked": torch.zeros(3, 3)}, "hold \\['asked'\\]; expected 'asked_goal' and 'reached_goal'"),
-    ({"asked_goal": torch.zeros(3, 3), "reached_goal": torch.zeros(2, 3)},
-     "asked_goal \\(3, 3\\) and reached_goal \\(2, 3\\) must both be \\[pairs, goal_dim\\]"),
-])
+@pytest.mark.parametrize(
+    "content, message",
+    [
+        (b"not a torch file", "corrupt or not a torch file"),
+        (
+            {"asked": torch.zeros(3, 3)},
+            "hold \\['asked'\\]; expected 'asked_goal' and 'reached_goal'",
+        ),
+        (
+            {"asked_goal": torch.zeros(3, 3), "reached_goal": torch.zeros(2, 3)},
+            "asked_goal \\(3, 3\\) and reached_goal \\(2, 3\\) must both be \\[pairs, goal_dim\\]",
+        ),
+    ],
+)
 def test_bad_goal_pairs_file_is_a_clear_error(tmp_path, content, message):
     path = tmp_path / "pairs.pt"
     if isinstance(content, bytes):

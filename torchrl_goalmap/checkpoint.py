@@ -1,5 +1,6 @@
 """Saving and loading the trained parts. Files hold only tensors and plain values and load with
 ``torch.load(weights_only=True)``; a missing, corrupt or mismatched file is a ``CheckpointError``."""
+
 from __future__ import annotations
 
 from pathlib import Path
@@ -29,12 +30,16 @@ def read(path: str | Path, what: str = "checkpoint"):
     try:
         return torch.load(path, map_location="cpu", weights_only=True)
     except Exception as err:  # noqa: BLE001 - any unpickling failure means a bad file
-        raise CheckpointError(f"{what} {str(path)!r} is corrupt or not a torch file ({type(err).__name__})") from None
+        raise CheckpointError(
+            f"{what} {str(path)!r} is corrupt or not a torch file ({type(err).__name__})"
+        ) from None
 
 
 def load(path: str | Path, expected_format: str) -> dict:
     obj = read(path)
     fmt = obj.get("format") if isinstance(obj, dict) else None
     if fmt != expected_format:
-        raise CheckpointError(f"checkpoint {str(path)!r} has format {fmt!r}; expected {expected_format!r}")
+        raise CheckpointError(
+            f"checkpoint {str(path)!r} has format {fmt!r}; expected {expected_format!r}"
+        )
     return obj

@@ -14,6 +14,7 @@
 
 Bad input (recipe, demonstrations, task, checkpoint) prints one line and exits with status 2.
 """
+
 from __future__ import annotations
 
 import argparse
@@ -36,45 +37,70 @@ def _parser() -> argparse.ArgumentParser:
         p.add_argument("overrides", nargs="*", help="section.key=value overrides")
         p.add_argument("--out", default=None, help="run directory (default: runs/<recipe>-<time>)")
         if name == "evaluate":
-            p.add_argument("--distance-from", default=None,
-                           help="use this run directory's distance head unchanged (e.g. after a new action space)")
+            p.add_argument(
+                "--distance-from",
+                default=None,
+                help="use this run directory's distance head unchanged (e.g. after a new action space)",
+            )
         if name in ("train-policy", "run"):
-            p.add_argument("--resume", action="store_true",
-                           help="continue policy training from the run directory's last checkpoint")
-    p = sub.add_parser("baseline", help="train and evaluate an end-to-end baseline (baseline.kind: rl or bc)")
+            p.add_argument(
+                "--resume",
+                action="store_true",
+                help="continue policy training from the run directory's last checkpoint",
+            )
+    p = sub.add_parser(
+        "baseline", help="train and evaluate an end-to-end baseline (baseline.kind: rl or bc)"
+    )
     p.add_argument("recipe", help="recipe YAML file (see recipes/)")
     p.add_argument("overrides", nargs="*", help="section.key=value overrides")
-    p.add_argument("--out", default=None, help="run directory (default: runs/<recipe>-baseline-<time>)")
+    p.add_argument(
+        "--out", default=None, help="run directory (default: runs/<recipe>-baseline-<time>)"
+    )
     p = sub.add_parser("adapt", help="retrain only the distance head on new demonstrations")
     p.add_argument("recipe")
     p.add_argument("overrides", nargs="*", help="section.key=value overrides")
     p.add_argument("--demos", required=True, help="training demonstrations (JSON lines)")
     p.add_argument("--eval", default=None, help="evaluation lines; goal null = should be refused")
-    p.add_argument("--policy", default="zoo", help="'zoo' or a run directory with policy.pt and goal_pairs.pt")
+    p.add_argument(
+        "--policy", default="zoo", help="'zoo' or a run directory with policy.pt and goal_pairs.pt"
+    )
     p.add_argument("--episodes-per-instruction", type=int, default=1)
     p.add_argument("--out", default=None)
     p = sub.add_parser("follow", help="one episode for one instruction")
     p.add_argument("recipe")
     p.add_argument("overrides", nargs="*", help="section.key=value overrides")
     p.add_argument("--instruction", required=True)
-    p.add_argument("--run", default=None, help="run directory whose policy and distance head to use")
+    p.add_argument(
+        "--run", default=None, help="run directory whose policy and distance head to use"
+    )
     p.add_argument("--policy", default="zoo", help="without --run: 'zoo' or a run directory")
     p.add_argument("--video", default=None, help="write the rollout to this file (MUJOCO_GL=egl)")
     sub.add_parser("keys", help="list every recipe key with its default and documentation")
     p = sub.add_parser("evaluate-zoo", help="evaluate zoo policies on true goals")
     p.add_argument("tasks", nargs="*", help="tasks (default: every task in the zoo)")
     p.add_argument("--episodes", type=int, default=100)
-    p.add_argument("--out", default=None, help="directory for summary.json (default: runs/zoo-<time>)")
+    p.add_argument(
+        "--out", default=None, help="directory for summary.json (default: runs/zoo-<time>)"
+    )
     p = sub.add_parser("zoo-add", help="evaluate a run's policy and store it in the zoo")
     p.add_argument("run_dir", help="run directory holding policy.pt and recipe.yaml")
     p.add_argument("--episodes", type=int, default=100)
-    p.add_argument("--train-command", required=True, help="the command that trained it, recorded with it")
-    p = sub.add_parser("train-language-prior",
-                       help="train the spatial-language prior for English instructions")
-    p.add_argument("--demos", default="english_prior.jsonl", help="English demonstrations (JSON lines)")
+    p.add_argument(
+        "--train-command", required=True, help="the command that trained it, recorded with it"
+    )
+    p = sub.add_parser(
+        "train-language-prior", help="train the spatial-language prior for English instructions"
+    )
+    p.add_argument(
+        "--demos", default="english_prior.jsonl", help="English demonstrations (JSON lines)"
+    )
     p.add_argument("--task", default="FetchReach-v4", help="task whose goal box the goals lie in")
     p.add_argument("--steps", type=int, default=800)
-    p.add_argument("--out", default=None, help="prior file (default: the bundled zoo/spatial_language_prior.pt)")
+    p.add_argument(
+        "--out",
+        default=None,
+        help="prior file (default: the bundled zoo/spatial_language_prior.pt)",
+    )
     return parser
 
 
@@ -106,8 +132,10 @@ def _main(argv) -> int:
         out = Path(args.out) if args.out else DEFAULT_PRIOR_FILE
         command = "goalmap " + " ".join(argv)
         meta = build_prior(args.demos, args.task, out, steps=args.steps, command=command)
-        print(f"language prior: {out} ({meta['sentences']} sentences, "
-              f"training axis accuracy {meta['train_axis_accuracy']:.3f})")
+        print(
+            f"language prior: {out} ({meta['sentences']} sentences, "
+            f"training axis accuracy {meta['train_axis_accuracy']:.3f})"
+        )
         return 0
     if args.command == "keys":
         from torchrl_goalmap.config import describe_keys
@@ -122,8 +150,10 @@ def _main(argv) -> int:
         out.mkdir(parents=True, exist_ok=True)
         (out / "summary.json").write_text(json.dumps(results, indent=2))
         for task, r in results.items():
-            print(f"{task}: success {r['success_rate']:.3f} over {r['episodes']} episodes "
-                  f"(recorded {r['recorded_success_rate']:.3f})")
+            print(
+                f"{task}: success {r['success_rate']:.3f} over {r['episodes']} episodes "
+                f"(recorded {r['recorded_success_rate']:.3f})"
+            )
         print(f"summary: {out / 'summary.json'}")
         return 0
     if args.command == "baseline":
@@ -137,10 +167,12 @@ def _main(argv) -> int:
         run_dir = prepare_run_dir(recipe, args.out or _default_out(args.recipe + "-baseline"))
         s = run_baseline(recipe, run_dir)
         oracle = s["oracle_success_rate"]
-        print(f"{s['task']}: {s['baseline']} baseline success {s['success_rate']:.3f}"
-              + (f", expert {oracle:.3f}" if oracle is not None else "")
-              + f" over {s['episodes']} episodes ({s['env_steps']} env steps, "
-              f"{s['wall_time_s']:.0f} s)")
+        print(
+            f"{s['task']}: {s['baseline']} baseline success {s['success_rate']:.3f}"
+            + (f", expert {oracle:.3f}" if oracle is not None else "")
+            + f" over {s['episodes']} episodes ({s['env_steps']} env steps, "
+            f"{s['wall_time_s']:.0f} s)"
+        )
         print(f"summary: {run_dir / 'summary.json'}")
         return 0
     if args.command == "adapt":
@@ -155,9 +187,11 @@ def _main(argv) -> int:
         line = f"{s['task']}: head retrained on {s['demonstrations']} demonstrations in {s['adapt_wall_time_s']:.1f} s"
         if "success_rate" in s:
             r = s["rejected"]
-            line += (f"; pipeline success {s['success_rate']:.3f}, oracle {s['oracle_success_rate']:.3f}, "
-                     f"refused {r['out_of_domain']}/{r['out_of_domain_total']} out-of-domain and "
-                     f"{r['valid']}/{r['valid_total']} valid instructions")
+            line += (
+                f"; pipeline success {s['success_rate']:.3f}, oracle {s['oracle_success_rate']:.3f}, "
+                f"refused {r['out_of_domain']}/{r['out_of_domain_total']} out-of-domain and "
+                f"{r['valid']}/{r['valid_total']} valid instructions"
+            )
         print(line)
         print(f"summary: {out / 'summary.json'}")
         return 0
@@ -173,13 +207,22 @@ def _main(argv) -> int:
         instruction = args.instruction
         if instruction.strip().startswith("["):
             instruction = json.loads(instruction)
-        r = follow(recipe, instruction, run_dir=args.run, policy_source=args.policy, video=args.video)
+        r = follow(
+            recipe, instruction, run_dir=args.run, policy_source=args.policy, video=args.video
+        )
         goal = ", ".join(f"{x:.3f}" for x in r["chosen_goal"])
-        print(f"instruction {r['instruction']!r}: goal ({goal}), predicted distance "
-              f"{r['predicted_distance'] * 1000:.1f} mm, understood {r['understood']}, "
-              + ("reached it" if r["success"] else "did not get there" if r["understood"]
-                 else "the arm held its position")
-              + (f"; video: {r['video']}" if r.get("video") else ""))
+        print(
+            f"instruction {r['instruction']!r}: goal ({goal}), predicted distance "
+            f"{r['predicted_distance'] * 1000:.1f} mm, understood {r['understood']}, "
+            + (
+                "reached it"
+                if r["success"]
+                else "did not get there"
+                if r["understood"]
+                else "the arm held its position"
+            )
+            + (f"; video: {r['video']}" if r.get("video") else "")
+        )
         return 0
     if args.command == "zoo-add":
         from torchrl_goalmap.config import load_recipe
@@ -187,8 +230,12 @@ def _main(argv) -> int:
 
         run_dir = Path(args.run_dir)
         recipe = load_recipe(run_dir / "recipe.yaml")
-        entry = add_to_zoo(run_dir / "policy.pt", recipe.env.task, episodes=args.episodes,
-                           command=args.train_command)
+        entry = add_to_zoo(
+            run_dir / "policy.pt",
+            recipe.env.task,
+            episodes=args.episodes,
+            command=args.train_command,
+        )
         print(json.dumps({recipe.env.task: entry}))
         return 0
     from torchrl_goalmap.config import load_recipe
@@ -203,7 +250,11 @@ def _main(argv) -> int:
     load_instructions(recipe)
     run_dir = run.prepare_run_dir(recipe, args.out or _default_out(args.recipe))
     if args.command in ("train-policy", "run"):
-        print(json.dumps({"train_policy": run.stage_train_policy(recipe, run_dir, resume=args.resume)}))
+        print(
+            json.dumps(
+                {"train_policy": run.stage_train_policy(recipe, run_dir, resume=args.resume)}
+            )
+        )
     if args.command in ("train-distance", "run"):
         print(json.dumps({"train_distance": run.stage_train_distance(recipe, run_dir)}))
     if args.command in ("evaluate", "run"):

@@ -7,6 +7,7 @@ a value of the wrong type, a choice that is not offered, a number out of its ran
 a :class:`ConfigError` that names the key and what is valid. Each field's documentation is
 declared with it and printed by ``goalmap keys``.
 """
+
 from __future__ import annotations
 
 import dataclasses
@@ -34,48 +35,104 @@ def doc(default, text: str, **bounds):
 
 
 Task = Literal["FetchReach-v4", "FetchPush-v4", "FetchPickAndPlace-v4", "FetchSlide-v4"]
-ActionFrame = Literal["identity", "mirror_y", "rotate_z_90", "rotate_z_45", "permute_xyz",
-                      "half_gain"]
+ActionFrame = Literal[
+    "identity", "mirror_y", "rotate_z_90", "rotate_z_45", "permute_xyz", "half_gain"
+]
 
 
 @dataclass
 class EnvConfig:
     task: Task = doc("FetchReach-v4", "Fetch task.")
-    action_frame: ActionFrame = doc("identity", "Action space the policy acts in (a linear frame of the env's; retrain only the policy).")
+    action_frame: ActionFrame = doc(
+        "identity",
+        "Action space the policy acts in (a linear frame of the env's; retrain only the policy).",
+    )
 
 
 @dataclass
 class PolicyConfig:
-    source: Literal["train", "zoo"] = doc("train", "train: train the policy here; zoo: use the zoo's trained policy and its goal-reaching pairs for this task (no policy training).")
-    init_from: str = doc("", "Start from a trained policy: 'zoo' (the zoo's policy for env.task) or a policy.pt path; '' trains from scratch. With collector.total_frames=0 no training happens.")
-    num_cells: list = doc([256, 256, 256], "Hidden widths of actor and critic MLPs (HER paper: 3 x 256).", gt=0)
-    grasped_start: float = doc(0.0, "FetchPickAndPlace only: fraction of training episodes that start with the object held in the closed gripper (the HER paper's pick-and-place curriculum: 0.5); evaluation always starts as the task does. 0: off.", ge=0.0, le=1.0)
+    source: Literal["train", "zoo"] = doc(
+        "train",
+        "train: train the policy here; zoo: use the zoo's trained policy and its goal-reaching pairs for this task (no policy training).",
+    )
+    init_from: str = doc(
+        "",
+        "Start from a trained policy: 'zoo' (the zoo's policy for env.task) or a policy.pt path; '' trains from scratch. With collector.total_frames=0 no training happens.",
+    )
+    num_cells: list = doc(
+        [256, 256, 256], "Hidden widths of actor and critic MLPs (HER paper: 3 x 256).", gt=0
+    )
+    grasped_start: float = doc(
+        0.0,
+        "FetchPickAndPlace only: fraction of training episodes that start with the object held in the closed gripper (the HER paper's pick-and-place curriculum: 0.5); evaluation always starts as the task does. 0: off.",
+        ge=0.0,
+        le=1.0,
+    )
 
 
 @dataclass
 class ExplorationConfig:
-    noise_std: float = doc(0.2, "Std of Gaussian exploration noise, as a fraction of the action bound.", ge=0.0)
-    random_eps: float = doc(0.3, "Probability of a uniformly random exploration action.", ge=0.0, le=1.0)
+    noise_std: float = doc(
+        0.2, "Std of Gaussian exploration noise, as a fraction of the action bound.", ge=0.0
+    )
+    random_eps: float = doc(
+        0.3, "Probability of a uniformly random exploration action.", ge=0.0, le=1.0
+    )
 
 
 @dataclass
 class CollectorConfig:
-    kind: Literal["sync", "async"] = doc("sync", "With workers > 1 — sync: MultiSyncCollector, the workers wait while the learner updates; async: MultiAsyncCollector, they keep collecting (each batch from one worker, policy weights up to a batch old; not bit-for-bit reproducible).")
-    workers: int = doc(1, "Collector processes, one env each (a multi-process collector when > 1).", ge=1)
-    envs_per_worker: int = doc(1, "Envs each collector process steps together (gymnasium SyncVectorEnv): TorchRL's per-step cost and the policy forward are paid once for all of them.", ge=1)
-    share_model: bool = doc(True, "With envs_per_worker > 1: a worker's envs step one MuJoCo model, each with its own state (the same trajectories, faster collection). false: a model per env, for code that changes the model per env (domain randomisation).")
-    frames_per_batch: int = doc(100, "Env steps collected per update cycle, over all workers and envs (a multiple of 50 x workers x envs_per_worker); async: of one worker (a multiple of 50 x envs_per_worker).", ge=1)
+    kind: Literal["sync", "async"] = doc(
+        "sync",
+        "With workers > 1 — sync: MultiSyncCollector, the workers wait while the learner updates; async: MultiAsyncCollector, they keep collecting (each batch from one worker, policy weights up to a batch old; not bit-for-bit reproducible).",
+    )
+    workers: int = doc(
+        1, "Collector processes, one env each (a multi-process collector when > 1).", ge=1
+    )
+    envs_per_worker: int = doc(
+        1,
+        "Envs each collector process steps together (gymnasium SyncVectorEnv): TorchRL's per-step cost and the policy forward are paid once for all of them.",
+        ge=1,
+    )
+    share_model: bool = doc(
+        True,
+        "With envs_per_worker > 1: a worker's envs step one MuJoCo model, each with its own state (the same trajectories, faster collection). false: a model per env, for code that changes the model per env (domain randomisation).",
+    )
+    frames_per_batch: int = doc(
+        100,
+        "Env steps collected per update cycle, over all workers and envs (a multiple of 50 x workers x envs_per_worker); async: of one worker (a multiple of 50 x envs_per_worker).",
+        ge=1,
+    )
     total_frames: int = doc(5000, "Env steps of policy training.", ge=0)
-    learner_threads: int = doc(0, "Torch threads of the learner process; 0: every core for sync (the workers wait during updates), the cores left after the workers for async.", ge=0)
+    learner_threads: int = doc(
+        0,
+        "Torch threads of the learner process; 0: every core for sync (the workers wait during updates), the cores left after the workers for async.",
+        ge=0,
+    )
 
 
 @dataclass
 class BufferConfig:
-    size: int = doc(200_000, "Replay capacity in transitions (rounded down to a multiple of the episode length).", ge=50)
+    size: int = doc(
+        200_000,
+        "Replay capacity in transitions (rounded down to a multiple of the episode length).",
+        ge=50,
+    )
     batch_size: int = doc(256, "Replay batch size of one update.", ge=1)
-    her_ratio: float = doc(0.8, "Fraction of replayed transitions relabelled with a future achieved goal; 0 disables HER.", ge=0.0, le=1.0)
-    her_strategy: Literal["future", "final", "episode", "random"] = doc("future", "HER goal selection.")
-    reward_threshold: float = doc(0.05, "Success radius (m) of the training reward -[d > radius]; the env's own is 0.05. Smaller trains a more precise policy.", gt=0.0)
+    her_ratio: float = doc(
+        0.8,
+        "Fraction of replayed transitions relabelled with a future achieved goal; 0 disables HER.",
+        ge=0.0,
+        le=1.0,
+    )
+    her_strategy: Literal["future", "final", "episode", "random"] = doc(
+        "future", "HER goal selection."
+    )
+    reward_threshold: float = doc(
+        0.05,
+        "Success radius (m) of the training reward -[d > radius]; the env's own is 0.05. Smaller trains a more precise policy.",
+        gt=0.0,
+    )
 
 
 @dataclass
@@ -83,28 +140,53 @@ class OptimConfig:
     lr_actor: float = doc(1e-3, "Adam learning rate of the actor.", gt=0.0)
     lr_critic: float = doc(1e-3, "Adam learning rate of the critic.", gt=0.0)
     updates_per_batch: int = doc(40, "Gradient updates per update cycle.", ge=0)
-    precision: Literal["float32", "bfloat16", "auto"] = doc("float32", "float32, or bfloat16: the update's hidden layers under torch.autocast(bfloat16); weights, optimiser, output layers and losses stay float32. Pays on CPUs with amx_bf16/avx512_bf16 (benchmarks/update_precision.py); emulated and slower elsewhere. auto: bfloat16 where the CPU has amx_bf16, else float32.")
+    precision: Literal["float32", "bfloat16", "auto"] = doc(
+        "float32",
+        "float32, or bfloat16: the update's hidden layers under torch.autocast(bfloat16); weights, optimiser, output layers and losses stay float32. Pays on CPUs with amx_bf16/avx512_bf16 (benchmarks/update_precision.py); emulated and slower elsewhere. auto: bfloat16 where the CPU has amx_bf16, else float32.",
+    )
 
 
 @dataclass
 class LossConfig:
-    gamma: float = doc(0.98, "Discount; the TD target is clipped to [-1/(1-gamma), 0].", gt=0.0, lt=1.0)
-    tau: float = doc(0.05, "Soft target update rate per update cycle (HER paper: polyak 0.95).", gt=0.0, le=1.0)
-    action_l2: float = doc(1.0, "Coefficient of the L2 penalty on actions in the actor loss.", ge=0.0)
+    gamma: float = doc(
+        0.98, "Discount; the TD target is clipped to [-1/(1-gamma), 0].", gt=0.0, lt=1.0
+    )
+    tau: float = doc(
+        0.05, "Soft target update rate per update cycle (HER paper: polyak 0.95).", gt=0.0, le=1.0
+    )
+    action_l2: float = doc(
+        1.0, "Coefficient of the L2 penalty on actions in the actor loss.", ge=0.0
+    )
 
 
 @dataclass
 class InstructionsConfig:
-    demonstrations: str = doc("fetch_reach_places.jsonl", "Demonstrations file (JSON lines of instruction, goal); a bare name looks in the bundled demonstrations folder.")
-    encoder: Literal["auto", "language", "symbolic", "numeric"] = doc("auto", "auto: numbers are numeric codes, strings symbolic names; language: strings are English sentences (extra 'language'); or symbolic / numeric.")
-    familiarity_threshold: float = doc(0.5, "language: least cosine similarity of a sentence to a taught one (prior set or demonstrations) for it to be read at all.", ge=-1.0, le=1.0)
+    demonstrations: str = doc(
+        "fetch_reach_places.jsonl",
+        "Demonstrations file (JSON lines of instruction, goal); a bare name looks in the bundled demonstrations folder.",
+    )
+    encoder: Literal["auto", "language", "symbolic", "numeric"] = doc(
+        "auto",
+        "auto: numbers are numeric codes, strings symbolic names; language: strings are English sentences (extra 'language'); or symbolic / numeric.",
+    )
+    familiarity_threshold: float = doc(
+        0.5,
+        "language: least cosine similarity of a sentence to a taught one (prior set or demonstrations) for it to be read at all.",
+        ge=-1.0,
+        le=1.0,
+    )
     prior: str = doc("", "language: spatial-language prior file; empty: the bundled one.")
 
 
 @dataclass
 class DistanceConfig:
-    num_cells: list = doc([64, 64], "Hidden widths of the distance head's two fully connected layers.", gt=0)
-    output: Literal["separable", "norm", "softplus"] = doc("separable", "separable: Dist = ||r(g) - s(c)||, reached-goal and demonstrated-goal MLPs; norm: norm of one MLP's vector over (c, g); softplus: one MLP's non-negative scalar.")
+    num_cells: list = doc(
+        [64, 64], "Hidden widths of the distance head's two fully connected layers.", gt=0
+    )
+    output: Literal["separable", "norm", "softplus"] = doc(
+        "separable",
+        "separable: Dist = ||r(g) - s(c)||, reached-goal and demonstrated-goal MLPs; norm: norm of one MLP's vector over (c, g); softplus: one MLP's non-negative scalar.",
+    )
     lr: float = doc(1e-3, "Adam learning rate.", gt=0.0)
     steps: int = doc(3000, "Gradient steps.", ge=1)
     batch_size: int = doc(512, "Batch of 4-tuples per step.", ge=1)
@@ -113,35 +195,82 @@ class DistanceConfig:
 @dataclass
 class PlannerConfig:
     population: int = doc(256, "CEM candidates per iteration and instruction.", ge=1)
-    elites: int = doc(32, "Lowest-distance candidates refitted each iteration (at most the population).", ge=1)
+    elites: int = doc(
+        32, "Lowest-distance candidates refitted each iteration (at most the population).", ge=1
+    )
     iterations: int = doc(10, "Maximum CEM iterations.", ge=1)
-    first_population: int = doc(0, "Size of a first, uniform generation shared by every instruction planned at once (separable head: r(g) computed once for all); 0: per instruction, of size population.", ge=0)
-    time_budget_s: float = doc(0.05, "Planning time budget T_S in seconds (checked after each iteration).", gt=0.0)
-    tolerance: float = doc(1e-3, "Stop once every coordinate's elite std is below this (metres).", ge=0.0)
-    refusal: bool = doc(True, "Refuse instructions whose planned distance exceeds the threshold: understood=False, the arm holds.")
-    refusal_threshold: float = doc(0.0, "Planned-distance threshold (m); 0: calibrate from the demonstrations.", ge=0.0)
-    refusal_margin: float = doc(2.0, "Calibrated threshold = margin x the largest planned distance over the demonstrations ...", gt=0.0)
-    refusal_floor: float = doc(0.15, "... and at least this (m): a goal the arm is predicted to miss by half the workspace is not understood.", ge=0.0)
+    first_population: int = doc(
+        0,
+        "Size of a first, uniform generation shared by every instruction planned at once (separable head: r(g) computed once for all); 0: per instruction, of size population.",
+        ge=0,
+    )
+    time_budget_s: float = doc(
+        0.05, "Planning time budget T_S in seconds (checked after each iteration).", gt=0.0
+    )
+    tolerance: float = doc(
+        1e-3, "Stop once every coordinate's elite std is below this (metres).", ge=0.0
+    )
+    refusal: bool = doc(
+        True,
+        "Refuse instructions whose planned distance exceeds the threshold: understood=False, the arm holds.",
+    )
+    refusal_threshold: float = doc(
+        0.0, "Planned-distance threshold (m); 0: calibrate from the demonstrations.", ge=0.0
+    )
+    refusal_margin: float = doc(
+        2.0,
+        "Calibrated threshold = margin x the largest planned distance over the demonstrations ...",
+        gt=0.0,
+    )
+    refusal_floor: float = doc(
+        0.15,
+        "... and at least this (m): a goal the arm is predicted to miss by half the workspace is not understood.",
+        ge=0.0,
+    )
 
 
 @dataclass
 class EvaluationConfig:
-    episodes: int = doc(100, "Episodes of the instruction pipeline and of the oracle (goalmap evaluate).", ge=1)
-    every_frames: int = doc(1000, "During policy training: a deterministic evaluation every this many env steps (0: only at the end).", ge=0)
-    train_episodes: int = doc(20, "Episodes of each deterministic evaluation during policy training.", ge=1)
-    goal_pairs_episodes: int = doc(200, "Deterministic episodes at the end of policy training whose (asked goal, reached goal) pairs feed the distance head.", ge=0)
+    episodes: int = doc(
+        100, "Episodes of the instruction pipeline and of the oracle (goalmap evaluate).", ge=1
+    )
+    every_frames: int = doc(
+        1000,
+        "During policy training: a deterministic evaluation every this many env steps (0: only at the end).",
+        ge=0,
+    )
+    train_episodes: int = doc(
+        20, "Episodes of each deterministic evaluation during policy training.", ge=1
+    )
+    goal_pairs_episodes: int = doc(
+        200,
+        "Deterministic episodes at the end of policy training whose (asked goal, reached goal) pairs feed the distance head.",
+        ge=0,
+    )
 
 
 @dataclass
 class CheckpointConfig:
-    every_frames: int = doc(50_000, "Save the whole training state (buffer included) every this many env steps, for resuming; 0: never.", ge=0)
+    every_frames: int = doc(
+        50_000,
+        "Save the whole training state (buffer included) every this many env steps, for resuming; 0: never.",
+        ge=0,
+    )
 
 
 @dataclass
 class BaselineConfig:
-    kind: Literal["rl", "bc"] = doc("rl", "goalmap baseline — rl: DDPG on (observation, instruction embedding), no goal and no HER, trained for collector.total_frames with this recipe's collector, buffer, optim and loss sections; bc: behaviour cloning of an expert's (instruction, observation, action) pairs with TorchRL's BCLoss.")
-    bc_pairs: int = doc(1024, "bc: state-action pairs the expert records (exactly this many).", ge=1)
-    bc_expert: str = doc("zoo", "bc: the expert acting on the demonstrated goal g*: 'zoo' (the zoo's policy for env.task) or a policy.pt path.")
+    kind: Literal["rl", "bc"] = doc(
+        "rl",
+        "goalmap baseline — rl: DDPG on (observation, instruction embedding), no goal and no HER, trained for collector.total_frames with this recipe's collector, buffer, optim and loss sections; bc: behaviour cloning of an expert's (instruction, observation, action) pairs with TorchRL's BCLoss.",
+    )
+    bc_pairs: int = doc(
+        1024, "bc: state-action pairs the expert records (exactly this many).", ge=1
+    )
+    bc_expert: str = doc(
+        "zoo",
+        "bc: the expert acting on the demonstrated goal g*: 'zoo' (the zoo's policy for env.task) or a policy.pt path.",
+    )
     bc_steps: int = doc(5000, "bc: gradient steps.", ge=1)
     bc_batch_size: int = doc(256, "bc: batch of pairs per step (at most the dataset).", ge=1)
     bc_lr: float = doc(1e-3, "bc: Adam learning rate.", gt=0.0)
@@ -149,7 +278,9 @@ class BaselineConfig:
 
 @dataclass
 class LoggerConfig:
-    backend: Literal["csv", "wandb", "none"] = doc("csv", "Metrics logger: csv (TorchRL CSVLogger), wandb (offline) or none.")
+    backend: Literal["csv", "wandb", "none"] = doc(
+        "csv", "Metrics logger: csv (TorchRL CSVLogger), wandb (offline) or none."
+    )
     project: str = doc("torchrl_goalmap", "wandb project name.")
 
 
@@ -157,18 +288,42 @@ class LoggerConfig:
 class Recipe:
     seed: int = doc(0, "Seed of torch, numpy and the envs.", ge=0, lt=2**31)
     env: EnvConfig = field(default_factory=EnvConfig, metadata={"doc": "Environment."})
-    policy: PolicyConfig = field(default_factory=PolicyConfig, metadata={"doc": "Stage 2: the goal-conditioned actor and critic."})
-    exploration: ExplorationConfig = field(default_factory=ExplorationConfig, metadata={"doc": "Exploration noise of collection."})
-    collector: CollectorConfig = field(default_factory=CollectorConfig, metadata={"doc": "Collection of training data."})
-    buffer: BufferConfig = field(default_factory=BufferConfig, metadata={"doc": "Replay buffer and HER."})
-    optim: OptimConfig = field(default_factory=OptimConfig, metadata={"doc": "Optimisers and updates."})
+    policy: PolicyConfig = field(
+        default_factory=PolicyConfig,
+        metadata={"doc": "Stage 2: the goal-conditioned actor and critic."},
+    )
+    exploration: ExplorationConfig = field(
+        default_factory=ExplorationConfig, metadata={"doc": "Exploration noise of collection."}
+    )
+    collector: CollectorConfig = field(
+        default_factory=CollectorConfig, metadata={"doc": "Collection of training data."}
+    )
+    buffer: BufferConfig = field(
+        default_factory=BufferConfig, metadata={"doc": "Replay buffer and HER."}
+    )
+    optim: OptimConfig = field(
+        default_factory=OptimConfig, metadata={"doc": "Optimisers and updates."}
+    )
     loss: LossConfig = field(default_factory=LossConfig, metadata={"doc": "DDPG loss."})
-    instructions: InstructionsConfig = field(default_factory=InstructionsConfig, metadata={"doc": "Instruction set."})
-    distance: DistanceConfig = field(default_factory=DistanceConfig, metadata={"doc": "Stage 1: the distance head."})
-    planner: PlannerConfig = field(default_factory=PlannerConfig, metadata={"doc": "Stage 1: the CEM goal planner."})
-    evaluation: EvaluationConfig = field(default_factory=EvaluationConfig, metadata={"doc": "Evaluation."})
-    checkpoint: CheckpointConfig = field(default_factory=CheckpointConfig, metadata={"doc": "Checkpoints for resuming."})
-    baseline: BaselineConfig = field(default_factory=BaselineConfig, metadata={"doc": "The end-to-end baselines (goalmap baseline)."})
+    instructions: InstructionsConfig = field(
+        default_factory=InstructionsConfig, metadata={"doc": "Instruction set."}
+    )
+    distance: DistanceConfig = field(
+        default_factory=DistanceConfig, metadata={"doc": "Stage 1: the distance head."}
+    )
+    planner: PlannerConfig = field(
+        default_factory=PlannerConfig, metadata={"doc": "Stage 1: the CEM goal planner."}
+    )
+    evaluation: EvaluationConfig = field(
+        default_factory=EvaluationConfig, metadata={"doc": "Evaluation."}
+    )
+    checkpoint: CheckpointConfig = field(
+        default_factory=CheckpointConfig, metadata={"doc": "Checkpoints for resuming."}
+    )
+    baseline: BaselineConfig = field(
+        default_factory=BaselineConfig,
+        metadata={"doc": "The end-to-end baselines (goalmap baseline)."},
+    )
     logger: LoggerConfig = field(default_factory=LoggerConfig, metadata={"doc": "Metrics logging."})
 
 
@@ -183,8 +338,12 @@ def _is_int(value) -> bool:
 def _check_bounds(value, meta: dict, key: str) -> None:
     if isinstance(value, float) and not math.isfinite(value):
         raise ConfigError(f"recipe key {key!r}: {value!r} is not a finite number")
-    for bound, ok, word in (("ge", lambda v, b: v >= b, ">="), ("gt", lambda v, b: v > b, ">"),
-                            ("le", lambda v, b: v <= b, "<="), ("lt", lambda v, b: v < b, "<")):
+    for bound, ok, word in (
+        ("ge", lambda v, b: v >= b, ">="),
+        ("gt", lambda v, b: v > b, ">"),
+        ("le", lambda v, b: v <= b, "<="),
+        ("lt", lambda v, b: v < b, "<"),
+    ):
         if bound in meta and not ok(value, meta[bound]):
             raise ConfigError(f"recipe key {key!r}: {value!r} must be {word} {meta[bound]!r}")
 
@@ -195,8 +354,10 @@ def _check_value(value, expected, key: str, meta: dict):
         if value not in choices or isinstance(value, bool):
             close = difflib.get_close_matches(str(value), choices, n=1)
             hint = f" (did you mean {close[0]!r}?)" if close else ""
-            raise ConfigError(f"recipe key {key!r}: {value!r} is not a valid choice{hint}; "
-                              f"valid: {', '.join(choices)}")
+            raise ConfigError(
+                f"recipe key {key!r}: {value!r} is not a valid choice{hint}; "
+                f"valid: {', '.join(choices)}"
+            )
         return value
     if expected is float and isinstance(value, str):
         try:  # YAML 1.1 reads "3e-4" (no dot) as a string
@@ -207,7 +368,9 @@ def _check_value(value, expected, key: str, meta: dict):
         value = float(value)
     if expected is list:
         if not (isinstance(value, list) and value and all(_is_int(v) for v in value)):
-            raise ConfigError(f"recipe key {key!r}: expected a non-empty list of integers, got {value!r}")
+            raise ConfigError(
+                f"recipe key {key!r}: expected a non-empty list of integers, got {value!r}"
+            )
         for v in value:
             _check_bounds(v, meta, key)
         return value
@@ -215,12 +378,16 @@ def _check_value(value, expected, key: str, meta: dict):
         if expected in (int, float):
             _check_bounds(value, meta, key)
         return value
-    raise ConfigError(f"recipe key {key!r}: expected {expected.__name__}, got {value!r} ({type(value).__name__})")
+    raise ConfigError(
+        f"recipe key {key!r}: expected {expected.__name__}, got {value!r} ({type(value).__name__})"
+    )
 
 
 def _build(cls, data: dict, prefix: str = ""):
     if not isinstance(data, dict):
-        raise ConfigError(f"recipe section {prefix.rstrip('.') or '<top>'!r} must be a mapping, got {data!r}")
+        raise ConfigError(
+            f"recipe section {prefix.rstrip('.') or '<top>'!r} must be a mapping, got {data!r}"
+        )
     fields = _fields(cls)
     hints = typing.get_type_hints(cls)
     kwargs = {}
@@ -243,19 +410,24 @@ def check_recipe(recipe: Recipe) -> Recipe:
     """What no single key can say: the checks between keys."""
     p, c = recipe.planner, recipe.collector
     if p.elites > p.population:
-        raise ConfigError(f"recipe key 'planner.elites': {p.elites} must be at most "
-                          f"planner.population={p.population}")
+        raise ConfigError(
+            f"recipe key 'planner.elites': {p.elites} must be at most "
+            f"planner.population={p.population}"
+        )
     envs = (c.workers if c.kind == "sync" else 1) * c.envs_per_worker
     if c.frames_per_batch % (50 * envs):
         raise ConfigError(
             f"recipe key 'collector.frames_per_batch': {c.frames_per_batch} must be a multiple of "
             f"50 x {envs} (collector.workers={c.workers}, collector.envs_per_worker="
             f"{c.envs_per_worker}, collector.kind={c.kind}), so that every stored episode stays "
-            f"whole for HER")
+            f"whole for HER"
+        )
     if recipe.policy.grasped_start and recipe.env.task != "FetchPickAndPlace-v4":
-        raise ConfigError(f"recipe key 'policy.grasped_start': {recipe.policy.grasped_start} with "
-                          f"env.task={recipe.env.task!r}; only FetchPickAndPlace-v4 can start "
-                          f"grasped (0 turns it off)")
+        raise ConfigError(
+            f"recipe key 'policy.grasped_start': {recipe.policy.grasped_start} with "
+            f"env.task={recipe.env.task!r}; only FetchPickAndPlace-v4 can start "
+            f"grasped (0 turns it off)"
+        )
     return recipe
 
 
@@ -274,16 +446,22 @@ def _read_yaml(path: Path, seen=()) -> dict:
     if path.resolve() in seen:
         raise ConfigError(f"recipe {str(path)!r} names itself as a base (cycle)")
     if path.stat().st_size > MAX_RECIPE_BYTES:
-        raise ConfigError(f"recipe {str(path)!r} is {path.stat().st_size} bytes; a recipe is at "
-                          f"most {MAX_RECIPE_BYTES} bytes of YAML")
+        raise ConfigError(
+            f"recipe {str(path)!r} is {path.stat().st_size} bytes; a recipe is at "
+            f"most {MAX_RECIPE_BYTES} bytes of YAML"
+        )
     try:
         text = path.read_text(encoding="utf-8")
     except (OSError, UnicodeDecodeError) as err:
-        raise ConfigError(f"recipe {str(path)!r} cannot be read as UTF-8 text ({type(err).__name__})") from None
+        raise ConfigError(
+            f"recipe {str(path)!r} cannot be read as UTF-8 text ({type(err).__name__})"
+        ) from None
     try:
         data = yaml.safe_load(text) or {}
     except yaml.YAMLError as err:
-        raise ConfigError(f"recipe {str(path)!r} is not valid YAML: {str(err).splitlines()[0]}") from None
+        raise ConfigError(
+            f"recipe {str(path)!r} is not valid YAML: {str(err).splitlines()[0]}"
+        ) from None
     if not isinstance(data, dict):
         raise ConfigError(f"recipe {str(path)!r} must be a mapping of sections")
     base = data.pop("base", None)
@@ -333,7 +511,11 @@ def describe_keys(cls=Recipe, prefix: str = "") -> list[str]:
             lines += describe_keys(hints[f.name], prefix + f.name + ".")
         else:
             default = f.default if f.default is not dataclasses.MISSING else f.default_factory()
-            choices = typing.get_args(hints[f.name]) if typing.get_origin(hints[f.name]) is Literal else ()
+            choices = (
+                typing.get_args(hints[f.name])
+                if typing.get_origin(hints[f.name]) is Literal
+                else ()
+            )
             extra = f" (one of: {', '.join(choices)})" if choices else ""
             lines.append(f"{prefix}{f.name} = {default!r}: {f.metadata.get('doc', '')}{extra}")
     return lines

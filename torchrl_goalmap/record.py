@@ -1,4 +1,5 @@
 """Metrics loggers: TorchRL's CSVLogger by default, wandb (offline) when the recipe selects it."""
+
 from __future__ import annotations
 
 import os

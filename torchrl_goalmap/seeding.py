@@ -1,4 +1,5 @@
 """One place that seeds every random stream a run draws from."""
+
 from __future__ import annotations
 
 import numpy as np

@@ -1,4 +1,5 @@
 """The Fetch tasks the library knows, and the facts about them every floor needs."""
+
 from __future__ import annotations
 
 import difflib

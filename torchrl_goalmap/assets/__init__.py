@@ -4,6 +4,7 @@
 at (over how many episodes), the env steps it was trained for, and the command that trained it.
 Zoo files hold actor weights and normaliser statistics only and load with ``weights_only=True``.
 """
+
 from __future__ import annotations
 
 import json
@@ -29,8 +30,10 @@ def zoo_path(task: str) -> Path:
     entry = zoo_index().get(task)
     if entry is None:
         available = ", ".join(zoo_index()) or "none"
-        raise CheckpointError(f"no zoo policy for {task!r}; the zoo has: {available} "
-                              f"(train one with policy.source=train)")
+        raise CheckpointError(
+            f"no zoo policy for {task!r}; the zoo has: {available} "
+            f"(train one with policy.source=train)"
+        )
     return ZOO_DIR / entry["file"]
 
 

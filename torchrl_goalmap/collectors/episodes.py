@@ -1,4 +1,5 @@
 """Deterministic episodes of a policy and their metrics: success and goal error."""
+
 from __future__ import annotations
 
 import torch

@@ -1,5 +1,6 @@
 """Local collection: TorchRL's ``Collector`` in this process, or ``MultiSyncCollector`` /
 ``MultiAsyncCollector`` over worker processes, each stepping its own env(s)."""
+
 from __future__ import annotations
 
 import os
@@ -11,8 +12,17 @@ from torchrl_goalmap.config import CollectorConfig
 from torchrl_goalmap.envs import make_env
 
 
-def make_collector(env, task: str, seed: int, policy, cfg: CollectorConfig, total_frames: int,
-                   action_frame: str = "identity", grasped_start: float = 0.0, instructions=None):
+def make_collector(
+    env,
+    task: str,
+    seed: int,
+    policy,
+    cfg: CollectorConfig,
+    total_frames: int,
+    action_frame: str = "identity",
+    grasped_start: float = 0.0,
+    instructions=None,
+):
     """One env in this process (``workers=1``), or one env in each of ``workers`` processes.
 
     Each worker steps its own env. ``collector="sync"``: a batch comes back stacked
@@ -27,21 +37,47 @@ def make_collector(env, task: str, seed: int, policy, cfg: CollectorConfig, tota
     k = cfg.envs_per_worker
     if cfg.workers == 1:
         if k > 1:  # the training env is replaced by a vector of k copies
-            env = make_env(task, seed=seed + 1, action_frame=action_frame, num_envs=k,
-                           grasped_start=grasped_start, share_model=cfg.share_model,
-                           instructions=instructions)
-        return Collector(env, policy, frames_per_batch=cfg.frames_per_batch,
-                         total_frames=total_frames)
-    factories = [partial(make_env, task, seed=seed + 1 + i * k, action_frame=action_frame,
-                         num_envs=k, grasped_start=grasped_start,
-                         share_model=cfg.share_model, instructions=instructions)
-                 for i in range(cfg.workers)]
+            env = make_env(
+                task,
+                seed=seed + 1,
+                action_frame=action_frame,
+                num_envs=k,
+                grasped_start=grasped_start,
+                share_model=cfg.share_model,
+                instructions=instructions,
+            )
+        return Collector(
+            env, policy, frames_per_batch=cfg.frames_per_batch, total_frames=total_frames
+        )
+    factories = [
+        partial(
+            make_env,
+            task,
+            seed=seed + 1 + i * k,
+            action_frame=action_frame,
+            num_envs=k,
+            grasped_start=grasped_start,
+            share_model=cfg.share_model,
+            instructions=instructions,
+        )
+        for i in range(cfg.workers)
+    ]
     if cfg.kind == "async":
-        return MultiAsyncCollector(factories, policy, frames_per_batch=cfg.frames_per_batch,
-                                   total_frames=total_frames, num_threads=learner_threads(cfg))
-    return MultiSyncCollector(factories, policy, frames_per_batch=cfg.frames_per_batch,
-                              total_frames=total_frames, cat_results="stack",
-                              num_threads=learner_threads(cfg))
+        return MultiAsyncCollector(
+            factories,
+            policy,
+            frames_per_batch=cfg.frames_per_batch,
+            total_frames=total_frames,
+            num_threads=learner_threads(cfg),
+        )
+    return MultiSyncCollector(
+        factories,
+        policy,
+        frames_per_batch=cfg.frames_per_batch,
+        total_frames=total_frames,
+        cat_results="stack",
+        num_threads=learner_threads(cfg),
+    )
 
 
 def learner_threads(cfg: CollectorConfig) -> int:

@@ -1,6 +1,7 @@
 """Behaviour cloning's data: (instruction, observation, action) pairs of an expert, and the
 replay buffer that serves them as TorchRL's offline examples do (a fixed storage, sampled
 without replacement)."""
+
 from __future__ import annotations
 
 from tensordict import TensorDict
@@ -24,8 +25,10 @@ def expert_pairs(rollouts: list[TensorDict], pairs: int) -> TensorDict:
 def make_pairs_buffer(data: TensorDict, batch_size: int) -> TensorDictReplayBuffer:
     """``data`` in a buffer that draws batches of ``batch_size`` without replacement (an epoch
     visits every pair once), refilling as each epoch ends."""
-    buffer = TensorDictReplayBuffer(storage=LazyTensorStorage(data.shape[0]),
-                                    sampler=SamplerWithoutReplacement(drop_last=False),
-                                    batch_size=min(batch_size, data.shape[0]))
+    buffer = TensorDictReplayBuffer(
+        storage=LazyTensorStorage(data.shape[0]),
+        sampler=SamplerWithoutReplacement(drop_last=False),
+        batch_size=min(batch_size, data.shape[0]),
+    )
     buffer.extend(data)
     return buffer

@@ -1,5 +1,6 @@
 """The policy's goal-reaching data: per episode, the goal it was asked for (g) and the goal it
 reached at the end (g′). The distance head learns from these pairs (no new env interaction)."""
+
 from __future__ import annotations
 
 import torch
@@ -25,9 +26,13 @@ def load_goal_pairs(path) -> TensorDict:
     data = checkpoint.read(path, "goal pairs")
     found = sorted(data) if isinstance(data, dict) else type(data).__name__
     if not isinstance(data, dict) or not {"asked_goal", "reached_goal"} <= set(data):
-        raise CheckpointError(f"goal pairs {str(path)!r} hold {found}; expected 'asked_goal' and 'reached_goal'")
+        raise CheckpointError(
+            f"goal pairs {str(path)!r} hold {found}; expected 'asked_goal' and 'reached_goal'"
+        )
     asked, reached = data["asked_goal"], data["reached_goal"]
     if asked.ndim != 2 or asked.shape != reached.shape:
-        raise CheckpointError(f"goal pairs {str(path)!r}: asked_goal {tuple(asked.shape)} and reached_goal "
-                              f"{tuple(reached.shape)} must both be [pairs, goal_dim]")
+        raise CheckpointError(
+            f"goal pairs {str(path)!r}: asked_goal {tuple(asked.shape)} and reached_goal "
+            f"{tuple(reached.shape)} must both be [pairs, goal_dim]"
+        )
     return TensorDict(data, batch_size=[asked.shape[0]])

@@ -20,6 +20,7 @@ read alone, not their whole transitions.
 Episodes must be stored contiguously and end in ``("next", "done")``: one env per collector
 batch, or batches flattened env by env.
 """
+
 from __future__ import annotations
 
 import torch
@@ -64,15 +65,18 @@ class GoalHERReplayBuffer(HERReplayBuffer):
         steps = index[:n_her]
         starts, stops = self._get_episode_range(steps, ends)
         goals = self._achieved_goals(
-            self._sample_goal_indices(steps, starts, stops, len(self._storage)))
+            self._sample_goal_indices(steps, starts, stops, len(self._storage))
+        )
         relabelled = data[:n_her]
         with data.unlock_():
             relabelled.set_(self.goal_key, goals)
             if relabelled.get(self._next_key(self.goal_key), None) is not None:
                 relabelled.set_(self._next_key(self.goal_key), goals)
             if not self.relabel_all_rewards:  # else _sample recomputes the whole batch's
-                relabelled.set_(self.reward_key, self.reward_fn(relabelled).to(
-                    relabelled.get(self.reward_key).dtype))
+                relabelled.set_(
+                    self.reward_key,
+                    self.reward_fn(relabelled).to(relabelled.get(self.reward_key).dtype),
+                )
 
     def _achieved_goals(self, index: torch.Tensor) -> torch.Tensor:
         columns = getattr(self._storage, "_storage", None)  # a tensor storage's TensorDict
@@ -102,8 +106,14 @@ def stored_keys(batch: TensorDictBase, loss_keys, buffer: HERReplayBuffer) -> li
     ``in_keys``) and what HER relabels and finds episode ends with (the buffer's own keys). The
     rest (the pre-step achieved goal, success and ``is_init`` flags, truncation, collector ids:
     half the leaves) would be gathered at every sample only to be dropped."""
-    her = [buffer.goal_key, buffer._next_key(buffer.goal_key), buffer.achieved_goal_key,
-           buffer.reward_key, buffer.end_key, buffer._terminated_key()]
+    her = [
+        buffer.goal_key,
+        buffer._next_key(buffer.goal_key),
+        buffer.achieved_goal_key,
+        buffer.reward_key,
+        buffer.end_key,
+        buffer._terminated_key(),
+    ]
     wanted = [k[0] if isinstance(k, tuple) and len(k) == 1 else k for k in (*her, *loss_keys)]
     present = set(batch.keys(True, True))
     return [k for k in dict.fromkeys(wanted) if k in present]
@@ -115,9 +125,14 @@ class SparseGoalReward:
     ``d = ‖("next", achieved_goal) − goal‖``. Returns shape ``(n, 1)``.
     """
 
-    def __init__(self, threshold: float = 0.05, goal_key=keys.GOAL,
-                 achieved_goal_key=keys.NEXT_ACHIEVED_GOAL):
-        self.threshold, self.goal_key, self.achieved_goal_key = threshold, goal_key, achieved_goal_key
+    def __init__(
+        self, threshold: float = 0.05, goal_key=keys.GOAL, achieved_goal_key=keys.NEXT_ACHIEVED_GOAL
+    ):
+        self.threshold, self.goal_key, self.achieved_goal_key = (
+            threshold,
+            goal_key,
+            achieved_goal_key,
+        )
 
     def __call__(self, td: TensorDictBase) -> torch.Tensor:
         d = (td.get(self.achieved_goal_key) - td.get(self.goal_key)).norm(dim=-1, keepdim=True)

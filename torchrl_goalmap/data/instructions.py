@@ -17,6 +17,7 @@ Three encoders; which one follows from the file (numbers → numeric) or from th
 
 One file holds one kind.
 """
+
 from __future__ import annotations
 
 import json
@@ -120,16 +121,25 @@ class InstructionSet:
             vocabulary = tuple(dict.fromkeys(i for i in instructions if isinstance(i, str)))
         encoding = InstructionSet(self.kind, [], self.codes, self.goals, vocabulary, self.language)
         codes = torch.stack([encoding.code_of(i) for i in instructions])
-        return InstructionSet(self.kind, list(instructions), codes,
-                              torch.tensor(goals, dtype=torch.float32), vocabulary, self.language)
+        return InstructionSet(
+            self.kind,
+            list(instructions),
+            codes,
+            torch.tensor(goals, dtype=torch.float32),
+            vocabulary,
+            self.language,
+        )
 
     def make_encoder(self) -> TensorDictModule:
         """``instruction`` → ``instruction_embedding`` for this set's kind (language sets also
         write ``instruction_known``)."""
         if self.kind == LANGUAGE:
             features, familiar = self.language(self.vocabulary)
-            return TensorDictModule(SentenceLookup(features, familiar), in_keys=[keys.INSTRUCTION],
-                                    out_keys=[keys.INSTRUCTION_EMBEDDING, keys.INSTRUCTION_KNOWN])
+            return TensorDictModule(
+                SentenceLookup(features, familiar),
+                in_keys=[keys.INSTRUCTION],
+                out_keys=[keys.INSTRUCTION_EMBEDDING, keys.INSTRUCTION_KNOWN],
+            )
         if self.kind == SYMBOLIC:
             return TensorDictModule(
                 OneHotInstruction(len(self.vocabulary)),
@@ -181,8 +191,15 @@ def read_eval_lines(path: str | Path, goal_dim: int = 3) -> list[tuple[object, l
             if isinstance(instruction, list):
                 instruction = _check_instruction(instruction, f"{path}:{lineno}")
             elif not isinstance(instruction, str):
-                raise DemonstrationsError(f"{path}:{lineno}: instruction {instruction!r} must be a string or a list of numbers")
-            lines.append((instruction, None if goal is None else _check_goal(goal, goal_dim, f"{path}:{lineno}")))
+                raise DemonstrationsError(
+                    f"{path}:{lineno}: instruction {instruction!r} must be a string or a list of numbers"
+                )
+            lines.append(
+                (
+                    instruction,
+                    None if goal is None else _check_goal(goal, goal_dim, f"{path}:{lineno}"),
+                )
+            )
     if not lines:
         raise DemonstrationsError(f"{path}: no instructions (the file is empty)")
     return lines
@@ -200,8 +217,13 @@ def _parse_line(line: str, where: str) -> dict:
     return record
 
 
-def load_demonstrations(path: str | Path, goal_dim: int = 3, encoder: str = "auto",
-                        familiarity_threshold: float = 0.5, prior: str | None = None) -> InstructionSet:
+def load_demonstrations(
+    path: str | Path,
+    goal_dim: int = 3,
+    encoder: str = "auto",
+    familiarity_threshold: float = 0.5,
+    prior: str | None = None,
+) -> InstructionSet:
     """Reads and validates a demonstrations file; every problem names the line and the value.
 
     ``encoder``: ``auto`` (numbers → numeric, strings → symbolic), or one of ``symbolic``,
@@ -253,8 +275,12 @@ def load_demonstrations(path: str | Path, goal_dim: int = 3, encoder: str = "aut
 def load_instructions(recipe, path: str | Path | None = None) -> InstructionSet:
     """The demonstrations of ``recipe`` (or ``path``) with the recipe's encoder settings."""
     cfg = recipe.instructions
-    return load_demonstrations(path if path is not None else cfg.demonstrations, encoder=cfg.encoder,
-                               familiarity_threshold=cfg.familiarity_threshold, prior=cfg.prior or None)
+    return load_demonstrations(
+        path if path is not None else cfg.demonstrations,
+        encoder=cfg.encoder,
+        familiarity_threshold=cfg.familiarity_threshold,
+        prior=cfg.prior or None,
+    )
 
 
 def _check_instruction(value, where: str):

@@ -6,6 +6,7 @@ axes, another gain), clipped back to the action box; the gripper command passes 
 the policy has to be retrained for one: goals, demonstrations and the distance head live in the
 goal space, which does not change.
 """
+
 from __future__ import annotations
 
 import math

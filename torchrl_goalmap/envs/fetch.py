@@ -7,6 +7,7 @@ at each reset it draws one demonstration (c, g*), makes g* the env's real goal (
 success stay the env's own), exposes c as ``instruction`` and g* as ``target_goal`` only, for
 metrics. Nothing the policy reads carries g*: its ``goal`` must come from the planner.
 """
+
 from __future__ import annotations
 
 from functools import partial
@@ -49,8 +50,14 @@ def _make_gym(task: str, render_mode: str | None = None, grasped_start: float = 
     return GraspedStart(env, grasped_start) if grasped_start else env  # < 0: its error
 
 
-def _make_instructed_gym(task: str, render_mode: str | None, grasped_start: float,
-                         codes: np.ndarray, goals: np.ndarray, order: str) -> gym.Env:
+def _make_instructed_gym(
+    task: str,
+    render_mode: str | None,
+    grasped_start: float,
+    codes: np.ndarray,
+    goals: np.ndarray,
+    order: str,
+) -> gym.Env:
     """:func:`_make_gym` in instruction mode (:class:`InstructedGoal`); picklable as a partial."""
     return InstructedGoal(_make_gym(task, render_mode, grasped_start), codes, goals, order=order)
 
@@ -88,7 +95,11 @@ class JointReadout:
 
     def robot_get_obs(self, model, data, joint_names):
         if model is not self._model or joint_names is not self._names:
-            self._model, self._names, self._index = model, joint_names, self._addresses(model, joint_names)
+            self._model, self._names, self._index = (
+                model,
+                joint_names,
+                self._addresses(model, joint_names),
+            )
         if self._index is None or data.qpos is None:
             return self._utils.robot_get_obs(model, data, joint_names)
         qpos, qvel = self._index
@@ -235,9 +246,12 @@ class GraspedStart(gym.Wrapper):
             raise ValueError(
                 f"policy.grasped_start={probability}: {env.spec.id if env.spec else env} has no "
                 f"object to grasp or a blocked gripper; only FetchPickAndPlace-v4 can start grasped "
-                f"(use 0 for the other tasks)")
+                f"(use 0 for the other tasks)"
+            )
         if not 0.0 < probability <= 1.0:
-            raise ValueError(f"policy.grasped_start={probability}: a probability in (0, 1] (0: off)")
+            raise ValueError(
+                f"policy.grasped_start={probability}: a probability in (0, 1] (0: off)"
+            )
         self.probability = probability
         self._rng = np.random.default_rng()
 
@@ -301,13 +315,20 @@ def make_env(
         make_one = partial(_make_gym, task, render_mode, grasped_start)
         goal_out = keys.GOAL
     else:
-        make_one = partial(_make_instructed_gym, task, render_mode, grasped_start,
-                           instructions.codes.numpy(), instructions.goals.numpy(),
-                           instruction_order)
+        make_one = partial(
+            _make_instructed_gym,
+            task,
+            render_mode,
+            grasped_start,
+            instructions.codes.numpy(),
+            instructions.goals.numpy(),
+            instruction_order,
+        )
         goal_out = keys.TARGET_GOAL
     if num_envs > 1:
-        vector = gym.vector.SyncVectorEnv([make_one] * num_envs,
-                                          autoreset_mode=gym.vector.AutoresetMode.DISABLED)
+        vector = gym.vector.SyncVectorEnv(
+            [make_one] * num_envs, autoreset_mode=gym.vector.AutoresetMode.DISABLED
+        )
         if share_model and render_mode is None:
             share_mujoco_model(vector.envs)
         base = GymWrapper(vector, device=device)

@@ -1,4 +1,5 @@
 """The goal-conditioned actor π(observation, goal) → action, bounded to the action spec."""
+
 from __future__ import annotations
 
 from collections.abc import Sequence
@@ -15,17 +16,29 @@ from torchrl_goalmap.modules.precision import mlp_forward
 
 
 class _ActorNet(nn.Module):
-    def __init__(self, obs_dim, goal_dim, action_low, action_high, normalizer, num_cells,
-                 mlp: nn.Module | None = None):
+    def __init__(
+        self,
+        obs_dim,
+        goal_dim,
+        action_low,
+        action_high,
+        normalizer,
+        num_cells,
+        mlp: nn.Module | None = None,
+    ):
         super().__init__()
-        self.mlp = mlp if mlp is not None else MLP(
-            in_features=obs_dim + goal_dim,
-            out_features=action_low.numel(),
-            num_cells=list(num_cells),
-            activation_class=nn.ReLU,
-            # In place: no new tensor per hidden layer (1-3 % of an update: plain PyTorch with
-            # and without it in benchmarks/throughput.py); the next layer reads the output only.
-            activation_kwargs={"inplace": True},
+        self.mlp = (
+            mlp
+            if mlp is not None
+            else MLP(
+                in_features=obs_dim + goal_dim,
+                out_features=action_low.numel(),
+                num_cells=list(num_cells),
+                activation_class=nn.ReLU,
+                # In place: no new tensor per hidden layer (1-3 % of an update: plain PyTorch with
+                # and without it in benchmarks/throughput.py); the next layer reads the output only.
+                activation_kwargs={"inplace": True},
+            )
         )
         # Constants of the action box, not learned; harmless in the target copy.
         self.register_buffer("action_scale", (action_high - action_low) / 2)
@@ -100,5 +113,13 @@ class GoalConditionedActor(TensorDictModule):
         """An actor sharing this one's MLP but normalising with ``snapshot``: what a multi-process
         collector can ship to its workers, normaliser statistics included."""
         obs_dim, goal_dim, num_cells = self._dims
-        return GoalConditionedActor(self.action_spec, obs_dim, goal_dim, snapshot, num_cells,
-                                    self.in_keys, self.out_keys, mlp=self.module.mlp)
+        return GoalConditionedActor(
+            self.action_spec,
+            obs_dim,
+            goal_dim,
+            snapshot,
+            num_cells,
+            self.in_keys,
+            self.out_keys,
+            mlp=self.module.mlp,
+        )

@@ -1,4 +1,5 @@
 """The stage-2 agent: goal-conditioned actor + critic sharing one normaliser, and its checkpoint."""
+
 from __future__ import annotations
 
 from dataclasses import dataclass
@@ -41,15 +42,28 @@ def make_instruction_agent(env, embedding_dim: int, num_cells=(256, 256, 256)) -
     obs_dim, _ = env_dims(env)
     normalizer = GoalObsNormalizer(obs_dim, embedding_dim)
     emb = keys.INSTRUCTION_EMBEDDING
-    actor = GoalConditionedActor(env.action_spec, obs_dim, embedding_dim, normalizer, num_cells,
-                                 in_keys=(keys.OBSERVATION, emb))
-    critic = GoalConditionedCritic(env.action_spec, obs_dim, embedding_dim, normalizer, num_cells,
-                                   in_keys=(keys.OBSERVATION, emb, keys.ACTION))
+    actor = GoalConditionedActor(
+        env.action_spec,
+        obs_dim,
+        embedding_dim,
+        normalizer,
+        num_cells,
+        in_keys=(keys.OBSERVATION, emb),
+    )
+    critic = GoalConditionedCritic(
+        env.action_spec,
+        obs_dim,
+        embedding_dim,
+        normalizer,
+        num_cells,
+        in_keys=(keys.OBSERVATION, emb, keys.ACTION),
+    )
     return GoalAgent(actor, critic, normalizer)
 
 
-def save_policy(agent: GoalAgent, path: str | Path, *, task: str, num_cells,
-                with_critic: bool = True, **info) -> None:
+def save_policy(
+    agent: GoalAgent, path: str | Path, *, task: str, num_cells, with_critic: bool = True, **info
+) -> None:
     """Actor (and critic) with the normaliser statistics, all tensors; plain metadata in ``info``.
 
     ``with_critic=False`` writes only what acting needs (the zoo's files).
@@ -71,7 +85,9 @@ def load_policy(path: str | Path, env, task: str) -> tuple[GoalAgent, dict]:
     """Rebuilds the agent for ``env`` from a policy checkpoint; checks the task and shapes."""
     state = checkpoint.load(path, checkpoint.POLICY_FORMAT)
     if state["task"] != task:
-        raise CheckpointError(f"policy {str(path)!r} was trained on {state['task']!r}, not {task!r}")
+        raise CheckpointError(
+            f"policy {str(path)!r} was trained on {state['task']!r}, not {task!r}"
+        )
     agent = make_agent(env, state["num_cells"])
     try:
         agent.actor.load_state_dict(state["actor"])
@@ -79,13 +95,19 @@ def load_policy(path: str | Path, env, task: str) -> tuple[GoalAgent, dict]:
             agent.critic.load_state_dict(state["critic"])
         agent.normalizer.load_state_dict(state["normalizer"])
     except (RuntimeError, ValueError, KeyError) as err:
-        raise CheckpointError(f"policy {str(path)!r} does not fit this env: {str(err).splitlines()[0]}") from None
+        raise CheckpointError(
+            f"policy {str(path)!r} does not fit this env: {str(err).splitlines()[0]}"
+        ) from None
     return agent, state.get("info", {})
 
 
 def policy_action_frame(path: str | Path) -> str:
     """The action frame (``env.action_frame``) a policy file was trained in."""
-    return checkpoint.load(path, checkpoint.POLICY_FORMAT).get("info", {}).get("action_frame", "identity")
+    return (
+        checkpoint.load(path, checkpoint.POLICY_FORMAT)
+        .get("info", {})
+        .get("action_frame", "identity")
+    )
 
 
 def check_action_frame(path: str | Path, frame: str) -> None:

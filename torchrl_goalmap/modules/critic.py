@@ -1,4 +1,5 @@
 """The goal-conditioned critic Q(observation, goal, action) → state_action_value."""
+
 from __future__ import annotations
 
 from collections.abc import Sequence
@@ -36,8 +37,9 @@ class _CriticNet(nn.Module):
         x = torch.cat([self.normalizer.observation(observation), self.normalizer.goal(goal)], -1)
         return self.from_input(x, action)
 
-    def from_input(self, x: torch.Tensor, action: torch.Tensor,
-                   hidden_dtype: torch.dtype | None = None) -> torch.Tensor:
+    def from_input(
+        self, x: torch.Tensor, action: torch.Tensor, hidden_dtype: torch.dtype | None = None
+    ) -> torch.Tensor:
         """Q from the normalised (observation, goal) ``x`` (``_ActorNet.input``) and the action;
         ``hidden_dtype``: see ``precision.py``."""
         action = action if self.unit_box else action / self.action_scale
@@ -61,6 +63,7 @@ class GoalConditionedCritic(TensorDictModule):
         out_keys: Sequence[NestedKey] = (keys.STATE_ACTION_VALUE,),
     ):
         high = torch.as_tensor(action_spec.space.high, dtype=torch.float32).reshape(-1)
-        net = _CriticNet(obs_dim, goal_dim, high.numel(), high.abs().clamp_min(1e-6), normalizer,
-                         num_cells)
+        net = _CriticNet(
+            obs_dim, goal_dim, high.numel(), high.abs().clamp_min(1e-6), normalizer, num_cells
+        )
         super().__init__(net, in_keys=list(in_keys), out_keys=list(out_keys))

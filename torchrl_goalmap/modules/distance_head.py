@@ -1,5 +1,6 @@
 """The distance head Dist(c, g) ≈ ‖g′ − g*‖ (paper Eq. 1): how far from the demonstrated goal g*
 of instruction c the policy ends up when asked for goal g."""
+
 from __future__ import annotations
 
 from collections.abc import Sequence
@@ -36,10 +37,15 @@ class _DistanceNet(nn.Module):
         if output == "separable":
             # Dist(c, g) = ‖reached(g) − demonstrated(c)‖: one MLP predicts where the policy gets
             # when asked for g (g′), one where instruction c wants it (g*); Eq. 1 verbatim.
-            self.reached = MLP(in_features=n, out_features=n, num_cells=list(num_cells),
-                               activation_class=nn.ReLU)
-            self.demonstrated = MLP(in_features=embedding_dim, out_features=n,
-                                    num_cells=list(num_cells), activation_class=nn.ReLU)
+            self.reached = MLP(
+                in_features=n, out_features=n, num_cells=list(num_cells), activation_class=nn.ReLU
+            )
+            self.demonstrated = MLP(
+                in_features=embedding_dim,
+                out_features=n,
+                num_cells=list(num_cells),
+                activation_class=nn.ReLU,
+            )
         else:
             self.mlp = MLP(
                 in_features=embedding_dim + n,
@@ -80,7 +86,9 @@ class _DistanceNet(nn.Module):
         if self.output != "separable":
             return None
         target = self._demonstrated(embedding)  # (B, G)
-        return lambda goals: torch.cdist(target.unsqueeze(0), self._reached_chunked(goals).unsqueeze(0))[0]
+        return lambda goals: torch.cdist(
+            target.unsqueeze(0), self._reached_chunked(goals).unsqueeze(0)
+        )[0]
 
     def _reached_chunked(self, goals: torch.Tensor) -> torch.Tensor:
         flat = goals.reshape(-1, goals.shape[-1])
@@ -94,8 +102,9 @@ class _DistanceNet(nn.Module):
         """
         if self.output == "separable":
             target = self._demonstrated(embedding).unsqueeze(1)  # (B, 1, G), once per plan
-            return lambda goals: torch.linalg.vector_norm(self._reached_chunked(goals) - target,
-                                                          dim=-1, keepdim=True)
+            return lambda goals: torch.linalg.vector_norm(
+                self._reached_chunked(goals) - target, dim=-1, keepdim=True
+            )
         first, *rest = self.mlp.children()
         e = embedding.shape[-1]
         w_goal = first.weight[:, e:] / self.goal_half_width
@@ -109,8 +118,12 @@ class _DistanceNet(nn.Module):
 
         def cost(goals: torch.Tensor) -> torch.Tensor:
             step = max(1, CHUNK_POINTS // goals.shape[1])
-            return torch.cat([rows(goals[i:i + step], pre[i:i + step])
-                              for i in range(0, goals.shape[0], step)])
+            return torch.cat(
+                [
+                    rows(goals[i : i + step], pre[i : i + step])
+                    for i in range(0, goals.shape[0], step)
+                ]
+            )
 
         return cost
 
@@ -140,8 +153,13 @@ class DistanceHead(TensorDictModule):
         in_keys: Sequence[NestedKey] = (keys.INSTRUCTION_EMBEDDING, keys.GOAL),
         out_keys: Sequence[NestedKey] = (keys.DISTANCE,),
     ):
-        net = _DistanceNet(embedding_dim, torch.as_tensor(goal_low, dtype=torch.float32),
-                           torch.as_tensor(goal_high, dtype=torch.float32), num_cells, output)
+        net = _DistanceNet(
+            embedding_dim,
+            torch.as_tensor(goal_low, dtype=torch.float32),
+            torch.as_tensor(goal_high, dtype=torch.float32),
+            num_cells,
+            output,
+        )
         super().__init__(net, in_keys=list(in_keys), out_keys=list(out_keys))
         self.embedding_dim, self.output = embedding_dim, output
         self.num_cells = list(num_cells)
@@ -169,16 +187,19 @@ class DistanceHead(TensorDictModule):
 
 def save_distance_head(head: DistanceHead, path, *, task: str) -> None:
     """The head's weights with what rebuilding it needs (sizes, output form, goal box)."""
-    checkpoint.save({
-        "format": checkpoint.DISTANCE_FORMAT,
-        "task": task,
-        "embedding_dim": head.embedding_dim,
-        "num_cells": head.num_cells,
-        "output": head.output,
-        "goal_low": head.goal_low,
-        "goal_high": head.goal_high,
-        "state_dict": head.state_dict(),
-    }, path)
+    checkpoint.save(
+        {
+            "format": checkpoint.DISTANCE_FORMAT,
+            "task": task,
+            "embedding_dim": head.embedding_dim,
+            "num_cells": head.num_cells,
+            "output": head.output,
+            "goal_low": head.goal_low,
+            "goal_high": head.goal_high,
+            "state_dict": head.state_dict(),
+        },
+        path,
+    )
 
 
 def load_distance_head(path, embedding_dim: int) -> DistanceHead:
@@ -189,8 +210,13 @@ def load_distance_head(path, embedding_dim: int) -> DistanceHead:
             f"distance head {str(path)!r} expects embeddings of size {state['embedding_dim']}; "
             f"this instruction set gives {embedding_dim}"
         )
-    head = DistanceHead(state["embedding_dim"], state["goal_low"], state["goal_high"],
-                        state["num_cells"], state["output"])
+    head = DistanceHead(
+        state["embedding_dim"],
+        state["goal_low"],
+        state["goal_high"],
+        state["num_cells"],
+        state["output"],
+    )
     try:
         head.load_state_dict(state["state_dict"])
     except RuntimeError as err:

@@ -1,5 +1,6 @@
 """Exploration as in the HER paper: Gaussian noise on the action, and with probability
 ``random_eps`` a uniformly random action instead. Inactive under deterministic exploration."""
+
 from __future__ import annotations
 
 import torch
@@ -13,8 +14,9 @@ from torchrl_goalmap import keys
 class GaussianEpsilonNoise(TensorDictModuleBase):
     """``a ← clip(a + N(0, (noise_std·a_max)²))``, then with prob. ``random_eps`` ``a ~ U(low, high)``."""
 
-    def __init__(self, action_spec, noise_std: float = 0.2, random_eps: float = 0.3,
-                 action_key=keys.ACTION):
+    def __init__(
+        self, action_spec, noise_std: float = 0.2, random_eps: float = 0.3, action_key=keys.ACTION
+    ):
         super().__init__()
         self.in_keys = self.out_keys = [action_key]
         self.register_buffer("low", torch.as_tensor(action_spec.space.low, dtype=torch.float32))
@@ -22,8 +24,11 @@ class GaussianEpsilonNoise(TensorDictModuleBase):
         self.noise_std, self.random_eps, self.action_key = noise_std, random_eps, action_key
 
     def forward(self, td: TensorDictBase) -> TensorDictBase:
-        if exploration_type() in (ExplorationType.DETERMINISTIC, ExplorationType.MODE,
-                                  ExplorationType.MEAN):
+        if exploration_type() in (
+            ExplorationType.DETERMINISTIC,
+            ExplorationType.MODE,
+            ExplorationType.MEAN,
+        ):
             return td
         action = td.get(self.action_key)
         half = (self.high - self.low) / 2

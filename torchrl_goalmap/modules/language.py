@@ -18,6 +18,7 @@ A sentence is *familiar* when its whole-sentence embedding has cosine similarity
 ``familiarity_threshold`` to some sentence the system was taught (the prior's set and the
 demonstrations); an unfamiliar one ("bake a cake", an empty string) is not understood.
 """
+
 from __future__ import annotations
 
 import functools
@@ -61,7 +62,9 @@ def sentence_model():
 def phrases_of(sentence: str, max_n: int = MAX_NGRAM) -> list[str]:
     """The word n-grams (n ≤ ``max_n``) of a sentence, lower-cased, punctuation dropped."""
     words = _WORD.findall(sentence.lower())
-    return [" ".join(words[i:i + n]) for n in range(1, max_n + 1) for i in range(len(words) - n + 1)]
+    return [
+        " ".join(words[i : i + n]) for n in range(1, max_n + 1) for i in range(len(words) - n + 1)
+    ]
 
 
 class SentenceEmbedder:
@@ -81,8 +84,13 @@ class SentenceEmbedder:
         new = [t for t in dict.fromkeys(texts) if t not in self._cache]
         if new:
             with torch.no_grad():
-                out = self.model.encode(new, convert_to_tensor=True, normalize_embeddings=True,
-                                        batch_size=128, show_progress_bar=False)
+                out = self.model.encode(
+                    new,
+                    convert_to_tensor=True,
+                    normalize_embeddings=True,
+                    batch_size=128,
+                    show_progress_bar=False,
+                )
             for t, e in zip(new, out.detach().clone().float(), strict=True):
                 self._cache[t] = e
         if not texts:
@@ -98,8 +106,8 @@ class SentenceEmbedder:
         mask[:, 0] = True
         for i, g in enumerate(grams):
             if g:
-                emb[i, 1:len(g) + 1] = self(g)
-                mask[i, 1:len(g) + 1] = True
+                emb[i, 1 : len(g) + 1] = self(g)
+                mask[i, 1 : len(g) + 1] = True
         return emb, mask
 
 
@@ -114,9 +122,12 @@ class SpatialLanguagePrior(nn.Module):
     def __init__(self, hidden: int = 64):
         super().__init__()
         self.hidden = hidden
-        self.attend = nn.Sequential(nn.Linear(EMBEDDING_DIM, hidden), nn.ReLU(), nn.Linear(hidden, AXES))
-        self.level = nn.Sequential(nn.Linear(EMBEDDING_DIM, hidden), nn.ReLU(),
-                                   nn.Linear(hidden, AXES * LEVELS))
+        self.attend = nn.Sequential(
+            nn.Linear(EMBEDDING_DIM, hidden), nn.ReLU(), nn.Linear(hidden, AXES)
+        )
+        self.level = nn.Sequential(
+            nn.Linear(EMBEDDING_DIM, hidden), nn.ReLU(), nn.Linear(hidden, AXES * LEVELS)
+        )
         self.unsaid_attend = nn.Parameter(torch.zeros(AXES))
         self.unsaid_level = nn.Parameter(torch.zeros(AXES, LEVELS))
 
@@ -137,15 +148,24 @@ class SpatialLanguagePrior(nn.Module):
 def axis_levels(goals: torch.Tensor, low: torch.Tensor, high: torch.Tensor) -> torch.Tensor:
     """The third of the goal box each coordinate falls in: 0 low, 1 middle, 2 high ``(B, 3)``;
     an axis of zero width (goals on the table) is "middle"."""
-    width = (high - low)
+    width = high - low
     frac = (goals - low) / width.clamp_min(1e-6)
     levels = (frac * LEVELS).floor().clamp(0, LEVELS - 1).long()
     return torch.where(width > 1e-6, levels, torch.ones_like(levels))
 
 
-def train_prior(sentences: Sequence[str], goals: torch.Tensor, low: torch.Tensor, high: torch.Tensor,
-                *, steps: int = 800, lr: float = 1e-3, hidden: int = 64, seed: int = 0,
-                embedder: SentenceEmbedder | None = None) -> SpatialLanguagePrior:
+def train_prior(
+    sentences: Sequence[str],
+    goals: torch.Tensor,
+    low: torch.Tensor,
+    high: torch.Tensor,
+    *,
+    steps: int = 800,
+    lr: float = 1e-3,
+    hidden: int = 64,
+    seed: int = 0,
+    embedder: SentenceEmbedder | None = None,
+) -> SpatialLanguagePrior:
     """Fits the prior to (sentence, goal) pairs: the targets are the goals' axis levels."""
     embedder = embedder or SentenceEmbedder()
     phrases, mask = embedder.phrases(list(sentences))
@@ -154,7 +174,9 @@ def train_prior(sentences: Sequence[str], goals: torch.Tensor, low: torch.Tensor
     prior = SpatialLanguagePrior(hidden)
     optim = torch.optim.Adam(prior.parameters(), lr=lr, weight_decay=1e-4)
     for _ in range(steps):
-        loss = nn.functional.cross_entropy(prior(phrases, mask).reshape(-1, LEVELS), target.reshape(-1))
+        loss = nn.functional.cross_entropy(
+            prior(phrases, mask).reshape(-1, LEVELS), target.reshape(-1)
+        )
         optim.zero_grad()
         loss.backward()
         optim.step()
@@ -163,8 +185,16 @@ def train_prior(sentences: Sequence[str], goals: torch.Tensor, low: torch.Tensor
 
 def save_prior(prior: SpatialLanguagePrior, known: torch.Tensor, path: str | Path, **meta) -> None:
     """``known``: whole-sentence embeddings of the prior's training sentences (familiarity)."""
-    checkpoint.save({"format": PRIOR_FORMAT, "hidden": prior.hidden, "state_dict": prior.state_dict(),
-                     "known": known.half(), **meta}, path)
+    checkpoint.save(
+        {
+            "format": PRIOR_FORMAT,
+            "hidden": prior.hidden,
+            "state_dict": prior.state_dict(),
+            "known": known.half(),
+            **meta,
+        },
+        path,
+    )
 
 
 def load_prior(path: str | Path | None = None) -> tuple[SpatialLanguagePrior, torch.Tensor, dict]:
@@ -174,7 +204,9 @@ def load_prior(path: str | Path | None = None) -> tuple[SpatialLanguagePrior, to
     try:
         prior.load_state_dict(state["state_dict"])
     except (RuntimeError, KeyError) as err:
-        raise checkpoint.CheckpointError(f"language prior {str(path)!r} does not match the model ({err})") from None
+        raise checkpoint.CheckpointError(
+            f"language prior {str(path)!r} does not match the model ({err})"
+        ) from None
     prior.eval()
     meta = {k: v for k, v in state.items() if k not in ("state_dict", "known", "format")}
     return prior, state["known"].float(), meta
@@ -191,8 +223,13 @@ class LanguageFeatures(nn.Module):
             to count as familiar.
     """
 
-    def __init__(self, prior: SpatialLanguagePrior, known: torch.Tensor, familiarity_threshold: float,
-                 embedder: SentenceEmbedder | None = None):
+    def __init__(
+        self,
+        prior: SpatialLanguagePrior,
+        known: torch.Tensor,
+        familiarity_threshold: float,
+        embedder: SentenceEmbedder | None = None,
+    ):
         super().__init__()
         self.prior = prior.requires_grad_(False)
         self.register_buffer("known", known.float())

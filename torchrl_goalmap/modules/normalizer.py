@@ -5,13 +5,15 @@ clones every buffer of the networks it is handed into its target parameters and 
 would then Polyak-average the statistics. Held here, actor, critic and their target copies all
 read the same, current statistics. They are saved and loaded with the policy checkpoint.
 """
+
 from __future__ import annotations
 
 import torch
 
 
-def normalise(x: torch.Tensor, mean: torch.Tensor, std: torch.Tensor, clip_obs: float,
-              clip_range: float) -> torch.Tensor:
+def normalise(
+    x: torch.Tensor, mean: torch.Tensor, std: torch.Tensor, clip_obs: float, clip_range: float
+) -> torch.Tensor:
     """``clip((clip(x, ±clip_obs) − mean) / std, ±clip_range)``: one new tensor (the first
     clamp's), the rest in place on it; ``x`` is left alone."""
     return x.clamp(-clip_obs, clip_obs).sub_(mean).div_(std).clamp_(-clip_range, clip_range)
@@ -27,7 +29,9 @@ class RunningNormalizer:
         clip_obs: clip of the raw input before normalising (HER paper: 200).
     """
 
-    def __init__(self, size: int, eps: float = 0.01, clip_range: float = 5.0, clip_obs: float = 200.0):
+    def __init__(
+        self, size: int, eps: float = 0.01, clip_range: float = 5.0, clip_obs: float = 200.0
+    ):
         self.size, self.eps, self.clip_range, self.clip_obs = size, eps, clip_range, clip_obs
         self.count = torch.zeros((), dtype=torch.float64)
         self.sum = torch.zeros(size, dtype=torch.float64)
@@ -50,8 +54,13 @@ class RunningNormalizer:
         return normalise(x, self.mean, self.std, self.clip_obs, self.clip_range)
 
     def state_dict(self) -> dict[str, torch.Tensor]:
-        return {"count": self.count, "sum": self.sum, "sumsq": self.sumsq,
-                "mean": self.mean, "std": self.std}
+        return {
+            "count": self.count,
+            "sum": self.sum,
+            "sumsq": self.sumsq,
+            "mean": self.mean,
+            "std": self.std,
+        }
 
     def load_state_dict(self, state: dict[str, torch.Tensor]) -> None:
         for name in ("count", "sum", "sumsq", "mean", "std"):
@@ -114,8 +123,9 @@ class NormalizerSnapshot(torch.nn.Module):
 
     def _apply_norm(self, name: str, x: torch.Tensor) -> torch.Tensor:
         clip_obs, clip_range = self._clip[name]
-        return normalise(x, getattr(self, f"{name}_mean"), getattr(self, f"{name}_std"), clip_obs,
-                         clip_range)
+        return normalise(
+            x, getattr(self, f"{name}_mean"), getattr(self, f"{name}_std"), clip_obs, clip_range
+        )
 
     def observation(self, x: torch.Tensor) -> torch.Tensor:
         return self._apply_norm("observation", x)

@@ -7,6 +7,7 @@ actor is conditioned on comes from the planner alone.
 ``oracle_pipeline``: the same actor handed the true goal g* (``target_goal``), the ceiling of the
 instruction pipeline.
 """
+
 from __future__ import annotations
 
 from collections import OrderedDict
@@ -24,7 +25,9 @@ class _Hold(nn.Module):
         return torch.where(understood, action, torch.zeros_like(action))
 
 
-def hold_if_not_understood(action_key=keys.ACTION, understood_key=keys.UNDERSTOOD) -> TensorDictModule:
+def hold_if_not_understood(
+    action_key=keys.ACTION, understood_key=keys.UNDERSTOOD
+) -> TensorDictModule:
     """``action`` → 0 where the planner did not understand the instruction: the arm holds its
     position instead of moving toward a guessed goal."""
     return TensorDictModule(_Hold(), in_keys=[action_key, understood_key], out_keys=[action_key])

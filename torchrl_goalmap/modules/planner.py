@@ -3,6 +3,7 @@
 ``torchrl.modules.CEMPlanner`` plans *actions* through an env model; what is searched here is a
 goal, one per instruction, with the distance head as the cost. Batched over instructions.
 """
+
 from __future__ import annotations
 
 import time
@@ -99,12 +100,18 @@ class CEMGoalPlanner(TensorDictModuleBase):
             if it > 0 or shared is None:
                 dist = cost(goals).squeeze(-1)  # (B, N)
             elite_dist, elite_idx = dist.topk(k, dim=1, largest=False, sorted=True)
-            elite = goals[elite_idx] if goals.dim() == 2 else \
-                goals.gather(1, elite_idx.unsqueeze(-1).expand(-1, -1, goals.shape[-1]))
+            elite = (
+                goals[elite_idx]
+                if goals.dim() == 2
+                else goals.gather(1, elite_idx.unsqueeze(-1).expand(-1, -1, goals.shape[-1]))
+            )
             self.last_iterations = it + 1
             std = elite.std(1)
-            if (it + 1 == self.iterations or std.max() < self.tolerance
-                    or time.perf_counter() - start > self.time_budget_s):
+            if (
+                it + 1 == self.iterations
+                or std.max() < self.tolerance
+                or time.perf_counter() - start > self.time_budget_s
+            ):
                 break
             mean, std = elite.mean(1, keepdim=True), std.clamp_min(self.min_std).unsqueeze(1)
             goals = torch.clamp(mean + std * torch.randn(b, n, low.numel()), low, high)
@@ -116,7 +123,8 @@ class CEMGoalPlanner(TensorDictModuleBase):
         if fast is not None:
             return fast(embedding)
         return lambda goals: self.distance_head.distance(
-            embedding.unsqueeze(1).expand(-1, goals.shape[1], -1), goals)
+            embedding.unsqueeze(1).expand(-1, goals.shape[1], -1), goals
+        )
 
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
         embedding = tensordict.get(self.in_keys[0])
@@ -148,17 +156,31 @@ class CEMGoalPlanner(TensorDictModuleBase):
         self._plan = None
 
 
-def make_planner(head: DistanceHead, cfg: PlannerConfig, goal_low: torch.Tensor,
-                 goal_high: torch.Tensor, threshold: float | None) -> CEMGoalPlanner:
+def make_planner(
+    head: DistanceHead,
+    cfg: PlannerConfig,
+    goal_low: torch.Tensor,
+    goal_high: torch.Tensor,
+    threshold: float | None,
+) -> CEMGoalPlanner:
     """The planner of a recipe's ``planner`` section over ``head`` and the goal box."""
-    return CEMGoalPlanner(head, goal_low, goal_high, population=cfg.population, elites=cfg.elites,
-                          first_population=cfg.first_population, iterations=cfg.iterations,
-                          time_budget_s=cfg.time_budget_s, tolerance=cfg.tolerance,
-                          refusal_threshold=threshold)
+    return CEMGoalPlanner(
+        head,
+        goal_low,
+        goal_high,
+        population=cfg.population,
+        elites=cfg.elites,
+        first_population=cfg.first_population,
+        iterations=cfg.iterations,
+        time_budget_s=cfg.time_budget_s,
+        tolerance=cfg.tolerance,
+        refusal_threshold=threshold,
+    )
 
 
-def calibrate_refusal(planner: CEMGoalPlanner, embeddings: torch.Tensor, margin: float,
-                      floor: float) -> float:
+def calibrate_refusal(
+    planner: CEMGoalPlanner, embeddings: torch.Tensor, margin: float, floor: float
+) -> float:
     """Threshold = ``margin`` × the largest planned distance over the demonstrations'
     ``embeddings``, at least ``floor``: every demonstrated instruction is understood, with room
     for unseen phrasings."""
@@ -166,8 +188,13 @@ def calibrate_refusal(planner: CEMGoalPlanner, embeddings: torch.Tensor, margin:
     return max(floor, margin * dist.max().item())
 
 
-def refusal_threshold(head: DistanceHead, cfg: PlannerConfig, goal_low: torch.Tensor,
-                      goal_high: torch.Tensor, embeddings: torch.Tensor) -> float | None:
+def refusal_threshold(
+    head: DistanceHead,
+    cfg: PlannerConfig,
+    goal_low: torch.Tensor,
+    goal_high: torch.Tensor,
+    embeddings: torch.Tensor,
+) -> float | None:
     """The threshold the ``planner`` section asks for: none, a fixed one, or calibrated on the
     demonstrations' ``embeddings`` (:func:`calibrate_refusal`)."""
     if not cfg.refusal:

@@ -9,6 +9,7 @@ collection and evaluation never see bfloat16. It pays on processors with bfloat1
 Elsewhere bfloat16 is emulated and slower. ``auto`` picks bfloat16 where the processor has AMX
 (``amx_bf16``: there, measured, about half the update time at batch 1024), float32 elsewhere.
 """
+
 from __future__ import annotations
 
 from functools import cache
@@ -31,7 +32,9 @@ def cpu_bf16_flags() -> tuple[str, ...]:
     """The processor's bfloat16 instruction sets (``/proc/cpuinfo`` flags); () where unknown."""
     try:
         with open("/proc/cpuinfo") as f:
-            flags = next((line.split(":", 1)[1].split() for line in f if line.startswith("flags")), [])
+            flags = next(
+                (line.split(":", 1)[1].split() for line in f if line.startswith("flags")), []
+            )
     except OSError:
         flags = []
     return tuple(sorted(f for f in flags if "bf16" in f))
@@ -88,9 +91,16 @@ def _linear_relu_layers(mlp: nn.Module) -> tuple[nn.Module, ...] | None:
     if entry is None or entry[0] != tuple(mlp._modules.values()):
         entry = _LAYOUTS[mlp] = _layout(mlp)
     layers, hook_dicts = entry[1:]
-    if layers is None or any(hook_dicts) or (
-            _module._global_forward_hooks or _module._global_forward_pre_hooks
-            or _module._global_backward_hooks or _module._global_backward_pre_hooks):
+    if (
+        layers is None
+        or any(hook_dicts)
+        or (
+            _module._global_forward_hooks
+            or _module._global_forward_pre_hooks
+            or _module._global_backward_hooks
+            or _module._global_backward_pre_hooks
+        )
+    ):
         return None
     return layers
 
@@ -104,16 +114,26 @@ def _layout(mlp: nn.Module) -> tuple:
     if type(mlp) is not nn.Sequential and type(mlp) is not MLP:
         return modules, None, ()
     layers = tuple(mlp)
-    if len(layers) % 2 == 0 or any(type(layer) is not (nn.ReLU if i % 2 else nn.Linear)
-                                   for i, layer in enumerate(layers)):
+    if len(layers) % 2 == 0 or any(
+        type(layer) is not (nn.ReLU if i % 2 else nn.Linear) for i, layer in enumerate(layers)
+    ):
         return modules, None, ()
-    hook_dicts = tuple(getattr(m, name) for m in (mlp, *layers) for name in (
-        "_forward_hooks", "_forward_pre_hooks", "_backward_hooks", "_backward_pre_hooks"))
+    hook_dicts = tuple(
+        getattr(m, name)
+        for m in (mlp, *layers)
+        for name in (
+            "_forward_hooks",
+            "_forward_pre_hooks",
+            "_backward_hooks",
+            "_backward_pre_hooks",
+        )
+    )
     return modules, layers, hook_dicts
 
 
-def _run_linear_relu(layers: tuple[nn.Module, ...], x: torch.Tensor,
-                     dtype: torch.dtype | None) -> torch.Tensor:
+def _run_linear_relu(
+    layers: tuple[nn.Module, ...], x: torch.Tensor, dtype: torch.dtype | None
+) -> torch.Tensor:
     """What the modules compute, layer by layer (``dtype``: as :func:`mlp_forward`)."""
     *hidden, last = layers
     if dtype is None:

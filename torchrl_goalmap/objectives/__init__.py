@@ -1,4 +1,5 @@
 """Losses: DDPG for goal-conditioned agents (TorchRL's ``DDPGLoss``) and its target update."""
+
 from torchrl_goalmap.objectives.ddpg import ForeachSoftUpdate, GoalDDPGLoss
 
 __all__ = ["ForeachSoftUpdate", "GoalDDPGLoss"]

@@ -10,6 +10,7 @@ TorchRL's ``DDPGLoss`` gives the critic loss (TD(0) against target networks) and
 Use ``delay_actor=True``: the target actor picks a′ in the TD target. ``ForeachSoftUpdate`` is
 TorchRL's ``SoftUpdate`` of the target networks with one multi-tensor lerp per step.
 """
+
 from __future__ import annotations
 
 import copy
@@ -47,7 +48,9 @@ class ClippedTD0Estimator(TD0Estimator):
         self.clip_min, self.clip_max = clip_min, clip_max
 
     def value_estimate(self, tensordict: TensorDictBase, *args, **kwargs) -> torch.Tensor:
-        return super().value_estimate(tensordict, *args, **kwargs).clamp(self.clip_min, self.clip_max)
+        return (
+            super().value_estimate(tensordict, *args, **kwargs).clamp(self.clip_min, self.clip_max)
+        )
 
 
 class GoalDDPGLoss(DDPGLoss):
@@ -63,9 +66,17 @@ class GoalDDPGLoss(DDPGLoss):
         **kwargs: forwarded to ``DDPGLoss`` (``delay_actor``, ``delay_value`` …).
     """
 
-    def __init__(self, actor_network, value_network, *, gamma: float = 0.98,
-                 action_l2: float = 1.0, clip_target: bool = True,
-                 hidden_dtype: torch.dtype | None = None, **kwargs):
+    def __init__(
+        self,
+        actor_network,
+        value_network,
+        *,
+        gamma: float = 0.98,
+        action_l2: float = 1.0,
+        clip_target: bool = True,
+        hidden_dtype: torch.dtype | None = None,
+        **kwargs,
+    ):
         kwargs.setdefault("delay_actor", True)
         kwargs.setdefault("delay_value", True)
         super().__init__(actor_network, value_network, **kwargs)
@@ -100,12 +111,14 @@ class GoalDDPGLoss(DDPGLoss):
         """
         if not self.own_networks():  # other networks: TorchRL's route
             h = self.hidden_dtype
-            with torch.autocast(self._action_max.device.type, dtype=h or torch.bfloat16,
-                                enabled=h is not None):
+            with torch.autocast(
+                self._action_max.device.type, dtype=h or torch.bfloat16, enabled=h is not None
+            ):
                 out = self.reference_forward(tensordict)
             return out.apply(lambda t: t.float() if t.is_floating_point() else t) if h else out
-        return TensorDict(dict(zip(LOSS_TERMS, self.loss_terms(tensordict), strict=True)),
-                          batch_size=[])
+        return TensorDict(
+            dict(zip(LOSS_TERMS, self.loss_terms(tensordict), strict=True)), batch_size=[]
+        )
 
     def set_keys(self, **kwargs) -> None:
         """``DDPGLoss.set_keys``; the direct route then reads the new keys."""
@@ -125,14 +138,27 @@ class GoalDDPGLoss(DDPGLoss):
         if direct is False:
             actor, critic = self.actor_network.module, self.value_network.module
             direct = None
-            if (isinstance(actor, _ActorNet) and isinstance(critic, _CriticNet)
-                    and actor.normalizer is critic.normalizer):
+            if (
+                isinstance(actor, _ActorNet)
+                and isinstance(critic, _CriticNet)
+                and actor.normalizer is critic.normalizer
+            ):
                 k = self.tensor_keys
                 direct = _Direct(
-                    actor, critic, *self._target_nets(),
+                    actor,
+                    critic,
+                    *self._target_nets(),
                     _no_grad_for(self.value_network),
-                    (self._obs_key, self._goal_key, self._action_key, ("next", self._obs_key),
-                     ("next", self._goal_key), ("next", k.reward), ("next", k.terminated)))
+                    (
+                        self._obs_key,
+                        self._goal_key,
+                        self._action_key,
+                        ("next", self._obs_key),
+                        ("next", self._goal_key),
+                        ("next", k.reward),
+                        ("next", k.terminated),
+                    ),
+                )
             self.__dict__["_direct_route"] = direct
         return direct
 
@@ -170,8 +196,12 @@ class GoalDDPGLoss(DDPGLoss):
                 reward = reward.reshape(shape)
             if terminated.shape != shape:
                 terminated = terminated.reshape(shape)
-            target = next_q.masked_fill_(terminated, 0.0).mul_(estimator.gamma).add_(
-                reward).clamp_(estimator.clip_min, estimator.clip_max)
+            target = (
+                next_q.masked_fill_(terminated, 0.0)
+                .mul_(estimator.gamma)
+                .add_(reward)
+                .clamp_(estimator.clip_min, estimator.clip_max)
+            )
         pred = critic.from_input(x, action, h)
         loss_value = (pred - target).pow(2).mean()  # F.mse_loss: the same, ~30 us slower
         pi = actor.from_input(x, h)
@@ -179,11 +209,12 @@ class GoalDDPGLoss(DDPGLoss):
         with d.freeze_critic:
             q = critic.from_input(x, pi, h)
         # the critic's action scale is the loss's a_max; the unit box needs no divide
-        loss_actor, l2 = self._actor_objective(q, pi, None if critic.unit_box else critic.action_scale)
+        loss_actor, l2 = self._actor_objective(
+            q, pi, None if critic.unit_box else critic.action_scale
+        )
         return loss_actor, loss_value, pred, target, l2
 
-    def _actor_objective(self, q: torch.Tensor, action: torch.Tensor,
-                         a_max: torch.Tensor | None):
+    def _actor_objective(self, q: torch.Tensor, action: torch.Tensor, a_max: torch.Tensor | None):
         """``−mean(Q) + action_l2 · mean((a / a_max)²)`` (``a_max=None``: actions already in
         [-1, 1]), and the penalty term."""
         l2 = (action if a_max is None else action / a_max).pow(2).mean()
@@ -200,8 +231,10 @@ class GoalDDPGLoss(DDPGLoss):
         if nets is None:
             normalizer = self.actor_network.module.normalizer
             nets = []
-            for module, params in ((self.actor_network, self.target_actor_network_params),
-                                   (self.value_network, self.target_value_network_params)):
+            for module, params in (
+                (self.actor_network, self.target_actor_network_params),
+                (self.value_network, self.target_value_network_params),
+            ):
                 twin = copy.deepcopy(module, memo={id(normalizer): normalizer})
                 params.to_module(twin)
                 nets.append(twin.module)
@@ -213,7 +246,9 @@ class GoalDDPGLoss(DDPGLoss):
         return super().forward(tensordict)
 
     def loss_actor(self, tensordict: TensorDictBase):
-        td = tensordict.select(*self.actor_in_keys, *self.value_exclusive_keys, strict=False).detach()
+        td = tensordict.select(
+            *self.actor_in_keys, *self.value_exclusive_keys, strict=False
+        ).detach()
         # The networks' own parameters are the live ones (``actor_network_params`` shares their
         # storage), so no functional swap is needed for a forward with them.
         td = self.actor_network(td)

@@ -7,6 +7,7 @@ pipeline, deterministic): the clone's ceiling, recorded beside it. The clone's n
 stage 2's actor with the instruction embedding where the goal was (the very widths, normaliser
 and action bounds), its normaliser fitted once on the dataset.
 """
+
 from __future__ import annotations
 
 import math
@@ -51,28 +52,34 @@ def expert_file(recipe: Recipe):
     return zoo_path(recipe.env.task) if source == "zoo" else source
 
 
-def record_expert(recipe: Recipe, instructions: InstructionSet, pairs: int,
-                  seed: int | None = None) -> ExpertData:
+def record_expert(
+    recipe: Recipe, instructions: InstructionSet, pairs: int, seed: int | None = None
+) -> ExpertData:
     """Exactly ``pairs`` state-action pairs of the expert following ``instructions`` (drawn at
     random per episode, seeded), and the expert's success over the episodes it took."""
     task = recipe.env.task
-    env = make_env(task, seed=recipe.seed + 40_000 if seed is None else seed,
-                   instructions=instructions, action_frame=recipe.env.action_frame)
+    env = make_env(
+        task,
+        seed=recipe.seed + 40_000 if seed is None else seed,
+        instructions=instructions,
+        action_frame=recipe.env.action_frame,
+    )
     agent, _ = load_policy(expert_file(recipe), env, task)
     episodes = math.ceil(pairs / EPISODE_STEPS)
     rollouts = run_episodes(env, oracle_pipeline(agent.actor), episodes)
     env.close()
-    return ExpertData(expert_pairs(rollouts, pairs), episode_metrics(rollouts)["success_rate"],
-                      episodes)
+    return ExpertData(
+        expert_pairs(rollouts, pairs), episode_metrics(rollouts)["success_rate"], episodes
+    )
 
 
-def train_bc(recipe: Recipe, instructions: InstructionSet, data: TensorDict, *,
-             progress: bool = False) -> BCResult:
+def train_bc(
+    recipe: Recipe, instructions: InstructionSet, data: TensorDict, *, progress: bool = False
+) -> BCResult:
     """Clones ``data`` (:func:`record_expert`) for ``baseline.bc_steps`` steps."""
     cfg = recipe.baseline
     start = time.perf_counter()
-    env = make_env(recipe.env.task, instructions=instructions,
-                   action_frame=recipe.env.action_frame)
+    env = make_env(recipe.env.task, instructions=instructions, action_frame=recipe.env.action_frame)
     agent = make_instruction_agent(env, instructions.embedding_dim, recipe.policy.num_cells)
     env.close()
     encoder = instructions.make_encoder()
@@ -82,7 +89,8 @@ def train_bc(recipe: Recipe, instructions: InstructionSet, data: TensorDict, *,
     loss = BCLoss(agent.actor, loss_function="l2")
     optim = torch.optim.Adam(loss.parameters(), lr=cfg.bc_lr)
     buffer = make_pairs_buffer(
-        data.select(keys.OBSERVATION, keys.INSTRUCTION_EMBEDDING, keys.ACTION), cfg.bc_batch_size)
+        data.select(keys.OBSERVATION, keys.INSTRUCTION_EMBEDDING, keys.ACTION), cfg.bc_batch_size
+    )
     value = torch.zeros(())
     for _ in tqdm(range(cfg.bc_steps), desc="behaviour cloning", disable=not progress):
         value = loss(buffer.sample())["loss_bc"]
@@ -93,12 +101,18 @@ def train_bc(recipe: Recipe, instructions: InstructionSet, data: TensorDict, *,
     return BCResult(agent, policy, time.perf_counter() - start, value.item())
 
 
-def evaluate_instruction_policy(recipe: Recipe, instructions: InstructionSet, policy,
-                                episodes: int) -> dict:
+def evaluate_instruction_policy(
+    recipe: Recipe, instructions: InstructionSet, policy, episodes: int
+) -> dict:
     """Success of an end-to-end policy (encoder → actor) on ``instructions``, in turn, against
     each one's g*: the env's own success."""
-    env = make_env(recipe.env.task, seed=recipe.seed + 20_000, instructions=instructions,
-                   instruction_order="cycle", action_frame=recipe.env.action_frame)
+    env = make_env(
+        recipe.env.task,
+        seed=recipe.seed + 20_000,
+        instructions=instructions,
+        instruction_order="cycle",
+        action_frame=recipe.env.action_frame,
+    )
     metrics = episode_metrics(run_episodes(env, policy, episodes))
     env.close()
     return metrics

@@ -7,6 +7,7 @@ demonstrations. Every (g, g′) pair is crossed with every demonstration:
     d = ‖g′ − g*‖₂                       (paper Eq. 1)
     L = ‖Dist(c, g) − d‖₂²  (batch mean)  (paper Eq. 2)
 """
+
 from __future__ import annotations
 
 import time
@@ -29,16 +30,20 @@ def build_tuples(instructions: InstructionSet, pairs: TensorDict, encoder) -> Te
     embedding = encoder(demo)[keys.INSTRUCTION_EMBEDDING]
     asked, reached = pairs["asked_goal"], pairs["reached_goal"]
     target = instructions.goals
-    return TensorDict(
-        {
-            keys.INSTRUCTION_EMBEDDING: embedding[:, None].expand(n_demo, n_pair, -1),
-            keys.GOAL: asked[None].expand(n_demo, n_pair, -1),
-            "reached_goal": reached[None].expand(n_demo, n_pair, -1),
-            keys.TARGET_GOAL: target[:, None].expand(n_demo, n_pair, -1),
-            "target_distance": (reached[None] - target[:, None]).norm(dim=-1, keepdim=True),
-        },
-        batch_size=[n_demo, n_pair],
-    ).reshape(-1).contiguous()
+    return (
+        TensorDict(
+            {
+                keys.INSTRUCTION_EMBEDDING: embedding[:, None].expand(n_demo, n_pair, -1),
+                keys.GOAL: asked[None].expand(n_demo, n_pair, -1),
+                "reached_goal": reached[None].expand(n_demo, n_pair, -1),
+                keys.TARGET_GOAL: target[:, None].expand(n_demo, n_pair, -1),
+                "target_distance": (reached[None] - target[:, None]).norm(dim=-1, keepdim=True),
+            },
+            batch_size=[n_demo, n_pair],
+        )
+        .reshape(-1)
+        .contiguous()
+    )
 
 
 def distance_loss(head: DistanceHead, batch: TensorDict) -> torch.Tensor:
@@ -65,8 +70,9 @@ def train_distance_head(
     logger=None,
 ) -> DistanceResult:
     start = time.perf_counter()
-    head = DistanceHead(tuples[keys.INSTRUCTION_EMBEDDING].shape[-1], goal_low, goal_high,
-                        cfg.num_cells, cfg.output)
+    head = DistanceHead(
+        tuples[keys.INSTRUCTION_EMBEDDING].shape[-1], goal_low, goal_high, cfg.num_cells, cfg.output
+    )
     optim = torch.optim.Adam(head.parameters(), lr=cfg.lr)
     n = tuples.shape[0]
     for step in tqdm(range(cfg.steps), desc="distance head", disable=not progress):

@@ -1,5 +1,6 @@
 """Training the spatial-language prior that English instructions are read through
 (:mod:`torchrl_goalmap.modules.language`)."""
+
 from __future__ import annotations
 
 from pathlib import Path
@@ -12,20 +13,47 @@ from torchrl_goalmap.errors import GoalmapError
 from torchrl_goalmap.modules.language import SentenceEmbedder, axis_levels, save_prior, train_prior
 
 
-def build_prior(demos: str | Path, task: str, out: str | Path, *, steps: int = 800, hidden: int = 64,
-                seed: int = 0, command: str = "") -> dict:
+def build_prior(
+    demos: str | Path,
+    task: str,
+    out: str | Path,
+    *,
+    steps: int = 800,
+    hidden: int = 64,
+    seed: int = 0,
+    command: str = "",
+) -> dict:
     """Trains the prior on an English demonstrations file and saves it with the familiarity set."""
     demos_set = load_demonstrations(demos)  # read as plain strings: the prior is what is built
     if demos_set.kind != "symbolic":
-        raise GoalmapError(f"{demos}: the language prior needs English sentences, not {demos_set.kind} codes")
+        raise GoalmapError(
+            f"{demos}: the language prior needs English sentences, not {demos_set.kind} codes"
+        )
     embedder = SentenceEmbedder()
     low, high = goal_box(task)
-    prior = train_prior(demos_set.instructions, demos_set.goals, low, high, steps=steps, hidden=hidden,
-                        seed=seed, embedder=embedder)
+    prior = train_prior(
+        demos_set.instructions,
+        demos_set.goals,
+        low,
+        high,
+        steps=steps,
+        hidden=hidden,
+        seed=seed,
+        embedder=embedder,
+    )
     with torch.no_grad():
         phrases, mask = embedder.phrases(demos_set.instructions)
-        accuracy = (prior(phrases, mask).argmax(-1) == axis_levels(demos_set.goals, low, high)).float().mean()
-    meta = {"trained_on": Path(demos).name, "task_box": task, "sentences": len(demos_set),
-            "train_axis_accuracy": accuracy.item(), "command": command}
+        accuracy = (
+            (prior(phrases, mask).argmax(-1) == axis_levels(demos_set.goals, low, high))
+            .float()
+            .mean()
+        )
+    meta = {
+        "trained_on": Path(demos).name,
+        "task_box": task,
+        "sentences": len(demos_set),
+        "train_axis_accuracy": accuracy.item(),
+        "command": command,
+    }
     save_prior(prior, embedder(list(dict.fromkeys(demos_set.instructions))), out, **meta)
     return meta

@@ -3,6 +3,7 @@
 collector (actor + exploration noise) → HER replay buffer → GoalDDPGLoss → Adam →
 ForeachSoftUpdate (TorchRL's SoftUpdate), with deterministic evaluation on a separate env.
 """
+
 from __future__ import annotations
 
 import time
@@ -63,8 +64,10 @@ def adam_implementation(params: list[torch.Tensor]) -> dict:
     otherwise uses. On two CPU cores, batch 1024, a whole plain-PyTorch DDPG update took 15.6 ms
     with fused, 16.2 ms with foreach and 16.5 ms with the default (benchmarks/throughput.py,
     ``update_ms``)."""
-    if all(p.device.type in ("cpu", "cuda") and p.dtype in (torch.float32, torch.float64)
-           for p in params):
+    if all(
+        p.device.type in ("cpu", "cuda") and p.dtype in (torch.float32, torch.float64)
+        for p in params
+    ):
         return {"fused": True, "foreach": False}
     return {"fused": False, "foreach": True}
 
@@ -84,16 +87,23 @@ class DDPGUpdater:
         # them at every step, and that skipping cost ~16-20 us per fused step (one thread).
         actor, critic = ([t for t in ts if t.requires_grad] for ts in self._network_tensors())
         self._adam_impl = adam_implementation(actor + critic)
-        groups = ([{"params": actor + critic, "lr": lr_actor}] if lr_actor == lr_critic
-                  else [{"params": actor, "lr": lr_actor}, {"params": critic, "lr": lr_critic}])
+        groups = (
+            [{"params": actor + critic, "lr": lr_actor}]
+            if lr_actor == lr_critic
+            else [{"params": actor, "lr": lr_actor}, {"params": critic, "lr": lr_critic}]
+        )
         self.optim = torch.optim.Adam(groups, **self._adam_impl)
         self.target_update = ForeachSoftUpdate(loss, tau=tau)
 
     @classmethod
     def from_recipe(cls, loss: GoalDDPGLoss, recipe: Recipe) -> DDPGUpdater:
         """The updater of a recipe's ``optim`` and ``loss`` sections."""
-        return cls(loss, lr_actor=recipe.optim.lr_actor, lr_critic=recipe.optim.lr_critic,
-                   tau=recipe.loss.tau)
+        return cls(
+            loss,
+            lr_actor=recipe.optim.lr_actor,
+            lr_critic=recipe.optim.lr_critic,
+            tau=recipe.loss.tau,
+        )
 
     def update(self, batch: TensorDict) -> dict[str, torch.Tensor]:
         """One update on ``batch``; its ``loss_actor`` and ``loss_value``, detached."""
@@ -111,8 +121,10 @@ class DDPGUpdater:
     def _network_tensors(self) -> tuple[list[torch.Tensor], list[torch.Tensor]]:
         """Every tensor of the actor's and the critic's parameter TensorDicts (action-box
         buffers included), in the order the optimisers up to 9b2497c listed them."""
-        return (list(self.loss.actor_network_params.values(True, True)),
-                list(self.loss.value_network_params.values(True, True)))
+        return (
+            list(self.loss.actor_network_params.values(True, True)),
+            list(self.loss.value_network_params.values(True, True)),
+        )
 
     def state_dict(self) -> dict:
         return {"loss": self.loss.state_dict(), "optim": self.optim.state_dict()}
@@ -121,18 +133,25 @@ class DDPGUpdater:
         """Loads a state of this updater, or of an older one (an Adam per network, foreach or
         fused; an Adam listing the action-box buffers): the loss and each parameter's Adam
         moments; the learning rates and the Adam implementation stay this updater's."""
-        saved = [state["optim"]] if "optim" in state else [state["optim_actor"], state["optim_critic"]]
-        moments = [sd["state"].get(i) for sd in saved for g in sd["param_groups"] for i in g["params"]]
+        saved = (
+            [state["optim"]] if "optim" in state else [state["optim_actor"], state["optim_critic"]]
+        )
+        moments = [
+            sd["state"].get(i) for sd in saved for g in sd["param_groups"] for i in g["params"]
+        ]
         current = self.optim.state_dict()
         n = sum(len(g["params"]) for g in current["param_groups"])
         # states saved before the buffers left the optimiser list them too, with no moments
         tensors = [t for ts in self._network_tensors() for t in ts]
         if len(moments) == len(tensors) != n and all(
-                m is None for m, t in zip(moments, tensors, strict=True) if not t.requires_grad):
+            m is None for m, t in zip(moments, tensors, strict=True) if not t.requires_grad
+        ):
             moments = [m for m, t in zip(moments, tensors, strict=True) if t.requires_grad]
         if len(moments) != n:
-            raise CheckpointError(f"the saved optimiser state holds {len(moments)} parameters; "
-                                  f"this actor and critic have {n}")
+            raise CheckpointError(
+                f"the saved optimiser state holds {len(moments)} parameters; "
+                f"this actor and critic have {n}"
+            )
         self.loss.load_state_dict(state["loss"])
         current["state"] = {i: m for i, m in enumerate(moments) if m is not None}
         self.optim.load_state_dict(current)
@@ -159,9 +178,16 @@ class _TrainClock:
 
 def save_train_state(path: Path, agent: GoalAgent, updater: DDPGUpdater, buffer, **progress):
     buffer.dumps(path.parent / BUFFER_DIR)
-    checkpoint.save({"format": checkpoint.TRAIN_STATE_FORMAT, "updater": updater.state_dict(),
-                     "normalizer": agent.normalizer.state_dict(), "torch_rng": torch.get_rng_state(),
-                     **progress}, path)
+    checkpoint.save(
+        {
+            "format": checkpoint.TRAIN_STATE_FORMAT,
+            "updater": updater.state_dict(),
+            "normalizer": agent.normalizer.state_dict(),
+            "torch_rng": torch.get_rng_state(),
+            **progress,
+        },
+        path,
+    )
 
 
 def load_train_state(path: Path, agent: GoalAgent, updater: DDPGUpdater, buffer) -> dict:
@@ -219,10 +245,20 @@ def train_policy(
     mode = {"instructions": instructions} if baseline else {}
 
     # --- environments: one for training, one for deterministic evaluation
-    env = make_env(task, seed=recipe.seed, action_frame=recipe.env.action_frame,
-                   grasped_start=pcfg.grasped_start, **mode)
-    eval_env = make_env(task, seed=recipe.seed + 10_000, action_frame=recipe.env.action_frame,
-                        instruction_order="cycle", **mode)
+    env = make_env(
+        task,
+        seed=recipe.seed,
+        action_frame=recipe.env.action_frame,
+        grasped_start=pcfg.grasped_start,
+        **mode,
+    )
+    eval_env = make_env(
+        task,
+        seed=recipe.seed + 10_000,
+        action_frame=recipe.env.action_frame,
+        instruction_order="cycle",
+        **mode,
+    )
 
     # --- agent; the collection policy normalises with a snapshot it can ship to workers.
     # The baseline's encoder (fixed: one-hot, numeric or the language prior) runs ahead of it.
@@ -240,14 +276,20 @@ def train_policy(
     exploration = TensorDictSequential(
         *encoder,
         agent.actor.collection_copy(snapshot),
-        GaussianEpsilonNoise(env.action_spec, recipe.exploration.noise_std,
-                             recipe.exploration.random_eps),
+        GaussianEpsilonNoise(
+            env.action_spec, recipe.exploration.noise_std, recipe.exploration.random_eps
+        ),
     )
     acting = TensorDictSequential(*encoder, agent.actor) if baseline else agent.actor
 
     # --- loss, optimisers, target updates
-    loss = GoalDDPGLoss(agent.actor, agent.critic, gamma=lcfg.gamma, action_l2=lcfg.action_l2,
-                        hidden_dtype=update_dtype)
+    loss = GoalDDPGLoss(
+        agent.actor,
+        agent.critic,
+        gamma=lcfg.gamma,
+        action_l2=lcfg.action_l2,
+        hidden_dtype=update_dtype,
+    )
     updater = DDPGUpdater.from_recipe(loss, recipe)
 
     # --- replay buffer: with hindsight relabelling, or a plain one for the baseline
@@ -256,13 +298,16 @@ def train_policy(
         buffer = make_plain_buffer(capacity, bcfg.batch_size)
         reward_fn = SparseGoalReward(bcfg.reward_threshold, goal_key=keys.TARGET_GOAL)
     else:
-        buffer = make_her_buffer(capacity, bcfg.batch_size, her_ratio=bcfg.her_ratio,
-                                 strategy=bcfg.her_strategy,
-                                 reward_threshold=bcfg.reward_threshold)
+        buffer = make_her_buffer(
+            capacity,
+            bcfg.batch_size,
+            her_ratio=bcfg.her_ratio,
+            strategy=bcfg.her_strategy,
+            reward_threshold=bcfg.reward_threshold,
+        )
 
     # --- resume: everything a stopped run needs to go on where its last checkpoint left it
-    progress_state = {"env_steps": 0, "train_s": 0.0, "next_eval": ecfg.every_frames,
-                      "evals": []}
+    progress_state = {"env_steps": 0, "train_s": 0.0, "next_eval": ecfg.every_frames, "evals": []}
     state_path = Path(run_dir) / TRAIN_STATE_FILE if run_dir is not None else None
     if resume and state_path is not None and state_path.exists():
         progress_state = load_train_state(state_path, agent, updater, buffer)
@@ -271,15 +316,34 @@ def train_policy(
     remaining = ccfg.total_frames - env_steps
 
     # --- collector
-    collector = make_collector(env, task, recipe.seed + env_steps, exploration, ccfg, remaining,
-                               action_frame=recipe.env.action_frame,
-                               grasped_start=pcfg.grasped_start, **mode) \
-        if remaining > 0 else None
+    collector = (
+        make_collector(
+            env,
+            task,
+            recipe.seed + env_steps,
+            exploration,
+            ccfg,
+            remaining,
+            action_frame=recipe.env.action_frame,
+            grasped_start=pcfg.grasped_start,
+            **mode,
+        )
+        if remaining > 0
+        else None
+    )
 
-    logger = make_logger(recipe.logger.backend, run_dir, "policy", recipe.logger.project) \
-        if run_dir is not None else None
-    bar = tqdm(total=ccfg.total_frames, initial=env_steps, desc=f"policy {task}", unit="step",
-               disable=not progress)
+    logger = (
+        make_logger(recipe.logger.backend, run_dir, "policy", recipe.logger.project)
+        if run_dir is not None
+        else None
+    )
+    bar = tqdm(
+        total=ccfg.total_frames,
+        initial=env_steps,
+        desc=f"policy {task}",
+        unit="step",
+        disable=not progress,
+    )
     clock = _TrainClock(progress_state["train_s"])
 
     def evaluate() -> dict:
@@ -310,8 +374,9 @@ def train_policy(
             agent.normalizer.update(batch[keys.OBSERVATION], batch[keys.INSTRUCTION_EMBEDDING])
             keep = keep or instruction_keys(batch, loss.in_keys)
         else:
-            agent.normalizer.update(batch[keys.OBSERVATION], batch[keys.GOAL],
-                                    batch[keys.NEXT_ACHIEVED_GOAL])
+            agent.normalizer.update(
+                batch[keys.OBSERVATION], batch[keys.GOAL], batch[keys.NEXT_ACHIEVED_GOAL]
+            )
             keep = keep or stored_keys(batch, loss.in_keys, buffer)
         buffer.extend(batch.select(*keep))
         for _ in range(ocfg.updates_per_batch):
@@ -326,15 +391,30 @@ def train_policy(
             logger.log_scalar("loss/actor", out["loss_actor"].item(), step=env_steps)
             logger.log_scalar("loss/critic", out["loss_value"].item(), step=env_steps)
             done = batch["next", keys.DONE].squeeze(-1)
-            logger.log_scalar("train/episode_success",
-                              batch["next", keys.SUCCESS][done].float().mean().item(), step=env_steps)
+            logger.log_scalar(
+                "train/episode_success",
+                batch["next", keys.SUCCESS][done].float().mean().item(),
+                step=env_steps,
+            )
         if ecfg.every_frames and env_steps >= next_eval:
             evaluate()
             next_eval += ecfg.every_frames
-        if state_path is not None and recipe.checkpoint.every_frames and env_steps >= next_checkpoint:
+        if (
+            state_path is not None
+            and recipe.checkpoint.every_frames
+            and env_steps >= next_checkpoint
+        ):
             with clock.paused():
-                save_train_state(state_path, agent, updater, buffer, env_steps=env_steps,
-                                 train_s=clock.train_s(), next_eval=next_eval, evals=evals)
+                save_train_state(
+                    state_path,
+                    agent,
+                    updater,
+                    buffer,
+                    env_steps=env_steps,
+                    train_s=clock.train_s(),
+                    next_eval=next_eval,
+                    evals=evals,
+                )
             next_checkpoint += recipe.checkpoint.every_frames
     if collector is not None:
         shutdown_collector(collector)
@@ -345,10 +425,16 @@ def train_policy(
 
     if run_dir is not None:
         run_dir = Path(run_dir)
-        save_policy(agent, run_dir / POLICY_FILE, task=task, num_cells=agent.actor.num_cells,
-                    env_steps=env_steps, success_rate=evals[-1]["success_rate"],
-                    action_frame=recipe.env.action_frame,
-                    inputs="instruction" if baseline else "goal")
+        save_policy(
+            agent,
+            run_dir / POLICY_FILE,
+            task=task,
+            num_cells=agent.actor.num_cells,
+            env_steps=env_steps,
+            success_rate=evals[-1]["success_rate"],
+            action_frame=recipe.env.action_frame,
+            inputs="instruction" if baseline else "goal",
+        )
         # The distance head learns from where the policy really gets: (asked g, reached g′).
         if ecfg.goal_pairs_episodes and not baseline:
             pairs = goal_pairs(run_episodes(eval_env, agent.actor, ecfg.goal_pairs_episodes))
@@ -364,8 +450,12 @@ def instruction_keys(batch: TensorDictBase, loss_keys) -> list:
     wanted = [k[0] if isinstance(k, tuple) and len(k) == 1 else k for k in loss_keys]
     present = set(batch.keys(True, True))
     keep = [k for k in dict.fromkeys(wanted) if k in present]
-    leaks = [k for k in keep if (k[-1] if isinstance(k, tuple) else k)
-             in (keys.TARGET_GOAL, keys.GOAL, keys.ACHIEVED_GOAL)]
+    leaks = [
+        k
+        for k in keep
+        if (k[-1] if isinstance(k, tuple) else k)
+        in (keys.TARGET_GOAL, keys.GOAL, keys.ACHIEVED_GOAL)
+    ]
     if leaks:
         raise ValueError(f"the baseline's loss reads goal keys {leaks}; it must read instructions")
     return keep
@@ -381,4 +471,6 @@ def load_instruction_agent(agent: GoalAgent, path, task: str) -> None:
         agent.critic.load_state_dict(state["critic"])
         agent.normalizer.load_state_dict(state["normalizer"])
     except (RuntimeError, ValueError, KeyError) as err:
-        raise CheckpointError(f"policy {str(path)!r} does not fit: {str(err).splitlines()[0]}") from None
+        raise CheckpointError(
+            f"policy {str(path)!r} does not fit: {str(err).splitlines()[0]}"
+        ) from None

@@ -5,6 +5,7 @@ interaction for the head — and the new demonstrations (c, g*) give the 4-tuple
 evaluation file, the pipeline then follows each of its instructions with that line's goal as the
 env's real goal; a line whose goal is ``null`` should be refused (``understood=False``).
 """
+
 from __future__ import annotations
 
 import json
@@ -24,8 +25,14 @@ from torchrl_goalmap.workflows.common import (
 )
 
 
-def adapt(recipe: Recipe, demos: str, eval_path: str | None, out_dir: Path,
-          policy_source: str = "zoo", episodes_per_instruction: int = 1) -> dict:
+def adapt(
+    recipe: Recipe,
+    demos: str,
+    eval_path: str | None,
+    out_dir: Path,
+    policy_source: str = "zoo",
+    episodes_per_instruction: int = 1,
+) -> dict:
     seed_everything(recipe.seed)
     task = recipe.env.task
     policy_file, pairs_file = policy_files(policy_source, task)
@@ -38,11 +45,25 @@ def adapt(recipe: Recipe, demos: str, eval_path: str | None, out_dir: Path,
     head = fit_distance_head(recipe, train_set, pairs_file).head
     threshold = calibrated_threshold(recipe, head, train_set)
     adapt_s = time.perf_counter() - start
-    summary = {"task": task, "demonstrations": len(train_set), "adapt_wall_time_s": adapt_s,
-               "refusal_threshold": threshold, "policy": str(policy_file)}
+    summary = {
+        "task": task,
+        "demonstrations": len(train_set),
+        "adapt_wall_time_s": adapt_s,
+        "refusal_threshold": threshold,
+        "policy": str(policy_file),
+    }
     if eval_path is not None:
-        summary.update(evaluate_instructions(recipe, train_set, head, threshold, policy_file,
-                                             read_eval_lines(eval_path), episodes_per_instruction))
+        summary.update(
+            evaluate_instructions(
+                recipe,
+                train_set,
+                head,
+                threshold,
+                policy_file,
+                read_eval_lines(eval_path),
+                episodes_per_instruction,
+            )
+        )
     out_dir.mkdir(parents=True, exist_ok=True)
     (out_dir / SUMMARY_FILE).write_text(json.dumps(summary, indent=2))
     return summary

@@ -11,6 +11,7 @@ that every comparison reads one format. ``oracle_success_rate`` is the expert's 
 clone's ceiling) and ``None`` for ``rl``, which has no goal to be handed; ``goal_error_m`` is
 ``None``: neither baseline names a goal.
 """
+
 from __future__ import annotations
 
 import json
@@ -43,8 +44,9 @@ def run_baseline(recipe: Recipe, run_dir: Path | None, *, progress: bool = True)
         result = train_bc(recipe, instructions, data.pairs, progress=progress)
         policy = result.policy
         env_steps, oracle, wall = 0, data.expert_success_rate, result.wall_time_s
-        figures.update(pairs=data.pairs.shape[0], expert_episodes=data.episodes,
-                       final_loss=result.final_loss)
+        figures.update(
+            pairs=data.pairs.shape[0], expert_episodes=data.episodes, final_loss=result.final_loss
+        )
     metrics = evaluate_instruction_policy(recipe, instructions, policy, recipe.evaluation.episodes)
     summary = {
         "task": recipe.env.task,

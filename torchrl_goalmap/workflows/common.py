@@ -3,6 +3,7 @@ recipe, and following a list of instructions with the pipeline and the oracle.
 
 ``evaluate``, ``adapt`` and ``follow`` each compose these; none calls another use case.
 """
+
 from __future__ import annotations
 
 from pathlib import Path
@@ -33,13 +34,17 @@ def policy_files(source: str, task: str) -> tuple[Path, Path]:
     return run / POLICY_FILE, run / GOAL_PAIRS_FILE
 
 
-def fit_distance_head(recipe: Recipe, instructions: InstructionSet, pairs_file: Path,
-                      logger=None, progress: bool = False) -> DistanceResult:
+def fit_distance_head(
+    recipe: Recipe,
+    instructions: InstructionSet,
+    pairs_file: Path,
+    logger=None,
+    progress: bool = False,
+) -> DistanceResult:
     """Stage 1 from the demonstrations and the policy's stored (g, g′) pairs."""
     tuples = build_tuples(instructions, load_goal_pairs(pairs_file), instructions.make_encoder())
     low, high = goal_box(recipe.env.task)
-    return train_distance_head(tuples, low, high, recipe.distance, logger=logger,
-                               progress=progress)
+    return train_distance_head(tuples, low, high, recipe.distance, logger=logger, progress=progress)
 
 
 def demonstration_embeddings(instructions: InstructionSet) -> torch.Tensor:
@@ -48,13 +53,15 @@ def demonstration_embeddings(instructions: InstructionSet) -> torch.Tensor:
     return instructions.make_encoder()(td)[keys.INSTRUCTION_EMBEDDING]
 
 
-def calibrated_threshold(recipe: Recipe, head: DistanceHead,
-                         instructions: InstructionSet) -> float | None:
+def calibrated_threshold(
+    recipe: Recipe, head: DistanceHead, instructions: InstructionSet
+) -> float | None:
     """The refusal threshold the recipe's ``planner`` section asks for, calibrated on
     ``instructions`` where it says so."""
     low, high = goal_box(recipe.env.task)
-    return refusal_threshold(head, recipe.planner, low, high,
-                             demonstration_embeddings(instructions))
+    return refusal_threshold(
+        head, recipe.planner, low, high, demonstration_embeddings(instructions)
+    )
 
 
 def recipe_planner(recipe: Recipe, head: DistanceHead, threshold: float | None) -> CEMGoalPlanner:
@@ -62,7 +69,9 @@ def recipe_planner(recipe: Recipe, head: DistanceHead, threshold: float | None) 
     return make_planner(head, recipe.planner, low, high, threshold)
 
 
-def plan_instructions(train_set: InstructionSet, planner: CEMGoalPlanner, instructions: list) -> list[dict]:
+def plan_instructions(
+    train_set: InstructionSet, planner: CEMGoalPlanner, instructions: list
+) -> list[dict]:
     """Encodes and plans each instruction (encoded like ``train_set``): chosen goal, predicted
     distance and the planner's verdict; one it cannot encode at all is not understood."""
     rows = [{"instruction": i} for i in instructions]
@@ -70,19 +79,34 @@ def plan_instructions(train_set: InstructionSet, planner: CEMGoalPlanner, instru
     for r in rows:
         r["understood"] = False  # cannot even be encoded: an unknown word, a wrong-size code
     if encodable:
-        probe = train_set.subset([r["instruction"] for r in encodable],
-                                 [[0.0] * train_set.goals.shape[-1]] * len(encodable))
+        probe = train_set.subset(
+            [r["instruction"] for r in encodable],
+            [[0.0] * train_set.goals.shape[-1]] * len(encodable),
+        )
         td = probe.make_encoder()(TensorDict({keys.INSTRUCTION: probe.codes}, [len(probe)]))
         planner.reset_plan()
         td = planner(td)
         planner.reset_plan()
-        for r, goal, dist, ok in zip(encodable, td[keys.GOAL], td[keys.DISTANCE], td[keys.UNDERSTOOD], strict=True):
-            r.update(chosen_goal=goal.tolist(), predicted_distance=dist.item(), understood=bool(ok.item()))
+        for r, goal, dist, ok in zip(
+            encodable, td[keys.GOAL], td[keys.DISTANCE], td[keys.UNDERSTOOD], strict=True
+        ):
+            r.update(
+                chosen_goal=goal.tolist(),
+                predicted_distance=dist.item(),
+                understood=bool(ok.item()),
+            )
     return rows
 
 
-def evaluate_instructions(recipe, train_set: InstructionSet, head, threshold, policy_file,
-                          lines, episodes_per_instruction: int) -> dict:
+def evaluate_instructions(
+    recipe,
+    train_set: InstructionSet,
+    head,
+    threshold,
+    policy_file,
+    lines,
+    episodes_per_instruction: int,
+) -> dict:
     task = recipe.env.task
     planner = recipe_planner(recipe, head, threshold)
     rows = plan_instructions(train_set, planner, [instruction for instruction, _ in lines])
@@ -97,11 +121,19 @@ def evaluate_instructions(recipe, train_set: InstructionSet, head, threshold, po
     if to_run:
         subset = train_set.subset([r["instruction"] for r in to_run], [r["goal"] for r in to_run])
         for name, pipeline_of in (("pipeline", "instruction"), ("oracle", "oracle")):
-            env = make_env(task, seed=recipe.seed + 30_000, instructions=subset,
-                           instruction_order="cycle", action_frame=recipe.env.action_frame)
+            env = make_env(
+                task,
+                seed=recipe.seed + 30_000,
+                instructions=subset,
+                instruction_order="cycle",
+                action_frame=recipe.env.action_frame,
+            )
             agent, _ = load_policy(policy_file, env, task)
-            pipe = instruction_pipeline(subset.make_encoder(), planner, agent.actor) \
-                if pipeline_of == "instruction" else oracle_pipeline(agent.actor)
+            pipe = (
+                instruction_pipeline(subset.make_encoder(), planner, agent.actor)
+                if pipeline_of == "instruction"
+                else oracle_pipeline(agent.actor)
+            )
             env.base_env._env.restart_cycle()  # line i ↔ episode i (mod the number of lines)
             rollouts = run_episodes(env, pipe, len(to_run) * episodes_per_instruction)
             env.close()
@@ -116,15 +148,21 @@ def evaluate_instructions(recipe, train_set: InstructionSet, head, threshold, po
     for r in follow:
         r.setdefault("success", 0.0)
     n_follow = max(len(follow), 1)
-    errors = [torch.tensor(r["chosen_goal"]).sub(torch.tensor(r["goal"])).norm().item()
-              for r in follow if "chosen_goal" in r]
+    errors = [
+        torch.tensor(r["chosen_goal"]).sub(torch.tensor(r["goal"])).norm().item()
+        for r in follow
+        if "chosen_goal" in r
+    ]
     return {
         "success_rate": sum(r["success"] for r in follow) / n_follow,
         # the oracle follows the same lines (those the vocabulary can encode) given g*
         "oracle_success_rate": sum(oracle) / max(len(oracle), 1),
         "goal_error_m": sum(errors) / len(errors) if errors else None,
-        "rejected": {"out_of_domain": sum(not r["understood"] for r in refuse),
-                     "out_of_domain_total": len(refuse),
-                     "valid": sum(not r["understood"] for r in follow), "valid_total": len(follow)},
+        "rejected": {
+            "out_of_domain": sum(not r["understood"] for r in refuse),
+            "out_of_domain_total": len(refuse),
+            "valid": sum(not r["understood"] for r in follow),
+            "valid_total": len(follow),
+        },
         "per_instruction": rows,
     }

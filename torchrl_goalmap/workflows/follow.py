@@ -1,4 +1,5 @@
 """``goalmap follow``: one episode for one instruction, optionally rendered to a video."""
+
 from __future__ import annotations
 
 from pathlib import Path
@@ -24,8 +25,14 @@ from torchrl_goalmap.workflows.common import (
 )
 
 
-def follow(recipe: Recipe, instruction, *, run_dir: str | None = None, policy_source: str = "zoo",
-           video: str | None = None) -> dict:
+def follow(
+    recipe: Recipe,
+    instruction,
+    *,
+    run_dir: str | None = None,
+    policy_source: str = "zoo",
+    video: str | None = None,
+) -> dict:
     """Plans a goal for ``instruction`` and runs one deterministic episode toward it.
 
     The head comes from ``run_dir`` when given, else it is trained here (seconds) from the
@@ -48,17 +55,27 @@ def follow(recipe: Recipe, instruction, *, run_dir: str | None = None, policy_so
     planner = recipe_planner(recipe, head, calibrated_threshold(recipe, head, demos))
     known = [i for i, c in enumerate(demos.instructions) if c == instruction]
     target = demos.goals[known[0]] if known else None
-    single = demos.subset([instruction], [(target if target is not None else goal_box(task)[0]).tolist()])
-    env = make_env(task, seed=recipe.seed, instructions=single,
-                   render_mode="rgb_array" if video else None,
-                   action_frame=recipe.env.action_frame)
+    single = demos.subset(
+        [instruction], [(target if target is not None else goal_box(task)[0]).tolist()]
+    )
+    env = make_env(
+        task,
+        seed=recipe.seed,
+        instructions=single,
+        render_mode="rgb_array" if video else None,
+        action_frame=recipe.env.action_frame,
+    )
     agent, _ = load_policy(policy_file, env, task)
     pipe = instruction_pipeline(single.make_encoder(), planner, agent.actor)
     frames = []
     gym_env = env.base_env._env
     with set_exploration_type(ExplorationType.DETERMINISTIC), torch.no_grad():
-        td = env.rollout(50, pipe, break_when_any_done=True,
-                         callback=(lambda *_: frames.append(gym_env.render())) if video else None)
+        td = env.rollout(
+            50,
+            pipe,
+            break_when_any_done=True,
+            callback=(lambda *_: frames.append(gym_env.render())) if video else None,
+        )
     chosen = td[keys.GOAL][0]
     reached = td["next", keys.ACHIEVED_GOAL][-1]
     result = {
@@ -68,7 +85,8 @@ def follow(recipe: Recipe, instruction, *, run_dir: str | None = None, policy_so
         "understood": bool(td[keys.UNDERSTOOD][0].item()),
         "reached_goal": reached.tolist(),
         "target_goal": None if target is None else target.tolist(),
-        "success": bool(td["next", keys.SUCCESS][-1].item()) if target is not None
+        "success": bool(td["next", keys.SUCCESS][-1].item())
+        if target is not None
         else bool((reached - chosen).norm() < 0.05),
     }
     env.close()
@@ -78,7 +96,9 @@ def follow(recipe: Recipe, instruction, *, run_dir: str | None = None, policy_so
         try:
             imageio.mimsave(video, frames, fps=25)
         except (ValueError, ImportError) as err:
-            raise GoalmapError(f"cannot write video {video!r} ({err}); for .mp4 install the "
-                               "'video' extra: pip install 'torchrl_goalmap[video]'") from None
+            raise GoalmapError(
+                f"cannot write video {video!r} ({err}); for .mp4 install the "
+                "'video' extra: pip install 'torchrl_goalmap[video]'"
+            ) from None
         result["video"] = video
     return result

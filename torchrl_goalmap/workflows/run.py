@@ -1,5 +1,6 @@
 """The three stages a run directory goes through, each reading what the previous one wrote
 (file names: :mod:`torchrl_goalmap.run_files`)."""
+
 from __future__ import annotations
 
 import json
@@ -65,16 +66,23 @@ def stage_train_policy(recipe: Recipe, run_dir: Path, resume: bool = False) -> d
         shutil.copy(zoo_path(recipe.env.task), run_dir / POLICY_FILE)
         shutil.copy(zoo_goal_pairs_path(recipe.env.task), run_dir / GOAL_PAIRS_FILE)
         entry = zoo_entry(recipe.env.task)
-        figures = {"source": "zoo", "env_steps": entry["env_steps"], "wall_time_s": 0.0,
-                   "success_rate": entry["recorded_success_rate"],
-                   "train_command": entry["train_command"]}
+        figures = {
+            "source": "zoo",
+            "env_steps": entry["env_steps"],
+            "wall_time_s": 0.0,
+            "success_rate": entry["recorded_success_rate"],
+            "train_command": entry["train_command"],
+        }
         _record_stage(run_dir, "train_policy", **figures)
         return figures
     if source != "train":
         raise ConfigError(f"policy.source={source!r}; valid: 'train', 'zoo'")
     result = train_policy(recipe, run_dir, resume=resume)
-    figures = {"env_steps": result.env_steps, "wall_time_s": result.wall_time_s,
-               "success_rate": result.evals[-1]["success_rate"]}
+    figures = {
+        "env_steps": result.env_steps,
+        "wall_time_s": result.wall_time_s,
+        "success_rate": result.evals[-1]["success_rate"],
+    }
     _record_stage(run_dir, "train_policy", **figures)
     return figures
 
@@ -90,8 +98,11 @@ def stage_train_distance(recipe: Recipe, run_dir: Path) -> dict:
     logger = make_logger(recipe.logger.backend, run_dir, "distance", recipe.logger.project)
     result = fit_distance_head(recipe, instructions, pairs_path, logger=logger, progress=True)
     save_distance_head(result.head, run_dir / DISTANCE_FILE, task=recipe.env.task)
-    figures = {"tuples": result.tuples, "final_loss": result.final_loss,
-               "wall_time_s": result.wall_time_s}
+    figures = {
+        "tuples": result.tuples,
+        "final_loss": result.final_loss,
+        "wall_time_s": result.wall_time_s,
+    }
     _record_stage(run_dir, "train_distance", **figures)
     return figures
 
@@ -106,10 +117,15 @@ def _per_instruction(rollouts, instructions: InstructionSet) -> list[dict]:
     out = []
     for index, tds in sorted(rows.items()):
         m = episode_metrics(tds)
-        out.append({"instruction": instructions.instructions[index] if index >= 0 else None,
-                    "target_goal": instructions.goals[index].tolist() if index >= 0 else None,
-                    "chosen_goal": tds[0][keys.GOAL][0].tolist(),
-                    "predicted_distance": tds[0][keys.DISTANCE][0].item(), **m})
+        out.append(
+            {
+                "instruction": instructions.instructions[index] if index >= 0 else None,
+                "target_goal": instructions.goals[index].tolist() if index >= 0 else None,
+                "chosen_goal": tds[0][keys.GOAL][0].tolist(),
+                "predicted_distance": tds[0][keys.DISTANCE][0].item(),
+                **m,
+            }
+        )
     return out
 
 
@@ -120,17 +136,29 @@ def stage_evaluate(recipe: Recipe, run_dir: Path, distance_from: Path | None = N
     seed_everything(recipe.seed)  # CEM samples from torch's generator
     task, episodes = recipe.env.task, recipe.evaluation.episodes
     instructions = load_instructions(recipe)
-    env = make_env(task, seed=recipe.seed + 20_000, instructions=instructions,
-                   instruction_order="cycle", action_frame=recipe.env.action_frame)
+    env = make_env(
+        task,
+        seed=recipe.seed + 20_000,
+        instructions=instructions,
+        instruction_order="cycle",
+        action_frame=recipe.env.action_frame,
+    )
     agent, policy_info = load_policy(run_dir / POLICY_FILE, env, task)
-    head = load_distance_head((distance_from or run_dir) / DISTANCE_FILE, instructions.embedding_dim)
+    head = load_distance_head(
+        (distance_from or run_dir) / DISTANCE_FILE, instructions.embedding_dim
+    )
     planner = recipe_planner(recipe, head, calibrated_threshold(recipe, head, instructions))
     pipeline = instruction_pipeline(instructions.make_encoder(), planner, agent.actor)
     rollouts = run_episodes(env, pipeline, episodes)
     metrics = episode_metrics(rollouts)
     # The oracle: the same actor given g*, on the same instructions and seeds.
-    oracle_env = make_env(task, seed=recipe.seed + 20_000, instructions=instructions,
-                          instruction_order="cycle", action_frame=recipe.env.action_frame)
+    oracle_env = make_env(
+        task,
+        seed=recipe.seed + 20_000,
+        instructions=instructions,
+        instruction_order="cycle",
+        action_frame=recipe.env.action_frame,
+    )
     oracle = episode_metrics(run_episodes(oracle_env, oracle_pipeline(agent.actor), episodes))
     env.close()
     oracle_env.close()

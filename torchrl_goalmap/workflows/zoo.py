@@ -2,6 +2,7 @@
 
 Where the zoo's files are and what its index records: :mod:`torchrl_goalmap.assets`.
 """
+
 from __future__ import annotations
 
 import json
@@ -29,8 +30,9 @@ def evaluate_policy_file(path, task: str, episodes: int, seed: int = 12345) -> d
     return metrics
 
 
-def add_to_zoo(policy_file: str | Path, task: str, *, episodes: int, command: str,
-               seed: int = 12345) -> dict:
+def add_to_zoo(
+    policy_file: str | Path, task: str, *, episodes: int, command: str, seed: int = 12345
+) -> dict:
     """Evaluates a trained policy and stores its actor + normaliser in the zoo with the figure."""
     check_task(task)
     env = make_env(task, seed=seed, action_frame=policy_action_frame(policy_file))
@@ -45,9 +47,15 @@ def add_to_zoo(policy_file: str | Path, task: str, *, episodes: int, command: st
     pairs = Path(policy_file).parent / GOAL_PAIRS_FILE
     if pairs.exists():  # the goal-reaching data the distance head learns from travels along
         shutil.copy(pairs, ZOO_DIR / f"{task}.goal_pairs.pt")
-    entry = {"file": name, "goal_pairs": f"{task}.goal_pairs.pt" if pairs.exists() else None, "recorded_success_rate": metrics["success_rate"],
-             "recorded_episodes": episodes, "env_steps": info.get("env_steps"),
-             "train_command": command, "eval_seed": seed}
+    entry = {
+        "file": name,
+        "goal_pairs": f"{task}.goal_pairs.pt" if pairs.exists() else None,
+        "recorded_success_rate": metrics["success_rate"],
+        "recorded_episodes": episodes,
+        "env_steps": info.get("env_steps"),
+        "train_command": command,
+        "eval_seed": seed,
+    }
     index = zoo_index()
     index[task] = entry
     ZOO_INDEX.write_text(json.dumps(index, indent=2) + "\n")
@@ -61,6 +69,9 @@ def evaluate_zoo(tasks=None, episodes: int = 100, seed: int = 777) -> dict:
     out = {}
     for task in tasks:
         metrics = evaluate_policy_file(zoo_path(task), task, episodes, seed)
-        out[task] = {"success_rate": metrics["success_rate"], "episodes": metrics["episodes"],
-                     "recorded_success_rate": index[task]["recorded_success_rate"]}
+        out[task] = {
+            "success_rate": metrics["success_rate"],
+            "episodes": metrics["episodes"],
+            "recorded_success_rate": index[task]["recorded_success_rate"],
+        }
     return out
