@@ -37,3 +37,25 @@ def test_unknown_frame_lists_the_valid_ones():
     with pytest.raises(ConfigError, match="unknown env.action_frame 'spin'; valid: identity"):
         make_env("FetchReach-v4", action_frame="spin")
     assert "rotate_z_90" in FRAMES
+
+
+def test_reduced_action_spaces_give_the_actor_another_output_size():
+    import torch
+
+    from torchrl_goalmap.envs import make_env
+    from torchrl_goalmap.modules.agent import make_agent
+
+    env = make_env("FetchReach-v4", seed=0, action_frame="xyz_only")
+    agent = make_agent(env, (8,))
+    assert env.action_spec.shape[-1] == 3 and agent.actor.module.mlp[-1].out_features == 3
+    td = env.reset()
+    td["action"] = torch.tensor([0.0, 0.0, 1.0])
+    z0 = td["achieved_goal"][2].item()
+    td = env.step(td)
+    assert td["next", "achieved_goal"][2] > z0 + 0.005  # dz reaches the env as dz
+    env.close()
+    env = make_env("FetchPush-v4", seed=0, action_frame="planar")
+    frame = env.transform[-1]
+    full = frame._inv_apply_transform(torch.tensor([[0.3, -0.2]]))
+    assert torch.equal(full, torch.tensor([[0.3, -0.2, 0.0, 0.0]]))  # no dz, no gripper command
+    env.close()

@@ -36,7 +36,14 @@ def doc(default, text: str, **bounds):
 
 Task = Literal["FetchReach-v4", "FetchPush-v4", "FetchPickAndPlace-v4", "FetchSlide-v4"]
 ActionFrame = Literal[
-    "identity", "mirror_y", "rotate_z_90", "rotate_z_45", "permute_xyz", "half_gain"
+    "identity",
+    "mirror_y",
+    "rotate_z_90",
+    "rotate_z_45",
+    "permute_xyz",
+    "half_gain",
+    "xyz_only",
+    "planar",
 ]
 
 
@@ -45,7 +52,7 @@ class EnvConfig:
     task: Task = doc("FetchReach-v4", "Fetch task.")
     action_frame: ActionFrame = doc(
         "identity",
-        "Action space the policy acts in (a linear frame of the env's; retrain only the policy).",
+        "Action space the policy acts in: a linear frame of the env's, or fewer action dimensions (xyz_only: no gripper command; planar: dx, dy) with an actor of another output size. Retrain only the policy.",
     )
 
 

@@ -2,8 +2,10 @@
 
 Fetch actions are ``(dx, dy, dz, gripper)`` in [-1, 1]. ``ActionFrame`` maps the policy's
 displacement through a fixed matrix before the env sees it (rotated or mirrored frame, permuted
-axes, another gain), clipped back to the action box; the gripper command passes unchanged. Only
-the policy has to be retrained for one: goals, demonstrations and the distance head live in the
+axes, another gain), clipped back to the action box; the gripper command passes unchanged.
+``ReducedAction`` gives the policy fewer action dimensions — ``xyz_only`` (no gripper command)
+or ``planar`` (dx, dy) — so the actor is a different module, with another output size. Only the
+policy has to be retrained for either: goals, demonstrations and the distance head live in the
 goal space, which does not change.
 """
 
@@ -12,6 +14,7 @@ from __future__ import annotations
 import math
 
 import torch
+from torchrl.data import Bounded, Composite
 from torchrl.envs.transforms import Transform
 
 from torchrl_goalmap import keys
@@ -45,7 +48,35 @@ class ActionFrame(Transform):
         return torch.cat([xyz.clamp(-1.0, 1.0), action[..., 3:]], -1)
 
 
-def make_action_frame(name: str) -> ActionFrame | None:
+class ReducedAction(Transform):
+    """The policy commands only the env's action dimensions ``kept``; the others are held at 0
+    (no displacement, no gripper command). The policy's action spec has ``len(kept)`` entries."""
+
+    def __init__(self, kept: tuple[int, ...], size: int = 4, action_key=keys.ACTION):
+        super().__init__(in_keys_inv=[action_key], out_keys_inv=[action_key])
+        self.kept, self.size = tuple(kept), size
+
+    def _inv_apply_transform(self, action: torch.Tensor) -> torch.Tensor:
+        full = action.new_zeros(*action.shape[:-1], self.size)
+        full[..., list(self.kept)] = action
+        return full
+
+    def transform_action_spec(self, action_spec):
+        if isinstance(action_spec, Composite):  # the full action spec: change the action's entry
+            key = self.in_keys_inv[0]
+            action_spec[key] = self.transform_action_spec(action_spec[key])
+            return action_spec
+        shape = (*action_spec.shape[:-1], len(self.kept))
+        return Bounded(-1.0, 1.0, shape, dtype=action_spec.dtype, device=action_spec.device)
+
+
+REDUCED: dict[str, tuple[int, ...]] = {"xyz_only": (0, 1, 2), "planar": (0, 1)}
+
+
+def make_action_frame(name: str) -> Transform | None:
+    if name in REDUCED:
+        return ReducedAction(REDUCED[name])
     if name not in FRAMES:
-        raise ConfigError(f"unknown env.action_frame {name!r}; valid: {', '.join(FRAMES)}")
+        valid = ", ".join([*FRAMES, *REDUCED])
+        raise ConfigError(f"unknown env.action_frame {name!r}; valid: {valid}")
     return None if name == "identity" else ActionFrame(FRAMES[name])

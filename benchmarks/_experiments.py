@@ -1,0 +1,195 @@
+"""What the paper's experiment scripts share: a resumable results file, and the three methods
+run the same way — ours (stage 2 training, then the whole instruction pipeline with a head on
+the demonstrations), the RL baseline and the BC baseline — each evaluated by one function on
+the same instructions, episodes and seeds.
+
+Every figure a method reports is the success of a *whole* pipeline against the demonstrated g*
+of each instruction (``evaluate_instruction_policy``): ours plans the goal with its distance
+head, the baselines act on the instruction directly.
+"""
+
+from __future__ import annotations
+
+import json
+import statistics
+import time
+from collections.abc import Callable
+from pathlib import Path
+
+from _common import commit, machine
+from tensordict.nn import TensorDictSequential
+
+from torchrl_goalmap.collectors.episodes import run_episodes
+from torchrl_goalmap.config import Recipe, load_recipe
+from torchrl_goalmap.data.goal_pairs import goal_pairs
+from torchrl_goalmap.data.instructions import InstructionSet
+from torchrl_goalmap.envs import goal_box, make_env
+from torchrl_goalmap.modules.pipeline import instruction_pipeline
+from torchrl_goalmap.seeding import seed_everything
+from torchrl_goalmap.training.bc import evaluate_instruction_policy, record_expert, train_bc
+from torchrl_goalmap.training.distance import build_tuples, train_distance_head
+from torchrl_goalmap.training.policy import train_policy
+from torchrl_goalmap.workflows.common import calibrated_threshold, recipe_planner
+
+RECIPES = Path(__file__).parents[1] / "recipes"
+TASK_RECIPES = {
+    "FetchReach-v4": RECIPES / "fetch_reach.yaml",
+    "FetchPush-v4": RECIPES / "fetch_push.yaml",
+    "FetchPickAndPlace-v4": RECIPES / "fetch_pick_and_place.yaml",
+    "FetchSlide-v4": RECIPES / "fetch_slide.yaml",
+}
+EPISODE_STEPS = 50
+
+
+class Results:
+    """A JSON file of runs keyed by name; a rerun skips every run already in it."""
+
+    def __init__(self, path: Path, meta: dict):
+        self.path = path
+        self.data = json.loads(path.read_text()) if path.exists() else {"runs": {}}
+        self.data.update(meta)
+
+    def has(self, key: str) -> bool:
+        return key in self.data["runs"]
+
+    def put(self, key: str, run: dict) -> None:
+        self.data["runs"][key] = run
+        self.save()
+
+    def runs(self, **match) -> list[dict]:
+        return [
+            r for r in self.data["runs"].values() if all(r.get(k) == v for k, v in match.items())
+        ]
+
+    def save(self) -> None:
+        self.data["commit"], self.data["machine"] = commit(), machine()
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        tmp = self.path.with_suffix(".tmp")
+        tmp.write_text(json.dumps(self.data, indent=2))
+        tmp.replace(self.path)
+
+
+def recipe_for(task: str, seed: int, overrides=()) -> Recipe:
+    return load_recipe(TASK_RECIPES[task], ["policy.source=train", f"seed={seed}", *overrides])
+
+
+def pipeline_evaluator(
+    recipe: Recipe, instructions: InstructionSet, pairs_episodes: int, episodes: int
+) -> Callable:
+    """``agent → figures``: the whole pipeline with the agent's current actor — its (g, g′) pairs
+    from ``pairs_episodes`` deterministic episodes, a distance head on ``instructions`` (the
+    recipe's ``distance`` section), the CEM planner — on ``episodes`` episodes."""
+    task = recipe.env.task
+    low, high = goal_box(task)
+    pairs_env = make_env(task, seed=recipe.seed + 50_000, action_frame=recipe.env.action_frame)
+
+    def evaluate(agent) -> dict:
+        start = time.perf_counter()
+        pairs = goal_pairs(run_episodes(pairs_env, agent.actor, pairs_episodes))
+        tuples = build_tuples(instructions, pairs, instructions.make_encoder())
+        head = train_distance_head(tuples, low, high, recipe.distance, progress=False).head
+        planner = recipe_planner(recipe, head, calibrated_threshold(recipe, head, instructions))
+        pipe = instruction_pipeline(instructions.make_encoder(), planner, agent.actor)
+        m = evaluate_instruction_policy(recipe, instructions, pipe, episodes)
+        return {
+            "instruction_success_rate": m["success_rate"],
+            "stage1_s": time.perf_counter() - start,
+        }
+
+    return evaluate
+
+
+def instruction_evaluator(recipe: Recipe, instructions: InstructionSet, episodes: int) -> Callable:
+    """``agent → figures`` for the RL baseline: its encoder → actor on the instructions, by the
+    very function that evaluates ours."""
+
+    def evaluate(agent) -> dict:
+        policy = TensorDictSequential(instructions.make_encoder(), agent.actor)
+        m = evaluate_instruction_policy(recipe, instructions, policy, episodes)
+        return {"instruction_success_rate": m["success_rate"]}
+
+    return evaluate
+
+
+def curve_point(record: dict) -> dict:
+    """One evaluation: success of the whole instruction-following policy; for ours also the
+    success of its stage 2 on true goals (``goal_success_rate``)."""
+    return {
+        "env_steps": record["env_steps"],
+        "episodes": record["env_steps"] // EPISODE_STEPS,
+        "wall_s": record["wall_s"],
+        "success_rate": record["instruction_success_rate"],
+        "goal_success_rate": record["success_rate"],
+    }
+
+
+def run_ours(
+    recipe: Recipe, instructions: InstructionSet, pairs_episodes: int, episodes: int
+) -> dict:
+    """Stage 2 trained from scratch, the pipeline evaluated at every evaluation point."""
+    seed_everything(recipe.seed)
+    evaluate = pipeline_evaluator(recipe, instructions, pairs_episodes, episodes)
+    result = train_policy(recipe, progress=False, evaluate_with=evaluate)
+    return {
+        "curve": [curve_point(r) for r in result.evals],
+        "env_steps": result.env_steps,
+        "train_s": result.wall_time_s,
+        "steps_per_s": result.env_steps / result.wall_time_s,
+        "demonstrations": len(instructions),
+        "pairs_episodes_per_point": pairs_episodes,
+        "cpu": result.evals[-1]["cpu"],
+    }
+
+
+def run_rl(
+    recipe: Recipe, instructions: InstructionSet, episodes: int, run_dir: Path | None = None
+) -> dict:
+    """The RL baseline trained on ``instructions`` (from scratch, or from the recipe's
+    ``policy.init_from``); with ``run_dir``, its ``policy.pt`` stays there for a later start."""
+    seed_everything(recipe.seed)
+    result = train_policy(
+        recipe,
+        run_dir,
+        progress=False,
+        instructions=instructions,
+        evaluate_with=instruction_evaluator(recipe, instructions, episodes),
+    )
+    return {
+        "curve": [curve_point(r) for r in result.evals],
+        "env_steps": result.env_steps,
+        "train_s": result.wall_time_s,
+        "steps_per_s": result.env_steps / result.wall_time_s,
+        "cpu": result.evals[-1]["cpu"],
+    }
+
+
+def run_bc(recipe: Recipe, instructions: InstructionSet, pairs: int, episodes: int) -> dict:
+    seed_everything(recipe.seed)
+    data = record_expert(recipe, instructions, pairs)
+    result = train_bc(recipe, instructions, data.pairs)
+    m = evaluate_instruction_policy(recipe, instructions, result.policy, episodes)
+    return {
+        "pairs": pairs,
+        "success_rate": m["success_rate"],
+        "expert_success_rate": data.expert_success_rate,
+        "train_s": result.wall_time_s,
+        "final_loss": result.final_loss,
+    }
+
+
+def median(xs):
+    return statistics.median(xs) if xs else None
+
+
+def median_curve(runs: list[dict]) -> list[tuple[int, float, float, float]]:
+    """(episodes, median, min, max) of success over runs, at the points every run has."""
+    by_x: dict[int, list[float]] = {}
+    for r in runs:
+        for p in r["curve"]:
+            by_x.setdefault(p["episodes"], []).append(p["success_rate"])
+    return [(x, median(v), min(v), max(v)) for x, v in sorted(by_x.items()) if len(v) == len(runs)]
+
+
+def first_reaching(curve, target: float):
+    """The first episode count whose median success is at least ``target``; None if none."""
+    return next((x for x, m, _, _ in curve if m >= target), None)

@@ -1,0 +1,224 @@
+"""The paper's Figs. 2-3: instruction-following success against the data each method needs.
+
+    python benchmarks/data_efficiency.py --tasks FetchReach-v4 --seeds 0 1 2 --budget 4000
+
+Fig. 2: success of the whole pipeline (not the oracle) against training episodes, for ours
+(stage 2 trained for ``--budget`` env steps; at each evaluation a distance head on the recipe's
+demonstrations and the CEM planner) and for the RL baseline (DDPG on observation and instruction,
+no goals, no HER) trained for ``--rl-factor`` times the budget. Fig. 3: the BC baseline against
+the N expert state-action pairs it clones, with ours at its budget as a reference line.
+
+Every method is evaluated by one function on the same instructions and episode count; networks,
+exploration, collectors and updates are the recipe's for both RL methods. Ratios (written under
+``"ratios"``): the episodes the RL baseline needs to reach 0.95 x ours' final median success,
+over ours' episodes to reach it; the smallest N at which BC's median reaches it. Resumable: a
+rerun skips every run already in the results file. Writes benchmarks/results/data_efficiency.json
+and .png.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt
+from _common import RESULTS
+from _experiments import (
+    Results,
+    first_reaching,
+    median,
+    median_curve,
+    recipe_for,
+    run_bc,
+    run_ours,
+    run_rl,
+)
+
+from torchrl_goalmap.data.instructions import load_instructions
+
+MATCH = 0.95  # "matches ours": a median success at least this fraction of ours' final median
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p.add_argument("--tasks", nargs="+", default=["FetchReach-v4"])
+    p.add_argument("--seeds", nargs="+", type=int, default=[0, 1, 2])
+    p.add_argument("--budget", type=int, default=4000, help="ours: env steps of stage 2 training")
+    p.add_argument("--rl-factor", type=float, default=3.0, help="RL budget = this x --budget")
+    p.add_argument("--eval-every", type=int, default=500, help="env steps between evaluations")
+    p.add_argument("--eval-episodes", type=int, default=24)
+    p.add_argument(
+        "--pairs-episodes",
+        type=int,
+        default=100,
+        help="ours: goal-reaching episodes for the head at each evaluation",
+    )
+    p.add_argument("--bc-pairs", default=",".join(str(2**k) for k in range(3, 15)))
+    p.add_argument("--override", nargs="*", default=[], help="recipe overrides for every run")
+    p.add_argument("--out", type=Path, default=RESULTS / "data_efficiency.json")
+    a = p.parse_args(argv)
+    bc_pairs = [int(n) for n in a.bc_pairs.split(",") if n]
+    res = Results(
+        a.out,
+        {
+            "command": "python benchmarks/data_efficiency.py "
+            + " ".join(sys.argv[1:] if argv is None else argv),
+            "budget": a.budget,
+            "rl_factor": a.rl_factor,
+            "match": MATCH,
+        },
+    )
+    common = [f"evaluation.every_frames={a.eval_every}", *a.override]
+    for task in a.tasks:
+        for seed in a.seeds:
+            key = f"{task}/ours/{seed}"
+            if not res.has(key):
+                recipe = recipe_for(
+                    task,
+                    seed,
+                    [
+                        f"collector.total_frames={a.budget}",
+                        f"evaluation.train_episodes={a.eval_episodes}",
+                        *common,
+                    ],
+                )
+                res.put(
+                    key,
+                    {
+                        "task": task,
+                        "method": "ours",
+                        "seed": seed,
+                        **run_ours(
+                            recipe, load_instructions(recipe), a.pairs_episodes, a.eval_episodes
+                        ),
+                    },
+                )
+                print(key, res.data["runs"][key]["curve"][-1], flush=True)
+            key = f"{task}/rl/{seed}"
+            if not res.has(key):
+                frames = int(a.rl_factor * a.budget) // 50 * 50
+                recipe = recipe_for(
+                    task,
+                    seed,
+                    [f"collector.total_frames={frames}", "evaluation.train_episodes=8", *common],
+                )
+                res.put(
+                    key,
+                    {
+                        "task": task,
+                        "method": "rl",
+                        "seed": seed,
+                        **run_rl(recipe, load_instructions(recipe), a.eval_episodes),
+                    },
+                )
+                print(key, res.data["runs"][key]["curve"][-1], flush=True)
+            for n in bc_pairs:
+                key = f"{task}/bc/{seed}/{n}"
+                if not res.has(key):
+                    recipe = recipe_for(task, seed, common)
+                    res.put(
+                        key,
+                        {
+                            "task": task,
+                            "method": "bc",
+                            "seed": seed,
+                            **run_bc(recipe, load_instructions(recipe), n, a.eval_episodes),
+                        },
+                    )
+                    print(key, res.data["runs"][key]["success_rate"], flush=True)
+    res.data["ratios"] = {task: ratios(res, task) for task in a.tasks}
+    res.save()
+    plot(res, a.tasks, a.out.with_suffix(".png"))
+    print(res.data["ratios"])
+    return 0
+
+
+def ratios(res: Results, task: str) -> dict:
+    ours = median_curve(res.runs(task=task, method="ours"))
+    rl = median_curve(res.runs(task=task, method="rl"))
+    if not ours:
+        return {}
+    final = ours[-1][1]
+    target = MATCH * final
+    ours_ep = first_reaching(ours, target)
+    rl_ep = first_reaching(rl, target)
+    bc = {}
+    for r in res.runs(task=task, method="bc"):
+        bc.setdefault(r["pairs"], []).append(r["success_rate"])
+    bc_n = next((n for n in sorted(bc) if median(bc[n]) >= target), None)
+    rl_max = rl[-1][0] if rl else None
+    return {
+        "ours_final_median_success": final,
+        "target_success": target,
+        "ours_episodes_to_target": ours_ep,
+        "rl_episodes_to_target": rl_ep
+        if rl_ep is not None
+        else f"not reached within {rl_max} episodes",
+        "rl_over_ours_episodes": (rl_ep / ours_ep) if rl_ep and ours_ep else None,
+        "rl_final_median_success": rl[-1][1] if rl else None,
+        "bc_pairs_to_target": bc_n
+        if bc_n is not None
+        else f"not reached within {max(bc, default=0)} pairs",
+        "ours_demonstrations": 8,
+        "bc_median_success_by_pairs": {n: median(v) for n, v in sorted(bc.items())},
+        "seeds": len(res.runs(task=task, method="ours")),
+    }
+
+
+def plot(res: Results, tasks, path: Path) -> None:
+    fig, axes = plt.subplots(2, len(tasks), figsize=(4.5 * len(tasks), 7), squeeze=False)
+    for col, task in enumerate(tasks):
+        ax = axes[0][col]
+        for method, color in (("ours", "C0"), ("rl", "C3")):
+            curve = median_curve(res.runs(task=task, method=method))
+            if curve:
+                x, m, lo, hi = zip(*curve, strict=True)
+                ax.plot(
+                    x,
+                    m,
+                    color=color,
+                    label={"ours": "ours (pipeline)", "rl": "RL baseline"}[method],
+                )
+                ax.fill_between(x, lo, hi, color=color, alpha=0.2)
+        ax.set(
+            title=f"{task}: Fig. 2",
+            xlabel="training episodes",
+            ylabel="success",
+            ylim=(-0.02, 1.02),
+        )
+        ax.legend(loc="lower right")
+        ax = axes[1][col]
+        bc: dict[int, list[float]] = {}
+        expert = []
+        for r in res.runs(task=task, method="bc"):
+            bc.setdefault(r["pairs"], []).append(r["success_rate"])
+            expert.append(r["expert_success_rate"])
+        if bc:
+            ns = sorted(bc)
+            ax.plot(ns, [median(bc[n]) for n in ns], "o-", color="C2", label="BC (median)")
+            ax.fill_between(
+                ns, [min(bc[n]) for n in ns], [max(bc[n]) for n in ns], color="C2", alpha=0.2
+            )
+            ax.axhline(median(expert), color="gray", ls=":", label="BC's expert")
+        ours = median_curve(res.runs(task=task, method="ours"))
+        if ours:
+            ax.axhline(ours[-1][1], color="C0", ls="--", label="ours, 8 demonstrations")
+        ax.set(
+            xscale="log",
+            title=f"{task}: Fig. 3",
+            xlabel="expert state-action pairs (N)",
+            ylabel="success",
+            ylim=(-0.02, 1.02),
+        )
+        ax.legend(loc="lower right")
+    fig.suptitle(f"{res.data.get('commit')} · {res.data['machine']['cpu_model']}", fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+
+
+if __name__ == "__main__":
+    sys.exit(main())
