@@ -142,17 +142,22 @@ def run_ours(
 
 
 def run_rl(
-    recipe: Recipe, instructions: InstructionSet, episodes: int, run_dir: Path | None = None
+    recipe: Recipe,
+    instructions: InstructionSet,
+    episodes: int,
+    run_dir: Path | None = None,
+    eval_set: InstructionSet | None = None,
 ) -> dict:
     """The RL baseline trained on ``instructions`` (from scratch, or from the recipe's
-    ``policy.init_from``); with ``run_dir``, its ``policy.pt`` stays there for a later start."""
+    ``policy.init_from``), evaluated on ``eval_set`` (default: the same instructions); with
+    ``run_dir``, its ``policy.pt`` stays there for a later start."""
     seed_everything(recipe.seed)
     result = train_policy(
         recipe,
         run_dir,
         progress=False,
         instructions=instructions,
-        evaluate_with=instruction_evaluator(recipe, instructions, episodes),
+        evaluate_with=instruction_evaluator(recipe, eval_set or instructions, episodes),
     )
     return {
         "curve": [curve_point(r) for r in result.evals],

@@ -1,0 +1,266 @@
+"""The paper's Figs. 6-7: adapting to a new action space.
+
+    python benchmarks/adapt_action_space.py --tasks FetchReach-v4 --frames xyz_only mirror_y
+
+Ours retrains only the policy, in the new space (``env.action_frame``; ``xyz_only`` gives the
+actor another output size, ``mirror_y`` is a linear frame), and reuses the distance head it had
+in the original space with no new demonstrations: at each evaluation, the whole pipeline is
+that head, the CEM planner and the new actor. The RL baseline retrains in the new space; BC
+clones N pairs of an expert acting in it (ours' retrained policy, given g*). One evaluation
+function for all. Ratios under ``"ratios"``: the RL episodes and BC pairs needed to reach 0.95 x
+ours' final median. Resumable; writes benchmarks/results/adapt_action_space.json and .png.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt
+from _common import RESULTS
+from _experiments import (
+    Results,
+    curve_point,
+    first_reaching,
+    median,
+    median_curve,
+    recipe_for,
+    run_bc,
+    run_rl,
+)
+
+from torchrl_goalmap.assets import zoo_goal_pairs_path
+from torchrl_goalmap.data.goal_pairs import load_goal_pairs
+from torchrl_goalmap.data.instructions import load_instructions
+from torchrl_goalmap.envs import goal_box
+from torchrl_goalmap.modules.pipeline import instruction_pipeline
+from torchrl_goalmap.run_files import POLICY_FILE
+from torchrl_goalmap.seeding import seed_everything
+from torchrl_goalmap.training.bc import evaluate_instruction_policy
+from torchrl_goalmap.training.distance import build_tuples, train_distance_head
+from torchrl_goalmap.training.policy import train_policy
+from torchrl_goalmap.workflows.common import calibrated_threshold, recipe_planner
+
+MATCH = 0.95
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def original_head(recipe, instructions):
+    """The head of the original action space: the recipe's demonstrations over the zoo policy's
+    stored goal-reaching pairs (the zoo's policy acts in the original space)."""
+    low, high = goal_box(recipe.env.task)
+    pairs = load_goal_pairs(zoo_goal_pairs_path(recipe.env.task))
+    tuples = build_tuples(instructions, pairs, instructions.make_encoder())
+    return train_distance_head(tuples, low, high, recipe.distance, progress=False).head
+
+
+def run_ours(recipe, instructions, episodes: int, run_dir: Path) -> dict:
+    seed_everything(recipe.seed)
+    head = original_head(recipe, instructions)
+    planner = recipe_planner(recipe, head, calibrated_threshold(recipe, head, instructions))
+
+    def evaluate(agent) -> dict:
+        pipe = instruction_pipeline(instructions.make_encoder(), planner, agent.actor)
+        m = evaluate_instruction_policy(recipe, instructions, pipe, episodes)
+        return {"instruction_success_rate": m["success_rate"]}
+
+    result = train_policy(recipe, run_dir, progress=False, evaluate_with=evaluate)
+    return {
+        "curve": [curve_point(r) for r in result.evals],
+        "env_steps": result.env_steps,
+        "train_s": result.wall_time_s,
+        "new_demonstrations": 0,
+    }
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p.add_argument("--tasks", nargs="+", default=["FetchReach-v4"])
+    p.add_argument("--frames", nargs="+", default=["xyz_only", "mirror_y"])
+    p.add_argument("--seeds", nargs="+", type=int, default=[0, 1, 2])
+    p.add_argument("--budget", type=int, default=4000)
+    p.add_argument("--rl-factor", type=float, default=3.0)
+    p.add_argument("--eval-every", type=int, default=500)
+    p.add_argument("--eval-episodes", type=int, default=24)
+    p.add_argument("--bc-pairs", default=",".join(str(2**k) for k in range(3, 14)))
+    p.add_argument("--override", nargs="*", default=[])
+    p.add_argument(
+        "--runs-dir", type=Path, default=ROOT / "runs", help="where trained policies are kept"
+    )
+    p.add_argument("--out", type=Path, default=RESULTS / "adapt_action_space.json")
+    a = p.parse_args(argv)
+    res = Results(
+        a.out,
+        {
+            "command": "python benchmarks/adapt_action_space.py "
+            + " ".join(sys.argv[1:] if argv is None else argv),
+            "match": MATCH,
+            "budget": a.budget,
+            "rl_factor": a.rl_factor,
+        },
+    )
+    for task in a.tasks:
+        for frame in a.frames:
+            common = [
+                f"env.action_frame={frame}",
+                f"evaluation.every_frames={a.eval_every}",
+                *a.override,
+            ]
+            for seed in a.seeds:
+                run_dir = a.runs_dir / f"adapt_action_space_{task}_{frame}_{seed}"
+                key = f"{task}/{frame}/ours/{seed}"
+                if not res.has(key) or not (run_dir / POLICY_FILE).exists():
+                    r = recipe_for(
+                        task,
+                        seed,
+                        [
+                            f"collector.total_frames={a.budget}",
+                            f"evaluation.train_episodes={a.eval_episodes}",
+                            "evaluation.goal_pairs_episodes=0",
+                            *common,
+                        ],
+                    )
+                    res.put(
+                        key,
+                        {
+                            "task": task,
+                            "frame": frame,
+                            "method": "ours",
+                            "seed": seed,
+                            **run_ours(r, load_instructions(r), a.eval_episodes, run_dir),
+                        },
+                    )
+                    print(key, res.data["runs"][key]["curve"][-1], flush=True)
+                key = f"{task}/{frame}/rl/{seed}"
+                if not res.has(key):
+                    frames = int(a.rl_factor * a.budget) // 50 * 50
+                    r = recipe_for(
+                        task,
+                        seed,
+                        [
+                            f"collector.total_frames={frames}",
+                            "evaluation.train_episodes=1",
+                            *common,
+                        ],
+                    )
+                    res.put(
+                        key,
+                        {
+                            "task": task,
+                            "frame": frame,
+                            "method": "rl",
+                            "seed": seed,
+                            **run_rl(r, load_instructions(r), a.eval_episodes),
+                        },
+                    )
+                    print(key, res.data["runs"][key]["curve"][-1], flush=True)
+                for n in [int(n) for n in a.bc_pairs.split(",") if n]:
+                    key = f"{task}/{frame}/bc/{seed}/{n}"
+                    if not res.has(key):
+                        # the expert acting in the new space: ours' retrained policy, given g*
+                        r = recipe_for(
+                            task, seed, [*common, f"baseline.bc_expert={run_dir / POLICY_FILE}"]
+                        )
+                        t = time.perf_counter()
+                        run = run_bc(r, load_instructions(r), n, a.eval_episodes)
+                        res.put(
+                            key,
+                            {
+                                "task": task,
+                                "frame": frame,
+                                "method": "bc",
+                                "seed": seed,
+                                "total_s": time.perf_counter() - t,
+                                **run,
+                            },
+                        )
+                        print(key, run["success_rate"], flush=True)
+    res.data["ratios"] = {f"{t}/{f}": ratios(res, t, f) for t in a.tasks for f in a.frames}
+    res.save()
+    plot(res, a.tasks, a.frames, a.out.with_suffix(".png"))
+    print(res.data["ratios"])
+    return 0
+
+
+def ratios(res: Results, task: str, frame: str) -> dict:
+    ours = median_curve(res.runs(task=task, frame=frame, method="ours"))
+    rl = median_curve(res.runs(task=task, frame=frame, method="rl"))
+    if not ours:
+        return {}
+    target = MATCH * ours[-1][1]
+    ours_ep, rl_ep = first_reaching(ours, target), first_reaching(rl, target)
+    bc: dict[int, list[float]] = {}
+    for r in res.runs(task=task, frame=frame, method="bc"):
+        bc.setdefault(r["pairs"], []).append(r["success_rate"])
+    n = next((n for n in sorted(bc) if median(bc[n]) >= target), None)
+    return {
+        "ours_final_median_success": ours[-1][1],
+        "target_success": target,
+        "ours_new_demonstrations": 0,
+        "ours_episodes_to_target": ours_ep,
+        "rl_episodes_to_target": rl_ep
+        if rl_ep is not None
+        else f"not reached within {rl[-1][0] if rl else 0} episodes",
+        "rl_over_ours_episodes": (rl_ep / ours_ep) if rl_ep and ours_ep else None,
+        "rl_final_median_success": rl[-1][1] if rl else None,
+        "bc_pairs_to_target": n
+        if n is not None
+        else f"not reached within {max(bc, default=0)} pairs",
+        "bc_median_success_by_pairs": {k: median(v) for k, v in sorted(bc.items())},
+    }
+
+
+def plot(res: Results, tasks, frames, path: Path) -> None:
+    cols = [(t, f) for t in tasks for f in frames]
+    fig, axes = plt.subplots(2, len(cols), figsize=(4.5 * len(cols), 7), squeeze=False)
+    for col, (task, frame) in enumerate(cols):
+        ax = axes[0][col]
+        for method, color, label in (
+            ("ours", "C0", "ours (policy only, old head)"),
+            ("rl", "C3", "RL baseline"),
+        ):
+            curve = median_curve(res.runs(task=task, frame=frame, method=method))
+            if curve:
+                x, m, lo, hi = zip(*curve, strict=True)
+                ax.plot(x, m, color=color, label=label)
+                ax.fill_between(x, lo, hi, color=color, alpha=0.2)
+        ax.set(
+            title=f"{task}, {frame}: Fig. 6",
+            xlabel="training episodes in the new space",
+            ylabel="success",
+            ylim=(-0.02, 1.02),
+        )
+        ax.legend(loc="lower right", fontsize=7)
+        ax = axes[1][col]
+        bc: dict[int, list[float]] = {}
+        for r in res.runs(task=task, frame=frame, method="bc"):
+            bc.setdefault(r["pairs"], []).append(r["success_rate"])
+        if bc:
+            ns = sorted(bc)
+            ax.plot(ns, [median(bc[n]) for n in ns], "o-", color="C2", label="BC, new expert pairs")
+            ax.fill_between(
+                ns, [min(bc[n]) for n in ns], [max(bc[n]) for n in ns], color="C2", alpha=0.2
+            )
+        ours = median_curve(res.runs(task=task, frame=frame, method="ours"))
+        if ours:
+            ax.axhline(ours[-1][1], color="C0", ls="--", label="ours, 0 new demonstrations")
+        ax.set(
+            xscale="log",
+            title=f"{task}, {frame}: Fig. 7",
+            xlabel="expert pairs in the new space (N)",
+            ylabel="success",
+            ylim=(-0.02, 1.02),
+        )
+        ax.legend(loc="lower right", fontsize=7)
+    fig.suptitle(f"{res.data.get('commit')} · {res.data['machine']['cpu_model']}", fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,278 @@
+"""The paper's Figs. 4-5: adapting to a second instruction set for the same task.
+
+    python benchmarks/adapt_instructions.py --tasks FetchReach-v4 --seeds 0 1 2
+
+Sets A and B are continuous-code sets drawn at random from the seed (``_instruction_sets.py``:
+random affine code maps, demonstrations at random places in the goal box): B has new codes for
+new places. Ours keeps its policy (the zoo's, and its goal-reaching pairs) and retrains only the
+distance head on k of B's demonstrations, k in ``--ks``; the RL baseline trains on B from its
+set-A weights and from scratch, against episodes; BC clones N expert pairs on B. Every method is
+evaluated on the same ``--test`` unseen B codes, by one function. Ratios under ``"ratios"``: the
+BC pairs and the RL episodes (each start) needed to reach 0.95 x ours' median at k = 8.
+Resumable; writes benchmarks/results/adapt_instructions.json and .png.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt
+from _common import RESULTS
+from _experiments import Results, first_reaching, median, median_curve, recipe_for, run_rl
+from _instruction_sets import CodeMap
+
+from torchrl_goalmap.assets import zoo_goal_pairs_path, zoo_path
+from torchrl_goalmap.data.goal_pairs import load_goal_pairs
+from torchrl_goalmap.envs import goal_box, make_env
+from torchrl_goalmap.modules.agent import load_policy
+from torchrl_goalmap.modules.pipeline import instruction_pipeline
+from torchrl_goalmap.seeding import seed_everything
+from torchrl_goalmap.training.bc import evaluate_instruction_policy, record_expert, train_bc
+from torchrl_goalmap.training.distance import build_tuples, train_distance_head
+from torchrl_goalmap.workflows.common import calibrated_threshold, recipe_planner
+
+MATCH = 0.95
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def sets_for(task: str, seed: int, pool: int, test: int):
+    """Set A's pool and unseen test codes, set B's pool and unseen test codes, from ``seed``."""
+    a, b = CodeMap(task, "affine", 1000 + seed), CodeMap(task, "affine", 2000 + seed)
+    return a.draw(pool), a.draw(test), b.draw(pool), b.draw(test)
+
+
+def ours(recipe, demos, test) -> dict:
+    """Stage 1 only: a head on ``demos`` over the zoo policy's stored pairs, then the pipeline."""
+    task = recipe.env.task
+    start = time.perf_counter()
+    low, high = goal_box(task)
+    tuples = build_tuples(demos, load_goal_pairs(zoo_goal_pairs_path(task)), demos.make_encoder())
+    head = train_distance_head(tuples, low, high, recipe.distance, progress=False).head
+    threshold = calibrated_threshold(recipe, head, demos)
+    adapt_s = time.perf_counter() - start
+    env = make_env(task, instructions=test)
+    agent, _ = load_policy(zoo_path(task), env, task)
+    env.close()
+    pipe = instruction_pipeline(
+        test.make_encoder(), recipe_planner(recipe, head, threshold), agent.actor
+    )
+    m = evaluate_instruction_policy(recipe, test, pipe, len(test))
+    return {"success_rate": m["success_rate"], "adapt_s": adapt_s}
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p.add_argument("--tasks", nargs="+", default=["FetchReach-v4"])
+    p.add_argument("--seeds", nargs="+", type=int, default=[0, 1, 2])
+    p.add_argument("--ks", default="1,2,4,8,16,32")
+    p.add_argument("--rl-frames", type=int, default=24000, help="RL env steps on B (each start)")
+    p.add_argument("--rl-pretrain-frames", type=int, default=12000, help="RL env steps on A")
+    p.add_argument("--eval-every", type=int, default=2000)
+    p.add_argument(
+        "--pool", type=int, default=512, help="instructions the RL and BC envs draw from"
+    )
+    p.add_argument("--test", type=int, default=24, help="unseen B codes every method is tested on")
+    p.add_argument("--bc-pairs", default=",".join(str(2**k) for k in range(3, 15)))
+    p.add_argument("--override", nargs="*", default=[])
+    p.add_argument(
+        "--runs-dir", type=Path, default=ROOT / "runs", help="where trained policies are kept"
+    )
+    p.add_argument("--out", type=Path, default=RESULTS / "adapt_instructions.json")
+    a = p.parse_args(argv)
+    ks = [int(k) for k in a.ks.split(",") if k]
+    res = Results(
+        a.out,
+        {
+            "command": "python benchmarks/adapt_instructions.py "
+            + " ".join(sys.argv[1:] if argv is None else argv),
+            "match": MATCH,
+            "family": "affine",
+            "code_dim": 4,
+        },
+    )
+    for task in a.tasks:
+        for seed in a.seeds:
+            pool_a, test_a, pool_b, test = sets_for(task, seed, a.pool, a.test)
+            recipe = recipe_for(task, seed, a.override)
+            for k in ks:
+                key = f"{task}/ours/{seed}/{k}"
+                if not res.has(key):
+                    seed_everything(seed)
+                    demos = CodeMap(task, "affine", 2000 + seed)
+                    demos.g.manual_seed(3000 + seed)  # the k demonstrations: B's map, other places
+                    res.put(
+                        key,
+                        {
+                            "task": task,
+                            "method": "ours",
+                            "seed": seed,
+                            "k": k,
+                            **ours(recipe, demos.draw(k), test),
+                        },
+                    )
+                    print(key, res.data["runs"][key], flush=True)
+            evals = [f"evaluation.every_frames={a.eval_every}", "evaluation.train_episodes=1"]
+            run_a = a.runs_dir / f"adapt_instructions_{task}_{seed}_A"  # set A's weights
+            key = f"{task}/rl_A/{seed}"
+            if not res.has(key) or not (run_a / "policy.pt").exists():
+                r = recipe_for(
+                    task,
+                    seed,
+                    [f"collector.total_frames={a.rl_pretrain_frames}", *evals, *a.override],
+                )
+                res.put(
+                    key,
+                    {
+                        "task": task,
+                        "method": "rl_A",
+                        "seed": seed,
+                        **run_rl(r, pool_a, a.test, run_a, eval_set=test_a),
+                    },
+                )
+            for start, init in (("rl_from_A", str(run_a / "policy.pt")), ("rl_scratch", "")):
+                key = f"{task}/{start}/{seed}"
+                if not res.has(key):
+                    r = recipe_for(
+                        task,
+                        seed,
+                        [
+                            f"collector.total_frames={a.rl_frames}",
+                            *evals,
+                            *([f"policy.init_from={init}"] if init else []),
+                            *a.override,
+                        ],
+                    )
+                    run = run_rl(r, pool_b, a.test, None, eval_set=test)
+                    res.put(key, {"task": task, "method": start, "seed": seed, **run})
+                    print(key, run["curve"][-1], flush=True)
+            for n in [int(n) for n in a.bc_pairs.split(",") if n]:
+                key = f"{task}/bc/{seed}/{n}"
+                if not res.has(key):
+                    seed_everything(seed)
+                    data = record_expert(recipe, pool_b, n)
+                    result = train_bc(recipe, pool_b, data.pairs)
+                    # numeric codes are their own embedding: the clone reads the test codes as they are
+                    m = evaluate_instruction_policy(recipe, test, result.policy, len(test))
+                    res.put(
+                        key,
+                        {
+                            "task": task,
+                            "method": "bc",
+                            "seed": seed,
+                            "pairs": n,
+                            "success_rate": m["success_rate"],
+                            "expert_success_rate": data.expert_success_rate,
+                            "train_s": result.wall_time_s,
+                        },
+                    )
+                    print(key, m["success_rate"], flush=True)
+    res.data["ratios"] = {task: ratios(res, task) for task in a.tasks}
+    res.save()
+    plot(res, a.tasks, a.out.with_suffix(".png"))
+    print(res.data["ratios"])
+    return 0
+
+
+def ratios(res: Results, task: str) -> dict:
+    by_k: dict[int, list[float]] = {}
+    for r in res.runs(task=task, method="ours"):
+        by_k.setdefault(r["k"], []).append(r["success_rate"])
+    if 8 not in by_k:
+        return {}
+    target = MATCH * median(by_k[8])
+    out = {
+        "ours_median_success_by_k": {k: median(v) for k, v in sorted(by_k.items())},
+        "ours_worst_seed_by_k": {k: min(v) for k, v in sorted(by_k.items())},
+        "target_success": target,
+        "ours_demonstrations": 8,
+    }
+    for start in ("rl_from_A", "rl_scratch"):
+        curve = median_curve(res.runs(task=task, method=start))
+        ep = first_reaching(curve, target)
+        out[f"{start}_episodes_to_target"] = (
+            ep
+            if ep is not None
+            else (f"not reached within {curve[-1][0]} episodes" if curve else None)
+        )
+        out[f"{start}_final_median_success"] = curve[-1][1] if curve else None
+    bc: dict[int, list[float]] = {}
+    for r in res.runs(task=task, method="bc"):
+        bc.setdefault(r["pairs"], []).append(r["success_rate"])
+    n = next((n for n in sorted(bc) if median(bc[n]) >= target), None)
+    out["bc_pairs_to_target"] = (
+        n if n is not None else f"not reached within {max(bc, default=0)} pairs"
+    )
+    out["bc_median_success_by_pairs"] = {n: median(v) for n, v in sorted(bc.items())}
+    return out
+
+
+def plot(res: Results, tasks, path: Path) -> None:
+    fig, axes = plt.subplots(3, len(tasks), figsize=(4.5 * len(tasks), 10), squeeze=False)
+    for col, task in enumerate(tasks):
+        by_k: dict[int, list[float]] = {}
+        for r in res.runs(task=task, method="ours"):
+            by_k.setdefault(r["k"], []).append(r["success_rate"])
+        ks = sorted(by_k)
+        ax = axes[0][col]
+        if ks:
+            ax.plot(ks, [median(by_k[k]) for k in ks], "o-", color="C0", label="ours (head only)")
+            ax.fill_between(
+                ks, [min(by_k[k]) for k in ks], [max(by_k[k]) for k in ks], color="C0", alpha=0.2
+            )
+        ax.set(
+            xscale="log",
+            title=f"{task}: Fig. 4, ours",
+            xlabel="demonstrations of set B (k)",
+            ylabel="success on unseen B codes",
+            ylim=(-0.02, 1.02),
+        )
+        ax.legend(loc="lower right")
+        ax = axes[1][col]
+        for start, color in (("rl_from_A", "C3"), ("rl_scratch", "C1")):
+            curve = median_curve(res.runs(task=task, method=start))
+            if curve:
+                x, m, lo, hi = zip(*curve, strict=True)
+                ax.plot(x, m, color=color, label=f"RL baseline, {start[3:].replace('_', ' ')}")
+                ax.fill_between(x, lo, hi, color=color, alpha=0.2)
+        if 8 in by_k:
+            ax.axhline(median(by_k[8]), color="C0", ls="--", label="ours, k = 8 (no new episodes)")
+        ax.set(
+            title=f"{task}: Fig. 5, RL on set B",
+            xlabel="training episodes on B",
+            ylabel="success",
+            ylim=(-0.02, 1.02),
+        )
+        ax.legend(loc="lower right", fontsize=7)
+        ax = axes[2][col]
+        bc: dict[int, list[float]] = {}
+        for r in res.runs(task=task, method="bc"):
+            bc.setdefault(r["pairs"], []).append(r["success_rate"])
+        if bc:
+            ns = sorted(bc)
+            ax.plot(ns, [median(bc[n]) for n in ns], "o-", color="C2", label="BC on set B")
+            ax.fill_between(
+                ns, [min(bc[n]) for n in ns], [max(bc[n]) for n in ns], color="C2", alpha=0.2
+            )
+        if 8 in by_k:
+            ax.axhline(median(by_k[8]), color="C0", ls="--", label="ours, k = 8")
+        ax.set(
+            xscale="log",
+            title=f"{task}: Fig. 5, BC on set B",
+            xlabel="expert pairs (N)",
+            ylabel="success",
+            ylim=(-0.02, 1.02),
+        )
+        ax.legend(loc="lower right")
+    fig.suptitle(f"{res.data.get('commit')} · {res.data['machine']['cpu_model']}", fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

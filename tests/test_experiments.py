@@ -1,0 +1,122 @@
+"""Each experiment script's smoke-sized run (tiny budgets): it runs, writes its JSON with the
+ratios and a plot, and a rerun skips what is already there."""
+
+import json
+import sys
+from pathlib import Path
+
+import pytest
+
+BENCH = Path(__file__).parents[1] / "benchmarks"
+TINY = [
+    "--override",
+    "distance.steps=5",
+    "baseline.bc_steps=5",
+    "optim.updates_per_batch=1",
+    "buffer.batch_size=8",
+    "policy.num_cells=[8]",
+    "evaluation.goal_pairs_episodes=0",
+]
+
+
+@pytest.fixture(autouse=True)
+def bench_path(monkeypatch):
+    monkeypatch.syspath_prepend(str(BENCH))
+
+
+def _run(module: str, args: list[str], out: Path) -> dict:
+    mod = __import__(module)
+    assert mod.main([*args, "--out", str(out)]) == 0
+    data = json.loads(out.read_text())
+    assert out.with_suffix(".png").exists() and "commit" in data and "machine" in data
+    return data
+
+
+def test_data_efficiency_smoke(tmp_path):
+    out = tmp_path / "de.json"
+    args = [
+        "--seeds",
+        "0",
+        "--budget",
+        "100",
+        "--rl-factor",
+        "1",
+        "--eval-every",
+        "100",
+        "--eval-episodes",
+        "1",
+        "--pairs-episodes",
+        "2",
+        "--bc-pairs",
+        "8,16",
+        *TINY,
+    ]
+    data = _run("data_efficiency", args, out)
+    assert {"FetchReach-v4/ours/0", "FetchReach-v4/rl/0", "FetchReach-v4/bc/0/8"} <= set(
+        data["runs"]
+    )
+    ratios = data["ratios"]["FetchReach-v4"]
+    assert {"rl_episodes_to_target", "bc_pairs_to_target", "ours_final_median_success"} <= set(
+        ratios
+    )
+    before = out.stat().st_mtime_ns, len(data["runs"])
+    assert len(_run("data_efficiency", args, out)["runs"]) == before[1]  # resumed: nothing rerun
+
+
+def test_adapt_instructions_smoke(tmp_path):
+    args = [
+        "--seeds",
+        "0",
+        "--ks",
+        "1,8",
+        "--rl-frames",
+        "100",
+        "--rl-pretrain-frames",
+        "100",
+        "--eval-every",
+        "100",
+        "--pool",
+        "8",
+        "--test",
+        "2",
+        "--bc-pairs",
+        "8",
+        "--runs-dir",
+        str(tmp_path / "runs"),
+        *TINY,
+    ]
+    data = _run("adapt_instructions", args, tmp_path / "ai.json")
+    assert {
+        "rl_from_A_episodes_to_target",
+        "rl_scratch_episodes_to_target",
+        "bc_pairs_to_target",
+    } <= set(data["ratios"]["FetchReach-v4"])
+
+
+def test_adapt_action_space_smoke(tmp_path):
+    args = [
+        "--frames",
+        "xyz_only",
+        "--seeds",
+        "0",
+        "--budget",
+        "100",
+        "--rl-factor",
+        "1",
+        "--eval-every",
+        "100",
+        "--eval-episodes",
+        "1",
+        "--bc-pairs",
+        "8",
+        "--runs-dir",
+        str(tmp_path / "runs"),
+        *TINY,
+    ]
+    data = _run("adapt_action_space", args, tmp_path / "aas.json")
+    assert data["ratios"]["FetchReach-v4/xyz_only"]["ours_new_demonstrations"] == 0
+
+
+def teardown_module():
+    for name in ("data_efficiency", "adapt_instructions", "adapt_action_space", "_experiments"):
+        sys.modules.pop(name, None)
