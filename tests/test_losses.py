@@ -307,10 +307,10 @@ def test_fast_forward_follows_target_updates_and_loads(reach_env):
     )
 
 
-def test_updater_adam_matches_default_adam_and_resumes_older_states(reach_env):
+def test_updater_adam_matches_default_adam_and_resumes_its_own_states(reach_env):
     """``DDPGUpdater``'s Adam (fused on CPU) moves the parameters as ``torch.optim.Adam``'s default
-    implementation does over several updates, and a state saved by the earlier foreach optimiser
-    loads and continues with the updater's implementation."""
+    implementation does over several updates, a state it saved resumes exactly, and a state of
+    another layout is refused."""
     import copy
     from types import SimpleNamespace
 
@@ -363,61 +363,12 @@ def test_updater_adam_matches_default_adam_and_resumes_older_states(reach_env):
     for p, q in zip(updater.loss.parameters(), resumed.loss.parameters(), strict=True):
         torch.testing.assert_close(p, q)
 
-    # an older updater's state (an Adam per network, foreach) resumes with one fused Adam: its
-    # next update is the one the two foreach Adams would have made
-    torch.manual_seed(1)
-    old_agent, old_loss = _setup(reach_env)
-    old = [
-        torch.optim.Adam(list(net.values(True, True)), lr=1e-3, foreach=True)
-        for net in (old_loss.actor_network_params, old_loss.value_network_params)
-    ]
+    # a state of another layout (an Adam per network, of an earlier version) is refused
+    from torchrl_goalmap.errors import CheckpointError
 
-    def old_update():
-        out = old_loss(batch.clone())
-        (out["loss_actor"] + out["loss_value"]).backward()
-        for optim in old:
-            optim.step()
-            optim.zero_grad(set_to_none=True)
-
-    for _ in range(3):
-        old_update()
-    state = {
-        "loss": copy.deepcopy(old_loss.state_dict()),
-        "optim_actor": old[0].state_dict(),
-        "optim_critic": old[1].state_dict(),
-    }
-    resumed = fresh_updater(old_agent.normalizer)
-    resumed.load_state_dict(copy.deepcopy(state))
-    assert all(g["fused"] and not g["foreach"] for g in resumed.optim.param_groups)
-    old_update()
-    resumed.update(batch.clone())
-    for p, q in zip(resumed.loss.parameters(), old_loss.parameters(), strict=True):
-        torch.testing.assert_close(p, q, rtol=1e-5, atol=1e-6)
-
-    # a state of the one-Adam updater that still listed the buffers (up to 9b2497c) resumes too
-    torch.manual_seed(2)
-    one_agent, one_loss = _setup(reach_env)
-    everything = [
-        *one_loss.actor_network_params.values(True, True),
-        *one_loss.value_network_params.values(True, True),
-    ]
-    one = torch.optim.Adam(everything, lr=1e-3, fused=True)
-    for _ in range(3):
-        out = one_loss(batch.clone())
-        (out["loss_actor"] + out["loss_value"]).backward()
-        one.step()
-        one.zero_grad(set_to_none=True)
-    assert len(one.state_dict()["param_groups"][0]["params"]) == len(everything)
-    resumed = fresh_updater(one_agent.normalizer)
-    resumed.load_state_dict(
-        copy.deepcopy({"loss": one_loss.state_dict(), "optim": one.state_dict()})
-    )
-    out = one_loss(batch.clone())
-    (out["loss_actor"] + out["loss_value"]).backward()
-    one.step()
-    resumed.update(batch.clone())
-    for p, q in zip(resumed.loss.parameters(), one_loss.parameters(), strict=True):
-        torch.testing.assert_close(p, q, rtol=1e-5, atol=1e-6)
+    old = {"loss": loss.state_dict(), "optim_actor": {}, "optim_critic": {}}
+    with pytest.raises(CheckpointError, match="expected 'loss' and 'optim'"):
+        fresh_updater(agent.normalizer).load_state_dict(old)
 
 
 def test_updater_uses_a_group_per_network_when_learning_rates_differ(reach_env):
@@ -447,7 +398,7 @@ def test_updater_refuses_a_state_of_other_networks(reach_env):
     state = DDPGUpdater(_setup(reach_env)[1], **vars(cfg)).state_dict()
     state["optim"]["param_groups"][0]["params"] = state["optim"]["param_groups"][0]["params"][:-2]
     target = DDPGUpdater(_setup(reach_env)[1], **vars(cfg))
-    with pytest.raises(CheckpointError, match="saved optimiser state holds"):
+    with pytest.raises(CheckpointError, match="does not fit these networks"):
         target.load_state_dict(state)
 
 

@@ -16,8 +16,8 @@ BACKENDS = ("csv", "wandb", "none")
 def cpu_model() -> str:
     """The processor's model name (``/proc/cpuinfo``), so that wall-clock figures say what ran them.
 
-    Seconds measured on one machine do not carry over to another: the same FetchPush run steps
-    136/s on one 2-core machine of this project and ~220/s on another.
+    Seconds measured on one machine do not carry over to another, even between two machines of
+    one kind: compare ratios measured side by side, and record the model with every figure.
     """
     try:
         with open("/proc/cpuinfo") as f:

@@ -86,7 +86,7 @@ def learner_threads(cfg: CollectorConfig) -> int:
     torchrl's multi-process collectors set the main process to ``cores − workers`` threads (1 on
     two cores). That suits async collection, where the workers keep stepping during updates; a
     sync collector's workers wait while the learner updates, so the update may use every core
-    (measured on 2 cores, batch 1024: 23.7 ms per update with 2 threads, 50.9 ms with 1).
+    (at batch 1024 about twice as fast on two cores as on one).
     """
     if cfg.learner_threads:
         return cfg.learner_threads

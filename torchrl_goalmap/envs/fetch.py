@@ -67,9 +67,8 @@ class JointReadout:
     robot's joint positions and velocities by addresses looked up once per model.
 
     gymnasium-robotics 1.4's ``robot_get_obs`` looks every robot joint up by name, twice, at
-    every step (30 ``mj_name2id`` calls and 30 small copies, about a fifth of a FetchPush step:
-    ~160 us of ~820 us with ``timeit``; ``benchmarks/throughput.py`` times a raw loop of both
-    envs). This gives the same arrays (values, dtype, shape; ``tests/test_envs.py`` holds every
+    every step (30 ``mj_name2id`` calls and 30 small copies, a sizeable share of a step;
+    ``benchmarks/throughput.py`` times a raw loop of both envs). This gives the same arrays (values, dtype, shape; ``tests/test_envs.py`` holds every
     task's observations equal) with two indexed reads. Everything else is the module's own.
     Joints other than hinges and slides (whose arrays the original could not stack either) take
     the original route.
@@ -124,9 +123,9 @@ def share_mujoco_model(envs: list[gym.Env]) -> None:
     first's, each keeping its own ``MjData`` and so its own state.
 
     Physics only reads the model, so every env steps exactly as with its own copy; but one model
-    in the cache instead of ``len(envs)`` (a Fetch model holds 8.6 MB) makes stepping 64 in turn
-    6-9 % faster in a raw loop, and the training path's collection ~4 % faster
-    (``benchmarks/throughput.py``, ``ratio_per_core_to_raw_own_models``). Not for envs that render: rendering writes the target's site into
+    in the cache instead of ``len(envs)`` (a Fetch model holds megabytes) makes stepping many in
+    turn faster (``benchmarks/throughput.py``, ``ratio_per_core_to_raw_own_models``). Not for
+    envs that render: rendering writes the target's site into
     the model and draws through a renderer bound to the env's own model.
     """
     import mujoco

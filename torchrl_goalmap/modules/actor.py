@@ -59,7 +59,7 @@ class _ActorNet(nn.Module):
     def from_input(self, x: torch.Tensor, hidden_dtype: torch.dtype | None = None) -> torch.Tensor:
         """The action from the normalised input ``x``; ``hidden_dtype``: see ``precision.py``."""
         action = torch.tanh(mlp_forward(self.mlp, x, hidden_dtype))
-        # the unit box (Fetch's) skips two ops that would change nothing (~1 % of an update)
+        # the unit box (Fetch's) skips two ops that would change nothing
         return action if self.unit_box else action * self.action_scale + self.action_bias
 
 

@@ -15,9 +15,9 @@ from torchrl_goalmap import checkpoint, keys
 from torchrl_goalmap.errors import CheckpointError
 
 OUTPUTS = ("separable", "norm", "softplus")
-# The planner evaluates the head on B x N goals at once; past ~10^4 points the hidden
-# activations fall out of cache and each point costs ~4.7x more (measured on this machine:
-# 160 ns/point at 8,192 points, 756 ns/point at 262,144). So goals go through in chunks.
+# The planner evaluates the head on B x N goals at once; past about 10^4 points the hidden
+# activations fall out of cache and each point costs several times more
+# (benchmarks/cem_search.py). So goals go through in chunks.
 CHUNK_POINTS = 8192
 
 

@@ -57,9 +57,8 @@ def mlp_forward(mlp: nn.Module, x: torch.Tensor, dtype: torch.dtype | None = Non
     An MLP of ``Linear (ReLU Linear)*`` with no hooks (the actor's and critic's) runs through
     the layers' functionals: the same operations on the same tensors (each layer's parameters
     read at the call, so ``functional_call`` and ``to_module`` swaps hold), without seven
-    ``nn.Module`` calls per MLP (probes at batch 8, one thread: one MLP call 56 -> 42-49 us; the
-    loss forward, five MLP calls, 549 -> 508 us, where plain PyTorch's ``nn.Sequential``s take
-    494 us). Anything else, or a hook anywhere on it, runs as the module does.
+    ``nn.Module`` calls per MLP (``benchmarks/update_pairs.py`` times the update with and without
+    them). Anything else, or a hook anywhere on it, runs as the module does.
     """
     layers = _linear_relu_layers(mlp)
     if layers is not None:

@@ -133,7 +133,7 @@ class GoalDDPGLoss(DDPGLoss):
     def _direct(self) -> _Direct | None:
         """What the direct computation reads, gathered at the first call (the networks are
         fixed at construction, as ``DDPGLoss``'s parameters are): ``None`` for other networks.
-        Gathering it per update cost ~50 us (attribute lookups through ``nn.Module``)."""
+        Gathering it per update would cost attribute lookups through ``nn.Module``."""
         direct = self.__dict__.get("_direct_route", False)
         if direct is False:
             actor, critic = self.actor_network.module, self.value_network.module
@@ -175,7 +175,7 @@ class GoalDDPGLoss(DDPGLoss):
 
     def update_losses(self, tensordict: TensorDictBase) -> tuple[torch.Tensor, torch.Tensor]:
         """``(loss_actor, loss_value)``: the two terms an update steps on (``DDPGUpdater``),
-        without the detached values :meth:`loss_terms` also returns (~4 us at batch 8)."""
+        without the detached values :meth:`loss_terms` also returns."""
         d = self._direct()
         if d is None:
             return self.loss_terms(tensordict)[:2]
@@ -203,7 +203,7 @@ class GoalDDPGLoss(DDPGLoss):
                 .clamp_(estimator.clip_min, estimator.clip_max)
             )
         pred = critic.from_input(x, action, h)
-        loss_value = (pred - target).pow(2).mean()  # F.mse_loss: the same, ~30 us slower
+        loss_value = (pred - target).pow(2).mean()  # F.mse_loss: the same, slower
         pi = actor.from_input(x, h)
         # the critic is used, not trained, by the actor loss: see loss_actor
         with d.freeze_critic:
@@ -268,9 +268,8 @@ class ForeachSoftUpdate(SoftUpdate):
     every target tensor: the same tensors, the same arithmetic, bit-identical targets.
 
     ``SoftUpdate.step`` lerps each network's parameter TensorDict through ``.data``, which builds
-    new TensorDicts at each step: 529 us per step for FetchPush's actor and critic against 77 us
-    for this one (one thread, timeit, 2026-12-15), ~11 us of every update in the training loop's
-    cycles of 40 updates and one target update. The tensor lists are taken once, at ``init_``,
+    new TensorDicts at each step; this makes one multi-tensor call instead
+    (``benchmarks/throughput.py`` times both in whole update cycles). The tensor lists are taken once, at ``init_``,
     from the TensorDicts ``SoftUpdate`` itself keeps (whose tensors ``SoftUpdate`` and the loss's
     ``load_state_dict`` write in place).
     """

@@ -61,9 +61,7 @@ def adam_implementation(params: list[torch.Tensor]) -> dict:
     """Adam's keyword for its fastest implementation on these parameters' device: ``fused`` (one
     kernel per step for all tensors: CPU and CUDA) or ``foreach`` (one multi-tensor launch per
     operation). Both compute the same update as the default per-tensor loop, which CPU Adam
-    otherwise uses. On two CPU cores, batch 1024, a whole plain-PyTorch DDPG update took 15.6 ms
-    with fused, 16.2 ms with foreach and 16.5 ms with the default (benchmarks/throughput.py,
-    ``update_ms``)."""
+    otherwise uses (benchmarks/throughput.py times the three, ``update_ms``)."""
     if all(
         p.device.type in ("cpu", "cuda") and p.dtype in (torch.float32, torch.float64)
         for p in params
@@ -77,14 +75,13 @@ class DDPGUpdater:
 
     One Adam steps both networks: a single parameter group when the two learning rates agree
     (one fused kernel per step), else one group per network. The arithmetic is that of an Adam
-    per network; one optimiser saves its per-step overhead (~20-45 us of an update at batch 1024
-    on two cores, ~70 us on one thread: runs/ probes, 2026-12-15).
+    per network; one optimiser saves its per-step overhead.
     """
 
     def __init__(self, loss: GoalDDPGLoss, *, lr_actor: float, lr_critic: float, tau: float):
         self.loss = loss
         # The networks' parameter TensorDicts also hold the action-box buffers: Adam would skip
-        # them at every step, and that skipping cost ~16-20 us per fused step (one thread).
+        # them at every step.
         actor, critic = ([t for t in ts if t.requires_grad] for ts in self._network_tensors())
         self._adam_impl = adam_implementation(actor + critic)
         groups = (
@@ -120,7 +117,7 @@ class DDPGUpdater:
 
     def _network_tensors(self) -> tuple[list[torch.Tensor], list[torch.Tensor]]:
         """Every tensor of the actor's and the critic's parameter TensorDicts (action-box
-        buffers included), in the order the optimisers up to 9b2497c listed them."""
+        buffers included)."""
         return (
             list(self.loss.actor_network_params.values(True, True)),
             list(self.loss.value_network_params.values(True, True)),
@@ -130,31 +127,20 @@ class DDPGUpdater:
         return {"loss": self.loss.state_dict(), "optim": self.optim.state_dict()}
 
     def load_state_dict(self, state: dict) -> None:
-        """Loads a state of this updater, or of an older one (an Adam per network, foreach or
-        fused; an Adam listing the action-box buffers): the loss and each parameter's Adam
-        moments; the learning rates and the Adam implementation stay this updater's."""
-        saved = (
-            [state["optim"]] if "optim" in state else [state["optim_actor"], state["optim_critic"]]
-        )
-        moments = [
-            sd["state"].get(i) for sd in saved for g in sd["param_groups"] for i in g["params"]
-        ]
-        current = self.optim.state_dict()
-        n = sum(len(g["params"]) for g in current["param_groups"])
-        # states saved before the buffers left the optimiser list them too, with no moments
-        tensors = [t for ts in self._network_tensors() for t in ts]
-        if len(moments) == len(tensors) != n and all(
-            m is None for m, t in zip(moments, tensors, strict=True) if not t.requires_grad
-        ):
-            moments = [m for m, t in zip(moments, tensors, strict=True) if t.requires_grad]
-        if len(moments) != n:
+        """The loss and the optimiser of a state saved by this updater; a state of another
+        shape (other networks, another optimiser layout) is a ``CheckpointError``."""
+        if set(state) != {"loss", "optim"}:
             raise CheckpointError(
-                f"the saved optimiser state holds {len(moments)} parameters; "
-                f"this actor and critic have {n}"
+                f"the saved updater state holds {sorted(state)}; expected "
+                f"'loss' and 'optim' (a train state of this library version)"
             )
-        self.loss.load_state_dict(state["loss"])
-        current["state"] = {i: m for i, m in enumerate(moments) if m is not None}
-        self.optim.load_state_dict(current)
+        try:
+            self.loss.load_state_dict(state["loss"])
+            self.optim.load_state_dict(state["optim"])
+        except (RuntimeError, ValueError, KeyError) as err:
+            raise CheckpointError(
+                f"the saved updater state does not fit these networks: {str(err).splitlines()[0]}"
+            ) from None
 
 
 class _TrainClock:

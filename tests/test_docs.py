@@ -1,0 +1,46 @@
+"""The user docs: the README stays short and its Python example runs (it is the example script)."""
+
+import re
+import runpy
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).parents[1]
+
+
+def _readme_example() -> str:
+    blocks = re.findall(r"```python\n(.*?)```", (ROOT / "README.md").read_text(), re.S)
+    assert len(blocks) == 1
+    return blocks[0]
+
+
+def test_readme_is_short():
+    assert len((ROOT / "README.md").read_bytes()) <= 10 * 1024
+
+
+def test_readme_example_is_the_example_script():
+    script = (ROOT / "examples" / "follow_instruction.py").read_text()
+    body = script.split('"""', 2)[2].lstrip("\n")
+    assert body == _readme_example()
+
+
+def test_docs_links_exist():
+    for link in re.findall(r"\]\(([^)#]+)\)", (ROOT / "README.md").read_text()):
+        assert (ROOT / link).exists(), link
+
+
+@pytest.mark.slow
+def test_example_follows_its_instruction(capsys):
+    runpy.run_path(str(ROOT / "examples" / "follow_instruction.py"), run_name="__main__")
+    out = capsys.readouterr().out
+    assert "planned goal" in out and "success True" in out, out
+
+
+def test_recipe_keys_page_lists_every_key():
+    from torchrl_goalmap.config import describe_keys
+
+    page = (ROOT / "docs" / "recipes.md").read_text()
+    for line in describe_keys():
+        key = line[1:].split("]")[0] if line.startswith("[") else line.split(" = ")[0]
+        assert key in page, f"docs/recipes.md misses {key}: regenerate it with goalmap keys"
