@@ -28,7 +28,7 @@ from matplotlib.ticker import FuncFormatter
 from torchrl_goalmap import checkpoint
 from torchrl_goalmap.config import load_recipe
 from torchrl_goalmap.modules.precision import AUTO, hidden_dtype
-from torchrl_goalmap.run_files import TRAIN_STATE_FILE
+from torchrl_goalmap.run_files import CHECKPOINT_DIR, TRAIN_STATE_FILE
 from torchrl_goalmap.training.policy import train_policy
 
 RECIPES = Path(__file__).parents[1] / "recipes"
@@ -155,7 +155,9 @@ def main(argv=None) -> int:
     runs = []
     for spec in args.add_run:
         task, seed, run_dir = spec.split(":", 2)
-        state = checkpoint.load(Path(run_dir) / TRAIN_STATE_FILE, checkpoint.TRAIN_STATE_FORMAT)
+        state = checkpoint.load(
+            Path(run_dir) / CHECKPOINT_DIR / TRAIN_STATE_FILE, checkpoint.TRAIN_STATE_FORMAT
+        )
         recipe = load_recipe(Path(run_dir) / "recipe.yaml")
         runs.append(
             {

@@ -23,7 +23,7 @@ import sys
 import time
 from pathlib import Path
 
-from torchrl_goalmap.errors import GoalmapError
+from torchrl_goalmap.errors import GoalmapError, TrainingStopped
 
 COMMANDS = ("train-policy", "train-distance", "evaluate", "run")
 
@@ -270,6 +270,16 @@ def main(argv=None) -> int:
     except GoalmapError as err:
         print(f"goalmap: error: {err}", file=sys.stderr)
         return 2
+    except TrainingStopped as stop:
+        where = " ".join(sys.argv[1:] if argv is None else argv)
+        saved = "checkpoint written" if stop.checkpointed else "no run directory, nothing saved"
+        resume = f"; resume with: goalmap {where}" + ("" if "--resume" in where else " --resume")
+        print(
+            f"goalmap: stopped by signal {stop.signum} at {stop.env_steps} env steps, {saved}"
+            + (resume if stop.checkpointed else ""),
+            file=sys.stderr,
+        )
+        return 128 + stop.signum
     except KeyboardInterrupt:
         print("goalmap: interrupted", file=sys.stderr)
         return 130

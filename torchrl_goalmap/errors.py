@@ -19,3 +19,12 @@ class UnknownTaskError(GoalmapError, ValueError):
 
 class CheckpointError(GoalmapError, RuntimeError):
     """A missing or corrupt checkpoint."""
+
+
+class TrainingStopped(Exception):
+    """Training was asked to stop (SIGINT, SIGTERM) and stopped at the end of an update cycle,
+    its checkpoint written. Not bad input: the CLI exits with 128 + the signal's number."""
+
+    def __init__(self, signum: int, env_steps: int, checkpointed: bool):
+        super().__init__(f"stopped by signal {signum} at {env_steps} env steps")
+        self.signum, self.env_steps, self.checkpointed = signum, env_steps, checkpointed

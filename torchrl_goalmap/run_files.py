@@ -15,8 +15,9 @@ run_dir/
 RECIPE_FILE = "recipe.yaml"
 POLICY_FILE = "policy.pt"
 GOAL_PAIRS_FILE = "goal_pairs.pt"
-TRAIN_STATE_FILE = "train_state.pt"
-BUFFER_DIR = "replay_buffer"
+CHECKPOINT_DIR = "checkpoint"
+TRAIN_STATE_FILE = "train_state.pt"  # inside CHECKPOINT_DIR
+BUFFER_FILE = "replay_buffer.pt"  # inside CHECKPOINT_DIR
 DISTANCE_FILE = "distance_head.pt"
 STAGES_FILE = "stages.json"
 SUMMARY_FILE = "summary.json"

@@ -6,6 +6,11 @@ ForeachSoftUpdate (TorchRL's SoftUpdate), with deterministic evaluation on a sep
 
 from __future__ import annotations
 
+import os
+import shutil
+import signal
+import sys
+import threading
 import time
 from collections.abc import Callable
 from contextlib import contextmanager
@@ -22,6 +27,7 @@ from torchrl_goalmap.assets import zoo_path
 from torchrl_goalmap.collectors.episodes import episode_metrics, run_episodes
 from torchrl_goalmap.collectors.local import make_collector, shutdown_collector
 from torchrl_goalmap.config import Recipe, check_recipe
+from torchrl_goalmap.data.buffer_io import load_buffer, save_buffer
 from torchrl_goalmap.data.goal_pairs import goal_pairs, save_goal_pairs
 from torchrl_goalmap.data.her import (
     SparseGoalReward,
@@ -31,7 +37,7 @@ from torchrl_goalmap.data.her import (
 )
 from torchrl_goalmap.data.instructions import InstructionSet
 from torchrl_goalmap.envs import make_env
-from torchrl_goalmap.errors import CheckpointError
+from torchrl_goalmap.errors import CheckpointError, TrainingStopped
 from torchrl_goalmap.modules.agent import (
     GoalAgent,
     load_policy,
@@ -44,7 +50,13 @@ from torchrl_goalmap.modules.normalizer import NormalizerSnapshot
 from torchrl_goalmap.modules.precision import hidden_dtype
 from torchrl_goalmap.objectives.ddpg import ForeachSoftUpdate, GoalDDPGLoss
 from torchrl_goalmap.record import cpu_model, make_logger
-from torchrl_goalmap.run_files import BUFFER_DIR, GOAL_PAIRS_FILE, POLICY_FILE, TRAIN_STATE_FILE
+from torchrl_goalmap.run_files import (
+    BUFFER_FILE,
+    CHECKPOINT_DIR,
+    GOAL_PAIRS_FILE,
+    POLICY_FILE,
+    TRAIN_STATE_FILE,
+)
 from torchrl_goalmap.seeding import seed_everything
 from torchrl_goalmap.tasks import EPISODE_STEPS
 
@@ -143,6 +155,30 @@ class DDPGUpdater:
             ) from None
 
 
+class _StopRequests:
+    """Turns SIGINT and SIGTERM into a request that the loop honours at the end of an update
+    cycle, where state, buffer and progress agree and a checkpoint can be written."""
+
+    SIGNALS = (signal.SIGINT, signal.SIGTERM)
+
+    def __init__(self):
+        self.signum: int | None = None
+        self._previous = {}
+
+    def __enter__(self):
+        if threading.current_thread() is threading.main_thread():
+            for sig in self.SIGNALS:
+                self._previous[sig] = signal.signal(sig, self._request)
+        return self
+
+    def _request(self, signum, frame):
+        self.signum = signum
+
+    def __exit__(self, *exc):
+        for sig, handler in self._previous.items():
+            signal.signal(sig, handler)
+
+
 class _TrainClock:
     """Training wall time, excluding evaluations and checkpointing, carried across resumes."""
 
@@ -162,8 +198,19 @@ class _TrainClock:
             self._paused_s += time.perf_counter() - t0
 
 
-def save_train_state(path: Path, agent: GoalAgent, updater: DDPGUpdater, buffer, **progress):
-    buffer.dumps(path.parent / BUFFER_DIR)
+def save_train_state(run_dir: Path, agent: GoalAgent, updater: DDPGUpdater, buffer, **progress):
+    """The whole training state as one checkpoint directory, switched in by renames.
+
+    The new checkpoint is written to a directory of its own; then the current one is renamed
+    aside, the new one into its place, and the old one removed. A stop at any moment leaves a
+    whole checkpoint — ``checkpoint/`` or, between the two renames, ``checkpoint.old/`` — whose
+    state, buffer, normaliser and progress agree (:func:`checkpoint_dir` finds it).
+    """
+    run_dir = Path(run_dir)
+    new = run_dir / f"{CHECKPOINT_DIR}.new-{os.getpid()}"
+    shutil.rmtree(new, ignore_errors=True)
+    new.mkdir(parents=True)
+    save_buffer(buffer, new / BUFFER_FILE)
     checkpoint.save(
         {
             "format": checkpoint.TRAIN_STATE_FORMAT,
@@ -172,15 +219,32 @@ def save_train_state(path: Path, agent: GoalAgent, updater: DDPGUpdater, buffer,
             "torch_rng": torch.get_rng_state(),
             **progress,
         },
-        path,
+        new / TRAIN_STATE_FILE,
     )
+    current, old = run_dir / CHECKPOINT_DIR, run_dir / f"{CHECKPOINT_DIR}.old"
+    if current.exists():
+        shutil.rmtree(old, ignore_errors=True)
+        current.rename(old)
+    new.rename(current)
+    shutil.rmtree(old, ignore_errors=True)
+
+
+def checkpoint_dir(run_dir: Path) -> Path | None:
+    """The run's last whole checkpoint, or ``None``."""
+    for name in (CHECKPOINT_DIR, f"{CHECKPOINT_DIR}.old"):
+        path = Path(run_dir) / name
+        if (path / TRAIN_STATE_FILE).exists() and (path / BUFFER_FILE).exists():
+            return path
+    return None
 
 
 def load_train_state(path: Path, agent: GoalAgent, updater: DDPGUpdater, buffer) -> dict:
-    state = checkpoint.load(path, checkpoint.TRAIN_STATE_FORMAT)
+    """Restores a checkpoint directory of :func:`save_train_state`; every file is read with
+    ``weights_only=True``."""
+    state = checkpoint.load(path / TRAIN_STATE_FILE, checkpoint.TRAIN_STATE_FORMAT)
     updater.load_state_dict(state["updater"])
     agent.normalizer.load_state_dict(state["normalizer"])
-    buffer.loads(path.parent / BUFFER_DIR)
+    load_buffer(buffer, path / BUFFER_FILE)
     torch.set_rng_state(state["torch_rng"])
     return {k: state[k] for k in ("env_steps", "train_s", "next_eval", "evals")}
 
@@ -294,9 +358,14 @@ def train_policy(
 
     # --- resume: everything a stopped run needs to go on where its last checkpoint left it
     progress_state = {"env_steps": 0, "train_s": 0.0, "next_eval": ecfg.every_frames, "evals": []}
-    state_path = Path(run_dir) / TRAIN_STATE_FILE if run_dir is not None else None
-    if resume and state_path is not None and state_path.exists():
-        progress_state = load_train_state(state_path, agent, updater, buffer)
+    found = checkpoint_dir(run_dir) if run_dir is not None and resume else None
+    if found is not None:
+        progress_state = load_train_state(found, agent, updater, buffer)
+    elif resume and run_dir is not None:
+        print(
+            f"goalmap: no checkpoint in {str(run_dir)!r} yet; training starts from 0 env steps",
+            file=sys.stderr,
+        )
     evals: list[dict] = progress_state["evals"]
     env_steps, next_eval = progress_state["env_steps"], progress_state["next_eval"]
     remaining = ccfg.total_frames - env_steps
@@ -350,49 +419,69 @@ def train_policy(
 
     next_checkpoint = env_steps + recipe.checkpoint.every_frames
     keep = None
-    for batch in collector or ():
-        batch = batch.reshape(-1)  # worker by worker: episodes stay contiguous
-        if baseline:
-            batch["next", keys.REWARD] = reward_fn(batch)
-            # An episode keeps its instruction: the next state's embedding is this one's (the
-            # encoder ran on the state the actor acted in, not on the next one).
-            batch["next", keys.INSTRUCTION_EMBEDDING] = batch[keys.INSTRUCTION_EMBEDDING]
-            agent.normalizer.update(batch[keys.OBSERVATION], batch[keys.INSTRUCTION_EMBEDDING])
-            keep = keep or instruction_keys(batch, loss.in_keys)
-        else:
-            agent.normalizer.update(
-                batch[keys.OBSERVATION], batch[keys.GOAL], batch[keys.NEXT_ACHIEVED_GOAL]
-            )
-            keep = keep or stored_keys(batch, loss.in_keys, buffer)
-        buffer.extend(batch.select(*keep))
-        for _ in range(ocfg.updates_per_batch):
-            out = updater.update(buffer.sample())
-        updater.update_targets()
-        snapshot.sync_from(agent.normalizer)
-        if ccfg.workers > 1:
-            collector.update_policy_weights_(exploration)
-        env_steps += batch.numel()
-        bar.update(batch.numel())
-        if logger is not None and ocfg.updates_per_batch:
-            logger.log_scalar("loss/actor", out["loss_actor"].item(), step=env_steps)
-            logger.log_scalar("loss/critic", out["loss_value"].item(), step=env_steps)
-            done = batch["next", keys.DONE].squeeze(-1)
-            logger.log_scalar(
-                "train/episode_success",
-                batch["next", keys.SUCCESS][done].float().mean().item(),
-                step=env_steps,
-            )
-        if ecfg.every_frames and env_steps >= next_eval:
-            evaluate()
-            next_eval += ecfg.every_frames
-        if (
-            state_path is not None
-            and recipe.checkpoint.every_frames
-            and env_steps >= next_checkpoint
-        ):
+    with _StopRequests() as stop:
+        for batch in collector or ():
+            batch = batch.reshape(-1)  # worker by worker: episodes stay contiguous
+            if baseline:
+                batch["next", keys.REWARD] = reward_fn(batch)
+                # An episode keeps its instruction: the next state's embedding is this one's (the
+                # encoder ran on the state the actor acted in, not on the next one).
+                batch["next", keys.INSTRUCTION_EMBEDDING] = batch[keys.INSTRUCTION_EMBEDDING]
+                agent.normalizer.update(batch[keys.OBSERVATION], batch[keys.INSTRUCTION_EMBEDDING])
+                keep = keep or instruction_keys(batch, loss.in_keys)
+            else:
+                agent.normalizer.update(
+                    batch[keys.OBSERVATION], batch[keys.GOAL], batch[keys.NEXT_ACHIEVED_GOAL]
+                )
+                keep = keep or stored_keys(batch, loss.in_keys, buffer)
+            buffer.extend(batch.select(*keep))
+            for _ in range(ocfg.updates_per_batch):
+                out = updater.update(buffer.sample())
+            updater.update_targets()
+            snapshot.sync_from(agent.normalizer)
+            if ccfg.workers > 1:
+                collector.update_policy_weights_(exploration)
+            env_steps += batch.numel()
+            bar.update(batch.numel())
+            if logger is not None and ocfg.updates_per_batch:
+                logger.log_scalar("loss/actor", out["loss_actor"].item(), step=env_steps)
+                logger.log_scalar("loss/critic", out["loss_value"].item(), step=env_steps)
+                done = batch["next", keys.DONE].squeeze(-1)
+                logger.log_scalar(
+                    "train/episode_success",
+                    batch["next", keys.SUCCESS][done].float().mean().item(),
+                    step=env_steps,
+                )
+            if ecfg.every_frames and env_steps >= next_eval:
+                evaluate()
+                next_eval += ecfg.every_frames
+            if (
+                run_dir is not None
+                and recipe.checkpoint.every_frames
+                and env_steps >= next_checkpoint
+            ):
+                with clock.paused():
+                    save_train_state(
+                        run_dir,
+                        agent,
+                        updater,
+                        buffer,
+                        env_steps=env_steps,
+                        train_s=clock.train_s(),
+                        next_eval=next_eval,
+                        evals=evals,
+                    )
+                next_checkpoint += recipe.checkpoint.every_frames
+            if stop.signum is not None:
+                break
+    if stop.signum is not None:
+        if collector is not None:
+            shutdown_collector(collector)
+        bar.close()
+        if run_dir is not None:
             with clock.paused():
                 save_train_state(
-                    state_path,
+                    run_dir,
                     agent,
                     updater,
                     buffer,
@@ -401,7 +490,9 @@ def train_policy(
                     next_eval=next_eval,
                     evals=evals,
                 )
-            next_checkpoint += recipe.checkpoint.every_frames
+        env.close()
+        eval_env.close()
+        raise TrainingStopped(stop.signum, env_steps, run_dir is not None)
     if collector is not None:
         shutdown_collector(collector)
     if not evals or evals[-1]["env_steps"] != env_steps:

@@ -1,0 +1,150 @@
+"""Runs that stop: SIGKILL after a checkpoint, SIGTERM and SIGINT, a kill while a checkpoint is
+being written. Each resumes to exactly the requested env steps, from a whole checkpoint."""
+
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+import torch
+
+from torchrl_goalmap import checkpoint
+from torchrl_goalmap.run_files import BUFFER_FILE, CHECKPOINT_DIR, POLICY_FILE, TRAIN_STATE_FILE
+
+ROOT = Path(__file__).parents[1]
+ARGS = [
+    "policy.source=train",
+    "checkpoint.every_frames=200",
+    "evaluation.every_frames=200",
+    "evaluation.train_episodes=1",
+    "evaluation.goal_pairs_episodes=0",
+    "optim.updates_per_batch=2",
+    "buffer.batch_size=16",
+    "policy.num_cells=[16]",
+    "logger.backend=none",
+]
+
+
+def _start(out: Path, frames: int, *extra) -> subprocess.Popen:
+    cmd = [
+        sys.executable,
+        "-m",
+        "torchrl_goalmap",
+        "train-policy",
+        str(ROOT / "recipes" / "fetch_reach.yaml"),
+        *ARGS,
+        f"collector.total_frames={frames}",
+        "--out",
+        str(out),
+        *extra,
+    ]
+    return subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+
+
+def _wait_for_checkpoint(out: Path, proc: subprocess.Popen, timeout: float = 120) -> None:
+    deadline = time.monotonic() + timeout
+    while not (out / CHECKPOINT_DIR / TRAIN_STATE_FILE).exists():
+        assert proc.poll() is None, proc.communicate()
+        assert time.monotonic() < deadline, "no checkpoint in time"
+        time.sleep(0.2)
+
+
+def _state(out: Path) -> dict:
+    return checkpoint.load(out / CHECKPOINT_DIR / TRAIN_STATE_FILE, checkpoint.TRAIN_STATE_FORMAT)
+
+
+@pytest.mark.slow
+def test_sigkill_after_a_checkpoint_resumes_to_the_exact_steps(tmp_path):
+    out = tmp_path / "run"
+    proc = _start(out, 1000)
+    _wait_for_checkpoint(out, proc)
+    proc.kill()
+    proc.wait()
+    saved = _state(out)["env_steps"]
+    buffered = checkpoint.read(out / CHECKPOINT_DIR / BUFFER_FILE)["len"]
+    assert buffered == saved > 0, "every transition before the checkpoint is in its buffer"
+    resumed = _start(out, 1000, "--resume")
+    _, err = resumed.communicate(timeout=300)
+    assert resumed.returncode == 0, err
+    assert checkpoint.load(out / POLICY_FILE, checkpoint.POLICY_FORMAT)["info"]["env_steps"] == 1000
+    steps = [e["env_steps"] for e in _state(out)["evals"]]
+    assert steps == sorted(set(steps)) and steps[-1] >= 800, steps  # continues, no repeats
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("sig, status", [(signal.SIGTERM, 143), (signal.SIGINT, 130)])
+def test_sigterm_and_sigint_checkpoint_and_say_how_to_resume(tmp_path, sig, status):
+    out = tmp_path / "run"
+    proc = _start(out, 20000)
+    _wait_for_checkpoint(out, proc)
+    proc.send_signal(sig)
+    _, err = proc.communicate(timeout=120)
+    assert proc.returncode == status, err
+    assert "resume with: goalmap train-policy" in err and "--resume" in err
+    state = _state(out)
+    assert checkpoint.read(out / CHECKPOINT_DIR / BUFFER_FILE)["len"] == state["env_steps"]
+
+
+def test_a_kill_while_writing_a_checkpoint_leaves_the_previous_one_whole(tmp_path, monkeypatch):
+    from torchrl_goalmap.config import load_recipe
+    from torchrl_goalmap.training import policy
+
+    recipe = load_recipe(None, [*ARGS, "collector.total_frames=200", "evaluation.every_frames=0"])
+    policy.train_policy(recipe, tmp_path, progress=False)
+    before = _state(tmp_path)["env_steps"]
+
+    def dies_midway(buffer, path):
+        Path(path).write_bytes(b"half a buff")
+        raise KeyboardInterrupt  # the process dies here
+
+    monkeypatch.setattr(policy, "save_buffer", dies_midway)
+    recipe = load_recipe(None, [*ARGS, "collector.total_frames=400", "evaluation.every_frames=0"])
+    with pytest.raises(KeyboardInterrupt):
+        policy.train_policy(recipe, tmp_path, progress=False, resume=True)
+    assert policy.checkpoint_dir(tmp_path) == tmp_path / CHECKPOINT_DIR
+    assert _state(tmp_path)["env_steps"] == before  # the previous checkpoint, whole
+    monkeypatch.undo()
+    result = policy.train_policy(recipe, tmp_path, progress=False, resume=True)
+    assert result.env_steps == 400
+
+
+def test_between_the_two_renames_the_old_checkpoint_is_found(tmp_path):
+    from torchrl_goalmap.training.policy import checkpoint_dir
+
+    old = tmp_path / f"{CHECKPOINT_DIR}.old"
+    old.mkdir()
+    for name in (TRAIN_STATE_FILE, BUFFER_FILE):
+        torch.save({}, old / name)
+    assert checkpoint_dir(tmp_path) == old
+    (tmp_path / f"{CHECKPOINT_DIR}.new-{os.getpid()}").mkdir()  # a half-written one is ignored
+    assert checkpoint_dir(tmp_path) == old
+
+
+class _Planted:
+    """A pickle whose loading would run a command (it must never be loaded)."""
+
+    def __init__(self, marker: Path):
+        self.marker = marker
+
+    def __reduce__(self):
+        return (os.system, (f"touch {self.marker}",))
+
+
+@pytest.mark.parametrize("name", [TRAIN_STATE_FILE, BUFFER_FILE])
+def test_a_planted_pickle_in_a_checkpoint_is_refused_and_never_runs(tmp_path, name, capsys):
+    from torchrl_goalmap.cli import main
+    from torchrl_goalmap.config import load_recipe
+    from torchrl_goalmap.training.policy import train_policy
+
+    out = tmp_path / "run"
+    recipe = load_recipe(None, [*ARGS, "collector.total_frames=200", "evaluation.every_frames=0"])
+    train_policy(recipe, out, progress=False)
+    marker = tmp_path / "ran"
+    torch.save({"format": "x", "payload": _Planted(marker)}, out / CHECKPOINT_DIR / name)
+    code = main(["train-policy", str(ROOT / "recipes" / "fetch_reach.yaml"), *ARGS,
+                 "collector.total_frames=400", "--out", str(out), "--resume"])
+    assert code == 2 and not marker.exists()
+    assert "corrupt or not a torch file" in capsys.readouterr().err

@@ -1,0 +1,61 @@
+"""The replay buffer in a checkpoint, without pickle.
+
+TorchRL's ``ReplayBuffer.dumps``/``loads`` write its writer's and sampler's state with ``pickle``
+and read it back with ``pickle.load``: a run directory handed over by someone else could then
+run code on ``--resume``. Here the stored transitions are one flat dict of tensors, loaded with
+``torch.load(weights_only=True)``, and the writer's position is a plain integer beside them.
+Both the HER buffer and the plain one (a ``LazyTensorStorage`` with a round-robin writer) are
+restored exactly: the same transitions at the same storage indices, the next write where it
+would have gone.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import torch
+from tensordict import TensorDict
+
+from torchrl_goalmap import checkpoint
+from torchrl_goalmap.errors import CheckpointError
+
+BUFFER_FORMAT = "torchrl_goalmap.replay_buffer/1"
+
+
+def buffer_state(buffer) -> dict:
+    """What :func:`load_buffer_state` restores: the stored transitions and the writer cursor."""
+    n = len(buffer)
+    data = buffer.storage[:n] if n else None
+    return {
+        "format": BUFFER_FORMAT,
+        "len": n,
+        "capacity": buffer.storage.max_size,
+        "cursor": int(getattr(buffer.writer, "_cursor", n)),
+        "data": {} if data is None else data.flatten_keys("/").to_dict(),
+    }
+
+
+def save_buffer(buffer, path: str | Path) -> None:
+    checkpoint.save(buffer_state(buffer), path)
+
+
+def load_buffer(buffer, path: str | Path) -> None:
+    """Refills an empty ``buffer`` of the same capacity from :func:`save_buffer`'s file."""
+    state = checkpoint.load(path, BUFFER_FORMAT)
+    if state["capacity"] != buffer.storage.max_size:
+        raise CheckpointError(
+            f"replay buffer {str(path)!r} holds a capacity of {state['capacity']}; this run's "
+            f"buffer has {buffer.storage.max_size} (buffer.size)"
+        )
+    n = int(state["len"])
+    if n:
+        flat = state["data"]
+        if not isinstance(flat, dict) or not all(
+            isinstance(v, torch.Tensor) for v in flat.values()
+        ):
+            raise CheckpointError(f"replay buffer {str(path)!r} does not hold tensors")
+        data = TensorDict(flat, batch_size=[n]).unflatten_keys("/")
+        buffer.extend(data)  # indices 0..n-1, as stored
+    buffer.writer._cursor = int(state["cursor"]) % max(buffer.storage.max_size, 1)
+    if hasattr(buffer, "_writes"):
+        buffer._writes += 1  # the HER buffer's episode cache is stale
