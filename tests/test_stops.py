@@ -144,7 +144,16 @@ def test_a_planted_pickle_in_a_checkpoint_is_refused_and_never_runs(tmp_path, na
     train_policy(recipe, out, progress=False)
     marker = tmp_path / "ran"
     torch.save({"format": "x", "payload": _Planted(marker)}, out / CHECKPOINT_DIR / name)
-    code = main(["train-policy", str(ROOT / "recipes" / "fetch_reach.yaml"), *ARGS,
-                 "collector.total_frames=400", "--out", str(out), "--resume"])
+    code = main(
+        [
+            "train-policy",
+            str(ROOT / "recipes" / "fetch_reach.yaml"),
+            *ARGS,
+            "collector.total_frames=400",
+            "--out",
+            str(out),
+            "--resume",
+        ]
+    )
     assert code == 2 and not marker.exists()
     assert "corrupt or not a torch file" in capsys.readouterr().err
