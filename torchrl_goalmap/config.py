@@ -194,15 +194,6 @@ class DistanceConfig:
         "separable",
         "separable: Dist = ||r(g) - s(c)||, reached-goal and demonstrated-goal MLPs; norm: norm of one MLP's vector over (c, g); softplus: one MLP's non-negative scalar.",
     )
-    linear_path: bool = doc(
-        True,
-        "separable: a linear map from instruction embedding to demonstrated goal beside the instruction MLP, so that an affine code map is recovered (and extrapolated) from a few demonstrations.",
-    )
-    weight_decay: float = doc(
-        0.01,
-        "With linear_path: decoupled weight decay (AdamW) of the instruction MLP, which then learns only what the linear path cannot.",
-        ge=0.0,
-    )
     lr: float = doc(1e-3, "Adam learning rate.", gt=0.0)
     steps: int = doc(3000, "Gradient steps.", ge=1)
     batch_size: int = doc(512, "Batch of 4-tuples per step.", ge=1)

@@ -22,7 +22,7 @@ CHUNK_POINTS = 8192
 
 
 class _DistanceNet(nn.Module):
-    def __init__(self, embedding_dim, goal_low, goal_high, num_cells, output, linear_path=False):
+    def __init__(self, embedding_dim, goal_low, goal_high, num_cells, output):
         super().__init__()
         if output not in OUTPUTS:
             raise ValueError(f"distance head output {output!r}; valid: {', '.join(OUTPUTS)}")
@@ -46,14 +46,7 @@ class _DistanceNet(nn.Module):
                 num_cells=list(num_cells),
                 activation_class=nn.ReLU,
             )
-            # A linear path beside the instruction MLP: from a few demonstrations, the MLP alone
-            # interpolates between them like a nearest-neighbour lookup, while a map from code to
-            # goal that is affine is recovered exactly by the linear path (and extrapolated).
-            # The MLP then learns only what is not linear (its weights decay: see
-            # ``decayed_parameters``).
-            self.demonstrated_linear = nn.Linear(embedding_dim, n) if linear_path else None
         else:
-            self.demonstrated_linear = None
             self.mlp = MLP(
                 in_features=embedding_dim + n,
                 out_features=n if output == "norm" else 1,
@@ -67,10 +60,7 @@ class _DistanceNet(nn.Module):
         return goal + self.goal_half_width * self.reached(g)
 
     def _demonstrated(self, embedding: torch.Tensor) -> torch.Tensor:
-        unit = self.demonstrated(embedding)
-        if self.demonstrated_linear is not None:
-            unit = unit + self.demonstrated_linear(embedding)
-        return self.goal_center + self.goal_half_width * unit
+        return self.goal_center + self.goal_half_width * self.demonstrated(embedding)
 
     def forward(self, embedding: torch.Tensor, goal: torch.Tensor) -> torch.Tensor:
         if self.output == "separable":
@@ -151,8 +141,6 @@ class DistanceHead(TensorDictModule):
         embedding_dim: size of the instruction embedding.
         goal_low, goal_high: the task's goal box (for input scaling).
         num_cells: hidden widths.
-        linear_path: separable head only — a linear map from the embedding to the demonstrated
-            goal beside the instruction MLP (``distance.linear_path``).
     """
 
     def __init__(
@@ -162,7 +150,6 @@ class DistanceHead(TensorDictModule):
         goal_high: torch.Tensor,
         num_cells: Sequence[int] = (64, 64),
         output: str = "separable",
-        linear_path: bool = False,
         in_keys: Sequence[NestedKey] = (keys.INSTRUCTION_EMBEDDING, keys.GOAL),
         out_keys: Sequence[NestedKey] = (keys.DISTANCE,),
     ):
@@ -172,19 +159,10 @@ class DistanceHead(TensorDictModule):
             torch.as_tensor(goal_high, dtype=torch.float32),
             num_cells,
             output,
-            linear_path and output == "separable",
         )
         super().__init__(net, in_keys=list(in_keys), out_keys=list(out_keys))
         self.embedding_dim, self.output = embedding_dim, output
         self.num_cells = list(num_cells)
-        self.linear_path = net.output == "separable" and net.demonstrated_linear is not None
-
-    def decayed_parameters(self) -> list[torch.nn.Parameter]:
-        """The instruction MLP's weights, where a linear path stands beside it: decaying them
-        leaves to the MLP only what the linear path cannot fit."""
-        if not self.linear_path:
-            return []
-        return list(self.module.demonstrated.parameters())
 
     @property
     def goal_low(self) -> torch.Tensor:
@@ -238,7 +216,6 @@ def load_distance_head(path, embedding_dim: int) -> DistanceHead:
         state["goal_high"],
         state["num_cells"],
         state["output"],
-        linear_path=state.get("linear_path", False),
     )
     try:
         head.load_state_dict(state["state_dict"])

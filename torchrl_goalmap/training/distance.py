@@ -71,22 +71,9 @@ def train_distance_head(
 ) -> DistanceResult:
     start = time.perf_counter()
     head = DistanceHead(
-        tuples[keys.INSTRUCTION_EMBEDDING].shape[-1],
-        goal_low,
-        goal_high,
-        cfg.num_cells,
-        cfg.output,
-        linear_path=cfg.linear_path,
+        tuples[keys.INSTRUCTION_EMBEDDING].shape[-1], goal_low, goal_high, cfg.num_cells, cfg.output
     )
-    decayed = {id(p) for p in head.decayed_parameters()}
-    groups = [
-        {"params": [p for p in head.parameters() if id(p) not in decayed], "weight_decay": 0.0},
-        {
-            "params": [p for p in head.parameters() if id(p) in decayed],
-            "weight_decay": cfg.weight_decay,
-        },
-    ]
-    optim = torch.optim.AdamW([g for g in groups if g["params"]], lr=cfg.lr)
+    optim = torch.optim.Adam(head.parameters(), lr=cfg.lr)
     n = tuples.shape[0]
     for step in tqdm(range(cfg.steps), desc="distance head", disable=not progress):
         batch = tuples[torch.randint(n, (min(cfg.batch_size, n),))]
