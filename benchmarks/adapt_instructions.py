@@ -100,7 +100,8 @@ def main(argv=None) -> int:
         for seed in a.seeds:
             pool_a, test_a, pool_b, test = sets_for(task, seed, a.pool, a.test)
             recipe = recipe_for(task, seed, a.override)
-            for k in ks:
+            methods = set(a.methods.split(","))
+            for k in ks if "ours" in methods else ():
                 key = f"{task}/ours/{seed}/{k}"
                 if not res.has(key):
                     seed_everything(seed)
@@ -120,7 +121,7 @@ def main(argv=None) -> int:
             evals = [f"evaluation.every_frames={a.eval_every}", "evaluation.train_episodes=1"]
             run_a = a.runs_dir / f"adapt_instructions_{task}_{seed}_A"  # set A's weights
             key = f"{task}/rl_A/{seed}"
-            if not res.has(key) or not (run_a / "policy.pt").exists():
+            if "rl" in methods and (not res.has(key) or not (run_a / "policy.pt").exists()):
                 r = recipe_for(
                     task,
                     seed,
@@ -135,7 +136,8 @@ def main(argv=None) -> int:
                         **run_rl(r, pool_a, a.test, run_a, eval_set=test_a),
                     },
                 )
-            for start, init in (("rl_from_A", str(run_a / "policy.pt")), ("rl_scratch", "")):
+            starts = (("rl_from_A", str(run_a / "policy.pt")), ("rl_scratch", ""))
+            for start, init in starts if "rl" in methods else ():
                 key = f"{task}/{start}/{seed}"
                 if not res.has(key):
                     r = recipe_for(
@@ -151,7 +153,7 @@ def main(argv=None) -> int:
                     run = run_rl(r, pool_b, a.test, None, eval_set=test)
                     res.put(key, {"task": task, "method": start, "seed": seed, **run})
                     print(key, run["curve"][-1], flush=True)
-            for n in [int(n) for n in a.bc_pairs.split(",") if n]:
+            for n in [int(n) for n in a.bc_pairs.split(",") if n] if "bc" in methods else ():
                 key = f"{task}/bc/{seed}/{n}"
                 if not res.has(key):
                     seed_everything(seed)

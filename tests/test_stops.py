@@ -157,3 +157,38 @@ def test_a_planted_pickle_in_a_checkpoint_is_refused_and_never_runs(tmp_path, na
     )
     assert code == 2 and not marker.exists()
     assert "corrupt or not a torch file" in capsys.readouterr().err
+
+
+def test_a_second_process_refuses_a_run_directory_in_use(tmp_path, capsys):
+    from torchrl_goalmap.cli import main
+    from torchrl_goalmap.run_files import LOCK_FILE
+
+    out = tmp_path / "run"
+    out.mkdir()
+    holder = subprocess.Popen([sys.executable, "-c", "import time; time.sleep(60)"])
+    try:
+        (out / LOCK_FILE).write_text(str(holder.pid))
+        recipe = str(ROOT / "recipes" / "fetch_reach.yaml")
+        assert (
+            main(["train-policy", recipe, *ARGS, "collector.total_frames=100", "--out", str(out)])
+            == 2
+        )
+        assert f"in use by process {holder.pid}" in capsys.readouterr().err
+        assert not (out / "recipe.yaml").exists(), "the refused run writes nothing"
+    finally:
+        holder.kill()
+        holder.wait()
+    # its process gone, the lock is taken over
+    assert (
+        main(
+            [
+                "train-policy",
+                str(ROOT / "recipes" / "fetch_reach.yaml"),
+                *ARGS,
+                "collector.total_frames=100",
+                "--out",
+                str(out),
+            ]
+        )
+        == 0
+    )

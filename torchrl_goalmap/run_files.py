@@ -13,6 +13,7 @@ run_dir/
 """
 
 RECIPE_FILE = "recipe.yaml"
+LOCK_FILE = ".lock"  # the process that owns the run directory
 POLICY_FILE = "policy.pt"
 GOAL_PAIRS_FILE = "goal_pairs.pt"
 CHECKPOINT_DIR = "checkpoint"

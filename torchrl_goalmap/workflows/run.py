@@ -3,7 +3,9 @@
 
 from __future__ import annotations
 
+import atexit
 import json
+import os
 import shutil
 import time
 from pathlib import Path
@@ -24,6 +26,7 @@ from torchrl_goalmap.record import make_logger
 from torchrl_goalmap.run_files import (
     DISTANCE_FILE,
     GOAL_PAIRS_FILE,
+    LOCK_FILE,
     POLICY_FILE,
     RECIPE_FILE,
     STAGES_FILE,
@@ -39,10 +42,60 @@ from torchrl_goalmap.workflows.common import (
 
 
 def prepare_run_dir(recipe: Recipe, run_dir: str | Path) -> Path:
+    """Creates (or reopens) ``run_dir``, takes its lock for this process, writes the recipe."""
     run_dir = Path(run_dir)
-    run_dir.mkdir(parents=True, exist_ok=True)
+    try:
+        run_dir.mkdir(parents=True, exist_ok=True)
+    except OSError as err:
+        raise ConfigError(f"--out {str(run_dir)!r} cannot be created ({err.strerror})") from None
+    lock_run_dir(run_dir)
     (run_dir / RECIPE_FILE).write_text(yaml.safe_dump(recipe_to_dict(recipe), sort_keys=False))
     return run_dir
+
+
+def lock_run_dir(run_dir: Path) -> None:
+    """One process at a time in a run directory: a second one refuses, in one line, rather than
+    interleave its checkpoints and heads with the first's. A lock whose process is gone is
+    taken over; the lock goes when this process exits."""
+    lock = run_dir / LOCK_FILE
+    for _ in range(2):
+        try:
+            fd = os.open(lock, os.O_CREAT | os.O_EXCL | os.O_WRONLY)
+        except FileExistsError:
+            try:
+                pid = int(lock.read_text().strip() or 0)
+            except (OSError, ValueError):
+                pid = 0
+            if pid == os.getpid():
+                return
+            if pid and _alive(pid):
+                raise ConfigError(
+                    f"run directory {str(run_dir)!r} is in use by process {pid}; "
+                    f"wait for it or choose another --out"
+                ) from None
+            lock.unlink(missing_ok=True)  # its process is gone
+            continue
+        with os.fdopen(fd, "w") as f:
+            f.write(str(os.getpid()))
+        atexit.register(
+            lambda: (
+                lock.unlink(missing_ok=True)
+                if lock.exists() and lock.read_text().strip() == str(os.getpid())
+                else None
+            )
+        )
+        return
+    raise ConfigError(f"run directory {str(run_dir)!r}: cannot take its lock {str(lock)!r}")
+
+
+def _alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    return True
 
 
 def _record_stage(run_dir: Path, name: str, **figures) -> None:
