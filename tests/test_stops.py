@@ -192,3 +192,27 @@ def test_a_second_process_refuses_a_run_directory_in_use(tmp_path, capsys):
         )
         == 0
     )
+
+
+def test_resume_without_a_checkpoint_says_so_and_an_uncreatable_out_is_one_line(tmp_path, capsys):
+    from torchrl_goalmap.cli import main
+    from torchrl_goalmap.config import load_recipe
+    from torchrl_goalmap.training.policy import train_policy
+
+    recipe = load_recipe(None, [*ARGS, "collector.total_frames=100", "evaluation.every_frames=0"])
+    assert train_policy(recipe, tmp_path / "fresh", progress=False, resume=True).env_steps == 100
+    assert "no checkpoint in" in capsys.readouterr().err
+    (tmp_path / "file").write_text("not a directory")
+    assert (
+        main(
+            [
+                "train-policy",
+                str(ROOT / "recipes" / "fetch_reach.yaml"),
+                "--out",
+                str(tmp_path / "file" / "run"),
+            ]
+        )
+        == 2
+    )
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "cannot be created" in err[0]
