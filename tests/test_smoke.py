@@ -132,3 +132,17 @@ def test_task_missing_from_the_zoo_is_a_clear_error(tmp_path, capsys, monkeypatc
     assert (
         "no zoo policy for 'FetchSlide-v4'; the zoo has: FetchReach-v4" in capsys.readouterr().err
     )
+
+
+def test_tensorboard_backend_writes_the_same_metric_names(tmp_path):
+    from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+
+    out = tmp_path / "run"
+    reach = next(p for p in RECIPES if p.name == "fetch_reach.yaml")
+    args = [*TINY, "evaluation.every_frames=100", "logger.backend=tensorboard", "--out", str(out)]
+    assert main(["train-policy", str(reach), *args]) == 0
+    events = list((out / "metrics").rglob("events.out.tfevents.*"))
+    assert events, "a TensorBoard event file was written"
+    acc = EventAccumulator(str(events[0].parent))
+    acc.Reload()
+    assert {"eval/success_rate", "loss/actor", "loss/critic"} <= set(acc.Tags()["scalars"])

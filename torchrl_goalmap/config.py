@@ -285,8 +285,9 @@ class BaselineConfig:
 
 @dataclass
 class LoggerConfig:
-    backend: Literal["csv", "wandb", "none"] = doc(
-        "csv", "Metrics logger: csv (TorchRL CSVLogger), wandb (offline) or none."
+    backend: Literal["csv", "wandb", "tensorboard", "none"] = doc(
+        "csv",
+        "Metrics logger: csv (TorchRL CSVLogger), wandb (offline), tensorboard (TorchRL TensorboardLogger; extra 'tensorboard') or none. Metrics are namespaced alike in each: train/, eval/, loss/.",
     )
     project: str = doc("torchrl_goalmap", "wandb project name.")
 

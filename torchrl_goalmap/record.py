@@ -9,7 +9,7 @@ from pathlib import Path
 
 from torchrl_goalmap.errors import ConfigError
 
-BACKENDS = ("csv", "wandb", "none")
+BACKENDS = ("csv", "wandb", "tensorboard", "none")
 
 
 @cache
@@ -46,6 +46,15 @@ def make_logger(backend: str, run_dir: str | Path, exp_name: str, project: str =
 
         os.environ.setdefault("WANDB_MODE", "offline")
         return WandbLogger(exp_name=exp_name, save_dir=log_dir, project=project, offline=True)
+    if backend == "tensorboard":
+        try:
+            from torchrl.record.loggers import TensorboardLogger
+
+            return TensorboardLogger(exp_name=exp_name, log_dir=log_dir)
+        except ImportError:
+            raise ConfigError(
+                "logger.backend=tensorboard needs TensorBoard: pip install 'torchrl_goalmap[tensorboard]'"
+            ) from None
     if backend == "none":
         return _NoLogger()
     raise ConfigError(f"unknown logger.backend {backend!r}; valid: {', '.join(BACKENDS)}")
