@@ -105,3 +105,36 @@ def test_every_bundled_set_reads_and_its_goals_lie_in_the_task_box(path):
     assert goals
     goals = torch.tensor(goals)
     assert torch.all(goals >= low - 1e-3) and torch.all(goals <= high + 1e-3), path.name
+
+
+def test_goals_outside_the_box_and_conflicting_duplicates_are_refused(tmp_path):
+    import json as _json
+
+    from torchrl_goalmap.config import load_recipe
+    from torchrl_goalmap.data.instructions import load_instructions
+
+    def write(lines):
+        path = tmp_path / "d.jsonl"
+        path.write_text("".join(_json.dumps(x) + "\n" for x in lines))
+        return path
+
+    recipe = load_recipe(None)
+    good = {"instruction": "a", "goal": [1.34, 0.75, 0.53]}
+    far = {"instruction": "b", "goal": [101.34, 0.75, 0.53]}  # 100 m out: would inflate refusal
+    with pytest.raises(
+        DemonstrationsError, match=r"d.jsonl:2: goal .* outside the task's goal box"
+    ):
+        load_instructions(recipe, write([good, far]))
+    twin = {"instruction": "a", "goal": [1.44, 0.75, 0.53]}
+    with pytest.raises(
+        DemonstrationsError, match="demonstrated at line 1 with a goal 0.100 m away"
+    ):
+        load_instructions(recipe, write([good, twin]))
+    same = {"instruction": "a", "goal": [1.341, 0.75, 0.53]}  # a repeat within a centimetre is fine
+    assert len(load_instructions(recipe, write([good, same]))) == 2
+    (tmp_path / "bin.jsonl").write_bytes(b"\xff\xfe\x81")
+    with pytest.raises(DemonstrationsError, match="not UTF-8"):
+        load_instructions(recipe, tmp_path / "bin.jsonl")
+    (tmp_path / "dir.jsonl").mkdir()
+    with pytest.raises(DemonstrationsError, match="not a file"):
+        load_instructions(recipe, tmp_path / "dir.jsonl")

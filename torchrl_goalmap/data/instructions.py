@@ -31,6 +31,7 @@ from torch import nn
 
 from torchrl_goalmap import keys
 from torchrl_goalmap.assets import DEMOS_DIR
+from torchrl_goalmap.envs import goal_box
 from torchrl_goalmap.errors import DemonstrationsError
 from torchrl_goalmap.modules.language import (
     AXES,
@@ -41,6 +42,9 @@ from torchrl_goalmap.modules.language import (
 )
 
 SYMBOLIC, NUMERIC, LANGUAGE = "symbolic", "numeric", "language"
+GOAL_BOX_MARGIN = 0.05  # m beyond the task's goal box that a demonstrated goal may lie
+DUPLICATE_TOLERANCE = 0.01  # m between two goals of one instruction
+MAX_DEMOS_BYTES = 16 << 20
 ENCODERS = ("auto", SYMBOLIC, NUMERIC, LANGUAGE)
 
 
@@ -223,8 +227,14 @@ def load_demonstrations(
     encoder: str = "auto",
     familiarity_threshold: float = 0.5,
     prior: str | None = None,
+    goal_box: tuple[torch.Tensor, torch.Tensor] | None = None,
 ) -> InstructionSet:
     """Reads and validates a demonstrations file; every problem names the line and the value.
+
+    With ``goal_box`` (the task's), a goal more than :data:`GOAL_BOX_MARGIN` outside it is an
+    error: one stray line would otherwise inflate the calibrated refusal threshold. The same
+    instruction demonstrated with goals more than :data:`DUPLICATE_TOLERANCE` apart is an error
+    too: the set contradicts itself.
 
     ``encoder``: ``auto`` (numbers → numeric, strings → symbolic), or one of ``symbolic``,
     ``numeric``, ``language``. A language set loads the spatial-language prior (``prior``: a
@@ -233,15 +243,41 @@ def load_demonstrations(
     if encoder not in ENCODERS:
         raise DemonstrationsError(f"instruction encoder {encoder!r}; valid: {', '.join(ENCODERS)}")
     path = resolve_demos_path(path)
-    instructions, goals = [], []
-    with open(path, encoding="utf-8") as f:
-        for lineno, line in enumerate(f, start=1):
-            if not line.strip():
-                continue
-            where = f"{path}:{lineno}"
-            record = _parse_line(line, where)
-            instructions.append(_check_instruction(record["instruction"], where))
-            goals.append(_check_goal(record["goal"], goal_dim, where))
+    if not path.is_file():
+        raise DemonstrationsError(f"demonstrations {str(path)!r} is not a file")
+    if path.stat().st_size > MAX_DEMOS_BYTES:
+        raise DemonstrationsError(
+            f"demonstrations {str(path)!r} is {path.stat().st_size} bytes; "
+            f"at most {MAX_DEMOS_BYTES} are read"
+        )
+    instructions, goals, first_line = [], [], {}
+    try:
+        with open(path, encoding="utf-8") as f:
+            lines = list(enumerate(f, start=1))
+    except UnicodeDecodeError:
+        raise DemonstrationsError(f"demonstrations {str(path)!r} is not UTF-8 text") from None
+    for lineno, line in lines:
+        if not line.strip():
+            continue
+        where = f"{path}:{lineno}"
+        record = _parse_line(line, where)
+        instruction = _check_instruction(record["instruction"], where)
+        goal = _check_goal(record["goal"], goal_dim, where)
+        if goal_box is not None:
+            _check_in_box(goal, goal_box, where)
+        key = json.dumps(instruction)
+        if key in first_line:
+            other_line, other = first_line[key]
+            gap = float(torch.tensor(goal).sub(torch.tensor(other)).norm())
+            if gap > DUPLICATE_TOLERANCE:
+                raise DemonstrationsError(
+                    f"{where}: instruction {instruction!r} is demonstrated at line {other_line} "
+                    f"with a goal {gap:.3f} m away; one instruction, one goal"
+                )
+        else:
+            first_line[key] = (lineno, goal)
+        instructions.append(instruction)
+        goals.append(goal)
     if not instructions:
         raise DemonstrationsError(f"{path}: no demonstrations (the file is empty)")
     kinds = {SYMBOLIC if isinstance(i, str) else NUMERIC for i in instructions}
@@ -273,14 +309,26 @@ def load_demonstrations(
 
 
 def load_instructions(recipe, path: str | Path | None = None) -> InstructionSet:
-    """The demonstrations of ``recipe`` (or ``path``) with the recipe's encoder settings."""
+    """The demonstrations of ``recipe`` (or ``path``) with the recipe's encoder settings, their
+    goals checked against the task's goal box."""
     cfg = recipe.instructions
     return load_demonstrations(
         path if path is not None else cfg.demonstrations,
         encoder=cfg.encoder,
         familiarity_threshold=cfg.familiarity_threshold,
         prior=cfg.prior or None,
+        goal_box=goal_box(recipe.env.task),
     )
+
+
+def _check_in_box(goal: list[float], box, where: str) -> None:
+    low, high = (b.tolist() for b in box)
+    for axis, (v, lo, hi) in enumerate(zip(goal, low, high, strict=True)):
+        if not lo - GOAL_BOX_MARGIN <= v <= hi + GOAL_BOX_MARGIN:
+            raise DemonstrationsError(
+                f"{where}: goal {goal} lies outside the task's goal box on axis {axis} "
+                f"({v:.3f} not in [{lo:.3f}, {hi:.3f}] +- {GOAL_BOX_MARGIN} m)"
+            )
 
 
 def _check_instruction(value, where: str):
