@@ -80,6 +80,7 @@ def main(argv=None) -> int:
     p.add_argument("--test", type=int, default=24, help="unseen B codes every method is tested on")
     p.add_argument("--bc-pairs", default=",".join(str(2**k) for k in range(3, 15)))
     p.add_argument("--override", nargs="*", default=[])
+    p.add_argument("--methods", default="ours,rl,bc", help="which methods to run (comma-separated)")
     p.add_argument(
         "--runs-dir", type=Path, default=ROOT / "runs", help="where trained policies are kept"
     )

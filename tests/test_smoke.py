@@ -96,7 +96,10 @@ def test_every_task_recipe_defaults_to_the_zoo():
 @pytest.mark.parametrize(
     "override, message",
     [
-        ("policy.source=borrow", "policy.source='borrow'; valid: 'train', 'zoo'"),
+        (
+            "policy.source=borrow",
+            "'policy.source': 'borrow' is not a valid choice; valid: train, zoo",
+        ),
         (
             "env.action_frame=mirror_y",
             "acts in action frame 'identity'; this recipe asks for env.action_frame='mirror_y'",
