@@ -54,6 +54,7 @@ SECTIONS = [
 ]
 
 
+@pytest.mark.slow
 @FUZZ
 @given(st.dictionaries(st.sampled_from(SECTIONS), trees, max_size=4))
 def test_any_yaml_tree_is_a_recipe_or_one_config_error(tmp_path, data):
@@ -85,6 +86,7 @@ KEYS = [
 ]
 
 
+@pytest.mark.slow
 @FUZZ
 @given(st.sampled_from(KEYS), st.one_of(scalars, st.lists(st.integers(-5, 5), max_size=3)))
 def test_any_override_is_valid_or_one_config_error(key, value):
@@ -134,6 +136,7 @@ def test_binary_directory_and_huge_recipes_are_one_line(tmp_path):
             load_recipe(tmp_path / name)
 
 
+@pytest.mark.slow
 @FUZZ
 @given(st.sampled_from(["random", "nan", "constant", "huge"]), st.integers(0, 2**16))
 def test_the_planner_stays_in_the_box_or_refuses(kind, seed):
