@@ -149,3 +149,12 @@ def test_tensorboard_backend_writes_the_same_metric_names(tmp_path):
     acc = EventAccumulator(str(events[0].parent))
     acc.Reload()
     assert {"eval/success_rate", "loss/actor", "loss/critic"} <= set(acc.Tags()["scalars"])
+
+
+def test_evaluate_video_writes_the_pipelines_episodes(tmp_path):
+    out = tmp_path / "run"
+    reach = next(p for p in RECIPES if p.name == "fetch_reach.yaml")
+    assert main(["run", str(reach), *TINY[1:], "distance.steps=5", "--out", str(out)]) == 0
+    video = tmp_path / "eval.mp4"
+    assert main(["evaluate", str(reach), *TINY[1:], "--out", str(out), "--video", str(video)]) == 0
+    assert video.exists() and video.stat().st_size > 1000

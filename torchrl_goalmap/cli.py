@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import sys
 import time
 from pathlib import Path
@@ -36,6 +37,12 @@ def _parser() -> argparse.ArgumentParser:
         p.add_argument("recipe", help="recipe YAML file (see recipes/)")
         p.add_argument("overrides", nargs="*", help="section.key=value overrides")
         p.add_argument("--out", default=None, help="run directory (default: runs/<recipe>-<time>)")
+        if name in ("evaluate", "run"):
+            p.add_argument(
+                "--video",
+                default=None,
+                help="also render the pipeline's episodes to this file (MUJOCO_GL=egl)",
+            )
         if name == "evaluate":
             p.add_argument(
                 "--distance-from",
@@ -196,8 +203,6 @@ def _main(argv) -> int:
         print(f"summary: {out / 'summary.json'}")
         return 0
     if args.command == "follow":
-        import os
-
         from torchrl_goalmap.config import load_recipe
         from torchrl_goalmap.workflows.follow import follow
 
@@ -259,7 +264,15 @@ def _main(argv) -> int:
         print(json.dumps({"train_distance": run.stage_train_distance(recipe, run_dir)}))
     if args.command in ("evaluate", "run"):
         head_dir = getattr(args, "distance_from", None)
-        _print_summary(run.stage_evaluate(recipe, run_dir, Path(head_dir) if head_dir else None))
+        video = getattr(args, "video", None)
+        if video:
+            os.environ.setdefault("MUJOCO_GL", "egl")
+        summary = run.stage_evaluate(
+            recipe, run_dir, Path(head_dir) if head_dir else None, video=video
+        )
+        _print_summary(summary)
+        if video:
+            print(f"video: {video}")
         print(f"summary: {run_dir / SUMMARY_FILE}")
     return 0
 

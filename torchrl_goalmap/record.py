@@ -7,7 +7,7 @@ import platform
 from functools import cache
 from pathlib import Path
 
-from torchrl_goalmap.errors import ConfigError
+from torchrl_goalmap.errors import ConfigError, GoalmapError
 
 BACKENDS = ("csv", "wandb", "tensorboard", "none")
 
@@ -58,3 +58,28 @@ def make_logger(backend: str, run_dir: str | Path, exp_name: str, project: str =
     if backend == "none":
         return _NoLogger()
     raise ConfigError(f"unknown logger.backend {backend!r}; valid: {', '.join(BACKENDS)}")
+
+
+def write_video(path: str | Path, frames: list, fps: int = 25) -> None:
+    """``frames`` (H x W x 3 arrays) as a video file; MP4 needs the extra 'video' (an ffmpeg
+    shipped in a wheel)."""
+    import imageio.v2 as imageio
+
+    try:
+        imageio.mimsave(str(path), frames, fps=fps)
+    except (ValueError, ImportError, OSError) as err:
+        raise GoalmapError(
+            f"cannot write video {str(path)!r} ({str(err).splitlines()[0]}); for .mp4 install "
+            "the 'video' extra: pip install 'torchrl_goalmap[video]'"
+        ) from None
+
+
+def log_video(logger, name: str, frames: list, step: int = 0) -> None:
+    """The frames to a logger that takes videos (TorchRL's wandb and TensorBoard loggers)."""
+    if logger is None or type(logger).__name__ not in ("WandbLogger", "TensorboardLogger"):
+        return
+    import numpy as np
+    import torch
+
+    video = torch.from_numpy(np.stack(frames)).permute(0, 3, 1, 2).unsqueeze(0)  # 1 T C H W
+    logger.log_video(name, video, step=step)

@@ -10,12 +10,15 @@ from torchrl_goalmap import keys
 
 
 @torch.no_grad()
-def run_episodes(env, policy, episodes: int, max_steps: int = 50) -> list[TensorDict]:
-    """``episodes`` deterministic rollouts, one tensordict ``[T]`` each."""
+def run_episodes(
+    env, policy, episodes: int, max_steps: int = 50, callback=None
+) -> list[TensorDict]:
+    """``episodes`` deterministic rollouts, one tensordict ``[T]`` each; ``callback`` as
+    ``EnvBase.rollout``'s (called after each step: rendering)."""
     out = []
     with set_exploration_type(ExplorationType.DETERMINISTIC):
         for _ in range(episodes):
-            out.append(env.rollout(max_steps, policy, break_when_any_done=True))
+            out.append(env.rollout(max_steps, policy, break_when_any_done=True, callback=callback))
     return out
 
 

@@ -11,10 +11,10 @@ from torchrl_goalmap import keys
 from torchrl_goalmap.config import Recipe
 from torchrl_goalmap.data.instructions import load_instructions
 from torchrl_goalmap.envs import goal_box, make_env
-from torchrl_goalmap.errors import GoalmapError
 from torchrl_goalmap.modules.agent import check_action_frame, load_policy
 from torchrl_goalmap.modules.distance_head import load_distance_head
 from torchrl_goalmap.modules.pipeline import instruction_pipeline
+from torchrl_goalmap.record import write_video
 from torchrl_goalmap.run_files import DISTANCE_FILE, POLICY_FILE
 from torchrl_goalmap.seeding import seed_everything
 from torchrl_goalmap.workflows.common import (
@@ -91,14 +91,6 @@ def follow(
     }
     env.close()
     if video:
-        import imageio.v2 as imageio
-
-        try:
-            imageio.mimsave(video, frames, fps=25)
-        except (ValueError, ImportError) as err:
-            raise GoalmapError(
-                f"cannot write video {video!r} ({err}); for .mp4 install the "
-                "'video' extra: pip install 'torchrl_goalmap[video]'"
-            ) from None
+        write_video(video, frames)
         result["video"] = video
     return result

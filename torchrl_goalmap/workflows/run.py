@@ -22,7 +22,7 @@ from torchrl_goalmap.errors import CheckpointError, ConfigError
 from torchrl_goalmap.modules.agent import check_action_frame, load_policy
 from torchrl_goalmap.modules.distance_head import load_distance_head, save_distance_head
 from torchrl_goalmap.modules.pipeline import instruction_pipeline, oracle_pipeline
-from torchrl_goalmap.record import make_logger
+from torchrl_goalmap.record import log_video, make_logger, write_video
 from torchrl_goalmap.run_files import (
     DISTANCE_FILE,
     GOAL_PAIRS_FILE,
@@ -160,6 +160,29 @@ def stage_train_distance(recipe: Recipe, run_dir: Path) -> dict:
     return figures
 
 
+def _render_pipeline(recipe, instructions, pipeline, run_dir: Path, video: str) -> None:
+    env = make_env(
+        recipe.env.task,
+        seed=recipe.seed + 20_000,
+        instructions=instructions,
+        instruction_order="cycle",
+        action_frame=recipe.env.action_frame,
+        render_mode="rgb_array",
+    )
+    gym_env = env.base_env._env
+    frames: list = []
+    run_episodes(
+        env,
+        pipeline,
+        min(len(instructions), 8),
+        callback=lambda *_: frames.append(gym_env.render()),
+    )
+    env.close()
+    write_video(video, frames)
+    logger = make_logger(recipe.logger.backend, run_dir, "evaluate", recipe.logger.project)
+    log_video(logger, "eval/pipeline", frames)
+
+
 def _per_instruction(rollouts, instructions: InstructionSet) -> list[dict]:
     rows: dict[int, list] = {}
     for td in rollouts:
@@ -182,9 +205,13 @@ def _per_instruction(rollouts, instructions: InstructionSet) -> list[dict]:
     return out
 
 
-def stage_evaluate(recipe: Recipe, run_dir: Path, distance_from: Path | None = None) -> dict:
+def stage_evaluate(
+    recipe: Recipe, run_dir: Path, distance_from: Path | None = None, video: str | None = None
+) -> dict:
     """Pipeline and oracle on the recipe's instructions. ``distance_from``: take the distance
-    head from another run directory, unchanged (a new action space retrains only the policy)."""
+    head from another run directory, unchanged (a new action space retrains only the policy).
+    ``video``: also render one pipeline episode per instruction (at most 8) to this file, and to
+    the wandb or TensorBoard logger when the recipe selects one."""
     start = time.perf_counter()
     seed_everything(recipe.seed)  # CEM samples from torch's generator
     task, episodes = recipe.env.task, recipe.evaluation.episodes
@@ -204,6 +231,8 @@ def stage_evaluate(recipe: Recipe, run_dir: Path, distance_from: Path | None = N
     pipeline = instruction_pipeline(instructions.make_encoder(), planner, agent.actor)
     rollouts = run_episodes(env, pipeline, episodes)
     metrics = episode_metrics(rollouts)
+    if video:
+        _render_pipeline(recipe, instructions, pipeline, run_dir, video)
     # The oracle: the same actor given g*, on the same instructions and seeds.
     oracle_env = make_env(
         task,
