@@ -48,6 +48,7 @@ def test_axis_levels_split_the_box_in_thirds_and_flat_axes_are_middle():
     assert language.axis_levels(goals, low, high).tolist() == [[0, 1, 1], [2, 2, 1]]
 
 
+@pytest.mark.slow
 def test_prior_reads_unseen_paraphrases_of_held_out_places(english):
     # the bundled prior never saw these places nor these sentence templates
     sentences = [
