@@ -26,8 +26,8 @@ SLOW_FILES = {
     "test_resume.py",
     "test_benchmarks.py",
     "test_zoo.py",
-    "test_baselines_slow.py",
     "test_experiments.py",
+    "test_stops.py",
 }
 
 
