@@ -126,6 +126,7 @@ def test_task_missing_from_the_zoo_is_a_clear_error(tmp_path, capsys, monkeypatc
                 str(reach),
                 "policy.source=zoo",
                 "env.task=FetchSlide-v4",
+                "instructions.demonstrations=fetch_slide_places.jsonl",  # in Slide's goal box
                 "--out",
                 str(tmp_path),
             ]
