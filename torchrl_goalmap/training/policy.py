@@ -417,6 +417,19 @@ def train_policy(
         bar.set_postfix(success=f"{metrics['success_rate']:.2f}")
         return record
 
+    def save_checkpoint() -> None:
+        with clock.paused():
+            save_train_state(
+                run_dir,
+                agent,
+                updater,
+                buffer,
+                env_steps=env_steps,
+                train_s=clock.train_s(),
+                next_eval=next_eval,
+                evals=evals,
+            )
+
     next_checkpoint = env_steps + recipe.checkpoint.every_frames
     keep = None
     with _StopRequests() as stop:
@@ -460,17 +473,7 @@ def train_policy(
                 and recipe.checkpoint.every_frames
                 and env_steps >= next_checkpoint
             ):
-                with clock.paused():
-                    save_train_state(
-                        run_dir,
-                        agent,
-                        updater,
-                        buffer,
-                        env_steps=env_steps,
-                        train_s=clock.train_s(),
-                        next_eval=next_eval,
-                        evals=evals,
-                    )
+                save_checkpoint()
                 next_checkpoint += recipe.checkpoint.every_frames
             if stop.signum is not None:
                 break
@@ -479,17 +482,7 @@ def train_policy(
             shutdown_collector(collector)
         bar.close()
         if run_dir is not None:
-            with clock.paused():
-                save_train_state(
-                    run_dir,
-                    agent,
-                    updater,
-                    buffer,
-                    env_steps=env_steps,
-                    train_s=clock.train_s(),
-                    next_eval=next_eval,
-                    evals=evals,
-                )
+            save_checkpoint()
         env.close()
         eval_env.close()
         raise TrainingStopped(stop.signum, env_steps, run_dir is not None)
