@@ -198,3 +198,11 @@ def median_curve(runs: list[dict]) -> list[tuple[int, float, float, float]]:
 def first_reaching(curve, target: float):
     """The first episode count whose median success is at least ``target``; None if none."""
     return next((x for x, m, _, _ in curve if m >= target), None)
+
+
+def bc_by_pairs(runs: list[dict]) -> dict[int, list[float]]:
+    """BC's success per dataset size N, one value per seed."""
+    out: dict[int, list[float]] = {}
+    for r in runs:
+        out.setdefault(r["pairs"], []).append(r["success_rate"])
+    return dict(sorted(out.items()))

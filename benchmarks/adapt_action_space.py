@@ -25,6 +25,7 @@ import matplotlib.pyplot as plt
 from _common import RESULTS
 from _experiments import (
     Results,
+    bc_by_pairs,
     curve_point,
     first_reaching,
     median,
@@ -194,9 +195,7 @@ def ratios(res: Results, task: str, frame: str) -> dict:
         return {}
     target = MATCH * ours[-1][1]
     ours_ep, rl_ep = first_reaching(ours, target), first_reaching(rl, target)
-    bc: dict[int, list[float]] = {}
-    for r in res.runs(task=task, frame=frame, method="bc"):
-        bc.setdefault(r["pairs"], []).append(r["success_rate"])
+    bc = bc_by_pairs(res.runs(task=task, frame=frame, method="bc"))
     n = next((n for n in sorted(bc) if median(bc[n]) >= target), None)
     return {
         "ours_final_median_success": ours[-1][1],
@@ -237,9 +236,7 @@ def plot(res: Results, tasks, frames, path: Path) -> None:
         )
         ax.legend(loc="lower right", fontsize=7)
         ax = axes[1][col]
-        bc: dict[int, list[float]] = {}
-        for r in res.runs(task=task, frame=frame, method="bc"):
-            bc.setdefault(r["pairs"], []).append(r["success_rate"])
+        bc = bc_by_pairs(res.runs(task=task, frame=frame, method="bc"))
         if bc:
             ns = sorted(bc)
             ax.plot(ns, [median(bc[n]) for n in ns], "o-", color="C2", label="BC, new expert pairs")

@@ -24,7 +24,15 @@ import matplotlib
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt
 from _common import RESULTS
-from _experiments import Results, first_reaching, median, median_curve, recipe_for, run_rl
+from _experiments import (
+    Results,
+    bc_by_pairs,
+    first_reaching,
+    median,
+    median_curve,
+    recipe_for,
+    run_rl,
+)
 from _instruction_sets import CodeMap
 
 from torchrl_goalmap.assets import zoo_goal_pairs_path, zoo_path
@@ -204,9 +212,7 @@ def ratios(res: Results, task: str) -> dict:
             else (f"not reached within {curve[-1][0]} episodes" if curve else None)
         )
         out[f"{start}_final_median_success"] = curve[-1][1] if curve else None
-    bc: dict[int, list[float]] = {}
-    for r in res.runs(task=task, method="bc"):
-        bc.setdefault(r["pairs"], []).append(r["success_rate"])
+    bc = bc_by_pairs(res.runs(task=task, method="bc"))
     n = next((n for n in sorted(bc) if median(bc[n]) >= target), None)
     out["bc_pairs_to_target"] = (
         n if n is not None else f"not reached within {max(bc, default=0)} pairs"
@@ -253,9 +259,7 @@ def plot(res: Results, tasks, path: Path) -> None:
         )
         ax.legend(loc="lower right", fontsize=7)
         ax = axes[2][col]
-        bc: dict[int, list[float]] = {}
-        for r in res.runs(task=task, method="bc"):
-            bc.setdefault(r["pairs"], []).append(r["success_rate"])
+        bc = bc_by_pairs(res.runs(task=task, method="bc"))
         if bc:
             ns = sorted(bc)
             ax.plot(ns, [median(bc[n]) for n in ns], "o-", color="C2", label="BC on set B")

@@ -29,6 +29,7 @@ import matplotlib.pyplot as plt
 from _common import RESULTS
 from _experiments import (
     Results,
+    bc_by_pairs,
     first_reaching,
     median,
     median_curve,
@@ -146,9 +147,7 @@ def ratios(res: Results, task: str) -> dict:
     target = MATCH * final
     ours_ep = first_reaching(ours, target)
     rl_ep = first_reaching(rl, target)
-    bc = {}
-    for r in res.runs(task=task, method="bc"):
-        bc.setdefault(r["pairs"], []).append(r["success_rate"])
+    bc = bc_by_pairs(res.runs(task=task, method="bc"))
     bc_n = next((n for n in sorted(bc) if median(bc[n]) >= target), None)
     rl_max = rl[-1][0] if rl else None
     return {
