@@ -60,6 +60,13 @@ def main(argv=None) -> int:
     )
     p.add_argument("--bc-pairs", default=",".join(str(2**k) for k in range(3, 15)))
     p.add_argument("--override", nargs="*", default=[], help="recipe overrides for every run")
+    p.add_argument(
+        "--methods",
+        nargs="+",
+        choices=("ours", "rl", "bc"),
+        default=["ours", "rl", "bc"],
+        help="which methods to run (the results file keeps the others' runs)",
+    )
     p.add_argument("--out", type=Path, default=RESULTS / "data_efficiency.json")
     a = p.parse_args(argv)
     bc_pairs = [int(n) for n in a.bc_pairs.split(",") if n]
@@ -73,11 +80,16 @@ def main(argv=None) -> int:
             "match": MATCH,
         },
     )
+    # A task's runs keep the command and budget they were made with when another task is added.
+    for task in a.tasks:
+        res.data.setdefault("by_task", {})[task] = {
+            k: res.data[k] for k in ("command", "budget", "rl_factor")
+        }
     common = [f"evaluation.every_frames={a.eval_every}", *a.override]
     for task in a.tasks:
         for seed in a.seeds:
             key = f"{task}/ours/{seed}"
-            if not res.has(key):
+            if "ours" in a.methods and not res.has(key):
                 recipe = recipe_for(
                     task,
                     seed,
@@ -100,7 +112,7 @@ def main(argv=None) -> int:
                 )
                 print(key, res.data["runs"][key]["curve"][-1], flush=True)
             key = f"{task}/rl/{seed}"
-            if not res.has(key):
+            if "rl" in a.methods and not res.has(key):
                 frames = int(a.rl_factor * a.budget) // 50 * 50
                 recipe = recipe_for(
                     task,
@@ -119,7 +131,7 @@ def main(argv=None) -> int:
                 print(key, res.data["runs"][key]["curve"][-1], flush=True)
             for n in bc_pairs:
                 key = f"{task}/bc/{seed}/{n}"
-                if not res.has(key):
+                if "bc" in a.methods and not res.has(key):
                     recipe = recipe_for(task, seed, common)
                     res.put(
                         key,

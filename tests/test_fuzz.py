@@ -3,6 +3,7 @@
 hypothesis runs a fixed, seeded number of examples (``derandomize``) so CI stays deterministic.
 """
 
+import json
 import math
 
 import pytest
@@ -160,3 +161,201 @@ def test_the_planner_stays_in_the_box_or_refuses(kind, seed):
     out_of_box = ~torch.isfinite(goal).all(-1) | ((goal < low) | (goal > high)).any(-1)
     refused = ~(dist.squeeze(-1) <= 0.2)  # a NaN distance is never under the threshold
     assert not (out_of_box & ~refused).any(), (goal, dist)
+
+
+# --- demonstrations files
+
+goal_values = st.one_of(
+    st.floats(allow_nan=True, allow_infinity=True),
+    st.floats(-1e6, 1e6),
+    st.floats(0.5, 1.5),
+    st.integers(-(2**70), 2**70),
+    st.text(max_size=5),
+    st.none(),
+)
+instruction_values = st.one_of(
+    st.text(max_size=30),
+    st.lists(st.floats(allow_nan=True, allow_infinity=True), max_size=5),
+    st.integers(),
+    st.none(),
+    st.booleans(),
+)
+demo_lines = st.one_of(
+    st.builds(
+        lambda i, g: json.dumps({"instruction": i, "goal": g}),
+        instruction_values,
+        st.lists(goal_values, max_size=5),
+    ),
+    st.builds(lambda i: json.dumps({"instruction": i}), instruction_values),
+    st.text(max_size=40),
+    st.just('{"instruction": "a", "goal": [1.3, 0.75, 0.5]}'),
+    st.just('{"instruction": "a", "goal": [1.1, 0.6, 0.45]}'),  # a conflicting duplicate
+    st.just('{"instruction": "b", "goal": [101.3, 0.75, 0.5]}'),  # 100 m outside the box
+    st.just("[" * 5000),
+)
+
+
+@pytest.mark.slow
+@FUZZ
+@given(st.lists(demo_lines, max_size=8), st.sampled_from(["auto", "symbolic", "numeric"]))
+def test_any_demonstrations_file_is_a_set_or_one_line(tmp_path, lines, encoder):
+    from torchrl_goalmap.data.instructions import load_demonstrations
+    from torchrl_goalmap.envs import goal_box
+    from torchrl_goalmap.errors import DemonstrationsError
+
+    path = tmp_path / "demos.jsonl"
+    path.write_text("\n".join(lines), encoding="utf-8", errors="surrogatepass")
+    box = goal_box("FetchReach-v4")
+    try:
+        demos = load_demonstrations(path, encoder=encoder, goal_box=box)
+    except DemonstrationsError as err:
+        assert "\n" not in str(err)
+        return
+    goals = demos.goals
+    assert torch.isfinite(goals).all()
+    margin = 0.05 + 1e-6
+    assert ((goals >= box[0] - margin) & (goals <= box[1] + margin)).all()
+
+
+def test_binary_huge_and_directory_demonstrations_are_one_line(tmp_path, monkeypatch):
+    from torchrl_goalmap.data import instructions as module
+    from torchrl_goalmap.errors import DemonstrationsError
+
+    (tmp_path / "bin.jsonl").write_bytes(b"\xff\xfe\x00\x81" * 10)
+    (tmp_path / "dir.jsonl").mkdir()
+    (tmp_path / "huge.jsonl").write_text('{"instruction": "a", "goal": [1.3, 0.7, 0.5]}\n' * 50)
+    monkeypatch.setattr(module, "MAX_DEMOS_BYTES", 1000)
+    for name, message in (("bin", "UTF-8"), ("dir", "not a file"), ("huge", "at most")):
+        with pytest.raises(DemonstrationsError, match=message):
+            module.load_demonstrations(tmp_path / f"{name}.jsonl")
+
+
+# --- instructions typed at `goalmap follow`
+
+typed = st.one_of(
+    st.text(max_size=60),
+    st.text(alphabet=st.characters(codec="utf-8"), max_size=60),
+    st.text(alphabet=st.characters(max_codepoint=31), max_size=20),  # control characters
+    st.builds(lambda xs: json.dumps(xs), st.lists(st.floats(allow_nan=True), max_size=6)),
+    st.builds(lambda s: "[" + s, st.text(max_size=20)),
+    st.sampled_from(["", "   ", "x" * 100_000, "[left", "[]", "[true, 1]", "[1e999, 0]"]),
+)
+
+
+@pytest.fixture(scope="module")
+def typed_sets():
+    """A symbolic, a numeric and an English set, with a planner over a random head each."""
+    from torchrl_goalmap.data.instructions import load_demonstrations
+    from torchrl_goalmap.envs import goal_box
+    from torchrl_goalmap.modules import CEMGoalPlanner, DistanceHead
+
+    low, high = goal_box("FetchReach-v4")
+    out = []
+    for name, encoder in (
+        ("fetch_reach_places.jsonl", "auto"),
+        ("fetch_reach_codes_train.jsonl", "auto"),
+        ("fetch_reach_english_train.jsonl", "language"),
+    ):
+        demos = load_demonstrations(name, encoder=encoder)
+        torch.manual_seed(0)
+        head = DistanceHead(demos.embedding_dim, low, high, (8,))
+        planner = CEMGoalPlanner(head, low, high, population=16, elites=4, iterations=2)
+        out.append((demos, planner))
+    return out
+
+
+@pytest.mark.slow
+@FUZZ
+@given(typed)
+def test_any_typed_instruction_is_planned_refused_or_one_line(typed_sets, text):
+    from torchrl_goalmap.errors import DemonstrationsError
+    from torchrl_goalmap.workflows.common import plan_instructions
+    from torchrl_goalmap.workflows.follow import parse_instruction
+
+    try:
+        instruction = parse_instruction(text)
+    except DemonstrationsError as err:
+        assert "\n" not in str(err)
+        return
+    for demos, planner in typed_sets:
+        (row,) = plan_instructions(demos, planner, [instruction])
+        assert isinstance(row["understood"], bool)
+        if row["understood"]:
+            assert all(math.isfinite(x) for x in row["chosen_goal"])
+
+
+# --- checkpoint files
+
+
+def _evil_pickle(path, marker):
+    import pickle
+
+    class Evil:
+        def __reduce__(self):
+            return (open, (str(marker), "w"))
+
+    path.write_bytes(pickle.dumps({"format": "x", "payload": Evil()}))
+
+
+checkpoint_bodies = st.one_of(
+    st.binary(max_size=200),
+    st.builds(
+        lambda d: ("dict", d),
+        st.dictionaries(
+            st.sampled_from(["format", "task", "actor", "state_dict", "embedding_dim", "x"]),
+            st.one_of(st.integers(), st.text(max_size=8), st.none(), st.just("FORMAT")),
+            max_size=5,
+        ),
+    ),
+    st.integers(0, 400).map(lambda n: ("truncated", n)),
+)
+
+
+@pytest.mark.slow
+@FUZZ
+@given(checkpoint_bodies, st.sampled_from(["policy", "distance", "pairs", "train_state"]))
+def test_any_checkpoint_file_loads_or_is_one_line(tmp_path, body, kind):
+    from torchrl_goalmap import checkpoint
+    from torchrl_goalmap.assets import zoo_path
+    from torchrl_goalmap.data.goal_pairs import load_goal_pairs
+    from torchrl_goalmap.envs import make_env
+    from torchrl_goalmap.errors import GoalmapError
+    from torchrl_goalmap.modules.agent import load_policy
+    from torchrl_goalmap.modules.distance_head import load_distance_head
+
+    path = tmp_path / "file.pt"
+    formats = {
+        "policy": checkpoint.POLICY_FORMAT,
+        "distance": checkpoint.DISTANCE_FORMAT,
+        "pairs": "",
+        "train_state": checkpoint.TRAIN_STATE_FORMAT,
+    }
+    if isinstance(body, bytes):
+        path.write_bytes(body)
+    elif body[0] == "dict":
+        d = {k: formats[kind] if v == "FORMAT" else v for k, v in body[1].items()}
+        torch.save(d, path)
+    else:
+        path.write_bytes(zoo_path("FetchReach-v4").read_bytes()[: body[1]])
+    try:
+        if kind == "policy":
+            load_policy(path, make_env("FetchReach-v4", seed=0), "FetchReach-v4")
+        elif kind == "distance":
+            load_distance_head(path, 8)
+        elif kind == "pairs":
+            load_goal_pairs(path)
+        else:
+            checkpoint.load(path, checkpoint.TRAIN_STATE_FORMAT)
+    except GoalmapError as err:
+        assert "\n" not in str(err)
+
+
+def test_a_pickle_that_runs_code_is_refused_by_every_loader(tmp_path):
+    from torchrl_goalmap import checkpoint
+    from torchrl_goalmap.errors import CheckpointError
+
+    marker = tmp_path / "ran"
+    _evil_pickle(tmp_path / "evil.pt", marker)
+    with pytest.raises(CheckpointError, match="corrupt or not a torch file"):
+        checkpoint.read(tmp_path / "evil.pt")
+    assert not marker.exists()

@@ -4,6 +4,7 @@ import json
 from pathlib import Path
 
 import pytest
+import torch
 
 from torchrl_goalmap.assets import zoo_index
 from torchrl_goalmap.cli import main
@@ -39,15 +40,19 @@ SUMMARY_KEYS = {
 }
 
 
+@pytest.mark.parametrize("device", ["auto", "cpu"])
 @pytest.mark.parametrize("recipe", RECIPES, ids=lambda p: p.name)
-def test_recipe_smoke_runs(recipe, tmp_path):
+def test_recipe_smoke_runs(recipe, device, tmp_path):
+    if device == "cpu" and not torch.cuda.is_available():
+        pytest.skip("auto is cpu on this machine: the auto case runs it")
     out = tmp_path / "run"
     # one episode per env of the recipe's collection layout (workers x envs per worker)
     collector = load_recipe(recipe).collector
     frames = 50 * collector.workers * collector.envs_per_worker
     frames = max(frames, 100)
     sized = [f"collector.total_frames={frames}", f"collector.frames_per_batch={frames}"]
-    assert main(["run", str(recipe), *TINY, *sized, "--out", str(out)]) == 0
+    run = ["run", str(recipe), *TINY, *sized, f"device={device}", "--out", str(out)]
+    assert main(run) == 0
     summary = json.loads((out / "summary.json").read_text())
     assert SUMMARY_KEYS <= set(summary)
     assert summary["episodes"] == 2 and summary["env_steps"] == frames

@@ -216,3 +216,78 @@ def test_resume_without_a_checkpoint_says_so_and_an_uncreatable_out_is_one_line(
     )
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "cannot be created" in err[0]
+
+
+@pytest.fixture(scope="module")
+def finished_run(tmp_path_factory):
+    """A whole tiny run directory: policy, goal pairs, distance head, summary."""
+    from torchrl_goalmap.cli import main
+
+    out = tmp_path_factory.mktemp("finished") / "run"
+    tiny = [
+        *ARGS,
+        "collector.total_frames=100",
+        "evaluation.every_frames=0",
+        "evaluation.goal_pairs_episodes=3",
+        "evaluation.episodes=2",
+        "distance.steps=5",
+    ]
+    assert main(["run", str(ROOT / "recipes" / "fetch_reach.yaml"), *tiny, "--out", str(out)]) == 0
+    return out
+
+
+@pytest.mark.parametrize("name", [POLICY_FILE, "distance_head.pt", "goal_pairs.pt"])
+@pytest.mark.parametrize("command", ["evaluate", "follow", "adapt"])
+def test_a_planted_pickle_is_refused_by_evaluate_follow_and_adapt(
+    finished_run, tmp_path, name, command, capsys
+):
+    import shutil
+
+    from torchrl_goalmap.cli import main
+
+    run = tmp_path / "run"
+    shutil.copytree(finished_run, run)
+    (run / ".lock").unlink(missing_ok=True)
+    marker = tmp_path / "ran"
+    torch.save({"format": "x", "payload": _Planted(marker)}, run / name)
+    recipe = str(ROOT / "recipes" / "fetch_reach.yaml")
+    argv = {
+        "evaluate": ["evaluate", str(run / "recipe.yaml"), "--out", str(run)],
+        "follow": ["follow", recipe, "--instruction", "centre", "--run", str(run)],
+        "adapt": [
+            "adapt",
+            recipe,
+            "--demos",
+            "fetch_reach_places.jsonl",
+            "--policy",
+            str(run),
+            "--out",
+            str(tmp_path / "adapted"),
+            "distance.steps=5",
+        ],
+    }[command]
+    code = main(argv)
+    err = capsys.readouterr().err
+    assert not marker.exists(), "the planted pickle ran"
+    if name == "goal_pairs.pt" and command != "adapt":
+        return  # evaluate and follow --run read the trained head, not the pairs
+    if name == "distance_head.pt" and command == "adapt":
+        return  # adapt trains a new head from the pairs
+    assert code == 2, err
+    assert "corrupt or not a torch file" in err
+
+
+def test_a_planted_pickle_in_the_zoo_is_refused(tmp_path, monkeypatch, capsys):
+    from torchrl_goalmap import assets
+    from torchrl_goalmap.cli import main
+    from torchrl_goalmap.workflows import common
+
+    marker = tmp_path / "ran"
+    planted = tmp_path / "zoo_policy.pt"
+    torch.save({"format": "x", "payload": _Planted(marker)}, planted)
+    monkeypatch.setattr(common, "zoo_path", lambda task: planted)
+    monkeypatch.setattr(assets, "zoo_path", lambda task: planted)
+    recipe = str(ROOT / "recipes" / "fetch_reach.yaml")
+    code = main(["follow", recipe, "--instruction", "centre", "distance.steps=5"])
+    assert code == 2 and not marker.exists()
+    assert "corrupt or not a torch file" in capsys.readouterr().err

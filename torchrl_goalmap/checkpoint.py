@@ -23,11 +23,24 @@ def save(obj: dict, path: str | Path) -> None:
     tmp.replace(path)  # atomic: a crash mid-write never leaves a half-written checkpoint
 
 
+# The largest file goalmap writes is a replay buffer (a million Fetch transitions: a few hundred
+# MB); a file past this is not one of its checkpoints.
+MAX_CHECKPOINT_BYTES = 8 << 30
+
+
 def read(path: str | Path, what: str = "checkpoint"):
-    """``torch.load(weights_only=True)`` of ``path``; missing or unreadable is a ``CheckpointError``."""
+    """``torch.load(weights_only=True)`` of ``path``; missing, oversized or unreadable is a
+    ``CheckpointError``."""
     path = Path(path)
     if not path.exists():
         raise CheckpointError(f"{what} {str(path)!r} not found")
+    if not path.is_file():
+        raise CheckpointError(f"{what} {str(path)!r} is not a file")
+    if path.stat().st_size > MAX_CHECKPOINT_BYTES:
+        raise CheckpointError(
+            f"{what} {str(path)!r} is {path.stat().st_size} bytes; at most "
+            f"{MAX_CHECKPOINT_BYTES} are read"
+        )
     try:
         return torch.load(path, map_location="cpu", weights_only=True)
     except Exception as err:  # noqa: BLE001 - any unpickling failure means a bad file

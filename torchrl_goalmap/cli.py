@@ -204,14 +204,12 @@ def _main(argv) -> int:
         return 0
     if args.command == "follow":
         from torchrl_goalmap.config import load_recipe
-        from torchrl_goalmap.workflows.follow import follow
+        from torchrl_goalmap.workflows.follow import follow, parse_instruction
 
         if args.video:
             os.environ.setdefault("MUJOCO_GL", "egl")
         recipe = load_recipe(args.recipe, args.overrides)
-        instruction = args.instruction
-        if instruction.strip().startswith("["):
-            instruction = json.loads(instruction)
+        instruction = parse_instruction(args.instruction)
         r = follow(
             recipe, instruction, run_dir=args.run, policy_source=args.policy, video=args.video
         )

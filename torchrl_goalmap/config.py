@@ -20,6 +20,7 @@ from typing import Literal
 
 import yaml
 
+from torchrl_goalmap.device import resolve_device
 from torchrl_goalmap.errors import ConfigError
 
 MAX_RECIPE_BYTES = 1 << 20  # a recipe is a page of YAML; anything larger is not one
@@ -91,7 +92,7 @@ class ExplorationConfig:
 class CollectorConfig:
     kind: Literal["sync", "async"] = doc(
         "sync",
-        "With workers > 1 — sync: MultiSyncCollector, the workers wait while the learner updates; async: MultiAsyncCollector, they keep collecting (each batch from one worker, policy weights up to a batch old; not bit-for-bit reproducible).",
+        "With workers > 1 or backend=ray — sync: MultiSyncCollector (ray: every remote collector's share, stacked), the workers wait while the learner updates; async: MultiAsyncCollector (ray: first come, first served), they keep collecting (each batch from one worker, policy weights up to a batch old; not bit-for-bit reproducible).",
     )
     workers: int = doc(
         1, "Collector processes, one env each (a multi-process collector when > 1).", ge=1
@@ -115,6 +116,24 @@ class CollectorConfig:
         0,
         "Torch threads of the learner process; 0: every core for sync (the workers wait during updates), the cores left after the workers for async.",
         ge=0,
+    )
+    backend: Literal["local", "ray"] = doc(
+        "local",
+        "local: this machine's processes (TorchRL's Collector / MultiSyncCollector / MultiAsyncCollector); ray: collector.workers remote collectors on a Ray cluster (TorchRL's RayCollector; needs the 'distributed' extra), each stepping envs_per_worker envs, the learner here.",
+    )
+    ray_address: str = doc(
+        "",
+        "backend=ray: the cluster to join ('auto': the one `ray start` runs on this node; 'host:port': another); '': start a local cluster for this run.",
+    )
+    ray_cpus_per_worker: float = doc(
+        1.0, "backend=ray: CPUs Ray reserves for each remote collector.", gt=0.0
+    )
+    ray_memory_mb_per_worker: int = doc(
+        1024, "backend=ray: memory (MiB) Ray reserves for each remote collector.", ge=64
+    )
+    ray_env_vars: str = doc(
+        "",
+        "backend=ray: comma-separated names of environment variables passed to the remote collectors besides MUJOCO_GL, OMP_NUM_THREADS, MKL_NUM_THREADS, PYTHONPATH and WANDB_MODE.",
     )
 
 
@@ -212,7 +231,9 @@ class PlannerConfig:
         ge=0,
     )
     time_budget_s: float = doc(
-        0.05, "Planning time budget T_S in seconds (checked after each iteration).", gt=0.0
+        0.0,
+        "Planning time budget T_S in seconds, checked after each iteration; 0: none (every iteration runs). A budget makes the plan depend on the machine's speed: runs are then not bit-for-bit reproducible.",
+        ge=0.0,
     )
     tolerance: float = doc(
         1e-3, "Stop once every coordinate's elite std is below this (metres).", ge=0.0
@@ -295,6 +316,10 @@ class LoggerConfig:
 @dataclass
 class Recipe:
     seed: int = doc(0, "Seed of torch, numpy and the envs.", ge=0, lt=2**31)
+    device: Literal["auto", "cpu", "cuda"] = doc(
+        "auto",
+        "Where the learner runs — networks, loss, optimisers, normaliser, replay sampling, distance head and planner (auto: CUDA when available, else CPU). Envs and collectors stay on CPU with a copy of the policy synced each update cycle.",
+    )
     env: EnvConfig = field(default_factory=EnvConfig, metadata={"doc": "Environment."})
     policy: PolicyConfig = field(
         default_factory=PolicyConfig,
@@ -417,10 +442,16 @@ def _build(cls, data: dict, prefix: str = ""):
 def check_recipe(recipe: Recipe) -> Recipe:
     """What no single key can say: the checks between keys."""
     p, c = recipe.planner, recipe.collector
+    resolve_device(recipe.device)  # 'cuda' where torch sees none is one line, before any run
     if p.elites > p.population:
         raise ConfigError(
             f"recipe key 'planner.elites': {p.elites} must be at most "
             f"planner.population={p.population}"
+        )
+    if c.ray_env_vars and not all(n.strip().isidentifier() for n in c.ray_env_vars.split(",")):
+        raise ConfigError(
+            f"recipe key 'collector.ray_env_vars': {c.ray_env_vars!r} must be comma-separated "
+            f"environment variable names"
         )
     envs = (c.workers if c.kind == "sync" else 1) * c.envs_per_worker
     if c.frames_per_batch % (50 * envs):

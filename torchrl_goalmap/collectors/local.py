@@ -1,5 +1,6 @@
 """Local collection: TorchRL's ``Collector`` in this process, or ``MultiSyncCollector`` /
-``MultiAsyncCollector`` over worker processes, each stepping its own env(s)."""
+``MultiAsyncCollector`` over worker processes, each stepping its own env(s); ``make_collector``
+hands ``collector.backend=ray`` to :mod:`torchrl_goalmap.collectors.distributed`."""
 
 from __future__ import annotations
 
@@ -8,8 +9,9 @@ from functools import partial
 
 from torchrl.collectors import Collector, MultiAsyncCollector, MultiSyncCollector
 
+from torchrl_goalmap.collectors.distributed import make_ray_collector, shutdown_ray_collector
 from torchrl_goalmap.config import CollectorConfig
-from torchrl_goalmap.envs import make_env
+from torchrl_goalmap.envs import make_env, make_worker_env
 
 
 def make_collector(
@@ -34,6 +36,17 @@ def make_collector(
     an env dim before ``T`` (``[workers, k, T]``), and flattening keeps each env's episodes whole.
     ``instructions``: every env in instruction mode (the end-to-end baselines).
     """
+    if cfg.backend == "ray":
+        return make_ray_collector(
+            task,
+            seed,
+            policy,
+            cfg,
+            total_frames,
+            action_frame=action_frame,
+            grasped_start=grasped_start,
+            instructions=instructions,
+        )
     k = cfg.envs_per_worker
     if cfg.workers == 1:
         if k > 1:  # the training env is replaced by a vector of k copies
@@ -51,7 +64,7 @@ def make_collector(
         )
     factories = [
         partial(
-            make_env,
+            make_worker_env,
             task,
             seed=seed + 1 + i * k,
             action_frame=action_frame,
@@ -94,6 +107,12 @@ def learner_threads(cfg: CollectorConfig) -> int:
     return cores if cfg.kind == "sync" else max(1, cores - cfg.workers)
 
 
+def ships_weights(cfg: CollectorConfig) -> bool:
+    """Whether the collection policy lives in other processes, so that the learner must push its
+    weights after each update cycle (in this process the collector shares the learner's)."""
+    return cfg.backend == "ray" or cfg.workers > 1
+
+
 def shutdown_collector(collector) -> None:
     """``collector.shutdown()``, then its weight-sync schemes' own shutdown.
 
@@ -101,6 +120,9 @@ def shutdown_collector(collector) -> None:
     open; the scheme's ``__del__`` then shuts it down whenever the garbage collector runs, and
     starting a queue thread from there can deadlock the process (seen in the test suite).
     """
+    if type(collector).__name__ == "RayCollector":
+        shutdown_ray_collector(collector)
+        return
     collector.shutdown()
     for scheme in (getattr(collector, "_weight_sync_schemes", None) or {}).values():
         scheme.shutdown()

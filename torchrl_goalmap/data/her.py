@@ -146,6 +146,7 @@ def make_her_buffer(
     her_ratio: float = 0.8,
     strategy: str = "future",
     reward_threshold: float | None = None,
+    device: torch.device | str = "cpu",
 ) -> GoalHERReplayBuffer:
     """A HER buffer over the glossary's keys. ``her_ratio=0`` turns relabelling off.
 
@@ -160,12 +161,16 @@ def make_her_buffer(
         strategy=strategy,
         goal_key=keys.GOAL,
         achieved_goal_key=keys.NEXT_ACHIEVED_GOAL,
-        storage=LazyTensorStorage(capacity),
+        storage=LazyTensorStorage(capacity, device=device),
         batch_size=batch_size,
     )
 
 
-def make_plain_buffer(capacity: int, batch_size: int) -> TensorDictReplayBuffer:
+def make_plain_buffer(
+    capacity: int, batch_size: int, device: torch.device | str = "cpu"
+) -> TensorDictReplayBuffer:
     """A uniform replay buffer with nothing relabelled: the end-to-end RL baseline's (no goal
     input, so no hindsight)."""
-    return TensorDictReplayBuffer(storage=LazyTensorStorage(capacity), batch_size=batch_size)
+    return TensorDictReplayBuffer(
+        storage=LazyTensorStorage(capacity, device=device), batch_size=batch_size
+    )

@@ -185,28 +185,42 @@ def read_eval_lines(path: str | Path, goal_dim: int = 3) -> list[tuple[object, l
     should not be understood). Returns ``(instruction, goal or None)`` per line."""
     path = resolve_demos_path(path)
     lines = []
-    with open(path, encoding="utf-8") as f:
-        for lineno, line in enumerate(f, start=1):
-            if not line.strip():
-                continue
-            record = _parse_line(line, f"{path}:{lineno}")
-            goal = record["goal"]
-            instruction = record["instruction"]
-            if isinstance(instruction, list):
-                instruction = _check_instruction(instruction, f"{path}:{lineno}")
-            elif not isinstance(instruction, str):
-                raise DemonstrationsError(
-                    f"{path}:{lineno}: instruction {instruction!r} must be a string or a list of numbers"
-                )
-            lines.append(
-                (
-                    instruction,
-                    None if goal is None else _check_goal(goal, goal_dim, f"{path}:{lineno}"),
-                )
+    for lineno, line in _read_lines(path, "instructions"):
+        if not line.strip():
+            continue
+        record = _parse_line(line, f"{path}:{lineno}")
+        goal = record["goal"]
+        instruction = record["instruction"]
+        if isinstance(instruction, list):
+            instruction = _check_instruction(instruction, f"{path}:{lineno}")
+        elif not isinstance(instruction, str):
+            raise DemonstrationsError(
+                f"{path}:{lineno}: instruction {instruction!r} must be a string or a list of numbers"
             )
+        lines.append(
+            (
+                instruction,
+                None if goal is None else _check_goal(goal, goal_dim, f"{path}:{lineno}"),
+            )
+        )
     if not lines:
         raise DemonstrationsError(f"{path}: no instructions (the file is empty)")
     return lines
+
+
+def _read_lines(path: Path, what: str) -> list[tuple[int, str]]:
+    """``(line number, line)`` of a UTF-8 file of at most :data:`MAX_DEMOS_BYTES`."""
+    if not path.is_file():
+        raise DemonstrationsError(f"{what} {str(path)!r} is not a file")
+    if path.stat().st_size > MAX_DEMOS_BYTES:
+        raise DemonstrationsError(
+            f"{what} {str(path)!r} is {path.stat().st_size} bytes; at most {MAX_DEMOS_BYTES} are read"
+        )
+    try:
+        with open(path, encoding="utf-8") as f:
+            return list(enumerate(f, start=1))
+    except UnicodeDecodeError:
+        raise DemonstrationsError(f"{what} {str(path)!r} is not UTF-8 text") from None
 
 
 def _parse_line(line: str, where: str) -> dict:
@@ -214,6 +228,8 @@ def _parse_line(line: str, where: str) -> dict:
         record = json.loads(line)
     except json.JSONDecodeError as err:
         raise DemonstrationsError(f"{where}: not valid JSON ({err.msg})") from None
+    except RecursionError:
+        raise DemonstrationsError(f"{where}: not valid JSON (nested too deep)") from None
     if not isinstance(record, dict) or not {"instruction", "goal"} <= set(record):
         raise DemonstrationsError(
             f"{where}: each line must be an object with keys 'instruction' and 'goal'"
@@ -243,20 +259,8 @@ def load_demonstrations(
     if encoder not in ENCODERS:
         raise DemonstrationsError(f"instruction encoder {encoder!r}; valid: {', '.join(ENCODERS)}")
     path = resolve_demos_path(path)
-    if not path.is_file():
-        raise DemonstrationsError(f"demonstrations {str(path)!r} is not a file")
-    if path.stat().st_size > MAX_DEMOS_BYTES:
-        raise DemonstrationsError(
-            f"demonstrations {str(path)!r} is {path.stat().st_size} bytes; "
-            f"at most {MAX_DEMOS_BYTES} are read"
-        )
     instructions, goals, first_line = [], [], {}
-    try:
-        with open(path, encoding="utf-8") as f:
-            lines = list(enumerate(f, start=1))
-    except UnicodeDecodeError:
-        raise DemonstrationsError(f"demonstrations {str(path)!r} is not UTF-8 text") from None
-    for lineno, line in lines:
+    for lineno, line in _read_lines(path, "demonstrations"):
         if not line.strip():
             continue
         where = f"{path}:{lineno}"

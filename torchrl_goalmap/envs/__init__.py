@@ -12,6 +12,7 @@ from torchrl_goalmap.envs.fetch import (
     goal_box,
     goal_box_of,
     make_env,
+    make_worker_env,
 )
 
 __all__ = [
@@ -27,4 +28,5 @@ __all__ = [
     "goal_box_of",
     "make_action_frame",
     "make_env",
+    "make_worker_env",
 ]

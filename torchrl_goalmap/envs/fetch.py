@@ -28,6 +28,7 @@ from torchrl.envs.libs.gym import default_info_dict_reader
 
 from torchrl_goalmap import keys
 from torchrl_goalmap.envs.action_spaces import make_action_frame
+from torchrl_goalmap.seeding import seed_everything
 from torchrl_goalmap.tasks import EPISODE_STEPS, GRASPABLE_TASKS, TASKS, check_task  # noqa: F401 (re-exported)
 
 DESIRED_GOAL = "desired_goal"
@@ -354,3 +355,12 @@ def make_env(
 def env_goal_box(env: TransformedEnv) -> tuple[torch.Tensor, torch.Tensor]:
     """The goal box of an env made by :func:`make_env`."""
     return goal_box_of(env.base_env._env.unwrapped)
+
+
+def make_worker_env(task: str, *, seed: int, **kwargs) -> TransformedEnv:
+    """:func:`make_env` for a collector process (local or a Ray actor): first seeds that
+    process's torch and numpy generators from ``seed``, so that its exploration noise is its
+    own stream and the same in every run (a fresh process otherwise starts torch's default
+    seed, and every worker would draw the same noise)."""
+    seed_everything(seed)
+    return make_env(task, seed=seed, **kwargs)

@@ -18,6 +18,13 @@ class GoalAgent:
     critic: GoalConditionedCritic
     normalizer: GoalObsNormalizer
 
+    def to(self, device) -> GoalAgent:
+        """Actor, critic and normaliser on ``device`` (in place; returns the agent)."""
+        self.actor.to(device)
+        self.critic.to(device)
+        self.normalizer.to(device)
+        return self
+
 
 def env_dims(env) -> tuple[int, int]:
     """(observation size, goal size) read off the env's specs."""

@@ -35,6 +35,6 @@ class GaussianEpsilonNoise(TensorDictModuleBase):
         noisy = action + self.noise_std * half * torch.randn_like(action)
         noisy = torch.maximum(torch.minimum(noisy, self.high), self.low)
         uniform = self.low + (self.high - self.low) * torch.rand_like(action)
-        pick = torch.rand(action.shape[:-1] + (1,)) < self.random_eps
+        pick = torch.rand(action.shape[:-1] + (1,), device=action.device) < self.random_eps
         td.set(self.action_key, torch.where(pick, uniform, noisy))
         return td

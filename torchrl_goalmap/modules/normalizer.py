@@ -53,6 +53,12 @@ class RunningNormalizer:
     def __call__(self, x: torch.Tensor) -> torch.Tensor:
         return normalise(x, self.mean, self.std, self.clip_obs, self.clip_range)
 
+    def to(self, device) -> RunningNormalizer:
+        """Moves the statistics (in place: actor and critic keep reading this object)."""
+        for name in ("count", "sum", "sumsq", "mean", "std"):
+            setattr(self, name, getattr(self, name).to(device))
+        return self
+
     def state_dict(self) -> dict[str, torch.Tensor]:
         return {
             "count": self.count,
@@ -69,7 +75,8 @@ class RunningNormalizer:
                 raise ValueError(
                     f"normaliser statistic {name!r} has shape {tuple(value.shape)}, expected ({self.size},)"
                 )
-            setattr(self, name, value.clone())
+            # on this normaliser's device, whichever device wrote the checkpoint
+            setattr(self, name, value.to(self.mean.device, copy=True))
 
 
 class GoalObsNormalizer:
@@ -87,6 +94,11 @@ class GoalObsNormalizer:
         self.observation.update(observation)
         for g in goals:
             self.goal.update(g)
+
+    def to(self, device) -> GoalObsNormalizer:
+        self.observation.to(device)
+        self.goal.to(device)
+        return self
 
     def state_dict(self) -> dict:
         return {"observation": self.observation.state_dict(), "goal": self.goal.state_dict()}

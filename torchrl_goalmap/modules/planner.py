@@ -55,7 +55,7 @@ class CEMGoalPlanner(TensorDictModuleBase):
         population: int = 256,
         elites: int = 32,
         iterations: int = 10,
-        time_budget_s: float = 0.05,
+        time_budget_s: float = 0.0,
         tolerance: float = 1e-3,
         min_std: float = 0.0,
         first_population: int = 0,
@@ -82,8 +82,10 @@ class CEMGoalPlanner(TensorDictModuleBase):
 
     @torch.inference_mode()
     def plan(self, embedding: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        """CEM for a batch of embeddings ``(B, E)`` → goals ``(B, G)``, distances ``(B, 1)``."""
+        """CEM for a batch of embeddings ``(B, E)`` → goals ``(B, G)``, distances ``(B, 1)``, on
+        the planner's device (the distance head's)."""
         start = time.perf_counter()
+        embedding = embedding.to(self.goal_low.device)
         b, n, k = embedding.shape[0], self.population, self.elites
         low, high = self.goal_low, self.goal_high
         cost = self._cost_fn(embedding)
@@ -92,10 +94,12 @@ class CEMGoalPlanner(TensorDictModuleBase):
         # Generation 0 is uniform over the box; the best goal so far is kept in every later
         # generation (elitism), so the best of the last generation is the best seen.
         if shared is not None:
-            goals = low + (high - low) * torch.rand(self.first_population, low.numel())
+            goals = low + (high - low) * torch.rand(
+                self.first_population, low.numel(), device=low.device
+            )
             dist = shared(goals)  # (B, N0): r(g) once per goal, compared with every s(c)
         else:
-            goals = low + (high - low) * torch.rand(b, n, low.numel())
+            goals = low + (high - low) * torch.rand(b, n, low.numel(), device=low.device)
         for it in range(self.iterations):
             if it > 0 or shared is None:
                 dist = cost(goals).squeeze(-1)  # (B, N)
@@ -110,11 +114,13 @@ class CEMGoalPlanner(TensorDictModuleBase):
             if (
                 it + 1 == self.iterations
                 or std.max() < self.tolerance
-                or time.perf_counter() - start > self.time_budget_s
+                or 0 < self.time_budget_s < time.perf_counter() - start
             ):
                 break
             mean, std = elite.mean(1, keepdim=True), std.clamp_min(self.min_std).unsqueeze(1)
-            goals = torch.clamp(mean + std * torch.randn(b, n, low.numel()), low, high)
+            goals = torch.clamp(
+                mean + std * torch.randn(b, n, low.numel(), device=low.device), low, high
+            )
             goals[:, 0] = elite[:, 0]
         return elite[:, 0].clone(), elite_dist[:, :1].clone()
 
@@ -128,20 +134,22 @@ class CEMGoalPlanner(TensorDictModuleBase):
 
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
         embedding = tensordict.get(self.in_keys[0])
-        batch = embedding.shape[:-1]
-        flat = embedding.reshape(-1, embedding.shape[-1])
+        batch, out_device = embedding.shape[:-1], embedding.device
+        # The search runs where the distance head is (the learner's device); the env's
+        # tensordict keeps its own.
+        flat = embedding.reshape(-1, embedding.shape[-1]).to(self.goal_low.device)
         is_init = tensordict.get(self.init_key, None)
         if is_init is None or self._plan is None or self._plan[0].shape[0] != flat.shape[0]:
             goal, dist = self.plan(flat)
         else:
             # Replan only where an episode starts; elsewhere keep the episode's goal.
             goal, dist = (t.clone() for t in self._plan)
-            mask = is_init.reshape(-1)
+            mask = is_init.reshape(-1).to(flat.device)
             if mask.any():
                 goal[mask], dist[mask] = self.plan(flat[mask])
         self._plan = (goal, dist)
-        tensordict.set(self.out_keys[0], goal.reshape(*batch, -1))
-        dist = dist.reshape(*batch, 1)
+        tensordict.set(self.out_keys[0], goal.reshape(*batch, -1).to(out_device))
+        dist = dist.reshape(*batch, 1).to(out_device)
         tensordict.set(self.out_keys[1], dist)
         threshold = float("inf") if self.refusal_threshold is None else self.refusal_threshold
         understood = dist <= threshold
@@ -175,7 +183,7 @@ def make_planner(
         time_budget_s=cfg.time_budget_s,
         tolerance=cfg.tolerance,
         refusal_threshold=threshold,
-    )
+    ).to(next(head.parameters()).device)
 
 
 def calibrate_refusal(

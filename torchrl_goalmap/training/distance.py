@@ -68,15 +68,17 @@ def train_distance_head(
     *,
     progress: bool = True,
     logger=None,
+    device: torch.device | str = "cpu",
 ) -> DistanceResult:
     start = time.perf_counter()
     head = DistanceHead(
         tuples[keys.INSTRUCTION_EMBEDDING].shape[-1], goal_low, goal_high, cfg.num_cells, cfg.output
-    )
+    ).to(device)
+    tuples = tuples.to(device)
     optim = torch.optim.Adam(head.parameters(), lr=cfg.lr)
     n = tuples.shape[0]
     for step in tqdm(range(cfg.steps), desc="distance head", disable=not progress):
-        batch = tuples[torch.randint(n, (min(cfg.batch_size, n),))]
+        batch = tuples[torch.randint(n, (min(cfg.batch_size, n),), device=tuples.device)]
         loss = distance_loss(head, batch)
         optim.zero_grad(set_to_none=True)
         loss.backward()

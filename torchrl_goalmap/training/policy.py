@@ -6,6 +6,7 @@ ForeachSoftUpdate (TorchRL's SoftUpdate), with deterministic evaluation on a sep
 
 from __future__ import annotations
 
+import copy
 import os
 import shutil
 import signal
@@ -25,7 +26,7 @@ from tqdm import tqdm
 from torchrl_goalmap import checkpoint, keys
 from torchrl_goalmap.assets import zoo_path
 from torchrl_goalmap.collectors.episodes import episode_metrics, run_episodes
-from torchrl_goalmap.collectors.local import make_collector, shutdown_collector
+from torchrl_goalmap.collectors.local import make_collector, ships_weights, shutdown_collector
 from torchrl_goalmap.config import Recipe, check_recipe
 from torchrl_goalmap.data.buffer_io import load_buffer, save_buffer
 from torchrl_goalmap.data.goal_pairs import goal_pairs, save_goal_pairs
@@ -36,6 +37,7 @@ from torchrl_goalmap.data.her import (
     stored_keys,
 )
 from torchrl_goalmap.data.instructions import InstructionSet
+from torchrl_goalmap.device import resolve_device
 from torchrl_goalmap.envs import make_env
 from torchrl_goalmap.errors import CheckpointError, TrainingStopped
 from torchrl_goalmap.modules.agent import (
@@ -288,6 +290,7 @@ def train_policy(
     ocfg, lcfg, ecfg = recipe.optim, recipe.loss, recipe.evaluation
     check_recipe(recipe)  # a recipe built or changed in Python is checked as a file's would be
     update_dtype = hidden_dtype(ocfg.precision)
+    device = resolve_device(recipe.device)
     seed_everything(recipe.seed)
     task = recipe.env.task
 
@@ -322,6 +325,7 @@ def train_policy(
         if pcfg.init_from:
             agent = load_initial_policy(pcfg.init_from, env, task)
         encoder = []
+    agent.to(device)
     snapshot = NormalizerSnapshot(agent.normalizer)
     exploration = TensorDictSequential(
         *encoder,
@@ -329,8 +333,14 @@ def train_policy(
         GaussianEpsilonNoise(
             env.action_spec, recipe.exploration.noise_std, recipe.exploration.random_eps
         ),
-    )
-    acting = TensorDictSequential(*encoder, agent.actor) if baseline else agent.actor
+    ).to(device)
+    # Envs and collectors run on CPU: off a CPU learner, they act with a CPU copy of the
+    # exploration policy, refreshed after each update cycle (it then also runs the evaluations).
+    collect = exploration if device.type == "cpu" else copy.deepcopy(exploration).to("cpu")
+    if collect is exploration:
+        acting = TensorDictSequential(*encoder, agent.actor) if baseline else agent.actor
+    else:
+        acting = collect  # its noise is off in deterministic episodes
 
     # --- loss, optimisers, target updates
     loss = GoalDDPGLoss(
@@ -345,7 +355,7 @@ def train_policy(
     # --- replay buffer: with hindsight relabelling, or a plain one for the baseline
     capacity = max(EPISODE_STEPS, bcfg.size // EPISODE_STEPS * EPISODE_STEPS)
     if baseline:
-        buffer = make_plain_buffer(capacity, bcfg.batch_size)
+        buffer = make_plain_buffer(capacity, bcfg.batch_size, device=device)
         reward_fn = SparseGoalReward(bcfg.reward_threshold, goal_key=keys.TARGET_GOAL)
     else:
         buffer = make_her_buffer(
@@ -354,6 +364,7 @@ def train_policy(
             her_ratio=bcfg.her_ratio,
             strategy=bcfg.her_strategy,
             reward_threshold=bcfg.reward_threshold,
+            device=device,
         )
 
     # --- resume: everything a stopped run needs to go on where its last checkpoint left it
@@ -376,7 +387,7 @@ def train_policy(
             env,
             task,
             recipe.seed + env_steps,
-            exploration,
+            collect,
             ccfg,
             remaining,
             action_frame=recipe.env.action_frame,
@@ -433,8 +444,8 @@ def train_policy(
     next_checkpoint = env_steps + recipe.checkpoint.every_frames
     keep = None
     with _StopRequests() as stop:
-        for batch in collector or ():
-            batch = batch.reshape(-1)  # worker by worker: episodes stay contiguous
+        for batch in collector if collector is not None else ():
+            batch = batch.reshape(-1).to(device)  # worker by worker: episodes stay contiguous
             if baseline:
                 batch["next", keys.REWARD] = reward_fn(batch)
                 # An episode keeps its instruction: the next state's embedding is this one's (the
@@ -452,8 +463,12 @@ def train_policy(
                 out = updater.update(buffer.sample())
             updater.update_targets()
             snapshot.sync_from(agent.normalizer)
-            if ccfg.workers > 1:
-                collector.update_policy_weights_(exploration)
+            if collect is not exploration:
+                TensorDict.from_module(collect).data.update_(
+                    TensorDict.from_module(exploration).data
+                )
+            if ships_weights(ccfg):
+                collector.update_policy_weights_(collect)
             env_steps += batch.numel()
             bar.update(batch.numel())
             if logger is not None and ocfg.updates_per_batch:
@@ -507,7 +522,7 @@ def train_policy(
         )
         # The distance head learns from where the policy really gets: (asked g, reached g′).
         if ecfg.goal_pairs_episodes and not baseline:
-            pairs = goal_pairs(run_episodes(eval_env, agent.actor, ecfg.goal_pairs_episodes))
+            pairs = goal_pairs(run_episodes(eval_env, acting, ecfg.goal_pairs_episodes))
             save_goal_pairs(pairs, run_dir / GOAL_PAIRS_FILE)
     env.close()
     eval_env.close()

@@ -17,6 +17,7 @@ from torchrl_goalmap.collectors.episodes import run_episodes
 from torchrl_goalmap.config import Recipe
 from torchrl_goalmap.data.goal_pairs import load_goal_pairs
 from torchrl_goalmap.data.instructions import InstructionSet
+from torchrl_goalmap.device import resolve_device
 from torchrl_goalmap.envs import goal_box, make_env
 from torchrl_goalmap.modules.agent import load_policy
 from torchrl_goalmap.modules.distance_head import DistanceHead
@@ -44,7 +45,15 @@ def fit_distance_head(
     """Stage 1 from the demonstrations and the policy's stored (g, g′) pairs."""
     tuples = build_tuples(instructions, load_goal_pairs(pairs_file), instructions.make_encoder())
     low, high = goal_box(recipe.env.task)
-    return train_distance_head(tuples, low, high, recipe.distance, logger=logger, progress=progress)
+    return train_distance_head(
+        tuples,
+        low,
+        high,
+        recipe.distance,
+        logger=logger,
+        progress=progress,
+        device=resolve_device(recipe.device),
+    )
 
 
 def demonstration_embeddings(instructions: InstructionSet) -> torch.Tensor:
@@ -65,7 +74,9 @@ def calibrated_threshold(
 
 
 def recipe_planner(recipe: Recipe, head: DistanceHead, threshold: float | None) -> CEMGoalPlanner:
+    """The recipe's planner over ``head``, both on the recipe's device."""
     low, high = goal_box(recipe.env.task)
+    head = head.to(resolve_device(recipe.device))
     return make_planner(head, recipe.planner, low, high, threshold)
 
 

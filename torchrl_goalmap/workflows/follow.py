@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import json
+import math
 from pathlib import Path
 
 import torch
@@ -11,6 +13,7 @@ from torchrl_goalmap import keys
 from torchrl_goalmap.config import Recipe
 from torchrl_goalmap.data.instructions import load_instructions
 from torchrl_goalmap.envs import goal_box, make_env
+from torchrl_goalmap.errors import DemonstrationsError
 from torchrl_goalmap.modules.agent import check_action_frame, load_policy
 from torchrl_goalmap.modules.distance_head import load_distance_head
 from torchrl_goalmap.modules.pipeline import instruction_pipeline
@@ -23,6 +26,40 @@ from torchrl_goalmap.workflows.common import (
     policy_files,
     recipe_planner,
 )
+
+MAX_INSTRUCTION_CHARS = 10_000  # a sentence or a code, not a document
+
+
+def parse_instruction(text: str):
+    """The instruction a user typed: a JSON list of numbers (a continuous code) when it starts
+    with ``[``, else the text itself. Empty, oversized, malformed or non-finite input is one
+    :class:`DemonstrationsError` line that says what is valid."""
+    if len(text) > MAX_INSTRUCTION_CHARS:
+        raise DemonstrationsError(
+            f"instruction of {len(text)} characters; at most {MAX_INSTRUCTION_CHARS} are read"
+        )
+    if not text.strip():
+        raise DemonstrationsError(
+            "instruction is empty; give a sentence, a known code or a JSON list of numbers"
+        )
+    if not text.strip().startswith("["):
+        return text
+    try:
+        value = json.loads(text)
+    except (json.JSONDecodeError, RecursionError):
+        value = None
+    if not (
+        isinstance(value, list)
+        and value
+        and all(
+            isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
+            for v in value
+        )
+    ):
+        raise DemonstrationsError(
+            f"instruction {text[:40]!r} starts with '[' but is not a JSON list of finite numbers"
+        )
+    return value
 
 
 def follow(
