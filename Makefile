@@ -27,13 +27,14 @@ lint: $(STAMP)
 	$(BIN)/ruff check .
 	$(BIN)/ruff format --check .
 
-# everything: lint, then every test (training, worker processes, the CLI in subprocesses)
+# everything: lint, then every test (training, worker processes, the CLI in subprocesses), a
+# pytest-xdist worker per core, each test file on one worker (module fixtures are shared)
 test: lint
-	MUJOCO_GL=egl WANDB_MODE=offline $(BIN)/python -m pytest -q
+	MUJOCO_GL=egl WANDB_MODE=offline $(BIN)/python -m pytest -q -n auto --dist loadfile
 
 # the edit loop: no training, no worker processes
 test-fast: $(STAMP)
-	MUJOCO_GL=egl WANDB_MODE=offline $(BIN)/python -m pytest -q -m "not slow"
+	MUJOCO_GL=egl WANDB_MODE=offline $(BIN)/python -m pytest -q -m "not slow" -n auto --dist loadfile
 
 clean:
 	rm -rf runs

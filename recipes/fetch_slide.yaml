@@ -1,11 +1,12 @@
-# FetchSlide-v4: the FetchPush settings, trained longer (Slide learns slowest of the four).
+# FetchSlide-v4: the FetchPush settings. The zoo's entry trains from this recipe with one command
+# (its index records the command and how the stored weights were made).
 base: fetch_push.yaml
 env:
   task: FetchSlide-v4
 policy:
   source: zoo
 collector:
-  total_frames: 2000000
+  total_frames: 700000
 evaluation:
   goal_pairs_episodes: 200
 instructions:

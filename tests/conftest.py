@@ -31,7 +31,24 @@ SLOW_FILES = {
 }
 
 
+# The longest files first: pytest-xdist (make test) hands out whole files in collection order,
+# and a long file picked up last keeps one worker busy while the other idles.
+LONGEST_FIRST = [
+    "test_learning.py",
+    "test_ray.py",
+    "test_adapt.py",
+    "test_reproducible.py",
+    "test_smoke.py",
+    "test_stops.py",
+    "test_collection.py",
+    "test_language.py",
+    "test_baselines.py",
+]
+
+
 def pytest_collection_modifyitems(config, items):
     for item in items:
         if item.path.name in SLOW_FILES:
             item.add_marker(pytest.mark.slow)
+    rank = {name: i for i, name in enumerate(LONGEST_FIRST)}
+    items.sort(key=lambda item: rank.get(item.path.name, len(rank)))

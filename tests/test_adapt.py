@@ -114,3 +114,51 @@ def test_adapt_refuses_a_policy_trained_in_another_action_frame(tmp_path, capsys
         == 2
     )
     assert "acts in action frame 'identity'" in capsys.readouterr().err
+
+
+def _coded(path, goals, codes):
+    return _write(path, [{"instruction": c, "goal": g} for c, g in zip(codes, goals, strict=True)])
+
+
+@pytest.mark.slow
+def test_leave_one_out_is_small_on_an_affine_set_and_large_on_a_contradictory_one(tmp_path, capsys):
+    import torch
+
+    from torchrl_goalmap.envs import goal_box
+
+    low, high = goal_box("FetchReach-v4")
+    g = torch.Generator().manual_seed(7)
+    # demonstrations spread over the box: an octahedron's corners pulled in, and the centre
+    unit = torch.eye(3)
+    spread = torch.cat([unit, -unit, torch.zeros(1, 3)]) * 0.3 + 0.5
+    goals = low + (high - low) * spread
+    a = torch.randn(4, 3, generator=g)
+    affine = (goals - low) / (high - low) @ a.T + 0.1
+    shuffled = affine[torch.randperm(len(goals), generator=g)]  # the same codes, goals shuffled
+    recipe = str(Path(__file__).parents[1] / "recipes" / "fetch_reach.yaml")
+    results = {}
+    for name, codes in (("affine", affine), ("contradictory", shuffled)):
+        demos = _coded(tmp_path / f"{name}.jsonl", goals.tolist(), codes.tolist())
+        out = tmp_path / name
+        assert (
+            main(["adapt", recipe, "distance.steps=600", "--demos", demos, "--out", str(out)]) == 0
+        )
+        results[name] = json.loads((out / "summary.json").read_text())["leave_one_out"]
+    printed = capsys.readouterr().out
+    assert "leave-one-out" in printed
+    affine_error = results["affine"]["goal_error_m"]["median"]
+    contradictory_error = results["contradictory"]["goal_error_m"]["median"]
+    assert len(results["affine"]["goal_error_m"]["per_demonstration"]) == 7
+    assert affine_error < 0.08, results["affine"]
+    assert contradictory_error > 2 * affine_error, (affine_error, contradictory_error)
+    assert "expect unseen instructions to miss" in printed
+
+
+def test_leave_one_out_says_why_not_for_symbolic_sets():
+    from torchrl_goalmap.config import load_recipe
+    from torchrl_goalmap.data.instructions import load_instructions
+    from torchrl_goalmap.workflows.adapt import leave_one_out
+
+    recipe = load_recipe(Path(__file__).parents[1] / "recipes" / "fetch_reach.yaml")
+    out = leave_one_out(recipe, load_instructions(recipe), None)
+    assert out == {"goal_error_m": None, "why_not": "symbolic codes"}

@@ -137,6 +137,7 @@ def test_adapt_english_follows_unseen_paraphrases_and_refuses_nonsense(tmp_path)
                 "fetch_reach_english_train.jsonl",
                 "--eval",
                 evaluation,
+                "--no-leave-one-out",
                 "--out",
                 str(out),
             ]

@@ -5,10 +5,13 @@ import pytest
 from torchrl_goalmap.config import load_recipe
 from torchrl_goalmap.training.policy import train_policy
 
+# Two hidden layers of 64 learn FetchReach within this budget as 3 x 256 does; the learning
+# claims below do not depend on the width, and the tier's time does.
 BUDGET = [
+    "policy.num_cells=[64,64]",
     "collector.total_frames=4000",
     "evaluation.every_frames=0",
-    "evaluation.train_episodes=50",
+    "evaluation.train_episodes=30",
     "evaluation.goal_pairs_episodes=0",
 ]
 

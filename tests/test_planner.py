@@ -47,12 +47,17 @@ def test_never_leaves_the_goal_box():
     )
 
 
-def test_time_budget_stops_early():
+def test_time_budget_stops_early_and_zero_means_none():
     planner = CEMGoalPlanner(
-        KnownDistance(), LOW, HIGH, iterations=1000, time_budget_s=0.0, tolerance=0.0
+        KnownDistance(), LOW, HIGH, iterations=1000, time_budget_s=1e-9, tolerance=0.0
     )
     planner.plan(torch.zeros(1, 3))
     assert planner.last_iterations == 1
+    planner = CEMGoalPlanner(
+        KnownDistance(), LOW, HIGH, iterations=50, time_budget_s=0.0, tolerance=0.0
+    )
+    planner.plan(torch.zeros(1, 3))
+    assert planner.last_iterations == 50
 
 
 def test_tolerance_stops_early():

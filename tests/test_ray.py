@@ -93,19 +93,13 @@ def test_a_bad_env_raises_its_own_error_before_any_actor_starts(cluster):
 
 
 def test_training_with_ray_collection_learns_reach(cluster):
-    recipe = load_recipe(
-        "recipes/fetch_reach.yaml",
-        [
-            *RAY,
-            "policy.source=train",
-            "collector.total_frames=3000",
-            "evaluation.every_frames=0",
-            "evaluation.goal_pairs_episodes=0",
-        ],
-    )
+    """test_learning's budget and bar for the local path, with 2 remote collectors."""
+    from test_learning import BUDGET
+
+    recipe = load_recipe(None, [*BUDGET, *RAY])
     result = train_policy(recipe, progress=False)
-    assert result.env_steps == 3000
-    assert result.evals[-1]["success_rate"] >= 0.8
+    assert result.env_steps == 4000
+    assert result.evals[-1]["success_rate"] >= 0.9
 
 
 def test_without_ray_the_key_says_how_to_install_it(monkeypatch):

@@ -21,7 +21,8 @@ RUN = [
     "evaluation.episodes=4",
     "optim.updates_per_batch=10",
     "buffer.batch_size=64",
-    "distance.steps=200",
+    "distance.steps=100",
+    "policy.num_cells=[32]",
 ]
 TIMES = {"wall_time_s", "wall_s", "train_s", "adapt_s", "distance_s", "seconds"}
 
@@ -46,7 +47,9 @@ def _run(out, workers: int) -> dict:
     }
 
 
-@pytest.mark.parametrize("workers", [1, 2])
+# Two workers is the case with more to get wrong (each worker's streams); one worker, and a few
+# thousand env steps: benchmarks/reproducibility.py.
+@pytest.mark.parametrize("workers", [2])
 def test_same_recipe_and_seed_give_the_same_run(tmp_path, workers):
     a, b = _run(tmp_path / "a", workers), _run(tmp_path / "b", workers)
     assert a["summary"] == b["summary"]

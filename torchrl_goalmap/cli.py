@@ -72,6 +72,11 @@ def _parser() -> argparse.ArgumentParser:
         "--policy", default="zoo", help="'zoo' or a run directory with policy.pt and goal_pairs.pt"
     )
     p.add_argument("--episodes-per-instruction", type=int, default=1)
+    p.add_argument(
+        "--no-leave-one-out",
+        action="store_true",
+        help="skip the leave-one-out estimate (it retrains the head once per demonstration)",
+    )
     p.add_argument("--out", default=None)
     p = sub.add_parser("follow", help="one episode for one instruction")
     p.add_argument("recipe")
@@ -190,7 +195,15 @@ def _main(argv) -> int:
         recipe = load_recipe(args.recipe, args.overrides)
         check_task(recipe.env.task)
         out = Path(args.out) if args.out else _default_out(args.recipe + "-adapt")
-        s = adapt(recipe, args.demos, args.eval, out, args.policy, args.episodes_per_instruction)
+        s = adapt(
+            recipe,
+            args.demos,
+            args.eval,
+            out,
+            args.policy,
+            args.episodes_per_instruction,
+            leave_out=not args.no_leave_one_out,
+        )
         line = f"{s['task']}: head retrained on {s['demonstrations']} demonstrations in {s['adapt_wall_time_s']:.1f} s"
         if "success_rate" in s:
             r = s["rejected"]
@@ -200,6 +213,17 @@ def _main(argv) -> int:
                 f"{r['valid']}/{r['valid_total']} valid instructions"
             )
         print(line)
+        loo = s.get("leave_one_out", {})
+        if loo.get("goal_error_m"):
+            e = loo["goal_error_m"]
+            print(
+                f"leave-one-out: each demonstration planned by a head trained on the others is "
+                f"{e['median'] * 1000:.0f} mm from its goal at the median, {e['max'] * 1000:.0f} mm "
+                f"at worst; {loo['within_success_radius']:.0%} within the 5 cm success radius"
+                + ("" if e["median"] <= 0.05 else " — expect unseen instructions to miss")
+            )
+        elif loo:
+            print(f"leave-one-out: not estimated ({loo['why_not']})")
         print(f"summary: {out / 'summary.json'}")
         return 0
     if args.command == "follow":

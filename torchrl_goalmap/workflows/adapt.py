@@ -9,11 +9,19 @@ env's real goal; a line whose goal is ``null`` should be refused (``understood=F
 from __future__ import annotations
 
 import json
+import statistics
 import time
 from pathlib import Path
 
+import torch
+
 from torchrl_goalmap.config import Recipe
-from torchrl_goalmap.data.instructions import load_instructions, read_eval_lines
+from torchrl_goalmap.data.instructions import (
+    SYMBOLIC,
+    InstructionSet,
+    load_instructions,
+    read_eval_lines,
+)
 from torchrl_goalmap.modules.agent import check_action_frame
 from torchrl_goalmap.run_files import SUMMARY_FILE
 from torchrl_goalmap.seeding import seed_everything
@@ -21,8 +29,12 @@ from torchrl_goalmap.workflows.common import (
     calibrated_threshold,
     evaluate_instructions,
     fit_distance_head,
+    plan_instructions,
     policy_files,
+    recipe_planner,
 )
+
+SUCCESS_RADIUS_M = 0.05  # the Fetch tasks' success radius
 
 
 def adapt(
@@ -32,7 +44,11 @@ def adapt(
     out_dir: Path,
     policy_source: str = "zoo",
     episodes_per_instruction: int = 1,
+    leave_out: bool = True,
 ) -> dict:
+    """Retrains the head on ``demos``; with ``eval_path``, follows its lines. ``leave_out``: also
+    the leave-one-out estimate (:func:`leave_one_out`), which retrains the head once per
+    demonstration."""
     seed_everything(recipe.seed)
     task = recipe.env.task
     policy_file, pairs_file = policy_files(policy_source, task)
@@ -52,6 +68,8 @@ def adapt(
         "refusal_threshold": threshold,
         "policy": str(policy_file),
     }
+    if leave_out:
+        summary["leave_one_out"] = leave_one_out(recipe, train_set, pairs_file)
     if eval_path is not None:
         summary.update(
             evaluate_instructions(
@@ -67,3 +85,43 @@ def adapt(
     out_dir.mkdir(parents=True, exist_ok=True)
     (out_dir / SUMMARY_FILE).write_text(json.dumps(summary, indent=2))
     return summary
+
+
+def leave_one_out(recipe: Recipe, train_set: InstructionSet, pairs_file) -> dict:
+    """What to expect of instructions the set does not hold: for each demonstration, a head
+    trained on the others plans it, and the planned goal's distance from its demonstrated g* is
+    that demonstration's error. A set whose map from instruction to goal the head can learn from
+    the others predicts small errors; one whose demonstrations contradict each other, large ones.
+
+    Symbolic sets are not estimated: a symbol the head never saw carries no meaning to plan
+    from (those sets are for the symbols they demonstrate).
+    """
+    n = len(train_set)
+    if train_set.kind == SYMBOLIC or n < 3:
+        why = "symbolic codes" if train_set.kind == SYMBOLIC else "fewer than 3 demonstrations"
+        return {"goal_error_m": None, "why_not": why}
+    errors = []
+    for i in range(n):
+        keep = [j for j in range(n) if j != i]
+        others = train_set.subset(
+            [train_set.instructions[j] for j in keep], train_set.goals[keep].tolist()
+        )
+        head = fit_distance_head(recipe, others, pairs_file).head
+        (row,) = plan_instructions(
+            others, recipe_planner(recipe, head, None), [train_set.instructions[i]]
+        )
+        errors.append(
+            float(torch.tensor(row["chosen_goal"]).sub(train_set.goals[i]).norm())
+            if "chosen_goal" in row
+            else float("inf")
+        )
+    ordered = sorted(errors)
+    return {
+        "goal_error_m": {
+            "median": statistics.median(ordered),
+            "max": ordered[-1],
+            "per_demonstration": errors,
+        },
+        "success_radius_m": SUCCESS_RADIUS_M,
+        "within_success_radius": sum(e <= SUCCESS_RADIUS_M for e in errors) / n,
+    }

@@ -1,0 +1,82 @@
+"""Reruns zoo entries from their one command and compares the success with the recorded one.
+
+    python benchmarks/zoo_reproduce.py --tasks FetchReach-v4 [--runs-dir runs/zoo_reproduce]
+
+Each entry's training is its task recipe, ``policy.source=train``, one command
+(``goalmap train-policy RECIPE policy.source=train --out DIR``, resumable with ``--resume``:
+a long run stopped here picks up where its last checkpoint left it). The trained policy is then
+evaluated as the entry was recorded (its evaluation seed and episode count) and written beside the
+recorded figure, with env steps, training seconds, machine and library version. Writes
+benchmarks/results/zoo_reproduce.json (entries of other tasks already there are kept).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import subprocess
+import sys
+from importlib.metadata import version
+from pathlib import Path
+
+from _common import RESULTS, commit, machine
+
+from torchrl_goalmap.assets import zoo_index
+from torchrl_goalmap.run_files import CHECKPOINT_DIR, POLICY_FILE, STAGES_FILE
+from torchrl_goalmap.workflows.zoo import evaluate_policy_file
+
+ROOT = Path(__file__).parents[1]
+RECIPES = {
+    "FetchReach-v4": "recipes/fetch_reach.yaml",
+    "FetchPush-v4": "recipes/fetch_push.yaml",
+    "FetchPickAndPlace-v4": "recipes/fetch_pick_and_place.yaml",
+    "FetchSlide-v4": "recipes/fetch_slide.yaml",
+}
+
+
+def train_command(task: str, out: Path) -> list[str]:
+    return ["goalmap", "train-policy", RECIPES[task], "policy.source=train", "--out", str(out)]
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p.add_argument("--tasks", nargs="+", default=["FetchReach-v4"])
+    p.add_argument("--runs-dir", type=Path, default=ROOT / "runs" / "zoo_reproduce")
+    a = p.parse_args(argv)
+    path = RESULTS / "zoo_reproduce.json"
+    results = json.loads(path.read_text()) if path.exists() else {"entries": {}}
+    index = zoo_index()
+    for task in a.tasks:
+        out = a.runs_dir / task
+        cmd = train_command(task, out)
+        resume = ["--resume"] if (out / CHECKPOINT_DIR).exists() else []
+        subprocess.run(
+            [sys.executable, "-m", "torchrl_goalmap", *cmd[1:], *resume], check=True, cwd=ROOT
+        )
+        entry = index[task]
+        metrics = evaluate_policy_file(
+            out / POLICY_FILE, task, entry["recorded_episodes"], entry["eval_seed"]
+        )
+        stages = json.loads((out / STAGES_FILE).read_text()) if (out / STAGES_FILE).exists() else {}
+        results["entries"][task] = {
+            "command": " ".join(cmd),
+            "recorded_success_rate": entry["recorded_success_rate"],
+            "reproduced_success_rate": metrics["success_rate"],
+            "episodes": metrics["episodes"],
+            "eval_seed": entry["eval_seed"],
+            "env_steps": stages.get("train_policy", {}).get("env_steps"),
+            "train_wall_s": stages.get("train_policy", {}).get("wall_time_s"),
+            "library_version": version("torchrl-goalmap"),
+            "commit": commit(),
+            "machine": machine(),
+        }
+        print(task, results["entries"][task]["reproduced_success_rate"], flush=True)
+    results["command"] = "python benchmarks/zoo_reproduce.py " + " ".join(sys.argv[1:])
+    RESULTS.mkdir(parents=True, exist_ok=True)
+    path.write_text(json.dumps(results, indent=2))
+    print(path)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
