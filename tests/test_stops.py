@@ -277,7 +277,8 @@ def test_a_planted_pickle_is_refused_by_evaluate_follow_and_adapt(
     assert "corrupt or not a torch file" in err
 
 
-def test_a_planted_pickle_in_the_zoo_is_refused(tmp_path, monkeypatch, capsys):
+@pytest.mark.parametrize("command", ["follow", "adapt"])
+def test_a_planted_pickle_in_the_zoo_is_refused(tmp_path, monkeypatch, capsys, command):
     from torchrl_goalmap import assets
     from torchrl_goalmap.cli import main
     from torchrl_goalmap.workflows import common
@@ -288,6 +289,18 @@ def test_a_planted_pickle_in_the_zoo_is_refused(tmp_path, monkeypatch, capsys):
     monkeypatch.setattr(common, "zoo_path", lambda task: planted)
     monkeypatch.setattr(assets, "zoo_path", lambda task: planted)
     recipe = str(ROOT / "recipes" / "fetch_reach.yaml")
-    code = main(["follow", recipe, "--instruction", "centre", "distance.steps=5"])
+    argv = {
+        "follow": ["follow", recipe, "--instruction", "centre", "distance.steps=5"],
+        "adapt": [
+            "adapt",
+            recipe,
+            "--demos",
+            "fetch_reach_places.jsonl",
+            "--out",
+            str(tmp_path / "adapted"),
+            "distance.steps=5",
+        ],
+    }[command]
+    code = main(argv)
     assert code == 2 and not marker.exists()
     assert "corrupt or not a torch file" in capsys.readouterr().err
