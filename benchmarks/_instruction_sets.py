@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import torch
 
-from torchrl_goalmap.data.instructions import NUMERIC, InstructionSet
+from torchrl_goalmap.data.instructions import NUMERIC, SYMBOLIC, InstructionSet
 from torchrl_goalmap.envs import goal_box
 
 
@@ -51,3 +51,31 @@ class CodeMap:
         goals = self.goals(n)
         codes = self.codes(goals).float()
         return InstructionSet(NUMERIC, codes.tolist(), codes, goals.float())
+
+
+class SymbolicPlaces:
+    """``n`` symbols at random places of the goal box, each coordinate on one of the box's edges
+    with probability ``edge``, else uniform; each symbol demonstrated once, ``noise`` metres of
+    Gaussian noise on its place (kept in the box), and tested at its true place."""
+
+    def __init__(self, task: str, seed: int, n: int, noise: float, edge: float = 1 / 3):
+        g = torch.Generator().manual_seed(seed)
+        low, high = goal_box(task)
+        u = torch.rand(n, 3, generator=g)
+        on_edge = torch.rand(n, 3, generator=g) < edge
+        u = torch.where(on_edge, (torch.rand(n, 3, generator=g) < 0.5).float(), u)
+        self.places = (low + (high - low) * u).float()
+        noisy = self.places + noise * torch.randn(n, 3, generator=g)
+        self.demonstrated = torch.max(torch.min(noisy, high), low).float()
+        self.names = [f"place-{i}" for i in range(n)]
+
+    def demonstrations(self) -> InstructionSet:
+        codes = torch.arange(len(self.names)).unsqueeze(-1)
+        return InstructionSet(
+            SYMBOLIC, list(self.names), codes, self.demonstrated, tuple(self.names)
+        )
+
+    def tests(self, per_symbol: int) -> InstructionSet:
+        names = [n for _ in range(per_symbol) for n in self.names]
+        goals = self.places.repeat(per_symbol, 1)
+        return self.demonstrations().subset(names, goals.tolist())

@@ -213,6 +213,20 @@ class DistanceConfig:
         "separable",
         "separable: Dist = ||r(g) - s(c)||, reached-goal and demonstrated-goal MLPs; norm: norm of one MLP's vector over (c, g); softplus: one MLP's non-negative scalar.",
     )
+    instruction_path: Literal["linear+mlp", "mlp"] = doc(
+        "linear+mlp",
+        "How the separable head's s(c) reads the instruction: linear+mlp: an affine map plus an MLP residual that starts at zero (an affine instruction-to-goal map is fitted exactly from few demonstrations and extrapolated); mlp: the MLP alone.",
+    )
+    residual_weight_decay: float = doc(
+        0.0,
+        "Decoupled weight decay (AdamW) on the linear+mlp head's MLP residual: how strongly it is held to zero.",
+        ge=0.0,
+    )
+    anchor_weight: float = doc(
+        1.0,
+        "Separable head: weight of the loss holding r(g) to the reached goal g' and s(c) to the demonstrated goal g* (Eq. 2 alone leaves both free up to a rigid motion); 0: Eq. 2 only.",
+        ge=0.0,
+    )
     lr: float = doc(1e-3, "Adam learning rate.", gt=0.0)
     steps: int = doc(3000, "Gradient steps.", ge=1)
     batch_size: int = doc(512, "Batch of 4-tuples per step.", ge=1)

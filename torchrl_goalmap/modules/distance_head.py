@@ -15,6 +15,15 @@ from torchrl_goalmap import checkpoint, keys
 from torchrl_goalmap.errors import CheckpointError
 
 OUTPUTS = ("separable", "norm", "softplus")
+# How the separable head's s(c) reads the instruction: "linear+mlp" is an affine map of the
+# embedding plus an MLP residual that starts at zero and is held small by weight decay, so the
+# few demonstrations a user gives fit an affine instruction-to-goal map exactly and extrapolate
+# it, while a non-linear map is still learned; "mlp" is the paper's plain MLP.
+INSTRUCTION_PATHS = ("linear+mlp", "mlp")
+# Ridge of the linear path's closed-form start, per demonstration: small against the unit RMS
+# spread of the scaled embeddings, so a determined affine map is fitted exactly and an
+# under-determined one (fewer demonstrations than code dimensions) takes the smallest map.
+RIDGE = 1e-4
 # The planner evaluates the head on B x N goals at once; past about 10^4 points the hidden
 # activations fall out of cache and each point costs several times more
 # (benchmarks/cem_search.py). So goals go through in chunks.
@@ -22,11 +31,21 @@ CHUNK_POINTS = 8192
 
 
 class _DistanceNet(nn.Module):
-    def __init__(self, embedding_dim, goal_low, goal_high, num_cells, output):
+    def __init__(self, embedding_dim, goal_low, goal_high, num_cells, output, instruction_path):
         super().__init__()
         if output not in OUTPUTS:
             raise ValueError(f"distance head output {output!r}; valid: {', '.join(OUTPUTS)}")
-        self.output = output
+        if instruction_path not in INSTRUCTION_PATHS:
+            raise ValueError(
+                f"distance head instruction_path {instruction_path!r}; "
+                f"valid: {', '.join(INSTRUCTION_PATHS)}"
+            )
+        self.output, self.instruction_path = output, instruction_path
+        # Embeddings enter centred on the demonstrations' mean and divided by their RMS spread
+        # (one scalar, so the geometry between codes is kept): a user's codes may be offset and
+        # scaled arbitrarily. Set from the training embeddings by ``fit_embedding_scaling``.
+        self.register_buffer("embedding_center", torch.zeros(embedding_dim))
+        self.register_buffer("embedding_scale", torch.ones(()))
         # Goals enter as coordinates in [-1, 1] of the goal box: a fixed affine map, not learned.
         self.register_buffer("goal_center", (goal_high + goal_low) / 2)
         self.register_buffer("goal_half_width", ((goal_high - goal_low) / 2).clamp_min(1e-3))
@@ -46,6 +65,11 @@ class _DistanceNet(nn.Module):
                 num_cells=list(num_cells),
                 activation_class=nn.ReLU,
             )
+            if instruction_path == "linear+mlp":
+                self.demonstrated_linear = nn.Linear(embedding_dim, n)
+                last = self.demonstrated[-1]
+                nn.init.zeros_(last.weight)
+                nn.init.zeros_(last.bias)
         else:
             self.mlp = MLP(
                 in_features=embedding_dim + n,
@@ -59,15 +83,28 @@ class _DistanceNet(nn.Module):
         g = (goal - self.goal_center) / self.goal_half_width
         return goal + self.goal_half_width * self.reached(g)
 
+    def _scaled(self, embedding: torch.Tensor) -> torch.Tensor:
+        return (embedding - self.embedding_center) / self.embedding_scale
+
     def _demonstrated(self, embedding: torch.Tensor) -> torch.Tensor:
-        return self.goal_center + self.goal_half_width * self.demonstrated(embedding)
+        c = self._scaled(embedding)
+        out = self.demonstrated(c)
+        if self.instruction_path == "linear+mlp":
+            out = out + self.demonstrated_linear(c)
+        return self.goal_center + self.goal_half_width * out
+
+    def residual_parameters(self) -> list[nn.Parameter]:
+        """The parameters weight decay holds small: the MLP residual beside the linear path."""
+        if self.output == "separable" and self.instruction_path == "linear+mlp":
+            return list(self.demonstrated.parameters())
+        return []
 
     def forward(self, embedding: torch.Tensor, goal: torch.Tensor) -> torch.Tensor:
         if self.output == "separable":
             diff = self._reached(goal) - self._demonstrated(embedding)
             return torch.linalg.vector_norm(diff, dim=-1, keepdim=True)
         g = (goal - self.goal_center) / self.goal_half_width
-        return self._finish(self.mlp(torch.cat([embedding, g], -1)))
+        return self._finish(self.mlp(torch.cat([self._scaled(embedding), g], -1)))
 
     def _finish(self, out: torch.Tensor) -> torch.Tensor:
         if self.output == "softplus":
@@ -106,6 +143,7 @@ class _DistanceNet(nn.Module):
                 self._reached_chunked(goals) - target, dim=-1, keepdim=True
             )
         first, *rest = self.mlp.children()
+        embedding = self._scaled(embedding)
         e = embedding.shape[-1]
         w_goal = first.weight[:, e:] / self.goal_half_width
         pre = embedding @ first.weight[:, :e].T + first.bias - self.goal_center @ w_goal.T
@@ -141,6 +179,10 @@ class DistanceHead(TensorDictModule):
         embedding_dim: size of the instruction embedding.
         goal_low, goal_high: the task's goal box (for input scaling).
         num_cells: hidden widths.
+        output: the form of Dist, above.
+        instruction_path: how a separable head's s(c) reads the embedding (``INSTRUCTION_PATHS``):
+            ``"linear+mlp"`` (default) an affine map plus an MLP residual that starts at zero,
+            ``"mlp"`` the MLP alone.
     """
 
     def __init__(
@@ -150,6 +192,7 @@ class DistanceHead(TensorDictModule):
         goal_high: torch.Tensor,
         num_cells: Sequence[int] = (64, 64),
         output: str = "separable",
+        instruction_path: str = "linear+mlp",
         in_keys: Sequence[NestedKey] = (keys.INSTRUCTION_EMBEDDING, keys.GOAL),
         out_keys: Sequence[NestedKey] = (keys.DISTANCE,),
     ):
@@ -159,10 +202,40 @@ class DistanceHead(TensorDictModule):
             torch.as_tensor(goal_high, dtype=torch.float32),
             num_cells,
             output,
+            instruction_path,
         )
         super().__init__(net, in_keys=list(in_keys), out_keys=list(out_keys))
         self.embedding_dim, self.output = embedding_dim, output
+        self.instruction_path = instruction_path
         self.num_cells = list(num_cells)
+
+    @torch.no_grad()
+    def fit_demonstrations(self, embeddings: torch.Tensor, goals: torch.Tensor) -> None:
+        """Fits what can be fitted in closed form from the demonstrations (embeddings ``(n, E)``,
+        goals g* ``(n, G)``) before gradient training: the embedding scaling (their mean, and
+        their RMS spread about it, 1 where they do not spread) and, on a ``"linear+mlp"`` path,
+        the linear map as the ridge least-squares fit from embedding to g* — so the head starts
+        where the simplest regressor on the same demonstrations ends."""
+        net = self.module
+        center = embeddings.mean(0)
+        spread = (embeddings - center).pow(2).sum(-1).mean().sqrt()
+        net.embedding_center.copy_(center)
+        net.embedding_scale.copy_(torch.where(spread > 1e-6, spread, 1.0))
+        if not hasattr(net, "demonstrated_linear"):
+            return
+        x = net._scaled(embeddings).double()
+        y = ((goals - net.goal_center) / net.goal_half_width).double()
+        x_mean, y_mean = x.mean(0), y.mean(0)
+        xc = x - x_mean
+        ridge = RIDGE * len(x) * torch.eye(x.shape[-1], dtype=x.dtype)
+        weight = torch.linalg.solve(xc.T @ xc + ridge, xc.T @ (y - y_mean))  # (E, G)
+        net.demonstrated_linear.weight.copy_(weight.T)
+        net.demonstrated_linear.bias.copy_(y_mean - x_mean @ weight)
+
+    def residual_parameters(self) -> list[nn.Parameter]:
+        """The MLP residual of a ``"linear+mlp"`` instruction path (what weight decay applies
+        to); empty otherwise."""
+        return self.module.residual_parameters()
 
     @property
     def goal_low(self) -> torch.Tensor:
@@ -194,6 +267,7 @@ def save_distance_head(head: DistanceHead, path, *, task: str) -> None:
             "embedding_dim": head.embedding_dim,
             "num_cells": head.num_cells,
             "output": head.output,
+            "instruction_path": head.instruction_path,
             "goal_low": head.goal_low,
             "goal_high": head.goal_high,
             "state_dict": head.state_dict(),
@@ -216,6 +290,7 @@ def load_distance_head(path, embedding_dim: int) -> DistanceHead:
         state["goal_high"],
         state["num_cells"],
         state["output"],
+        state["instruction_path"],
     )
     try:
         head.load_state_dict(state["state_dict"])

@@ -52,6 +52,25 @@ def distance_loss(head: DistanceHead, batch: TensorDict) -> torch.Tensor:
     return (pred - batch["target_distance"]).pow(2).mean()
 
 
+def anchored_loss(head: DistanceHead, batch: TensorDict, anchor_weight: float) -> torch.Tensor:
+    """Eq. 2 plus the separable head's two halves held to what they stand for: r(g) to g′ and
+    s(c) to g*, weighted by ``anchor_weight``.
+
+    Eq. 2 constrains only ‖r(g) − s(c)‖, which any rigid motion of both halves leaves unchanged:
+    a head can fit every tuple while s(c) sits centimetres away from g*, and then s of an
+    unseen instruction is extrapolated in that drifted frame. The tuples hold g′ and g*, so the
+    frame is pinned for free.
+    """
+    net = head.module
+    reached = net._reached(batch[keys.GOAL])
+    demonstrated = net._demonstrated(batch[keys.INSTRUCTION_EMBEDDING])
+    pred = torch.linalg.vector_norm(reached - demonstrated, dim=-1, keepdim=True)
+    anchors = (reached - batch["reached_goal"]).pow(2).sum(-1) + (
+        demonstrated - batch[keys.TARGET_GOAL]
+    ).pow(2).sum(-1)
+    return (pred - batch["target_distance"]).pow(2).mean() + anchor_weight * anchors.mean()
+
+
 @dataclass
 class DistanceResult:
     head: DistanceHead
@@ -71,15 +90,36 @@ def train_distance_head(
     device: torch.device | str = "cpu",
 ) -> DistanceResult:
     start = time.perf_counter()
+    embeddings = tuples[keys.INSTRUCTION_EMBEDDING]
     head = DistanceHead(
-        tuples[keys.INSTRUCTION_EMBEDDING].shape[-1], goal_low, goal_high, cfg.num_cells, cfg.output
-    ).to(device)
+        embeddings.shape[-1],
+        goal_low,
+        goal_high,
+        cfg.num_cells,
+        cfg.output,
+        cfg.instruction_path,
+    )
+    demos = torch.cat([embeddings, tuples[keys.TARGET_GOAL]], -1).unique(dim=0)
+    head.fit_demonstrations(demos[:, : embeddings.shape[-1]], demos[:, embeddings.shape[-1] :])
+    head = head.to(device)
     tuples = tuples.to(device)
-    optim = torch.optim.Adam(head.parameters(), lr=cfg.lr)
+    residual = {id(p) for p in head.residual_parameters()}
+    groups = [
+        {"params": [p for p in head.parameters() if id(p) not in residual], "weight_decay": 0.0},
+        {
+            "params": [p for p in head.parameters() if id(p) in residual],
+            "weight_decay": cfg.residual_weight_decay,
+        },
+    ]
+    optim = torch.optim.AdamW([g for g in groups if g["params"]], lr=cfg.lr)
+    anchored = cfg.output == "separable" and cfg.anchor_weight > 0
     n = tuples.shape[0]
     for step in tqdm(range(cfg.steps), desc="distance head", disable=not progress):
         batch = tuples[torch.randint(n, (min(cfg.batch_size, n),), device=tuples.device)]
-        loss = distance_loss(head, batch)
+        if anchored:
+            loss = anchored_loss(head, batch, cfg.anchor_weight)
+        else:
+            loss = distance_loss(head, batch)
         optim.zero_grad(set_to_none=True)
         loss.backward()
         optim.step()

@@ -1,0 +1,234 @@
+"""Stage 1 on instruction sets drawn at random, not designed: does a new set of a few
+demonstrations carry over to its unseen instructions?
+
+    python benchmarks/instruction_sets.py --tasks FetchReach-v4 FetchPush-v4 --ks 8
+
+For each task, family, k and seed a set is drawn (``_instruction_sets.py``): ``affine`` and
+``smooth`` continuous codes (a random affine or tanh-network map of the goal, code dimension
+drawn from 3 to 12, random scales and offsets) with k demonstrations uniform in the goal box and
+``--test`` unseen codes; ``symbolic``: k symbols at random places, a third of the coordinates on
+the box's edges, each demonstrated once with ``--noise`` metres of noise and tested at its true
+place. The zoo policy and its stored (g, g′) pairs are reused; only the distance head is trained
+on the k demonstrations (as ``goalmap adapt`` does), with the recipe's stage-1 settings and any
+``--variant`` overrides. Every test instruction is followed for one episode by the pipeline and,
+given g*, by the oracle (the same policy), in the same env states.
+
+Reported per task, family, variant and k: the median and the worst pipeline/oracle ratio over
+seeds, the planned goal's error ‖ĝ − g*‖, the share of valid instructions refused, and the
+adapt seconds. The draws use seeds from 10,000 up: no choice in the library or its recipes was
+made on them (development used the draws of ``adapt_instructions.py``, seeds below 10,000).
+Resumable; writes benchmarks/results/instruction_sets.json and .png.
+"""
+
+from __future__ import annotations
+
+import argparse
+import statistics
+import sys
+import time
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt
+import torch
+from _common import RESULTS
+from _experiments import Results, recipe_for
+from _instruction_sets import CodeMap, SymbolicPlaces
+
+from torchrl_goalmap import keys
+from torchrl_goalmap.assets import zoo_goal_pairs_path, zoo_path
+from torchrl_goalmap.collectors.episodes import run_episodes
+from torchrl_goalmap.envs import make_env
+from torchrl_goalmap.modules.agent import load_policy
+from torchrl_goalmap.modules.pipeline import instruction_pipeline, oracle_pipeline
+from torchrl_goalmap.seeding import seed_everything
+from torchrl_goalmap.workflows.common import (
+    calibrated_threshold,
+    fit_distance_head,
+    plan_instructions,
+    recipe_planner,
+)
+
+SEED_BASE = 10_000
+FAMILIES = ("affine", "smooth", "symbolic")
+# Stage-1 variants compared on the same draws: the library's defaults, and the paper's head
+# (a plain MLP s(c) trained on Eq. 2 alone).
+VARIANTS = {
+    "default": [],
+    "paper": ["distance.instruction_path=mlp", "distance.anchor_weight=0"],
+}
+
+
+def draw(task: str, family: str, seed: int, k: int, test: int, noise: float):
+    """(demonstrations, test set) of one draw; the test set is encoded like the demonstrations."""
+    base = SEED_BASE + 1000 * FAMILIES.index(family) + seed
+    if family == "symbolic":
+        places = SymbolicPlaces(task, base, k, noise)
+        return places.demonstrations(), places.tests(max(1, test // k))
+    code_dim = int(torch.randint(3, 13, (), generator=torch.Generator().manual_seed(base)))
+    codes = CodeMap(task, family, base, code_dim=code_dim)
+    return codes.draw(k), codes.draw(test)
+
+
+def follow(task: str, test, pipeline, seed: int) -> list[bool]:
+    """One episode per test instruction, in turn, from the same env seed: success at the end."""
+    env = make_env(task, seed=seed, instructions=test, instruction_order="cycle")
+    rollouts = run_episodes(env, pipeline, len(test))
+    env.close()
+    return [bool(td["next", keys.SUCCESS][-1].item()) for td in rollouts]
+
+
+def point(recipe, demos, test, seed: int) -> dict:
+    task = recipe.env.task
+    start = time.perf_counter()
+    head = fit_distance_head(recipe, demos, zoo_goal_pairs_path(task)).head
+    threshold = calibrated_threshold(recipe, head, demos)
+    adapt_s = time.perf_counter() - start
+    planner = recipe_planner(recipe, head, threshold)
+    rows = plan_instructions(demos, planner, test.instructions)
+    error = torch.tensor([r["chosen_goal"] for r in rows]).sub(test.goals).norm(dim=-1)
+    env = make_env(task, instructions=test)
+    agent, _ = load_policy(zoo_path(task), env, task)
+    env.close()
+    encoder = demos.make_encoder() if demos.kind == "symbolic" else test.make_encoder()
+    pipe = instruction_pipeline(encoder, recipe_planner(recipe, head, threshold), agent.actor)
+    ok = follow(task, test, pipe, seed)
+    oracle = follow(task, test, oracle_pipeline(agent.actor), seed)
+    return {
+        "success_rate": sum(ok) / len(ok),
+        "oracle_success_rate": sum(oracle) / len(oracle),
+        "goal_error_m": {
+            "median": error.median().item(),
+            "p90": error.quantile(0.9).item(),
+        },
+        "refused_valid": sum(not r["understood"] for r in rows) / len(rows),
+        "adapt_s": adapt_s,
+        "tests": len(test),
+    }
+
+
+def ratio(run: dict) -> float:
+    return run["success_rate"] / max(run["oracle_success_rate"], 1e-9)
+
+
+def summarise(res: Results) -> dict:
+    groups: dict[str, list[dict]] = {}
+    for r in res.data["runs"].values():
+        groups.setdefault(f"{r['task']}/{r['family']}/{r['variant']}/{r['k']}", []).append(r)
+    out = {}
+    for name, runs in sorted(groups.items()):
+        ratios = [ratio(r) for r in runs]
+        out[name] = {
+            "seeds": len(runs),
+            "ratio_median": statistics.median(ratios),
+            "ratio_worst": min(ratios),
+            "success_median": statistics.median(r["success_rate"] for r in runs),
+            "oracle_median": statistics.median(r["oracle_success_rate"] for r in runs),
+            "goal_error_median_m": statistics.median(r["goal_error_m"]["median"] for r in runs),
+            "goal_error_p90_worst_m": max(r["goal_error_m"]["p90"] for r in runs),
+            "refused_valid_median": statistics.median(r["refused_valid"] for r in runs),
+            "adapt_s_median": statistics.median(r["adapt_s"] for r in runs),
+        }
+    return out
+
+
+def plot(summary: dict, path: Path) -> None:
+    tasks = sorted({name.split("/")[0] for name in summary})
+    fig, axes = plt.subplots(1, len(tasks), figsize=(5 * len(tasks), 4), squeeze=False)
+    for ax, task in zip(axes[0], tasks, strict=True):
+        lines: dict[tuple[str, str], list[tuple[int, float, float]]] = {}
+        for name, s in summary.items():
+            t, family, variant, k = name.split("/")
+            if t == task:
+                lines.setdefault((family, variant), []).append(
+                    (int(k), s["ratio_median"], s["ratio_worst"])
+                )
+        for (family, variant), pts in sorted(lines.items()):
+            pts.sort()
+            ks = [p[0] for p in pts]
+            (line,) = ax.plot(
+                ks,
+                [p[1] for p in pts],
+                marker="o",
+                linestyle="-" if variant == "default" else ":",
+                label=f"{family} ({variant}) median",
+            )
+            ax.plot(ks, [p[2] for p in pts], marker="v", linestyle="none", color=line.get_color())
+        ax.set_xscale("log", base=2)
+        ax.set_ylim(0, 1.1)
+        ax.set_xlabel("demonstrations k")
+        ax.set_ylabel("pipeline / oracle success (v: worst seed)")
+        ax.set_title(task)
+        ax.legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p.add_argument("--tasks", nargs="+", default=["FetchReach-v4", "FetchPush-v4"])
+    p.add_argument("--families", default=",".join(FAMILIES))
+    p.add_argument("--ks", default="8")
+    p.add_argument("--seeds", type=int, default=8, help="draws per task, family and k")
+    p.add_argument("--variants", default="default", help=f"of {', '.join(VARIANTS)}")
+    p.add_argument("--test", type=int, default=32, help="unseen instructions per draw")
+    p.add_argument("--noise", type=float, default=0.01, help="symbolic demonstrations' noise (m)")
+    p.add_argument("--override", nargs="*", default=[], help="recipe overrides for every run")
+    p.add_argument("--out", type=Path, default=RESULTS / "instruction_sets.json")
+    a = p.parse_args(argv)
+    families = [f for f in a.families.split(",") if f]
+    variants = [v for v in a.variants.split(",") if v]
+    for name, valid in ((families, FAMILIES), (variants, VARIANTS)):
+        bad = [x for x in name if x not in valid]
+        if bad:
+            p.error(f"unknown {bad}; valid: {', '.join(valid)}")
+    res = Results(
+        a.out,
+        {
+            "command": "python benchmarks/instruction_sets.py "
+            + " ".join(sys.argv[1:] if argv is None else argv),
+            "seed_base": SEED_BASE,
+            "variants": VARIANTS,
+        },
+    )
+    torch.set_num_threads(1)
+    for task in a.tasks:
+        for family in families:
+            for k in [int(k) for k in a.ks.split(",") if k]:
+                for seed in range(a.seeds):
+                    for variant in variants:
+                        key = f"{task}/{family}/{variant}/{k}/{seed}"
+                        if res.has(key):
+                            continue
+                        seed_everything(seed)
+                        recipe = recipe_for(task, seed, [*VARIANTS[variant], *a.override])
+                        demos, test = draw(task, family, seed, k, a.test, a.noise)
+                        run = point(recipe, demos, test, SEED_BASE + seed)
+                        res.put(
+                            key,
+                            {
+                                "task": task,
+                                "family": family,
+                                "variant": variant,
+                                "k": k,
+                                "seed": seed,
+                                "code_dim": demos.embedding_dim,
+                                **run,
+                            },
+                        )
+                        print(key, f"{ratio(run):.2f}", run["goal_error_m"], flush=True)
+    res.data["summary"] = summarise(res)
+    res.save()
+    plot(res.data["summary"], a.out.with_suffix(".png"))
+    for name, s in res.data["summary"].items():
+        print(
+            f"{name}: ratio median {s['ratio_median']:.2f} worst {s['ratio_worst']:.2f} "
+            f"goal error {1000 * s['goal_error_median_m']:.0f} mm ({s['seeds']} seeds)"
+        )
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
