@@ -1,12 +1,19 @@
-"""The distance head fits a synthetic mapping, and its argmin recovers the demonstrated goals."""
+"""The distance head fits a synthetic mapping, its argmin recovers the demonstrated goals, and
+a few demonstrations of a simple instruction-to-goal map carry over to unseen instructions."""
 
 import pytest
 import torch
 from tensordict import TensorDict
 
-from torchrl_goalmap import keys
+from torchrl_goalmap import checkpoint, keys
 from torchrl_goalmap.config import DistanceConfig
-from torchrl_goalmap.data.instructions import load_demonstrations
+from torchrl_goalmap.data.instructions import NUMERIC, InstructionSet, load_demonstrations
+from torchrl_goalmap.errors import CheckpointError
+from torchrl_goalmap.modules.distance_head import (
+    DistanceHead,
+    load_distance_head,
+    save_distance_head,
+)
 from torchrl_goalmap.modules.planner import CEMGoalPlanner
 from torchrl_goalmap.training.distance import build_tuples, train_distance_head
 
@@ -51,3 +58,83 @@ def test_fits_a_synthetic_mapping():
     # the head has learned the bias: the best goal to ask for is g* + 2 cm in x
     err = (goal - (iset.goals + torch.tensor([0.02, 0.0, 0.0]))).norm(dim=-1)
     assert err.mean() < 0.02, err
+
+
+def _affine_set(n: int, seed: int) -> tuple[InstructionSet, torch.Tensor, torch.Tensor]:
+    """Codes ``A·g + b`` of ``n`` goals uniform in the box, far from unit scale: 5 numbers each."""
+    g = torch.Generator().manual_seed(seed)
+    A, b = 7.0 * torch.randn(5, 3, generator=g), 30.0 + 5.0 * torch.randn(5, generator=g)
+    goals = LOW + (HIGH - LOW) * torch.rand(n, 3, generator=g)
+    codes = goals @ A.T + b
+    return InstructionSet(NUMERIC, codes.tolist(), codes, goals), A, b
+
+
+def _pairs(n: int = 64) -> TensorDict:
+    """A policy that lands 1 cm beyond every goal it is asked for along x."""
+    asked = LOW + (HIGH - LOW) * torch.rand(n, 3, generator=torch.Generator().manual_seed(1))
+    return TensorDict(
+        {"asked_goal": asked, "reached_goal": asked + torch.tensor([0.01, 0.0, 0.0])}, [n]
+    )
+
+
+def test_the_linear_path_starts_at_the_least_squares_fit():
+    demos, _, _ = _affine_set(8, 0)
+    head = DistanceHead(5, LOW, HIGH)
+    head.fit_demonstrations(demos.codes, demos.goals)
+    with torch.no_grad():
+        s = head.module._demonstrated(demos.codes)
+    # the MLP residual starts at zero, so s(c) is the linear map alone: exact on an affine set
+    assert (s - demos.goals).norm(dim=-1).max() < 1e-3
+
+
+@pytest.mark.parametrize("path, bound", [("linear+mlp", 0.005), ("mlp", None)])
+def test_eight_demonstrations_of_an_affine_map_carry_over_to_unseen_codes(path, bound):
+    demos, _, _ = _affine_set(8, 0)
+    unseen, _, _ = _affine_set(200, 0)
+    unseen = InstructionSet(NUMERIC, [], unseen.codes[8:], unseen.goals[8:])
+    tuples = build_tuples(demos, _pairs(), demos.make_encoder())
+    cfg = DistanceConfig(steps=300, instruction_path=path)
+    head = train_distance_head(tuples, LOW, HIGH, cfg, progress=False).head
+    with torch.no_grad():
+        err = (head.module._demonstrated(unseen.codes) - unseen.goals).norm(dim=-1)
+    if bound is not None:
+        assert err.median() < bound
+    else:  # the paper's MLP alone, on codes of this scale, does not: the comparison is real
+        assert err.median() > 0.02
+
+
+def test_the_anchors_pin_both_halves_to_the_goals_they_stand_for():
+    demos, _, _ = _affine_set(8, 0)
+    tuples = build_tuples(demos, _pairs(), demos.make_encoder())
+    head = train_distance_head(tuples, LOW, HIGH, DistanceConfig(steps=300), progress=False).head
+    pairs = _pairs()
+    with torch.no_grad():
+        reached = head.module._reached(pairs["asked_goal"])
+        demonstrated = head.module._demonstrated(demos.codes)
+    assert (reached - pairs["reached_goal"]).norm(dim=-1).median() < 0.005
+    assert (demonstrated - demos.goals).norm(dim=-1).max() < 0.005
+
+
+def test_a_saved_head_plans_the_same_after_loading(tmp_path):
+    demos, _, _ = _affine_set(8, 0)
+    tuples = build_tuples(demos, _pairs(), demos.make_encoder())
+    head = train_distance_head(tuples, LOW, HIGH, DistanceConfig(steps=50), progress=False).head
+    save_distance_head(head, tmp_path / "head.pt", task="FetchReach-v4")
+    again = load_distance_head(tmp_path / "head.pt", 5)
+    goals = LOW + (HIGH - LOW) * torch.rand(16, 3)
+    with torch.no_grad():
+        assert torch.equal(
+            head.distance(demos.codes[:1].expand(16, -1), goals),
+            again.distance(demos.codes[:1].expand(16, -1), goals),
+        )
+
+
+def test_a_head_of_the_earlier_format_is_a_clear_error(tmp_path):
+    checkpoint.save({"format": "torchrl_goalmap.distance/1", "state_dict": {}}, tmp_path / "h.pt")
+    with pytest.raises(CheckpointError, match="distance/1"):
+        load_distance_head(tmp_path / "h.pt", 5)
+
+
+def test_an_unknown_instruction_path_names_the_valid_ones():
+    with pytest.raises(ValueError, match="linear\\+mlp, mlp"):
+        DistanceHead(5, LOW, HIGH, instruction_path="quadratic")
