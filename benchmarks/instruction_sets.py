@@ -8,14 +8,16 @@ For each task, family, k and seed a set is drawn (``_instruction_sets.py``): ``a
 drawn from 3 to 12, random scales and offsets) with k demonstrations uniform in the goal box and
 ``--test`` unseen codes; ``symbolic``: k symbols at random places, a third of the coordinates on
 the box's edges, each demonstrated once with ``--noise`` metres of noise and tested at its true
-place. The zoo policy and its stored (g, g′) pairs are reused; only the distance head is trained
+place; ``english``: k places of the task's 3-level grid, one phrasing each, tested in sentence
+patterns, words and word orders that neither the library's sentence generator nor the
+spatial-language prior's data use, beside out-of-domain sentences that must be refused. The zoo policy and its stored (g, g′) pairs are reused; only the distance head is trained
 on the k demonstrations (as ``goalmap adapt`` does), with the recipe's stage-1 settings and any
 ``--variant`` overrides. Every test instruction is followed for one episode by the pipeline and,
 given g*, by the oracle (the same policy), in the same env states.
 
 Reported per task, family, variant and k: the median and the worst pipeline/oracle ratio over
-seeds, the planned goal's error ‖ĝ − g*‖, the share of valid instructions refused, and the
-adapt seconds. The draws use seeds from 10,000 up: no choice in the library or its recipes was
+seeds, the planned goal's error ‖ĝ − g*‖, the shares of valid and of out-of-domain instructions
+refused, and the adapt seconds. The draws use seeds from 10,000 up: no choice in the library or its recipes was
 made on them (development used the draws of ``adapt_instructions.py``, seeds below 10,000).
 Resumable; writes benchmarks/results/instruction_sets.json and .png.
 """
@@ -23,8 +25,10 @@ Resumable; writes benchmarks/results/instruction_sets.json and .png.
 from __future__ import annotations
 
 import argparse
+import json
 import statistics
 import sys
+import tempfile
 import time
 from pathlib import Path
 
@@ -35,11 +39,12 @@ import matplotlib.pyplot as plt
 import torch
 from _common import RESULTS
 from _experiments import Results, recipe_for
-from _instruction_sets import CodeMap, SymbolicPlaces
+from _instruction_sets import SPLITS, CodeMap, EnglishPlaces, SymbolicPlaces
 
 from torchrl_goalmap import keys
 from torchrl_goalmap.assets import zoo_goal_pairs_path, zoo_path
 from torchrl_goalmap.collectors.episodes import run_episodes
+from torchrl_goalmap.data.instructions import load_instructions
 from torchrl_goalmap.envs import make_env
 from torchrl_goalmap.modules.agent import load_policy
 from torchrl_goalmap.modules.pipeline import instruction_pipeline, oracle_pipeline
@@ -52,7 +57,7 @@ from torchrl_goalmap.workflows.common import (
 )
 
 SEED_BASE = 10_000
-FAMILIES = ("affine", "smooth", "symbolic")
+FAMILIES = ("affine", "smooth", "symbolic", "english")
 # Stage-1 variants compared on the same draws: the library's defaults, and the paper's head
 # (a plain MLP s(c) trained on Eq. 2 alone).
 VARIANTS = {
@@ -61,15 +66,25 @@ VARIANTS = {
 }
 
 
-def draw(task: str, family: str, seed: int, k: int, test: int, noise: float):
-    """(demonstrations, test set) of one draw; the test set is encoded like the demonstrations."""
+def draw(recipe, family: str, seed: int, k: int, test: int, noise: float, tmp: Path, split: str):
+    """(demonstrations, test set, out-of-domain instructions) of one draw; the test set is
+    encoded like the demonstrations."""
+    task = recipe.env.task
     base = SEED_BASE + 1000 * FAMILIES.index(family) + seed
     if family == "symbolic":
         places = SymbolicPlaces(task, base, k, noise)
-        return places.demonstrations(), places.tests(max(1, test // k))
+        return places.demonstrations(), places.tests(max(1, test // k)), []
+    if family == "english":
+        places = EnglishPlaces(task, base, k)
+        path = tmp / f"english_{task}_{seed}_{k}.jsonl"  # read as a user's file is
+        path.write_text("".join(json.dumps(d) + "\n" for d in places.demonstrations()))
+        demos = load_instructions(recipe, path)
+        rows = places.tests(max(1, test // len(places.places)), split)
+        tests = demos.subset([s for s, _ in rows], [g for _, g in rows])
+        return demos, tests, list(SPLITS[split][3])
     code_dim = int(torch.randint(3, 13, (), generator=torch.Generator().manual_seed(base)))
     codes = CodeMap(task, family, base, code_dim=code_dim)
-    return codes.draw(k), codes.draw(test)
+    return codes.draw(k), codes.draw(test), []
 
 
 def follow(task: str, test, pipeline, seed: int) -> list[bool]:
@@ -80,7 +95,7 @@ def follow(task: str, test, pipeline, seed: int) -> list[bool]:
     return [bool(td["next", keys.SUCCESS][-1].item()) for td in rollouts]
 
 
-def point(recipe, demos, test, seed: int) -> dict:
+def point(recipe, demos, test, out_of_domain: list, seed: int) -> dict:
     task = recipe.env.task
     start = time.perf_counter()
     head = fit_distance_head(recipe, demos, zoo_goal_pairs_path(task)).head
@@ -96,6 +111,7 @@ def point(recipe, demos, test, seed: int) -> dict:
     pipe = instruction_pipeline(encoder, recipe_planner(recipe, head, threshold), agent.actor)
     ok = follow(task, test, pipe, seed)
     oracle = follow(task, test, oracle_pipeline(agent.actor), seed)
+    refused = [not r["understood"] for r in plan_instructions(demos, planner, out_of_domain)]
     return {
         "success_rate": sum(ok) / len(ok),
         "oracle_success_rate": sum(oracle) / len(oracle),
@@ -104,6 +120,7 @@ def point(recipe, demos, test, seed: int) -> dict:
             "p90": error.quantile(0.9).item(),
         },
         "refused_valid": sum(not r["understood"] for r in rows) / len(rows),
+        "refused_out_of_domain": sum(refused) / len(refused) if refused else None,
         "adapt_s": adapt_s,
         "tests": len(test),
     }
@@ -129,6 +146,15 @@ def summarise(res: Results) -> dict:
             "goal_error_median_m": statistics.median(r["goal_error_m"]["median"] for r in runs),
             "goal_error_p90_worst_m": max(r["goal_error_m"]["p90"] for r in runs),
             "refused_valid_median": statistics.median(r["refused_valid"] for r in runs),
+            "refused_valid_worst": max(r["refused_valid"] for r in runs),
+            "refused_out_of_domain_worst": min(
+                (
+                    r["refused_out_of_domain"]
+                    for r in runs
+                    if r["refused_out_of_domain"] is not None
+                ),
+                default=None,
+            ),
             "adapt_s_median": statistics.median(r["adapt_s"] for r in runs),
         }
     return out
@@ -175,6 +201,12 @@ def main(argv=None) -> int:
     p.add_argument("--variants", default="default", help=f"of {', '.join(VARIANTS)}")
     p.add_argument("--test", type=int, default=32, help="unseen instructions per draw")
     p.add_argument("--noise", type=float, default=0.01, help="symbolic demonstrations' noise (m)")
+    p.add_argument(
+        "--english-split",
+        choices=sorted(SPLITS),
+        default="final",
+        help="held-out English phrasings: final (reported) or dev (looked at while developing)",
+    )
     p.add_argument("--override", nargs="*", default=[], help="recipe overrides for every run")
     p.add_argument("--out", type=Path, default=RESULTS / "instruction_sets.json")
     a = p.parse_args(argv)
@@ -200,21 +232,34 @@ def main(argv=None) -> int:
                 for seed in range(a.seeds):
                     for variant in variants:
                         key = f"{task}/{family}/{variant}/{k}/{seed}"
+                        if family == "english" and a.english_split != "final":
+                            key += f"/{a.english_split}"
                         if res.has(key):
                             continue
                         seed_everything(seed)
                         recipe = recipe_for(task, seed, [*VARIANTS[variant], *a.override])
-                        demos, test = draw(task, family, seed, k, a.test, a.noise)
-                        run = point(recipe, demos, test, SEED_BASE + seed)
+                        if family == "english":
+                            recipe = recipe_for(
+                                task,
+                                seed,
+                                [*VARIANTS[variant], "instructions.encoder=language", *a.override],
+                            )
+                        with tempfile.TemporaryDirectory() as tmp:
+                            drawn = draw(
+                                recipe, family, seed, k, a.test, a.noise, Path(tmp), a.english_split
+                            )
+                        run = point(recipe, *drawn, SEED_BASE + seed)
                         res.put(
                             key,
                             {
                                 "task": task,
-                                "family": family,
+                                "family": family
+                                if key.count("/") == 4
+                                else f"{family}-{a.english_split}",
                                 "variant": variant,
                                 "k": k,
                                 "seed": seed,
-                                "code_dim": demos.embedding_dim,
+                                "code_dim": drawn[0].embedding_dim,
                                 **run,
                             },
                         )

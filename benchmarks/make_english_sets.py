@@ -67,6 +67,49 @@ PRIOR_TEMPLATES = [
     "put the gripper {y} {x} {z}",
     "place your hand {x}, {y} and {z}",
 ]
+# The prior's broader data: more words for the same relations and more sentence patterns, in a
+# second pass of its own random stream (the bundled train and test files are unchanged). None of
+# these is a phrasing that benchmarks/_instruction_sets.py holds out.
+EXTRA_SYNONYMS = {
+    "x": {
+        1: ["in the back", "far back", "at the rear", "on the far side", "furthest", "remote"],
+        -1: [
+            "near me",
+            "nearest",
+            "in the foreground",
+            "close in",
+            "close by",
+            "next to the robot",
+        ],
+        0: ["in between", "at medium distance", "neither near nor far"],
+    },
+    "y": {
+        1: ["to the left", "on its left", "leftwards", "at the left edge", "on the lefthand side"],
+        -1: [
+            "to the right",
+            "on its right",
+            "rightwards",
+            "at the right edge",
+            "on the righthand side",
+        ],
+        0: ["at the center", "central", "centrally"],
+    },
+    "z": {
+        1: ["upward", "above", "up top", "at the upper level", "aloft", "top"],
+        -1: ["downward", "below", "down below", "at the lower level", "near the bottom", "beneath"],
+        0: ["at mid level", "at medium altitude", "level with the middle"],
+    },
+}
+EXTRA_TEMPLATES = [
+    "{x} {y} {z} is where to go",
+    "get to the {y} {z} {x}",
+    "send the arm {z} {x} {y}",
+    "I need it {x}, {z}, {y}",
+    "over there: {y} {x} {z}",
+    "try {z} {y} {x}",
+    "go toward {x} {y} {z}",
+    "the goal is {x}, {y}, {z}",
+]
 TEST_TEMPLATES = [
     "please go {z} {y} {x}",
     "the spot {x} {y} {z}",
@@ -119,13 +162,15 @@ def goal_of(place, box) -> list[float]:
     ]
 
 
-def phrase(place, template: str, rng: random.Random, synonyms=None, omit_middle=0.5) -> str:
+def phrase(
+    place, template: str, rng: random.Random, synonyms=None, omit_middle=0.5, words_of=SYNONYMS
+) -> str:
     words = {}
     for axis, level in zip("xyz", place, strict=True):
         if level is None:
             words[axis] = ""
             continue
-        choices = SYNONYMS[axis][level] if synonyms is None else SYNONYMS[axis][level][:synonyms]
+        choices = words_of[axis][level] if synonyms is None else words_of[axis][level][:synonyms]
         words[axis] = "" if level == 0 and rng.random() < omit_middle else rng.choice(choices)
     return _tidy(template.format(**words))
 
@@ -160,6 +205,21 @@ def main() -> None:
                 seen.add(s)
                 prior.append({"instruction": s, "goal": goal_of(place, reach)})
             if len(seen) == 60:
+                break
+    broad = random.Random(1)
+    both = {a: {lv: SYNONYMS[a][lv] + EXTRA_SYNONYMS[a][lv] for lv in SYNONYMS[a]} for a in "xyz"}
+    for place in places_of(reach):
+        if is_corner(place):
+            continue
+        seen = {row["instruction"] for row in prior}
+        added = 0
+        for _ in range(400):
+            s = phrase(place, broad.choice(EXTRA_TEMPLATES), broad, words_of=both)
+            if s not in seen:
+                seen.add(s)
+                added += 1
+                prior.append({"instruction": s, "goal": goal_of(place, reach)})
+            if added == 60:
                 break
     write("english_prior.jsonl", prior)
     for task, env_id in TASKS.items():

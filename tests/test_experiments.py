@@ -6,6 +6,7 @@ import sys
 from pathlib import Path
 
 import pytest
+import torch
 
 BENCH = Path(__file__).parents[1] / "benchmarks"
 TINY = [
@@ -120,3 +121,42 @@ def test_adapt_action_space_smoke(tmp_path):
 def teardown_module():
     for name in ("data_efficiency", "adapt_instructions", "adapt_action_space", "_experiments"):
         sys.modules.pop(name, None)
+
+
+def test_instruction_sets_smoke(tmp_path):
+    from instruction_sets import VARIANTS
+
+    out = tmp_path / "is.json"
+    args = ["--tasks", "FetchReach-v4", "--families", "affine,symbolic", "--ks", "2"]
+    args += ["--seeds", "1", "--test", "2", "--variants", "default,paper"]
+    data = _run("instruction_sets", [*args, "--override", "distance.steps=5"], out)
+    keys = {f"FetchReach-v4/{f}/{v}/2/0" for f in ("affine", "symbolic") for v in VARIANTS}
+    assert keys == set(data["runs"])
+    for run in data["runs"].values():
+        assert 0 <= run["success_rate"] <= 1 and run["goal_error_m"]["median"] >= 0
+        assert run["tests"] == 2
+    summary = data["summary"]["FetchReach-v4/affine/default/2"]
+    assert summary["seeds"] == 1 and summary["ratio_worst"] <= summary["ratio_median"]
+    mtime = out.stat().st_mtime_ns
+    _run("instruction_sets", [*args, "--override", "distance.steps=5"], out)  # all there: skipped
+    assert json.loads(out.read_text())["runs"] == data["runs"] and out.stat().st_mtime_ns >= mtime
+
+
+def test_instruction_set_draws_are_random_but_reproducible():
+    from _instruction_sets import SPLITS, EnglishPlaces, SymbolicPlaces
+
+    a, b = SymbolicPlaces("FetchReach-v4", 1, 8, 0.01), SymbolicPlaces("FetchReach-v4", 1, 8, 0.01)
+    assert torch.equal(a.places, b.places)
+    assert not torch.equal(a.places, SymbolicPlaces("FetchReach-v4", 2, 8, 0.01).places)
+    # the English held-out phrasings share no multi-word phrase with the prior's data
+    prior = (
+        Path(__file__).parents[1] / "torchrl_goalmap/assets/demonstrations/english_prior.jsonl"
+    ).read_text()
+    for words, *_ in SPLITS.values():
+        for levels in words.values():
+            for phrases in levels.values():
+                for phrase in phrases:
+                    if " " in phrase:
+                        assert phrase not in prior, phrase
+    tests = EnglishPlaces("FetchReach-v4", 3, 8).tests(4)
+    assert len(tests) == 32 and len({s for s, _ in tests}) == 32
