@@ -151,7 +151,7 @@ def summarise(res: Results) -> dict:
                 (
                     r["refused_out_of_domain"]
                     for r in runs
-                    if r["refused_out_of_domain"] is not None
+                    if r.get("refused_out_of_domain") is not None
                 ),
                 default=None,
             ),
