@@ -45,7 +45,7 @@ from torchrl_goalmap import keys
 from torchrl_goalmap.assets import zoo_goal_pairs_path, zoo_path
 from torchrl_goalmap.collectors.episodes import run_episodes
 from torchrl_goalmap.data.instructions import load_instructions
-from torchrl_goalmap.envs import make_env
+from torchrl_goalmap.envs import goal_box, make_env
 from torchrl_goalmap.modules.agent import load_policy
 from torchrl_goalmap.modules.pipeline import instruction_pipeline, oracle_pipeline
 from torchrl_goalmap.seeding import seed_everything
@@ -57,6 +57,7 @@ from torchrl_goalmap.workflows.common import (
 )
 
 SEED_BASE = 10_000
+SUCCESS_RADIUS_M = 0.05
 FAMILIES = ("affine", "smooth", "symbolic", "english")
 # Stage-1 variants compared on the same draws: the library's defaults, and the paper's head
 # (a plain MLP s(c) trained on Eq. 2 alone).
@@ -126,6 +127,30 @@ def point(recipe, demos, test, out_of_domain: list, seed: int) -> dict:
     }
 
 
+def regressor(task: str, demos, test) -> dict | None:
+    """The simplest regressor on the same demonstrations, for reference: ridge least squares from
+    code to goal (numeric sets; symbolic: each symbol's demonstrated place), its prediction kept
+    in the goal box. ``None`` for English (no code to regress from)."""
+    if demos.kind == "language":
+        return None
+    if demos.kind == "symbolic":
+        predicted = demos.goals[test.codes.squeeze(-1)]
+    else:
+        x, y = demos.codes.double(), demos.goals.double()
+        mean, spread = x.mean(0), (x - x.mean(0)).pow(2).sum(-1).mean().sqrt().clamp_min(1e-6)
+        xs = (x - mean) / spread
+        ridge = 1e-4 * len(x) * torch.eye(x.shape[-1], dtype=x.dtype)
+        weight = torch.linalg.solve(xs.T @ xs + ridge, xs.T @ (y - y.mean(0)))
+        predicted = ((test.codes.double() - mean) / spread) @ weight + y.mean(0)
+        low, high = goal_box(task)
+        predicted = torch.max(torch.min(predicted, high.double()), low.double())
+    error = (predicted.float() - test.goals).norm(dim=-1)
+    return {
+        "goal_error_median_m": error.median().item(),
+        "within_success_radius": (error <= SUCCESS_RADIUS_M).float().mean().item(),
+    }
+
+
 def ratio(run: dict) -> float:
     return run["success_rate"] / max(run["oracle_success_rate"], 1e-9)
 
@@ -156,6 +181,12 @@ def summarise(res: Results) -> dict:
                 default=None,
             ),
             "adapt_s_median": statistics.median(r["adapt_s"] for r in runs),
+            # the simplest regressor on the same demonstrations: its share of test goals within
+            # the success radius, beside the pipeline's ratio to the oracle
+            "regressor_within_radius_median": statistics.median(
+                [r["regressor"]["within_success_radius"] for r in runs if r.get("regressor")]
+                or [float("nan")]
+            ),
         }
     return out
 
@@ -234,20 +265,22 @@ def main(argv=None) -> int:
                         key = f"{task}/{family}/{variant}/{k}/{seed}"
                         if family == "english" and a.english_split != "final":
                             key += f"/{a.english_split}"
-                        if res.has(key):
+                        done = res.data["runs"].get(key)
+                        if done is not None and (family == "english" or "regressor" in done):
                             continue
                         seed_everything(seed)
-                        recipe = recipe_for(task, seed, [*VARIANTS[variant], *a.override])
+                        overrides = [*VARIANTS[variant], *a.override]
                         if family == "english":
-                            recipe = recipe_for(
-                                task,
-                                seed,
-                                [*VARIANTS[variant], "instructions.encoder=language", *a.override],
-                            )
+                            overrides.append("instructions.encoder=language")
+                        recipe = recipe_for(task, seed, overrides)
                         with tempfile.TemporaryDirectory() as tmp:
                             drawn = draw(
                                 recipe, family, seed, k, a.test, a.noise, Path(tmp), a.english_split
                             )
+                        reference = regressor(task, drawn[0], drawn[1])
+                        if done is not None:  # a run from before the reference was recorded
+                            res.put(key, {**done, "regressor": reference})
+                            continue
                         run = point(recipe, *drawn, SEED_BASE + seed)
                         res.put(
                             key,
@@ -261,6 +294,7 @@ def main(argv=None) -> int:
                                 "seed": seed,
                                 "code_dim": drawn[0].embedding_dim,
                                 **run,
+                                "regressor": reference,
                             },
                         )
                         print(key, f"{ratio(run):.2f}", run["goal_error_m"], flush=True)

@@ -131,6 +131,7 @@ def test_instruction_sets_smoke(tmp_path):
     args += ["--seeds", "1", "--test", "2", "--variants", "default,paper"]
     data = _run("instruction_sets", [*args, "--override", "distance.steps=5"], out)
     keys = {f"FetchReach-v4/{f}/{v}/2/0" for f in ("affine", "symbolic") for v in VARIANTS}
+    assert all(r["regressor"]["within_success_radius"] >= 0 for r in data["runs"].values())
     assert keys == set(data["runs"])
     for run in data["runs"].values():
         assert 0 <= run["success_rate"] <= 1 and run["goal_error_m"]["median"] >= 0
