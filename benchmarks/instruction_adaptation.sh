@@ -10,7 +10,9 @@ set -euo pipefail
 cd "$(dirname "$0")/.."
 G=.venv/bin/goalmap
 for task in reach push; do
-  out=benchmarks/results/adapt_$([ "$task" = push ] && echo push_)
+  prefix=""
+  if [ "$task" = push ]; then prefix=push_; fi
+  out=benchmarks/results/adapt_$prefix
   $G adapt recipes/fetch_$task.yaml --demos fetch_${task}_places_train8.jsonl \
      --eval fetch_${task}_places_eval.jsonl --episodes-per-instruction 13 --no-leave-one-out --out ${out}places
   $G adapt recipes/fetch_$task.yaml --demos fetch_${task}_codes_train.jsonl \
