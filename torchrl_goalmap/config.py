@@ -219,7 +219,7 @@ class DistanceConfig:
     )
     residual_weight_decay: float = doc(
         0.0,
-        "Decoupled weight decay (AdamW) on the linear+mlp head's MLP residual: how strongly it is held to zero.",
+        "Decoupled weight decay (AdamW) on the separable head's residual corrections (r(g)'s correction of the asked goal, the MLP beside s(c)'s linear path): how strongly they are held to zero where the data do not insist.",
         ge=0.0,
     )
     anchor_weight: float = doc(

@@ -94,10 +94,14 @@ class _DistanceNet(nn.Module):
         return self.goal_center + self.goal_half_width * out
 
     def residual_parameters(self) -> list[nn.Parameter]:
-        """The parameters weight decay holds small: the MLP residual beside the linear path."""
-        if self.output == "separable" and self.instruction_path == "linear+mlp":
-            return list(self.demonstrated.parameters())
-        return []
+        """The parameters weight decay holds small: the separable head's residual corrections —
+        r(g)'s correction of the asked goal, and the MLP beside s(c)'s linear path."""
+        if self.output != "separable":
+            return []
+        params = list(self.reached.parameters())
+        if self.instruction_path == "linear+mlp":
+            params += list(self.demonstrated.parameters())
+        return params
 
     def forward(self, embedding: torch.Tensor, goal: torch.Tensor) -> torch.Tensor:
         if self.output == "separable":
@@ -233,8 +237,9 @@ class DistanceHead(TensorDictModule):
         net.demonstrated_linear.bias.copy_(y_mean - x_mean @ weight)
 
     def residual_parameters(self) -> list[nn.Parameter]:
-        """The MLP residual of a ``"linear+mlp"`` instruction path (what weight decay applies
-        to); empty otherwise."""
+        """A separable head's residual corrections (what ``distance.residual_weight_decay``
+        applies to): r(g)'s MLP and, on a ``"linear+mlp"`` path, the MLP beside s(c)'s linear
+        map; empty for the other outputs."""
         return self.module.residual_parameters()
 
     @property
