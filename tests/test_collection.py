@@ -78,7 +78,7 @@ def test_workers_act_with_the_learners_weights_after_an_update(mode):
     """The learner's in-place weight changes reach the workers' actors, as train_policy makes
     them (Adam steps in place, then ``update_policy_weights_``). torchrl keeps the weights in
     shared memory: the test passes without the call too (checked), so it holds that property,
-    and that the actor's MLP reads its parameters at each call (precision.mlp_forward)."""
+    and that the actor's MLP reads its parameters at each call."""
     cfg = load_recipe(
         None, ["collector.workers=2", "collector.frames_per_batch=100", f"collector.kind={mode}"]
     ).collector

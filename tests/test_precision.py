@@ -115,123 +115,32 @@ def test_auto_picks_bfloat16_only_with_amx(monkeypatch, flags, expected):
     assert precision.hidden_dtype("bfloat16") is torch.bfloat16
 
 
-def _modules_forward(mlp, x, dtype):
-    """``mlp_forward`` as it ran before the functional route: through the modules."""
-    if dtype is None:
-        return mlp(x)
-    layers = list(mlp)
-    with torch.autocast("cpu", dtype=dtype):
-        for layer in layers[:-1]:
-            x = layer(x)
-    return layers[-1](x.float())
-
-
-@pytest.mark.parametrize("dtype", [None, torch.bfloat16])
-@pytest.mark.parametrize("kind", ["torchrl", "sequential", "sequential_inplace"])
-def test_mlp_forward_through_functionals_is_the_modules_computation(kind, dtype):
-    """The same outputs and gradients, bit for bit, as the modules give."""
+@pytest.mark.parametrize("kind", ["torchrl", "sequential"])
+def test_mlp_forward_runs_hidden_layers_in_bfloat16_and_the_output_in_float32(kind):
+    """Under ``bfloat16`` the hidden layers compute in bfloat16 and the last layer in float32:
+    the output is float32, and not what float32 throughout gives."""
     from torch import nn
     from torchrl.modules import MLP
 
     torch.manual_seed(0)
     if kind == "torchrl":
-        mlp = MLP(
-            in_features=7,
-            out_features=3,
-            num_cells=[32, 32],
-            activation_class=nn.ReLU,
-            activation_kwargs={"inplace": True},
-        )
+        mlp = MLP(in_features=7, out_features=3, num_cells=[32, 32], activation_class=nn.ReLU)
     else:
-        inplace = kind == "sequential_inplace"
-        mlp = nn.Sequential(nn.Linear(7, 32), nn.ReLU(inplace), nn.Linear(32, 3))
-    assert precision._linear_relu_layers(mlp) is not None  # the functional route
+        mlp = nn.Sequential(nn.Linear(7, 32), nn.ReLU(), nn.Linear(32, 3))
+    seen = {}
+    mlp[0].register_forward_hook(lambda m, a, out: seen.update(hidden=out.dtype))
+    mlp[-1].register_forward_pre_hook(lambda m, a: seen.update(last_in=a[0].dtype))
     x = torch.randn(5, 7)
-    grads = []
-    for run in (precision.mlp_forward, _modules_forward):
-        mlp.zero_grad(set_to_none=True)
-        out = run(mlp, x, dtype)
-        out.square().sum().backward()
-        grads.append((out.detach(), [p.grad.clone() for p in mlp.parameters()]))
-    (out_f, g_f), (out_m, g_m) = grads
-    assert out_f.dtype == torch.float32
-    assert torch.equal(out_f, out_m)
-    assert all(torch.equal(a, b) for a, b in zip(g_f, g_m, strict=True))
-
-
-def test_mlp_forward_runs_hooks_and_other_layers_as_modules():
-    from torch import nn
-
-    torch.manual_seed(0)
-    mlp = nn.Sequential(nn.Linear(4, 8), nn.ReLU(), nn.Linear(8, 2))
-    x = torch.randn(3, 4)
-    seen = []
-    handle = mlp[2].register_forward_hook(lambda module, args, out: seen.append(out.shape))
-    assert precision._linear_relu_layers(mlp) is None
-    precision.mlp_forward(mlp, x)
-    assert seen == [torch.Size([3, 2])]  # the hook ran
-    handle.remove()
-    assert precision._linear_relu_layers(mlp) is not None
-    # a global hook, too
-    handle = nn.modules.module.register_module_forward_hook(lambda *a: seen.append("global"))
-    try:
-        precision.mlp_forward(mlp, x)
-    finally:
-        handle.remove()
-    assert "global" in seen
-    # other activations, another layout, a shaped output: the module's own forward
-    for other in (
-        nn.Sequential(nn.Linear(4, 8), nn.Tanh(), nn.Linear(8, 2)),
-        nn.Sequential(nn.Linear(4, 8), nn.ReLU()),
-        nn.Sequential(),
-    ):
-        assert precision._linear_relu_layers(other) is None
-    from torchrl.modules import MLP
-
-    shaped = MLP(in_features=4, out_features=(2, 3), num_cells=[8])
-    assert precision._linear_relu_layers(shaped) is None
-    assert precision.mlp_forward(shaped, x).shape == (3, 2, 3)
-
-
-def test_mlp_forward_sees_hooks_and_layers_changed_after_its_first_call():
-    """The layout is kept between calls: a hook registered later (forward, pre-forward, backward;
-    on a layer or the MLP), a layer swapped in, and a deep copy's own hooks all take effect."""
-    import copy
-
-    from torch import nn
-
-    torch.manual_seed(0)
-    mlp = nn.Sequential(nn.Linear(4, 8), nn.ReLU(), nn.Linear(8, 2))
-    x = torch.randn(3, 4, requires_grad=True)
-    precision.mlp_forward(mlp, x)  # the layout is worked out and kept
-    assert precision._linear_relu_layers(mlp) is not None
-    seen = []
-    for register in (
-        lambda: mlp[2].register_forward_hook(lambda *a: seen.append("forward")),
-        lambda: mlp.register_forward_pre_hook(lambda *a: seen.append("pre")),
-        lambda: mlp[0].register_full_backward_hook(lambda *a: seen.append("backward")),
-    ):
-        handle = register()
-        precision.mlp_forward(mlp, x).sum().backward()
-        handle.remove()
-    assert seen == ["forward", "pre", "backward"]
-    assert precision._linear_relu_layers(mlp) is not None  # hooks gone: the functional route
-    twin = copy.deepcopy(mlp)
-    precision.mlp_forward(twin, x)
-    twin[2].register_forward_hook(lambda *a: seen.append("twin"))
-    precision.mlp_forward(mlp, x)
-    precision.mlp_forward(twin, x)
-    assert seen[3:] == ["twin"]  # the copy's hook ran, on the copy's calls only
-    mlp[1] = nn.Tanh()  # a layer swapped in: the module computes from then on
-    assert precision._linear_relu_layers(mlp) is None
-    torch.testing.assert_close(precision.mlp_forward(mlp, x), mlp(x), rtol=0, atol=0)
-    mlp[1] = nn.ReLU()
-    assert precision._linear_relu_layers(mlp) is not None
+    out = precision.mlp_forward(mlp, x, torch.bfloat16)
+    assert seen == {"hidden": torch.bfloat16, "last_in": torch.float32}
+    assert out.dtype == torch.float32
+    assert not torch.equal(out, precision.mlp_forward(mlp, x))
+    torch.testing.assert_close(out, mlp(x), rtol=0.05, atol=0.05)
 
 
 def test_actor_reads_swapped_parameters(reach_env):
-    """``functional_call`` and ``to_module`` swaps reach the functional route: each parameter
-    is read at the call, as the module reads it."""
+    """``functional_call`` and ``to_module`` swaps reach the actor's computation (the loss runs
+    its target networks that way)."""
     from tensordict import TensorDict
 
     agent = make_agent(reach_env, (16, 16))

@@ -13,13 +13,9 @@ Elsewhere bfloat16 is emulated and slower. ``auto`` picks bfloat16 where the pro
 from __future__ import annotations
 
 from functools import cache
-from weakref import WeakKeyDictionary
 
 import torch
-import torch.nn.functional as F
 from torch import nn
-from torch.nn.modules import module as _module
-from torchrl.modules import MLP
 
 from torchrl_goalmap.errors import ConfigError
 
@@ -52,17 +48,7 @@ def hidden_dtype(name: str) -> torch.dtype | None:
 
 def mlp_forward(mlp: nn.Module, x: torch.Tensor, dtype: torch.dtype | None = None) -> torch.Tensor:
     """``mlp(x)``; with ``dtype``, every layer but the last under autocast to ``dtype``, the last
-    (a ``Linear``) in float32. A module that is not such a sequence runs wholly under autocast.
-
-    An MLP of ``Linear (ReLU Linear)*`` with no hooks (the actor's and critic's) runs through
-    the layers' functionals: the same operations on the same tensors (each layer's parameters
-    read at the call, so ``functional_call`` and ``to_module`` swaps hold), without seven
-    ``nn.Module`` calls per MLP (``benchmarks/update_pairs.py`` times the update with and without
-    them). Anything else, or a hook anywhere on it, runs as the module does.
-    """
-    layers = _linear_relu_layers(mlp)
-    if layers is not None:
-        return _run_linear_relu(layers, x, dtype)
+    (a ``Linear``) in float32. A module that is not such a sequence runs wholly under autocast."""
     if dtype is None:
         return mlp(x)
     layers = list(mlp) if isinstance(mlp, nn.Sequential) else []
@@ -73,80 +59,3 @@ def mlp_forward(mlp: nn.Module, x: torch.Tensor, dtype: torch.dtype | None = Non
         for layer in layers[:-1]:
             x = layer(x)
     return layers[-1](x.float())
-
-
-def _linear_relu_layers(mlp: nn.Module) -> tuple[nn.Module, ...] | None:
-    """``mlp``'s layers if it computes exactly ``Linear (ReLU Linear)*`` (an ``nn.Sequential``,
-    or torchrl's ``MLP`` with an unshaped output) and no hook would run; else ``None``.
-
-    The layout is worked out once per MLP and re-checked at each call by what can change it:
-    the same layer objects in the MLP, and every hook dictionary ``nn.Module.__call__`` reads
-    (the MLP's, each layer's, the global ones) still empty. A hook added later, or a layer
-    swapped in, takes the module's route from that call on.
-    """
-    if type(mlp) is MLP and mlp._reshape_out:
-        return None
-    entry = _LAYOUTS.get(mlp)
-    if entry is None or entry[0] != tuple(mlp._modules.values()):
-        entry = _LAYOUTS[mlp] = _layout(mlp)
-    layers, hook_dicts = entry[1:]
-    if (
-        layers is None
-        or any(hook_dicts)
-        or (
-            _module._global_forward_hooks
-            or _module._global_forward_pre_hooks
-            or _module._global_backward_hooks
-            or _module._global_backward_pre_hooks
-        )
-    ):
-        return None
-    return layers
-
-
-# per MLP: (its child modules, its Linear/ReLU layers or None, the hook dicts to watch)
-_LAYOUTS: WeakKeyDictionary = WeakKeyDictionary()
-
-
-def _layout(mlp: nn.Module) -> tuple:
-    modules = tuple(mlp._modules.values())
-    if type(mlp) is not nn.Sequential and type(mlp) is not MLP:
-        return modules, None, ()
-    layers = tuple(mlp)
-    if len(layers) % 2 == 0 or any(
-        type(layer) is not (nn.ReLU if i % 2 else nn.Linear) for i, layer in enumerate(layers)
-    ):
-        return modules, None, ()
-    hook_dicts = tuple(
-        getattr(m, name)
-        for m in (mlp, *layers)
-        for name in (
-            "_forward_hooks",
-            "_forward_pre_hooks",
-            "_backward_hooks",
-            "_backward_pre_hooks",
-        )
-    )
-    return modules, layers, hook_dicts
-
-
-def _run_linear_relu(
-    layers: tuple[nn.Module, ...], x: torch.Tensor, dtype: torch.dtype | None
-) -> torch.Tensor:
-    """What the modules compute, layer by layer (``dtype``: as :func:`mlp_forward`)."""
-    *hidden, last = layers
-    if dtype is None:
-        return F.linear(_hidden_layers(hidden, x), last.weight, last.bias)
-    with torch.autocast(x.device.type, dtype=dtype):
-        x = _hidden_layers(hidden, x)
-    return F.linear(x.float(), last.weight, last.bias)
-
-
-def _hidden_layers(hidden: list[nn.Module], x: torch.Tensor) -> torch.Tensor:
-    # each parameter read as the module reads it (``functional_call`` and ``to_module`` swaps,
-    # which move tensors between a module's dicts, hold)
-    for i in range(0, len(hidden), 2):
-        linear = hidden[i]
-        x = F.linear(x, linear.weight, linear.bias)
-        x = x.relu_() if hidden[i + 1].inplace else x.relu()
-    return x

@@ -1,0 +1,145 @@
+"""Env steps/s of a real training run — a recipe's collection and update cycles, evaluation
+off — for several source trees of this library, side by side in one run.
+
+    python benchmarks/training_speed.py --tree before=/path/to/checkout --tree after=. \
+        [--recipe recipes/fetch_push.yaml] [--frames 4000] [--rounds 3] [--out-name NAME]
+
+Each tree is a checkout of torchrl_goalmap (a ``git worktree`` of an older commit, say); each
+run is a fresh process that imports the package from its tree, so one tree's code never sees
+another's. Rounds interleave the trees (every other round in reverse order), so that the
+machine's drift hits them alike; each tree's figure is the median over rounds, and each ratio
+to the first tree is the median of the per-round ratios. This is the measure the library's
+rule for keeping a speed-up is stated in: a fast path stays only where it moves this figure.
+
+Writes benchmarks/results/training_speed.json (or ``--out-name``) and its PNG.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import statistics
+import subprocess
+import sys
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt
+from _common import RESULTS, commit, write_json
+
+# run in the tree's own interpreter session: the recipe's training with evaluation and the
+# goal-pairs collection off, the policy trained (not the zoo's), one JSON line out
+_RUN = """
+import json, sys
+from torchrl_goalmap.config import load_recipe
+from torchrl_goalmap.training.policy import train_policy
+recipe = load_recipe(sys.argv[1], sys.argv[2:])
+result = train_policy(recipe, progress=False)
+print(json.dumps({"env_steps": result.env_steps, "wall_s": result.wall_time_s}))
+"""
+
+
+def run_tree(tree: Path, recipe: str, frames: int, overrides: list[str]) -> dict:
+    """One training run of ``recipe`` with the package imported from ``tree``."""
+    args = [
+        "policy.source=train",
+        f"collector.total_frames={frames}",
+        "evaluation.every_frames=0",
+        "evaluation.train_episodes=1",
+        "evaluation.goal_pairs_episodes=0",
+        "checkpoint.every_frames=0",
+        *overrides,
+    ]
+    env = {**os.environ, "PYTHONPATH": str(tree), "WANDB_MODE": "offline"}
+    out = subprocess.run(
+        [sys.executable, "-c", _RUN, recipe, *args],
+        cwd=tree,
+        env=env,
+        capture_output=True,
+        text=True,
+    )
+    if out.returncode != 0:
+        raise RuntimeError(f"training in {tree} failed:\n{out.stderr[-2000:]}")
+    record = json.loads(out.stdout.strip().splitlines()[-1])
+    record["steps_per_s"] = record["env_steps"] / record["wall_s"]
+    return record
+
+
+def plot(result: dict, path: Path) -> None:
+    names = list(result["steps_per_s"])
+    fig, ax = plt.subplots(figsize=(1.6 + 1.4 * len(names), 3.6))
+    for i, name in enumerate(names):
+        rounds = [r[name]["steps_per_s"] for r in result["rounds"]]
+        ax.scatter([i] * len(rounds), rounds, color="0.6", s=14, zorder=2)
+        ax.bar(i, result["steps_per_s"][name], color="C0", alpha=0.7, zorder=1)
+    ax.set_xticks(range(len(names)), names, rotation=15)
+    ax.set_ylabel("training env steps/s")
+    ax.set_title(f"{Path(result['recipe']).name}: whole update cycles ({result['machine_cpu']})")
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+
+
+def main(argv=None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument(
+        "--tree",
+        action="append",
+        required=True,
+        metavar="NAME=PATH",
+        help="a checkout to measure; the first is the reference of the ratios",
+    )
+    parser.add_argument("--recipe", default="recipes/fetch_push.yaml")
+    parser.add_argument("--frames", type=int, default=4000)
+    parser.add_argument("--rounds", type=int, default=3)
+    parser.add_argument("--out-name", default="training_speed")
+    parser.add_argument("overrides", nargs="*", help="recipe overrides, key=value")
+    args = parser.parse_args(argv)
+    trees = {}
+    for item in args.tree:
+        name, sep, path = item.partition("=")
+        if not sep or not name or not Path(path, "torchrl_goalmap").is_dir():
+            print(
+                f"training_speed: --tree {item!r}; expected NAME=PATH of a checkout",
+                file=sys.stderr,
+            )
+            return 2
+        trees[name] = Path(path).resolve()
+    recipe = Path(args.recipe)
+    if not recipe.is_file():  # relative to the repository's root, as the README writes it
+        recipe = Path(__file__).resolve().parent.parent / args.recipe
+    recipe = str(recipe.resolve())
+    rounds = []
+    for i in range(args.rounds):
+        order = list(trees) if i % 2 == 0 else list(trees)[::-1]
+        rounds.append({n: run_tree(trees[n], recipe, args.frames, args.overrides) for n in order})
+        print(json.dumps({n: round(r["steps_per_s"], 1) for n, r in rounds[-1].items()}))
+    first = next(iter(trees))
+    from torchrl_goalmap.record import cpu_model
+
+    result = {
+        "command": "python benchmarks/training_speed.py "
+        + " ".join(sys.argv[1:] if argv is None else argv),
+        "recipe": args.recipe,
+        "frames": args.frames,
+        "overrides": args.overrides,
+        "trees": {n: {"path": str(p), "commit": commit(p)} for n, p in trees.items()},
+        "machine_cpu": cpu_model(),
+        "steps_per_s": {n: statistics.median(r[n]["steps_per_s"] for r in rounds) for n in trees},
+        "ratios_to_" + first: {
+            n: statistics.median(r[n]["steps_per_s"] / r[first]["steps_per_s"] for r in rounds)
+            for n in trees
+        },
+        "rounds": rounds,
+    }
+    path = write_json(f"{args.out_name}.json", result)
+    plot(result, RESULTS / f"{args.out_name}.png")
+    print(f"wrote {path}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
