@@ -1,7 +1,7 @@
 """Stage 2: train the goal-conditioned policy with DDPG + HER.
 
-collector (actor + exploration noise) → HER replay buffer → GoalDDPGLoss → Adam →
-ForeachSoftUpdate (TorchRL's SoftUpdate), with deterministic evaluation on a separate env.
+collector (actor + exploration noise) → HER replay buffer → GoalDDPGLoss → Adam → TorchRL's
+SoftUpdate, with deterministic evaluation on a separate env.
 """
 
 from __future__ import annotations
@@ -21,6 +21,7 @@ from pathlib import Path
 import torch
 from tensordict import TensorDict, TensorDictBase
 from tensordict.nn import TensorDictSequential
+from torchrl.objectives import SoftUpdate
 from tqdm import tqdm
 
 from torchrl_goalmap import checkpoint, keys
@@ -50,7 +51,7 @@ from torchrl_goalmap.modules.agent import (
 from torchrl_goalmap.modules.exploration import GaussianEpsilonNoise
 from torchrl_goalmap.modules.normalizer import NormalizerSnapshot
 from torchrl_goalmap.modules.precision import hidden_dtype
-from torchrl_goalmap.objectives.ddpg import ForeachSoftUpdate, GoalDDPGLoss
+from torchrl_goalmap.objectives.ddpg import GoalDDPGLoss
 from torchrl_goalmap.record import cpu_model, make_logger
 from torchrl_goalmap.run_files import (
     BUFFER_FILE,
@@ -104,7 +105,7 @@ class DDPGUpdater:
             else [{"params": actor, "lr": lr_actor}, {"params": critic, "lr": lr_critic}]
         )
         self.optim = torch.optim.Adam(groups, **self._adam_impl)
-        self.target_update = ForeachSoftUpdate(loss, tau=tau)
+        self.target_update = SoftUpdate(loss, tau=tau)
 
     @classmethod
     def from_recipe(cls, loss: GoalDDPGLoss, recipe: Recipe) -> DDPGUpdater:
