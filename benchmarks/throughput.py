@@ -52,6 +52,7 @@ import torch
 from _common import RESULTS, write_json
 from tensordict.nn import TensorDictSequential
 from torch import nn
+from torchrl.objectives import DDPGLoss
 
 from torchrl_goalmap import keys
 from torchrl_goalmap.collectors.local import make_collector, shutdown_collector
@@ -173,8 +174,8 @@ class PlainDDPG:
     without the terminal mask, which Fetch, never terminating, does not need).
 
     ``inplace_arith``: the normaliser and the TD target computed in place on fresh tensors, as
-    torchrl_goalmap's; ``foreach_polyak``: the target update as one ``torch._foreach_lerp_``, as
-    torchrl_goalmap's ``ForeachSoftUpdate`` (else a ``lerp_`` per tensor, as one writes it).
+    torchrl_goalmap's; ``foreach_polyak``: the target update as one ``torch._foreach_lerp_``
+    (else a ``lerp_`` per tensor, as one writes it).
     """
 
     def __init__(
@@ -290,7 +291,7 @@ class PlainDDPG:
 
     @torch.no_grad()
     def polyak(self, tau=0.05):
-        if self.foreach_polyak:  # the tensor lists taken once, as ForeachSoftUpdate's
+        if self.foreach_polyak:  # the tensor lists taken once
             if "_lerp_lists" not in self.__dict__:
                 self._lerp_lists = (
                     [*self.actor_t.parameters(), *self.critic_t.parameters()],
@@ -373,7 +374,6 @@ def update_times(task: str, repeats: int, batch_size: int = 256, rounds: int = 2
         inplace_relu=True,
         one_adam=True,
         inplace_arith=True,
-        foreach_polyak=True,
     )
     t = plain_inputs(batch)
     cycle = 40
@@ -393,7 +393,7 @@ def update_times(task: str, repeats: int, batch_size: int = 256, rounds: int = 2
 
     def torchrl_loss_cycle():
         for _ in range(cycle):
-            out = trl_loss.reference_forward(batch)
+            out = DDPGLoss.forward(trl_loss, batch)
             (out["loss_actor"] + out["loss_value"]).backward()
             trl_updater.optim.step()
             trl_updater.optim.zero_grad(set_to_none=True)

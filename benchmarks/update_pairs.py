@@ -25,6 +25,7 @@ the difference is Python overhead. Writes benchmarks/results/update_pairs.json a
 from __future__ import annotations
 
 import argparse
+import copy
 import gc
 import json
 import statistics
@@ -64,20 +65,16 @@ def pairs(batch_size: int, n: int) -> dict:
         batch[keys.GOAL].shape[-1],
         batch[keys.ACTION].shape[-1],
     )
-    plain = PlainDDPG(
-        *dims, fused=True, inplace_relu=True, one_adam=True, inplace_arith=True, foreach_polyak=True
-    )
-    on_ours = PlainDDPG(
-        *dims, fused=True, inplace_relu=True, one_adam=True, inplace_arith=True, foreach_polyak=True
-    )
+    plain = PlainDDPG(*dims, fused=True, inplace_relu=True, one_adam=True, inplace_arith=True)
+    on_ours = PlainDDPG(*dims, fused=True, inplace_relu=True, one_adam=True, inplace_arith=True)
     # the control runs on networks and an Adam goalmap builds, not on the very ones goalmap's
     # variant trains: each set of networks sees as many updates (results up to 1f5c3fe: the
     # same objects, which then saw twice as many; see throughput.update_times)
     ours = make_agent(env)
     ours_updater = DDPGUpdater.from_recipe(GoalDDPGLoss(ours.actor, ours.critic), updater_recipe)
-    target_actor, target_critic = ours_updater.loss._target_nets()
     on_ours.actor, on_ours.critic = ours.actor.module.mlp, ours.critic.module.mlp
-    on_ours.actor_t, on_ours.critic_t = target_actor.mlp, target_critic.mlp
+    # the targets: copies of goalmap's networks, as its loss's target parameters start
+    on_ours.actor_t, on_ours.critic_t = copy.deepcopy(on_ours.actor), copy.deepcopy(on_ours.critic)
     on_ours.oa, on_ours.critic_params = ours_updater.optim, list(on_ours.critic.parameters())
     t = plain_inputs(batch)
     calls = {

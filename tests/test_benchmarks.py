@@ -44,7 +44,6 @@ def _plain_like(agent, **kw):
             "inplace_relu": True,
             "one_adam": True,
             "inplace_arith": True,
-            "foreach_polyak": True,
         },
     ],
     ids=["eager", "compiled", "as_goalmap"],

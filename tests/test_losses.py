@@ -2,11 +2,11 @@
 
 import pytest
 import torch
-from torchrl.objectives import SoftUpdate
+from torchrl.objectives import DDPGLoss, SoftUpdate
 
 from torchrl_goalmap import keys
 from torchrl_goalmap.modules.agent import make_agent
-from torchrl_goalmap.objectives.ddpg import LOSS_TERMS, ForeachSoftUpdate, GoalDDPGLoss
+from torchrl_goalmap.objectives.ddpg import LOSS_TERMS, GoalDDPGLoss, ddpg_loss
 
 
 def _batch(env, n=32):
@@ -83,10 +83,15 @@ def test_action_penalty_raises_actor_loss(reach_env):
     assert a1 > a0
 
 
-def test_fast_forward_equals_torchrl_ddpg_loss(reach_env):
-    """``GoalDDPGLoss.forward`` (tensors, the modules called directly) gives the losses and the
-    gradients of ``DDPGLoss.forward`` (TorchRL's route), with targets that differ from the online
-    networks, some terminated transitions and a target clip that binds."""
+def _torchrl_forward(loss):
+    """``DDPGLoss.forward`` on ``loss``: TorchRL's route, with this loss's clip and penalty."""
+    return lambda td: DDPGLoss.forward(loss, td)
+
+
+def test_forward_equals_torchrl_ddpg_loss(reach_env):
+    """``GoalDDPGLoss.forward`` (:func:`ddpg_loss` on the networks' outputs) gives the losses and
+    the gradients of ``DDPGLoss.forward`` (TorchRL's route), with targets that differ from the
+    online networks, some terminated transitions and a target clip that binds."""
     agent, loss = _setup(reach_env, gamma=0.9)
     batch = _batch(reach_env)
     batch["next", keys.REWARD] = -(torch.rand(32, 1) < 0.5).float()
@@ -109,14 +114,7 @@ def test_fast_forward_equals_torchrl_ddpg_loss(reach_env):
         return out, grads
 
     fast, fast_grads = run(loss.forward)
-    ref, ref_grads = run(loss.reference_forward)
-    # the updater's two terms: the same losses and gradients
-    two, two_grads = run(
-        lambda td: dict(zip(("loss_actor", "loss_value"), loss.update_losses(td), strict=True))
-    )
-    for key in ("loss_actor", "loss_value"):
-        assert torch.equal(two[key], fast[key])
-    assert all(torch.equal(a, b) for a, b in zip(two_grads, fast_grads, strict=True))
+    ref, ref_grads = run(_torchrl_forward(loss))
     target = ref["target_value"]
     assert (target == -1 / (1 - 0.9)).any() and (target > -1 / (1 - 0.9)).any(), (
         "the clip should bind for some transitions, not all"
@@ -158,39 +156,52 @@ def test_in_place_relus_give_the_losses_and_gradients_of_plain_ones(reach_env):
         torch.testing.assert_close(g_fast, g_ref, rtol=0, atol=0)
 
 
-def test_actor_and_critic_scale_a_non_unit_box_and_recheck_it_on_load():
-    """Fetch's [-1, 1] box skips the actor's scale and bias and the critic's division; any other
-    box keeps them, and ``load_state_dict`` re-decides from the loaded buffers."""
+def test_actor_and_critic_scale_a_non_unit_box():
+    """The actor maps tanh's [-1, 1] onto the action box; the critic reads actions divided by
+    the box's bound."""
     from torchrl.data import Bounded
 
     from torchrl_goalmap.modules.actor import GoalConditionedActor
     from torchrl_goalmap.modules.critic import GoalConditionedCritic
     from torchrl_goalmap.modules.normalizer import GoalObsNormalizer
 
-    def nets(low, high):
-        spec = Bounded(low, high, shape=(4,))
-        norm = GoalObsNormalizer(10, 3)
-        return (
-            GoalConditionedActor(spec, 10, 3, norm, num_cells=(16,)),
-            GoalConditionedCritic(spec, 10, 3, norm, num_cells=(16,)),
-        )
-
-    unit_actor, unit_critic = nets(-1.0, 1.0)
-    box_actor, box_critic = nets(0.0, 4.0)
-    assert unit_actor.module.unit_box and unit_critic.module.unit_box
-    assert not box_actor.module.unit_box and not box_critic.module.unit_box
+    spec = Bounded(0.0, 4.0, shape=(4,))
+    norm = GoalObsNormalizer(10, 3)
+    actor = GoalConditionedActor(spec, 10, 3, norm, num_cells=(16,))
+    critic = GoalConditionedCritic(spec, 10, 3, norm, num_cells=(16,))
     obs, goal = torch.randn(64, 10) * 3, torch.randn(64, 3) * 3
-    a = box_actor.module(obs, goal)
+    a = actor.module(obs, goal)
     assert (a >= 0).all() and (a <= 4).all() and (a > 1).any()
-    x = box_critic.module.normalizer.observation(obs), box_critic.module.normalizer.goal(goal)
-    q = box_critic.module(obs, goal, a)
-    torch.testing.assert_close(q, box_critic.module.mlp(torch.cat([*x, a / 4], -1)))  # by |high|
-    box_actor.load_state_dict(unit_actor.state_dict())  # now the unit box's buffers
-    box_critic.load_state_dict(unit_critic.state_dict())
-    assert box_actor.module.unit_box and box_critic.module.unit_box
-    torch.testing.assert_close(box_actor.module(obs, goal), unit_actor.module(obs, goal))
-    unit_actor.load_state_dict(nets(0.0, 4.0)[0].state_dict())
-    assert not unit_actor.module.unit_box and (unit_actor.module(obs, goal) >= 0).all()
+    x = norm.observation(obs), norm.goal(goal)
+    q = critic.module(obs, goal, a)
+    torch.testing.assert_close(q, critic.module.mlp(torch.cat([*x, a / 4], -1)))  # by |high|
+
+
+def test_ddpg_loss_is_a_pure_function_of_the_networks():
+    """The two halves on hand-made networks: the TD target is ``clip(r + γ Q′)``, zero past a
+    terminal state; the actor half is ``−Q + l2`` and its penalty reads the action box."""
+    from torchrl_goalmap.objectives.ddpg import Networks
+
+    x = torch.zeros(4, 2)
+    nets = Networks(
+        actor=lambda x: torch.full((x.shape[0], 1), 0.5, requires_grad=True),
+        critic=lambda x, a: torch.full((x.shape[0], 1), -2.0, requires_grad=True),
+        frozen_critic=lambda x, a: torch.full((x.shape[0], 1), -3.0),
+        target_actor=lambda x: torch.zeros(x.shape[0], 1),
+        target_critic=lambda x, a: torch.full((x.shape[0], 1), -40.0),
+    )
+    reward = torch.tensor([[-1.0], [0.0], [-1.0], [0.0]])
+    terminated = torch.tensor([[False], [False], [True], [True]])
+    terms = ddpg_loss(
+        nets, x, torch.zeros(4, 1), x, reward, terminated,
+        gamma=0.5, clip=(-10.0, 0.0), action_l2=2.0, action_scale=torch.tensor([0.25]),
+    )  # fmt: skip
+    torch.testing.assert_close(terms.target_value, torch.tensor([-10.0, -10.0, -1.0, 0.0]))
+    torch.testing.assert_close(terms.pred_value, torch.full((4,), -2.0))
+    torch.testing.assert_close(terms.loss_value, torch.tensor((64 + 64 + 1 + 4) / 4))
+    torch.testing.assert_close(terms.action_l2, torch.tensor(4.0))  # (0.5 / 0.25)²
+    torch.testing.assert_close(terms.loss_actor, torch.tensor(3.0 + 2.0 * 4.0))
+    assert LOSS_TERMS == tuple(terms._fields)
 
 
 def test_other_actor_modules_take_torchrls_route(reach_env):
@@ -215,13 +226,12 @@ def test_other_actor_modules_take_torchrls_route(reach_env):
     actor.action_spec = reach_env.action_spec
     loss = GoalDDPGLoss(actor, agent.critic)
     batch = _batch(reach_env)
-    out, ref = loss(batch.clone()), loss.reference_forward(batch.clone())
-    torch.testing.assert_close(out["loss_actor"], ref["loss_actor"])
+    assert not loss.own_networks
+    out, ref = loss(batch.clone()), _torchrl_forward(loss)(batch.clone())
+    for term in LOSS_TERMS:
+        torch.testing.assert_close(out[term], ref[term])
     out["loss_actor"].backward()
     assert actor.module.net.weight.grad.abs().sum() > 0
-    # and the updater takes the same route: the terms are DDPGLoss.forward's
-    for term, value in zip(LOSS_TERMS, loss.loss_terms(batch.clone()), strict=True):
-        torch.testing.assert_close(value, ref[term])
 
     from torchrl_goalmap.training.policy import DDPGUpdater
 
@@ -230,67 +240,13 @@ def test_other_actor_modules_take_torchrls_route(reach_env):
     assert not torch.equal(actor.module.net.weight, before)
 
 
-def test_foreach_soft_update_is_torchrl_soft_update(reach_env):
-    """``ForeachSoftUpdate`` moves every target tensor exactly as TorchRL's ``SoftUpdate`` does,
-    step after step, leaves the buffers alone, follows ``load_state_dict`` (which writes the
-    targets in place) and keeps ``SoftUpdate``'s errors."""
-    torch.manual_seed(0)
-    agent, loss = _setup(reach_env)
-    torch.manual_seed(0)
-    ref_agent, ref_loss = _setup(reach_env)
-    ours, ref = ForeachSoftUpdate(loss, tau=0.05), SoftUpdate(ref_loss, tau=0.05)
-    for step in range(4):
-        for a, b in zip(
-            [*agent.actor.parameters(), *agent.critic.parameters()],
-            [*ref_agent.actor.parameters(), *ref_agent.critic.parameters()],
-            strict=True,
-        ):
-            with torch.no_grad():
-                noise = torch.randn_like(a)
-                a.add_(noise), b.add_(noise)
-        before = loss.target_value_network_params.clone()
-        ours.step(), ref.step()
-        for name in ("target_actor_network_params", "target_value_network_params"):
-            got, want = getattr(loss, name), getattr(ref_loss, name)
-            for key in want.keys(True, True):
-                assert torch.equal(got[key], want[key]), (step, name, key)
-        moved = [
-            k
-            for k in before.keys(True, True)
-            if not torch.equal(before[k], loss.target_value_network_params[k])
-        ]
-        assert moved and all("mlp" in str(k) for k in moved)  # the learned tensors, not buffers
-    loss.load_state_dict(
-        ref_loss.state_dict()
-        | {
-            k: torch.zeros_like(v)
-            for k, v in ref_loss.state_dict().items()
-            if k.startswith("target_") and v.is_floating_point() and "mlp" in k
-        }
-    )
-    ours.step()
-    online = loss.value_network_params
-    for key in online.keys(True, True):
-        if "mlp" in str(key):  # from zero, a twentieth of the way to the online tensors
-            torch.testing.assert_close(
-                loss.target_value_network_params[key], 0.05 * online[key].data
-            )
-    uninitialised = ForeachSoftUpdate(loss, tau=0.05)
-    uninitialised.initialized = False
-    with pytest.raises(Exception, match="initialized"):
-        uninitialised.step()
-    loss.target_value_network_params["module", "mlp", "0", "weight"].requires_grad_(True)
-    with pytest.raises(RuntimeError, match="part of a graph"):
-        ours.step()
-
-
-def test_fast_forward_follows_target_updates_and_loads(reach_env):
-    """The fast route's target networks track ``SoftUpdate`` steps and ``load_state_dict``, and
-    the loss's state dict holds no extra copies."""
+def test_forward_follows_target_updates_and_loads(reach_env):
+    """The target networks ``forward`` runs track ``SoftUpdate`` steps and ``load_state_dict``,
+    and the loss's state dict holds nothing beyond ``DDPGLoss``'s."""
     agent, loss = _setup(reach_env)
     batch = _batch(reach_env)
     keys_before = set(loss.state_dict())
-    loss(batch.clone())  # builds the fast route's target copies
+    loss(batch.clone())
     assert set(loss.state_dict()) == keys_before
     updater = SoftUpdate(loss, tau=0.5)
     saved = {k: v.clone() for k, v in loss.state_dict().items()}
@@ -299,11 +255,11 @@ def test_fast_forward_follows_target_updates_and_loads(reach_env):
             p.add_(0.1 * torch.randn_like(p))
     updater.step()
     torch.testing.assert_close(
-        loss(batch.clone())["target_value"], loss.reference_forward(batch.clone())["target_value"]
+        loss(batch.clone())["target_value"], _torchrl_forward(loss)(batch.clone())["target_value"]
     )
     loss.load_state_dict(saved)
     torch.testing.assert_close(
-        loss(batch.clone())["target_value"], loss.reference_forward(batch.clone())["target_value"]
+        loss(batch.clone())["target_value"], _torchrl_forward(loss)(batch.clone())["target_value"]
     )
 
 
@@ -402,15 +358,15 @@ def test_updater_refuses_a_state_of_other_networks(reach_env):
         target.load_state_dict(state)
 
 
-def test_renamed_keys_reach_the_direct_route_after_a_first_update(reach_env):
-    """``set_keys`` after the loss has run: the direct route reads the new reward key, as
+def test_renamed_keys_reach_forward_after_a_first_update(reach_env):
+    """``set_keys`` after the loss has run: ``forward`` reads the new reward key, as
     TorchRL's route does."""
     _, loss = _setup(reach_env)
     batch = _batch(reach_env)
     loss(batch.clone())
     batch["next", "bonus"] = torch.zeros(32, 1)  # reward 0 instead of -1: other targets
     loss.set_keys(reward="bonus")
-    fast, ref = loss(batch.clone()), loss.reference_forward(batch.clone())
+    fast, ref = loss(batch.clone()), _torchrl_forward(loss)(batch.clone())
     torch.testing.assert_close(fast["target_value"], ref["target_value"])
     loss.set_keys(reward="reward")
     assert not torch.allclose(loss(batch.clone())["target_value"], fast["target_value"])

@@ -43,8 +43,6 @@ class _ActorNet(nn.Module):
         # Constants of the action box, not learned; harmless in the target copy.
         self.register_buffer("action_scale", (action_high - action_low) / 2)
         self.register_buffer("action_bias", (action_high + action_low) / 2)
-        refresh_unit_box(self)
-        self.register_load_state_dict_post_hook(refresh_unit_box)
         # A plain GoalObsNormalizer stays a plain attribute, out of the parameters (normalizer.py);
         # a NormalizerSnapshot (an nn.Module) registers as a submodule, for collection workers.
         self.normalizer = normalizer
@@ -58,16 +56,10 @@ class _ActorNet(nn.Module):
 
     def from_input(self, x: torch.Tensor, hidden_dtype: torch.dtype | None = None) -> torch.Tensor:
         """The action from the normalised input ``x``; ``hidden_dtype``: see ``precision.py``."""
-        action = torch.tanh(mlp_forward(self.mlp, x, hidden_dtype))
-        # the unit box (Fetch's) skips two ops that would change nothing
-        return action if self.unit_box else action * self.action_scale + self.action_bias
-
-
-def refresh_unit_box(module: nn.Module, *_) -> None:
-    """Sets ``module.unit_box``: whether its action box is [-1, 1] (scale 1, bias 0, where it
-    has a bias). Run at construction and, as a post-hook, after each ``load_state_dict``."""
-    bias = getattr(module, "action_bias", None)
-    module.unit_box = bool((module.action_scale == 1).all() and (bias is None or (bias == 0).all()))
+        return (
+            torch.tanh(mlp_forward(self.mlp, x, hidden_dtype)) * self.action_scale
+            + self.action_bias
+        )
 
 
 class GoalConditionedActor(TensorDictModule):

@@ -11,7 +11,6 @@ from torch import nn
 from torchrl.modules import MLP
 
 from torchrl_goalmap import keys
-from torchrl_goalmap.modules.actor import refresh_unit_box
 from torchrl_goalmap.modules.normalizer import GoalObsNormalizer
 from torchrl_goalmap.modules.precision import mlp_forward
 
@@ -29,8 +28,6 @@ class _CriticNet(nn.Module):
             activation_kwargs={"inplace": True},
         )
         self.register_buffer("action_scale", action_scale)
-        refresh_unit_box(self)
-        self.register_load_state_dict_post_hook(refresh_unit_box)
         self.normalizer = normalizer  # plain attribute: see normalizer.py
 
     def forward(self, observation, goal, action) -> torch.Tensor:
@@ -42,8 +39,7 @@ class _CriticNet(nn.Module):
     ) -> torch.Tensor:
         """Q from the normalised (observation, goal) ``x`` (``_ActorNet.input``) and the action;
         ``hidden_dtype``: see ``precision.py``."""
-        action = action if self.unit_box else action / self.action_scale
-        return mlp_forward(self.mlp, torch.cat([x, action], -1), hidden_dtype)
+        return mlp_forward(self.mlp, torch.cat([x, action / self.action_scale], -1), hidden_dtype)
 
 
 class GoalConditionedCritic(TensorDictModule):

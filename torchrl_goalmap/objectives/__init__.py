@@ -1,5 +1,22 @@
-"""Losses: DDPG for goal-conditioned agents (TorchRL's ``DDPGLoss``) and its target update."""
+"""Losses: DDPG for goal-conditioned agents (TorchRL's ``DDPGLoss``), as a module and as the
+pure function it calls."""
 
-from torchrl_goalmap.objectives.ddpg import ForeachSoftUpdate, GoalDDPGLoss
+from torchrl_goalmap.objectives.ddpg import (
+    LOSS_TERMS,
+    GoalDDPGLoss,
+    LossTerms,
+    Networks,
+    actor_loss,
+    critic_loss,
+    ddpg_loss,
+)
 
-__all__ = ["ForeachSoftUpdate", "GoalDDPGLoss"]
+__all__ = [
+    "LOSS_TERMS",
+    "GoalDDPGLoss",
+    "LossTerms",
+    "Networks",
+    "actor_loss",
+    "critic_loss",
+    "ddpg_loss",
+]

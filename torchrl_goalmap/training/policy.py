@@ -119,7 +119,8 @@ class DDPGUpdater:
 
     def update(self, batch: TensorDict) -> dict[str, torch.Tensor]:
         """One update on ``batch``; its ``loss_actor`` and ``loss_value``, detached."""
-        loss_actor, loss_value = self.loss.update_losses(batch)
+        out = self.loss(batch)
+        loss_actor, loss_value = out["loss_actor"], out["loss_value"]
         # One backward over the sum is exact: each loss reaches only its own network's gradients
         # (the actor loss reads detached critic parameters, the critic loss a detached action).
         (loss_actor + loss_value).backward()
