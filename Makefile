@@ -30,7 +30,7 @@ lint: $(STAMP)
 # everything: lint, then every test (training, worker processes, the CLI in subprocesses), a
 # pytest-xdist worker per core, each test file on one worker (module fixtures are shared)
 test: lint
-	MUJOCO_GL=egl WANDB_MODE=offline $(BIN)/python -m pytest -q -n auto --dist loadfile
+	MUJOCO_GL=egl WANDB_MODE=offline $(BIN)/python -m pytest -q -n auto --dist loadfile --durations=15
 
 # the edit loop: no training, no worker processes
 test-fast: $(STAMP)

@@ -16,7 +16,6 @@ import time
 from collections.abc import Callable
 from pathlib import Path
 
-from _common import commit, machine
 from tensordict.nn import TensorDictSequential
 
 from torchrl_goalmap.collectors.episodes import run_episodes
@@ -25,6 +24,7 @@ from torchrl_goalmap.data.goal_pairs import goal_pairs
 from torchrl_goalmap.data.instructions import InstructionSet
 from torchrl_goalmap.envs import goal_box, make_env
 from torchrl_goalmap.modules.pipeline import instruction_pipeline
+from torchrl_goalmap.record import write_result
 from torchrl_goalmap.seeding import seed_everything
 from torchrl_goalmap.training.bc import evaluate_instruction_policy, record_expert, train_bc
 from torchrl_goalmap.training.distance import build_tuples, train_distance_head
@@ -62,11 +62,7 @@ class Results:
         ]
 
     def save(self) -> None:
-        self.data["commit"], self.data["machine"] = commit(), machine()
-        self.path.parent.mkdir(parents=True, exist_ok=True)
-        tmp = self.path.with_suffix(".tmp")
-        tmp.write_text(json.dumps(self.data, indent=2))
-        tmp.replace(self.path)
+        write_result(self.path, self.data)
 
 
 def recipe_for(task: str, seed: int, overrides=()) -> Recipe:

@@ -30,24 +30,27 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt
 from _common import RESULTS, commit, write_json
 
-# run in the tree's own interpreter session: the recipe's training with evaluation and the
-# goal-pairs collection off, the policy trained (not the zoo's), one JSON line out
+# run in the tree's own interpreter session: the recipe's training, the policy trained (not the
+# zoo's), one JSON line out: the training clock at each (one-episode) evaluation, which the
+# clock does not count
 _RUN = """
 import json, sys
 from torchrl_goalmap.config import load_recipe
 from torchrl_goalmap.training.policy import train_policy
-recipe = load_recipe(sys.argv[1], sys.argv[2:])
-result = train_policy(recipe, progress=False)
-print(json.dumps({"env_steps": result.env_steps, "wall_s": result.wall_time_s}))
+if __name__ == "__main__":
+    result = train_policy(load_recipe(sys.argv[1], sys.argv[2:]), progress=False)
+    print(json.dumps([(e["env_steps"], e["wall_s"]) for e in result.evals]))
 """
 
 
-def run_tree(tree: Path, recipe: str, frames: int, overrides: list[str]) -> dict:
-    """One training run of ``recipe`` with the package imported from ``tree``."""
+def run_tree(tree: Path, recipe: str, frames: int, warmup: int, overrides: list[str]) -> dict:
+    """One training run of ``recipe`` with the package imported from ``tree``: env steps/s
+    from the end of the first ``warmup`` frames (worker start-up, the first resets, a buffer
+    smaller than a batch) to the end of the run."""
     args = [
         "policy.source=train",
         f"collector.total_frames={frames}",
-        "evaluation.every_frames=0",
+        f"evaluation.every_frames={warmup}",
         "evaluation.train_episodes=1",
         "evaluation.goal_pairs_episodes=0",
         "checkpoint.every_frames=0",
@@ -63,9 +66,9 @@ def run_tree(tree: Path, recipe: str, frames: int, overrides: list[str]) -> dict
     )
     if out.returncode != 0:
         raise RuntimeError(f"training in {tree} failed:\n{out.stderr[-2000:]}")
-    record = json.loads(out.stdout.strip().splitlines()[-1])
-    record["steps_per_s"] = record["env_steps"] / record["wall_s"]
-    return record
+    clock = json.loads(out.stdout.strip().splitlines()[-1])
+    (steps0, wall0), (steps1, wall1) = clock[0], clock[-1]
+    return {"clock": clock, "steps_per_s": (steps1 - steps0) / (wall1 - wall0)}
 
 
 def plot(result: dict, path: Path) -> None:
@@ -94,6 +97,9 @@ def main(argv=None) -> int:
     )
     parser.add_argument("--recipe", default="recipes/fetch_push.yaml")
     parser.add_argument("--frames", type=int, default=4000)
+    parser.add_argument(
+        "--warmup-frames", type=int, default=1000, help="not timed: start-up and a first fill"
+    )
     parser.add_argument("--rounds", type=int, default=3)
     parser.add_argument("--out-name", default="training_speed")
     parser.add_argument("overrides", nargs="*", help="recipe overrides, key=value")
@@ -115,7 +121,12 @@ def main(argv=None) -> int:
     rounds = []
     for i in range(args.rounds):
         order = list(trees) if i % 2 == 0 else list(trees)[::-1]
-        rounds.append({n: run_tree(trees[n], recipe, args.frames, args.overrides) for n in order})
+        rounds.append(
+            {
+                n: run_tree(trees[n], recipe, args.frames, args.warmup_frames, args.overrides)
+                for n in order
+            }
+        )
         print(json.dumps({n: round(r["steps_per_s"], 1) for n, r in rounds[-1].items()}))
     first = next(iter(trees))
     from torchrl_goalmap.record import cpu_model
@@ -125,6 +136,7 @@ def main(argv=None) -> int:
         + " ".join(sys.argv[1:] if argv is None else argv),
         "recipe": args.recipe,
         "frames": args.frames,
+        "warmup_frames": args.warmup_frames,
         "overrides": args.overrides,
         "trees": {n: {"path": str(p), "commit": commit(p)} for n, p in trees.items()},
         "machine_cpu": cpu_model(),

@@ -19,7 +19,7 @@ import sys
 from importlib.metadata import version
 from pathlib import Path
 
-from _common import RESULTS, commit, machine
+from _common import RESULTS, commit, machine, write_result
 
 from torchrl_goalmap.assets import zoo_index
 from torchrl_goalmap.run_files import CHECKPOINT_DIR, POLICY_FILE, STAGES_FILE
@@ -72,8 +72,7 @@ def main(argv=None) -> int:
         }
         print(task, results["entries"][task]["reproduced_success_rate"], flush=True)
     results["command"] = "python benchmarks/zoo_reproduce.py " + " ".join(sys.argv[1:])
-    RESULTS.mkdir(parents=True, exist_ok=True)
-    path.write_text(json.dumps(results, indent=2))
+    write_result(path, results)
     print(path)
     return 0
 

@@ -47,6 +47,8 @@ def test_adapt_retrains_the_head_and_counts_refusals(tmp_path):
     )
     s = json.loads((out / "summary.json").read_text())
     for key in (
+        "commit",
+        "machine",
         "success_rate",
         "oracle_success_rate",
         "goal_error_m",
@@ -63,6 +65,34 @@ def test_adapt_retrains_the_head_and_counts_refusals(tmp_path):
         rows["far left high"]
     )
     assert not (out / "policy.pt").exists(), "the policy is reused, not retrained"
+
+
+@pytest.mark.slow
+def test_adapt_refuses_an_encodable_instruction_by_the_planners_threshold(tmp_path):
+    """A code far outside the demonstrated ones is encoded and planned, but its planned distance
+    is above the calibrated threshold: refused. With ``planner.refusal=false`` the same line is
+    followed, so the threshold, not the vocabulary, refused it."""
+    demos = Path(__file__).parents[1] / "torchrl_goalmap" / "assets" / "demonstrations"
+    test_lines = (demos / "fetch_reach_codes_test.jsonl").read_text().splitlines()[:2]
+    far = [40.0, -40.0, 40.0]
+    evaluation = tmp_path / "eval.jsonl"
+    evaluation.write_text("\n".join([*test_lines, json.dumps({"instruction": far, "goal": None})]))
+    recipe = str(Path(__file__).parents[1] / "recipes" / "fetch_reach.yaml")
+    rows = {}
+    for refusal in ("true", "false"):
+        out = tmp_path / refusal
+        args = ["adapt", recipe, "distance.steps=300", f"planner.refusal={refusal}"]
+        args += ["--demos", str(demos / "fetch_reach_codes_train.jsonl")]
+        args += ["--eval", str(evaluation), "--out", str(out), "--no-leave-one-out"]
+        assert main(args) == 0
+        s = json.loads((out / "summary.json").read_text())
+        (row,) = [r for r in s["per_instruction"] if r["instruction"] == far]
+        rows[refusal] = (row, s)
+    row, s = rows["true"]
+    assert "chosen_goal" in row, "encoded and planned, not refused for its vocabulary"
+    assert row["understood"] is False and row["predicted_distance"] > s["refusal_threshold"]
+    assert s["rejected"]["out_of_domain"] == 1 and s["rejected"]["valid"] == 0
+    assert rows["false"][0]["understood"] is True
 
 
 @pytest.mark.slow

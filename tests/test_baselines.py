@@ -159,6 +159,8 @@ def test_baseline_cli_writes_evaluates_summary_fields(tmp_path):
     )
     summary = json.loads((out / "summary.json").read_text())
     assert {
+        "commit",
+        "machine",
         "task",
         "env_steps",
         "wall_time_s",

@@ -202,3 +202,20 @@ def test_update_pairs_times_every_variant_and_reports_ratios_to_plain(monkeypatc
             row["ms"][name]["min"] / row["ms"]["plain_torch_as_goalmap"]["min"]
         )
     assert (tmp_path / "update_pairs.png").exists()
+
+
+def test_result_files_say_what_made_them(tmp_path):
+    """``record.write_result``: the commit (``-dirty`` when the checkout differs), the library
+    version and the machine lead the file; a payload read back from an earlier write does not
+    keep that write's provenance."""
+    import json
+
+    from torchrl_goalmap import record
+
+    path = record.write_result(tmp_path / "r.json", {"commit": "stale", "figure": 1.5})
+    data = json.loads(path.read_text())
+    assert list(data)[:3] == ["commit", "library", "machine"]
+    assert data["commit"] == record.commit() and data["commit"] != "stale"
+    assert data["machine"]["cpu_model"] == record.cpu_model() and data["figure"] == 1.5
+    assert record.commit(tmp_path) == "unknown"  # outside a checkout
+    assert not list(tmp_path.glob("*.tmp"))

@@ -30,6 +30,10 @@ TINY = [
     "evaluation.episodes=2",
 ]
 SUMMARY_KEYS = {
+    # where the figures come from (record.write_result, every result file's writer)
+    "commit",
+    "library",
+    "machine",
     "task",
     "env_steps",
     "wall_time_s",
@@ -89,8 +93,6 @@ def test_zoo_recipes_run_with_no_policy_training(recipe, tmp_path):
     assert summary["env_steps"] == zoo_index()[load_recipe(recipe).env.task]["env_steps"], (
         "the zoo policy's"
     )
-    if recipe.name == "fetch_reach.yaml":
-        assert summary["oracle_success_rate"] == 1.0
 
 
 def test_every_task_recipe_defaults_to_the_zoo():

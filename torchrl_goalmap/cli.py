@@ -25,6 +25,7 @@ import time
 from pathlib import Path
 
 from torchrl_goalmap.errors import GoalmapError, TrainingStopped
+from torchrl_goalmap.record import write_result
 
 COMMANDS = ("train-policy", "train-distance", "evaluate", "run")
 
@@ -160,7 +161,7 @@ def _main(argv) -> int:
         results = evaluate_zoo(args.tasks, args.episodes)
         out = Path(args.out) if args.out else Path("runs") / f"zoo-{time.strftime('%Y%m%d-%H%M%S')}"
         out.mkdir(parents=True, exist_ok=True)
-        (out / "summary.json").write_text(json.dumps(results, indent=2))
+        write_result(out / "summary.json", results)
         for task, r in results.items():
             print(
                 f"{task}: success {r['success_rate']:.3f} over {r['episodes']} episodes "

@@ -1,9 +1,13 @@
-"""Metrics loggers: TorchRL's CSVLogger by default, wandb (offline) when the recipe selects it."""
+"""What a run leaves behind: result files that say where they come from, metrics loggers
+(TorchRL's CSVLogger by default, wandb offline or TensorBoard when the recipe selects one), videos.
+"""
 
 from __future__ import annotations
 
+import json
 import os
 import platform
+import subprocess
 from functools import cache
 from pathlib import Path
 
@@ -27,6 +31,77 @@ def cpu_model() -> str:
     except OSError:
         pass
     return platform.processor() or platform.machine()
+
+
+def commit(cwd: str | Path | None = None) -> str:
+    """The short commit of ``cwd``'s git checkout (default: this package's), ``-dirty`` when a
+    tracked file differs from it; ``unknown`` outside a checkout (an installed wheel). Files
+    under ``benchmarks/results/`` do not count: benchmarks rewrite them as they run, and they are
+    not the code measured."""
+    cwd = Path(__file__).parent if cwd is None else Path(cwd)
+    try:
+        sha = subprocess.run(
+            ["git", "rev-parse", "--short", "HEAD"],
+            capture_output=True,
+            text=True,
+            cwd=cwd,
+            check=True,
+        ).stdout.strip()
+        dirty = subprocess.run(
+            [
+                "git",
+                "status",
+                "--porcelain",
+                "--untracked-files=no",
+                "--",
+                ":(top)",
+                ":(top,exclude)benchmarks/results",
+            ],
+            capture_output=True,
+            text=True,
+            cwd=cwd,
+        ).stdout.strip()
+        return sha + ("-dirty" if dirty else "")
+    except (OSError, subprocess.CalledProcessError):
+        return "unknown"
+
+
+def machine() -> dict:
+    """The machine a figure was measured on."""
+    import torch
+
+    return {
+        "platform": platform.platform(),
+        "processor": platform.processor() or platform.machine(),
+        "cpu_model": cpu_model(),
+        "cpus": os.cpu_count(),
+        "torch": torch.__version__,
+        "torch_threads": torch.get_num_threads(),
+    }
+
+
+def write_result(path: str | Path, payload: dict) -> Path:
+    """``payload`` as a JSON file, led by the commit (``-dirty`` when the checkout differs from
+    it), the library's version and the machine: every result file — the CLI's summaries and
+    the benchmarks' results — is written here, so each says what made it."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    record = {"commit": commit(), "library": library_version(), "machine": machine()}
+    # a payload read back from an earlier write carries that write's provenance: this one's wins
+    record.update((k, v) for k, v in payload.items() if k not in record)
+    tmp = path.with_name(path.name + ".tmp")  # a stop mid-write leaves the last whole file
+    tmp.write_text(json.dumps(record, indent=2))
+    tmp.replace(path)
+    return path
+
+
+def library_version() -> str:
+    from importlib.metadata import PackageNotFoundError, version
+
+    try:
+        return version("torchrl-goalmap")
+    except PackageNotFoundError:
+        return "unknown"
 
 
 class _NoLogger:

@@ -108,13 +108,14 @@ def load_policy(path: str | Path, env, task: str) -> tuple[GoalAgent, dict]:
     return agent, state.get("info", {})
 
 
+def policy_info(path: str | Path) -> dict:
+    """What a policy file records of its training (env steps, success, action frame …)."""
+    return checkpoint.load(path, checkpoint.POLICY_FORMAT).get("info", {})
+
+
 def policy_action_frame(path: str | Path) -> str:
     """The action frame (``env.action_frame``) a policy file was trained in."""
-    return (
-        checkpoint.load(path, checkpoint.POLICY_FORMAT)
-        .get("info", {})
-        .get("action_frame", "identity")
-    )
+    return policy_info(path).get("action_frame", "identity")
 
 
 def check_action_frame(path: str | Path, frame: str) -> None:

@@ -8,13 +8,14 @@ HER paper adds two things this subclass adds:
   the clip stops early over-estimation from feeding on itself;
 * an L2 penalty on the actions (scaled to [-1, 1]), coefficient 1.0, in the actor loss.
 
-The losses themselves are :func:`ddpg_loss`, a pure function of the networks' outputs with two
-named halves, :func:`critic_loss` and :func:`actor_loss`. ``GoalDDPGLoss.forward`` runs this
-package's actor and critic on the batch's tensors and calls it: each state normalised once for
-both networks, the target networks run with the target parameters swapped in (``to_module``,
-as ``DDPGLoss`` does). That skips ``DDPGLoss.forward``'s TensorDict selections and copies,
-which cost more than 2 % of the FetchPush recipe's training env steps/s
-(``benchmarks/training_speed.py``). Other networks — a user's own actor for a new action space —
+The losses themselves are :func:`ddpg_loss`, a pure function of the four networks (as
+functions of the normalised state) and the batch's tensors, with two named halves,
+:func:`critic_loss` and :func:`actor_loss`. ``GoalDDPGLoss.forward`` calls it on this package's
+actor and critic: each state normalised once for both networks, the target networks run with
+the target parameters swapped in (``to_module``, as ``DDPGLoss`` does). That skips
+``DDPGLoss.forward``'s TensorDict selections and copies, which move the FetchPush recipe's
+training env steps/s by more than the library's 2 % line (``benchmarks/training_speed.py``;
+figures in benchmarks/README.md). Other networks — a user's own actor for a new action space —
 take ``DDPGLoss.forward`` itself, with the same clip and penalty.
 """
 

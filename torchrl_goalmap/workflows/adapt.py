@@ -8,7 +8,6 @@ env's real goal; a line whose goal is ``null`` should be refused (``understood=F
 
 from __future__ import annotations
 
-import json
 import statistics
 import time
 from pathlib import Path
@@ -23,11 +22,12 @@ from torchrl_goalmap.data.instructions import (
     read_eval_lines,
 )
 from torchrl_goalmap.modules.agent import check_action_frame
+from torchrl_goalmap.record import write_result
 from torchrl_goalmap.run_files import SUMMARY_FILE
 from torchrl_goalmap.seeding import seed_everything
 from torchrl_goalmap.workflows.common import (
     calibrated_threshold,
-    evaluate_instructions,
+    evaluate_lines,
     fit_distance_head,
     plan_instructions,
     policy_files,
@@ -72,18 +72,17 @@ def adapt(
         summary["leave_one_out"] = leave_one_out(recipe, train_set, pairs_file)
     if eval_path is not None:
         summary.update(
-            evaluate_instructions(
+            evaluate_lines(
                 recipe,
                 train_set,
-                head,
-                threshold,
+                recipe_planner(recipe, head, threshold),
                 policy_file,
                 read_eval_lines(eval_path),
                 episodes_per_instruction,
             )
         )
     out_dir.mkdir(parents=True, exist_ok=True)
-    (out_dir / SUMMARY_FILE).write_text(json.dumps(summary, indent=2))
+    write_result(out_dir / SUMMARY_FILE, summary)
     return summary
 
 

@@ -14,7 +14,6 @@ clone's ceiling) and ``None`` for ``rl``, which has no goal to be handed; ``goal
 
 from __future__ import annotations
 
-import json
 import time
 from pathlib import Path
 
@@ -22,6 +21,7 @@ from tensordict.nn import TensorDictSequential
 
 from torchrl_goalmap.config import Recipe
 from torchrl_goalmap.data.instructions import load_instructions
+from torchrl_goalmap.record import write_result
 from torchrl_goalmap.run_files import SUMMARY_FILE
 from torchrl_goalmap.seeding import seed_everything
 from torchrl_goalmap.training.bc import evaluate_instruction_policy, record_expert, train_bc
@@ -63,5 +63,5 @@ def run_baseline(recipe: Recipe, run_dir: Path | None, *, progress: bool = True)
     }
     if run_dir is not None:
         Path(run_dir).mkdir(parents=True, exist_ok=True)
-        (Path(run_dir) / SUMMARY_FILE).write_text(json.dumps(summary, indent=2))
+        write_result(Path(run_dir) / SUMMARY_FILE, summary)
     return summary

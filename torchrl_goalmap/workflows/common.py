@@ -13,7 +13,7 @@ from tensordict import TensorDict
 
 from torchrl_goalmap import keys
 from torchrl_goalmap.assets import zoo_goal_pairs_path, zoo_path
-from torchrl_goalmap.collectors.episodes import run_episodes
+from torchrl_goalmap.collectors.episodes import episode_metrics, run_episodes
 from torchrl_goalmap.config import Recipe
 from torchrl_goalmap.data.goal_pairs import load_goal_pairs
 from torchrl_goalmap.data.instructions import InstructionSet
@@ -110,64 +110,125 @@ def plan_instructions(
 
 
 def evaluate_instructions(
-    recipe,
-    train_set: InstructionSet,
-    head,
-    threshold,
+    recipe: Recipe,
+    instructions: InstructionSet,
+    planner: CEMGoalPlanner,
     policy_file,
-    lines,
+    episodes: int,
+    *,
+    seed: int,
+    oracle: bool = True,
+    render_episodes: int = 0,
+) -> dict:
+    """The pipeline follows ``instructions`` (each with its demonstrated g*, the env's real goal)
+    for ``episodes`` deterministic episodes, instruction ``i`` in episodes ``i, i + n, …``;
+    with ``oracle``, the same actor given g* follows them on the same seeds.
+
+    Returns the success rate (the env's own, the final step's), the mean planned-goal error
+    ‖ĝ − g*‖, ``per_instruction`` rows (its episodes' success rate and goal error, and the plan,
+    the planner's verdict and the goal reached in its first episode), and with
+    ``render_episodes`` the first episodes' frames under ``"frames"``. ``evaluate``, ``adapt``
+    and ``follow`` all follow instructions through this one loop.
+    """
+    task = recipe.env.task
+    env_kwargs = dict(
+        instructions=instructions,
+        instruction_order="cycle",
+        action_frame=recipe.env.action_frame,
+        render_mode="rgb_array" if render_episodes else None,
+    )
+    env = make_env(task, seed=seed, **env_kwargs)
+    agent, _ = load_policy(policy_file, env, task)
+    frames: list = []
+    gym_env = env.base_env._env
+
+    def render(*_):
+        if len(rollouts) < render_episodes:
+            frames.append(gym_env.render())
+
+    pipeline = instruction_pipeline(instructions.make_encoder(), planner, agent.actor)
+    rollouts: list = []
+    gym_env.restart_cycle()  # instruction i in episode i: building the env reset it once
+    for _ in range(episodes):  # one at a time: the render callback knows the episode
+        rollouts.extend(
+            run_episodes(env, pipeline, 1, callback=render if render_episodes else None)
+        )
+    env.close()
+    result = episode_metrics(rollouts)
+    n = len(instructions)
+    rows = []
+    for i in range(min(n, episodes)):
+        mine = rollouts[i::n]
+        first = mine[0]
+        rows.append(
+            {
+                "instruction": instructions.instructions[i],
+                "target_goal": instructions.goals[i].tolist(),
+                "chosen_goal": first[keys.GOAL][0].tolist(),
+                "predicted_distance": first[keys.DISTANCE][0].item(),
+                "understood": bool(first[keys.UNDERSTOOD][0].item()),
+                "reached_goal": first["next", keys.ACHIEVED_GOAL][-1].tolist(),
+                **episode_metrics(mine),
+            }
+        )
+    result["per_instruction"] = rows
+    if oracle:
+        oracle_env = make_env(task, seed=seed, **env_kwargs)
+        oracle_env.base_env._env.restart_cycle()
+        given = run_episodes(oracle_env, oracle_pipeline(agent.actor), episodes)
+        oracle_env.close()
+        result["oracle_success_rate"] = episode_metrics(given)["success_rate"]
+        result["oracle_per_instruction"] = [
+            episode_metrics(given[i::n])["success_rate"] for i in range(min(n, episodes))
+        ]
+    if render_episodes:
+        result["frames"] = frames
+    return result
+
+
+def evaluate_lines(
+    recipe: Recipe,
+    train_set: InstructionSet,
+    planner: CEMGoalPlanner,
+    policy_file,
+    lines: list,
     episodes_per_instruction: int,
 ) -> dict:
-    task = recipe.env.task
-    planner = recipe_planner(recipe, head, threshold)
+    """An evaluation file's lines ``(instruction, g* or None)``, encoded like ``train_set``: each
+    line is planned; the lines with a goal are followed (:func:`evaluate_instructions`); those
+    without one should be refused. A line planned but refused, or that cannot be encoded,
+    counts as a failure."""
     rows = plan_instructions(train_set, planner, [instruction for instruction, _ in lines])
     follow, refuse = [], []
     for row, (_, goal) in zip(rows, lines, strict=True):
         row["goal"] = goal
         (follow if goal is not None else refuse).append(row)
-
     to_run = [r for r in follow if train_set.understands(r["instruction"])]
-    success_by_row = {}
-    oracle = []
+    oracle = None
     if to_run:
         subset = train_set.subset([r["instruction"] for r in to_run], [r["goal"] for r in to_run])
-        for name, pipeline_of in (("pipeline", "instruction"), ("oracle", "oracle")):
-            env = make_env(
-                task,
-                seed=recipe.seed + 30_000,
-                instructions=subset,
-                instruction_order="cycle",
-                action_frame=recipe.env.action_frame,
-            )
-            agent, _ = load_policy(policy_file, env, task)
-            pipe = (
-                instruction_pipeline(subset.make_encoder(), planner, agent.actor)
-                if pipeline_of == "instruction"
-                else oracle_pipeline(agent.actor)
-            )
-            env.base_env._env.restart_cycle()  # line i ↔ episode i (mod the number of lines)
-            rollouts = run_episodes(env, pipe, len(to_run) * episodes_per_instruction)
-            env.close()
-            for i, td in enumerate(rollouts):
-                ok = bool(td["next", keys.SUCCESS][-1].item())
-                if name == "pipeline":
-                    success_by_row.setdefault(i % len(to_run), []).append(ok)
-                else:
-                    oracle.append(ok)
-    for i, r in enumerate(to_run):
-        r["success"] = sum(success_by_row[i]) / len(success_by_row[i]) if r["understood"] else 0.0
+        run = evaluate_instructions(
+            recipe,
+            subset,
+            planner,
+            policy_file,
+            len(to_run) * episodes_per_instruction,
+            seed=recipe.seed + 30_000,
+        )
+        oracle = run["oracle_success_rate"]
+        for r, ran in zip(to_run, run["per_instruction"], strict=True):
+            r["success"] = ran["success_rate"] if r["understood"] else 0.0
     for r in follow:
         r.setdefault("success", 0.0)
-    n_follow = max(len(follow), 1)
     errors = [
         torch.tensor(r["chosen_goal"]).sub(torch.tensor(r["goal"])).norm().item()
         for r in follow
         if "chosen_goal" in r
     ]
     return {
-        "success_rate": sum(r["success"] for r in follow) / n_follow,
+        "success_rate": sum(r["success"] for r in follow) / max(len(follow), 1),
         # the oracle follows the same lines (those the vocabulary can encode) given g*
-        "oracle_success_rate": sum(oracle) / max(len(oracle), 1),
+        "oracle_success_rate": oracle if oracle is not None else 0.0,
         "goal_error_m": sum(errors) / len(errors) if errors else None,
         "rejected": {
             "out_of_domain": sum(not r["understood"] for r in refuse),

@@ -7,21 +7,19 @@ import math
 from pathlib import Path
 
 import torch
-from torchrl.envs.utils import ExplorationType, set_exploration_type
 
-from torchrl_goalmap import keys
 from torchrl_goalmap.config import Recipe
 from torchrl_goalmap.data.instructions import load_instructions
-from torchrl_goalmap.envs import goal_box, make_env
+from torchrl_goalmap.envs import goal_box
 from torchrl_goalmap.errors import DemonstrationsError
-from torchrl_goalmap.modules.agent import check_action_frame, load_policy
+from torchrl_goalmap.modules.agent import check_action_frame
 from torchrl_goalmap.modules.distance_head import load_distance_head
-from torchrl_goalmap.modules.pipeline import instruction_pipeline
 from torchrl_goalmap.record import write_video
 from torchrl_goalmap.run_files import DISTANCE_FILE, POLICY_FILE
 from torchrl_goalmap.seeding import seed_everything
 from torchrl_goalmap.workflows.common import (
     calibrated_threshold,
+    evaluate_instructions,
     fit_distance_head,
     policy_files,
     recipe_planner,
@@ -92,42 +90,29 @@ def follow(
     planner = recipe_planner(recipe, head, calibrated_threshold(recipe, head, demos))
     known = [i for i, c in enumerate(demos.instructions) if c == instruction]
     target = demos.goals[known[0]] if known else None
+    # an instruction without a demonstration has no g*: the env's goal is a placeholder, and
+    # success is reaching the chosen goal
     single = demos.subset(
         [instruction], [(target if target is not None else goal_box(task)[0]).tolist()]
     )
-    env = make_env(
-        task,
-        seed=recipe.seed,
-        instructions=single,
-        render_mode="rgb_array" if video else None,
-        action_frame=recipe.env.action_frame,
-    )
-    agent, _ = load_policy(policy_file, env, task)
-    pipe = instruction_pipeline(single.make_encoder(), planner, agent.actor)
-    frames = []
-    gym_env = env.base_env._env
-    with set_exploration_type(ExplorationType.DETERMINISTIC), torch.no_grad():
-        td = env.rollout(
-            50,
-            pipe,
-            break_when_any_done=True,
-            callback=(lambda *_: frames.append(gym_env.render())) if video else None,
-        )
-    chosen = td[keys.GOAL][0]
-    reached = td["next", keys.ACHIEVED_GOAL][-1]
+    run = evaluate_instructions(
+        recipe, single, planner, policy_file, 1, seed=recipe.seed, oracle=False,
+        render_episodes=1 if video else 0,
+    )  # fmt: skip
+    (row,) = run["per_instruction"]
+    chosen, reached = torch.tensor(row["chosen_goal"]), torch.tensor(row["reached_goal"])
     result = {
         "instruction": instruction,
-        "chosen_goal": chosen.tolist(),
-        "predicted_distance": td[keys.DISTANCE][0].item(),
-        "understood": bool(td[keys.UNDERSTOOD][0].item()),
-        "reached_goal": reached.tolist(),
+        "chosen_goal": row["chosen_goal"],
+        "predicted_distance": row["predicted_distance"],
+        "understood": row["understood"],
+        "reached_goal": row["reached_goal"],
         "target_goal": None if target is None else target.tolist(),
-        "success": bool(td["next", keys.SUCCESS][-1].item())
+        "success": bool(row["success_rate"] == 1.0)
         if target is not None
         else bool((reached - chosen).norm() < 0.05),
     }
-    env.close()
     if video:
-        write_video(video, frames)
+        write_video(video, run["frames"])
         result["video"] = video
     return result

@@ -12,17 +12,13 @@ from pathlib import Path
 
 import yaml
 
-from torchrl_goalmap import keys
 from torchrl_goalmap.assets import zoo_entry, zoo_goal_pairs_path, zoo_path
-from torchrl_goalmap.collectors.episodes import episode_metrics, run_episodes
 from torchrl_goalmap.config import Recipe, recipe_to_dict
-from torchrl_goalmap.data.instructions import InstructionSet, load_instructions
-from torchrl_goalmap.envs import make_env
+from torchrl_goalmap.data.instructions import load_instructions
 from torchrl_goalmap.errors import CheckpointError, ConfigError
-from torchrl_goalmap.modules.agent import check_action_frame, load_policy
+from torchrl_goalmap.modules.agent import check_action_frame, policy_info
 from torchrl_goalmap.modules.distance_head import load_distance_head, save_distance_head
-from torchrl_goalmap.modules.pipeline import instruction_pipeline, oracle_pipeline
-from torchrl_goalmap.record import log_video, make_logger, write_video
+from torchrl_goalmap.record import log_video, make_logger, write_result, write_video
 from torchrl_goalmap.run_files import (
     DISTANCE_FILE,
     GOAL_PAIRS_FILE,
@@ -36,6 +32,7 @@ from torchrl_goalmap.seeding import seed_everything
 from torchrl_goalmap.training.policy import train_policy
 from torchrl_goalmap.workflows.common import (
     calibrated_threshold,
+    evaluate_instructions,
     fit_distance_head,
     recipe_planner,
 )
@@ -160,51 +157,6 @@ def stage_train_distance(recipe: Recipe, run_dir: Path) -> dict:
     return figures
 
 
-def _render_pipeline(recipe, instructions, pipeline, run_dir: Path, video: str) -> None:
-    env = make_env(
-        recipe.env.task,
-        seed=recipe.seed + 20_000,
-        instructions=instructions,
-        instruction_order="cycle",
-        action_frame=recipe.env.action_frame,
-        render_mode="rgb_array",
-    )
-    gym_env = env.base_env._env
-    frames: list = []
-    run_episodes(
-        env,
-        pipeline,
-        min(len(instructions), 8),
-        callback=lambda *_: frames.append(gym_env.render()),
-    )
-    env.close()
-    write_video(video, frames)
-    logger = make_logger(recipe.logger.backend, run_dir, "evaluate", recipe.logger.project)
-    log_video(logger, "eval/pipeline", frames)
-
-
-def _per_instruction(rollouts, instructions: InstructionSet) -> list[dict]:
-    rows: dict[int, list] = {}
-    for td in rollouts:
-        code = td[keys.INSTRUCTION][0]
-        match = (instructions.codes == code).all(-1).nonzero()
-        index = int(match[0, 0]) if len(match) else -1
-        rows.setdefault(index, []).append(td)
-    out = []
-    for index, tds in sorted(rows.items()):
-        m = episode_metrics(tds)
-        out.append(
-            {
-                "instruction": instructions.instructions[index] if index >= 0 else None,
-                "target_goal": instructions.goals[index].tolist() if index >= 0 else None,
-                "chosen_goal": tds[0][keys.GOAL][0].tolist(),
-                "predicted_distance": tds[0][keys.DISTANCE][0].item(),
-                **m,
-            }
-        )
-    return out
-
-
 def stage_evaluate(
     recipe: Recipe, run_dir: Path, distance_from: Path | None = None, video: str | None = None
 ) -> dict:
@@ -216,48 +168,41 @@ def stage_evaluate(
     seed_everything(recipe.seed)  # CEM samples from torch's generator
     task, episodes = recipe.env.task, recipe.evaluation.episodes
     instructions = load_instructions(recipe)
-    env = make_env(
-        task,
-        seed=recipe.seed + 20_000,
-        instructions=instructions,
-        instruction_order="cycle",
-        action_frame=recipe.env.action_frame,
-    )
-    agent, policy_info = load_policy(run_dir / POLICY_FILE, env, task)
+    policy_file = run_dir / POLICY_FILE
     head = load_distance_head(
         (distance_from or run_dir) / DISTANCE_FILE, instructions.embedding_dim
     )
     planner = recipe_planner(recipe, head, calibrated_threshold(recipe, head, instructions))
-    pipeline = instruction_pipeline(instructions.make_encoder(), planner, agent.actor)
-    rollouts = run_episodes(env, pipeline, episodes)
-    metrics = episode_metrics(rollouts)
-    if video:
-        _render_pipeline(recipe, instructions, pipeline, run_dir, video)
-    # The oracle: the same actor given g*, on the same instructions and seeds.
-    oracle_env = make_env(
-        task,
+    # the oracle: the same actor given g*, on the same instructions and seeds
+    metrics = evaluate_instructions(
+        recipe,
+        instructions,
+        planner,
+        policy_file,
+        episodes,
         seed=recipe.seed + 20_000,
-        instructions=instructions,
-        instruction_order="cycle",
-        action_frame=recipe.env.action_frame,
+        render_episodes=min(len(instructions), 8) if video else 0,
     )
-    oracle = episode_metrics(run_episodes(oracle_env, oracle_pipeline(agent.actor), episodes))
-    env.close()
-    oracle_env.close()
+    if video:
+        frames = metrics.pop("frames")
+        write_video(video, frames)
+        logger = make_logger(recipe.logger.backend, run_dir, "evaluate", recipe.logger.project)
+        log_video(logger, "eval/pipeline", frames)
+    info = policy_info(policy_file)
     _record_stage(run_dir, "evaluate", wall_time_s=time.perf_counter() - start)
     stages = _stages(run_dir)
     summary = {
         "task": task,
-        "env_steps": policy_info.get("env_steps"),
+        "env_steps": info.get("env_steps"),
         "wall_time_s": sum(s.get("wall_time_s", 0.0) for s in stages.values()),
         "success_rate": metrics["success_rate"],
-        "oracle_success_rate": oracle["success_rate"],
+        "oracle_success_rate": metrics["oracle_success_rate"],
         "goal_error_m": metrics["goal_error_m"],
         "refusal_threshold": planner.refusal_threshold,
         "episodes": metrics["episodes"],
         "instructions": len(instructions),
         "stages": stages,
-        "per_instruction": _per_instruction(rollouts, instructions),
+        "per_instruction": metrics["per_instruction"],
     }
-    (run_dir / SUMMARY_FILE).write_text(json.dumps(summary, indent=2))
+    write_result(run_dir / SUMMARY_FILE, summary)
     return summary
