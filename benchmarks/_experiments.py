@@ -24,7 +24,7 @@ from torchrl_goalmap.data.goal_pairs import goal_pairs
 from torchrl_goalmap.data.instructions import InstructionSet
 from torchrl_goalmap.envs import goal_box, make_env
 from torchrl_goalmap.modules.pipeline import instruction_pipeline
-from torchrl_goalmap.record import write_result
+from torchrl_goalmap.record import provenance, write_result
 from torchrl_goalmap.seeding import seed_everything
 from torchrl_goalmap.training.bc import evaluate_instruction_policy, record_expert, train_bc
 from torchrl_goalmap.training.distance import build_tuples, train_distance_head
@@ -62,6 +62,7 @@ class Results:
         ]
 
     def save(self) -> None:
+        self.data.update(provenance())
         write_result(self.path, self.data)
 
 

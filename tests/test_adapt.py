@@ -171,7 +171,7 @@ def test_leave_one_out_is_small_on_an_affine_set_and_large_on_a_contradictory_on
         demos = _coded(tmp_path / f"{name}.jsonl", goals.tolist(), codes.tolist())
         out = tmp_path / name
         assert (
-            main(["adapt", recipe, "distance.steps=600", "--demos", demos, "--out", str(out)]) == 0
+            main(["adapt", recipe, "distance.steps=200", "--demos", demos, "--out", str(out)]) == 0
         )
         results[name] = json.loads((out / "summary.json").read_text())["leave_one_out"]
     printed = capsys.readouterr().out

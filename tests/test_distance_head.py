@@ -49,7 +49,7 @@ def test_fits_a_synthetic_mapping():
         TensorDict({"asked_goal": asked, "reached_goal": reached}, [1000]),
         iset.make_encoder(),
     )
-    result = train_distance_head(tuples, LOW, HIGH, DistanceConfig(steps=3000), progress=False)
+    result = train_distance_head(tuples, LOW, HIGH, DistanceConfig(steps=1000), progress=False)
     assert result.final_loss < 1e-4
     emb = iset.make_encoder()(TensorDict({keys.INSTRUCTION: iset.codes}, [len(iset)]))
     goal, _ = CEMGoalPlanner(result.head, LOW, HIGH, iterations=15).plan(

@@ -86,13 +86,18 @@ def write_result(path: str | Path, payload: dict) -> Path:
     the benchmarks' results — is written here, so each says what made it."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    record = {"commit": commit(), "library": library_version(), "machine": machine()}
+    record = provenance()
     # a payload read back from an earlier write carries that write's provenance: this one's wins
     record.update((k, v) for k, v in payload.items() if k not in record)
     tmp = path.with_name(path.name + ".tmp")  # a stop mid-write leaves the last whole file
     tmp.write_text(json.dumps(record, indent=2))
     tmp.replace(path)
     return path
+
+
+def provenance() -> dict:
+    """What leads every result file: commit, library version, machine."""
+    return {"commit": commit(), "library": library_version(), "machine": machine()}
 
 
 def library_version() -> str:
