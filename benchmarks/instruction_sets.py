@@ -47,6 +47,7 @@ from torchrl_goalmap.collectors.episodes import run_episodes
 from torchrl_goalmap.data.instructions import load_instructions
 from torchrl_goalmap.envs import goal_box, make_env
 from torchrl_goalmap.modules.agent import load_policy
+from torchrl_goalmap.modules.distance_head import ridge_fit
 from torchrl_goalmap.modules.pipeline import instruction_pipeline, oracle_pipeline
 from torchrl_goalmap.seeding import seed_everything
 from torchrl_goalmap.workflows.common import (
@@ -136,12 +137,11 @@ def regressor(task: str, demos, test) -> dict | None:
     if demos.kind == "symbolic":
         predicted = demos.goals[test.codes.squeeze(-1)]
     else:
-        x, y = demos.codes.double(), demos.goals.double()
+        # the head's own scaling and fit (DistanceHead.fit_demonstrations), on the codes
+        x = demos.codes.double()
         mean, spread = x.mean(0), (x - x.mean(0)).pow(2).sum(-1).mean().sqrt().clamp_min(1e-6)
-        xs = (x - mean) / spread
-        ridge = 1e-4 * len(x) * torch.eye(x.shape[-1], dtype=x.dtype)
-        weight = torch.linalg.solve(xs.T @ xs + ridge, xs.T @ (y - y.mean(0)))
-        predicted = ((test.codes.double() - mean) / spread) @ weight + y.mean(0)
+        weight, bias = ridge_fit((x - mean) / spread, demos.goals)
+        predicted = ((test.codes.double() - mean) / spread) @ weight + bias
         low, high = goal_box(task)
         predicted = torch.max(torch.min(predicted, high.double()), low.double())
     error = (predicted.float() - test.goals).norm(dim=-1)

@@ -15,7 +15,11 @@ steps/s one learner absorbs at the recipe's updates per cycle, and so the number
 that saturates it, follow (``saturation``).
 
 Training: FetchReach from scratch, ``--seeds`` seeds, with the local path (the recipe's
-collector) and with ``collector.backend=ray`` (2 remote collectors); success against env steps.
+collector) and with ``collector.backend=ray`` (2 remote collectors), ``--train-overrides`` on
+both; success against env steps.
+
+``--parts collection`` or ``--parts training`` reruns one part and keeps the other's figures
+from the results file.
 
 Writes benchmarks/results/ray_collection.json and .png.
 """
@@ -23,6 +27,7 @@ Writes benchmarks/results/ray_collection.json and .png.
 from __future__ import annotations
 
 import argparse
+import json
 import os
 import statistics
 import sys
@@ -145,7 +150,24 @@ def main(argv=None) -> int:
     p.add_argument("--eval-episodes", type=int, default=50)
     p.add_argument("--target", type=float, default=0.95)
     p.add_argument("--out", type=Path, default=RESULTS / "ray_collection.json")
+    p.add_argument("--parts", default="collection,training", help="comma list of the parts to run")
+    p.add_argument(
+        "--train-overrides", nargs="*", default=[], help="recipe overrides of both training arms"
+    )
     a = p.parse_args(argv)
+    parts = set(a.parts.split(","))
+    if not parts or parts - {"collection", "training"}:
+        print(f"ray_collection: --parts {a.parts!r}; valid: collection, training", file=sys.stderr)
+        return 2
+    command = "python benchmarks/ray_collection.py " + " ".join(
+        sys.argv[1:] if argv is None else argv
+    )
+    result = json.loads(a.out.read_text()) if a.out.exists() else {}
+    for key in ("commit", "library", "machine"):
+        result.pop(key, None)
+    result.setdefault("commands", {})
+    if "command" in result:  # a file of both parts in one command
+        result["commands"].setdefault("collection", result.pop("command"))
 
     # One local cluster for every Ray variant, sized for the largest (4 logical CPUs on any
     # machine: Ray schedules by reservation, the OS shares the cores).
@@ -156,65 +178,82 @@ def main(argv=None) -> int:
         )
     )
 
-    rounds = []
-    for r in range(a.rounds):
-        order = list(VARIANTS) if r % 2 == 0 else list(reversed(VARIANTS))
-        rates = {name: collection_rate(a.task, VARIANTS[name], a.steps) for name in order}
-        rounds.append(rates)
-        print(f"round {r}: " + ", ".join(f"{k} {v:.0f}" for k, v in rates.items()), flush=True)
-    collection = {
-        name: {
-            "median_steps_per_s": statistics.median(x[name] for x in rounds),
-            "per_round": [x[name] for x in rounds],
+    if "collection" in parts:
+        rounds = []
+        for r in range(a.rounds):
+            order = list(VARIANTS) if r % 2 == 0 else list(reversed(VARIANTS))
+            rates = {name: collection_rate(a.task, VARIANTS[name], a.steps) for name in order}
+            rounds.append(rates)
+            print(f"round {r}: " + ", ".join(f"{k} {v:.0f}" for k, v in rates.items()), flush=True)
+        collection = {
+            name: {
+                "median_steps_per_s": statistics.median(x[name] for x in rounds),
+                "per_round": [x[name] for x in rounds],
+            }
+            for name in VARIANTS
         }
-        for name in VARIANTS
-    }
-    ratio = statistics.median(x["ray_2"] / x["local_multisync_2"] for x in rounds)
+        ratio = statistics.median(x["ray_2"] / x["local_multisync_2"] for x in rounds)
 
-    learner = learner_update_ms("FetchPush-v4", RECIPES / "fetch_push.yaml")
-    cycle_s = learner["updates_per_batch"] * learner["update_ms"] / 1000
-    learner_rate = learner["frames_per_batch"] / cycle_s
-    per_collector = collection["ray_1"]["median_steps_per_s"]
-    saturation = {
-        "learner_env_steps_per_s": learner_rate,
-        "one_ray_collector_env_steps_per_s": per_collector,
-        "collectors_to_saturate_one_learner": learner_rate / per_collector,
-        "note": "learner rate = frames_per_batch / (updates_per_batch x update time); a "
-        "FetchReach collector's rate stands in for one core's (a Push step costs more)",
-    }
-
-    training = {}
-    for name, overrides in (
-        ("local", []),
-        ("ray_2", ["collector.backend=ray", "collector.workers=2"]),
-    ):
-        runs = [
-            training_curve(overrides, s, a.train_frames, a.eval_every, a.eval_episodes)
-            for s in a.seeds
-        ]
-        reach = [first_reaching(run["curve"], a.target) for run in runs]
-        finite = sorted(x if x is not None else float("inf") for x in reach)
-        median_reach = finite[len(finite) // 2]
-        training[name] = {
-            "runs": runs,
-            "first_reaching_target": reach,
-            "median_first_reaching_target": None if median_reach == float("inf") else median_reach,
+        learner = learner_update_ms("FetchPush-v4", RECIPES / "fetch_push.yaml")
+        cycle_s = learner["updates_per_batch"] * learner["update_ms"] / 1000
+        learner_rate = learner["frames_per_batch"] / cycle_s
+        per_collector = collection["ray_1"]["median_steps_per_s"]
+        saturation = {
+            "learner_env_steps_per_s": learner_rate,
+            "one_ray_collector_env_steps_per_s": per_collector,
+            "collectors_to_saturate_one_learner": learner_rate / per_collector,
+            "note": "learner rate = frames_per_batch / (updates_per_batch x update time); a "
+            "FetchReach collector's rate stands in for one core's (a Push step costs more)",
         }
-        print(name, reach, flush=True)
+        result.update(
+            task=a.task,
+            collection=collection,
+            ray_2_over_local_multisync_2=ratio,
+            learner=learner,
+            saturation=saturation,
+        )
+        result["commands"]["collection"] = command
+
+    if "training" in parts:
+        training = {}
+        for name, overrides in (
+            ("local", []),
+            ("ray_2", ["collector.backend=ray", "collector.workers=2"]),
+        ):
+            runs = [
+                training_curve(
+                    [*a.train_overrides, *overrides],
+                    s,
+                    a.train_frames,
+                    a.eval_every,
+                    a.eval_episodes,
+                )
+                for s in a.seeds
+            ]
+            reach = [first_reaching(run["curve"], a.target) for run in runs]
+            finite = sorted(x if x is not None else float("inf") for x in reach)
+            median_reach = finite[len(finite) // 2]
+            training[name] = {
+                "runs": runs,
+                "first_reaching_target": reach,
+                "median_first_reaching_target": None
+                if median_reach == float("inf")
+                else median_reach,
+            }
+            print(name, reach, flush=True)
+        result["training"] = {
+            "target": a.target,
+            "frames": a.train_frames,
+            "overrides": a.train_overrides,
+            **training,
+        }
+        result["commands"]["training"] = command
     ray.shutdown()
 
-    result = {
-        "command": "python benchmarks/ray_collection.py " + " ".join(sys.argv[1:]),
-        "task": a.task,
-        "collection": collection,
-        "ray_2_over_local_multisync_2": ratio,
-        "learner": learner,
-        "saturation": saturation,
-        "training": {"target": a.target, "frames": a.train_frames, **training},
-    }
     out = write_json(a.out.name, result)
-    plot(result, out.with_suffix(".png"))
-    print(out, f"ray_2 / local_multisync_2 = {ratio:.2f}")
+    if "collection" in result and "training" in result:
+        plot(result, out.with_suffix(".png"))
+    print(out, f"ray_2 / local_multisync_2 = {result.get('ray_2_over_local_multisync_2', 0):.2f}")
     return 0
 
 

@@ -170,6 +170,18 @@ class _DistanceNet(nn.Module):
         return cost
 
 
+def ridge_fit(x: torch.Tensor, y: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """Ridge least squares ``y ≈ x @ weight + bias`` (``x`` ``(n, E)``, ``y`` ``(n, G)``), ridge
+    ``RIDGE · n`` on the centred inputs, in float64: ``(weight (E, G), bias (G,))``. With fewer
+    demonstrations than embedding dimensions the ridge picks the smallest map that fits them."""
+    x, y = x.double(), y.double()
+    x_mean, y_mean = x.mean(0), y.mean(0)
+    xc = x - x_mean
+    ridge = RIDGE * len(x) * torch.eye(x.shape[-1], dtype=x.dtype)
+    weight = torch.linalg.solve(xc.T @ xc + ridge, xc.T @ (y - y_mean))
+    return weight, y_mean - x_mean @ weight
+
+
 class DistanceHead(TensorDictModule):
     """(``instruction_embedding``, ``goal``) → ``distance`` ≥ 0, shape ``(..., 1)``.
 
@@ -227,14 +239,11 @@ class DistanceHead(TensorDictModule):
         net.embedding_scale.copy_(torch.where(spread > 1e-6, spread, 1.0))
         if not hasattr(net, "demonstrated_linear"):
             return
-        x = net._scaled(embeddings).double()
-        y = ((goals - net.goal_center) / net.goal_half_width).double()
-        x_mean, y_mean = x.mean(0), y.mean(0)
-        xc = x - x_mean
-        ridge = RIDGE * len(x) * torch.eye(x.shape[-1], dtype=x.dtype)
-        weight = torch.linalg.solve(xc.T @ xc + ridge, xc.T @ (y - y_mean))  # (E, G)
+        weight, bias = ridge_fit(
+            net._scaled(embeddings), (goals - net.goal_center) / net.goal_half_width
+        )
         net.demonstrated_linear.weight.copy_(weight.T)
-        net.demonstrated_linear.bias.copy_(y_mean - x_mean @ weight)
+        net.demonstrated_linear.bias.copy_(bias)
 
     def residual_parameters(self) -> list[nn.Parameter]:
         """A separable head's residual corrections (what ``distance.residual_weight_decay``
