@@ -1,8 +1,6 @@
-# The base recipe that every task recipe names as `base`. The library's defaults are the HER
-# paper's DDPG hyperparameters (`goalmap keys` lists every key with its default and meaning), so
-# this file states only what the task recipes share and the defaults do not say.
-seed: 0
-env:
-  task: FetchReach-v4
-logger:
-  backend: csv
+# The base recipe that every task recipe names as `base`: the place for what all of a lab's
+# recipes share and the library's defaults do not say (a logger, a device, a seed). The
+# defaults are the HER paper's DDPG hyperparameters (`goalmap keys` lists every key with its
+# default and meaning), so this file sets nothing today; a key set here must differ from its
+# default (tests/test_config.py).
+{}

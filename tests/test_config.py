@@ -13,7 +13,26 @@ RECIPES = sorted((Path(__file__).parents[1] / "recipes").glob("*.yaml"))
 def test_task_recipe_overrides_base():
     recipe = load_recipe(Path(__file__).parents[1] / "recipes" / "fetch_reach.yaml")
     assert recipe.env.task == "FetchReach-v4"
-    assert recipe.policy.num_cells == [256, 256, 256]  # from base.yaml
+    assert recipe.policy.num_cells == [256, 256, 256]  # the default, through base.yaml
+
+
+def test_base_recipe_states_only_what_differs_from_the_defaults():
+    import yaml
+
+    from torchrl_goalmap.config import recipe_to_dict
+
+    base = yaml.safe_load((Path(__file__).parents[1] / "recipes" / "base.yaml").read_text())
+    defaults = recipe_to_dict(load_recipe(None))
+
+    def leaves(d, prefix=()):
+        for k, v in (d or {}).items():
+            yield from leaves(v, (*prefix, k)) if isinstance(v, dict) else [((*prefix, k), v)]
+
+    for key, value in leaves(base):
+        default = defaults
+        for part in key:
+            default = default[part]
+        assert value != default, f"base.yaml sets {'.'.join(key)} to its default"
 
 
 def test_command_line_overrides():
