@@ -10,7 +10,7 @@ garbage collector off:
 * ``goalmap``: ``DDPGUpdater.update``;
 * ``plain_torch_as_goalmap``: throughput.py's plain PyTorch with one fused Adam, one backward,
   in-place ReLUs, the normaliser and TD target in place (its update is held equal to goalmap's
-  in tests/test_benchmarks.py);
+  in benchmarks/tests/test_harness.py);
 * ``plain_code_on_goalmap_networks``: the same plain code run on an actor, critic, target
   networks and Adam that goalmap builds (another set than the ``goalmap`` variant trains, so
   that every set sees as many updates): it separates what goalmap's networks and optimiser cost

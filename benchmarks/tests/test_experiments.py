@@ -8,7 +8,7 @@ from pathlib import Path
 import pytest
 import torch
 
-BENCH = Path(__file__).parents[1] / "benchmarks"
+BENCH = Path(__file__).parents[1]
 TINY = [
     "--override",
     "distance.steps=5",
@@ -33,19 +33,15 @@ def _run(module: str, args: list[str], out: Path) -> dict:
     return data
 
 
+# one seed, 100 env steps, one evaluation episode: the scripts' smoke size
+TINY_BUDGET = ["--seeds", "0", "--budget", "100", "--rl-factor", "1"]
+TINY_BUDGET += ["--eval-every", "100", "--eval-episodes", "1"]
+
+
 def test_data_efficiency_smoke(tmp_path):
     out = tmp_path / "de.json"
     args = [
-        "--seeds",
-        "0",
-        "--budget",
-        "100",
-        "--rl-factor",
-        "1",
-        "--eval-every",
-        "100",
-        "--eval-episodes",
-        "1",
+        *TINY_BUDGET,
         "--pairs-episodes",
         "2",
         "--bc-pairs",
@@ -98,16 +94,7 @@ def test_adapt_action_space_smoke(tmp_path):
     args = [
         "--frames",
         "xyz_only",
-        "--seeds",
-        "0",
-        "--budget",
-        "100",
-        "--rl-factor",
-        "1",
-        "--eval-every",
-        "100",
-        "--eval-episodes",
-        "1",
+        *TINY_BUDGET,
         "--bc-pairs",
         "8",
         "--runs-dir",
@@ -151,7 +138,7 @@ def test_instruction_set_draws_are_random_but_reproducible():
     assert not torch.equal(a.places, SymbolicPlaces("FetchReach-v4", 2, 8, 0.01).places)
     # the English held-out phrasings share no multi-word phrase with the prior's data
     prior = (
-        Path(__file__).parents[1] / "torchrl_goalmap/assets/demonstrations/english_prior.jsonl"
+        Path(__file__).parents[2] / "torchrl_goalmap/assets/demonstrations/english_prior.jsonl"
     ).read_text()
     for words, *_ in SPLITS.values():
         for levels in words.values():

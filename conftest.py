@@ -24,7 +24,7 @@ SLOW_FILES = {
     "test_collection.py",
     "test_smoke.py",
     "test_resume.py",
-    "test_benchmarks.py",
+    "test_harness.py",
     "test_zoo.py",
     "test_experiments.py",
     "test_stops.py",
@@ -43,6 +43,7 @@ LONGEST_FIRST = [
     "test_collection.py",
     "test_language.py",
     "test_baselines.py",
+    "test_experiments.py",
 ]
 
 

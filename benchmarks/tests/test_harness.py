@@ -12,7 +12,7 @@ from torchrl_goalmap import keys
 from torchrl_goalmap.modules.agent import make_agent
 from torchrl_goalmap.objectives.ddpg import GoalDDPGLoss
 
-sys.path.insert(0, str(Path(__file__).parents[1] / "benchmarks"))
+sys.path.insert(0, str(Path(__file__).parents[1]))  # the benchmarks folder
 throughput = pytest.importorskip("throughput")
 
 
@@ -107,7 +107,7 @@ def test_policy_learning_tells_grasped_start_runs_apart():
     policy_learning = pytest.importorskip("policy_learning")
     from torchrl_goalmap.config import load_recipe
 
-    recipe = Path(__file__).parents[1] / "recipes" / "fetch_pick_and_place.yaml"
+    recipe = Path(__file__).parents[2] / "recipes" / "fetch_pick_and_place.yaml"
     plain = policy_learning.settings_of(
         load_recipe(recipe, ["optim.precision=float32", "policy.grasped_start=0"])
     )
