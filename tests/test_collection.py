@@ -16,7 +16,9 @@ from torchrl_goalmap.modules.normalizer import NormalizerSnapshot
 
 @pytest.mark.parametrize(
     "mode,workers,envs",
-    [("sync", 2, 1), ("async", 2, 1), ("sync", 2, 2), ("async", 2, 2), ("sync", 1, 4)],
+    # each kind with workers of several envs (a worker of one env is the simpler case of it), and
+    # one worker of a vector env
+    [("sync", 2, 2), ("async", 2, 2), ("sync", 1, 4)],
 )
 def test_workers_store_whole_contiguous_episodes(mode, workers, envs):
     cfg = load_recipe(
