@@ -62,8 +62,9 @@ class Results:
         ]
 
     def save(self) -> None:
-        self.data.update(provenance())
-        write_result(self.path, self.data)
+        meta = provenance()  # kept in memory too: the plots title the machine
+        self.data.update(meta)
+        write_result(self.path, self.data, meta)
 
 
 def recipe_for(task: str, seed: int, overrides=()) -> Recipe:

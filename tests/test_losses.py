@@ -180,7 +180,7 @@ def test_actor_and_critic_scale_a_non_unit_box():
 def test_ddpg_loss_is_a_pure_function_of_the_networks():
     """The two halves on hand-made networks: the TD target is ``clip(r + γ Q′)``, zero past a
     terminal state; the actor half is ``−Q + l2`` and its penalty reads the action box."""
-    from torchrl_goalmap.objectives.ddpg import Networks
+    from torchrl_goalmap.objectives.ddpg import Networks, Transitions
 
     x = torch.zeros(4, 2)
     nets = Networks(
@@ -193,7 +193,7 @@ def test_ddpg_loss_is_a_pure_function_of_the_networks():
     reward = torch.tensor([[-1.0], [0.0], [-1.0], [0.0]])
     terminated = torch.tensor([[False], [False], [True], [True]])
     terms = ddpg_loss(
-        nets, x, torch.zeros(4, 1), x, reward, terminated,
+        nets, Transitions(x, torch.zeros(4, 1), x, reward, terminated),
         gamma=0.5, clip=(-10.0, 0.0), action_l2=2.0, action_scale=torch.tensor([0.25]),
     )  # fmt: skip
     torch.testing.assert_close(terms.target_value, torch.tensor([-10.0, -10.0, -1.0, 0.0]))

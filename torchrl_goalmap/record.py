@@ -80,13 +80,13 @@ def machine() -> dict:
     }
 
 
-def write_result(path: str | Path, payload: dict) -> Path:
+def write_result(path: str | Path, payload: dict, meta: dict | None = None) -> Path:
     """``payload`` as a JSON file, led by the commit (``-dirty`` when the checkout differs from
     it), the library's version and the machine: every result file — the CLI's summaries and
     the benchmarks' results — is written here, so each says what made it."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    record = provenance()
+    record = dict(meta) if meta is not None else provenance()  # meta: provenance() already taken
     # a payload read back from an earlier write carries that write's provenance: this one's wins
     record.update((k, v) for k, v in payload.items() if k not in record)
     tmp = path.with_name(path.name + ".tmp")  # a stop mid-write leaves the last whole file

@@ -61,24 +61,28 @@ class Networks(NamedTuple):
     target_critic: Callable[[Tensor, Tensor], Tensor]
 
 
+class Transitions(NamedTuple):
+    """A batch as :func:`ddpg_loss` reads it: normalised states ``x`` and ``next_x``, the action
+    taken, and the next step's reward and terminated flag."""
+
+    x: Tensor
+    action: Tensor
+    next_x: Tensor
+    reward: Tensor
+    terminated: Tensor
+
+
 def critic_loss(
-    nets: Networks,
-    x: Tensor,
-    action: Tensor,
-    next_x: Tensor,
-    reward: Tensor,
-    terminated: Tensor,
-    *,
-    gamma: float,
-    clip: tuple[float, float],
+    nets: Networks, batch: Transitions, *, gamma: float, clip: tuple[float, float]
 ) -> tuple[Tensor, Tensor, Tensor]:
     """``mean((Q(x, a) − y)²)`` with ``y = clip(r + γ (1 − terminated) Q′(x′, π′(x′)))``;
     also the prediction and the target, shaped ``(..., 1)``."""
     with torch.no_grad():
-        next_q = nets.target_critic(next_x, nets.target_actor(next_x))
-        reward, terminated = reward.reshape(next_q.shape), terminated.reshape(next_q.shape)
+        next_q = nets.target_critic(batch.next_x, nets.target_actor(batch.next_x))
+        reward = batch.reward.reshape(next_q.shape)
+        terminated = batch.terminated.reshape(next_q.shape)
         target = (reward + gamma * next_q.masked_fill(terminated, 0.0)).clamp(*clip)
-    pred = nets.critic(x, action)
+    pred = nets.critic(batch.x, batch.action)
     return (pred - target).pow(2).mean(), pred, target
 
 
@@ -93,11 +97,7 @@ def actor_loss(
 
 def ddpg_loss(
     nets: Networks,
-    x: Tensor,
-    action: Tensor,
-    next_x: Tensor,
-    reward: Tensor,
-    terminated: Tensor,
+    batch: Transitions,
     *,
     gamma: float,
     clip: tuple[float, float],
@@ -105,10 +105,8 @@ def ddpg_loss(
     action_scale: Tensor,
 ) -> LossTerms:
     """Both halves of the DDPG loss on one batch of normalised states."""
-    loss_value, pred, target = critic_loss(
-        nets, x, action, next_x, reward, terminated, gamma=gamma, clip=clip
-    )
-    loss_actor, l2 = actor_loss(nets, x, action_l2=action_l2, action_scale=action_scale)
+    loss_value, pred, target = critic_loss(nets, batch, gamma=gamma, clip=clip)
+    loss_actor, l2 = actor_loss(nets, batch.x, action_l2=action_l2, action_scale=action_scale)
     return LossTerms(
         loss_actor, loss_value, pred.detach().squeeze(-1), target.squeeze(-1), l2.detach()
     )
@@ -221,13 +219,16 @@ class GoalDDPGLoss(DDPGLoss):
             target_actor=target_actor,
             target_critic=target_critic,
         )
-        terms = ddpg_loss(
-            nets,
+        batch = Transitions(
             x,
             tensordict.get(self._action_key),
             next_x,
             tensordict.get(("next", k.reward)),
             tensordict.get(("next", k.terminated)),
+        )
+        terms = ddpg_loss(
+            nets,
+            batch,
             gamma=self.gamma,
             clip=self.clip,
             action_l2=self.action_l2,
