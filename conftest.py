@@ -34,16 +34,16 @@ SLOW_FILES = {
 # The longest files first: pytest-xdist (make test) hands out whole files in collection order,
 # and a long file picked up last keeps one worker busy while the other idles.
 LONGEST_FIRST = [
-    "test_learning.py",
+    "test_smoke.py",
     "test_ray.py",
+    "test_learning.py",
+    "test_stops.py",
+    "test_baselines.py",
     "test_adapt.py",
     "test_reproducible.py",
-    "test_smoke.py",
-    "test_stops.py",
+    "test_experiments.py",
     "test_collection.py",
     "test_language.py",
-    "test_baselines.py",
-    "test_experiments.py",
 ]
 
 

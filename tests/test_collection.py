@@ -6,11 +6,10 @@ import torch
 from tensordict.nn import TensorDictSequential
 
 from torchrl_goalmap import keys
-from torchrl_goalmap.collectors.local import make_collector, shutdown_collector
+from torchrl_goalmap.collectors.local import make_collector, ships_weights, shutdown_collector
 from torchrl_goalmap.config import load_recipe
 from torchrl_goalmap.envs import make_env
 from torchrl_goalmap.modules.agent import make_agent
-from torchrl_goalmap.modules.exploration import GaussianEpsilonNoise
 from torchrl_goalmap.modules.normalizer import NormalizerSnapshot
 
 
@@ -20,7 +19,14 @@ from torchrl_goalmap.modules.normalizer import NormalizerSnapshot
     # one worker of a vector env
     [("sync", 2, 2), ("async", 2, 2), ("sync", 1, 4)],
 )
-def test_workers_store_whole_contiguous_episodes(mode, workers, envs):
+def test_workers_store_whole_contiguous_episodes_and_act_with_the_learners_weights(
+    mode, workers, envs
+):
+    """Every batch holds whole episodes, each contiguous; and the learner's in-place weight
+    changes reach the workers' actors as train_policy makes them (Adam steps in place, then
+    ``update_policy_weights_``). torchrl keeps the weights in shared memory: the weights part
+    passes without the call too (checked), so it holds that property, and that the actor's MLP
+    reads its parameters at each call."""
     cfg = load_recipe(
         None,
         [
@@ -32,15 +38,25 @@ def test_workers_store_whole_contiguous_episodes(mode, workers, envs):
     ).collector
     env = make_env("FetchReach-v4", seed=0)
     agent = make_agent(env, (16,))
-    snapshot = NormalizerSnapshot(agent.normalizer)
-    policy = TensorDictSequential(
-        agent.actor.collection_copy(snapshot), GaussianEpsilonNoise(env.action_spec)
-    )
-    collector = make_collector(env, "FetchReach-v4", 0, policy, cfg, total_frames=600)
+    # no exploration noise: after the weight change every action is one constant
+    policy = TensorDictSequential(agent.actor.collection_copy(NormalizerSnapshot(agent.normalizer)))
+    # async: a worker may hand in one batch collected before the change, so the last of five
+    # batches is the first one certain to be collected after it
+    collector = make_collector(env, "FetchReach-v4", 0, policy, cfg, total_frames=1000)
+    last = agent.actor.module.mlp[-1]
+    batches = []
     try:
-        batches = [b.reshape(-1) for b in collector]
+        for i, batch in enumerate(collector):
+            batches.append(batch.reshape(-1))
+            if i == 0:  # every action becomes tanh(0.5): the output layer's weights zero
+                with torch.no_grad():
+                    last.weight.zero_()
+                    last.bias.fill_(0.5)
+                if ships_weights(cfg):  # as train_policy: an in-process collector shares them
+                    collector.update_policy_weights_(policy)
     finally:
         shutdown_collector(collector)
+    assert len(batches) == 5
     for flat in batches:
         assert flat.shape == (200,)
         done = flat["next", keys.DONE].squeeze(-1).nonzero().squeeze(-1)
@@ -54,6 +70,10 @@ def test_workers_store_whole_contiguous_episodes(mode, workers, envs):
             episodes["next", keys.OBSERVATION][:, :-1], episodes[keys.OBSERVATION][:, 1:]
         )
         assert episodes[keys.IS_INIT][:, 0].all() and not episodes[keys.IS_INIT][:, 1:].any()
+    constant = torch.full((4,), 0.5).tanh()
+    first, final = (b[keys.ACTION].reshape(-1, 4) for b in (batches[0], batches[-1]))
+    assert not torch.allclose(first, constant.expand_as(first))
+    torch.testing.assert_close(final, constant.expand_as(final))
 
 
 def test_snapshot_holds_current_statistics_as_buffers():
@@ -73,33 +93,3 @@ def test_snapshot_holds_current_statistics_as_buffers():
     )
     shared = dict(copy.named_parameters())
     assert all(p is shared[n] for n, p in agent.actor.named_parameters())
-
-
-@pytest.mark.parametrize("mode", ["sync", "async"])
-def test_workers_act_with_the_learners_weights_after_an_update(mode):
-    """The learner's in-place weight changes reach the workers' actors, as train_policy makes
-    them (Adam steps in place, then ``update_policy_weights_``). torchrl keeps the weights in
-    shared memory: the test passes without the call too (checked), so it holds that property,
-    and that the actor's MLP reads its parameters at each call."""
-    cfg = load_recipe(
-        None, ["collector.workers=2", "collector.frames_per_batch=100", f"collector.kind={mode}"]
-    ).collector
-    env = make_env("FetchReach-v4", seed=0)
-    agent = make_agent(env, (16,))
-    policy = TensorDictSequential(agent.actor.collection_copy(NormalizerSnapshot(agent.normalizer)))
-    collector = make_collector(env, "FetchReach-v4", 0, policy, cfg, total_frames=800)
-    last = agent.actor.module.mlp[-1]
-    try:
-        actions = []
-        for i, batch in enumerate(collector):
-            actions.append(batch[keys.ACTION].reshape(-1, 4))
-            if i == 0:  # every action becomes tanh(0.5): the output layer's weights zero
-                with torch.no_grad():
-                    last.weight.zero_()
-                    last.bias.fill_(0.5)
-                collector.update_policy_weights_(policy)
-    finally:
-        shutdown_collector(collector)
-    constant = torch.full((4,), 0.5).tanh()
-    assert not torch.allclose(actions[0], constant.expand_as(actions[0]))
-    torch.testing.assert_close(actions[-1], constant.expand_as(actions[-1]))

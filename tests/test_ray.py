@@ -93,12 +93,13 @@ def test_a_bad_env_raises_its_own_error_before_any_actor_starts(cluster):
 
 
 def test_training_with_ray_collection_learns_reach(cluster):
-    """test_learning's budget and bar for the local path, with 2 remote collectors."""
+    """test_learning's networks and bar, with 2 remote collectors, on a shorter budget that the
+    local path's learning curve is already past its rise by."""
     from test_learning import BUDGET
 
-    recipe = load_recipe(None, [*BUDGET, *RAY])
+    recipe = load_recipe(None, [*BUDGET, "collector.total_frames=2500", *RAY])
     result = train_policy(recipe, progress=False)
-    assert result.env_steps == 4000
+    assert result.env_steps == 2500
     assert result.evals[-1]["success_rate"] >= 0.9
 
 
