@@ -18,12 +18,14 @@ from pathlib import Path
 
 from tensordict.nn import TensorDictSequential
 
+from torchrl_goalmap.assets import zoo_index, zoo_path
 from torchrl_goalmap.collectors.episodes import run_episodes
 from torchrl_goalmap.config import Recipe, load_recipe
 from torchrl_goalmap.data.goal_pairs import goal_pairs
 from torchrl_goalmap.data.instructions import InstructionSet
 from torchrl_goalmap.envs import goal_box, make_env
-from torchrl_goalmap.modules.pipeline import instruction_pipeline
+from torchrl_goalmap.modules.agent import load_policy
+from torchrl_goalmap.modules.pipeline import instruction_pipeline, oracle_pipeline
 from torchrl_goalmap.record import provenance, write_result
 from torchrl_goalmap.seeding import seed_everything
 from torchrl_goalmap.training.bc import evaluate_instruction_policy, record_expert, train_bc
@@ -136,6 +138,37 @@ def run_ours(
         "demonstrations": len(instructions),
         "pairs_episodes_per_point": pairs_episodes,
         "cpu": result.evals[-1]["cpu"],
+    }
+
+
+def run_ours_zoo(
+    recipe: Recipe, instructions: InstructionSet, pairs_episodes: int, episodes: int
+) -> dict:
+    """Ours where stage 2 from scratch is beyond the machine: the zoo's policy for the task,
+    trained by the task's recipe, at the env steps its index records, with the pipeline
+    evaluated once there as ``run_ours`` evaluates each of its points."""
+    seed_everything(recipe.seed)
+    task = recipe.env.task
+    env = make_env(task, seed=recipe.seed)
+    agent, _ = load_policy(zoo_path(task), env, task)
+    env.close()
+    env_steps = zoo_index()[task]["env_steps"]
+    figures = pipeline_evaluator(recipe, instructions, pairs_episodes, episodes)(agent)
+    oracle = evaluate_instruction_policy(
+        recipe, instructions, oracle_pipeline(agent.actor), episodes
+    )
+    point = {
+        "env_steps": env_steps,
+        "wall_s": None,
+        "instruction_success_rate": figures["instruction_success_rate"],
+        "success_rate": oracle["success_rate"],
+    }
+    return {
+        "curve": [curve_point(point)],
+        "env_steps": env_steps,
+        "policy": "zoo",
+        "demonstrations": len(instructions),
+        "pairs_episodes_per_point": pairs_episodes,
     }
 
 

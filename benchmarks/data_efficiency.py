@@ -36,6 +36,7 @@ from _experiments import (
     recipe_for,
     run_bc,
     run_ours,
+    run_ours_zoo,
     run_rl,
 )
 
@@ -58,6 +59,14 @@ def main(argv=None) -> int:
         default=100,
         help="ours: goal-reaching episodes for the head at each evaluation",
     )
+    p.add_argument(
+        "--ours-from",
+        choices=("train", "zoo"),
+        default="train",
+        help="ours' stage 2: trained here for --budget env steps, or the zoo's policy at the env "
+        "steps its index records (tasks whose training is beyond the machine; no RL arm then, "
+        "whose budget is a multiple of ours')",
+    )
     p.add_argument("--bc-pairs", default=",".join(str(2**k) for k in range(3, 15)))
     p.add_argument("--override", nargs="*", default=[], help="recipe overrides for every run")
     p.add_argument(
@@ -69,6 +78,8 @@ def main(argv=None) -> int:
     )
     p.add_argument("--out", type=Path, default=RESULTS / "data_efficiency.json")
     a = p.parse_args(argv)
+    if a.ours_from == "zoo" and "rl" in a.methods:
+        p.error("--ours-from zoo has no RL arm: its budget is a multiple of ours' trained one")
     bc_pairs = [int(n) for n in a.bc_pairs.split(",") if n]
     res = Results(
         a.out,
@@ -89,7 +100,21 @@ def main(argv=None) -> int:
     for task in a.tasks:
         for seed in a.seeds:
             key = f"{task}/ours/{seed}"
-            if "ours" in a.methods and not res.has(key):
+            if "ours" in a.methods and a.ours_from == "zoo" and not res.has(key):
+                recipe = recipe_for(task, seed, common)
+                res.put(
+                    key,
+                    {
+                        "task": task,
+                        "method": "ours",
+                        "seed": seed,
+                        **run_ours_zoo(
+                            recipe, load_instructions(recipe), a.pairs_episodes, a.eval_episodes
+                        ),
+                    },
+                )
+                print(key, res.data["runs"][key]["curve"][-1], flush=True)
+            if "ours" in a.methods and a.ours_from == "train" and not res.has(key):
                 recipe = recipe_for(
                     task,
                     seed,
@@ -168,7 +193,7 @@ def ratios(res: Results, task: str) -> dict:
         "ours_episodes_to_target": ours_ep,
         "rl_episodes_to_target": rl_ep
         if rl_ep is not None
-        else f"not reached within {rl_max} episodes",
+        else (f"not reached within {rl_max} episodes" if rl else "not run"),
         "rl_over_ours_episodes": (rl_ep / ours_ep) if rl_ep and ours_ep else None,
         "rl_final_median_success": rl[-1][1] if rl else None,
         "bc_pairs_to_target": bc_n
@@ -177,6 +202,9 @@ def ratios(res: Results, task: str) -> dict:
         "ours_demonstrations": 8,
         "bc_median_success_by_pairs": {n: median(v) for n, v in sorted(bc.items())},
         "seeds": len(res.runs(task=task, method="ours")),
+        "ours_policy": "zoo"
+        if any(r.get("policy") == "zoo" for r in res.runs(task=task, method="ours"))
+        else "trained",
     }
 
 
@@ -192,6 +220,7 @@ def plot(res: Results, tasks, path: Path) -> None:
                     x,
                     m,
                     color=color,
+                    marker="o" if len(x) == 1 else None,
                     label={"ours": "ours (pipeline)", "rl": "RL baseline"}[method],
                 )
                 ax.fill_between(x, lo, hi, color=color, alpha=0.2)

@@ -60,6 +60,25 @@ def test_data_efficiency_smoke(tmp_path):
     assert len(_run("data_efficiency", args, out)["runs"]) == before[1]  # resumed: nothing rerun
 
 
+def test_data_efficiency_ours_from_the_zoo(tmp_path):
+    """Ours as the zoo's policy at its recorded env steps: one point, no RL arm."""
+    from torchrl_goalmap.assets import zoo_index
+
+    out = tmp_path / "de.json"
+    args = ["--tasks", "FetchPush-v4", "--seeds", "0", "--eval-episodes", "1"]
+    args += ["--pairs-episodes", "2", "--bc-pairs", "8", "--methods", "ours", "bc"]
+    data = _run("data_efficiency", [*args, "--ours-from", "zoo", *TINY], out)
+    run = data["runs"]["FetchPush-v4/ours/0"]
+    assert run["policy"] == "zoo"
+    assert [p["env_steps"] for p in run["curve"]] == [zoo_index()["FetchPush-v4"]["env_steps"]]
+    ratios = data["ratios"]["FetchPush-v4"]
+    assert ratios["ours_policy"] == "zoo" and ratios["rl_episodes_to_target"] == "not run"
+    assert "FetchPush-v4/bc/0/8" in data["runs"]
+    with pytest.raises(SystemExit) as exit_:
+        __import__("data_efficiency").main(["--ours-from", "zoo", "--out", str(out)])
+    assert exit_.value.code == 2
+
+
 def test_adapt_instructions_smoke(tmp_path):
     args = [
         "--seeds",
