@@ -63,6 +63,13 @@ class Results:
             r for r in self.data["runs"].values() if all(r.get(k) == v for k, v in match.items())
         ]
 
+    def distinct(self, *fields: str) -> list:
+        """The distinct values (tuples with several fields) of ``fields`` over the stored runs,
+        in the order they were first stored: the tasks a results file holds, not only this
+        command's."""
+        seen = {tuple(r.get(f) for f in fields): None for r in self.data["runs"].values()}
+        return [k if len(fields) > 1 else k[0] for k in seen]
+
     def save(self) -> None:
         meta = provenance()  # kept in memory too: the plots title the machine
         self.data.update(meta)

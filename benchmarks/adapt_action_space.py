@@ -181,9 +181,10 @@ def main(argv=None) -> int:
                             },
                         )
                         print(key, run["success_rate"], flush=True)
-    res.data["ratios"] = {f"{t}/{f}": ratios(res, t, f) for t in a.tasks for f in a.frames}
+    cols = [(t, f) for t, f in res.distinct("task", "frame") if f is not None]
+    res.data["ratios"] = {f"{t}/{f}": ratios(res, t, f) for t, f in cols}
     res.save()
-    plot(res, a.tasks, a.frames, a.out.with_suffix(".png"))
+    plot(res, cols, a.out.with_suffix(".png"))
     print(res.data["ratios"])
     return 0
 
@@ -214,8 +215,7 @@ def ratios(res: Results, task: str, frame: str) -> dict:
     }
 
 
-def plot(res: Results, tasks, frames, path: Path) -> None:
-    cols = [(t, f) for t in tasks for f in frames]
+def plot(res: Results, cols: list[tuple[str, str]], path: Path) -> None:
     fig, axes = plt.subplots(2, len(cols), figsize=(4.5 * len(cols), 7), squeeze=False)
     for col, (task, frame) in enumerate(cols):
         ax = axes[0][col]

@@ -168,9 +168,10 @@ def main(argv=None) -> int:
                         },
                     )
                     print(key, res.data["runs"][key]["success_rate"], flush=True)
-    res.data["ratios"] = {task: ratios(res, task) for task in a.tasks}
+    tasks = res.distinct("task")
+    res.data["ratios"] = {task: ratios(res, task) for task in tasks}
     res.save()
-    plot(res, a.tasks, a.out.with_suffix(".png"))
+    plot(res, tasks, a.out.with_suffix(".png"))
     print(res.data["ratios"])
     return 0
 

@@ -219,3 +219,19 @@ def test_result_files_say_what_made_them(tmp_path):
     assert data["machine"]["cpu_model"] == record.cpu_model() and data["figure"] == 1.5
     assert record.commit(tmp_path) == "unknown"  # outside a checkout
     assert not list(tmp_path.glob("*.tmp"))
+
+
+def test_results_keep_the_tasks_of_earlier_commands(tmp_path, monkeypatch):
+    """A command for one task adds to the file; the ratios and plots then cover every task
+    stored (``Results.distinct``), not only the last command's."""
+    monkeypatch.syspath_prepend(str(Path(__file__).parents[1]))
+    from _experiments import Results
+
+    path = tmp_path / "r.json"
+    first = Results(path, {})
+    first.put("A/ours/0", {"task": "A", "frame": "base"})
+    second = Results(path, {})
+    second.put("B/ours/0", {"task": "B", "frame": "xyz_only"})
+    second.put("B/ours/1", {"task": "B", "frame": "xyz_only"})
+    assert second.distinct("task") == ["A", "B"]
+    assert second.distinct("task", "frame") == [("A", "base"), ("B", "xyz_only")]
