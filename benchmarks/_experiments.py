@@ -16,12 +16,13 @@ import time
 from collections.abc import Callable
 from pathlib import Path
 
+from tensordict import TensorDict
 from tensordict.nn import TensorDictSequential
 
-from torchrl_goalmap.assets import zoo_index, zoo_path
+from torchrl_goalmap.assets import zoo_goal_pairs_path, zoo_index, zoo_path
 from torchrl_goalmap.collectors.episodes import run_episodes
 from torchrl_goalmap.config import Recipe, load_recipe
-from torchrl_goalmap.data.goal_pairs import goal_pairs
+from torchrl_goalmap.data.goal_pairs import goal_pairs, load_goal_pairs
 from torchrl_goalmap.data.instructions import InstructionSet
 from torchrl_goalmap.envs import goal_box, make_env
 from torchrl_goalmap.modules.agent import load_policy
@@ -81,18 +82,28 @@ def recipe_for(task: str, seed: int, overrides=()) -> Recipe:
 
 
 def pipeline_evaluator(
-    recipe: Recipe, instructions: InstructionSet, pairs_episodes: int, episodes: int
+    recipe: Recipe,
+    instructions: InstructionSet,
+    pairs_episodes: int,
+    episodes: int,
+    pairs: TensorDict | None = None,
 ) -> Callable:
     """``agent → figures``: the whole pipeline with the agent's current actor — its (g, g′) pairs
-    from ``pairs_episodes`` deterministic episodes, a distance head on ``instructions`` (the
-    recipe's ``distance`` section), the CEM planner — on ``episodes`` episodes."""
+    from ``pairs_episodes`` deterministic episodes (or the recorded ``pairs`` of that actor), a
+    distance head on ``instructions`` (the recipe's ``distance`` section), the CEM planner — on
+    ``episodes`` episodes."""
     task = recipe.env.task
     low, high = goal_box(task)
     pairs_env = make_env(task, seed=recipe.seed + 50_000, action_frame=recipe.env.action_frame)
+    recorded = pairs
 
     def evaluate(agent) -> dict:
         start = time.perf_counter()
-        pairs = goal_pairs(run_episodes(pairs_env, agent.actor, pairs_episodes))
+        pairs = (
+            recorded
+            if recorded is not None
+            else goal_pairs(run_episodes(pairs_env, agent.actor, pairs_episodes))
+        )
         tuples = build_tuples(instructions, pairs, instructions.make_encoder())
         head = train_distance_head(tuples, low, high, recipe.distance, progress=False).head
         planner = recipe_planner(recipe, head, calibrated_threshold(recipe, head, instructions))
@@ -148,19 +159,19 @@ def run_ours(
     }
 
 
-def run_ours_zoo(
-    recipe: Recipe, instructions: InstructionSet, pairs_episodes: int, episodes: int
-) -> dict:
+def run_ours_zoo(recipe: Recipe, instructions: InstructionSet, episodes: int) -> dict:
     """Ours where stage 2 from scratch is beyond the machine: the zoo's policy for the task,
-    trained by the task's recipe, at the env steps its index records, with the pipeline
-    evaluated once there as ``run_ours`` evaluates each of its points."""
+    trained by the task's recipe, at the env steps its index records, and its recorded
+    goal-reaching pairs (what ``policy.source: zoo`` uses); the pipeline evaluated once there as
+    ``run_ours`` evaluates each of its points."""
     seed_everything(recipe.seed)
     task = recipe.env.task
     env = make_env(task, seed=recipe.seed)
     agent, _ = load_policy(zoo_path(task), env, task)
     env.close()
     env_steps = zoo_index()[task]["env_steps"]
-    figures = pipeline_evaluator(recipe, instructions, pairs_episodes, episodes)(agent)
+    pairs = load_goal_pairs(zoo_goal_pairs_path(task))
+    figures = pipeline_evaluator(recipe, instructions, 0, episodes, pairs)(agent)
     oracle = evaluate_instruction_policy(
         recipe, instructions, oracle_pipeline(agent.actor), episodes
     )
@@ -175,7 +186,7 @@ def run_ours_zoo(
         "env_steps": env_steps,
         "policy": "zoo",
         "demonstrations": len(instructions),
-        "pairs_episodes_per_point": pairs_episodes,
+        "goal_pairs": pairs.shape[0],
     }
 
 

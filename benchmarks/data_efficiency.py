@@ -64,8 +64,8 @@ def main(argv=None) -> int:
         choices=("train", "zoo"),
         default="train",
         help="ours' stage 2: trained here for --budget env steps, or the zoo's policy at the env "
-        "steps its index records (tasks whose training is beyond the machine; no RL arm then, "
-        "whose budget is a multiple of ours')",
+        "steps its index records, with its recorded goal pairs (tasks whose training is beyond "
+        "the machine; no RL arm then, whose budget is a multiple of ours')",
     )
     p.add_argument("--bc-pairs", default=",".join(str(2**k) for k in range(3, 15)))
     p.add_argument("--override", nargs="*", default=[], help="recipe overrides for every run")
@@ -108,9 +108,7 @@ def main(argv=None) -> int:
                         "task": task,
                         "method": "ours",
                         "seed": seed,
-                        **run_ours_zoo(
-                            recipe, load_instructions(recipe), a.pairs_episodes, a.eval_episodes
-                        ),
+                        **run_ours_zoo(recipe, load_instructions(recipe), a.eval_episodes),
                     },
                 )
                 print(key, res.data["runs"][key]["curve"][-1], flush=True)

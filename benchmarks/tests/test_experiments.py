@@ -61,8 +61,10 @@ def test_data_efficiency_smoke(tmp_path):
 
 
 def test_data_efficiency_ours_from_the_zoo(tmp_path):
-    """Ours as the zoo's policy at its recorded env steps: one point, no RL arm."""
-    from torchrl_goalmap.assets import zoo_index
+    """Ours as the zoo's policy at its recorded env steps, with its recorded goal pairs: one
+    point, no RL arm."""
+    from torchrl_goalmap.assets import zoo_goal_pairs_path, zoo_index
+    from torchrl_goalmap.data.goal_pairs import load_goal_pairs
 
     out = tmp_path / "de.json"
     args = ["--tasks", "FetchPush-v4", "--seeds", "0", "--eval-episodes", "1"]
@@ -70,6 +72,7 @@ def test_data_efficiency_ours_from_the_zoo(tmp_path):
     data = _run("data_efficiency", [*args, "--ours-from", "zoo", *TINY], out)
     run = data["runs"]["FetchPush-v4/ours/0"]
     assert run["policy"] == "zoo"
+    assert run["goal_pairs"] == len(load_goal_pairs(zoo_goal_pairs_path("FetchPush-v4")))
     assert [p["env_steps"] for p in run["curve"]] == [zoo_index()["FetchPush-v4"]["env_steps"]]
     ratios = data["ratios"]["FetchPush-v4"]
     assert ratios["ours_policy"] == "zoo" and ratios["rl_episodes_to_target"] == "not run"
