@@ -12,7 +12,7 @@ from torchrl_goalmap.training.policy import train_policy
 # claims below do not depend on the width, and the tier's time does.
 BUDGET = [
     "policy.num_cells=[64,64]",
-    "collector.total_frames=4000",
+    "collector.total_frames=3000",
     "evaluation.every_frames=0",
     "evaluation.train_episodes=30",
     "evaluation.goal_pairs_episodes=0",
@@ -21,7 +21,7 @@ BUDGET = [
 
 @pytest.fixture(scope="module")
 def her_success():
-    """Success with HER after half the budget and after all of it."""
+    """Success with HER at 2,000 env steps and at the end of the budget."""
     result = train_policy(
         load_recipe(None, [*BUDGET, "evaluation.every_frames=2000"]), progress=False
     )
@@ -29,11 +29,11 @@ def her_success():
 
 
 def test_fetch_reach_learns_with_her(her_success):
-    assert her_success[4000] >= 0.9
+    assert her_success[3000] >= 0.9
 
 
 def test_without_her_it_does_clearly_worse(her_success):
-    """Compared at half the budget, where HER is already well along."""
+    """Compared at 2,000 env steps, where HER is already well along."""
     half = [*BUDGET, "collector.total_frames=2000", "buffer.her_ratio=0"]
     result = train_policy(load_recipe(None, half), progress=False)
     assert result.env_steps == 2000

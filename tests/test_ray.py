@@ -97,9 +97,9 @@ def test_training_with_ray_collection_learns_reach(cluster):
     local path's learning curve is already past its rise by."""
     from test_learning import BUDGET
 
-    recipe = load_recipe(None, [*BUDGET, "collector.total_frames=2500", *RAY])
+    recipe = load_recipe(None, [*BUDGET, "collector.total_frames=2000", *RAY])
     result = train_policy(recipe, progress=False)
-    assert result.env_steps == 2500
+    assert result.env_steps == 2000
     assert result.evals[-1]["success_rate"] >= 0.9
 
 
