@@ -19,13 +19,12 @@ from pathlib import Path
 from tensordict import TensorDict
 from tensordict.nn import TensorDictSequential
 
-from torchrl_goalmap.assets import zoo_goal_pairs_path, zoo_index, zoo_path
+from torchrl_goalmap.assets import zoo_entry, zoo_goal_pairs_path
 from torchrl_goalmap.collectors.episodes import run_episodes
 from torchrl_goalmap.config import Recipe, load_recipe
 from torchrl_goalmap.data.goal_pairs import goal_pairs, load_goal_pairs
 from torchrl_goalmap.data.instructions import InstructionSet
 from torchrl_goalmap.envs import goal_box, make_env
-from torchrl_goalmap.modules.agent import load_policy
 from torchrl_goalmap.modules.pipeline import instruction_pipeline, oracle_pipeline
 from torchrl_goalmap.record import provenance, write_result
 from torchrl_goalmap.seeding import seed_everything
@@ -33,6 +32,7 @@ from torchrl_goalmap.training.bc import evaluate_instruction_policy, record_expe
 from torchrl_goalmap.training.distance import build_tuples, train_distance_head
 from torchrl_goalmap.training.policy import train_policy
 from torchrl_goalmap.workflows.common import calibrated_threshold, recipe_planner
+from torchrl_goalmap.workflows.zoo import load_zoo_policy
 
 RECIPES = Path(__file__).parents[1] / "recipes"
 TASK_RECIPES = {
@@ -94,17 +94,20 @@ def pipeline_evaluator(
     ``episodes`` episodes."""
     task = recipe.env.task
     low, high = goal_box(task)
-    pairs_env = make_env(task, seed=recipe.seed + 50_000, action_frame=recipe.env.action_frame)
-    recorded = pairs
+    pairs_env = (
+        make_env(task, seed=recipe.seed + 50_000, action_frame=recipe.env.action_frame)
+        if pairs is None
+        else None
+    )
 
     def evaluate(agent) -> dict:
         start = time.perf_counter()
-        pairs = (
-            recorded
-            if recorded is not None
+        reached = (
+            pairs
+            if pairs_env is None
             else goal_pairs(run_episodes(pairs_env, agent.actor, pairs_episodes))
         )
-        tuples = build_tuples(instructions, pairs, instructions.make_encoder())
+        tuples = build_tuples(instructions, reached, instructions.make_encoder())
         head = train_distance_head(tuples, low, high, recipe.distance, progress=False).head
         planner = recipe_planner(recipe, head, calibrated_threshold(recipe, head, instructions))
         pipe = instruction_pipeline(instructions.make_encoder(), planner, agent.actor)
@@ -167,9 +170,9 @@ def run_ours_zoo(recipe: Recipe, instructions: InstructionSet, episodes: int) ->
     seed_everything(recipe.seed)
     task = recipe.env.task
     env = make_env(task, seed=recipe.seed)
-    agent, _ = load_policy(zoo_path(task), env, task)
+    agent, _ = load_zoo_policy(task, env)
     env.close()
-    env_steps = zoo_index()[task]["env_steps"]
+    env_steps = zoo_entry(task)["env_steps"]
     pairs = load_goal_pairs(zoo_goal_pairs_path(task))
     figures = pipeline_evaluator(recipe, instructions, 0, episodes, pairs)(agent)
     oracle = evaluate_instruction_policy(

@@ -100,39 +100,24 @@ def main(argv=None) -> int:
     for task in a.tasks:
         for seed in a.seeds:
             key = f"{task}/ours/{seed}"
-            if "ours" in a.methods and a.ours_from == "zoo" and not res.has(key):
-                recipe = recipe_for(task, seed, common)
-                res.put(
-                    key,
-                    {
-                        "task": task,
-                        "method": "ours",
-                        "seed": seed,
-                        **run_ours_zoo(recipe, load_instructions(recipe), a.eval_episodes),
-                    },
-                )
-                print(key, res.data["runs"][key]["curve"][-1], flush=True)
-            if "ours" in a.methods and a.ours_from == "train" and not res.has(key):
-                recipe = recipe_for(
-                    task,
-                    seed,
-                    [
-                        f"collector.total_frames={a.budget}",
-                        f"evaluation.train_episodes={a.eval_episodes}",
-                        *common,
-                    ],
-                )
-                res.put(
-                    key,
-                    {
-                        "task": task,
-                        "method": "ours",
-                        "seed": seed,
-                        **run_ours(
-                            recipe, load_instructions(recipe), a.pairs_episodes, a.eval_episodes
-                        ),
-                    },
-                )
+            if "ours" in a.methods and not res.has(key):
+                if a.ours_from == "zoo":
+                    recipe = recipe_for(task, seed, common)
+                    run = run_ours_zoo(recipe, load_instructions(recipe), a.eval_episodes)
+                else:
+                    recipe = recipe_for(
+                        task,
+                        seed,
+                        [
+                            f"collector.total_frames={a.budget}",
+                            f"evaluation.train_episodes={a.eval_episodes}",
+                            *common,
+                        ],
+                    )
+                    run = run_ours(
+                        recipe, load_instructions(recipe), a.pairs_episodes, a.eval_episodes
+                    )
+                res.put(key, {"task": task, "method": "ours", "seed": seed, **run})
                 print(key, res.data["runs"][key]["curve"][-1], flush=True)
             key = f"{task}/rl/{seed}"
             if "rl" in a.methods and not res.has(key):
