@@ -304,6 +304,14 @@ class PlainDDPG:
                 pt.lerp_(p, tau)
 
 
+def copy_weights(src: PlainDDPG, dst: PlainDDPG) -> None:
+    """``dst`` takes ``src``'s networks, targets and normaliser statistics."""
+    for name in ("actor", "critic", "actor_t", "critic_t"):
+        getattr(dst, name).load_state_dict(getattr(src, name).state_dict())
+    for name in ("obs_mean", "obs_std", "goal_mean", "goal_std"):
+        setattr(dst, name, getattr(src, name).clone())
+
+
 def plain_inputs(batch) -> tuple[torch.Tensor, ...]:
     """``PlainDDPG.update``'s arguments from a TorchRL batch: observation, goal, action, reward,
     next observation, next goal, terminated."""
@@ -416,9 +424,14 @@ def update_times(task: str, repeats: int, batch_size: int = 256, rounds: int = 2
         "goalmap": goalmap_cycle,
         "plain_torch_as_goalmap": lambda: plain_cycle(plain_as_goalmap),
     }
+    # the compiled graph computes the eager losses (checked here, where it is compiled anyway:
+    # a cold inductor cache makes this compilation the costliest step of a test)
+    copy_weights(plain_fused, plain_compiled)
     t0 = time.perf_counter()
-    plain_compiled.update(*t)  # compiles
+    compiled = plain_compiled.losses(*t)  # compiles
     compile_s = time.perf_counter() - t0
+    for c, e in zip(compiled, plain_fused.losses(*t), strict=True):
+        torch.testing.assert_close(c, e)
     out = {name: [] for name in variants}
     cycles = 1  # per round (results up to 05f01ce: 7 rounds of repeats // 40 = 5 cycles each)
     for i in range(rounds):

@@ -1,6 +1,8 @@
 """Multi-process collection keeps every episode contiguous once flattened, and ships the
 normaliser statistics to the workers with the weights."""
 
+from pathlib import Path
+
 import pytest
 import torch
 from tensordict.nn import TensorDictSequential
@@ -12,13 +14,20 @@ from torchrl_goalmap.envs import make_env
 from torchrl_goalmap.modules.agent import make_agent
 from torchrl_goalmap.modules.normalizer import NormalizerSnapshot
 
+# each kind with workers of several envs (a worker of one env is the simpler case of it), and
+# one worker of a vector env
+LAYOUTS = [("sync", 2, 2), ("async", 2, 2), ("sync", 1, 4)]
 
-@pytest.mark.parametrize(
-    "mode,workers,envs",
-    # each kind with workers of several envs (a worker of one env is the simpler case of it), and
-    # one worker of a vector env
-    [("sync", 2, 2), ("async", 2, 2), ("sync", 1, 4)],
-)
+
+def test_every_recipes_collection_layout_is_tested_here():
+    """The recipe smoke tests run one worker; the recipes' own layouts are collected here."""
+    for recipe in sorted((Path(__file__).parents[1] / "recipes").glob("*.yaml")):
+        cfg = load_recipe(recipe).collector
+        if cfg.backend == "local" and cfg.workers > 1:
+            assert (cfg.kind, cfg.workers, cfg.envs_per_worker) in LAYOUTS, recipe.name
+
+
+@pytest.mark.parametrize("mode,workers,envs", LAYOUTS)
 def test_workers_store_whole_contiguous_episodes_and_act_with_the_learners_weights(
     mode, workers, envs
 ):

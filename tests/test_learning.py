@@ -14,7 +14,7 @@ BUDGET = [
     "policy.num_cells=[64,64]",
     "collector.total_frames=3000",
     "evaluation.every_frames=0",
-    "evaluation.train_episodes=30",
+    "evaluation.train_episodes=20",
     "evaluation.goal_pairs_episodes=0",
 ]
 

@@ -50,11 +50,16 @@ def test_recipe_smoke_runs(recipe, device, tmp_path):
     if device == "cpu" and not torch.cuda.is_available():
         pytest.skip("auto is cpu on this machine: the auto case runs it")
     out = tmp_path / "run"
-    # one episode per env of the recipe's collection layout (workers x envs per worker)
+    # One worker of the recipe's envs, an episode each: starting worker processes is most of a
+    # tiny run's time, and the recipes' multi-process layouts are tested in test_collection
+    # (which holds that every recipe's layout is among those it tests).
     collector = load_recipe(recipe).collector
-    frames = 50 * collector.workers * collector.envs_per_worker
-    frames = max(frames, 100)
-    sized = [f"collector.total_frames={frames}", f"collector.frames_per_batch={frames}"]
+    frames = max(50 * collector.envs_per_worker, 100)
+    sized = [
+        "collector.workers=1",
+        f"collector.total_frames={frames}",
+        f"collector.frames_per_batch={frames}",
+    ]
     run = ["run", str(recipe), *TINY, *sized, f"device={device}", "--out", str(out)]
     assert main(run) == 0
     summary = json.loads((out / "summary.json").read_text())

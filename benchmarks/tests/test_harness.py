@@ -1,5 +1,6 @@
 """The benchmarks compare like with like: throughput.py's plain-PyTorch DDPG update computes the
-losses torchrl_goalmap's update does, eager and under torch.compile."""
+losses torchrl_goalmap's update does (its torch.compile route is checked against the eager one
+where the benchmark compiles it, in ``update_times``)."""
 
 import json
 import sys
@@ -38,7 +39,6 @@ def _plain_like(agent, **kw):
     "kw",
     [
         {},
-        {"compile": True},
         {
             "fused": True,
             "inplace_relu": True,
@@ -46,7 +46,7 @@ def _plain_like(agent, **kw):
             "inplace_arith": True,
         },
     ],
-    ids=["eager", "compiled", "as_goalmap"],
+    ids=["eager", "as_goalmap"],
 )
 def test_plain_update_computes_goalmaps_losses(reach_env, kw):
     torch.manual_seed(0)
@@ -64,7 +64,7 @@ def test_plain_update_computes_goalmaps_losses(reach_env, kw):
     out = loss(batch)
     torch.testing.assert_close(loss_c, out["loss_value"])
     torch.testing.assert_close(loss_a, out["loss_actor"])
-    # and one update moves both networks (the compiled route's single backward reaches both)
+    # and one update moves both networks
     before = [p.clone() for p in [*plain.actor.parameters(), *plain.critic.parameters()]]
     plain.update(*t)
     after = [*plain.actor.parameters(), *plain.critic.parameters()]
