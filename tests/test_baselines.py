@@ -126,7 +126,7 @@ def test_bc_reproduces_most_of_the_experts_success_on_reach():
     from torchrl_goalmap.data.instructions import load_instructions
     from torchrl_goalmap.training.bc import evaluate_instruction_policy, record_expert, train_bc
 
-    recipe = load_recipe(None, ["baseline.bc_steps=1500"])
+    recipe = load_recipe(None, ["baseline.bc_steps=800"])
     iset = load_instructions(recipe)
     data = record_expert(recipe, iset, 1600)
     assert data.pairs.shape == (1600,) and data.expert_success_rate >= 0.9
