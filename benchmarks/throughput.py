@@ -19,8 +19,7 @@ at once, one process each (``raw_gymnasium_concurrent``): what a core gives when
 steps, the most a ``--workers``-worker collector could reach; its ratio is reported beside the
 headline, which stays against the single raw loop. Also ``k`` (the headline's envs per worker)
 of torchrl_goalmap's envs, stepping one MuJoCo model, in turn on one core: a worker's
-simulators without a vector env or TorchRL (results up to 9b2497c: ``k`` plain gymnasium envs,
-a model each).
+simulators without a vector env or TorchRL.
 
 The update is timed for torchrl_goalmap (``DDPGUpdater``), TorchRL's own ``DDPGLoss.forward``
 route to the same losses, and plain PyTorch with each Adam implementation (default per-tensor
@@ -170,8 +169,8 @@ def training_path(
 
 class PlainDDPG:
     """The same update in plain PyTorch: normalise, clipped TD(0) target ``r + γ (1 − terminated)
-    Q′(s′, π′(s′))``, action L2, Polyak. Inputs: :func:`plain_inputs` (results up to a888c5e:
-    without the terminal mask, which Fetch, never terminating, does not need).
+    Q′(s′, π′(s′))``, action L2, Polyak. Inputs: :func:`plain_inputs` (the terminal mask included, though Fetch never
+    terminates, so that the comparison holds for tasks that do).
 
     ``inplace_arith``: the normaliser and the TD target computed in place on fresh tensors, as
     torchrl_goalmap's; ``foreach_polyak``: the target update as one ``torch._foreach_lerp_``
@@ -391,10 +390,9 @@ def update_times(task: str, repeats: int, batch_size: int = 256, rounds: int = 2
             updater.update(batch)
         updater.update_targets()
 
-    # TorchRL's route trains networks of its own: each variant's networks see as many updates
-    # (results up to 1f5c3fe: it trained goalmap's, which saw twice as many as any plain
-    # variant's; trained on this one batch, networks pass through phases where an update runs
-    # ~20-40 % slower unless denormals are flushed: a probe, runs/denorm.py, not committed)
+    # TorchRL's route trains networks of its own, so that each variant's networks see as many
+    # updates: trained on this one batch, networks pass through phases where an update runs
+    # slower (denormals), and networks that saw more updates would be timed in another phase
     trl_agent = make_agent(env)
     trl_loss = GoalDDPGLoss(trl_agent.actor, trl_agent.critic)
     trl_updater = DDPGUpdater.from_recipe(trl_loss, recipe)
@@ -433,7 +431,7 @@ def update_times(task: str, repeats: int, batch_size: int = 256, rounds: int = 2
     for c, e in zip(compiled, plain_fused.losses(*t), strict=True):
         torch.testing.assert_close(c, e)
     out = {name: [] for name in variants}
-    cycles = 1  # per round (results up to 05f01ce: 7 rounds of repeats // 40 = 5 cycles each)
+    cycles = 1  # per round: short rounds, so that a burst of load hits few of them
     for i in range(rounds):
         for name in list(variants) if i % 2 == 0 else list(variants)[::-1]:
             out[name].append(time_ms(variants[name], cycles, warmup=1) / cycle)
@@ -547,7 +545,7 @@ def plot(result: dict) -> None:
             else f"raw, {k} envs\nin turn\n(1 core)",
         )
         heights.insert(2, in_turn or collect[f"raw_gymnasium_{k}_envs_in_turn"])
-    if "raw_goalmap_env" in collect:  # results after 9b2497c
+    if "raw_goalmap_env" in collect:  # older results lack it
         names.insert(1, "goalmap's\nenv, raw\n(1 core)")
         heights.insert(1, collect["raw_goalmap_env"])
     if "training_path_own_models" in collect:  # older results lack it

@@ -68,8 +68,7 @@ def pairs(batch_size: int, n: int) -> dict:
     plain = PlainDDPG(*dims, fused=True, inplace_relu=True, one_adam=True, inplace_arith=True)
     on_ours = PlainDDPG(*dims, fused=True, inplace_relu=True, one_adam=True, inplace_arith=True)
     # the control runs on networks and an Adam goalmap builds, not on the very ones goalmap's
-    # variant trains: each set of networks sees as many updates (results up to 1f5c3fe: the
-    # same objects, which then saw twice as many; see throughput.update_times)
+    # variant trains: each set of networks sees as many updates (see throughput.update_times)
     ours = make_agent(env)
     ours_updater = DDPGUpdater.from_recipe(GoalDDPGLoss(ours.actor, ours.critic), updater_recipe)
     on_ours.actor, on_ours.critic = ours.actor.module.mlp, ours.critic.module.mlp

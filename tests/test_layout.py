@@ -1,5 +1,5 @@
 """The package's floors: no import cycle between its modules, counting imports inside functions,
-and no commit hash in the package, recipes or docs."""
+and no commit hash in the package, the benchmarks' and examples' code, recipes or docs."""
 
 import ast
 import re
@@ -72,6 +72,8 @@ HASH = re.compile(r"\b[0-9a-f]{7,40}\b")
 def test_no_commit_hash_in_code_recipes_or_docs():
     files = [
         *PACKAGE.rglob("*.py"),
+        *(ROOT / "benchmarks").glob("*.py"),
+        *(ROOT / "examples").glob("*.py"),
         *(ROOT / "recipes").glob("*.yaml"),
         ROOT / "README.md",
         *(ROOT / "docs").glob("*.md"),
