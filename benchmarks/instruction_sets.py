@@ -64,7 +64,13 @@ FAMILIES = ("affine", "smooth", "symbolic", "english")
 # (a plain MLP s(c) trained on Eq. 2 alone).
 VARIANTS = {
     "default": [],
-    "paper": ["distance.instruction_path=mlp", "distance.anchor_weight=0"],
+    # the library's head with r(g)'s correction kept whole (no pairs held out to calibrate it)
+    "uncalibrated": ["distance.calibration_pairs=0"],
+    "paper": [
+        "distance.instruction_path=mlp",
+        "distance.anchor_weight=0",
+        "distance.calibration_pairs=0",
+    ],
 }
 
 

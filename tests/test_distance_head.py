@@ -58,6 +58,29 @@ def test_fits_a_synthetic_mapping():
     # the head has learned the bias: the best goal to ask for is g* + 2 cm in x
     err = (goal - (iset.goals + torch.tensor([0.02, 0.0, 0.0]))).norm(dim=-1)
     assert err.mean() < 0.02, err
+    assert result.reached_gain > 0.8  # held-out pairs confirm the bias: r's correction stays
+
+
+@pytest.mark.slow
+def test_offsets_no_fit_predicts_are_not_compensated():
+    """A policy whose offsets are noise of the episode (3 cm, independent of the goal): the
+    held-out pairs give r's correction a gain near 0, and the planner asks for g* itself."""
+    torch.manual_seed(0)
+    iset = load_demonstrations("fetch_reach_places.jsonl")
+    asked = LOW + (HIGH - LOW) * torch.rand(1000, 3)
+    reached = asked + 0.03 * torch.randn(1000, 3)
+    pairs = TensorDict({"asked_goal": asked, "reached_goal": reached}, [1000])
+    tuples = build_tuples(iset, pairs, iset.make_encoder())
+    result = train_distance_head(tuples, LOW, HIGH, DistanceConfig(steps=500), progress=False)
+    assert result.reached_gain < 0.3
+    emb = iset.make_encoder()(TensorDict({keys.INSTRUCTION: iset.codes}, [len(iset)]))
+    goal, _ = CEMGoalPlanner(result.head, LOW, HIGH, iterations=15).plan(
+        emb[keys.INSTRUCTION_EMBEDDING]
+    )
+    assert (goal - iset.goals).norm(dim=-1).max() < 0.01
+    # without held-out pairs the correction is kept whole (the gain is not estimated)
+    whole = DistanceConfig(steps=5, calibration_pairs=0.0)
+    assert train_distance_head(tuples, LOW, HIGH, whole, progress=False).reached_gain is None
 
 
 def _affine_set(n: int, seed: int) -> tuple[InstructionSet, torch.Tensor, torch.Tensor]:

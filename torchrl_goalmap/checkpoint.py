@@ -10,7 +10,7 @@ import torch
 from torchrl_goalmap.errors import CheckpointError
 
 POLICY_FORMAT = "torchrl_goalmap.policy/1"
-DISTANCE_FORMAT = "torchrl_goalmap.distance/2"
+DISTANCE_FORMAT = "torchrl_goalmap.distance/3"
 # /2: one Adam for both networks, recipe sections split; earlier train states are refused.
 TRAIN_STATE_FORMAT = "torchrl_goalmap.train_state/2"
 

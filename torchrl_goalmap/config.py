@@ -227,6 +227,12 @@ class DistanceConfig:
         "Separable head: weight of the loss holding r(g) to the reached goal g' and s(c) to the demonstrated goal g* (Eq. 2 alone leaves both free up to a rigid motion); 0: Eq. 2 only.",
         ge=0.0,
     )
+    calibration_pairs: float = doc(
+        0.2,
+        "Separable head: fraction of the policy's (g, g') pairs held out of training to calibrate r(g)'s correction of the asked goal: r(g) = g + a * correction, a the least-squares gain on the held-out pairs in [0, 1] (0 where the policy's offsets are noise no fit predicts); 0: no pairs held out, a = 1.",
+        ge=0.0,
+        lt=1.0,
+    )
     lr: float = doc(1e-3, "Adam learning rate.", gt=0.0)
     steps: int = doc(3000, "Gradient steps.", ge=1)
     batch_size: int = doc(512, "Batch of 4-tuples per step.", ge=1)

@@ -56,6 +56,9 @@ class _DistanceNet(nn.Module):
         if output == "separable":
             # Dist(c, g) = ‖reached(g) − demonstrated(c)‖: one MLP predicts where the policy gets
             # when asked for g (g′), one where instruction c wants it (g*); Eq. 1 verbatim.
+            # reached_gain scales r's correction of the asked goal: 1 while training, then set
+            # by ``calibrate_reached`` from pairs the head did not train on.
+            self.register_buffer("reached_gain", torch.ones(()))
             self.reached = MLP(
                 in_features=n, out_features=n, num_cells=list(num_cells), activation_class=nn.ReLU
             )
@@ -81,7 +84,7 @@ class _DistanceNet(nn.Module):
     def _reached(self, goal: torch.Tensor) -> torch.Tensor:
         # a residual correction of the asked goal, in metres
         g = (goal - self.goal_center) / self.goal_half_width
-        return goal + self.goal_half_width * self.reached(g)
+        return goal + self.reached_gain * self.goal_half_width * self.reached(g)
 
     def _scaled(self, embedding: torch.Tensor) -> torch.Tensor:
         return (embedding - self.embedding_center) / self.embedding_scale
@@ -244,6 +247,23 @@ class DistanceHead(TensorDictModule):
         )
         net.demonstrated_linear.weight.copy_(weight.T)
         net.demonstrated_linear.bias.copy_(bias)
+
+    @torch.no_grad()
+    def calibrate_reached(self, asked: torch.Tensor, reached: torch.Tensor) -> float:
+        """Sets the gain of r(g)'s correction from (g, g′) pairs the head did not train on: the
+        least-squares ``a`` of ``g′ − g ≈ a · (r(g) − g)``, clipped to [0, 1], and returns it.
+
+        A policy's offsets from its asked goals are partly systematic (where r can predict them,
+        a ≈ 1) and partly noise of the episode (object starts, contacts), which a correction
+        fitted to a thousand pairs only imitates: there a ≈ 0 and the planner asks for the goal
+        it wants instead of chasing that noise."""
+        net = self.module
+        net.reached_gain.fill_(1.0)
+        correction = net._reached(asked) - asked
+        power = correction.pow(2).sum()
+        gain = ((reached - asked) * correction).sum() / power if power > 0 else torch.zeros(())
+        net.reached_gain.copy_(gain.clamp(0.0, 1.0))
+        return net.reached_gain.item()
 
     def residual_parameters(self) -> list[nn.Parameter]:
         """A separable head's residual corrections (what ``distance.residual_weight_decay``

@@ -6,6 +6,10 @@ demonstrations. Every (g, g′) pair is crossed with every demonstration:
 
     d = ‖g′ − g*‖₂                       (paper Eq. 1)
     L = ‖Dist(c, g) − d‖₂²  (batch mean)  (paper Eq. 2)
+
+A separable head trains on all but ``distance.calibration_pairs`` of the pairs; the pairs held
+out set how much of r(g)'s correction of the asked goal the planner trusts (the part of the
+policy's offsets that a fit predicts on pairs it did not see).
 """
 
 from __future__ import annotations
@@ -71,12 +75,34 @@ def anchored_loss(head: DistanceHead, batch: TensorDict, anchor_weight: float) -
     return (pred - batch["target_distance"]).pow(2).mean() + anchor_weight * anchors.mean()
 
 
+# Fewer held-out pairs than this estimate r's gain too loosely: the correction is kept whole.
+MIN_CALIBRATION_PAIRS = 10
+
+
 @dataclass
 class DistanceResult:
     head: DistanceHead
     final_loss: float
     wall_time_s: float
     tuples: int
+    reached_gain: float | None = None  # the separable head's calibrated gain of r's correction
+
+
+def split_pairs(tuples: TensorDict, fraction: float) -> tuple[TensorDict, TensorDict | None]:
+    """The tuples of all but ``fraction`` of the distinct (g, g′) pairs, and the held-out pairs
+    (``asked_goal``, ``reached_goal``), or ``None`` when too few would be held out."""
+    pairs = torch.cat([tuples[keys.GOAL], tuples["reached_goal"]], -1)
+    distinct, pair_of = pairs.unique(dim=0, return_inverse=True)
+    held = round(fraction * distinct.shape[0])
+    if held < MIN_CALIBRATION_PAIRS:
+        return tuples, None
+    out = torch.zeros(distinct.shape[0], dtype=torch.bool)
+    out[torch.randperm(distinct.shape[0])[:held]] = True
+    g = tuples[keys.GOAL].shape[-1]
+    held_out = TensorDict(
+        {"asked_goal": distinct[out, :g], "reached_goal": distinct[out, g:]}, batch_size=[held]
+    )
+    return tuples[~out[pair_of]], held_out
 
 
 def train_distance_head(
@@ -90,6 +116,9 @@ def train_distance_head(
     device: torch.device | str = "cpu",
 ) -> DistanceResult:
     start = time.perf_counter()
+    held_out = None
+    if cfg.output == "separable" and cfg.calibration_pairs > 0:
+        tuples, held_out = split_pairs(tuples, cfg.calibration_pairs)
     embeddings = tuples[keys.INSTRUCTION_EMBEDDING]
     head = DistanceHead(
         embeddings.shape[-1],
@@ -125,6 +154,10 @@ def train_distance_head(
         optim.step()
         if logger is not None and step % 100 == 0:
             logger.log_scalar("loss/distance", loss.item(), step=step)
+    gain = None
+    if held_out is not None:
+        held_out = held_out.to(device)
+        gain = head.calibrate_reached(held_out["asked_goal"], held_out["reached_goal"])
     with torch.no_grad():
         final = distance_loss(head, tuples).item()
-    return DistanceResult(head, final, time.perf_counter() - start, n)
+    return DistanceResult(head, final, time.perf_counter() - start, n, gain)

@@ -58,7 +58,8 @@ def adapt(
     # sentence model and the prior).
     start = time.perf_counter()
     train_set = load_instructions(recipe, demos)
-    head = fit_distance_head(recipe, train_set, pairs_file).head
+    fitted = fit_distance_head(recipe, train_set, pairs_file)
+    head = fitted.head
     threshold = calibrated_threshold(recipe, head, train_set)
     adapt_s = time.perf_counter() - start
     summary = {
@@ -66,6 +67,7 @@ def adapt(
         "demonstrations": len(train_set),
         "adapt_wall_time_s": adapt_s,
         "refusal_threshold": threshold,
+        "reached_gain": fitted.reached_gain,
         "policy": str(policy_file),
     }
     if leave_out:

@@ -152,6 +152,7 @@ def stage_train_distance(recipe: Recipe, run_dir: Path) -> dict:
         "tuples": result.tuples,
         "final_loss": result.final_loss,
         "wall_time_s": result.wall_time_s,
+        "reached_gain": result.reached_gain,
     }
     _record_stage(run_dir, "train_distance", **figures)
     return figures
