@@ -137,7 +137,7 @@ def test_instruction_sets_smoke(tmp_path):
 
     out = tmp_path / "is.json"
     args = ["--tasks", "FetchReach-v4", "--families", "affine,symbolic", "--ks", "2"]
-    args += ["--seeds", "1", "--test", "2", "--variants", "default,paper"]
+    args += ["--seeds", "1", "--test", "2", "--variants", ",".join(VARIANTS)]
     data = _run("instruction_sets", [*args, "--override", "distance.steps=5"], out)
     keys = {f"FetchReach-v4/{f}/{v}/2/0" for f in ("affine", "symbolic") for v in VARIANTS}
     assert all(r["regressor"]["within_success_radius"] >= 0 for r in data["runs"].values())
