@@ -426,7 +426,8 @@ def update_times(task: str, repeats: int, batch_size: int = 256, rounds: int = 2
     # a cold inductor cache makes this compilation the costliest step of a test)
     copy_weights(plain_fused, plain_compiled)
     t0 = time.perf_counter()
-    compiled = plain_compiled.losses(*t)  # compiles
+    compiled = plain_compiled.losses(*t)  # compiles the forward
+    plain_compiled.update(*t)  # and the backward: compile_s covers both
     compile_s = time.perf_counter() - t0
     for c, e in zip(compiled, plain_fused.losses(*t), strict=True):
         torch.testing.assert_close(c, e)
