@@ -43,10 +43,19 @@ if __name__ == "__main__":
 """
 
 
-def run_tree(tree: Path, recipe: str, frames: int, warmup: int, overrides: list[str]) -> dict:
+def run_tree(
+    tree: Path,
+    recipe: str,
+    frames: int,
+    warmup: int,
+    overrides: list[str],
+    script: str = _RUN,
+    script_args: tuple[str, ...] = (),
+) -> dict:
     """One training run of ``recipe`` with the package imported from ``tree``: env steps/s
     from the end of the first ``warmup`` frames (worker start-up, the first resets, a buffer
-    smaller than a batch) to the end of the run."""
+    smaller than a batch) to the end of the run. ``script`` (given ``script_args``, then the
+    recipe and its overrides) prints the clock as ``_RUN`` does."""
     args = [
         "policy.source=train",
         f"collector.total_frames={frames}",
@@ -58,7 +67,7 @@ def run_tree(tree: Path, recipe: str, frames: int, warmup: int, overrides: list[
     ]
     env = {**os.environ, "PYTHONPATH": str(tree), "WANDB_MODE": "offline"}
     out = subprocess.run(
-        [sys.executable, "-c", _RUN, recipe, *args],
+        [sys.executable, "-c", script, *script_args, recipe, *args],
         cwd=tree,
         env=env,
         capture_output=True,

@@ -170,3 +170,16 @@ def test_instruction_set_draws_are_random_but_reproducible():
                         assert phrase not in prior, phrase
     tests = EnglishPlaces("FetchReach-v4", 3, 8).tests(4)
     assert len(tests) == 32 and len({s for s, _ in tests}) == 32
+
+
+def test_baseline_speed_smoke(tmp_path):
+    """Ours and the RL baseline timed alike (fresh processes, interleaved), BC's steps/s."""
+    out = tmp_path / "speed.json"
+    args = ["--tasks", "FetchReach-v4", "--frames", "200", "--warmup-frames", "100"]
+    args += ["--rounds", "1", "--bc-pairs", "16", "--bc-steps", "5"]
+    args += ["optim.updates_per_batch=1", "buffer.batch_size=8", "policy.num_cells=[8]"]
+    data = _run("baseline_speed", args, out)
+    task = data["tasks"]["FetchReach-v4"]
+    assert set(task["steps_per_s"]) == {"ours", "rl"} and all(task["steps_per_s"].values())
+    assert task["ratio_rl_to_ours"] > 0 and task["bc"]["pairs"] == 16
+    assert task["bc"]["steps_per_s"] > 0
