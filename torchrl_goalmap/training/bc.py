@@ -30,6 +30,7 @@ from torchrl_goalmap.envs import make_env
 from torchrl_goalmap.modules.agent import GoalAgent, load_policy, make_instruction_agent
 from torchrl_goalmap.modules.pipeline import oracle_pipeline
 from torchrl_goalmap.tasks import EPISODE_STEPS
+from torchrl_goalmap.training.optim import adam_implementation
 
 
 @dataclass
@@ -87,7 +88,8 @@ def train_bc(
         data = encoder(data.clone())
     agent.normalizer.update(data[keys.OBSERVATION], data[keys.INSTRUCTION_EMBEDDING])
     loss = BCLoss(agent.actor, loss_function="l2")
-    optim = torch.optim.Adam(loss.parameters(), lr=cfg.bc_lr)
+    params = list(loss.parameters())
+    optim = torch.optim.Adam(params, lr=cfg.bc_lr, **adam_implementation(params))
     buffer = make_pairs_buffer(
         data.select(keys.OBSERVATION, keys.INSTRUCTION_EMBEDDING, keys.ACTION), cfg.bc_batch_size
     )

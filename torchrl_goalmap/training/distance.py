@@ -25,6 +25,7 @@ from torchrl_goalmap import keys
 from torchrl_goalmap.config import DistanceConfig
 from torchrl_goalmap.data.instructions import InstructionSet
 from torchrl_goalmap.modules.distance_head import DistanceHead
+from torchrl_goalmap.training.optim import adam_implementation
 
 
 def build_tuples(instructions: InstructionSet, pairs: TensorDict, encoder) -> TensorDict:
@@ -140,7 +141,11 @@ def train_distance_head(
             "weight_decay": cfg.residual_weight_decay,
         },
     ]
-    optim = torch.optim.AdamW([g for g in groups if g["params"]], lr=cfg.lr)
+    optim = torch.optim.AdamW(
+        [g for g in groups if g["params"]],
+        lr=cfg.lr,
+        **adam_implementation([p for g in groups for p in g["params"]]),
+    )
     anchored = cfg.output == "separable" and cfg.anchor_weight > 0
     n = tuples.shape[0]
     for step in tqdm(range(cfg.steps), desc="distance head", disable=not progress):

@@ -62,6 +62,7 @@ from torchrl_goalmap.run_files import (
 )
 from torchrl_goalmap.seeding import seed_everything
 from torchrl_goalmap.tasks import EPISODE_STEPS
+from torchrl_goalmap.training.optim import adam_implementation
 
 
 @dataclass
@@ -70,19 +71,6 @@ class PolicyResult:
     env_steps: int
     wall_time_s: float
     evals: list[dict]
-
-
-def adam_implementation(params: list[torch.Tensor]) -> dict:
-    """Adam's keyword for its fastest implementation on these parameters' device: ``fused`` (one
-    kernel per step for all tensors: CPU and CUDA) or ``foreach`` (one multi-tensor launch per
-    operation). Both compute the same update as the default per-tensor loop, which CPU Adam
-    otherwise uses (benchmarks/throughput.py times the three, ``update_ms``)."""
-    if all(
-        p.device.type in ("cpu", "cuda") and p.dtype in (torch.float32, torch.float64)
-        for p in params
-    ):
-        return {"fused": True, "foreach": False}
-    return {"fused": False, "foreach": True}
 
 
 class DDPGUpdater:
