@@ -50,6 +50,7 @@ from torchrl_goalmap.modules.agent import load_policy
 from torchrl_goalmap.modules.distance_head import ridge_fit
 from torchrl_goalmap.modules.pipeline import instruction_pipeline, oracle_pipeline
 from torchrl_goalmap.seeding import seed_everything
+from torchrl_goalmap.workflows.adapt import leave_one_out
 from torchrl_goalmap.workflows.common import (
     calibrated_threshold,
     fit_distance_head,
@@ -103,7 +104,7 @@ def follow(task: str, test, pipeline, seed: int) -> list[bool]:
     return [bool(td["next", keys.SUCCESS][-1].item()) for td in rollouts]
 
 
-def point(recipe, demos, test, out_of_domain: list, seed: int) -> dict:
+def point(recipe, demos, test, out_of_domain: list, seed: int, loo: bool = False) -> dict:
     task = recipe.env.task
     start = time.perf_counter()
     head = fit_distance_head(recipe, demos, zoo_goal_pairs_path(task)).head
@@ -120,7 +121,14 @@ def point(recipe, demos, test, out_of_domain: list, seed: int) -> dict:
     ok = follow(task, test, pipe, seed)
     oracle = follow(task, test, oracle_pipeline(agent.actor), seed)
     refused = [not r["understood"] for r in plan_instructions(demos, planner, out_of_domain)]
+    extra = {}
+    if loo:  # what goalmap adapt would have told the user of this set before it was used
+        estimate = leave_one_out(recipe, demos, zoo_goal_pairs_path(task))
+        extra["leave_one_out"] = {
+            k: v for k, v in (estimate["goal_error_m"] or {}).items() if k != "per_demonstration"
+        } | {"within_success_radius": estimate.get("within_success_radius")}
     return {
+        **extra,
         "success_rate": sum(ok) / len(ok),
         "oracle_success_rate": sum(oracle) / len(oracle),
         "goal_error_m": {
@@ -187,6 +195,11 @@ def summarise(res: Results) -> dict:
                 default=None,
             ),
             "adapt_s_median": statistics.median(r["adapt_s"] for r in runs),
+            # adapt's leave-one-out estimate (--leave-one-out), beside the error it foretells
+            "leave_one_out_error_median_m": statistics.median(
+                [r["leave_one_out"]["median"] for r in runs if r.get("leave_one_out")]
+                or [float("nan")]
+            ),
             # the simplest regressor on the same demonstrations: its share of test goals within
             # the success radius, beside the pipeline's ratio to the oracle
             "regressor_within_radius_median": statistics.median(
@@ -245,6 +258,11 @@ def main(argv=None) -> int:
         help="held-out English phrasings: final (reported) or dev (looked at while developing)",
     )
     p.add_argument("--override", nargs="*", default=[], help="recipe overrides for every run")
+    p.add_argument(
+        "--leave-one-out",
+        action="store_true",
+        help="also make goalmap adapt's leave-one-out estimate of each numeric set (k more heads)",
+    )
     p.add_argument("--out", type=Path, default=RESULTS / "instruction_sets.json")
     a = p.parse_args(argv)
     families = [f for f in a.families.split(",") if f]
@@ -272,7 +290,9 @@ def main(argv=None) -> int:
                         if family == "english" and a.english_split != "final":
                             key += f"/{a.english_split}"
                         done = res.data["runs"].get(key)
-                        if done is not None and (family == "english" or "regressor" in done):
+                        loo = a.leave_one_out and family in ("affine", "smooth")
+                        complete = family == "english" or "regressor" in done if done else False
+                        if complete and (not loo or "leave_one_out" in done):
                             continue
                         seed_everything(seed)
                         overrides = [*VARIANTS[variant], *a.override]
@@ -284,10 +304,11 @@ def main(argv=None) -> int:
                                 recipe, family, seed, k, a.test, a.noise, Path(tmp), a.english_split
                             )
                         reference = regressor(task, drawn[0], drawn[1])
-                        if done is not None:  # a run from before the reference was recorded
+                        if done is not None and "regressor" not in done:
+                            # a run from before the reference was recorded
                             res.put(key, {**done, "regressor": reference})
                             continue
-                        run = point(recipe, *drawn, SEED_BASE + seed)
+                        run = point(recipe, *drawn, SEED_BASE + seed, loo)
                         res.put(
                             key,
                             {

@@ -152,6 +152,21 @@ def test_instruction_sets_smoke(tmp_path):
     assert json.loads(out.read_text())["runs"] == data["runs"] and out.stat().st_mtime_ns >= mtime
 
 
+def test_instruction_sets_leave_one_out(tmp_path):
+    """--leave-one-out adds adapt's estimate to a numeric set's run, and a rerun without it
+    keeps the run."""
+    out = tmp_path / "loo.json"
+    args = ["--tasks", "FetchReach-v4", "--families", "affine", "--ks", "3", "--seeds", "1"]
+    args += ["--test", "2", "--override", "distance.steps=5"]
+    data = _run("instruction_sets", [*args, "--leave-one-out"], out)
+    run = data["runs"]["FetchReach-v4/affine/default/3/0"]
+    assert run["leave_one_out"]["median"] <= run["leave_one_out"]["max"]
+    assert 0 <= run["leave_one_out"]["within_success_radius"] <= 1
+    summary = data["summary"]["FetchReach-v4/affine/default/3"]
+    assert summary["leave_one_out_error_median_m"] == run["leave_one_out"]["median"]
+    assert _run("instruction_sets", args, out)["runs"] == data["runs"]
+
+
 def test_instruction_set_draws_are_random_but_reproducible():
     from _instruction_sets import SPLITS, EnglishPlaces, SymbolicPlaces
 
