@@ -252,6 +252,12 @@ def first_reaching(curve, target: float):
     return next((x for x, m, _, _ in curve if m >= target), None)
 
 
+def not_reached(within, unit: str) -> str:
+    """A ratio that has no number: the method ran to ``within`` (episodes, pairs) and never
+    matched ours, or it was not run (``within`` empty)."""
+    return f"not reached within {within} {unit}" if within else "not run"
+
+
 def bc_by_pairs(runs: list[dict]) -> dict[int, list[float]]:
     """BC's success per dataset size N, one value per seed."""
     out: dict[int, list[float]] = {}

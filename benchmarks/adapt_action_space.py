@@ -30,6 +30,7 @@ from _experiments import (
     first_reaching,
     median,
     median_curve,
+    not_reached,
     recipe_for,
     run_bc,
     run_rl,
@@ -205,12 +206,10 @@ def ratios(res: Results, task: str, frame: str) -> dict:
         "ours_episodes_to_target": ours_ep,
         "rl_episodes_to_target": rl_ep
         if rl_ep is not None
-        else f"not reached within {rl[-1][0] if rl else 0} episodes",
+        else not_reached(rl[-1][0] if rl else None, "episodes"),
         "rl_over_ours_episodes": (rl_ep / ours_ep) if rl_ep and ours_ep else None,
         "rl_final_median_success": rl[-1][1] if rl else None,
-        "bc_pairs_to_target": n
-        if n is not None
-        else f"not reached within {max(bc, default=0)} pairs",
+        "bc_pairs_to_target": n if n is not None else not_reached(max(bc, default=None), "pairs"),
         "bc_median_success_by_pairs": {k: median(v) for k, v in sorted(bc.items())},
     }
 

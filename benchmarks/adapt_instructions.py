@@ -30,6 +30,7 @@ from _experiments import (
     first_reaching,
     median,
     median_curve,
+    not_reached,
     recipe_for,
     run_rl,
 )
@@ -208,16 +209,12 @@ def ratios(res: Results, task: str) -> dict:
         curve = median_curve(res.runs(task=task, method=start))
         ep = first_reaching(curve, target)
         out[f"{start}_episodes_to_target"] = (
-            ep
-            if ep is not None
-            else (f"not reached within {curve[-1][0]} episodes" if curve else None)
+            ep if ep is not None else not_reached(curve[-1][0] if curve else None, "episodes")
         )
         out[f"{start}_final_median_success"] = curve[-1][1] if curve else None
     bc = bc_by_pairs(res.runs(task=task, method="bc"))
     n = next((n for n in sorted(bc) if median(bc[n]) >= target), None)
-    out["bc_pairs_to_target"] = (
-        n if n is not None else f"not reached within {max(bc, default=0)} pairs"
-    )
+    out["bc_pairs_to_target"] = n if n is not None else not_reached(max(bc, default=None), "pairs")
     out["bc_median_success_by_pairs"] = {n: median(v) for n, v in sorted(bc.items())}
     return out
 

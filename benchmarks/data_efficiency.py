@@ -33,6 +33,7 @@ from _experiments import (
     first_reaching,
     median,
     median_curve,
+    not_reached,
     recipe_for,
     run_bc,
     run_ours,
@@ -177,12 +178,12 @@ def ratios(res: Results, task: str) -> dict:
         "ours_episodes_to_target": ours_ep,
         "rl_episodes_to_target": rl_ep
         if rl_ep is not None
-        else (f"not reached within {rl_max} episodes" if rl else "not run"),
+        else not_reached(rl_max if rl else None, "episodes"),
         "rl_over_ours_episodes": (rl_ep / ours_ep) if rl_ep and ours_ep else None,
         "rl_final_median_success": rl[-1][1] if rl else None,
         "bc_pairs_to_target": bc_n
         if bc_n is not None
-        else f"not reached within {max(bc, default=0)} pairs",
+        else not_reached(max(bc, default=None), "pairs"),
         "ours_demonstrations": 8,
         "bc_median_success_by_pairs": {n: median(v) for n, v in sorted(bc.items())},
         "seeds": len(res.runs(task=task, method="ours")),
