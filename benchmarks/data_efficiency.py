@@ -184,9 +184,11 @@ def ratios(res: Results, task: str) -> dict:
         "bc_pairs_to_target": bc_n
         if bc_n is not None
         else not_reached(max(bc, default=None), "pairs"),
-        "ours_demonstrations": 8,
+        # the recipe's demonstrations (8 places on most tasks, 9 on PickAndPlace)
+        "ours_demonstrations": max(r["demonstrations"] for r in res.runs(task=task, method="ours")),
         "bc_median_success_by_pairs": {n: median(v) for n, v in sorted(bc.items())},
         "seeds": len(res.runs(task=task, method="ours")),
+        "bc_seeds": len({r["seed"] for r in res.runs(task=task, method="bc")}),
         "ours_policy": "zoo"
         if any(r.get("policy") == "zoo" for r in res.runs(task=task, method="ours"))
         else "trained",
