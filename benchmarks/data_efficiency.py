@@ -161,7 +161,8 @@ def main(argv=None) -> int:
 
 
 def ratios(res: Results, task: str) -> dict:
-    ours = median_curve(res.runs(task=task, method="ours"))
+    ours_runs = res.runs(task=task, method="ours")
+    ours = median_curve(ours_runs)
     rl = median_curve(res.runs(task=task, method="rl"))
     if not ours:
         return {}
@@ -184,14 +185,12 @@ def ratios(res: Results, task: str) -> dict:
         "bc_pairs_to_target": bc_n
         if bc_n is not None
         else not_reached(max(bc, default=None), "pairs"),
-        # the recipe's demonstrations (8 places on most tasks, 9 on PickAndPlace)
-        "ours_demonstrations": max(r["demonstrations"] for r in res.runs(task=task, method="ours")),
+        # the recipe's demonstrations, as the runs recorded them (tasks' sets differ in size)
+        "ours_demonstrations": max(r["demonstrations"] for r in ours_runs),
         "bc_median_success_by_pairs": {n: median(v) for n, v in sorted(bc.items())},
-        "seeds": len(res.runs(task=task, method="ours")),
+        "seeds": len(ours_runs),
         "bc_seeds": len({r["seed"] for r in res.runs(task=task, method="bc")}),
-        "ours_policy": "zoo"
-        if any(r.get("policy") == "zoo" for r in res.runs(task=task, method="ours"))
-        else "trained",
+        "ours_policy": "zoo" if any(r.get("policy") == "zoo" for r in ours_runs) else "trained",
     }
 
 

@@ -121,14 +121,8 @@ def point(recipe, demos, test, out_of_domain: list, seed: int, loo: bool = False
     ok = follow(task, test, pipe, seed)
     oracle = follow(task, test, oracle_pipeline(agent.actor), seed)
     refused = [not r["understood"] for r in plan_instructions(demos, planner, out_of_domain)]
-    extra = {}
-    if loo:  # what goalmap adapt would have told the user of this set before it was used
-        estimate = leave_one_out(recipe, demos, zoo_goal_pairs_path(task))
-        extra["leave_one_out"] = {
-            k: v for k, v in (estimate["goal_error_m"] or {}).items() if k != "per_demonstration"
-        } | {"within_success_radius": estimate.get("within_success_radius")}
     return {
-        **extra,
+        **({"leave_one_out": adapt_estimate(recipe, demos)} if loo else {}),
         "success_rate": sum(ok) / len(ok),
         "oracle_success_rate": sum(oracle) / len(oracle),
         "goal_error_m": {
@@ -139,6 +133,18 @@ def point(recipe, demos, test, out_of_domain: list, seed: int, loo: bool = False
         "refused_out_of_domain": sum(refused) / len(refused) if refused else None,
         "adapt_s": adapt_s,
         "tests": len(test),
+    }
+
+
+def adapt_estimate(recipe, demos) -> dict:
+    """What ``goalmap adapt`` would have told the user of this set before it was used: its
+    leave-one-out goal error (median, worst) and the share of demonstrations within 5 cm."""
+    estimate = leave_one_out(recipe, demos, zoo_goal_pairs_path(recipe.env.task))
+    error = estimate["goal_error_m"] or {}
+    return {
+        "median": error.get("median"),
+        "max": error.get("max"),
+        "within_success_radius": estimate.get("within_success_radius"),
     }
 
 
@@ -291,8 +297,10 @@ def main(argv=None) -> int:
                             key += f"/{a.english_split}"
                         done = res.data["runs"].get(key)
                         loo = a.leave_one_out and family in ("affine", "smooth")
-                        complete = family == "english" or "regressor" in done if done else False
-                        if complete and (not loo or "leave_one_out" in done):
+                        # a stored run may lack what a later version records: only that is made
+                        lacks_reference = family != "english" and "regressor" not in (done or {})
+                        lacks_loo = loo and "leave_one_out" not in (done or {})
+                        if done is not None and not lacks_reference and not lacks_loo:
                             continue
                         seed_everything(seed)
                         overrides = [*VARIANTS[variant], *a.override]
@@ -304,9 +312,11 @@ def main(argv=None) -> int:
                                 recipe, family, seed, k, a.test, a.noise, Path(tmp), a.english_split
                             )
                         reference = regressor(task, drawn[0], drawn[1])
-                        if done is not None and "regressor" not in done:
-                            # a run from before the reference was recorded
-                            res.put(key, {**done, "regressor": reference})
+                        if done is not None:
+                            added = {"regressor": reference} if lacks_reference else {}
+                            if lacks_loo:
+                                added["leave_one_out"] = adapt_estimate(recipe, drawn[0])
+                            res.put(key, {**done, **added})
                             continue
                         run = point(recipe, *drawn, SEED_BASE + seed, loo)
                         res.put(
