@@ -92,8 +92,8 @@ TRAIN_WORDS = {
 }
 TRAIN_PATTERNS = ["move to the {p}", "go {p}", "reach {p}"]
 TRAIN_JOINERS = [" ", ", "]
-# Two held-out splits: "dev" was looked at while the library's English was developed, "final"
-# only by the benchmark's reported runs.
+# Held-out splits: "dev" was looked at while the library's English was developed, "final"
+# only by the benchmark's reported runs (its words were then read, so it is no longer blind).
 HELD_OUT_WORDS = {
     "x": {
         1: ["toward the back", "at the back", "farthest out", "further away", "out deep"],
@@ -206,9 +206,92 @@ FINAL_OUT_OF_DOMAIN = [
     "cook dinner",
     "play chess",
 ]
+# A third split, "fresh", written before the prior's data was broadened a second time and kept
+# out of that work: the prior's generator never saw it and no choice was tried against it.
+FRESH_WORDS = {
+    "x": {
+        1: [
+            "well away from the robot",
+            "over at the back",
+            "at arm's length",
+            "reaching far out",
+            "at the back end",
+        ],
+        -1: [
+            "near the robot's base",
+            "tight to the robot",
+            "right up close",
+            "nearer to the robot",
+            "just ahead of the base",
+        ],
+        0: ["at a moderate distance", "middle distance"],
+    },
+    "y": {
+        1: [
+            "toward the left",
+            "at your left",
+            "on the left flank",
+            "over leftwards",
+            "on the leftmost side",
+        ],
+        -1: [
+            "toward the right",
+            "at your right",
+            "on the right flank",
+            "over rightwards",
+            "on the rightmost side",
+        ],
+        0: ["along the middle", "centred"],
+    },
+    "z": {
+        1: ["lifted high", "way up high", "up in the air", "at the highest point", "high up"],
+        -1: [
+            "near the tabletop",
+            "way down low",
+            "at the lowest point",
+            "down near the surface",
+            "just over the table",
+        ],
+        0: ["at medium level", "at a medium height"],
+    },
+}
+FRESH_PATTERNS = [
+    "could you move {p}",
+    "{p} now",
+    "position the gripper {p}",
+    "I'd like it {p}",
+    "go ahead and move {p}",
+    "send it {p}",
+    "the target is {p}",
+    "get over {p}",
+]
+FRESH_JOINERS = [" ", " and ", ", and ", ", also "]
+FRESH_OUT_OF_DOMAIN = [
+    "turn on the tv",
+    "what's for lunch",
+    "remind me at noon",
+    "sweep the floor",
+    "count to ten",
+    "open the door",
+    "text my brother",
+    "is it sunny",
+    "pet the dog",
+    "abc",
+    "take a nap",
+    "fix the sink",
+    "write an email",
+    "dance",
+    "find a recipe",
+    "...",
+    "mow the lawn",
+    "check my email",
+    "9876",
+    "thank you",
+]
 SPLITS = {
     "dev": (HELD_OUT_WORDS, HELD_OUT_PATTERNS, HELD_OUT_JOINERS, HELD_OUT_OUT_OF_DOMAIN),
     "final": (FINAL_WORDS, FINAL_PATTERNS, FINAL_JOINERS, FINAL_OUT_OF_DOMAIN),
+    "fresh": (FRESH_WORDS, FRESH_PATTERNS, FRESH_JOINERS, FRESH_OUT_OF_DOMAIN),
 }
 LEVEL_FRACTION = 2 / 3  # a level's place: centre ± 2/3 of the box's half width
 
