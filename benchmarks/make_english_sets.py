@@ -110,6 +110,139 @@ EXTRA_TEMPLATES = [
     "go toward {x} {y} {z}",
     "the goal is {x}, {y}, {z}",
 ]
+# A third pass: words of one axis inside another axis's phrase ("close to the floor" says
+# height, not distance; "far up" says height), qualified forms ("way", "all the way", "right"),
+# and sentence frames with fillers around the places, so that the prior learns which phrase
+# speaks of which axis rather than which word. None is a held-out phrasing of the benchmark.
+COMPOSED_SYNONYMS = {
+    "x": {
+        1: [
+            "far from the robot",
+            "far from the base",
+            "far out",
+            "way out",
+            "out far",
+            "far off",
+            "way back",
+            "back there",
+            "toward the far side",
+            "at the distant end",
+            "a long way away",
+            "as far as you can",
+            "away from me",
+            "to the back",
+            "deep in the workspace",
+            "deep back",
+        ],
+        -1: [
+            "close to the base",
+            "near the base",
+            "right next to the robot",
+            "in close",
+            "near side",
+            "at the near end",
+            "toward me",
+            "close to me",
+            "to the front",
+            "at the near side",
+            "not far from the robot",
+            "as close as you can",
+            "near to you",
+            "by the robot",
+            "beside the robot",
+        ],
+        0: [
+            "mid-way out",
+            "at a middle distance",
+            "midway out",
+            "halfway between near and far",
+            "in the middle distance",
+        ],
+    },
+    "y": {
+        1: [
+            "left side",
+            "to the left of the robot",
+            "at the left",
+            "leftish",
+            "on the left of the table",
+            "toward your left",
+            "on the left-hand side of the table",
+            "to the robot's left",
+            "all the way left",
+            "leftmost side",
+        ],
+        -1: [
+            "right side",
+            "to the right of the robot",
+            "at the right",
+            "rightish",
+            "on the right of the table",
+            "toward your right",
+            "on the right-hand side of the table",
+            "to the robot's right",
+            "all the way right",
+            "rightmost side",
+        ],
+        0: ["in the center line", "at the centre", "centre", "in the middle of the table"],
+    },
+    "z": {
+        1: [
+            "near the top",
+            "close to the top",
+            "far up",
+            "high in the air",
+            "overhead",
+            "up above",
+            "at the top of the box",
+            "raised up",
+            "high off the table",
+            "all the way up",
+            "at the highest",
+            "as high as you can",
+        ],
+        -1: [
+            "close to the floor",
+            "near the floor",
+            "near the surface",
+            "next to the table",
+            "by the table",
+            "at table height",
+            "on the table",
+            "at ground level",
+            "at the bottom level",
+            "close to the table",
+            "all the way down",
+            "at the lowest",
+            "as low as you can",
+            "just off the table",
+        ],
+        0: [
+            "at mid-height",
+            "medium high",
+            "at waist height",
+            "halfway high",
+            "mid height",
+            "halfway to the top",
+            "mid-way up",
+            "at half the height",
+        ],
+    },
+}
+COMPOSED_TEMPLATES = [
+    "kindly go {x} {y} {z}",
+    "ok, {z} and {y} and {x}",
+    "I want you to go {y}; {x}; {z}",
+    "move over {x}, then {z}, then {y}",
+    "get the gripper {z} {x} {y}",
+    "head {y} and {x} {z}",
+    "{z}, {y}, {x} is the spot",
+    "go to the place {x} {z} {y}",
+    "put it {y} and {z}, {x}",
+    "please move {x} {y} {z} now",
+    "{y} {z} {x}",
+    "reach over {z} {x} and {y}",
+]
 TEST_TEMPLATES = [
     "please go {z} {y} {x}",
     "the spot {x} {y} {z}",
@@ -184,6 +317,20 @@ def is_corner(place) -> bool:
     return all(level in (-1, 1) for level in place if level is not None)
 
 
+def held_out_in(sentence: str) -> bool:
+    """Whether two adjacent phrases happen to spell a held-out phrasing of the benchmark
+    ("raised up" + "close to me" holds "up close"): such a sentence is left out of the prior."""
+    from _instruction_sets import SPLITS
+
+    return any(
+        " " in held and held in sentence
+        for words, *_ in SPLITS.values()
+        for levels in words.values()
+        for phrases in levels.values()
+        for held in phrases
+    )
+
+
 def write(name: str, rows: list[dict]) -> None:
     with open(DATA / name, "w", encoding="utf-8") as f:
         for row in rows:
@@ -220,6 +367,21 @@ def main() -> None:
                 added += 1
                 prior.append({"instruction": s, "goal": goal_of(place, reach)})
             if added == 60:
+                break
+    composed = random.Random(2)
+    every = {a: {lv: both[a][lv] + COMPOSED_SYNONYMS[a][lv] for lv in SYNONYMS[a]} for a in "xyz"}
+    for place in places_of(reach):
+        if is_corner(place):
+            continue
+        seen = {row["instruction"] for row in prior}
+        added = 0
+        for _ in range(800):
+            s = phrase(place, composed.choice(COMPOSED_TEMPLATES), composed, words_of=every)
+            if s and s not in seen and not held_out_in(s):
+                seen.add(s)
+                added += 1
+                prior.append({"instruction": s, "goal": goal_of(place, reach)})
+            if added == 120:
                 break
     write("english_prior.jsonl", prior)
     for task, env_id in TASKS.items():

@@ -132,9 +132,12 @@ class SpatialLanguagePrior(nn.Module):
         self.unsaid_level = nn.Parameter(torch.zeros(AXES, LEVELS))
 
     def forward(self, phrases: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
-        b, length = phrases.shape[:2]
-        score = self.attend(phrases)  # (B, L, axes)
-        level = self.level(phrases).view(b, length, AXES, LEVELS)
+        return self.combine(self.attend(phrases), self.level(phrases), mask)
+
+    def combine(self, score: torch.Tensor, level: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
+        """Per-phrase axis scores ``(B, L, 3)`` and level logits ``(B, L, 9)`` → ``(B, 3, 3)``."""
+        b, length = score.shape[:2]
+        level = level.view(b, length, AXES, LEVELS)
         score = torch.cat([self.unsaid_attend.expand(b, 1, AXES), score[:, 1:]], 1)
         level = torch.cat([self.unsaid_level.expand(b, 1, AXES, LEVELS), level[:, 1:]], 1)
         weight = score.masked_fill(~mask.unsqueeze(-1), float("-inf")).softmax(1)
@@ -170,12 +173,18 @@ def train_prior(
     embedder = embedder or SentenceEmbedder()
     phrases, mask = embedder.phrases(list(sentences))
     target = axis_levels(goals, low, high)
+    # Sentences share most of their n-grams: the phrase networks run once per distinct phrase
+    # and are gathered back, the same full-batch loss at a fraction of the cost.
+    b, length = mask.shape
+    table, where = torch.unique(phrases.reshape(b * length, -1), dim=0, return_inverse=True)
     torch.manual_seed(seed)
     prior = SpatialLanguagePrior(hidden)
     optim = torch.optim.Adam(prior.parameters(), lr=lr, weight_decay=1e-4)
     for _ in range(steps):
+        score = prior.attend(table)[where].view(b, length, AXES)
+        level = prior.level(table)[where].view(b, length, AXES * LEVELS)
         loss = nn.functional.cross_entropy(
-            prior(phrases, mask).reshape(-1, LEVELS), target.reshape(-1)
+            prior.combine(score, level, mask).reshape(-1, LEVELS), target.reshape(-1)
         )
         optim.zero_grad()
         loss.backward()
