@@ -261,7 +261,7 @@ def main(argv=None) -> int:
         "--english-split",
         choices=sorted(SPLITS),
         default="final",
-        help="held-out English phrasings: final (reported) or dev (looked at while developing)",
+        help="held-out English phrasings: final and fresh (reported) or dev (looked at while developing)",
     )
     p.add_argument("--override", nargs="*", default=[], help="recipe overrides for every run")
     p.add_argument(
