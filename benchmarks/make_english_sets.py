@@ -7,7 +7,10 @@ the robot), right / centre / left along y, low / middle / high along z (Reach an
 Push and Slide goals lie on the table). The 8 (or 4) corner places are held out from the prior:
 
 - ``english_prior.jsonl``: the *spatial-language prior*'s training set, FetchReach's box. The
-  non-corner places, many phrasings each, from the first five sentence templates only.
+  non-corner places, many phrasings each: the first five sentence templates with ``SYNONYMS``,
+  then two broader passes, each from a random stream of its own (``EXTRA_*``: more words and
+  patterns; ``COMPOSED_*``: one axis's words inside another axis's phrase and fillers around
+  the places). The train and test files below come from the first stream only.
 - ``<task>_english_train.jsonl``: the corners, one phrasing each (the first template, the first
   word of each synonym list) — the demonstrations ``goalmap adapt`` retrains the head from.
 - ``<task>_english_test.jsonl``: the corners in unseen phrasings — sentence templates that appear

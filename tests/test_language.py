@@ -48,6 +48,35 @@ def test_axis_levels_split_the_box_in_thirds_and_flat_axes_are_middle():
     assert language.axis_levels(goals, low, high).tolist() == [[0, 1, 1], [2, 2, 1]]
 
 
+def test_prior_training_on_distinct_phrases_is_full_batch_training():
+    # train_prior runs the phrase networks once per distinct n-gram and gathers them back: the
+    # same updates as the plain full-batch loop over every sentence's phrases
+    vocab = torch.randn(5, language.EMBEDDING_DIM, generator=torch.Generator().manual_seed(1))
+    phrases = vocab[torch.tensor([[0, 1, 2, 1], [0, 3, 3, 4], [0, 2, 0, 0]])]
+    mask = torch.tensor([[1, 1, 1, 1], [1, 1, 1, 1], [1, 1, 0, 0]], dtype=torch.bool)
+
+    class Embedder:
+        def phrases(self, sentences):
+            return phrases, mask
+
+    low, high = torch.zeros(3), torch.ones(3)
+    goals = torch.tensor([[0.1, 0.5, 0.9], [0.9, 0.1, 0.5], [0.5, 0.9, 0.1]])
+    fast = language.train_prior(
+        ["a", "b", "c"], goals, low, high, steps=5, hidden=8, embedder=Embedder()
+    )
+    torch.manual_seed(0)
+    plain = language.SpatialLanguagePrior(8)
+    optim = torch.optim.Adam(plain.parameters(), lr=1e-3, weight_decay=1e-4)
+    target = language.axis_levels(goals, low, high).reshape(-1)
+    for _ in range(5):
+        loss = torch.nn.functional.cross_entropy(plain(phrases, mask).reshape(-1, 3), target)
+        optim.zero_grad()
+        loss.backward()
+        optim.step()
+    for a, b in zip(fast.parameters(), plain.parameters(), strict=True):
+        torch.testing.assert_close(a, b)
+
+
 @pytest.mark.slow
 def test_prior_reads_unseen_paraphrases_of_held_out_places(english):
     # the bundled prior never saw these places nor these sentence templates
