@@ -198,3 +198,14 @@ def test_baseline_speed_smoke(tmp_path):
     assert set(task["steps_per_s"]) == {"ours", "rl"} and all(task["steps_per_s"].values())
     assert task["ratio_rl_to_ours"] > 0 and task["bc"]["pairs"] == 16
     assert task["bc"]["steps_per_s"] > 0
+
+
+def test_code_map_bound_smoke(tmp_path):
+    """On an affine map every regressor that can fit one places the unseen goals."""
+    out = tmp_path / "bound.json"
+    args = ["--tasks", "FetchReach-v4", "--family", "affine", "--seeds", "1"]
+    data = _run("code_map_bound", [*args, "--restarts", "1", "--steps", "20"], out)
+    summary = data["summary"]["FetchReach-v4/affine/8"]
+    assert summary["seeds"] == 1 and "hidden_layer_known" not in summary
+    assert summary["ridge"]["median"] == 1.0
+    assert summary["forward_kernel_ridge"]["median"] >= 0.9
