@@ -341,6 +341,25 @@ def write(name: str, rows: list[dict]) -> None:
     print(f"{name}: {len(rows)} lines")
 
 
+def extend_prior(prior, box, rng, templates, words_of, *, per_place: int, tries: int) -> None:
+    """A broader pass over the prior's places: up to ``per_place`` new sentences each, from
+    ``templates`` and ``words_of``, in ``rng``'s stream of its own; none spelling a held-out
+    phrasing."""
+    for place in places_of(box):
+        if is_corner(place):
+            continue
+        seen = {row["instruction"] for row in prior}
+        added = 0
+        for _ in range(tries):
+            s = phrase(place, rng.choice(templates), rng, words_of=words_of)
+            if s and s not in seen and not held_out_in(s):
+                seen.add(s)
+                added += 1
+                prior.append({"instruction": s, "goal": goal_of(place, box)})
+            if added == per_place:
+                break
+
+
 def main() -> None:
     rng = random.Random(0)
     reach = box_of(TASKS["fetch_reach"])
@@ -356,36 +375,12 @@ def main() -> None:
                 prior.append({"instruction": s, "goal": goal_of(place, reach)})
             if len(seen) == 60:
                 break
-    broad = random.Random(1)
     both = {a: {lv: SYNONYMS[a][lv] + EXTRA_SYNONYMS[a][lv] for lv in SYNONYMS[a]} for a in "xyz"}
-    for place in places_of(reach):
-        if is_corner(place):
-            continue
-        seen = {row["instruction"] for row in prior}
-        added = 0
-        for _ in range(400):
-            s = phrase(place, broad.choice(EXTRA_TEMPLATES), broad, words_of=both)
-            if s not in seen:
-                seen.add(s)
-                added += 1
-                prior.append({"instruction": s, "goal": goal_of(place, reach)})
-            if added == 60:
-                break
-    composed = random.Random(2)
+    extend_prior(prior, reach, random.Random(1), EXTRA_TEMPLATES, both, per_place=60, tries=400)
     every = {a: {lv: both[a][lv] + COMPOSED_SYNONYMS[a][lv] for lv in SYNONYMS[a]} for a in "xyz"}
-    for place in places_of(reach):
-        if is_corner(place):
-            continue
-        seen = {row["instruction"] for row in prior}
-        added = 0
-        for _ in range(800):
-            s = phrase(place, composed.choice(COMPOSED_TEMPLATES), composed, words_of=every)
-            if s and s not in seen and not held_out_in(s):
-                seen.add(s)
-                added += 1
-                prior.append({"instruction": s, "goal": goal_of(place, reach)})
-            if added == 120:
-                break
+    extend_prior(
+        prior, reach, random.Random(2), COMPOSED_TEMPLATES, every, per_place=120, tries=800
+    )
     write("english_prior.jsonl", prior)
     for task, env_id in TASKS.items():
         box = box_of(env_id)
