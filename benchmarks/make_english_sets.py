@@ -8,9 +8,8 @@ Push and Slide goals lie on the table). The 8 (or 4) corner places are held out 
 
 - ``english_prior.jsonl``: the *spatial-language prior*'s training set, FetchReach's box. The
   non-corner places, many phrasings each: the first five sentence templates with ``SYNONYMS``,
-  then two broader passes, each from a random stream of its own (``EXTRA_*``: more words and
-  patterns; ``COMPOSED_*``: one axis's words inside another axis's phrase and fillers around
-  the places). The train and test files below come from the first stream only.
+  then a broader pass from a random stream of its own (``EXTRA_*``: more words and patterns).
+  The train and test files below come from the first stream only.
 - ``<task>_english_train.jsonl``: the corners, one phrasing each (the first template, the first
   word of each synonym list) — the demonstrations ``goalmap adapt`` retrains the head from.
 - ``<task>_english_test.jsonl``: the corners in unseen phrasings — sentence templates that appear
@@ -112,139 +111,6 @@ EXTRA_TEMPLATES = [
     "try {z} {y} {x}",
     "go toward {x} {y} {z}",
     "the goal is {x}, {y}, {z}",
-]
-# A third pass: words of one axis inside another axis's phrase ("close to the floor" says
-# height, not distance; "far up" says height), qualified forms ("way", "all the way", "right"),
-# and sentence frames with fillers around the places, so that the prior learns which phrase
-# speaks of which axis rather than which word. None is a held-out phrasing of the benchmark.
-COMPOSED_SYNONYMS = {
-    "x": {
-        1: [
-            "far from the robot",
-            "far from the base",
-            "far out",
-            "way out",
-            "out far",
-            "far off",
-            "way back",
-            "back there",
-            "toward the far side",
-            "at the distant end",
-            "a long way away",
-            "as far as you can",
-            "away from me",
-            "to the back",
-            "deep in the workspace",
-            "deep back",
-        ],
-        -1: [
-            "close to the base",
-            "near the base",
-            "right next to the robot",
-            "in close",
-            "near side",
-            "at the near end",
-            "toward me",
-            "close to me",
-            "to the front",
-            "at the near side",
-            "not far from the robot",
-            "as close as you can",
-            "near to you",
-            "by the robot",
-            "beside the robot",
-        ],
-        0: [
-            "mid-way out",
-            "at a middle distance",
-            "midway out",
-            "halfway between near and far",
-            "in the middle distance",
-        ],
-    },
-    "y": {
-        1: [
-            "left side",
-            "to the left of the robot",
-            "at the left",
-            "leftish",
-            "on the left of the table",
-            "toward your left",
-            "on the left-hand side of the table",
-            "to the robot's left",
-            "all the way left",
-            "leftmost side",
-        ],
-        -1: [
-            "right side",
-            "to the right of the robot",
-            "at the right",
-            "rightish",
-            "on the right of the table",
-            "toward your right",
-            "on the right-hand side of the table",
-            "to the robot's right",
-            "all the way right",
-            "rightmost side",
-        ],
-        0: ["in the center line", "at the centre", "centre", "in the middle of the table"],
-    },
-    "z": {
-        1: [
-            "near the top",
-            "close to the top",
-            "far up",
-            "high in the air",
-            "overhead",
-            "up above",
-            "at the top of the box",
-            "raised up",
-            "high off the table",
-            "all the way up",
-            "at the highest",
-            "as high as you can",
-        ],
-        -1: [
-            "close to the floor",
-            "near the floor",
-            "near the surface",
-            "next to the table",
-            "by the table",
-            "at table height",
-            "on the table",
-            "at ground level",
-            "at the bottom level",
-            "close to the table",
-            "all the way down",
-            "at the lowest",
-            "as low as you can",
-            "just off the table",
-        ],
-        0: [
-            "at mid-height",
-            "medium high",
-            "at waist height",
-            "halfway high",
-            "mid height",
-            "halfway to the top",
-            "mid-way up",
-            "at half the height",
-        ],
-    },
-}
-COMPOSED_TEMPLATES = [
-    "kindly go {x} {y} {z}",
-    "ok, {z} and {y} and {x}",
-    "I want you to go {y}; {x}; {z}",
-    "move over {x}, then {z}, then {y}",
-    "get the gripper {z} {x} {y}",
-    "head {y} and {x} {z}",
-    "{z}, {y}, {x} is the spot",
-    "go to the place {x} {z} {y}",
-    "put it {y} and {z}, {x}",
-    "please move {x} {y} {z} now",
-    "{y} {z} {x}",
-    "reach over {z} {x} and {y}",
 ]
 TEST_TEMPLATES = [
     "please go {z} {y} {x}",
@@ -377,10 +243,6 @@ def main() -> None:
                 break
     both = {a: {lv: SYNONYMS[a][lv] + EXTRA_SYNONYMS[a][lv] for lv in SYNONYMS[a]} for a in "xyz"}
     extend_prior(prior, reach, random.Random(1), EXTRA_TEMPLATES, both, per_place=60, tries=400)
-    every = {a: {lv: both[a][lv] + COMPOSED_SYNONYMS[a][lv] for lv in SYNONYMS[a]} for a in "xyz"}
-    extend_prior(
-        prior, reach, random.Random(2), COMPOSED_TEMPLATES, every, per_place=120, tries=800
-    )
     write("english_prior.jsonl", prior)
     for task, env_id in TASKS.items():
         box = box_of(env_id)
