@@ -206,8 +206,8 @@ FINAL_OUT_OF_DOMAIN = [
     "cook dinner",
     "play chess",
 ]
-# A third split, "fresh", written before the prior's data was broadened a second time and kept
-# out of that work: the prior's generator never saw it and no choice was tried against it.
+# A third split, "fresh", written apart from all work on the prior and kept out of it: the one
+# measure of phrasings nobody wrote for the prior (it served only to turn a change down).
 FRESH_WORDS = {
     "x": {
         1: [
