@@ -36,7 +36,7 @@ import matplotlib.pyplot as plt
 import torch
 from _common import RESULTS, write_result
 from _instruction_sets import CodeMap
-from instruction_sets import FAMILIES, SEED_BASE, SUCCESS_RADIUS_M, draw, regressor
+from instruction_sets import SUCCESS_RADIUS_M, draw, draw_seed, regressor
 
 from torchrl_goalmap.envs import goal_box
 from torchrl_goalmap.modules.distance_head import ridge_fit
@@ -131,9 +131,8 @@ def bound(task: str, family: str, seed: int, k: int, test: int, restarts: int, s
     }
     net = _family_fit(u, codes, restarts, steps, seed)
     out["family_fit"] = within(box.invert(net, tests.codes, spread))
-    base = SEED_BASE + 1000 * FAMILIES.index(family) + seed
     if family == "smooth":
-        truth = CodeMap(task, family, base, code_dim=demos.embedding_dim)
+        truth = CodeMap(task, family, draw_seed(family, seed), code_dim=demos.embedding_dim)
 
         def hidden(units: torch.Tensor) -> torch.Tensor:
             h = torch.tanh(units @ truth.W1.T + truth.b1)

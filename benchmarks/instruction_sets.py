@@ -75,11 +75,16 @@ VARIANTS = {
 }
 
 
+def draw_seed(family: str, seed: int) -> int:
+    """The generator seed of a family's ``seed``-th draw."""
+    return SEED_BASE + 1000 * FAMILIES.index(family) + seed
+
+
 def draw(recipe, family: str, seed: int, k: int, test: int, noise: float, tmp: Path, split: str):
     """(demonstrations, test set, out-of-domain instructions) of one draw; the test set is
     encoded like the demonstrations."""
     task = recipe.env.task
-    base = SEED_BASE + 1000 * FAMILIES.index(family) + seed
+    base = draw_seed(family, seed)
     if family == "symbolic":
         places = SymbolicPlaces(task, base, k, noise)
         return places.demonstrations(), places.tests(max(1, test // k)), []
