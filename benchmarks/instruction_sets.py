@@ -40,6 +40,7 @@ import torch
 from _common import RESULTS
 from _experiments import Results, recipe_for
 from _instruction_sets import SPLITS, CodeMap, EnglishPlaces, SymbolicPlaces
+from tensordict.nn import TensorDictModule, TensorDictSequential
 
 from torchrl_goalmap import keys
 from torchrl_goalmap.assets import zoo_goal_pairs_path, zoo_path
@@ -153,14 +154,29 @@ def adapt_estimate(recipe, demos) -> dict:
     }
 
 
-def regressor(task: str, demos, test) -> dict | None:
+class _GoalOfCode(torch.nn.Module):
+    """A test instruction's code → the goal a regressor predicted for it (the env hands over
+    the test set's codes, so the nearest row is the code itself)."""
+
+    def __init__(self, codes: torch.Tensor, goals: torch.Tensor):
+        super().__init__()
+        self.codes, self.goals = codes.float(), goals.float()
+
+    def forward(self, code: torch.Tensor) -> torch.Tensor:
+        nearest = torch.cdist(code.float().reshape(-1, self.codes.shape[-1]), self.codes).argmin(-1)
+        return self.goals[nearest].reshape(*code.shape[:-1], -1)
+
+
+def regressor(task: str, demos, test, seed: int | None = None) -> dict | None:
     """The simplest regressor on the same demonstrations, for reference: ridge least squares from
     code to goal (numeric sets; symbolic: each symbol's demonstrated place), its prediction kept
-    in the goal box. ``None`` for English (no code to regress from)."""
+    in the goal box. With ``seed``, the zoo policy is also handed its predicted goals, in the
+    pipeline's env states: its success is the pipeline's to match. ``None`` for English (no code
+    to regress from)."""
     if demos.kind == "language":
         return None
     if demos.kind == "symbolic":
-        predicted = demos.goals[test.codes.squeeze(-1)]
+        predicted = demos.goals[test.codes.squeeze(-1).long()]
     else:
         # the head's own scaling and fit (DistanceHead.fit_demonstrations), on the codes
         x = demos.codes.double()
@@ -170,10 +186,20 @@ def regressor(task: str, demos, test) -> dict | None:
         low, high = goal_box(task)
         predicted = torch.max(torch.min(predicted, high.double()), low.double())
     error = (predicted.float() - test.goals).norm(dim=-1)
-    return {
+    out = {
         "goal_error_median_m": error.median().item(),
         "within_success_radius": (error <= SUCCESS_RADIUS_M).float().mean().item(),
     }
+    if seed is not None:
+        env = make_env(task, instructions=test)
+        agent, _ = load_policy(zoo_path(task), env, task)
+        env.close()
+        ask = TensorDictModule(
+            _GoalOfCode(test.codes, predicted), in_keys=[keys.INSTRUCTION], out_keys=[keys.GOAL]
+        )
+        ok = follow(task, test, TensorDictSequential(ask, agent.actor), seed)
+        out["success_rate"] = sum(ok) / len(ok)
+    return out
 
 
 def ratio(run: dict) -> float:
@@ -217,8 +243,23 @@ def summarise(res: Results) -> dict:
                 [r["regressor"]["within_success_radius"] for r in runs if r.get("regressor")]
                 or [float("nan")]
             ),
+            # and the zoo policy handed its goals: success over the oracle's, in the same states
+            **_spread(
+                "regressor_ratio",
+                [
+                    r["regressor"]["success_rate"] / max(r["oracle_success_rate"], 1e-9)
+                    for r in runs
+                    if "success_rate" in (r.get("regressor") or {})
+                ],
+            ),
         }
     return out
+
+
+def _spread(name: str, values: list[float]) -> dict:
+    if not values:
+        return {}
+    return {f"{name}_median": statistics.median(values), f"{name}_worst": min(values)}
 
 
 def plot(summary: dict, path: Path) -> None:
@@ -303,7 +344,9 @@ def main(argv=None) -> int:
                         done = res.data["runs"].get(key)
                         loo = a.leave_one_out and family in ("affine", "smooth")
                         # a stored run may lack what a later version records: only that is made
-                        lacks_reference = family != "english" and "regressor" not in (done or {})
+                        lacks_reference = family != "english" and "success_rate" not in (
+                            (done or {}).get("regressor") or {}
+                        )
                         lacks_loo = loo and "leave_one_out" not in (done or {})
                         if done is not None and not lacks_reference and not lacks_loo:
                             continue
@@ -316,7 +359,7 @@ def main(argv=None) -> int:
                             drawn = draw(
                                 recipe, family, seed, k, a.test, a.noise, Path(tmp), a.english_split
                             )
-                        reference = regressor(task, drawn[0], drawn[1])
+                        reference = regressor(task, drawn[0], drawn[1], SEED_BASE + seed)
                         if done is not None:
                             added = {"regressor": reference} if lacks_reference else {}
                             if lacks_loo:

@@ -141,15 +141,28 @@ def test_instruction_sets_smoke(tmp_path):
     data = _run("instruction_sets", [*args, "--override", "distance.steps=5"], out)
     keys = {f"FetchReach-v4/{f}/{v}/2/0" for f in ("affine", "symbolic") for v in VARIANTS}
     assert all(r["regressor"]["within_success_radius"] >= 0 for r in data["runs"].values())
+    assert all(0 <= r["regressor"]["success_rate"] <= 1 for r in data["runs"].values())
     assert keys == set(data["runs"])
     for run in data["runs"].values():
         assert 0 <= run["success_rate"] <= 1 and run["goal_error_m"]["median"] >= 0
         assert run["tests"] == 2
     summary = data["summary"]["FetchReach-v4/affine/default/2"]
     assert summary["seeds"] == 1 and summary["ratio_worst"] <= summary["ratio_median"]
+    assert summary["regressor_ratio_worst"] <= summary["regressor_ratio_median"]
     mtime = out.stat().st_mtime_ns
     _run("instruction_sets", [*args, "--override", "distance.steps=5"], out)  # all there: skipped
     assert json.loads(out.read_text())["runs"] == data["runs"] and out.stat().st_mtime_ns >= mtime
+
+
+def test_instruction_sets_regressor_is_followed_in_the_oracle_states(tmp_path):
+    """Noise-free symbolic demonstrations: the regressor predicts each test's true goal, so the
+    policy handed its goals must do exactly what the oracle does in the same env states."""
+    out = tmp_path / "reg.json"
+    args = ["--tasks", "FetchPush-v4", "--families", "symbolic", "--ks", "3", "--seeds", "1"]
+    args += ["--test", "6", "--noise", "0", "--override", "distance.steps=5"]
+    run = _run("instruction_sets", args, out)["runs"]["FetchPush-v4/symbolic/default/3/0"]
+    assert run["regressor"]["within_success_radius"] == 1.0
+    assert run["regressor"]["success_rate"] == run["oracle_success_rate"]
 
 
 def test_instruction_sets_leave_one_out(tmp_path):
