@@ -2,7 +2,10 @@
 
 A *code map* sends a goal to an instruction code. ``affine``: c = A·u + b with u the goal scaled
 to [-1, 1]³, A a random (d × 3) matrix of random scale and b a random offset; ``smooth``: a
-random two-layer tanh network of u (non-linear but smooth). Demonstrations are placed uniformly
+random two-layer tanh network of u (non-linear but smooth), tanh(curvature · W₁u + b₁) with W₁
+standard normal: the larger ``curvature``, the further from affine (1.5 is the benchmark's
+``smooth``; towards 0 the map flattens into an affine one). The same seed draws the same
+random numbers at every curvature, so draws that differ only in it are paired. Demonstrations are placed uniformly
 at random in the task's goal box. Nothing in the library or its recipes is tuned on these draws:
 they exist only here, generated from the seed given.
 """
@@ -14,9 +17,18 @@ import torch
 from torchrl_goalmap.data.instructions import NUMERIC, SYMBOLIC, InstructionSet
 from torchrl_goalmap.envs import goal_box
 
+SMOOTH_CURVATURE = 1.5
+
 
 class CodeMap:
-    def __init__(self, task: str, family: str, seed: int, code_dim: int = 4):
+    def __init__(
+        self,
+        task: str,
+        family: str,
+        seed: int,
+        code_dim: int = 4,
+        curvature: float = SMOOTH_CURVATURE,
+    ):
         g = torch.Generator().manual_seed(seed)
         self.task, self.family, self.code_dim = task, family, code_dim
         self.low, self.high = goal_box(task)
@@ -26,7 +38,7 @@ class CodeMap:
             self.A = torch.randn(code_dim, 3, generator=g) * scale
             self.b = torch.randn(code_dim, generator=g) * 2.0
         elif family == "smooth":
-            self.W1 = torch.randn(16, 3, generator=g) * 1.5
+            self.W1 = torch.randn(16, 3, generator=g) * curvature
             self.b1 = torch.randn(16, generator=g)
             self.W2 = torch.randn(code_dim, 16, generator=g) * scale / 4**0.5
             self.b = torch.randn(code_dim, generator=g)

@@ -19,6 +19,8 @@ Reported per task, family, variant and k: the median and the worst pipeline/orac
 seeds, the planned goal's error ‖ĝ − g*‖, the shares of valid and of out-of-domain instructions
 refused, and the adapt seconds. The draws use seeds from 10,000 up: no choice in the library or its recipes was
 made on them (development used the draws of ``adapt_instructions.py``, seeds below 10,000).
+``--curvature`` bends the smooth maps more or less on the same draws (``smooth-cX`` rows, and a
+plot of the ratios against it), so how the head degrades from affine to non-linear is a curve.
 Resumable; writes benchmarks/results/instruction_sets.json and .png.
 """
 
@@ -39,7 +41,7 @@ import matplotlib.pyplot as plt
 import torch
 from _common import RESULTS
 from _experiments import Results, recipe_for
-from _instruction_sets import SPLITS, CodeMap, EnglishPlaces, SymbolicPlaces
+from _instruction_sets import SMOOTH_CURVATURE, SPLITS, CodeMap, EnglishPlaces, SymbolicPlaces
 from tensordict.nn import TensorDictModule, TensorDictSequential
 
 from torchrl_goalmap import keys
@@ -81,9 +83,19 @@ def draw_seed(family: str, seed: int) -> int:
     return SEED_BASE + 1000 * FAMILIES.index(family) + seed
 
 
-def draw(recipe, family: str, seed: int, k: int, test: int, noise: float, tmp: Path, split: str):
+def draw(
+    recipe,
+    family: str,
+    seed: int,
+    k: int,
+    test: int,
+    noise: float,
+    tmp: Path,
+    split: str,
+    curvature: float = SMOOTH_CURVATURE,
+):
     """(demonstrations, test set, out-of-domain instructions) of one draw; the test set is
-    encoded like the demonstrations."""
+    encoded like the demonstrations. ``curvature``: a smooth map's (``CodeMap``)."""
     task = recipe.env.task
     base = draw_seed(family, seed)
     if family == "symbolic":
@@ -98,7 +110,7 @@ def draw(recipe, family: str, seed: int, k: int, test: int, noise: float, tmp: P
         tests = demos.subset([s for s, _ in rows], [g for _, g in rows])
         return demos, tests, list(SPLITS[split][3])
     code_dim = int(torch.randint(3, 13, (), generator=torch.Generator().manual_seed(base)))
-    codes = CodeMap(task, family, base, code_dim=code_dim)
+    codes = CodeMap(task, family, base, code_dim=code_dim, curvature=curvature)
     return codes.draw(k), codes.draw(test), []
 
 
@@ -294,6 +306,51 @@ def plot(summary: dict, path: Path) -> None:
     fig.savefig(path, dpi=120)
 
 
+def curvature_of(family: str) -> float | None:
+    """A smooth family's curvature (``smooth``: the family's own, ``smooth-cX``: X), else None."""
+    if family == "smooth":
+        return SMOOTH_CURVATURE
+    if family.startswith("smooth-c"):
+        return float(family[len("smooth-c") :])
+    return None
+
+
+def plot_curvature(summary: dict, path: Path) -> None:
+    """At each task's k = 8, library head: pipeline and ridge-followed ratios against the smooth
+    maps' curvature, where more than one curvature was run."""
+    points: dict[str, list[tuple[float, dict]]] = {}
+    for name, s in summary.items():
+        task, family, variant, k = name.split("/")
+        c = curvature_of(family)
+        if c is not None and variant == "default" and k == "8":
+            points.setdefault(task, []).append((c, s))
+    tasks = sorted(t for t, pts in points.items() if len(pts) > 1)
+    if not tasks:
+        return
+    fig, axes = plt.subplots(1, len(tasks), figsize=(5 * len(tasks), 4), squeeze=False)
+    for ax, task in zip(axes[0], tasks, strict=True):
+        pts = sorted(points[task], key=lambda p: p[0])
+        cs = [c for c, _ in pts]
+        ax.plot(cs, [s["ratio_median"] for _, s in pts], "o-", label="pipeline median")
+        ax.plot(cs, [s["ratio_worst"] for _, s in pts], "v", color="C0", label="pipeline worst")
+        ridge = [(c, s) for c, s in pts if "regressor_ratio_median" in s]
+        ax.plot(
+            [c for c, _ in ridge],
+            [s["regressor_ratio_median"] for _, s in ridge],
+            "s--",
+            color="C1",
+            label="ridge followed median",
+        )
+        ax.axhline(0.9, color="grey", linewidth=0.8, linestyle=":")
+        ax.set_ylim(0, 1.1)
+        ax.set_xlabel("smooth map's curvature (1.5: the benchmark's smooth family)")
+        ax.set_ylabel("success / oracle, k = 8")
+        ax.set_title(task)
+        ax.legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+
+
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--tasks", nargs="+", default=["FetchReach-v4", "FetchPush-v4"])
@@ -309,6 +366,13 @@ def main(argv=None) -> int:
         default="final",
         help="held-out English phrasings: final and fresh (reported) or dev (looked at while developing)",
     )
+    p.add_argument(
+        "--curvature",
+        type=float,
+        default=SMOOTH_CURVATURE,
+        help="smooth maps' curvature (the family's own: %(default)s; smaller: closer to affine); "
+        "other values are stored as family smooth-cX, on the same draws",
+    )
     p.add_argument("--override", nargs="*", default=[], help="recipe overrides for every run")
     p.add_argument(
         "--leave-one-out",
@@ -323,6 +387,8 @@ def main(argv=None) -> int:
         bad = [x for x in name if x not in valid]
         if bad:
             p.error(f"unknown {bad}; valid: {', '.join(valid)}")
+    if not 0 < a.curvature < float("inf"):
+        p.error(f"--curvature {a.curvature}: valid is a positive number")
     res = Results(
         a.out,
         {
@@ -339,8 +405,13 @@ def main(argv=None) -> int:
                 for seed in range(a.seeds):
                     for variant in variants:
                         key = f"{task}/{family}/{variant}/{k}/{seed}"
+                        label = family
                         if family == "english" and a.english_split != "final":
                             key += f"/{a.english_split}"
+                            label = f"{family}-{a.english_split}"
+                        if family == "smooth" and a.curvature != SMOOTH_CURVATURE:
+                            key += f"/c{a.curvature:g}"
+                            label = f"{family}-c{a.curvature:g}"
                         done = res.data["runs"].get(key)
                         loo = a.leave_one_out and family in ("affine", "smooth")
                         # a stored run may lack what a later version records: only that is made
@@ -357,7 +428,15 @@ def main(argv=None) -> int:
                         recipe = recipe_for(task, seed, overrides)
                         with tempfile.TemporaryDirectory() as tmp:
                             drawn = draw(
-                                recipe, family, seed, k, a.test, a.noise, Path(tmp), a.english_split
+                                recipe,
+                                family,
+                                seed,
+                                k,
+                                a.test,
+                                a.noise,
+                                Path(tmp),
+                                a.english_split,
+                                a.curvature,
                             )
                         reference = regressor(task, drawn[0], drawn[1], SEED_BASE + seed)
                         if done is not None:
@@ -371,9 +450,7 @@ def main(argv=None) -> int:
                             key,
                             {
                                 "task": task,
-                                "family": family
-                                if key.count("/") == 4
-                                else f"{family}-{a.english_split}",
+                                "family": label,
                                 "variant": variant,
                                 "k": k,
                                 "seed": seed,
@@ -386,6 +463,7 @@ def main(argv=None) -> int:
     res.data["summary"] = summarise(res)
     res.save()
     plot(res.data["summary"], a.out.with_suffix(".png"))
+    plot_curvature(res.data["summary"], a.out.with_name(a.out.stem + "_curvature.png"))
     for name, s in res.data["summary"].items():
         print(
             f"{name}: ratio median {s['ratio_median']:.2f} worst {s['ratio_worst']:.2f} "

@@ -180,8 +180,45 @@ def test_instruction_sets_leave_one_out(tmp_path):
     assert _run("instruction_sets", args, out)["runs"] == data["runs"]
 
 
+def test_instruction_sets_curvature_sweep(tmp_path):
+    """A smooth map's curvature is stored as its own family on the same draws, summarised and
+    plotted against the family's own; a curvature that is not a positive number exits 2."""
+    out = tmp_path / "curv.json"
+    args = ["--tasks", "FetchReach-v4", "--families", "smooth", "--ks", "8", "--seeds", "1"]
+    args += ["--test", "2", "--override", "distance.steps=5"]
+    _run("instruction_sets", args, out)
+    data = _run("instruction_sets", [*args, "--curvature", "0.5"], out)
+    assert set(data["runs"]) == {
+        "FetchReach-v4/smooth/default/8/0",
+        "FetchReach-v4/smooth/default/8/0/c0.5",
+    }
+    assert data["runs"]["FetchReach-v4/smooth/default/8/0/c0.5"]["family"] == "smooth-c0.5"
+    assert "FetchReach-v4/smooth-c0.5/default/8" in data["summary"]
+    assert out.with_name("curv_curvature.png").exists()
+    import instruction_sets
+
+    with pytest.raises(SystemExit) as bad:
+        instruction_sets.main([*args, "--curvature", "0", "--out", str(out)])
+    assert bad.value.code == 2
+
+
 def test_instruction_set_draws_are_random_but_reproducible():
-    from _instruction_sets import SPLITS, EnglishPlaces, SymbolicPlaces
+    from _instruction_sets import SPLITS, CodeMap, EnglishPlaces, SymbolicPlaces
+
+    # the same seed draws the same goals at every curvature; the codes bend with it
+    flat, bent = (CodeMap("FetchReach-v4", "smooth", 5, 4, c) for c in (0.1, 1.5))
+    a, b = flat.draw(16), bent.draw(16)
+    assert torch.equal(a.goals, b.goals) and not torch.allclose(a.codes, b.codes)
+    # and towards curvature 0 a smooth map flattens into an affine one: least squares on 8
+    # demonstrations places unseen goals to the millimetre there, not at the family's own
+    from instruction_sets import regressor
+
+    errors = []
+    for c in (0.005, 1.5):
+        codes = CodeMap("FetchReach-v4", "smooth", 0, 6, c)
+        demos, tests = codes.draw(8), codes.draw(32)
+        errors.append(regressor("FetchReach-v4", demos, tests)["goal_error_median_m"])
+    assert errors[0] < 0.002 < 0.02 < errors[1], errors
 
     a, b = SymbolicPlaces("FetchReach-v4", 1, 8, 0.01), SymbolicPlaces("FetchReach-v4", 1, 8, 0.01)
     assert torch.equal(a.places, b.places)
