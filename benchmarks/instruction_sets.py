@@ -341,6 +341,13 @@ def plot_curvature(summary: dict, path: Path) -> None:
             color="C1",
             label="ridge followed median",
         )
+        ax.plot(
+            [c for c, _ in ridge],
+            [s["regressor_ratio_worst"] for _, s in ridge],
+            "x",
+            color="C1",
+            label="ridge followed worst",
+        )
         ax.axhline(0.9, color="grey", linewidth=0.8, linestyle=":")
         ax.set_ylim(0, 1.1)
         ax.set_xlabel("smooth map's curvature (1.5: the benchmark's smooth family)")
