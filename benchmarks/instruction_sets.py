@@ -297,13 +297,17 @@ def plot(summary: dict, path: Path) -> None:
             )
             ax.plot(ks, [p[2] for p in pts], marker="v", linestyle="none", color=line.get_color())
         ax.set_xscale("log", base=2)
-        ax.set_ylim(0, 1.1)
-        ax.set_xlabel("demonstrations k")
-        ax.set_ylabel("pipeline / oracle success (v: worst seed)")
-        ax.set_title(task)
-        ax.legend(fontsize=7)
+        _label(ax, task, "demonstrations k", "pipeline / oracle success (v: worst seed)")
     fig.tight_layout()
     fig.savefig(path, dpi=120)
+
+
+def _label(ax, task: str, xlabel: str, ylabel: str) -> None:
+    ax.set_ylim(0, 1.1)
+    ax.set_xlabel(xlabel)
+    ax.set_ylabel(ylabel)
+    ax.set_title(task)
+    ax.legend(fontsize=7)
 
 
 def curvature_of(family: str) -> float | None:
@@ -349,11 +353,12 @@ def plot_curvature(summary: dict, path: Path) -> None:
             label="ridge followed worst",
         )
         ax.axhline(0.9, color="grey", linewidth=0.8, linestyle=":")
-        ax.set_ylim(0, 1.1)
-        ax.set_xlabel("smooth map's curvature (1.5: the benchmark's smooth family)")
-        ax.set_ylabel("success / oracle, k = 8")
-        ax.set_title(task)
-        ax.legend(fontsize=7)
+        _label(
+            ax,
+            task,
+            "smooth map's curvature (1.5: the benchmark's smooth family)",
+            "success / oracle, k = 8",
+        )
     fig.tight_layout()
     fig.savefig(path, dpi=120)
 
