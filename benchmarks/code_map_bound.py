@@ -35,7 +35,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt
 import torch
 from _common import RESULTS, write_result
-from _instruction_sets import CodeMap
+from _instruction_sets import SMOOTH_CURVATURE, CodeMap
 from instruction_sets import SUCCESS_RADIUS_M, draw, draw_seed, regressor
 
 from torchrl_goalmap.envs import goal_box
@@ -97,7 +97,7 @@ def _family_fit(u: torch.Tensor, codes: torch.Tensor, restarts: int, steps: int,
             torch.nn.Linear(3, 16), torch.nn.Tanh(), torch.nn.Linear(16, codes.shape[1])
         )
         with torch.no_grad():  # the generator's first-layer scale
-            net[0].weight.copy_(torch.randn(16, 3) * 1.5)
+            net[0].weight.copy_(torch.randn(16, 3) * SMOOTH_CURVATURE)
         optim = torch.optim.Adam(net.parameters(), lr=1e-2, weight_decay=1e-3)
         for _ in range(steps):
             loss = (net(u) - codes).pow(2).mean()

@@ -334,24 +334,17 @@ def plot_curvature(summary: dict, path: Path) -> None:
     fig, axes = plt.subplots(1, len(tasks), figsize=(5 * len(tasks), 4), squeeze=False)
     for ax, task in zip(axes[0], tasks, strict=True):
         pts = sorted(points[task], key=lambda p: p[0])
-        cs = [c for c, _ in pts]
-        ax.plot(cs, [s["ratio_median"] for _, s in pts], "o-", label="pipeline median")
-        ax.plot(cs, [s["ratio_worst"] for _, s in pts], "v", color="C0", label="pipeline worst")
-        ridge = [(c, s) for c, s in pts if "regressor_ratio_median" in s]
-        ax.plot(
-            [c for c, _ in ridge],
-            [s["regressor_ratio_median"] for _, s in ridge],
-            "s--",
-            color="C1",
-            label="ridge followed median",
-        )
-        ax.plot(
-            [c for c, _ in ridge],
-            [s["regressor_ratio_worst"] for _, s in ridge],
-            "x",
-            color="C1",
-            label="ridge followed worst",
-        )
+        arms = (("ratio", "pipeline", "o-", "v"), ("regressor_ratio", "ridge followed", "s--", "x"))
+        for color, (field, name, *styles) in enumerate(arms):
+            have = [(c, s) for c, s in pts if f"{field}_median" in s]
+            for stat, style in zip(("median", "worst"), styles, strict=True):
+                ax.plot(
+                    [c for c, _ in have],
+                    [s[f"{field}_{stat}"] for _, s in have],
+                    style,
+                    color=f"C{color}",
+                    label=f"{name} {stat}",
+                )
         ax.axhline(0.9, color="grey", linewidth=0.8, linestyle=":")
         _label(
             ax,
