@@ -1,16 +1,55 @@
 """What every benchmark result carries: the commit and the machine it was measured on
-(``torchrl_goalmap.record.write_result``, the one writer of result files)."""
+(``torchrl_goalmap.record.write_result``, the one writer of result files), and the machine's own
+speed (a raw gymnasium loop), so that seconds from two machines can be told apart."""
 
 from __future__ import annotations
 
+import time
 from pathlib import Path
 
 from torchrl_goalmap.record import commit, machine, write_result
 
 RESULTS = Path(__file__).parent / "results"
 
-__all__ = ["RESULTS", "commit", "machine", "write_json", "write_result"]
+__all__ = [
+    "RESULTS",
+    "commit",
+    "machine",
+    "raw_loop",
+    "raw_steps_per_s",
+    "write_json",
+    "write_result",
+]
 
 
 def write_json(name: str, payload: dict) -> Path:
     return write_result(RESULTS / name, payload)
+
+
+def raw_loop(pool: list, steps: int) -> float:
+    """Steps/s of the gymnasium envs of ``pool`` stepped in turn with random actions (at least
+    ``steps``)."""
+    n, t0 = 0, time.perf_counter()
+    while n < steps:
+        for env in pool:
+            _, _, terminated, truncated, _ = env.step(env.action_space.sample())
+            if terminated or truncated:
+                env.reset()
+        n += len(pool)
+    return n / (time.perf_counter() - t0)
+
+
+def raw_steps_per_s(task: str = "FetchReach-v4", steps: int = 2000) -> float:
+    """The machine's speed as a result file records it: one plain gymnasium env of ``task``
+    (``gym.make``) stepped with random actions on one core."""
+    import gymnasium as gym
+
+    from torchrl_goalmap.envs.fetch import _register_fetch
+
+    _register_fetch()
+    env = gym.make(task)
+    env.reset(seed=0)
+    env.action_space.seed(0)
+    rate = raw_loop([env], steps)
+    env.close()
+    return rate

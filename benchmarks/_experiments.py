@@ -25,12 +25,13 @@ from torchrl_goalmap.config import Recipe, load_recipe
 from torchrl_goalmap.data.goal_pairs import goal_pairs, load_goal_pairs
 from torchrl_goalmap.data.instructions import InstructionSet
 from torchrl_goalmap.envs import goal_box, make_env
+from torchrl_goalmap.errors import TrainingStopped
 from torchrl_goalmap.modules.pipeline import instruction_pipeline, oracle_pipeline
-from torchrl_goalmap.record import provenance, write_result
+from torchrl_goalmap.record import commit, provenance, write_result
 from torchrl_goalmap.seeding import seed_everything
 from torchrl_goalmap.training.bc import evaluate_instruction_policy, record_expert, train_bc
 from torchrl_goalmap.training.distance import build_tuples, train_distance_head
-from torchrl_goalmap.training.policy import train_policy
+from torchrl_goalmap.training.policy import PolicyResult, train_policy
 from torchrl_goalmap.workflows.common import calibrated_threshold, recipe_planner
 from torchrl_goalmap.workflows.zoo import load_zoo_policy
 
@@ -56,7 +57,8 @@ class Results:
         return key in self.data["runs"]
 
     def put(self, key: str, run: dict) -> None:
-        self.data["runs"][key] = run
+        # the code that made this run (a results file gathers runs made at several commits)
+        self.data["runs"][key] = {**run, "commit": commit()}
         self.save()
 
     def runs(self, **match) -> list[dict]:
@@ -75,6 +77,32 @@ class Results:
         meta = provenance()  # kept in memory too: the plots title the machine
         self.data.update(meta)
         write_result(self.path, self.data, meta)
+
+
+def point_dir(runs_dir: Path | None, key: str) -> Path | None:
+    """The run directory of one training point (``task/method/seed`` → ``task_method_seed``):
+    its checkpoints, so that a point stopped part-way continues there when the script is rerun."""
+    return None if runs_dir is None else Path(runs_dir) / key.replace("/", "_")
+
+
+def train_point(recipe: Recipe, run_dir: Path | None, **kwargs) -> PolicyResult:
+    """``train_policy`` for one experiment point: from ``run_dir``'s last checkpoint when there
+    is one (``recipe.checkpoint.every_frames`` says how often it is written), else from 0."""
+    if run_dir is not None:
+        Path(run_dir).mkdir(parents=True, exist_ok=True)
+    return train_policy(recipe, run_dir, progress=False, resume=run_dir is not None, **kwargs)
+
+
+def stoppable(main: Callable[[], int]) -> int:
+    """Runs an experiment script's ``main``; a SIGINT or SIGTERM stops the point in training at
+    the end of an update cycle, writes its checkpoint and exits with 128 + the signal's number:
+    rerunning the same command continues it."""
+    try:
+        return main()
+    except TrainingStopped as stop:
+        where = "its checkpoint written" if stop.checkpointed else "no run directory to resume"
+        print(f"stopped at {stop.env_steps} env steps ({where}); rerun to continue", flush=True)
+        return 128 + stop.signum
 
 
 def recipe_for(task: str, seed: int, overrides=()) -> Recipe:
@@ -145,12 +173,17 @@ def curve_point(record: dict) -> dict:
 
 
 def run_ours(
-    recipe: Recipe, instructions: InstructionSet, pairs_episodes: int, episodes: int
+    recipe: Recipe,
+    instructions: InstructionSet,
+    pairs_episodes: int,
+    episodes: int,
+    run_dir: Path | None = None,
 ) -> dict:
-    """Stage 2 trained from scratch, the pipeline evaluated at every evaluation point."""
+    """Stage 2 trained from scratch, the pipeline evaluated at every evaluation point; with
+    ``run_dir``, resumable from its checkpoints."""
     seed_everything(recipe.seed)
     evaluate = pipeline_evaluator(recipe, instructions, pairs_episodes, episodes)
-    result = train_policy(recipe, progress=False, evaluate_with=evaluate)
+    result = train_point(recipe, run_dir, evaluate_with=evaluate)
     return {
         "curve": [curve_point(r) for r in result.evals],
         "env_steps": result.env_steps,
@@ -202,12 +235,12 @@ def run_rl(
 ) -> dict:
     """The RL baseline trained on ``instructions`` (from scratch, or from the recipe's
     ``policy.init_from``), evaluated on ``eval_set`` (default: the same instructions); with
-    ``run_dir``, its ``policy.pt`` stays there for a later start."""
+    ``run_dir``, resumable from its checkpoints, and its ``policy.pt`` stays there for a later
+    start."""
     seed_everything(recipe.seed)
-    result = train_policy(
+    result = train_point(
         recipe,
         run_dir,
-        progress=False,
         instructions=instructions,
         evaluate_with=instruction_evaluator(recipe, eval_set or instructions, episodes),
     )

@@ -11,9 +11,16 @@ the N expert state-action pairs it clones, with ours at its budget as a referenc
 Every method is evaluated by one function on the same instructions and episode count; networks,
 exploration, collectors and updates are the recipe's for both RL methods. Ratios (written under
 ``"ratios"``): the episodes the RL baseline needs to reach 0.95 x ours' final median success,
-over ours' episodes to reach it; the smallest N at which BC's median reaches it. Resumable: a
-rerun skips every run already in the results file. Writes benchmarks/results/data_efficiency.json
-and .png.
+over ours' episodes to reach it, or where it never does, its median success at its budget beside
+ours'; the smallest N at which BC's median reaches it.
+
+Resumable at two grains: a rerun skips every run already in the results file, and a point that
+trains (ours, the RL baseline) checkpoints under ``--runs-dir`` every ``--checkpoint-every`` env
+steps, so a point stopped part-way (SIGTERM, SIGINT: exit 128 + the signal) continues from there
+when the same command is rerun. Writes benchmarks/results/data_efficiency.json and .png.
+
+    python benchmarks/data_efficiency.py --tasks FetchPush-v4 --methods rl --seeds 0 1 2 \
+        --ours-from zoo --rl-frames 380000 --eval-every 20000 --eval-episodes 24
 """
 
 from __future__ import annotations
@@ -26,7 +33,7 @@ import matplotlib
 
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt
-from _common import RESULTS
+from _common import RESULTS, raw_steps_per_s
 from _experiments import (
     Results,
     bc_by_pairs,
@@ -34,11 +41,13 @@ from _experiments import (
     median,
     median_curve,
     not_reached,
+    point_dir,
     recipe_for,
     run_bc,
     run_ours,
     run_ours_zoo,
     run_rl,
+    stoppable,
 )
 
 from torchrl_goalmap.data.instructions import load_instructions
@@ -52,6 +61,24 @@ def main(argv=None) -> int:
     p.add_argument("--seeds", nargs="+", type=int, default=[0, 1, 2])
     p.add_argument("--budget", type=int, default=4000, help="ours: env steps of stage 2 training")
     p.add_argument("--rl-factor", type=float, default=3.0, help="RL budget = this x --budget")
+    p.add_argument(
+        "--rl-frames",
+        type=int,
+        help="RL budget in env steps (instead of --rl-factor x --budget): ours' own budget, the "
+        "env steps ours' stage 2 took to reach its level; allowed with --ours-from zoo",
+    )
+    p.add_argument(
+        "--runs-dir",
+        type=Path,
+        default=Path("runs/data_efficiency"),
+        help="checkpoints of the points that train, one directory each; a rerun resumes them",
+    )
+    p.add_argument(
+        "--checkpoint-every",
+        type=int,
+        default=20_000,
+        help="env steps between a training point's checkpoints",
+    )
     p.add_argument("--eval-every", type=int, default=500, help="env steps between evaluations")
     p.add_argument("--eval-episodes", type=int, default=24)
     p.add_argument(
@@ -79,17 +106,24 @@ def main(argv=None) -> int:
     )
     p.add_argument("--out", type=Path, default=RESULTS / "data_efficiency.json")
     a = p.parse_args(argv)
-    if a.ours_from == "zoo" and "rl" in a.methods:
-        p.error("--ours-from zoo has no RL arm: its budget is a multiple of ours' trained one")
+    a.argv = sys.argv[1:] if argv is None else argv
+    if a.ours_from == "zoo" and "rl" in a.methods and a.rl_frames is None:
+        p.error("--ours-from zoo and the RL arm need --rl-frames: ours' budget is the zoo's")
+    return stoppable(lambda: run(a))
+
+
+def run(a: argparse.Namespace) -> int:
     bc_pairs = [int(n) for n in a.bc_pairs.split(",") if n]
     res = Results(
         a.out,
         {
-            "command": "python benchmarks/data_efficiency.py "
-            + " ".join(sys.argv[1:] if argv is None else argv),
+            "command": "python benchmarks/data_efficiency.py " + " ".join(a.argv),
             "budget": a.budget,
             "rl_factor": a.rl_factor,
             "match": MATCH,
+            # the machine's own speed where this invocation started (a resumed point spans
+            # starts, perhaps machines: each run records its own too)
+            "raw_steps_per_s": raw_steps_per_s(),
         },
     )
     # A task's runs keep the command and budget they were made with when another task is added.
@@ -98,6 +132,8 @@ def main(argv=None) -> int:
             k: res.data[k] for k in ("command", "budget", "rl_factor")
         }
     common = [f"evaluation.every_frames={a.eval_every}", *a.override]
+    trains = [f"checkpoint.every_frames={a.checkpoint_every}"]
+    speed = {"raw_steps_per_s": res.data["raw_steps_per_s"]}
     for task in a.tasks:
         for seed in a.seeds:
             key = f"{task}/ours/{seed}"
@@ -112,30 +148,37 @@ def main(argv=None) -> int:
                         [
                             f"collector.total_frames={a.budget}",
                             f"evaluation.train_episodes={a.eval_episodes}",
+                            *trains,
                             *common,
                         ],
                     )
                     run = run_ours(
-                        recipe, load_instructions(recipe), a.pairs_episodes, a.eval_episodes
+                        recipe,
+                        load_instructions(recipe),
+                        a.pairs_episodes,
+                        a.eval_episodes,
+                        point_dir(a.runs_dir, key),
                     )
-                res.put(key, {"task": task, "method": "ours", "seed": seed, **run})
+                res.put(key, {"task": task, "method": "ours", "seed": seed, **run, **speed})
                 print(key, res.data["runs"][key]["curve"][-1], flush=True)
             key = f"{task}/rl/{seed}"
             if "rl" in a.methods and not res.has(key):
-                frames = int(a.rl_factor * a.budget) // 50 * 50
+                frames = a.rl_frames or int(a.rl_factor * a.budget) // 50 * 50
                 recipe = recipe_for(
                     task,
                     seed,
-                    [f"collector.total_frames={frames}", "evaluation.train_episodes=8", *common],
+                    [
+                        f"collector.total_frames={frames}",
+                        "evaluation.train_episodes=8",
+                        *trains,
+                        *common,
+                    ],
                 )
+                instructions = load_instructions(recipe)
+                run = run_rl(recipe, instructions, a.eval_episodes, point_dir(a.runs_dir, key))
                 res.put(
                     key,
-                    {
-                        "task": task,
-                        "method": "rl",
-                        "seed": seed,
-                        **run_rl(recipe, load_instructions(recipe), a.eval_episodes),
-                    },
+                    {"task": task, "method": "rl", "seed": seed, "budget": frames, **run, **speed},
                 )
                 print(key, res.data["runs"][key]["curve"][-1], flush=True)
             for n in bc_pairs:
@@ -173,7 +216,18 @@ def ratios(res: Results, task: str) -> dict:
     bc = bc_by_pairs(res.runs(task=task, method="bc"))
     bc_n = next((n for n in sorted(bc) if median(bc[n]) >= target), None)
     rl_max = rl[-1][0] if rl else None
+    rl_runs = res.runs(task=task, method="rl")
+    if rl_ep is not None:
+        reading = f"the RL baseline reaches ours' level at {rl_ep} episodes (ours {ours_ep})"
+    elif rl:
+        reading = (
+            f"at {rl_max} episodes the RL baseline reaches {rl[-1][1]:.2f} "
+            f"(ours {final:.2f}, median of {len(rl_runs)} and {len(ours_runs)} seeds)"
+        )
+    else:
+        reading = "RL baseline not run"
     return {
+        "reading": reading,
         "ours_final_median_success": final,
         "target_success": target,
         "ours_episodes_to_target": ours_ep,
@@ -182,6 +236,9 @@ def ratios(res: Results, task: str) -> dict:
         else not_reached(rl_max if rl else None, "episodes"),
         "rl_over_ours_episodes": (rl_ep / ours_ep) if rl_ep and ours_ep else None,
         "rl_final_median_success": rl[-1][1] if rl else None,
+        "rl_final_worst_success": rl[-1][2] if rl else None,
+        "rl_budget_episodes": rl_max,
+        "rl_seeds": len(rl_runs),
         "bc_pairs_to_target": bc_n
         if bc_n is not None
         else not_reached(max(bc, default=None), "pairs"),

@@ -48,7 +48,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt
 import numpy as np
 import torch
-from _common import RESULTS, write_json
+from _common import RESULTS, raw_loop, write_json
 from tensordict.nn import TensorDictSequential
 from torch import nn
 from torchrl.objectives import DDPGLoss
@@ -64,18 +64,6 @@ from torchrl_goalmap.modules.exploration import GaussianEpsilonNoise
 from torchrl_goalmap.modules.normalizer import NormalizerSnapshot
 from torchrl_goalmap.objectives.ddpg import GoalDDPGLoss
 from torchrl_goalmap.training.policy import DDPGUpdater
-
-
-def _raw_loop(pool: list[gym.Env], steps: int) -> float:
-    """Steps/s of the envs of ``pool`` stepped in turn with random actions (at least ``steps``)."""
-    n, t0 = 0, time.perf_counter()
-    while n < steps:
-        for env in pool:
-            _, _, terminated, truncated, _ = env.step(env.action_space.sample())
-            if terminated or truncated:
-                env.reset()
-        n += len(pool)
-    return n / (time.perf_counter() - t0)
 
 
 def _gym(task: str, goalmap_readout: bool) -> gym.Env:
@@ -99,7 +87,7 @@ def raw_gymnasium(
         share_mujoco_model(pool)
     for i, env in enumerate(pool):
         env.reset(seed=i)
-    rate = _raw_loop(pool, steps)
+    rate = raw_loop(pool, steps)
     for env in pool:
         env.close()
     return rate
@@ -109,7 +97,7 @@ def _raw_process(task: str, steps: int, barrier, out) -> None:
     env: gym.Env = _gym(task, goalmap_readout=False)
     env.reset(seed=0)
     barrier.wait()  # every loop starts together, after its process's start-up
-    out.put(_raw_loop([env], steps))
+    out.put(raw_loop([env], steps))
     env.close()
 
 

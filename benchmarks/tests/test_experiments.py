@@ -46,6 +46,8 @@ def test_data_efficiency_smoke(tmp_path):
         "2",
         "--bc-pairs",
         "8,16",
+        "--runs-dir",
+        str(tmp_path / "runs"),
         *TINY,
     ]
     data = _run("data_efficiency", args, out)
@@ -80,6 +82,46 @@ def test_data_efficiency_ours_from_the_zoo(tmp_path):
     with pytest.raises(SystemExit) as exit_:
         __import__("data_efficiency").main(["--ours-from", "zoo", "--out", str(out)])
     assert exit_.value.code == 2
+
+
+@pytest.mark.slow
+def test_data_efficiency_point_stopped_by_sigterm_resumes_to_the_same_env_steps(tmp_path):
+    """A training point stopped part-way writes its checkpoint and exits 143; the same command
+    rerun continues it from there (not from 0) to the requested env steps, each evaluation
+    once."""
+    import signal
+    import subprocess
+    import time
+
+    from torchrl_goalmap import checkpoint
+    from torchrl_goalmap.run_files import CHECKPOINT_DIR, TRAIN_STATE_FILE
+
+    out, runs = tmp_path / "de.json", tmp_path / "runs"
+    cmd = [sys.executable, str(BENCH / "data_efficiency.py"), "--tasks", "FetchReach-v4"]
+    cmd += ["--methods", "rl", "--seeds", "0", "--budget", "1500", "--rl-factor", "1"]
+    cmd += ["--eval-every", "500", "--eval-episodes", "1", "--checkpoint-every", "200"]
+    cmd += ["--runs-dir", str(runs), "--out", str(out), *TINY, "logger.backend=none"]
+    state = runs / "FetchReach-v4_rl_0" / CHECKPOINT_DIR / TRAIN_STATE_FILE
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    deadline = time.monotonic() + 240
+    while not state.exists():
+        assert proc.poll() is None, proc.communicate()
+        assert time.monotonic() < deadline, "no checkpoint in time"
+        time.sleep(0.2)
+    proc.send_signal(signal.SIGTERM)
+    stdout, stderr = proc.communicate(timeout=120)
+    assert proc.returncode == 143, stderr
+    stopped_at = checkpoint.load(state, checkpoint.TRAIN_STATE_FORMAT)["env_steps"]
+    assert 0 < stopped_at < 1500 and "rerun to continue" in stdout
+    assert not out.exists() or "FetchReach-v4/rl/0" not in json.loads(out.read_text())["runs"]
+
+    rerun = subprocess.run(cmd, capture_output=True, text=True, timeout=600)
+    assert rerun.returncode == 0, rerun.stderr
+    assert "no checkpoint" not in rerun.stderr  # it continued from the checkpoint
+    run = json.loads(out.read_text())["runs"]["FetchReach-v4/rl/0"]
+    assert run["env_steps"] == 1500 and run["budget"] == 1500
+    assert [p["env_steps"] for p in run["curve"]] == [500, 1000, 1500]
+    assert run["raw_steps_per_s"] > 0 and run["commit"]
 
 
 def test_adapt_instructions_smoke(tmp_path):
