@@ -28,7 +28,7 @@ from torchrl_goalmap.envs import goal_box, make_env
 from torchrl_goalmap.errors import TrainingStopped
 from torchrl_goalmap.modules.pipeline import instruction_pipeline, oracle_pipeline
 from torchrl_goalmap.record import commit, provenance, write_result
-from torchrl_goalmap.seeding import seed_everything
+from torchrl_goalmap.seeding import Seeds, seed_everything
 from torchrl_goalmap.training.bc import evaluate_instruction_policy, record_expert, train_bc
 from torchrl_goalmap.training.distance import build_tuples, train_distance_head
 from torchrl_goalmap.training.policy import PolicyResult, train_policy
@@ -123,7 +123,7 @@ def pipeline_evaluator(
     task = recipe.env.task
     low, high = goal_box(task)
     pairs_env = (
-        make_env(task, seed=recipe.seed + 50_000, action_frame=recipe.env.action_frame)
+        make_env(task, seed=Seeds(recipe.seed).pairs, action_frame=recipe.env.action_frame)
         if pairs is None
         else None
     )

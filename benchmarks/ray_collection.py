@@ -100,7 +100,9 @@ def learner_update_ms(task: str, recipe_path: Path) -> dict:
     batch = env.rollout(recipe.buffer.batch_size, break_when_any_done=False)
     batch["next", keys.REWARD] = -torch.ones(recipe.buffer.batch_size, 1)
     agent = make_agent(env, recipe.policy.num_cells)
-    updater = DDPGUpdater.from_recipe(GoalDDPGLoss(agent.actor, agent.critic), recipe)
+    updater = DDPGUpdater.from_sections(
+        GoalDDPGLoss(agent.actor, agent.critic), recipe.optim, recipe.loss
+    )
     torch.set_num_threads(os.cpu_count() or 1)
     ms = time_ms(lambda: updater.update(batch), repeats=60)
     env.close()

@@ -58,7 +58,8 @@ from torchrl_goalmap.collectors.local import make_collector, shutdown_collector
 from torchrl_goalmap.config import load_recipe
 from torchrl_goalmap.data.her import make_her_buffer
 from torchrl_goalmap.envs import make_env
-from torchrl_goalmap.envs.fetch import _make_gym, _register_fetch, share_mujoco_model
+from torchrl_goalmap.envs.fetch import _register_fetch, share_mujoco_model
+from torchrl_goalmap.envs.goal_env import _make_gym
 from torchrl_goalmap.modules.agent import make_agent
 from torchrl_goalmap.modules.exploration import GaussianEpsilonNoise
 from torchrl_goalmap.modules.normalizer import NormalizerSnapshot
@@ -348,7 +349,7 @@ def update_times(task: str, repeats: int, batch_size: int = 256, rounds: int = 2
     recipe = load_recipe(None, [f"env.task={task}"])
     agent = make_agent(env)
     loss = GoalDDPGLoss(agent.actor, agent.critic)
-    updater = DDPGUpdater.from_recipe(loss, recipe)
+    updater = DDPGUpdater.from_sections(loss, recipe.optim, recipe.loss)
     obs_dim, goal_dim = batch[keys.OBSERVATION].shape[-1], batch[keys.GOAL].shape[-1]
     plain = PlainDDPG(obs_dim, goal_dim, batch[keys.ACTION].shape[-1])
     # the same with Adam's multi-tensor and fused implementations (CPU Adam's default loops over
@@ -383,7 +384,7 @@ def update_times(task: str, repeats: int, batch_size: int = 256, rounds: int = 2
     # slower (denormals), and networks that saw more updates would be timed in another phase
     trl_agent = make_agent(env)
     trl_loss = GoalDDPGLoss(trl_agent.actor, trl_agent.critic)
-    trl_updater = DDPGUpdater.from_recipe(trl_loss, recipe)
+    trl_updater = DDPGUpdater.from_sections(trl_loss, recipe.optim, recipe.loss)
 
     def torchrl_loss_cycle():
         for _ in range(cycle):

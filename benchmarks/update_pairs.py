@@ -59,7 +59,7 @@ def pairs(batch_size: int, n: int) -> dict:
     agent = make_agent(env)
     loss = GoalDDPGLoss(agent.actor, agent.critic)
     updater_recipe = load_recipe(None, [f"env.task={TASK}"])
-    updater = DDPGUpdater.from_recipe(loss, updater_recipe)
+    updater = DDPGUpdater.from_sections(loss, updater_recipe.optim, updater_recipe.loss)
     dims = (
         batch[keys.OBSERVATION].shape[-1],
         batch[keys.GOAL].shape[-1],
@@ -70,7 +70,9 @@ def pairs(batch_size: int, n: int) -> dict:
     # the control runs on networks and an Adam goalmap builds, not on the very ones goalmap's
     # variant trains: each set of networks sees as many updates (see throughput.update_times)
     ours = make_agent(env)
-    ours_updater = DDPGUpdater.from_recipe(GoalDDPGLoss(ours.actor, ours.critic), updater_recipe)
+    ours_updater = DDPGUpdater.from_sections(
+        GoalDDPGLoss(ours.actor, ours.critic), updater_recipe.optim, updater_recipe.loss
+    )
     on_ours.actor, on_ours.critic = ours.actor.module.mlp, ours.critic.module.mlp
     # the targets: copies of goalmap's networks, as its loss's target parameters start
     on_ours.actor_t, on_ours.critic_t = copy.deepcopy(on_ours.actor), copy.deepcopy(on_ours.critic)

@@ -57,8 +57,8 @@ def update_ms(batch_size: int, repeats: int) -> dict:
     for name, dtype in (("goalmap_float32", None), ("goalmap_bfloat16", torch.bfloat16)):
         agent = make_agent(make_env(TASK, seed=0))
         agent.normalizer.update(t[0], t[1])
-        updaters[name] = DDPGUpdater.from_recipe(
-            GoalDDPGLoss(agent.actor, agent.critic, hidden_dtype=dtype), cfg
+        updaters[name] = DDPGUpdater.from_sections(
+            GoalDDPGLoss(agent.actor, agent.critic, hidden_dtype=dtype), cfg.optim, cfg.loss
         )
 
     def cycle(name):

@@ -13,6 +13,9 @@ collector:
   frames_per_batch: 200
   total_frames: 700000
 buffer:
+  # -[d > 5 cm] on every sampled transition, as the zoo's policies were trained (equal to the
+  # env's own reward at its radius).
+  reward: threshold
   batch_size: 1024
   size: 1000000
 optim:

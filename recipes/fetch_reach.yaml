@@ -11,6 +11,7 @@ collector:
 buffer:
   # A training radius below the env's 5 cm success radius makes the policy stop closer to its
   # goal, which the instruction stage needs (benchmarks/README.md, policy precision).
+  reward: threshold
   reward_threshold: 0.03
 evaluation:
   goal_pairs_episodes: 400

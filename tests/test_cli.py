@@ -31,7 +31,7 @@ def _bad(tmp_path, lines):
     "make_args, message",
     [
         (lambda p: [RECIPE, "optim.lr_actr=1"], "unknown recipe key 'optim.lr_actr'"),
-        (lambda p: [RECIPE, "env.task=FetchPush-v9"], "'FetchPush-v9' is not a valid choice"),
+        (lambda p: [RECIPE, "env.task=FetchPush-v9"], "unknown task 'FetchPush-v9'"),
         (lambda p: [RECIPE, _bad(p, [{"instruction": "a", "goal": [1, 2]}])], "expected 3"),
         (
             lambda p: [RECIPE, _bad(p, [{"instruction": "a", "goal": ["x", 2, 3]}])],

@@ -8,7 +8,8 @@ from torchrl_goalmap import keys
 from torchrl_goalmap.config import load_recipe
 from torchrl_goalmap.data.instructions import load_demonstrations
 from torchrl_goalmap.envs import TASKS, env_goal_box, goal_box, make_env
-from torchrl_goalmap.envs.fetch import JointReadout, _make_gym, _register_fetch, share_mujoco_model
+from torchrl_goalmap.envs.fetch import JointReadout, _register_fetch, share_mujoco_model
+from torchrl_goalmap.envs.goal_env import _make_gym
 from torchrl_goalmap.errors import ConfigError, UnknownTaskError
 from torchrl_goalmap.training.policy import train_policy
 

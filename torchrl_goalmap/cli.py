@@ -190,11 +190,11 @@ def _main(argv) -> int:
         return 0
     if args.command == "adapt":
         from torchrl_goalmap.config import load_recipe
-        from torchrl_goalmap.envs import check_task
+        from torchrl_goalmap.envs import check_task_id
         from torchrl_goalmap.workflows.adapt import adapt
 
         recipe = load_recipe(args.recipe, args.overrides)
-        check_task(recipe.env.task)
+        check_task_id(recipe.env.task, recipe.env.gym_packages)
         out = Path(args.out) if args.out else _default_out(args.recipe + "-adapt")
         s = adapt(
             recipe,
@@ -268,12 +268,12 @@ def _main(argv) -> int:
         return 0
     from torchrl_goalmap.config import load_recipe
     from torchrl_goalmap.data.instructions import load_instructions
-    from torchrl_goalmap.envs import check_task
+    from torchrl_goalmap.envs import check_task_id
     from torchrl_goalmap.run_files import SUMMARY_FILE
     from torchrl_goalmap.workflows import run
 
     recipe = load_recipe(args.recipe, args.overrides)
-    check_task(recipe.env.task)
+    check_task_id(recipe.env.task, recipe.env.gym_packages)
     # Validate the demonstrations before any training time is spent.
     load_instructions(recipe)
     run_dir = run.prepare_run_dir(recipe, args.out or _default_out(args.recipe))

@@ -22,6 +22,7 @@ import yaml
 
 from torchrl_goalmap.device import resolve_device
 from torchrl_goalmap.errors import ConfigError
+from torchrl_goalmap.tasks import EPISODE_STEPS, TASKS
 
 MAX_RECIPE_BYTES = 1 << 20  # a recipe is a page of YAML; anything larger is not one
 
@@ -35,7 +36,6 @@ def doc(default, text: str, **bounds):
     return field(default=default, metadata=meta)
 
 
-Task = Literal["FetchReach-v4", "FetchPush-v4", "FetchPickAndPlace-v4", "FetchSlide-v4"]
 ActionFrame = Literal[
     "identity",
     "mirror_y",
@@ -50,7 +50,29 @@ ActionFrame = Literal[
 
 @dataclass
 class EnvConfig:
-    task: Task = doc("FetchReach-v4", "Fetch task.")
+    task: str = doc(
+        "FetchReach-v4",
+        "Any registered gymnasium id whose observations are a goal dict (observation, achieved_goal, desired_goal): the Fetch v4 tasks, PointMaze_*-v3, or your own (registered by a module in env.gym_packages).",
+    )
+    gym_packages: list[str] = doc(
+        [],
+        "Modules imported before the env is made, for the ids they register (gymnasium_robotics is always imported).",
+    )
+    kwargs: dict = doc(
+        {}, "Keyword arguments passed to gymnasium.make (e.g. continuing_task: false)."
+    )
+    goal_low: list[float] = doc(
+        [],
+        "Lower corner of the goal box the planner searches and demonstrations must lie in; []: the env's desired_goal space where finite, else the Fetch task's own box.",
+    )
+    goal_high: list[float] = doc([], "Upper corner of the goal box; [] as for env.goal_low.")
+    max_episode_steps: int = doc(
+        0, "Episode length in env steps; 0: the env's registered max_episode_steps.", ge=0
+    )
+    success_key: str = doc(
+        "",
+        "The env's info key of its success flag; '': is_success where the env writes it (Fetch), else success (the mazes).",
+    )
     action_frame: ActionFrame = doc(
         "identity",
         "Action space the policy acts in: a linear frame of the env's, or fewer action dimensions (xyz_only: no gripper command; planar: dx, dy) with an actor of another output size. Retrain only the policy.",
@@ -69,6 +91,14 @@ class PolicyConfig:
     )
     num_cells: list = doc(
         [256, 256, 256], "Hidden widths of actor and critic MLPs (HER paper: 3 x 256).", gt=0
+    )
+    actor: str = doc(
+        "",
+        "Your own actor network, 'module:callable' called as factory(obs_dim, goal_dim, action_dim) and returning an nn.Module from the normalised, concatenated (observation, goal) to actions in [-1, 1]; the library keeps the normaliser, keys, action bounds and losses around it. '': an MLP of policy.num_cells.",
+    )
+    critic: str = doc(
+        "",
+        "Your own critic network, 'module:callable' called as factory(obs_dim, goal_dim, action_dim) and returning an nn.Module from the normalised, concatenated (observation, goal, action in [-1, 1]) to Q of shape (n, 1). '': an MLP of policy.num_cells.",
     )
     grasped_start: float = doc(
         0.0,
@@ -154,9 +184,13 @@ class BufferConfig:
     her_strategy: Literal["future", "final", "episode", "random"] = doc(
         "future", "HER goal selection."
     )
+    reward: Literal["env", "threshold"] = doc(
+        "env",
+        "The training reward of a relabelled transition — env: the env's own compute_reward (its success radius and reward values); threshold: -[d > buffer.reward_threshold] on every sampled transition, for a radius tighter than the env's (the Fetch recipes train so; at the env's radius the two are equal).",
+    )
     reward_threshold: float = doc(
         0.05,
-        "Success radius (m) of the training reward -[d > radius]; the env's own is 0.05. Smaller trains a more precise policy.",
+        "reward=threshold: success radius (m) of the training reward -[d > radius]; Fetch's own is 0.05. Smaller trains a more precise policy.",
         gt=0.0,
     )
 
@@ -419,6 +453,19 @@ def _check_value(value, expected, key: str, meta: dict):
             pass
     if expected is float and _is_int(value):
         value = float(value)
+    if typing.get_origin(expected) is list:
+        (item,) = typing.get_args(expected)
+        if not isinstance(value, list):
+            raise ConfigError(
+                f"recipe key {key!r}: expected a list of {item.__name__}, got {value!r}"
+            )
+        return [_check_value(v, item, key, meta) for v in value]
+    if expected is dict:
+        if not (isinstance(value, dict) and all(isinstance(k, str) for k in value)):
+            raise ConfigError(
+                f"recipe key {key!r}: expected a mapping of names to values, got {value!r}"
+            )
+        return value
     if expected is list:
         if not (isinstance(value, list) and value and all(_is_int(v) for v in value)):
             raise ConfigError(
@@ -473,13 +520,16 @@ def check_recipe(recipe: Recipe) -> Recipe:
             f"recipe key 'collector.ray_env_vars': {c.ray_env_vars!r} must be comma-separated "
             f"environment variable names"
         )
+    # the Fetch tasks' episodes last 50 steps: checked here, before any env is made; another
+    # task's length is checked against its env when training starts (check_collection)
+    steps = recipe.env.max_episode_steps or (EPISODE_STEPS if recipe.env.task in TASKS else 0)
     envs = (c.workers if c.kind == "sync" else 1) * c.envs_per_worker
-    if c.frames_per_batch % (50 * envs):
+    if steps and c.frames_per_batch % (steps * envs):
         raise ConfigError(
             f"recipe key 'collector.frames_per_batch': {c.frames_per_batch} must be a multiple of "
-            f"50 x {envs} (collector.workers={c.workers}, collector.envs_per_worker="
-            f"{c.envs_per_worker}, collector.kind={c.kind}), so that every stored episode stays "
-            f"whole for HER"
+            f"{steps} x {envs} ({steps}-step episodes; collector.workers={c.workers}, "
+            f"collector.envs_per_worker={c.envs_per_worker}, collector.kind={c.kind}), so that "
+            f"every stored episode stays whole for HER"
         )
     if recipe.policy.grasped_start and recipe.env.task != "FetchPickAndPlace-v4":
         raise ConfigError(

@@ -7,14 +7,17 @@ from tensordict import TensorDict
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 
 from torchrl_goalmap import keys
+from torchrl_goalmap.envs.goal_env import episode_steps
 
 
 @torch.no_grad()
 def run_episodes(
-    env, policy, episodes: int, max_steps: int = 50, callback=None
+    env, policy, episodes: int, max_steps: int | None = None, callback=None
 ) -> list[TensorDict]:
-    """``episodes`` deterministic rollouts, one tensordict ``[T]`` each; ``callback`` as
-    ``EnvBase.rollout``'s (called after each step: rendering)."""
+    """``episodes`` deterministic rollouts, one tensordict ``[T]`` each, ``T`` up to
+    ``max_steps`` (default: the task's episode length; an episode that ends at its goal is
+    shorter); ``callback`` as ``EnvBase.rollout``'s (called after each step: rendering)."""
+    max_steps = max_steps or episode_steps(env)
     out = []
     with set_exploration_type(ExplorationType.DETERMINISTIC):
         for _ in range(episodes):

@@ -36,12 +36,24 @@ class GoalHERReplayBuffer(HERReplayBuffer):
     With ``relabel_all_rewards=True`` the rewards of the transitions HER leaves alone are
     recomputed by ``reward_fn`` too, so that a training reward stricter than the env's (a tighter
     success radius) applies to the whole batch, not only to its relabelled part.
+
+    ``terminal_reward``: for a task whose episodes end at their goal (a maze with
+    ``continuing_task=False``), the reward that means "at the goal": a transition whose reward is
+    recomputed is terminal exactly when it earns it, so that a relabelled goal reached ends the
+    return there and the env's own goal, no longer the one asked, does not.
     """
 
-    def __init__(self, *args, relabel_all_rewards: bool = False, **kwargs):
+    def __init__(
+        self,
+        *args,
+        relabel_all_rewards: bool = False,
+        terminal_reward: float | None = None,
+        **kwargs,
+    ):
         super().__init__(*args, **kwargs)
         self._writes = 0
         self.relabel_all_rewards = relabel_all_rewards
+        self.terminal_reward = terminal_reward
 
     def _sample(self, batch_size):
         # TorchRL's relabelling (its episode cache, goal-source draw and reward_fn), except that
@@ -51,8 +63,17 @@ class GoalHERReplayBuffer(HERReplayBuffer):
         self._relabel(data, info["index"])
         if self.relabel_all_rewards:
             with data.unlock_():
-                data.set_(self.reward_key, self.reward_fn(data).to(data.get(self.reward_key).dtype))
+                self._set_reward(data)
         return data, info
+
+    def _set_reward(self, data: TensorDictBase) -> None:
+        reward = self.reward_fn(data)
+        data.set_(self.reward_key, reward.to(data.get(self.reward_key).dtype))
+        if self.terminal_reward is not None:
+            terminated = self._terminated_key()
+            data.set_(
+                terminated, (reward == self.terminal_reward).reshape(data.get(terminated).shape)
+            )
 
     def _relabel(self, data: TensorDictBase, index) -> None:
         """Gives the first ``her_ratio`` of a sampled batch HER goals and their rewards, in place."""
@@ -73,10 +94,7 @@ class GoalHERReplayBuffer(HERReplayBuffer):
             if relabelled.get(self._next_key(self.goal_key), None) is not None:
                 relabelled.set_(self._next_key(self.goal_key), goals)
             if not self.relabel_all_rewards:  # else _sample recomputes the whole batch's
-                relabelled.set_(
-                    self.reward_key,
-                    self.reward_fn(relabelled).to(relabelled.get(self.reward_key).dtype),
-                )
+                self._set_reward(relabelled)
 
     def _achieved_goals(self, index: torch.Tensor) -> torch.Tensor:
         columns = getattr(self._storage, "_storage", None)  # a tensor storage's TensorDict
@@ -139,6 +157,32 @@ class SparseGoalReward:
         return -(d > self.threshold).float()
 
 
+class EnvGoalReward:
+    """The task's own reward as a function of a (relabelled) transition: its env's
+    ``compute_reward(achieved, desired, info)`` on the whole batch at once (gymnasium-robotics'
+    goal envs vectorise it over a leading axis). Returns shape ``(n, 1)``, float32."""
+
+    def __init__(
+        self,
+        compute_reward,
+        goal_key=keys.GOAL,
+        achieved_goal_key=keys.NEXT_ACHIEVED_GOAL,
+    ):
+        self.compute_reward, self.goal_key, self.achieved_goal_key = (
+            compute_reward,
+            goal_key,
+            achieved_goal_key,
+        )
+
+    def __call__(self, td: TensorDictBase) -> torch.Tensor:
+        achieved = td.get(self.achieved_goal_key)
+        desired = td.get(self.goal_key)
+        reward = self.compute_reward(
+            achieved.detach().cpu().double().numpy(), desired.detach().cpu().double().numpy()
+        )
+        return torch.as_tensor(reward, dtype=torch.float32, device=achieved.device).reshape(-1, 1)
+
+
 def make_her_buffer(
     capacity: int,
     batch_size: int,
@@ -146,17 +190,25 @@ def make_her_buffer(
     her_ratio: float = 0.8,
     strategy: str = "future",
     reward_threshold: float | None = None,
+    reward_fn=None,
+    terminal_reward: float | None = None,
     device: torch.device | str = "cpu",
 ) -> GoalHERReplayBuffer:
     """A HER buffer over the glossary's keys. ``her_ratio=0`` turns relabelling off.
 
-    ``reward_threshold``: the success radius of the training reward; ``None`` keeps the env's
-    rewards on the transitions HER does not relabel (radius 0.05 m for Fetch).
+    ``reward_fn``: the reward of a relabelled transition (:class:`EnvGoalReward`: the env's
+    own); the transitions HER leaves alone keep the env's. Else ``reward_threshold``: the
+    success radius of a sparse reward ``−[d > radius]`` given to every sampled transition
+    (a radius tighter than the env's trains a more precise policy); ``None``: radius 0.05 m on
+    the relabelled ones only (Fetch's own). ``terminal_reward``: see :class:`GoalHERReplayBuffer`.
     """
-    strict = reward_threshold is not None
+    strict = reward_fn is None and reward_threshold is not None
+    if reward_fn is None:
+        reward_fn = SparseGoalReward(reward_threshold) if strict else SparseGoalReward()
     return GoalHERReplayBuffer(
-        reward_fn=SparseGoalReward(reward_threshold) if strict else SparseGoalReward(),
+        reward_fn=reward_fn,
         relabel_all_rewards=strict,
+        terminal_reward=terminal_reward,
         her_ratio=her_ratio,
         strategy=strategy,
         goal_key=keys.GOAL,

@@ -31,7 +31,7 @@ from torch import nn
 
 from torchrl_goalmap import keys
 from torchrl_goalmap.assets import DEMOS_DIR
-from torchrl_goalmap.envs import goal_box
+from torchrl_goalmap.envs import describe_task
 from torchrl_goalmap.errors import DemonstrationsError
 from torchrl_goalmap.modules.language import (
     AXES,
@@ -314,14 +314,16 @@ def load_demonstrations(
 
 def load_instructions(recipe, path: str | Path | None = None) -> InstructionSet:
     """The demonstrations of ``recipe`` (or ``path``) with the recipe's encoder settings, their
-    goals checked against the task's goal box."""
+    goals checked against the task's goal dimension and box (where the task has one)."""
     cfg = recipe.instructions
+    task = describe_task(recipe.env)
     return load_demonstrations(
         path if path is not None else cfg.demonstrations,
+        goal_dim=task.goal_dim,
         encoder=cfg.encoder,
         familiarity_threshold=cfg.familiarity_threshold,
         prior=cfg.prior or None,
-        goal_box=goal_box(recipe.env.task),
+        goal_box=task.box if task.goal_low is not None else None,
     )
 
 
@@ -352,7 +354,7 @@ def _check_goal(value, goal_dim: int, where: str) -> list[float]:
         raise DemonstrationsError(f"{where}: goal {value!r} must be a list of {goal_dim} numbers")
     if len(value) != goal_dim:
         raise DemonstrationsError(
-            f"{where}: goal {value!r} has length {len(value)}; expected {goal_dim} (x, y, z)"
+            f"{where}: goal {value!r} has length {len(value)}; expected {goal_dim}, the task's goal dimension"
         )
     return [float(v) for v in value]
 

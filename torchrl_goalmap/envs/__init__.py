@@ -1,4 +1,5 @@
-"""Environments: the Fetch tasks as TorchRL envs, instruction mode, action frames."""
+"""Environments: goal tasks as TorchRL envs (the Fetch tasks, the mazes, a user's own), the
+task description every floor reads, instruction mode, action frames."""
 
 from torchrl_goalmap.envs.action_spaces import FRAMES, make_action_frame
 from torchrl_goalmap.envs.fetch import (
@@ -6,23 +7,33 @@ from torchrl_goalmap.envs.fetch import (
     GRASPABLE_TASKS,
     TASKS,
     GraspedStart,
-    InstructedGoal,
     check_task,
+    goal_box_of,
+)
+from torchrl_goalmap.envs.goal_env import (
+    InstructedGoal,
+    SuccessInfo,
+    as_task,
     env_goal_box,
     goal_box,
-    goal_box_of,
     make_env,
     make_worker_env,
 )
+from torchrl_goalmap.envs.task import GoalTask, check_task_id, describe_task
 
 __all__ = [
     "EPISODE_STEPS",
     "FRAMES",
     "GRASPABLE_TASKS",
     "TASKS",
+    "GoalTask",
     "GraspedStart",
     "InstructedGoal",
+    "SuccessInfo",
+    "as_task",
     "check_task",
+    "check_task_id",
+    "describe_task",
     "env_goal_box",
     "goal_box",
     "goal_box_of",

@@ -1,37 +1,16 @@
-"""Fetch environments through TorchRL's ``GymWrapper``: float32, the desired goal exposed as ``goal``,
-success read from the env's own ``info["is_success"]``.
-
-In *instruction mode* the env is handed an instruction set (anything with ``codes`` ``(n, k)``
-and ``goals`` ``(n, 3)`` tensors, such as :class:`~torchrl_goalmap.data.InstructionSet`):
-at each reset it draws one demonstration (c, g*), makes g* the env's real goal (so reward and
-success stay the env's own), exposes c as ``instruction`` and g* as ``target_goal`` only, for
-metrics. Nothing the policy reads carries g*: its ``goal`` must come from the planner.
+"""What is particular to the Fetch tasks of gymnasium-robotics: their goal boxes, a faster joint
+readout, one MuJoCo model shared by a worker's envs, and the grasped-start curriculum of
+FetchPickAndPlace. Every goal task, Fetch included, is made by :mod:`.goal_env`.
 """
 
 from __future__ import annotations
 
-from functools import partial
-
 import gymnasium as gym
 import numpy as np
 import torch
-from torchrl.data import Composite, Unbounded
-from torchrl.envs import (
-    Compose,
-    DoubleToFloat,
-    GymWrapper,
-    InitTracker,
-    RenameTransform,
-    TransformedEnv,
-)
-from torchrl.envs.libs.gym import default_info_dict_reader
 
-from torchrl_goalmap import keys
-from torchrl_goalmap.envs.action_spaces import make_action_frame
-from torchrl_goalmap.seeding import seed_everything
 from torchrl_goalmap.tasks import EPISODE_STEPS, GRASPABLE_TASKS, TASKS, check_task  # noqa: F401 (re-exported)
 
-DESIRED_GOAL = "desired_goal"
 # Fetch tasks sample goals up to 0.45 m above the table when the target may be in the air.
 _AIR_HEIGHT = 0.45
 
@@ -41,26 +20,6 @@ def _register_fetch() -> None:
     import gymnasium_robotics
 
     gym.register_envs(gymnasium_robotics)
-
-
-def _make_gym(task: str, render_mode: str | None = None, grasped_start: float = 0.0) -> gym.Env:
-    """gymnasium's env for ``task``, its robot joints read by address (:class:`JointReadout`)."""
-    _register_fetch()
-    env = gym.make(check_task(task), render_mode=render_mode)
-    JointReadout.install(env)
-    return GraspedStart(env, grasped_start) if grasped_start else env  # < 0: its error
-
-
-def _make_instructed_gym(
-    task: str,
-    render_mode: str | None,
-    grasped_start: float,
-    codes: np.ndarray,
-    goals: np.ndarray,
-    order: str,
-) -> gym.Env:
-    """:func:`_make_gym` in instruction mode (:class:`InstructedGoal`); picklable as a partial."""
-    return InstructedGoal(_make_gym(task, render_mode, grasped_start), codes, goals, order=order)
 
 
 class JointReadout:
@@ -156,68 +115,6 @@ def goal_box_of(unwrapped) -> tuple[torch.Tensor, torch.Tensor]:
     return torch.tensor(low, dtype=torch.float32), torch.tensor(high, dtype=torch.float32)
 
 
-def goal_box(task: str) -> tuple[torch.Tensor, torch.Tensor]:
-    """``(low, high)`` of ``task``'s goal space, float32 tensors of shape ``(3,)``."""
-    env = _make_gym(task)
-    try:
-        return goal_box_of(env.unwrapped)
-    finally:
-        env.close()
-
-
-class InstructedGoal(gym.Wrapper):
-    """At each reset, picks a demonstration (c, g*) and makes g* the env's real goal.
-
-    Args:
-        env: a goal-based Fetch env.
-        codes: instruction codes, ``(n, k)``, exposed under ``instruction``.
-        goals: demonstrated goals g*, ``(n, 3)``.
-        order: ``"random"`` (uniform draw, seeded by ``reset(seed=...)``) or ``"cycle"``
-            (instructions in turn: balanced evaluation).
-    """
-
-    def __init__(self, env: gym.Env, codes: np.ndarray, goals: np.ndarray, order: str = "random"):
-        super().__init__(env)
-        if order not in ("random", "cycle"):
-            raise ValueError(f"instruction order {order!r}; valid: 'random', 'cycle'")
-        self._codes, self._goals, self._order = codes, goals.astype(np.float64), order
-        self._rng = np.random.default_rng()
-        self._next = 0
-        self._code = codes[0]
-        if np.issubdtype(codes.dtype, np.integer):
-            space = gym.spaces.Box(0, int(codes.max()), shape=codes.shape[1:], dtype=np.int64)
-        else:
-            space = gym.spaces.Box(-np.inf, np.inf, shape=codes.shape[1:], dtype=np.float32)
-        self.observation_space = gym.spaces.Dict(
-            {**env.observation_space.spaces, keys.INSTRUCTION: space}
-        )
-
-    def restart_cycle(self) -> None:
-        """The next reset takes the first instruction again (``order="cycle"``)."""
-        self._next = 0
-
-    def reset(self, *, seed=None, options=None):
-        if seed is not None:
-            self._rng = np.random.default_rng(seed)
-        obs, info = self.env.reset(seed=seed, options=options)
-        if self._order == "cycle":
-            index, self._next = self._next, (self._next + 1) % len(self._goals)
-        else:
-            index = int(self._rng.integers(len(self._goals)))
-        goal = self._goals[index]
-        # FetchEnv reads self.goal for reward, success and the rendered target.
-        self.env.unwrapped.goal = goal.copy()
-        obs[DESIRED_GOAL] = goal.copy()
-        self._code = self._codes[index]
-        obs[keys.INSTRUCTION] = self._code
-        return obs, info
-
-    def step(self, action):
-        obs, reward, terminated, truncated, info = self.env.step(action)
-        obs[keys.INSTRUCTION] = self._code
-        return obs, reward, terminated, truncated, info
-
-
 class GraspedStart(gym.Wrapper):
     """A training curriculum for FetchPickAndPlace: a fraction of episodes start with the object
     already held in the closed gripper, where the task starts it on the table.
@@ -276,91 +173,3 @@ class GraspedStart(gym.Wrapper):
             u._mujoco_step(self._CLOSE)
             u._step_callback()
         return u._get_obs()
-
-
-def make_env(
-    task: str,
-    *,
-    seed: int | None = None,
-    instructions=None,
-    instruction_order: str = "random",
-    device: str = "cpu",
-    render_mode: str | None = None,
-    action_frame: str = "identity",
-    num_envs: int = 1,
-    grasped_start: float = 0.0,
-    share_model: bool = True,
-) -> TransformedEnv:
-    """A Fetch env as TorchRL sees it.
-
-    Keys: ``observation``, ``achieved_goal``, ``is_success`` and either ``goal`` (training) or,
-    with ``instructions``, ``instruction`` + ``target_goal`` (instruction mode). ``is_init``
-    marks each episode's first step, where the planner replans.
-
-    ``num_envs > 1``: that many copies stepped one after another in this
-    process by gymnasium's ``SyncVectorEnv`` (batch size ``[num_envs]``), so that TorchRL's
-    per-step cost and the policy's forward pass are paid once for all of them. Its autoreset is
-    disabled: TorchRL resets the envs that are done, as for a single env. Sub-env ``i`` is
-    seeded ``seed + i``. Unless they render or ``share_model=False``, the sub-envs step one
-    MuJoCo model (:func:`share_mujoco_model`).
-
-    ``grasped_start > 0``: that fraction of episodes starts with the object held
-    (:class:`GraspedStart`, FetchPickAndPlace only): a training curriculum; evaluation starts
-    episodes as the task does.
-    """
-    check_task(task)
-    _register_fetch()
-    info_spec = None
-    if instructions is None:
-        make_one = partial(_make_gym, task, render_mode, grasped_start)
-        goal_out = keys.GOAL
-    else:
-        make_one = partial(
-            _make_instructed_gym,
-            task,
-            render_mode,
-            grasped_start,
-            instructions.codes.numpy(),
-            instructions.goals.numpy(),
-            instruction_order,
-        )
-        goal_out = keys.TARGET_GOAL
-    if num_envs > 1:
-        vector = gym.vector.SyncVectorEnv(
-            [make_one] * num_envs, autoreset_mode=gym.vector.AutoresetMode.DISABLED
-        )
-        if share_model and render_mode is None:
-            share_mujoco_model(vector.envs)
-        base = GymWrapper(vector, device=device)
-        info_spec = Composite({keys.SUCCESS: Unbounded((num_envs,))}, shape=[num_envs])
-    else:
-        base = GymWrapper(make_one(), device=device)
-    base.set_info_dict_reader(default_info_dict_reader([keys.SUCCESS], spec=info_spec))
-    env = TransformedEnv(
-        base,
-        Compose(
-            DoubleToFloat(),
-            RenameTransform(in_keys=[DESIRED_GOAL], out_keys=[goal_out], create_copy=False),
-            InitTracker(),
-        ),
-    )
-    frame = make_action_frame(action_frame)
-    if frame is not None:
-        env.append_transform(frame)
-    if seed is not None:
-        env.set_seed(seed)
-    return env
-
-
-def env_goal_box(env: TransformedEnv) -> tuple[torch.Tensor, torch.Tensor]:
-    """The goal box of an env made by :func:`make_env`."""
-    return goal_box_of(env.base_env._env.unwrapped)
-
-
-def make_worker_env(task: str, *, seed: int, **kwargs) -> TransformedEnv:
-    """:func:`make_env` for a collector process (local or a Ray actor): first seeds that
-    process's torch and numpy generators from ``seed``, so that its exploration noise is its
-    own stream and the same in every run (a fresh process otherwise starts torch's default
-    seed, and every worker would draw the same noise)."""
-    seed_everything(seed)
-    return make_env(task, seed=seed, **kwargs)

@@ -25,8 +25,10 @@ class _ActorNet(nn.Module):
         normalizer,
         num_cells,
         mlp: nn.Module | None = None,
+        squash: bool = True,
     ):
         super().__init__()
+        self.squash = squash
         self.mlp = (
             mlp
             if mlp is not None
@@ -56,10 +58,8 @@ class _ActorNet(nn.Module):
 
     def from_input(self, x: torch.Tensor, hidden_dtype: torch.dtype | None = None) -> torch.Tensor:
         """The action from the normalised input ``x``; ``hidden_dtype``: see ``precision.py``."""
-        return (
-            torch.tanh(mlp_forward(self.mlp, x, hidden_dtype)) * self.action_scale
-            + self.action_bias
-        )
+        out = mlp_forward(self.mlp, x, hidden_dtype)
+        return (torch.tanh(out) if self.squash else out) * self.action_scale + self.action_bias
 
 
 class GoalConditionedActor(TensorDictModule):
@@ -72,6 +72,9 @@ class GoalConditionedActor(TensorDictModule):
         num_cells: hidden layer widths (HER paper: 3 × 256).
         in_keys, out_keys: override the glossary's keys.
         mlp: share an existing MLP instead of creating one (see :meth:`collection_copy`).
+        net: a network of one's own on the normalised, concatenated (observation, goal), whose
+            outputs are actions in [-1, 1] (``policy.actor``'s factories make one); the actor
+            scales them to the action box. ``None``: an MLP of ``num_cells`` squashed by tanh.
 
     Example:
         >>> actor = GoalConditionedActor(env.action_spec, 10, 3, GoalObsNormalizer(10, 3))
@@ -89,11 +92,21 @@ class GoalConditionedActor(TensorDictModule):
         in_keys: Sequence[NestedKey] = (keys.OBSERVATION, keys.GOAL),
         out_keys: Sequence[NestedKey] = (keys.ACTION,),
         mlp: nn.Module | None = None,
+        net: nn.Module | None = None,
     ):
         low = torch.as_tensor(action_spec.space.low, dtype=torch.float32).reshape(-1)
         high = torch.as_tensor(action_spec.space.high, dtype=torch.float32).reshape(-1)
-        net = _ActorNet(obs_dim, goal_dim, low, high, normalizer, num_cells, mlp)
-        super().__init__(net, in_keys=list(in_keys), out_keys=list(out_keys))
+        module = _ActorNet(
+            obs_dim,
+            goal_dim,
+            low,
+            high,
+            normalizer,
+            num_cells,
+            mlp if net is None else net,
+            squash=net is None,
+        )
+        super().__init__(module, in_keys=list(in_keys), out_keys=list(out_keys))
         self.action_spec = action_spec
         self._dims = (obs_dim, goal_dim, tuple(num_cells))
 
@@ -113,5 +126,6 @@ class GoalConditionedActor(TensorDictModule):
             num_cells,
             self.in_keys,
             self.out_keys,
-            mlp=self.module.mlp,
+            mlp=self.module.mlp if self.module.squash else None,
+            net=None if self.module.squash else self.module.mlp,
         )

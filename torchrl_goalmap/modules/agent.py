@@ -2,14 +2,22 @@
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
+import torch
+from torch import nn
+
 from torchrl_goalmap import checkpoint, keys
 from torchrl_goalmap.errors import CheckpointError, ConfigError
+from torchrl_goalmap.imports import resolve
 from torchrl_goalmap.modules.actor import GoalConditionedActor
 from torchrl_goalmap.modules.critic import GoalConditionedCritic
 from torchrl_goalmap.modules.normalizer import GoalObsNormalizer
+
+NetFactory = Callable[[int, int, int], nn.Module]  # (obs_dim, goal_dim, action_dim) -> network
+UNNAMED = "<no import path>"  # a factory object a policy file cannot name
 
 
 @dataclass
@@ -17,6 +25,10 @@ class GoalAgent:
     actor: GoalConditionedActor
     critic: GoalConditionedCritic
     normalizer: GoalObsNormalizer
+    # the import paths of the user's network factories ('' for the library's MLPs), recorded in
+    # policy files so that whatever loads one rebuilds the same networks
+    actor_factory: str = ""
+    critic_factory: str = ""
 
     def to(self, device) -> GoalAgent:
         """Actor, critic and normaliser on ``device`` (in place; returns the agent)."""
@@ -32,13 +44,85 @@ def env_dims(env) -> tuple[int, int]:
     return spec[keys.OBSERVATION].shape[-1], spec[keys.ACHIEVED_GOAL].shape[-1]
 
 
-def make_agent(env, num_cells=(256, 256, 256)) -> GoalAgent:
-    """Stage 2's agent: actor π(observation, goal) and critic Q(observation, goal, action)."""
+def user_net(factory: NetFactory, key: str, dims: tuple[int, int, int], in_dim: int, out_dim: int):
+    """``factory(*dims)``, checked: an ``nn.Module`` mapping ``(n, in_dim)`` to ``(n, out_dim)``;
+    anything else is one line naming ``key``."""
+    name = getattr(factory, "__qualname__", repr(factory))
+    try:
+        net = factory(*dims)
+    except TypeError as err:
+        raise ConfigError(
+            f"recipe key {key!r}: {name} cannot be called as factory(obs_dim, goal_dim, "
+            f"action_dim): {err}"
+        ) from None
+    if not isinstance(net, nn.Module):
+        raise ConfigError(
+            f"recipe key {key!r}: {name}{dims} returned a {type(net).__name__}; valid: an nn.Module"
+        )
+    try:
+        with torch.no_grad():
+            out = net(torch.zeros(2, in_dim))
+    except Exception as err:  # noqa: BLE001 - a user's network: any failure is this one line
+        raise ConfigError(
+            f"recipe key {key!r}: {name}{dims} fails on inputs of shape (2, {in_dim}): "
+            f"{type(err).__name__}: {str(err).splitlines()[0] if str(err) else ''}"
+        ) from None
+    if not isinstance(out, torch.Tensor) or tuple(out.shape) != (2, out_dim):
+        shape = tuple(out.shape) if isinstance(out, torch.Tensor) else type(out).__name__
+        raise ConfigError(
+            f"recipe key {key!r}: {name}{dims} maps (2, {in_dim}) to {shape}; valid: (2, {out_dim})"
+        )
+    return net
+
+
+def make_agent(
+    env,
+    num_cells=(256, 256, 256),
+    *,
+    actor: NetFactory | str | None = None,
+    critic: NetFactory | str | None = None,
+) -> GoalAgent:
+    """Stage 2's agent: actor π(observation, goal) and critic Q(observation, goal, action).
+
+    ``actor``, ``critic``: factories (or their ``module:callable`` paths, ``policy.actor`` and
+    ``policy.critic``) called as ``factory(obs_dim, goal_dim, action_dim)``, returning the
+    network on the normalised, concatenated inputs: (observation, goal) → actions in [-1, 1]
+    for the actor, (observation, goal, action) → Q for the critic. The agent keeps the
+    normaliser, keys and action bounds around them. ``None``: MLPs of ``num_cells``.
+    """
     obs_dim, goal_dim = env_dims(env)
+    action_dim = env.action_spec.shape[-1]
+    dims = (obs_dim, goal_dim, action_dim)
+    actor_fn, actor_path = resolve(actor, "policy.actor")
+    critic_fn, critic_path = resolve(critic, "policy.critic")
     normalizer = GoalObsNormalizer(obs_dim, goal_dim)
-    actor = GoalConditionedActor(env.action_spec, obs_dim, goal_dim, normalizer, num_cells)
-    critic = GoalConditionedCritic(env.action_spec, obs_dim, goal_dim, normalizer, num_cells)
-    return GoalAgent(actor, critic, normalizer)
+    pi = GoalConditionedActor(
+        env.action_spec,
+        obs_dim,
+        goal_dim,
+        normalizer,
+        num_cells,
+        net=None
+        if actor_fn is None
+        else user_net(actor_fn, "policy.actor", dims, obs_dim + goal_dim, action_dim),
+    )
+    q = GoalConditionedCritic(
+        env.action_spec,
+        obs_dim,
+        goal_dim,
+        normalizer,
+        num_cells,
+        net=None
+        if critic_fn is None
+        else user_net(critic_fn, "policy.critic", dims, obs_dim + goal_dim + action_dim, 1),
+    )
+    return GoalAgent(
+        pi,
+        q,
+        normalizer,
+        actor_factory=actor_path or (UNNAMED if actor_fn is not None else ""),
+        critic_factory=critic_path or (UNNAMED if critic_fn is not None else ""),
+    )
 
 
 def make_instruction_agent(env, embedding_dim: int, num_cells=(256, 256, 256)) -> GoalAgent:
@@ -79,6 +163,8 @@ def save_policy(
         "format": checkpoint.POLICY_FORMAT,
         "task": task,
         "num_cells": list(num_cells),
+        "actor_factory": agent.actor_factory,
+        "critic_factory": agent.critic_factory,
         "actor": agent.actor.state_dict(),
         "normalizer": agent.normalizer.state_dict(),
         "info": info,
@@ -88,14 +174,50 @@ def save_policy(
     checkpoint.save(state, path)
 
 
-def load_policy(path: str | Path, env, task: str) -> tuple[GoalAgent, dict]:
-    """Rebuilds the agent for ``env`` from a policy checkpoint; checks the task and shapes."""
+def load_policy(
+    path: str | Path,
+    env,
+    task: str,
+    *,
+    actor: NetFactory | str | None = None,
+    critic: NetFactory | str | None = None,
+) -> tuple[GoalAgent, dict]:
+    """Rebuilds the agent for ``env`` from a policy checkpoint and checks the task and shapes.
+
+    A policy trained with a user's network factory records its import path; the same factory
+    must be named here (``actor``/``critic``, the recipe's ``policy.actor``/``policy.critic``)
+    to load it. A checkpoint never imports code by itself: a recorded path nobody named is one
+    line saying which key to set.
+    """
     state = checkpoint.load(path, checkpoint.POLICY_FORMAT)
     if state["task"] != task:
         raise CheckpointError(
             f"policy {str(path)!r} was trained on {state['task']!r}, not {task!r}"
         )
-    agent = make_agent(env, state["num_cells"])
+    factories = {}
+    for key, given in (("actor", actor), ("critic", critic)):
+        recorded = state.get(f"{key}_factory", "") if key in state else ""
+        given = given or None
+        path_given = resolve(given, f"policy.{key}")[1] if given is not None else ""
+        if recorded and recorded != UNNAMED and recorded != path_given:
+            raise CheckpointError(
+                f"policy {str(path)!r} was trained with policy.{key}={recorded!r}; set "
+                f"policy.{key} to it to load this policy"
+                + (f" (this recipe names {path_given!r})" if path_given else "")
+            )
+        if recorded == UNNAMED and given is None:
+            raise CheckpointError(
+                f"policy {str(path)!r} was trained with a {key} factory that has no import "
+                f"path; pass {key}= to load_policy (Python) or train with policy.{key} set "
+                f"to 'module:callable'"
+            )
+        if not recorded and given is not None and key in state:
+            raise CheckpointError(
+                f"policy {str(path)!r} was trained with the library's {key} MLP; this recipe "
+                f"names policy.{key}={path_given or given!r} (unset it to load this policy)"
+            )
+        factories[key] = given if recorded else None
+    agent = make_agent(env, state["num_cells"], **factories)
     try:
         agent.actor.load_state_dict(state["actor"])
         if "critic" in state:

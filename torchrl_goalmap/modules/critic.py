@@ -16,16 +16,22 @@ from torchrl_goalmap.modules.precision import mlp_forward
 
 
 class _CriticNet(nn.Module):
-    def __init__(self, obs_dim, goal_dim, action_dim, action_scale, normalizer, num_cells):
+    def __init__(
+        self, obs_dim, goal_dim, action_dim, action_scale, normalizer, num_cells, net=None
+    ):
         super().__init__()
-        self.mlp = MLP(
-            in_features=obs_dim + goal_dim + action_dim,
-            out_features=1,
-            num_cells=list(num_cells),
-            activation_class=nn.ReLU,
-            # In place: no new tensor per hidden layer (1-3 % of an update: plain PyTorch with
-            # and without it in benchmarks/throughput.py); the next layer reads the output only.
-            activation_kwargs={"inplace": True},
+        self.mlp = (
+            net
+            if net is not None
+            else MLP(
+                in_features=obs_dim + goal_dim + action_dim,
+                out_features=1,
+                num_cells=list(num_cells),
+                activation_class=nn.ReLU,
+                # In place: no new tensor per hidden layer (1-3 % of an update: plain PyTorch with
+                # and without it in benchmarks/throughput.py); the next layer reads the output only.
+                activation_kwargs={"inplace": True},
+            )
         )
         self.register_buffer("action_scale", action_scale)
         self.normalizer = normalizer  # plain attribute: see normalizer.py
@@ -46,6 +52,9 @@ class GoalConditionedCritic(TensorDictModule):
     """(``observation``, ``goal``, ``action``) → ``state_action_value`` of shape ``(..., 1)``.
 
     Shares the actor's normaliser; actions are scaled to [-1, 1] by the action spec's bound.
+    ``net``: a network of one's own on the normalised, concatenated (observation, goal, action
+    in [-1, 1]) returning Q of shape ``(..., 1)`` (``policy.critic``'s factories make one);
+    ``None``: an MLP of ``num_cells``.
     """
 
     def __init__(
@@ -57,9 +66,10 @@ class GoalConditionedCritic(TensorDictModule):
         num_cells: Sequence[int] = (256, 256, 256),
         in_keys: Sequence[NestedKey] = (keys.OBSERVATION, keys.GOAL, keys.ACTION),
         out_keys: Sequence[NestedKey] = (keys.STATE_ACTION_VALUE,),
+        net: nn.Module | None = None,
     ):
         high = torch.as_tensor(action_spec.space.high, dtype=torch.float32).reshape(-1)
-        net = _CriticNet(
-            obs_dim, goal_dim, high.numel(), high.abs().clamp_min(1e-6), normalizer, num_cells
+        module = _CriticNet(
+            obs_dim, goal_dim, high.numel(), high.abs().clamp_min(1e-6), normalizer, num_cells, net
         )
-        super().__init__(net, in_keys=list(in_keys), out_keys=list(out_keys))
+        super().__init__(module, in_keys=list(in_keys), out_keys=list(out_keys))

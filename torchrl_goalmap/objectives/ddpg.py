@@ -4,8 +4,9 @@ TorchRL's ``DDPGLoss`` gives the critic loss (TD(0) against target networks), th
 −Q(s, π(s)), and the parameter and target-parameter bookkeeping that ``SoftUpdate`` steps. The
 HER paper adds two things this subclass adds:
 
-* the TD target is clipped to [−1/(1−γ), 0]: with rewards in {−1, 0} no return lies outside, and
-  the clip stops early over-estimation from feeding on itself;
+* the TD target is clipped to [r_min/(1−γ), r_max/(1−γ)] — [−1/(1−γ), 0] for Fetch's rewards
+  in {−1, 0}, [0, 1/(1−γ)] for a maze's {0, 1}: no return lies outside, and the clip stops early
+  over-estimation from feeding on itself;
 * an L2 penalty on the actions (scaled to [-1, 1]), coefficient 1.0, in the actor loss.
 
 The losses themselves are :func:`ddpg_loss`, a pure function of the four networks (as
@@ -132,7 +133,8 @@ class GoalDDPGLoss(DDPGLoss):
         actor_network, value_network: as for ``DDPGLoss``.
         gamma: discount.
         action_l2: coefficient of ``mean((a / a_max)²)`` added to the actor loss.
-        clip_target: clip the TD target to [−1/(1−γ), 0] (rewards in {−1, 0}).
+        clip_target: clip the TD target to the returns ``reward_range`` allows.
+        reward_range: ``(lowest, highest)`` reward of one step (the task's: ``GoalTask``).
         hidden_dtype: ``torch.bfloat16`` runs the networks' hidden layers under autocast in this
             loss (``precision.py``); ``None``: float32 throughout.
         **kwargs: forwarded to ``DDPGLoss`` (``delay_actor``, ``delay_value`` …).
@@ -146,6 +148,7 @@ class GoalDDPGLoss(DDPGLoss):
         gamma: float = 0.98,
         action_l2: float = 1.0,
         clip_target: bool = True,
+        reward_range: tuple[float, float] = (-1.0, 0.0),
         hidden_dtype: torch.dtype | None = None,
         **kwargs,
     ):
@@ -153,7 +156,12 @@ class GoalDDPGLoss(DDPGLoss):
         kwargs.setdefault("delay_value", True)
         super().__init__(actor_network, value_network, **kwargs)
         self.gamma, self.action_l2, self.hidden_dtype = gamma, action_l2, hidden_dtype
-        self.clip = (-1.0 / (1.0 - gamma), 0.0) if clip_target else (-float("inf"), float("inf"))
+        low, high = reward_range
+        self.clip = (
+            (low / (1.0 - gamma), high / (1.0 - gamma))
+            if clip_target
+            else (-float("inf"), float("inf"))
+        )
         self._value_estimator = ClippedTD0Estimator(
             gamma=gamma,
             value_network=self.actor_critic,

@@ -29,6 +29,7 @@ from torchrl_goalmap.data.instructions import InstructionSet
 from torchrl_goalmap.envs import make_env
 from torchrl_goalmap.modules.agent import GoalAgent, load_policy, make_instruction_agent
 from torchrl_goalmap.modules.pipeline import oracle_pipeline
+from torchrl_goalmap.seeding import Seeds
 from torchrl_goalmap.tasks import EPISODE_STEPS
 from torchrl_goalmap.training.optim import adam_implementation
 
@@ -60,12 +61,14 @@ def record_expert(
     random per episode, seeded), and the expert's success over the episodes it took."""
     task = recipe.env.task
     env = make_env(
-        task,
-        seed=recipe.seed + 40_000 if seed is None else seed,
+        recipe.env,
+        seed=Seeds(recipe.seed).expert if seed is None else seed,
         instructions=instructions,
         action_frame=recipe.env.action_frame,
     )
-    agent, _ = load_policy(expert_file(recipe), env, task)
+    agent, _ = load_policy(
+        expert_file(recipe), env, task, actor=recipe.policy.actor, critic=recipe.policy.critic
+    )
     episodes = math.ceil(pairs / EPISODE_STEPS)
     rollouts = run_episodes(env, oracle_pipeline(agent.actor), episodes)
     env.close()
@@ -80,7 +83,7 @@ def train_bc(
     """Clones ``data`` (:func:`record_expert`) for ``baseline.bc_steps`` steps."""
     cfg = recipe.baseline
     start = time.perf_counter()
-    env = make_env(recipe.env.task, instructions=instructions, action_frame=recipe.env.action_frame)
+    env = make_env(recipe.env, instructions=instructions, action_frame=recipe.env.action_frame)
     agent = make_instruction_agent(env, instructions.embedding_dim, recipe.policy.num_cells)
     env.close()
     encoder = instructions.make_encoder()
@@ -109,8 +112,8 @@ def evaluate_instruction_policy(
     """Success of an end-to-end policy (encoder → actor) on ``instructions``, in turn, against
     each one's g*: the env's own success."""
     env = make_env(
-        recipe.env.task,
-        seed=recipe.seed + 20_000,
+        recipe.env,
+        seed=Seeds(recipe.seed).instruction_eval,
         instructions=instructions,
         instruction_order="cycle",
         action_frame=recipe.env.action_frame,

@@ -6,53 +6,35 @@ SoftUpdate, with deterministic evaluation on a separate env.
 
 from __future__ import annotations
 
-import copy
 import os
 import shutil
 import signal
 import sys
 import threading
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
 
 import torch
 from tensordict import TensorDict, TensorDictBase
-from tensordict.nn import TensorDictSequential
 from torchrl.objectives import SoftUpdate
 from tqdm import tqdm
 
 from torchrl_goalmap import checkpoint, keys
-from torchrl_goalmap.assets import zoo_path
 from torchrl_goalmap.collectors.episodes import episode_metrics, run_episodes
 from torchrl_goalmap.collectors.local import make_collector, ships_weights, shutdown_collector
-from torchrl_goalmap.config import Recipe, check_recipe
+from torchrl_goalmap.config import LossConfig, OptimConfig, Recipe, check_recipe
 from torchrl_goalmap.data.buffer_io import load_buffer, save_buffer
 from torchrl_goalmap.data.goal_pairs import goal_pairs, save_goal_pairs
-from torchrl_goalmap.data.her import (
-    SparseGoalReward,
-    make_her_buffer,
-    make_plain_buffer,
-    stored_keys,
-)
 from torchrl_goalmap.data.instructions import InstructionSet
 from torchrl_goalmap.device import resolve_device
-from torchrl_goalmap.envs import make_env
+from torchrl_goalmap.envs.goal_env import TaskLike, as_task
 from torchrl_goalmap.errors import CheckpointError, TrainingStopped
-from torchrl_goalmap.modules.agent import (
-    GoalAgent,
-    load_policy,
-    make_agent,
-    make_instruction_agent,
-    save_policy,
-)
-from torchrl_goalmap.modules.exploration import GaussianEpsilonNoise
-from torchrl_goalmap.modules.normalizer import NormalizerSnapshot
-from torchrl_goalmap.modules.precision import hidden_dtype
+from torchrl_goalmap.modules.agent import GoalAgent, save_policy
 from torchrl_goalmap.objectives.ddpg import GoalDDPGLoss
-from torchrl_goalmap.record import cpu_model, make_logger
+from torchrl_goalmap.record import cpu_model
 from torchrl_goalmap.run_files import (
     BUFFER_FILE,
     CHECKPOINT_DIR,
@@ -60,9 +42,21 @@ from torchrl_goalmap.run_files import (
     POLICY_FILE,
     TRAIN_STATE_FILE,
 )
-from torchrl_goalmap.seeding import seed_everything
-from torchrl_goalmap.tasks import EPISODE_STEPS
+from torchrl_goalmap.seeding import Seeds, seed_everything
+from torchrl_goalmap.training.factories import (
+    GoalMethod,
+    InstructionMethod,
+    check_collection,
+    instruction_keys,
+    make_exploration,
+    make_logger,
+    make_loss,
+    make_training_envs,
+    reward_range,
+)
 from torchrl_goalmap.training.optim import adam_implementation
+
+__all__ = ["DDPGUpdater", "PolicyResult", "UpdateInfo", "instruction_keys", "train_policy"]
 
 
 @dataclass
@@ -96,14 +90,9 @@ class DDPGUpdater:
         self.target_update = SoftUpdate(loss, tau=tau)
 
     @classmethod
-    def from_recipe(cls, loss: GoalDDPGLoss, recipe: Recipe) -> DDPGUpdater:
+    def from_sections(cls, loss: GoalDDPGLoss, optim: OptimConfig, loss_cfg: LossConfig):
         """The updater of a recipe's ``optim`` and ``loss`` sections."""
-        return cls(
-            loss,
-            lr_actor=recipe.optim.lr_actor,
-            lr_critic=recipe.optim.lr_critic,
-            tau=recipe.loss.tau,
-        )
+        return cls(loss, lr_actor=optim.lr_actor, lr_critic=optim.lr_critic, tau=loss_cfg.tau)
 
     def update(self, batch: TensorDict) -> dict[str, torch.Tensor]:
         """One update on ``batch``; its ``loss_actor`` and ``loss_value``, detached."""
@@ -241,12 +230,16 @@ def load_train_state(path: Path, agent: GoalAgent, updater: DDPGUpdater, buffer)
     return {k: state[k] for k in ("env_steps", "train_s", "next_eval", "evals")}
 
 
-def load_initial_policy(init_from: str, env, task: str) -> GoalAgent:
-    """``"zoo"``: the zoo's policy for ``task``; otherwise a path to a ``policy.pt``."""
-    if init_from == "zoo":
-        init_from = zoo_path(task)
-    agent, _ = load_policy(init_from, env, task)
-    return agent
+@dataclass
+class UpdateInfo:
+    """What a per-update callback sees: the env steps collected so far, the update's index in
+    its cycle, its (detached) losses, and the agent."""
+
+    env_steps: int
+    update: int
+    loss_actor: torch.Tensor
+    loss_value: torch.Tensor
+    agent: GoalAgent
 
 
 def train_policy(
@@ -254,6 +247,11 @@ def train_policy(
     run_dir: str | Path | None = None,
     *,
     instructions: InstructionSet | None = None,
+    task: TaskLike | None = None,
+    actor=None,
+    critic=None,
+    logger=None,
+    callbacks: Sequence[Callable[[UpdateInfo], None]] = (),
     on_eval: Callable[[dict], None] | None = None,
     evaluate_with: Callable[[GoalAgent], dict] | None = None,
     progress: bool = True,
@@ -261,150 +259,81 @@ def train_policy(
 ) -> PolicyResult:
     """Trains the policy of ``recipe``; writes ``policy.pt`` and ``goal_pairs.pt`` to ``run_dir``.
 
-    Every ``checkpoint.every_frames`` env steps the whole training state (networks,
-    targets, optimisers, normaliser, replay buffer, evaluations) goes to ``run_dir``;
+    A table of contents over the factory floor (:mod:`.factories`): task, envs, agent,
+    exploration, loss, updater, buffer, collector, logger, then the loop. Every
+    ``checkpoint.every_frames`` env steps the whole training state goes to ``run_dir``;
     ``resume=True`` continues from it.
 
-    ``instructions``: train the end-to-end RL baseline on that instruction set instead — the same
-    loop, collectors, exploration, networks, loss and updates, but the envs run in instruction
-    mode (each episode's goal is the demonstrated g* of a drawn instruction, hidden from the
-    networks), the networks read ``(observation, instruction_embedding)``
-    (:func:`make_instruction_agent`), and the replay buffer is a plain one: nothing to relabel
-    without a goal input. Its reward is the env's sparse reward against g* at
-    ``buffer.reward_threshold``, computed before g* is dropped from the batch.
-
-    ``evaluate_with(agent)``: extra figures for each evaluation (the data-efficiency benchmark
-    runs the whole instruction pipeline there); its time is not training time.
+    ``instructions``: train the end-to-end RL baseline on that instruction set instead
+    (:class:`~.factories.InstructionMethod`: the same factories, loop and updates).
+    ``task``: a gymnasium goal env of one's own (an id, a :class:`GoalTask` or a callable
+    returning the env) instead of the recipe's ``env`` section. ``actor``, ``critic``: network
+    factories (``policy.actor``/``policy.critic``). ``logger``: any TorchRL ``Logger`` (default:
+    the recipe's ``logger`` section). ``callbacks``: called after every gradient update with an
+    :class:`UpdateInfo`. ``evaluate_with(agent)``: extra figures for each evaluation; its time
+    is not training time.
     """
-    pcfg, ccfg, bcfg = recipe.policy, recipe.collector, recipe.buffer
-    ocfg, lcfg, ecfg = recipe.optim, recipe.loss, recipe.evaluation
     check_recipe(recipe)  # a recipe built or changed in Python is checked as a file's would be
-    update_dtype = hidden_dtype(ocfg.precision)
+    seeds = Seeds(recipe.seed)
+    task = as_task(task if task is not None else recipe.env)
+    check_collection(recipe.collector, task)
     device = resolve_device(recipe.device)
-    seed_everything(recipe.seed)
-    task = recipe.env.task
-
-    baseline = instructions is not None
-    mode = {"instructions": instructions} if baseline else {}
-
-    # --- environments: one for training, one for deterministic evaluation
-    env = make_env(
-        task,
-        seed=recipe.seed,
-        action_frame=recipe.env.action_frame,
-        grasped_start=pcfg.grasped_start,
-        **mode,
-    )
-    eval_env = make_env(
-        task,
-        seed=recipe.seed + 10_000,
-        action_frame=recipe.env.action_frame,
-        instruction_order="cycle",
-        **mode,
+    seed_everything(seeds.base)
+    ccfg, ecfg = recipe.collector, recipe.evaluation
+    method = (
+        GoalMethod(task)
+        if instructions is None
+        else InstructionMethod(task, instructions, recipe.buffer)
     )
 
-    # --- agent; the collection policy normalises with a snapshot it can ship to workers.
-    # The baseline's encoder (fixed: one-hot, numeric or the language prior) runs ahead of it.
-    if baseline:
-        agent = make_instruction_agent(env, instructions.embedding_dim, pcfg.num_cells)
-        if pcfg.init_from:
-            load_instruction_agent(agent, pcfg.init_from, task)
-        encoder = [instructions.make_encoder()]
-    else:
-        agent = make_agent(env, pcfg.num_cells)
-        if pcfg.init_from:
-            agent = load_initial_policy(pcfg.init_from, env, task)
-        encoder = []
-    agent.to(device)
-    snapshot = NormalizerSnapshot(agent.normalizer)
-    exploration = TensorDictSequential(
-        *encoder,
-        agent.actor.collection_copy(snapshot),
-        GaussianEpsilonNoise(
-            env.action_spec, recipe.exploration.noise_std, recipe.exploration.random_eps
-        ),
-    ).to(device)
-    # Envs and collectors run on CPU: off a CPU learner, they act with a CPU copy of the
-    # exploration policy, refreshed after each update cycle (it then also runs the evaluations).
-    collect = exploration if device.type == "cpu" else copy.deepcopy(exploration).to("cpu")
-    if collect is exploration:
-        acting = TensorDictSequential(*encoder, agent.actor) if baseline else agent.actor
-    else:
-        acting = collect  # its noise is off in deterministic episodes
-
-    # --- loss, optimisers, target updates
-    loss = GoalDDPGLoss(
-        agent.actor,
-        agent.critic,
-        gamma=lcfg.gamma,
-        action_l2=lcfg.action_l2,
-        hidden_dtype=update_dtype,
-    )
-    updater = DDPGUpdater.from_recipe(loss, recipe)
-
-    # --- replay buffer: with hindsight relabelling, or a plain one for the baseline
-    capacity = max(EPISODE_STEPS, bcfg.size // EPISODE_STEPS * EPISODE_STEPS)
-    if baseline:
-        buffer = make_plain_buffer(capacity, bcfg.batch_size, device=device)
-        reward_fn = SparseGoalReward(bcfg.reward_threshold, goal_key=keys.TARGET_GOAL)
-    else:
-        buffer = make_her_buffer(
-            capacity,
-            bcfg.batch_size,
-            her_ratio=bcfg.her_ratio,
-            strategy=bcfg.her_strategy,
-            reward_threshold=bcfg.reward_threshold,
-            device=device,
-        )
+    env, eval_env = make_training_envs(task, recipe.env, recipe.policy, seeds, **method.mode)
+    agent = method.make_agent(env, recipe.policy, actor, critic).to(device)
+    parts = make_exploration(agent, env, recipe.exploration, device, method.encoder)
+    loss = make_loss(agent, recipe.loss, recipe.optim, reward_range(recipe.buffer, task))
+    updater = DDPGUpdater.from_sections(loss, recipe.optim, recipe.loss)
+    buffer = method.make_buffer(recipe.buffer, device)
 
     # --- resume: everything a stopped run needs to go on where its last checkpoint left it
-    progress_state = {"env_steps": 0, "train_s": 0.0, "next_eval": ecfg.every_frames, "evals": []}
+    state = {"env_steps": 0, "train_s": 0.0, "next_eval": ecfg.every_frames, "evals": []}
     found = checkpoint_dir(run_dir) if run_dir is not None and resume else None
     if found is not None:
-        progress_state = load_train_state(found, agent, updater, buffer)
+        state = load_train_state(found, agent, updater, buffer)
     elif resume and run_dir is not None:
         print(
             f"goalmap: no checkpoint in {str(run_dir)!r} yet; training starts from 0 env steps",
             file=sys.stderr,
         )
-    evals: list[dict] = progress_state["evals"]
-    env_steps, next_eval = progress_state["env_steps"], progress_state["next_eval"]
+    evals: list[dict] = state["evals"]
+    env_steps, next_eval = state["env_steps"], state["next_eval"]
     remaining = ccfg.total_frames - env_steps
-
-    # --- collector
     collector = (
         make_collector(
             env,
             task,
-            recipe.seed + env_steps,
-            collect,
+            seeds.collector(env_steps),
+            parts.collect,
             ccfg,
             remaining,
             action_frame=recipe.env.action_frame,
-            grasped_start=pcfg.grasped_start,
-            **mode,
+            grasped_start=recipe.policy.grasped_start,
+            **method.mode,
         )
         if remaining > 0
         else None
     )
-
-    logger = (
-        make_logger(recipe.logger.backend, run_dir, "policy", recipe.logger.project)
-        if run_dir is not None
-        else None
-    )
+    logger = logger if logger is not None else make_logger(recipe.logger, run_dir)
     bar = tqdm(
         total=ccfg.total_frames,
         initial=env_steps,
-        desc=f"policy {task}",
+        desc=f"policy {task.id}",
         unit="step",
         disable=not progress,
     )
-    clock = _TrainClock(progress_state["train_s"])
+    clock = _TrainClock(state["train_s"])
 
     def evaluate() -> dict:
         with clock.paused():
-            metrics = episode_metrics(run_episodes(eval_env, acting, ecfg.train_episodes))
+            metrics = episode_metrics(run_episodes(eval_env, parts.acting, ecfg.train_episodes))
             if evaluate_with is not None:
                 metrics.update(evaluate_with(agent))
         # wall_s counts training (collection + updates), not the evaluations themselves; cpu
@@ -431,121 +360,77 @@ def train_policy(
                 evals=evals,
             )
 
-    next_checkpoint = env_steps + recipe.checkpoint.every_frames
-    keep = None
+    every = recipe.checkpoint.every_frames if run_dir is not None else 0
+    next_checkpoint = env_steps + every
     with _StopRequests() as stop:
         for batch in collector if collector is not None else ():
             batch = batch.reshape(-1).to(device)  # worker by worker: episodes stay contiguous
-            if baseline:
-                batch["next", keys.REWARD] = reward_fn(batch)
-                # An episode keeps its instruction: the next state's embedding is this one's (the
-                # encoder ran on the state the actor acted in, not on the next one).
-                batch["next", keys.INSTRUCTION_EMBEDDING] = batch[keys.INSTRUCTION_EMBEDDING]
-                agent.normalizer.update(batch[keys.OBSERVATION], batch[keys.INSTRUCTION_EMBEDDING])
-                keep = keep or instruction_keys(batch, loss.in_keys)
-            else:
-                agent.normalizer.update(
-                    batch[keys.OBSERVATION], batch[keys.GOAL], batch[keys.NEXT_ACHIEVED_GOAL]
-                )
-                keep = keep or stored_keys(batch, loss.in_keys, buffer)
-            buffer.extend(batch.select(*keep))
-            for _ in range(ocfg.updates_per_batch):
+            method.store(batch, agent, buffer, loss.in_keys)
+            for i in range(recipe.optim.updates_per_batch):
                 out = updater.update(buffer.sample())
+                for callback in callbacks:
+                    callback(UpdateInfo(env_steps, i, out["loss_actor"], out["loss_value"], agent))
             updater.update_targets()
-            snapshot.sync_from(agent.normalizer)
-            if collect is not exploration:
-                TensorDict.from_module(collect).data.update_(
-                    TensorDict.from_module(exploration).data
-                )
+            parts.sync(agent)
             if ships_weights(ccfg):
-                collector.update_policy_weights_(collect)
+                collector.update_policy_weights_(parts.collect)
             env_steps += batch.numel()
             bar.update(batch.numel())
-            if logger is not None and ocfg.updates_per_batch:
-                logger.log_scalar("loss/actor", out["loss_actor"].item(), step=env_steps)
-                logger.log_scalar("loss/critic", out["loss_value"].item(), step=env_steps)
-                done = batch["next", keys.DONE].squeeze(-1)
-                logger.log_scalar(
-                    "train/episode_success",
-                    batch["next", keys.SUCCESS][done].float().mean().item(),
-                    step=env_steps,
-                )
+            if logger is not None and recipe.optim.updates_per_batch:
+                log_cycle(logger, batch, out, env_steps)
             if ecfg.every_frames and env_steps >= next_eval:
                 evaluate()
                 next_eval += ecfg.every_frames
-            if (
-                run_dir is not None
-                and recipe.checkpoint.every_frames
-                and env_steps >= next_checkpoint
-            ):
+            if every and env_steps >= next_checkpoint:
                 save_checkpoint()
-                next_checkpoint += recipe.checkpoint.every_frames
+                next_checkpoint += every
             if stop.signum is not None:
                 break
+    if collector is not None:
+        shutdown_collector(collector)
     if stop.signum is not None:
-        if collector is not None:
-            shutdown_collector(collector)
         bar.close()
         if run_dir is not None:
             save_checkpoint()
         env.close()
         eval_env.close()
         raise TrainingStopped(stop.signum, env_steps, run_dir is not None)
-    if collector is not None:
-        shutdown_collector(collector)
     if not evals or evals[-1]["env_steps"] != env_steps:
         evaluate()
     bar.close()
-    wall = clock.train_s()
-
     if run_dir is not None:
-        run_dir = Path(run_dir)
-        save_policy(
-            agent,
-            run_dir / POLICY_FILE,
-            task=task,
-            num_cells=agent.actor.num_cells,
-            env_steps=env_steps,
-            success_rate=evals[-1]["success_rate"],
-            action_frame=recipe.env.action_frame,
-            inputs="instruction" if baseline else "goal",
-        )
-        # The distance head learns from where the policy really gets: (asked g, reached g′).
-        if ecfg.goal_pairs_episodes and not baseline:
-            pairs = goal_pairs(run_episodes(eval_env, acting, ecfg.goal_pairs_episodes))
-            save_goal_pairs(pairs, run_dir / GOAL_PAIRS_FILE)
+        finish(run_dir, agent, method, recipe, env_steps, evals, eval_env, parts.acting)
     env.close()
     eval_env.close()
-    return PolicyResult(agent, env_steps, wall, evals)
+    return PolicyResult(agent, env_steps, clock.train_s(), evals)
 
 
-def instruction_keys(batch: TensorDictBase, loss_keys) -> list:
-    """What the baseline's buffer stores: only what its loss reads. The demonstrated goal
-    (``target_goal``) and every goal-space key stay out, so no network can ever read them."""
-    wanted = [k[0] if isinstance(k, tuple) and len(k) == 1 else k for k in loss_keys]
-    present = set(batch.keys(True, True))
-    keep = [k for k in dict.fromkeys(wanted) if k in present]
-    leaks = [
-        k
-        for k in keep
-        if (k[-1] if isinstance(k, tuple) else k)
-        in (keys.TARGET_GOAL, keys.GOAL, keys.ACHIEVED_GOAL)
-    ]
-    if leaks:
-        raise ValueError(f"the baseline's loss reads goal keys {leaks}; it must read instructions")
-    return keep
+def log_cycle(logger, batch: TensorDictBase, out: dict, env_steps: int) -> None:
+    """An update cycle's last losses and the success of the episodes it collected."""
+    logger.log_scalar("loss/actor", out["loss_actor"].item(), step=env_steps)
+    logger.log_scalar("loss/critic", out["loss_value"].item(), step=env_steps)
+    done = batch["next", keys.DONE].squeeze(-1)
+    logger.log_scalar(
+        "train/episode_success",
+        batch["next", keys.SUCCESS][done].float().mean().item(),
+        step=env_steps,
+    )
 
 
-def load_instruction_agent(agent: GoalAgent, path, task: str) -> None:
-    """Loads a baseline's ``policy.pt`` into ``agent`` (retraining from set-A weights)."""
-    state = checkpoint.load(path, checkpoint.POLICY_FORMAT)
-    if state["task"] != task or state.get("info", {}).get("inputs") != "instruction":
-        raise CheckpointError(f"policy {str(path)!r} is not an instruction baseline for {task!r}")
-    try:
-        agent.actor.load_state_dict(state["actor"])
-        agent.critic.load_state_dict(state["critic"])
-        agent.normalizer.load_state_dict(state["normalizer"])
-    except (RuntimeError, ValueError, KeyError) as err:
-        raise CheckpointError(
-            f"policy {str(path)!r} does not fit: {str(err).splitlines()[0]}"
-        ) from None
+def finish(run_dir, agent, method, recipe: Recipe, env_steps, evals, eval_env, acting) -> None:
+    """The run's ``policy.pt`` and, for stage 2, the (asked g, reached g′) pairs the distance
+    head learns from: where the policy really gets."""
+    run_dir = Path(run_dir)
+    save_policy(
+        agent,
+        run_dir / POLICY_FILE,
+        task=method.task.id,
+        num_cells=agent.actor.num_cells,
+        env_steps=env_steps,
+        success_rate=evals[-1]["success_rate"],
+        action_frame=recipe.env.action_frame,
+        inputs=method.inputs,
+    )
+    if recipe.evaluation.goal_pairs_episodes and method.writes_goal_pairs:
+        pairs = goal_pairs(run_episodes(eval_env, acting, recipe.evaluation.goal_pairs_episodes))
+        save_goal_pairs(pairs, run_dir / GOAL_PAIRS_FILE)

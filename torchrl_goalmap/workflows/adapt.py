@@ -79,7 +79,7 @@ def adapt(
                 train_set,
                 recipe_planner(recipe, head, threshold),
                 policy_file,
-                read_eval_lines(eval_path),
+                read_eval_lines(eval_path, train_set.goals.shape[-1]),
                 episodes_per_instruction,
             )
         )

@@ -24,6 +24,7 @@ from torchrl_goalmap.modules.distance_head import DistanceHead
 from torchrl_goalmap.modules.pipeline import instruction_pipeline, oracle_pipeline
 from torchrl_goalmap.modules.planner import CEMGoalPlanner, make_planner, refusal_threshold
 from torchrl_goalmap.run_files import GOAL_PAIRS_FILE, POLICY_FILE
+from torchrl_goalmap.seeding import Seeds
 from torchrl_goalmap.training.distance import DistanceResult, build_tuples, train_distance_head
 
 
@@ -44,7 +45,7 @@ def fit_distance_head(
 ) -> DistanceResult:
     """Stage 1 from the demonstrations and the policy's stored (g, g′) pairs."""
     tuples = build_tuples(instructions, load_goal_pairs(pairs_file), instructions.make_encoder())
-    low, high = goal_box(recipe.env.task)
+    low, high = goal_box(recipe.env)
     return train_distance_head(
         tuples,
         low,
@@ -67,7 +68,7 @@ def calibrated_threshold(
 ) -> float | None:
     """The refusal threshold the recipe's ``planner`` section asks for, calibrated on
     ``instructions`` where it says so."""
-    low, high = goal_box(recipe.env.task)
+    low, high = goal_box(recipe.env)
     return refusal_threshold(
         head, recipe.planner, low, high, demonstration_embeddings(instructions)
     )
@@ -75,7 +76,7 @@ def calibrated_threshold(
 
 def recipe_planner(recipe: Recipe, head: DistanceHead, threshold: float | None) -> CEMGoalPlanner:
     """The recipe's planner over ``head``, both on the recipe's device."""
-    low, high = goal_box(recipe.env.task)
+    low, high = goal_box(recipe.env)
     head = head.to(resolve_device(recipe.device))
     return make_planner(head, recipe.planner, low, high, threshold)
 
@@ -137,8 +138,10 @@ def evaluate_instructions(
         action_frame=recipe.env.action_frame,
         render_mode="rgb_array" if render_episodes else None,
     )
-    env = make_env(task, seed=seed, **env_kwargs)
-    agent, _ = load_policy(policy_file, env, task)
+    env = make_env(recipe.env, seed=seed, **env_kwargs)
+    agent, _ = load_policy(
+        policy_file, env, task, actor=recipe.policy.actor, critic=recipe.policy.critic
+    )
     frames: list = []
     gym_env = env.base_env._env
 
@@ -213,7 +216,7 @@ def evaluate_lines(
             planner,
             policy_file,
             len(to_run) * episodes_per_instruction,
-            seed=recipe.seed + 30_000,
+            seed=Seeds(recipe.seed).follow,
         )
         oracle = run["oracle_success_rate"]
         for r, ran in zip(to_run, run["per_instruction"], strict=True):

@@ -93,7 +93,7 @@ def follow(
     # an instruction without a demonstration has no g*: the env's goal is a placeholder, and
     # success is reaching the chosen goal
     single = demos.subset(
-        [instruction], [(target if target is not None else goal_box(task)[0]).tolist()]
+        [instruction], [(target if target is not None else goal_box(recipe.env)[0]).tolist()]
     )
     run = evaluate_instructions(
         recipe, single, planner, policy_file, 1, seed=recipe.seed, oracle=False,

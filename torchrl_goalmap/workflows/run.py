@@ -28,7 +28,7 @@ from torchrl_goalmap.run_files import (
     STAGES_FILE,
     SUMMARY_FILE,
 )
-from torchrl_goalmap.seeding import seed_everything
+from torchrl_goalmap.seeding import Seeds, seed_everything
 from torchrl_goalmap.training.policy import train_policy
 from torchrl_goalmap.workflows.common import (
     calibrated_threshold,
@@ -181,7 +181,7 @@ def stage_evaluate(
         planner,
         policy_file,
         episodes,
-        seed=recipe.seed + 20_000,
+        seed=Seeds(recipe.seed).instruction_eval,
         render_episodes=min(len(instructions), 8) if video else 0,
     )
     if video:

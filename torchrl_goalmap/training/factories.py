@@ -1,0 +1,310 @@
+"""The factory floor: one ``make_*`` per recipe section, each taking its own section and the
+objects already built, and returning a ready part. The training loops compose them; a user
+swaps a part by handing in an object where a factory would build one.
+
+Two compositions share every factory: :class:`GoalMethod` (stage 2: networks on (observation,
+goal), hindsight relabelling) and :class:`InstructionMethod` (the end-to-end RL baseline: the
+same networks on (observation, instruction embedding), a plain buffer, no goal anywhere a
+network reads). They differ in what they are, not in flags through the loop.
+"""
+
+from __future__ import annotations
+
+import copy
+from dataclasses import dataclass
+
+import torch
+from tensordict import TensorDictBase
+from tensordict.nn import TensorDictSequential
+
+from torchrl_goalmap import keys
+from torchrl_goalmap.assets import zoo_path
+from torchrl_goalmap.config import (
+    BufferConfig,
+    CollectorConfig,
+    EnvConfig,
+    ExplorationConfig,
+    LoggerConfig,
+    LossConfig,
+    OptimConfig,
+    PolicyConfig,
+)
+from torchrl_goalmap.data.her import (
+    EnvGoalReward,
+    SparseGoalReward,
+    make_her_buffer,
+    make_plain_buffer,
+    stored_keys,
+)
+from torchrl_goalmap.envs import GoalTask, make_env
+from torchrl_goalmap.errors import CheckpointError, ConfigError
+from torchrl_goalmap.modules.agent import (
+    GoalAgent,
+    load_policy,
+    make_agent,
+    make_instruction_agent,
+)
+from torchrl_goalmap.modules.exploration import GaussianEpsilonNoise
+from torchrl_goalmap.modules.normalizer import NormalizerSnapshot
+from torchrl_goalmap.modules.precision import hidden_dtype
+from torchrl_goalmap.objectives.ddpg import GoalDDPGLoss
+from torchrl_goalmap.record import make_logger as make_backend_logger
+from torchrl_goalmap.seeding import Seeds
+
+
+def check_collection(cfg: CollectorConfig, task: GoalTask) -> None:
+    """A batch is whole episodes of every env, so that each stored episode stays whole for HER."""
+    envs = (cfg.workers if cfg.kind == "sync" else 1) * cfg.envs_per_worker
+    steps = task.episode_steps
+    if task.terminates_at_goal and (cfg.workers > 1 or cfg.envs_per_worker > 1):
+        raise ConfigError(
+            f"recipe keys 'collector.workers', 'collector.envs_per_worker': {cfg.workers} and "
+            f"{cfg.envs_per_worker} with {task.id!r}, whose episodes end at their goal: batches "
+            f"of several envs split such episodes for HER; valid: 1 and 1"
+        )
+    if task.terminates_at_goal:
+        return  # one env: its batches follow each other, so episodes stay contiguous
+    if cfg.frames_per_batch % (steps * envs):
+        raise ConfigError(
+            f"recipe key 'collector.frames_per_batch': {cfg.frames_per_batch} must be a multiple "
+            f"of {steps} x {envs} ({task.id!r} episodes last {steps} steps; collector.workers="
+            f"{cfg.workers}, collector.envs_per_worker={cfg.envs_per_worker}, collector.kind="
+            f"{cfg.kind}), so that every stored episode stays whole for HER"
+        )
+
+
+def make_training_envs(
+    task: GoalTask, env_cfg: EnvConfig, policy_cfg: PolicyConfig, seeds: Seeds, **mode
+):
+    """The training env (the collector's, where it collects in this process) and the
+    deterministic evaluation env, seeded apart; ``mode``: ``instructions=`` for the baseline."""
+    env = make_env(
+        task,
+        seed=seeds.base,
+        action_frame=env_cfg.action_frame,
+        grasped_start=policy_cfg.grasped_start,
+        **mode,
+    )
+    eval_env = make_env(
+        task,
+        seed=seeds.eval_env,
+        action_frame=env_cfg.action_frame,
+        instruction_order="cycle",
+        **mode,
+    )
+    return env, eval_env
+
+
+@dataclass
+class Exploration:
+    """The policies a training run acts with: ``exploration`` (actor + noise, normalising with
+    a snapshot a collector can ship), ``collect`` (the collectors' copy: off a CPU learner, a
+    CPU copy refreshed each update cycle) and ``acting`` (deterministic, for evaluations)."""
+
+    snapshot: NormalizerSnapshot
+    exploration: TensorDictSequential
+    collect: TensorDictSequential
+    acting: torch.nn.Module
+
+    def sync(self, agent: GoalAgent) -> None:
+        """After an update cycle: the snapshot's statistics, the CPU copy's weights."""
+        from tensordict import TensorDict
+
+        self.snapshot.sync_from(agent.normalizer)
+        if self.collect is not self.exploration:
+            TensorDict.from_module(self.collect).data.update_(
+                TensorDict.from_module(self.exploration).data
+            )
+
+
+def make_exploration(
+    agent: GoalAgent, env, cfg: ExplorationConfig, device: torch.device, encoder=()
+) -> Exploration:
+    """Gaussian-plus-ε exploration around the agent's actor (``encoder`` modules ahead of it)."""
+    snapshot = NormalizerSnapshot(agent.normalizer)
+    exploration = TensorDictSequential(
+        *encoder,
+        agent.actor.collection_copy(snapshot),
+        GaussianEpsilonNoise(env.action_spec, cfg.noise_std, cfg.random_eps),
+    ).to(device)
+    collect = exploration if device.type == "cpu" else copy.deepcopy(exploration).to("cpu")
+    if collect is exploration:
+        acting = TensorDictSequential(*encoder, agent.actor) if encoder else agent.actor
+    else:
+        acting = collect  # its noise is off in deterministic episodes
+    return Exploration(snapshot, exploration, collect, acting)
+
+
+def reward_range(buffer_cfg: BufferConfig, task: GoalTask) -> tuple[float, float]:
+    """The rewards the buffer's reward function gives: the env's own, or ``−[d > r]``'s."""
+    return task.reward_range if buffer_cfg.reward == "env" else (-1.0, 0.0)
+
+
+def make_loss(
+    agent: GoalAgent,
+    cfg: LossConfig,
+    optim_cfg: OptimConfig,
+    rewards: tuple[float, float],
+) -> GoalDDPGLoss:
+    """TorchRL's DDPG loss with the HER paper's target clip (to the returns ``rewards``
+    allow) and action penalty."""
+    return GoalDDPGLoss(
+        agent.actor,
+        agent.critic,
+        gamma=cfg.gamma,
+        action_l2=cfg.action_l2,
+        reward_range=rewards,
+        hidden_dtype=hidden_dtype(optim_cfg.precision),
+    )
+
+
+def buffer_capacity(cfg: BufferConfig, task: GoalTask) -> int:
+    """``buffer.size`` rounded down to whole episodes (at least one)."""
+    steps = task.episode_steps
+    return max(steps, cfg.size // steps * steps)
+
+
+def goal_reward(cfg: BufferConfig, task: GoalTask, goal_key=keys.GOAL):
+    """The training reward of a transition against ``goal_key``: the env's own
+    ``compute_reward`` (``buffer.reward=env``) or ``−[d > buffer.reward_threshold]``."""
+    if cfg.reward == "threshold":
+        return SparseGoalReward(cfg.reward_threshold, goal_key=goal_key)
+    if not task.has_compute_reward:
+        raise ConfigError(
+            f"recipe key 'buffer.reward': env {task.id!r} has no compute_reward; valid: "
+            f"threshold (with buffer.reward_threshold)"
+        )
+    return EnvGoalReward(task.compute_reward, goal_key=goal_key)
+
+
+def make_buffer(cfg: BufferConfig, task: GoalTask, device: torch.device):
+    """The HER buffer of stage 2: relabelled with future achieved goals, rewarded as
+    :func:`goal_reward` says, terminal at the goal where the task's episodes end there."""
+    env_reward = cfg.reward == "env"
+    return make_her_buffer(
+        buffer_capacity(cfg, task),
+        cfg.batch_size,
+        her_ratio=cfg.her_ratio,
+        strategy=cfg.her_strategy,
+        reward_threshold=None if env_reward else cfg.reward_threshold,
+        reward_fn=goal_reward(cfg, task) if env_reward else None,
+        terminal_reward=task.reward_at_goal if task.terminates_at_goal else None,
+        device=device,
+    )
+
+
+def make_logger(cfg: LoggerConfig, run_dir, name: str = "policy"):
+    """The recipe's TorchRL logger under ``run_dir`` (``None`` without a run directory)."""
+    return make_backend_logger(cfg.backend, run_dir, name, cfg.project) if run_dir else None
+
+
+class GoalMethod:
+    """Stage 2: actor π(o, g) and critic Q(o, g, a), trained on hindsight-relabelled goals."""
+
+    inputs = "goal"
+    writes_goal_pairs = True
+
+    def __init__(self, task: GoalTask):
+        self.task = task
+        self.mode: dict = {}
+        self.encoder: list = []
+        self._keep = None
+
+    def make_agent(self, env, cfg: PolicyConfig, actor=None, critic=None) -> GoalAgent:
+        actor = actor if actor is not None else cfg.actor or None
+        critic = critic if critic is not None else cfg.critic or None
+        # built even when replaced by a trained one: its initialisation draws from torch's
+        # generator, and what follows (exploration noise, replay sampling) must draw the same
+        agent = make_agent(env, cfg.num_cells, actor=actor, critic=critic)
+        if not cfg.init_from:
+            return agent
+        path = zoo_path(self.task.id) if cfg.init_from == "zoo" else cfg.init_from
+        return load_policy(path, env, self.task.id, actor=actor, critic=critic)[0]
+
+    def make_buffer(self, cfg: BufferConfig, device):
+        return make_buffer(cfg, self.task, device)
+
+    def store(self, batch: TensorDictBase, agent: GoalAgent, buffer, loss_keys) -> None:
+        """A collected batch into the normaliser's statistics and the buffer."""
+        agent.normalizer.update(
+            batch[keys.OBSERVATION], batch[keys.GOAL], batch[keys.NEXT_ACHIEVED_GOAL]
+        )
+        self._keep = self._keep or stored_keys(batch, loss_keys, buffer)
+        buffer.extend(batch.select(*self._keep))
+
+
+class InstructionMethod(GoalMethod):
+    """The end-to-end RL baseline: the same networks on (observation, instruction embedding).
+
+    The envs run in instruction mode (each episode's goal the demonstrated g* of a drawn
+    instruction, hidden from the networks), the encoder (fixed) runs ahead of the actor, and the
+    buffer is a plain one: nothing to relabel without a goal input. The reward is the training
+    reward against g*, computed before g* is dropped from the batch.
+    """
+
+    inputs = "instruction"
+    writes_goal_pairs = False
+
+    def __init__(self, task: GoalTask, instructions, buffer_cfg: BufferConfig):
+        super().__init__(task)
+        self.instructions = instructions
+        self.mode = {"instructions": instructions}
+        self.encoder = [instructions.make_encoder()]
+        self.reward_fn = goal_reward(buffer_cfg, task, goal_key=keys.TARGET_GOAL)
+
+    def make_agent(self, env, cfg: PolicyConfig, actor=None, critic=None) -> GoalAgent:
+        if actor is not None or critic is not None or cfg.actor or cfg.critic:
+            raise ConfigError(
+                "recipe keys 'policy.actor', 'policy.critic': the RL baseline keeps the "
+                "library's networks (its comparison with ours is of the same networks); unset them"
+            )
+        agent = make_instruction_agent(env, self.instructions.embedding_dim, cfg.num_cells)
+        if cfg.init_from:
+            load_instruction_agent(agent, cfg.init_from, self.task.id)
+        return agent
+
+    def make_buffer(self, cfg: BufferConfig, device):
+        return make_plain_buffer(buffer_capacity(cfg, self.task), cfg.batch_size, device=device)
+
+    def store(self, batch: TensorDictBase, agent: GoalAgent, buffer, loss_keys) -> None:
+        batch["next", keys.REWARD] = self.reward_fn(batch)
+        # An episode keeps its instruction: the next state's embedding is this one's (the
+        # encoder ran on the state the actor acted in, not on the next one).
+        batch["next", keys.INSTRUCTION_EMBEDDING] = batch[keys.INSTRUCTION_EMBEDDING]
+        agent.normalizer.update(batch[keys.OBSERVATION], batch[keys.INSTRUCTION_EMBEDDING])
+        self._keep = self._keep or instruction_keys(batch, loss_keys)
+        buffer.extend(batch.select(*self._keep))
+
+
+def instruction_keys(batch: TensorDictBase, loss_keys) -> list:
+    """What the baseline's buffer stores: only what its loss reads. The demonstrated goal
+    (``target_goal``) and every goal-space key stay out, so no network can ever read them."""
+    wanted = [k[0] if isinstance(k, tuple) and len(k) == 1 else k for k in loss_keys]
+    present = set(batch.keys(True, True))
+    keep = [k for k in dict.fromkeys(wanted) if k in present]
+    leaks = [
+        k
+        for k in keep
+        if (k[-1] if isinstance(k, tuple) else k)
+        in (keys.TARGET_GOAL, keys.GOAL, keys.ACHIEVED_GOAL)
+    ]
+    if leaks:
+        raise ValueError(f"the baseline's loss reads goal keys {leaks}; it must read instructions")
+    return keep
+
+
+def load_instruction_agent(agent: GoalAgent, path, task: str) -> None:
+    """Loads a baseline's ``policy.pt`` into ``agent`` (retraining from set-A weights)."""
+    from torchrl_goalmap import checkpoint
+
+    state = checkpoint.load(path, checkpoint.POLICY_FORMAT)
+    if state["task"] != task or state.get("info", {}).get("inputs") != "instruction":
+        raise CheckpointError(f"policy {str(path)!r} is not an instruction baseline for {task!r}")
+    try:
+        agent.actor.load_state_dict(state["actor"])
+        agent.critic.load_state_dict(state["critic"])
+        agent.normalizer.load_state_dict(state["normalizer"])
+    except (RuntimeError, ValueError, KeyError) as err:
+        raise CheckpointError(
+            f"policy {str(path)!r} does not fit: {str(err).splitlines()[0]}"
+        ) from None
