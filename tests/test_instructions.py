@@ -2,6 +2,8 @@
 
 import json
 
+from pathlib import Path
+
 import pytest
 import torch
 from tensordict import TensorDict
@@ -82,16 +84,21 @@ def test_missing_file_lists_bundled_sets():
         load_demonstrations("no_such_file.jsonl")
 
 
-def _task_of(name: str) -> str:
-    for stem, task in (
-        ("fetch_reach", "FetchReach-v4"),
-        ("fetch_push", "FetchPush-v4"),
-        ("fetch_pick_and_place", "FetchPickAndPlace-v4"),
-        ("fetch_slide", "FetchSlide-v4"),
-        ("english_prior", "FetchReach-v4"),
+def _task_of(name: str):
+    """The env section of the recipe a bundled set belongs to."""
+    from torchrl_goalmap.config import load_recipe
+
+    recipes = Path(__file__).parents[1] / "recipes"
+    for stem, recipe in (
+        ("fetch_reach", "fetch_reach.yaml"),
+        ("fetch_push", "fetch_push.yaml"),
+        ("fetch_pick_and_place", "fetch_pick_and_place.yaml"),
+        ("fetch_slide", "fetch_slide.yaml"),
+        ("english_prior", "fetch_reach.yaml"),
+        ("point_maze_umaze", "point_maze_umaze.yaml"),
     ):
         if name.startswith(stem):
-            return task
+            return load_recipe(recipes / recipe).env
     raise AssertionError(f"bundled file {name} names no task")
 
 
@@ -100,8 +107,9 @@ def test_every_bundled_set_reads_and_its_goals_lie_in_the_task_box(path):
     from torchrl_goalmap.data.instructions import read_eval_lines
     from torchrl_goalmap.envs import goal_box
 
-    low, high = goal_box(_task_of(path.name))
-    goals = [g for _, g in read_eval_lines(path) if g is not None]
+    env = _task_of(path.name)
+    low, high = goal_box(env)
+    goals = [g for _, g in read_eval_lines(path, low.numel()) if g is not None]
     assert goals
     goals = torch.tensor(goals)
     assert torch.all(goals >= low - 1e-3) and torch.all(goals <= high + 1e-3), path.name
