@@ -1,7 +1,6 @@
 """Demonstrations files and instruction encoders."""
 
 import json
-
 from pathlib import Path
 
 import pytest

@@ -1,0 +1,237 @@
+"""A user's own goal task, networks and recipe: the library reads the task from its env (goal
+dimension and box, episode length, success key, its own reward) and assumes nothing of Fetch."""
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+import torch
+
+from torchrl_goalmap import keys
+from torchrl_goalmap.config import EnvConfig, load_recipe
+from torchrl_goalmap.envs import describe_task, goal_box, make_env
+
+ROOT = Path(__file__).parents[1]
+TESTS = Path(__file__).parent
+BASE = ROOT / "recipes" / "base.yaml"
+USER_2D = ["env.task=UserPoint2d-v0", "env.gym_packages=[user_goal_env]"]
+USER_3D = ["env.task=UserPoint3d-v0", "env.gym_packages=[user_goal_env]"]
+SMALL = [
+    "policy.source=train",
+    "collector.frames_per_batch=40",
+    "collector.total_frames=80",
+    "evaluation.every_frames=0",
+    "evaluation.train_episodes=2",
+    "evaluation.goal_pairs_episodes=4",
+    "evaluation.episodes=2",
+    "optim.updates_per_batch=2",
+    "buffer.batch_size=16",
+    "policy.num_cells=[16]",
+    "distance.steps=5",
+    "logger.backend=none",
+]
+
+
+@pytest.fixture(autouse=True)
+def user_modules(monkeypatch):
+    monkeypatch.syspath_prepend(str(TESTS))
+
+
+def _demos(tmp_path, goals, name="demos.jsonl"):
+    path = tmp_path / name
+    path.write_text(
+        "".join(
+            json.dumps({"instruction": f"place {i}", "goal": list(g)}) + "\n"
+            for i, g in enumerate(goals)
+        )
+    )
+    return path
+
+
+def test_the_task_is_read_from_the_env():
+    import user_goal_env
+
+    two = describe_task(EnvConfig(task="UserPoint2d-v0", gym_packages=["user_goal_env"]))
+    assert (two.goal_dim, two.episode_steps, two.success_key) == (2, 20, "success")
+    assert torch.equal(two.goal_low, -torch.ones(2)) and torch.equal(two.goal_high, torch.ones(2))
+    assert (two.reward_at_goal, two.reward_away) == (user_goal_env.AT_GOAL, user_goal_env.AWAY)
+    three = describe_task(EnvConfig(task="UserPoint3d-v0", gym_packages=["user_goal_env"]))
+    assert (three.goal_dim, three.episode_steps, three.success_key) == (3, 30, "is_success")
+    maze = describe_task(
+        EnvConfig(
+            task="PointMaze_UMaze-v3",
+            kwargs={"continuing_task": False},
+            goal_low=[-1.25, -1.25],
+            goal_high=[1.25, 1.25],
+        )
+    )
+    assert (maze.goal_dim, maze.episode_steps, maze.success_key) == (2, 300, "success")
+    assert maze.terminates_at_goal and maze.reward_range == (0.0, 1.0)
+    reach = describe_task("FetchReach-v4")
+    assert (reach.goal_dim, reach.episode_steps, reach.success_key) == (3, 50, "is_success")
+    assert reach.reward_range == (-1.0, 0.0) and not reach.terminates_at_goal
+    # once per section: no env per call
+    assert describe_task(EnvConfig(task="UserPoint2d-v0", gym_packages=["user_goal_env"])) is two
+
+
+@pytest.mark.parametrize("task, dim, steps", [("UserPoint2d-v0", 2, 20), ("UserPoint3d-v0", 3, 30)])
+def test_episodes_run_to_the_tasks_length_and_success_reaches_is_success(task, dim, steps):
+    from torchrl_goalmap.collectors.episodes import run_episodes
+
+    env = make_env(EnvConfig(task=task, gym_packages=["user_goal_env"]), seed=0)
+    (episode,) = run_episodes(env, None, 1)
+    assert episode.shape == (steps,) and episode[keys.GOAL].shape == (steps, dim)
+    assert episode["next", keys.SUCCESS].dtype == torch.float32  # a Python float in info
+    reached = (episode["next", keys.ACHIEVED_GOAL] - episode[keys.GOAL]).norm(dim=-1) <= 0.1
+    assert torch.equal(episode["next", keys.SUCCESS].bool().reshape(-1), reached)
+    env.close()
+
+
+def test_her_reward_is_the_envs_own_compute_reward():
+    """buffer.reward=env: every relabelled reward is one the env's compute_reward pays, and
+    none is the threshold form's; at the env's radius the threshold form gives the same
+    successes (Fetch: rewards equal)."""
+    import user_goal_env
+
+    from torchrl_goalmap.training.policy import train_policy
+
+    recipe = load_recipe(BASE, [*USER_2D, *SMALL, "collector.total_frames=200"])
+    seen = []
+    result = train_policy(
+        recipe,
+        progress=False,
+        callbacks=[lambda info: seen.append(info.env_steps)],
+    )
+    assert result.env_steps == 200 and seen  # the per-update callback ran
+    from torchrl_goalmap.envs import as_task
+    from torchrl_goalmap.training.factories import make_buffer
+
+    task = as_task(recipe.env)
+    buffer = make_buffer(recipe.buffer, task, torch.device("cpu"))
+    env = make_env(task, seed=0)
+    batch = env.rollout(60, break_when_any_done=False).reshape(-1)
+    buffer.extend(batch)
+    rewards = buffer.sample(512)["next", keys.REWARD].unique().tolist()
+    assert set(rewards) <= {user_goal_env.AT_GOAL, user_goal_env.AWAY}, rewards
+    env.close()
+
+
+def test_fetch_env_reward_equals_the_threshold_form_at_the_envs_radius():
+    from torchrl_goalmap.data.her import EnvGoalReward, SparseGoalReward
+
+    task = describe_task("FetchPush-v4")
+    low, high = task.box
+    gen = torch.Generator().manual_seed(0)
+    achieved = low + (high - low) * torch.rand(4096, 3, generator=gen)
+    desired = achieved + 0.03 * torch.randn(4096, 3, generator=gen)
+    from tensordict import TensorDict
+
+    td = TensorDict({keys.GOAL: desired, ("next", keys.ACHIEVED_GOAL): achieved}, [4096])
+    env_reward = EnvGoalReward(task.compute_reward)(td)
+    threshold = SparseGoalReward(0.05)(td)
+    assert 0.05 < (env_reward == 0).float().mean() < 0.95  # both kinds of transition
+    assert torch.equal(env_reward, threshold)
+
+
+@pytest.mark.slow
+def test_a_user_goal_env_through_goalmap_run(tmp_path):
+    """A user's GoalEnv module, registered by env.gym_packages, with 2-d goals, 20-step
+    episodes and success under "success": train-policy, train-distance and evaluate."""
+    demos = _demos(tmp_path, [[0.5, 0.5], [-0.5, 0.2], [0.1, -0.6]])
+    out = tmp_path / "run"
+    env = {"PYTHONPATH": str(TESTS), "MUJOCO_GL": "egl", "WANDB_MODE": "offline"}
+    run = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "torchrl_goalmap",
+            "run",
+            str(BASE),
+            *USER_2D,
+            *SMALL,
+            f"instructions.demonstrations={demos}",
+            "--out",
+            str(out),
+        ],
+        capture_output=True,
+        text=True,
+        timeout=600,
+        env={**__import__("os").environ, **env},
+    )
+    assert run.returncode == 0, run.stderr[-3000:]
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["task"] == "UserPoint2d-v0" and summary["episodes"] == 2
+    assert summary["env_steps"] == 80
+
+
+@pytest.mark.slow
+def test_user_networks_by_import_path_train_save_and_reload(tmp_path):
+    """policy.actor and policy.critic by import path: trained, recorded in the policy file,
+    rebuilt by evaluate and follow; a recipe that does not name them cannot load the file."""
+    from torchrl_goalmap.cli import main
+    from torchrl_goalmap.modules.agent import load_policy
+
+    demos = _demos(tmp_path, [[0.5, 0.5, 0.1], [-0.5, 0.2, 0.0]])
+    parts = ["policy.actor=user_parts:actor", "policy.critic=user_parts:critic"]
+    frames = ["collector.frames_per_batch=60", "collector.total_frames=120"]  # 30-step episodes
+    args = [*USER_3D, *SMALL, *frames, *parts, f"instructions.demonstrations={demos}"]
+    out = tmp_path / "run"
+    assert main(["run", str(BASE), *args, "--out", str(out)]) == 0
+    state = torch.load(out / "policy.pt", weights_only=True)
+    assert state["actor_factory"] == "user_parts:actor"
+    assert main(["evaluate", str(BASE), *args, "--out", str(out)]) == 0
+    follow = ["follow", str(BASE), *args, "--instruction", "place 1", "--run", str(out)]
+    assert main(follow) == 0
+    recipe = load_recipe(BASE, [*USER_3D, f"instructions.demonstrations={demos}"])
+    env = make_env(recipe.env)
+    with pytest.raises(Exception, match="policy.actor"):
+        load_policy(out / "policy.pt", env, "UserPoint3d-v0")
+    agent, _ = load_policy(
+        out / "policy.pt",
+        env,
+        "UserPoint3d-v0",
+        actor="user_parts:actor",
+        critic="user_parts:critic",
+    )
+    assert isinstance(agent.actor.module.mlp, torch.nn.Sequential)
+    assert goal_box(recipe.env)[0].numel() == 3
+
+
+@pytest.mark.parametrize(
+    "override, message",
+    [
+        (["env.task=NoSuchEnv-v0"], "env.task"),
+        (["env.gym_packages=[no_such_module]"], "env.gym_packages"),
+        (["env.task=CartPole-v1"], "env.task"),
+        (["env.kwargs={no_such_kwarg: 1}"], "env.kwargs"),
+        (["env.success_key=nope", *USER_2D], "env.success_key"),
+        (["env.goal_low=[0, 0, 0]", "env.goal_high=[1, 1, 1]", *USER_2D], "env.goal_low"),
+        (["policy.actor=user_parts"], "policy.actor"),
+        (["policy.actor=no_such_module:actor"], "policy.actor"),
+        (["policy.actor=user_parts:missing"], "policy.actor"),
+        (["policy.actor=user_parts:not_a_module"], "policy.actor"),
+        (["policy.actor=user_parts:wrong_shape"], "policy.actor"),
+        (["collector.frames_per_batch=30", *USER_2D], "collector.frames_per_batch"),
+    ],
+)
+def test_bad_user_parts_are_one_line_and_exit_2(override, message, tmp_path, capsys):
+    from torchrl_goalmap.cli import main
+
+    args = (
+        [*SMALL, *override] if "env.task" in " ".join(override) else [*USER_2D, *SMALL, *override]
+    )
+    demos = _demos(tmp_path, [[0.5, 0.5]])
+    status = main(
+        [
+            "train-policy",
+            str(BASE),
+            *args,
+            f"instructions.demonstrations={demos}",
+            "--out",
+            str(tmp_path / "r"),
+        ]
+    )
+    err = capsys.readouterr().err.strip().splitlines()
+    assert status == 2 and len(err) == 1 and message in err[0], err
