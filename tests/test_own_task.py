@@ -235,3 +235,47 @@ def test_bad_user_parts_are_one_line_and_exit_2(override, message, tmp_path, cap
     )
     err = capsys.readouterr().err.strip().splitlines()
     assert status == 2 and len(err) == 1 and message in err[0], err
+
+
+def test_the_refusal_hold_keeps_the_arm_still_under_an_action_space_whose_zero_moves_it():
+    """A polar action space (user_parts.polar_step): the policy's zero is half a step east.
+    A refused instruction holds with the action the transform maps to "no displacement"."""
+    from tensordict.nn import TensorDictModule
+
+    from torchrl_goalmap.envs.action_spaces import hold_action
+    from torchrl_goalmap.modules.agent import make_agent
+    from torchrl_goalmap.modules.pipeline import hold_if_not_understood
+
+    env = make_env("FetchReach-v4", seed=0, action_frame="user_parts:polar_step")
+    actor = make_agent(env, [16]).actor
+    refuse = TensorDictModule(
+        lambda goal: torch.zeros(goal.shape[:-1] + (1,), dtype=torch.bool),
+        in_keys=[keys.GOAL],
+        out_keys=[keys.UNDERSTOOD],
+    )
+    from tensordict.nn import TensorDictSequential
+
+    moved = {}
+    for name, still in (("zero", None), ("hold", hold_action(env))):
+        policy = TensorDictSequential(actor, refuse, hold_if_not_understood(still))
+        episode = env.rollout(20, policy)
+        path = episode["next", keys.ACHIEVED_GOAL]
+        moved[name] = (path[-1] - episode[keys.ACHIEVED_GOAL][0]).norm().item()
+    assert moved["zero"] > 0.05, moved  # the zero action walks the gripper away
+    assert moved["hold"] < 0.005, moved  # the hold keeps it where it was
+    env.close()
+
+
+def test_a_user_action_transform_that_is_not_one_is_exit_2(tmp_path, capsys):
+    from torchrl_goalmap.cli import main
+
+    demos = _demos(tmp_path, [[1.3, 0.75, 0.55]])
+    for value, message in (
+        ("user_parts:not_a_transform", "Transform"),
+        ("no_such_frame", "env.action_transform"),
+    ):
+        args = [*SMALL, "collector.frames_per_batch=50", f"env.action_transform={value}"]
+        args.append(f"instructions.demonstrations={demos}")
+        assert main(["train-policy", str(BASE), *args, "--out", str(tmp_path / "r")]) == 2
+        err = capsys.readouterr().err.strip().splitlines()
+        assert len(err) == 1 and message in err[0], err

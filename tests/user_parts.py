@@ -1,6 +1,9 @@
 """A user's own networks, named in recipes by import path (``user_parts:actor``)."""
 
+import torch
 from torch import nn
+from torchrl.data import Bounded, Composite
+from torchrl.envs.transforms import Transform
 
 
 def actor(obs_dim: int, goal_dim: int, action_dim: int) -> nn.Module:
@@ -21,3 +24,32 @@ def not_a_module(obs_dim: int, goal_dim: int, action_dim: int):
 
 def wrong_shape(obs_dim: int, goal_dim: int, action_dim: int) -> nn.Module:
     return nn.Linear(obs_dim + goal_dim, action_dim + 1)
+
+
+class PolarStep(Transform):
+    """A user's action space for a Fetch arm: (rho, phi) in [-1, 1]^2, a horizontal step of
+    length (rho + 1) / 2 at angle pi * phi; the policy's zero is half a step east, not "stay"."""
+
+    def __init__(self):
+        super().__init__(in_keys_inv=["action"], out_keys_inv=["action"])
+
+    def _inv_apply_transform(self, action):
+        r = (action[..., :1] + 1) / 2
+        phi = torch.pi * action[..., 1:2]
+        zeros = torch.zeros_like(r)
+        return torch.cat([r * torch.cos(phi), r * torch.sin(phi), zeros, zeros], -1)
+
+    def transform_action_spec(self, action_spec):
+        if isinstance(action_spec, Composite):
+            action_spec["action"] = self.transform_action_spec(action_spec["action"])
+            return action_spec
+        shape = (*action_spec.shape[:-1], 2)
+        return Bounded(-1.0, 1.0, shape, dtype=action_spec.dtype, device=action_spec.device)
+
+
+def polar_step() -> Transform:
+    return PolarStep()
+
+
+def not_a_transform():
+    return 42

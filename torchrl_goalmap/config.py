@@ -22,6 +22,7 @@ import yaml
 
 from torchrl_goalmap.device import resolve_device
 from torchrl_goalmap.errors import ConfigError
+from torchrl_goalmap.imports import is_import_path
 from torchrl_goalmap.tasks import EPISODE_STEPS, TASKS
 
 MAX_RECIPE_BYTES = 1 << 20  # a recipe is a page of YAML; anything larger is not one
@@ -36,7 +37,8 @@ def doc(default, text: str, **bounds):
     return field(default=default, metadata=meta)
 
 
-ActionFrame = Literal[
+# the action frames the library ships (envs/action_spaces.py); a user's is named by import path
+ACTION_FRAMES = (
     "identity",
     "mirror_y",
     "rotate_z_90",
@@ -45,7 +47,7 @@ ActionFrame = Literal[
     "half_gain",
     "xyz_only",
     "planar",
-]
+)
 
 
 @dataclass
@@ -73,9 +75,17 @@ class EnvConfig:
         "",
         "The env's info key of its success flag; '': is_success where the env writes it (Fetch), else success (the mazes).",
     )
-    action_frame: ActionFrame = doc(
+    action_frame: str = doc(
         "identity",
-        "Action space the policy acts in: a linear frame of the env's, or fewer action dimensions (xyz_only: no gripper command; planar: dx, dy) with an actor of another output size. Retrain only the policy.",
+        f"Action space the policy acts in: a shipped frame ({', '.join(ACTION_FRAMES)}: a linear frame of the env's, or fewer action dimensions — xyz_only: no gripper command; planar: dx, dy — with an actor of another output size) or, as env.action_transform, your own. Retrain only the policy.",
+    )
+    action_transform: str = doc(
+        "",
+        "Your own action space: a shipped frame name or 'module:callable', called with no arguments and returning a TorchRL Transform that maps the policy's action to the env's (inverse-action, with transform_action_spec where the size changes); '': env.action_frame. Policy files record it, as they record env.action_frame.",
+    )
+    hold_action: list[float] = doc(
+        [],
+        "The policy's action that holds the robot still (the refusal hold writes it); []: the action the policy's action space maps closest to the env's zero action.",
     )
 
 
@@ -520,6 +530,24 @@ def check_recipe(recipe: Recipe) -> Recipe:
             f"recipe key 'collector.ray_env_vars': {c.ray_env_vars!r} must be comma-separated "
             f"environment variable names"
         )
+    env = recipe.env
+    for key in ("action_frame", "action_transform"):
+        value = getattr(env, key)
+        if value and value not in ACTION_FRAMES and not is_import_path(value):
+            close = difflib.get_close_matches(value, ACTION_FRAMES, n=1)
+            hint = f" (did you mean {close[0]!r}?)" if close else ""
+            raise ConfigError(
+                f"recipe key 'env.{key}': {value!r} is not a shipped frame{hint}; valid: "
+                f"{', '.join(ACTION_FRAMES)} or 'module:callable'"
+            )
+    if env.action_transform:
+        if env.action_frame not in ("identity", env.action_transform):
+            raise ConfigError(
+                f"recipe keys 'env.action_frame', 'env.action_transform': "
+                f"{env.action_frame!r} and {env.action_transform!r} name two action spaces; "
+                f"set one"
+            )
+        env.action_frame = env.action_transform  # one name for the policy's action space below
     # the Fetch tasks' episodes last 50 steps: checked here, before any env is made; another
     # task's length is checked against its env when training starts (check_collection)
     steps = recipe.env.max_episode_steps or (EPISODE_STEPS if recipe.env.task in TASKS else 0)

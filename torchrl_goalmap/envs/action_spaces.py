@@ -19,6 +19,7 @@ from torchrl.envs.transforms import Transform
 
 from torchrl_goalmap import keys
 from torchrl_goalmap.errors import ConfigError
+from torchrl_goalmap.imports import is_import_path, load_object
 
 
 def _rotation_z(deg: float) -> list[list[float]]:
@@ -74,9 +75,71 @@ REDUCED: dict[str, tuple[int, ...]] = {"xyz_only": (0, 1, 2), "planar": (0, 1)}
 
 
 def make_action_frame(name: str) -> Transform | None:
+    """The transform of a shipped frame name (``None`` for ``identity``) or of a user's
+    ``module:callable`` (``env.action_transform``), called with no arguments."""
+    if is_import_path(name):
+        factory = load_object(name, "env.action_transform")
+        transform = factory()
+        if not isinstance(transform, Transform):
+            raise ConfigError(
+                f"recipe key 'env.action_transform': {name}() returned a "
+                f"{type(transform).__name__}; valid: a torchrl.envs.Transform"
+            )
+        return transform
     if name in REDUCED:
         return ReducedAction(REDUCED[name])
     if name not in FRAMES:
         valid = ", ".join([*FRAMES, *REDUCED])
         raise ConfigError(f"unknown env.action_frame {name!r}; valid: {valid}")
     return None if name == "identity" else ActionFrame(FRAMES[name])
+
+
+def hold_action(env, stay=None, samples: int = 4096) -> torch.Tensor:
+    """The policy's action that holds the robot still: the action in the policy's box that the
+    env's action transforms map closest to ``stay`` (default: the env's zero action, "no
+    displacement, no gripper command" for Fetch).
+
+    Zero is that action only where the policy's action space is centred on "stay"; a user's
+    transform need not be (a polar action's zero is a step of half the radius). The search is
+    deterministic: a fixed grid of ``samples`` random actions with the box's centre, then a
+    few gradient steps from the best where the transform is differentiable.
+    """
+    from tensordict import TensorDict
+
+    spec = env.action_spec
+    low = torch.as_tensor(spec.space.low, dtype=torch.float32).reshape(-1)
+    high = torch.as_tensor(spec.space.high, dtype=torch.float32).reshape(-1)
+    base = env.base_env.action_spec
+    size = base.shape[-1]
+    stay = torch.zeros(size) if stay is None else torch.as_tensor(stay, dtype=torch.float32)
+    transforms = [t for t in env.transform if t.in_keys_inv]
+
+    def to_env(action: torch.Tensor) -> torch.Tensor:
+        td = TensorDict({keys.ACTION: action}, action.shape[:-1])
+        for t in reversed(transforms):  # the inverse pass, as the env applies it to an action
+            td = t.inv(td)
+        return td[keys.ACTION]
+
+    if not transforms:
+        return stay.clamp(low, high)
+    gen = torch.Generator().manual_seed(0)
+    grid = low + (high - low) * torch.rand(samples, low.numel(), generator=gen)
+    grid = torch.cat([((low + high) / 2).unsqueeze(0), grid])
+    with torch.no_grad():
+        best = grid[(to_env(grid) - stay).norm(dim=-1).argmin()]
+    action = best.clone().requires_grad_(True)
+    optim = torch.optim.Adam([action], lr=0.01)
+    try:
+        for _ in range(200):
+            loss = (to_env(action) - stay).pow(2).sum()
+            optim.zero_grad()
+            loss.backward()
+            optim.step()
+            with torch.no_grad():
+                action.clamp_(low, high)
+    except RuntimeError:  # a transform that is not differentiable: the grid's best stays
+        return best
+    with torch.no_grad():
+        refined = action.detach()
+        worse = (to_env(refined) - stay).norm() > (to_env(best) - stay).norm()
+    return best if bool(worse) else refined

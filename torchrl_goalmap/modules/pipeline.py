@@ -20,23 +20,36 @@ from torchrl_goalmap import keys
 
 
 class _Hold(nn.Module):
+    def __init__(self, hold_action: torch.Tensor | None):
+        super().__init__()
+        self.register_buffer("hold_action", hold_action)
+
     def forward(self, action: torch.Tensor, understood: torch.Tensor) -> torch.Tensor:
-        # Fetch actions are gripper displacements (and the finger command): zero holds still.
-        return torch.where(understood, action, torch.zeros_like(action))
+        still = torch.zeros_like(action) if self.hold_action is None else self.hold_action
+        return torch.where(understood, action, still.to(action).expand_as(action))
 
 
 def hold_if_not_understood(
-    action_key=keys.ACTION, understood_key=keys.UNDERSTOOD
+    hold_action: torch.Tensor | None = None,
+    action_key=keys.ACTION,
+    understood_key=keys.UNDERSTOOD,
 ) -> TensorDictModule:
-    """``action`` → 0 where the planner did not understand the instruction: the arm holds its
-    position instead of moving toward a guessed goal."""
-    return TensorDictModule(_Hold(), in_keys=[action_key, understood_key], out_keys=[action_key])
+    """``action`` → ``hold_action`` where the planner did not understand the instruction: the
+    arm holds its position instead of moving toward a guessed goal. ``hold_action``: the
+    policy's action that means "stay" in its own action space
+    (:func:`~torchrl_goalmap.envs.action_spaces.hold_action` finds it); ``None``: zero, which
+    is "stay" for Fetch's displacement actions and the shipped frames."""
+    return TensorDictModule(
+        _Hold(hold_action), in_keys=[action_key, understood_key], out_keys=[action_key]
+    )
 
 
-def instruction_pipeline(encoder, planner, actor, hold: bool = True) -> TensorDictSequential:
+def instruction_pipeline(
+    encoder, planner, actor, hold: bool = True, hold_action: torch.Tensor | None = None
+) -> TensorDictSequential:
     stages = OrderedDict(encoder=encoder, planner=planner, actor=actor)
     if hold:
-        stages["hold"] = hold_if_not_understood()
+        stages["hold"] = hold_if_not_understood(hold_action)
     return TensorDictSequential(stages)
 
 

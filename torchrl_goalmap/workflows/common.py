@@ -19,6 +19,8 @@ from torchrl_goalmap.data.goal_pairs import load_goal_pairs
 from torchrl_goalmap.data.instructions import InstructionSet
 from torchrl_goalmap.device import resolve_device
 from torchrl_goalmap.envs import goal_box, make_env
+from torchrl_goalmap.envs.action_spaces import hold_action
+from torchrl_goalmap.errors import ConfigError
 from torchrl_goalmap.modules.agent import load_policy
 from torchrl_goalmap.modules.distance_head import DistanceHead
 from torchrl_goalmap.modules.pipeline import instruction_pipeline, oracle_pipeline
@@ -149,7 +151,15 @@ def evaluate_instructions(
         if len(rollouts) < render_episodes:
             frames.append(gym_env.render())
 
-    pipeline = instruction_pipeline(instructions.make_encoder(), planner, agent.actor)
+    still = hold_action(env) if not recipe.env.hold_action else torch.tensor(recipe.env.hold_action)
+    if still.numel() != env.action_spec.shape[-1]:
+        raise ConfigError(
+            f"recipe key 'env.hold_action': {recipe.env.hold_action} has {still.numel()} values; "
+            f"the policy acts with {env.action_spec.shape[-1]}"
+        )
+    pipeline = instruction_pipeline(
+        instructions.make_encoder(), planner, agent.actor, hold_action=still
+    )
     rollouts: list = []
     gym_env.restart_cycle()  # instruction i in episode i: building the env reset it once
     for _ in range(episodes):  # one at a time: the render callback knows the episode
