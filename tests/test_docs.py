@@ -37,6 +37,17 @@ def test_example_follows_its_instruction(capsys):
     assert "planned goal" in out and "success True" in out, out
 
 
+@pytest.mark.slow
+def test_own_task_example_runs_end_to_end(tmp_path, capsys):
+    """The guide's example: a GoalEnv of its own, stage 2 with its own actor, stage 1 on its
+    places, one instruction planned inside its box (a small budget: it runs, not how well)."""
+    example = runpy.run_path(str(ROOT / "examples" / "own_task.py"))
+    result = example["main"](1000, tmp_path)
+    out = capsys.readouterr().out
+    assert "2-d goals" in out and "25-step episodes" in out, out
+    assert all(0.0 <= v <= 1.0 for v in result["planned_goal"])
+
+
 def test_recipe_keys_page_lists_every_key():
     from torchrl_goalmap.config import describe_keys
 

@@ -118,12 +118,8 @@ class GoalTask:
                 )
             return env
         import_gym_packages(self.gym_packages)
-        return gym.make(
-            self.id,
-            render_mode=render_mode,
-            max_episode_steps=self.episode_steps,
-            **self.kwargs,
-        )
+        rendering = {"render_mode": render_mode} if render_mode is not None else {}
+        return gym.make(self.id, max_episode_steps=self.episode_steps, **rendering, **self.kwargs)
 
     def compute_reward(self, achieved: np.ndarray, desired: np.ndarray) -> np.ndarray:
         """The env's own ``compute_reward`` on a batch of goals (``(n, goal_dim)`` each)."""
