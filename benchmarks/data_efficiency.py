@@ -35,6 +35,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt
 from _common import RESULTS, raw_steps_per_s
 from _experiments import (
+    EPISODE_STEPS,
     Results,
     bc_by_pairs,
     first_reaching,
@@ -267,6 +268,14 @@ def plot(res: Results, tasks, path: Path) -> None:
                     label={"ours": "ours (pipeline)", "rl": "RL baseline"}[method],
                 )
                 ax.fill_between(x, lo, hi, color=color, alpha=0.2)
+        budgets = {r["budget"] for r in res.runs(task=task, method="rl") if r.get("budget")}
+        ours_runs = res.runs(task=task, method="ours")
+        if budgets and any(r.get("policy") == "zoo" for r in ours_runs):
+            # ours is the zoo's policy, trained past its level: the RL arm's budget is the env
+            # steps ours' stage 2 took to reach that level (policy_learning.json)
+            ax.axvline(
+                max(budgets) // EPISODE_STEPS, color="C0", ls=":", label="ours' budget (its level)"
+            )
         ax.set(
             title=f"{task}: Fig. 2",
             xlabel="training episodes",

@@ -32,15 +32,21 @@ from torchrl_goalmap.run_files import CHECKPOINT_DIR, TRAIN_STATE_FILE
 from torchrl_goalmap.training.policy import train_policy
 
 RECIPES = Path(__file__).parents[1] / "recipes"
-RECIPE = {"FetchReach-v4": RECIPES / "fetch_reach.yaml"}
+# the recipe an in-script run starts from (others: base.yaml with env.task set)
+RECIPE = {
+    "FetchReach-v4": RECIPES / "fetch_reach.yaml",
+    "PointMaze_UMaze-v3": RECIPES / "point_maze_umaze.yaml",
+}
 TASK_RECIPES = {
     "FetchReach-v4": RECIPES / "fetch_reach.yaml",
     "FetchPush-v4": RECIPES / "fetch_push.yaml",
     "FetchPickAndPlace-v4": RECIPES / "fetch_pick_and_place.yaml",
     "FetchSlide-v4": RECIPES / "fetch_slide.yaml",
+    "PointMaze_UMaze-v3": RECIPES / "point_maze_umaze.yaml",
 }
-# the success each task is asked to reach (issue 3)
+# the success each task is asked to reach
 TARGETS = {
+    "PointMaze_UMaze-v3": 0.9,
     "FetchReach-v4": 0.95,
     "FetchPush-v4": 0.9,
     "FetchPickAndPlace-v4": 0.8,

@@ -279,3 +279,28 @@ def test_a_user_action_transform_that_is_not_one_is_exit_2(tmp_path, capsys):
         assert main(["train-policy", str(BASE), *args, "--out", str(tmp_path / "r")]) == 2
         err = capsys.readouterr().err.strip().splitlines()
         assert len(err) == 1 and message in err[0], err
+
+
+@pytest.mark.parametrize("reward, at_goal", [("env", 1.0), ("threshold", 0.0)])
+def test_a_relabelled_goal_reached_is_terminal_where_episodes_end_at_the_goal(reward, at_goal):
+    """PointMaze with continuing_task=False: a transition is terminal exactly when it earns
+    the buffer's own at-goal reward (the env's 1, or the threshold form's 0)."""
+    from torchrl_goalmap.training.factories import make_buffer
+
+    recipe = load_recipe(
+        ROOT / "recipes" / "point_maze_umaze.yaml",
+        [f"buffer.reward={reward}", "buffer.reward_threshold=0.45"],
+    )
+    task = describe_task(recipe.env)
+    buffer = make_buffer(recipe.buffer, task, torch.device("cpu"))
+    assert buffer.terminal_reward == at_goal
+    env = make_env(task, seed=0)
+    buffer.extend(env.rollout(900, break_when_any_done=False).reshape(-1))
+    sample = buffer.sample(2000)
+    r, terminated = (
+        sample["next", keys.REWARD].reshape(-1),
+        sample["next", "terminated"].reshape(-1),
+    )
+    assert r.unique().tolist() == sorted({at_goal, 1.0 - at_goal if reward == "env" else -1.0})
+    assert torch.equal(terminated, r == at_goal)
+    env.close()

@@ -188,7 +188,10 @@ def make_buffer(cfg: BufferConfig, task: GoalTask, device: torch.device):
         strategy=cfg.her_strategy,
         reward_threshold=None if env_reward else cfg.reward_threshold,
         reward_fn=goal_reward(cfg, task) if env_reward else None,
-        terminal_reward=task.reward_at_goal if task.terminates_at_goal else None,
+        # "at the goal" in the buffer's own rewards: the env's, or the threshold form's 0
+        terminal_reward=(task.reward_at_goal if env_reward else 0.0)
+        if task.terminates_at_goal
+        else None,
         device=device,
     )
 
