@@ -1,7 +1,7 @@
 # PointMaze_UMaze-v3 (gymnasium-robotics): a point mass in a U-shaped maze, 2-d goals (x, y),
 # 300-step episodes, success within 0.45 m (info["success"]). Episodes end at the goal
 # (continuing_task: false), so a reached goal ends the return: HER marks a relabelled goal
-# reached as terminal too. The env's own 0/1 reward trains the policy (buffer.reward: env).
+# reached as terminal too.
 base: base.yaml
 env:
   task: PointMaze_UMaze-v3
@@ -16,10 +16,18 @@ policy:
 collector:
   # one env: episodes that end at their goal have no fixed length, and only one env's batches
   # keep every episode contiguous across update cycles
-  frames_per_batch: 300
+  frames_per_batch: 100
   total_frames: 200000
 buffer:
-  reward: env
+  # -[d > 0.45 m], the env's own success radius, on every sampled transition: a step that
+  # does not arrive costs, so the actor is driven toward the goal from the start. With the
+  # env's own 0/1 reward (buffer.reward: env) and the action penalty below at its Fetch value,
+  # the deterministic actor stayed near zero force (benchmarks/README.md, PointMaze).
+  reward: threshold
+  reward_threshold: 0.45
+loss:
+  # the action is a force: a penalty on it holds the point mass still
+  action_l2: 0.0
 evaluation:
   every_frames: 6000
   train_episodes: 20

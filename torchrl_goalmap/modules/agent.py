@@ -218,6 +218,13 @@ def load_policy(
             )
         factories[key] = given if recorded else None
     agent = make_agent(env, state["num_cells"], **factories)
+    load_agent_state(agent, state, path)
+    return agent, state.get("info", {})
+
+
+def load_agent_state(agent: GoalAgent, state: dict, path) -> None:
+    """A policy file's actor, critic (where it has one) and normaliser into ``agent``; a file of
+    other shapes is one line."""
     try:
         agent.actor.load_state_dict(state["actor"])
         if "critic" in state:
@@ -227,7 +234,6 @@ def load_policy(
         raise CheckpointError(
             f"policy {str(path)!r} does not fit this env: {str(err).splitlines()[0]}"
         ) from None
-    return agent, state.get("info", {})
 
 
 def policy_info(path: str | Path) -> dict:

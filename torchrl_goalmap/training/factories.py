@@ -40,6 +40,7 @@ from torchrl_goalmap.envs import GoalTask, make_env
 from torchrl_goalmap.errors import CheckpointError, ConfigError
 from torchrl_goalmap.modules.agent import (
     GoalAgent,
+    load_agent_state,
     load_policy,
     make_agent,
     make_instruction_agent,
@@ -303,11 +304,4 @@ def load_instruction_agent(agent: GoalAgent, path, task: str) -> None:
     state = checkpoint.load(path, checkpoint.POLICY_FORMAT)
     if state["task"] != task or state.get("info", {}).get("inputs") != "instruction":
         raise CheckpointError(f"policy {str(path)!r} is not an instruction baseline for {task!r}")
-    try:
-        agent.actor.load_state_dict(state["actor"])
-        agent.critic.load_state_dict(state["critic"])
-        agent.normalizer.load_state_dict(state["normalizer"])
-    except (RuntimeError, ValueError, KeyError) as err:
-        raise CheckpointError(
-            f"policy {str(path)!r} does not fit: {str(err).splitlines()[0]}"
-        ) from None
+    load_agent_state(agent, state, path)
