@@ -64,7 +64,7 @@ def test_training_loop_keeps_goals_out_of_the_baselines_buffer(monkeypatch, tmp_
     """A real (tiny) RL baseline run: every batch the buffer is extended with is goal-free."""
     from torchrl_goalmap.data import her
     from torchrl_goalmap.data.instructions import load_instructions
-    from torchrl_goalmap.training import policy as policy_module
+    from torchrl_goalmap.training import factories
 
     seen = []
     real = her.make_plain_buffer
@@ -75,7 +75,7 @@ def test_training_loop_keeps_goals_out_of_the_baselines_buffer(monkeypatch, tmp_
         buffer.extend = lambda data: (seen.append(set(data.keys(True, True))), extend(data))[1]
         return buffer
 
-    monkeypatch.setattr(policy_module, "make_plain_buffer", spy)
+    monkeypatch.setattr(factories, "make_plain_buffer", spy)
     recipe = load_recipe(
         None,
         [

@@ -16,8 +16,14 @@ _AIR_HEIGHT = 0.45
 
 
 def _register_fetch() -> None:
-    # Imported here, not at module top, so env factories stay cheap to pickle to worker processes.
-    import gymnasium_robotics
+    """Registers gymnasium-robotics' envs. Imported here, not at module top, so env factories
+    stay cheap to pickle to worker processes; its import-time notice (about Adroit envs, on
+    stderr) is held back, so that a command's bad input stays one line."""
+    import contextlib
+    import io
+
+    with contextlib.redirect_stderr(io.StringIO()):
+        import gymnasium_robotics
 
     gym.register_envs(gymnasium_robotics)
 

@@ -33,9 +33,9 @@ SUCCESS_KEYS = ("is_success", "success")  # Fetch's, the mazes'
 def import_gym_packages(packages) -> None:
     """Imports ``gymnasium_robotics`` and each module of ``packages`` (``env.gym_packages``), so
     that the ids they register can be made; a module that is not there is one line."""
-    import gymnasium_robotics
+    from torchrl_goalmap.envs.fetch import _register_fetch
 
-    gym.register_envs(gymnasium_robotics)
+    _register_fetch()
     for name in packages:
         try:
             importlib.import_module(name)
@@ -51,7 +51,7 @@ def check_task_id(task: str, packages=()) -> str:
     :class:`UnknownTaskError` naming the nearest ids."""
     import_gym_packages(packages)
     if task not in gym.registry:
-        close = difflib.get_close_matches(task, [*TASKS, *gym.registry], n=3)
+        close = difflib.get_close_matches(task, list(dict.fromkeys([*TASKS, *gym.registry])), n=3)
         hint = f" (did you mean {', '.join(map(repr, close))}?)" if close else ""
         raise UnknownTaskError(
             f"recipe key 'env.task': unknown task {task!r}{hint}; valid: a registered gymnasium id with goal-dict "
