@@ -106,7 +106,15 @@ def main(argv=None) -> int:
         help="which methods to run (the results file keeps the others' runs)",
     )
     p.add_argument("--out", type=Path, default=RESULTS / "data_efficiency.json")
+    p.add_argument(
+        "--replot",
+        action="store_true",
+        help="only recompute the ratios and the figure from the runs the results file holds",
+    )
     a = p.parse_args(argv)
+    if a.replot:
+        res = Results(a.out, {})
+        return finish(res, a.out)
     a.argv = sys.argv[1:] if argv is None else argv
     if a.ours_from == "zoo" and "rl" in a.methods and a.rl_frames is None:
         p.error("--ours-from zoo and the RL arm need --rl-frames: ours' budget is the zoo's")
@@ -196,10 +204,15 @@ def run(a: argparse.Namespace) -> int:
                         },
                     )
                     print(key, res.data["runs"][key]["success_rate"], flush=True)
+    return finish(res, a.out)
+
+
+def finish(res: Results, out: Path) -> int:
+    """The ratios and the figure from every run the file holds."""
     tasks = res.distinct("task")
     res.data["ratios"] = {task: ratios(res, task) for task in tasks}
     res.save()
-    plot(res, tasks, a.out.with_suffix(".png"))
+    plot(res, tasks, out.with_suffix(".png"))
     print(res.data["ratios"])
     return 0
 
@@ -298,7 +311,8 @@ def plot(res: Results, tasks, path: Path) -> None:
             ax.axhline(median(expert), color="gray", ls=":", label="BC's expert")
         ours = median_curve(res.runs(task=task, method="ours"))
         if ours:
-            ax.axhline(ours[-1][1], color="C0", ls="--", label="ours, 8 demonstrations")
+            demos = max(r["demonstrations"] for r in res.runs(task=task, method="ours"))
+            ax.axhline(ours[-1][1], color="C0", ls="--", label=f"ours, {demos} demonstrations")
         ax.set(
             xscale="log",
             title=f"{task}: Fig. 3",
