@@ -14,7 +14,7 @@ from torchrl_goalmap.envs import make_env
 from torchrl_goalmap.modules.agent import make_instruction_agent
 from torchrl_goalmap.modules.exploration import GaussianEpsilonNoise
 from torchrl_goalmap.objectives.ddpg import GoalDDPGLoss
-from torchrl_goalmap.training.policy import instruction_keys
+from torchrl_goalmap.training.policy import instruction_keys, train_policy
 
 GOAL_KEYS = {keys.GOAL, keys.TARGET_GOAL, keys.ACHIEVED_GOAL, "desired_goal"}
 
@@ -87,9 +87,7 @@ def test_training_loop_keeps_goals_out_of_the_baselines_buffer(monkeypatch, tmp_
             "evaluation.train_episodes=1",
         ],
     )
-    result = policy_module.train_policy(
-        recipe, instructions=load_instructions(recipe), progress=False
-    )
+    result = train_policy(recipe, instructions=load_instructions(recipe), progress=False)
     assert result.env_steps == 100 and seen
     for stored in seen:
         assert not {_leaf(k) for k in stored} & GOAL_KEYS, stored
