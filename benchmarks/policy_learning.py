@@ -105,6 +105,33 @@ def evals_of(records: list[dict]) -> dict:
     }
 
 
+def final_success(recipe, run_dir: Path, episodes: int, seed: int = 777) -> dict:
+    """The run's final policy on ``episodes`` fresh deterministic episodes of its task's own
+    goals ({} when ``episodes`` is 0)."""
+    if not episodes:
+        return {}
+    from torchrl_goalmap.collectors.episodes import episode_metrics, run_episodes
+    from torchrl_goalmap.envs import make_env
+    from torchrl_goalmap.modules.agent import load_policy
+
+    env = make_env(recipe.env, seed=seed, action_frame=recipe.env.action_frame)
+    agent, info = load_policy(
+        run_dir / "policy.pt",
+        env,
+        recipe.env.task,
+        actor=recipe.policy.actor,
+        critic=recipe.policy.critic,
+    )
+    metrics = episode_metrics(run_episodes(env, agent.actor, episodes))
+    env.close()
+    return {
+        "final_success_rate": metrics["success_rate"],
+        "final_episodes": episodes,
+        "final_env_steps": info.get("env_steps"),
+        "final_eval_seed": seed,
+    }
+
+
 def summarise(task_runs: list[dict], target: float) -> dict:
     """The median over seeds at the env steps every run evaluated at; when it first reaches
     ``target``, and the training wall seconds there (median over seeds, and each seed's)."""
@@ -143,6 +170,13 @@ def main(argv=None) -> int:
         help="add a background run's evaluations (its train_state.pt)",
     )
     parser.add_argument(
+        "--final-episodes",
+        type=int,
+        default=0,
+        help="with --add-run: also the run's policy.pt on this many fresh episodes of the "
+        "task's own goals (its recipe's env, seed 777), as final_success_rate",
+    )
+    parser.add_argument(
         "--keep", action="store_true", help="keep the runs already in the results file"
     )
     parser.add_argument("--seeds", type=int, default=3)
@@ -173,6 +207,7 @@ def main(argv=None) -> int:
                 "eval_episodes": recipe.evaluation.train_episodes,
                 "settings": settings_of(recipe),
                 **evals_of(state["evals"]),
+                **final_success(recipe, Path(run_dir), args.final_episodes),
             }
         )
     for task in args.tasks:
