@@ -304,3 +304,46 @@ def test_a_relabelled_goal_reached_is_terminal_where_episodes_end_at_the_goal(re
     assert r.unique().tolist() == sorted({at_goal, 1.0 - at_goal if reward == "env" else -1.0})
     assert torch.equal(terminated, r == at_goal)
     env.close()
+
+
+@pytest.mark.slow
+def test_a_user_encoder_through_adapt_and_follow_reads_instructions_as_typed(tmp_path):
+    """instructions.encoder=user_parts:letters: adapt trains the head on its embeddings, and
+    follow hands it an instruction no demonstration used, as typed."""
+    import user_parts
+
+    from torchrl_goalmap.cli import main
+
+    recipe = str(ROOT / "recipes" / "fetch_reach.yaml")
+    enc = ["instructions.encoder=user_parts:letters", "distance.steps=50"]
+    out = tmp_path / "adapt"
+    assert (
+        main(["adapt", recipe, "--demos", "fetch_reach_places.jsonl", *enc, "--out", str(out)]) == 0
+    )
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["demonstrations"] > 0
+    user_parts.SEEN.clear()
+    new = "somewhere far to the left, up high"
+    assert main(["follow", recipe, *enc, "--instruction", new]) == 0
+    assert new in user_parts.SEEN
+
+
+def test_a_user_encoder_that_is_not_one_is_one_line(tmp_path, capsys):
+    from torchrl_goalmap.cli import main
+
+    recipe = str(ROOT / "recipes" / "fetch_reach.yaml")
+    for value, message in (
+        ("user_parts:not_an_encoder", "float tensor"),
+        ("user_parts:nowhere", "instructions.encoder"),
+        ("words", "instructions.encoder"),
+    ):
+        args = [
+            "adapt",
+            recipe,
+            "--demos",
+            "fetch_reach_places.jsonl",
+            f"instructions.encoder={value}",
+        ]
+        assert main([*args, "--out", str(tmp_path / "a")]) == 2
+        err = capsys.readouterr().err.strip().splitlines()
+        assert len(err) == 1 and message in err[0], err

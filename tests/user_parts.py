@@ -53,3 +53,21 @@ def polar_step() -> Transform:
 
 def not_a_transform():
     return 42
+
+
+SEEN: list = []  # every instruction the encoder below was handed, as typed
+
+
+def letters(instructions: list) -> torch.Tensor:
+    """A user's instruction encoder: letter counts of each string, (batch, 26)."""
+    SEEN.extend(instructions)
+    out = torch.zeros(len(instructions), 26)
+    for row, text in enumerate(instructions):
+        for ch in str(text).lower():
+            if "a" <= ch <= "z":
+                out[row, ord(ch) - ord("a")] += 1.0
+    return out
+
+
+def not_an_encoder(instructions: list):
+    return [0.0] * len(instructions)

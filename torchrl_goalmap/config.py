@@ -235,9 +235,9 @@ class InstructionsConfig:
         "fetch_reach_places.jsonl",
         "Demonstrations file (JSON lines of instruction, goal); a bare name looks in the bundled demonstrations folder.",
     )
-    encoder: Literal["auto", "language", "symbolic", "numeric"] = doc(
+    encoder: str = doc(
         "auto",
-        "auto: numbers are numeric codes, strings symbolic names; language: strings are English sentences (extra 'language'); or symbolic / numeric.",
+        "auto: numbers are numeric codes, strings symbolic names; language: strings are English sentences (extra 'language'); symbolic / numeric; or your own encoder, 'module:callable' mapping a list of instructions (strings, or lists of numbers) to a float tensor (batch, dim): an instruction no demonstration used reaches it as typed.",
     )
     familiarity_threshold: float = doc(
         0.5,
@@ -529,6 +529,12 @@ def check_recipe(recipe: Recipe) -> Recipe:
         raise ConfigError(
             f"recipe key 'collector.ray_env_vars': {c.ray_env_vars!r} must be comma-separated "
             f"environment variable names"
+        )
+    enc = recipe.instructions.encoder
+    if enc not in ("auto", "language", "symbolic", "numeric") and not is_import_path(enc):
+        raise ConfigError(
+            f"recipe key 'instructions.encoder': {enc!r} is not a valid choice; valid: auto, "
+            f"language, symbolic, numeric or 'module:callable'"
         )
     env = recipe.env
     for key in ("action_frame", "action_transform"):

@@ -32,7 +32,8 @@ from torch import nn
 from torchrl_goalmap import keys
 from torchrl_goalmap.assets import DEMOS_DIR
 from torchrl_goalmap.envs import describe_task
-from torchrl_goalmap.errors import DemonstrationsError
+from torchrl_goalmap.errors import ConfigError, DemonstrationsError
+from torchrl_goalmap.imports import is_import_path, resolve
 from torchrl_goalmap.modules.language import (
     AXES,
     LEVELS,
@@ -42,6 +43,7 @@ from torchrl_goalmap.modules.language import (
 )
 
 SYMBOLIC, NUMERIC, LANGUAGE = "symbolic", "numeric", "language"
+CUSTOM = "custom"  # a user's encoder (instructions.encoder: module:callable)
 GOAL_BOX_MARGIN = 0.05  # m beyond the task's goal box that a demonstrated goal may lie
 DUPLICATE_TOLERANCE = 0.01  # m between two goals of one instruction
 MAX_DEMOS_BYTES = 16 << 20
@@ -59,8 +61,10 @@ class InstructionSet:
         codes: what the env exposes as ``instruction``: int64 vocabulary indices of shape
             ``(n, 1)`` for symbolic and language sets, float32 vectors ``(n, d)`` for numeric ones.
         goals: the demonstrated goals g*, float32 ``(n, goal_dim)``.
-        vocabulary: the distinct string instructions (symbolic and language sets).
-        language: the sentence featuriser (language sets only), shared by subsets.
+        vocabulary: the distinct instructions (symbolic, language and custom sets).
+        language: the sentence featuriser (language sets) or the user's encoder (custom sets:
+            a callable from a list of instructions to a float tensor ``(batch, dim)``), shared
+            by subsets.
     """
 
     kind: str
@@ -77,6 +81,8 @@ class InstructionSet:
     def embedding_dim(self) -> int:
         if self.kind == LANGUAGE:
             return AXES * LEVELS
+        if self.kind == CUSTOM:
+            return user_embeddings(self.language, self.vocabulary[:1]).shape[-1]
         return len(self.vocabulary) if self.kind == SYMBOLIC else self.codes.shape[-1]
 
     def code_of(self, instruction) -> torch.Tensor:
@@ -85,7 +91,9 @@ class InstructionSet:
         any sentences)."""
         if self.kind == LANGUAGE and not isinstance(instruction, str):
             raise DemonstrationsError(f"instruction {instruction!r} is not a sentence")
-        if self.kind in (SYMBOLIC, LANGUAGE):
+        if self.kind == CUSTOM:
+            instruction = _hashable(instruction)
+        if self.kind in (SYMBOLIC, LANGUAGE, CUSTOM):
             if instruction not in self.vocabulary:
                 raise DemonstrationsError(
                     f"unknown instruction {instruction!r}; known: {', '.join(map(repr, self.vocabulary))}"
@@ -110,6 +118,8 @@ class InstructionSet:
         planner's verdict."""
         if self.kind == LANGUAGE:
             return isinstance(instruction, str)
+        if self.kind == CUSTOM:  # the user's encoder reads any instruction as typed
+            return isinstance(instruction, (str, list, tuple))
         try:
             self.code_of(instruction)
         except DemonstrationsError:
@@ -123,6 +133,8 @@ class InstructionSet:
         vocabulary = self.vocabulary
         if self.kind == LANGUAGE:  # a non-sentence is left out here and refused by code_of
             vocabulary = tuple(dict.fromkeys(i for i in instructions if isinstance(i, str)))
+        if self.kind == CUSTOM:  # the new instructions themselves, for the user's encoder
+            vocabulary = tuple(dict.fromkeys(_hashable(i) for i in instructions))
         encoding = InstructionSet(self.kind, [], self.codes, self.goals, vocabulary, self.language)
         codes = torch.stack([encoding.code_of(i) for i in instructions])
         return InstructionSet(
@@ -144,6 +156,12 @@ class InstructionSet:
                 in_keys=[keys.INSTRUCTION],
                 out_keys=[keys.INSTRUCTION_EMBEDDING, keys.INSTRUCTION_KNOWN],
             )
+        if self.kind == CUSTOM:
+            return TensorDictModule(
+                EmbeddingLookup(user_embeddings(self.language, self.vocabulary)),
+                in_keys=[keys.INSTRUCTION],
+                out_keys=[keys.INSTRUCTION_EMBEDDING],
+            )
         if self.kind == SYMBOLIC:
             return TensorDictModule(
                 OneHotInstruction(len(self.vocabulary)),
@@ -153,6 +171,50 @@ class InstructionSet:
         return TensorDictModule(
             nn.Identity(), in_keys=[keys.INSTRUCTION], out_keys=[keys.INSTRUCTION_EMBEDDING]
         )
+
+
+def _hashable(instruction):
+    """An instruction as a vocabulary entry: a string, or a tuple of numbers."""
+    return tuple(instruction) if isinstance(instruction, list) else instruction
+
+
+def user_embeddings(encoder, instructions) -> torch.Tensor:
+    """``encoder`` (``instructions.encoder``) on ``instructions`` as typed (lists of numbers
+    as lists), checked: a float tensor ``(len(instructions), dim)``."""
+    typed = [list(i) if isinstance(i, tuple) else i for i in instructions]
+    name = getattr(encoder, "__qualname__", repr(encoder))
+    try:
+        out = encoder(typed)
+    except Exception as err:  # noqa: BLE001 - a user's encoder: any failure is this one line
+        raise ConfigError(
+            f"recipe key 'instructions.encoder': {name} fails on {typed[:2]!r}...: "
+            f"{type(err).__name__}: {err}"
+        ) from None
+    if not (isinstance(out, torch.Tensor) and out.is_floating_point() and out.ndim == 2):
+        raise ConfigError(
+            f"recipe key 'instructions.encoder': {name} returned "
+            f"{type(out).__name__ if not isinstance(out, torch.Tensor) else (out.dtype, tuple(out.shape))}; "
+            f"valid: a float tensor (batch, dim)"
+        )
+    if out.shape[0] != len(typed):
+        raise ConfigError(
+            f"recipe key 'instructions.encoder': {name} returned {out.shape[0]} rows for "
+            f"{len(typed)} instructions"
+        )
+    return out.detach().float()
+
+
+class EmbeddingLookup(nn.Module):
+    """Index ``(..., 1)`` into a fixed table of embeddings: the user encoder's output for the
+    set's instructions, computed once when the encoder module is built (the env carries an
+    instruction as its index: tensordicts hold tensors)."""
+
+    def __init__(self, table: torch.Tensor):
+        super().__init__()
+        self.register_buffer("table", table)
+
+    def forward(self, index: torch.Tensor) -> torch.Tensor:
+        return self.table[index.squeeze(-1).long()]
 
 
 class OneHotInstruction(nn.Module):
@@ -256,8 +318,13 @@ def load_demonstrations(
     ``numeric``, ``language``. A language set loads the spatial-language prior (``prior``: a
     file; the bundled one by default) and teaches it the demonstrations' sentences.
     """
-    if encoder not in ENCODERS:
-        raise DemonstrationsError(f"instruction encoder {encoder!r}; valid: {', '.join(ENCODERS)}")
+    user_encoder = None
+    if callable(encoder) or is_import_path(str(encoder)):
+        user_encoder = resolve(encoder, "instructions.encoder")[0]
+    elif encoder not in ENCODERS:
+        raise DemonstrationsError(
+            f"instruction encoder {encoder!r}; valid: {', '.join(ENCODERS)} or 'module:callable'"
+        )
     path = resolve_demos_path(path)
     instructions, goals, first_line = [], [], {}
     for lineno, line in _read_lines(path, "demonstrations"):
@@ -288,6 +355,11 @@ def load_demonstrations(
     if len(kinds) > 1:
         raise DemonstrationsError(f"{path}: mixes string and numeric instructions; use one kind")
     goals_t = torch.tensor(goals, dtype=torch.float32)
+    if user_encoder is not None:
+        vocabulary = tuple(dict.fromkeys(_hashable(i) for i in instructions))
+        user_embeddings(user_encoder, vocabulary)  # a wrong encoder is one line, here
+        codes = torch.tensor([[vocabulary.index(_hashable(i))] for i in instructions])
+        return InstructionSet(CUSTOM, instructions, codes, goals_t, vocabulary, user_encoder)
     found = next(iter(kinds))
     wanted = {"auto": found, LANGUAGE: SYMBOLIC}.get(encoder, encoder)
     if wanted != found:
