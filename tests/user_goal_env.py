@@ -41,7 +41,7 @@ class PointGoalEnv(gym.Env):
         self.position = self.np_random.uniform(-0.8, 0.8, self.dim)
         self.velocity = np.zeros(self.dim)
         self.goal = self.np_random.uniform(-0.8, 0.8, self.dim)
-        return self._obs(), {}
+        return self._obs(), {self.success_key: 0.0}  # a Python float at reset too
 
     def step(self, action):
         self.velocity = 0.1 * np.clip(np.asarray(action, dtype=np.float64), -1, 1)

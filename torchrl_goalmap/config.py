@@ -148,7 +148,7 @@ class CollectorConfig:
     )
     frames_per_batch: int = doc(
         100,
-        "Env steps collected per update cycle, over all workers and envs (a multiple of 50 x workers x envs_per_worker); async: of one worker (a multiple of 50 x envs_per_worker).",
+        "Env steps collected per update cycle, over all workers and envs: a whole number of episodes of each (Fetch: a multiple of 50 x workers x envs_per_worker; async: of one worker, 50 x envs_per_worker); any size for a task whose episodes end at the goal (one env).",
         ge=1,
     )
     total_frames: int = doc(5000, "Env steps of policy training.", ge=0)

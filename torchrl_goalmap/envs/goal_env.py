@@ -53,12 +53,17 @@ def as_task(task: TaskLike) -> GoalTask:
 
 class SuccessInfo(gym.Wrapper):
     """Writes the env's success flag (``info[success_key]``: a bool, a Python float or a numpy
-    scalar) as a float32 ``info["is_success"]``, as Fetch writes it, the one key the library reads; TorchRL's info
+    scalar; at reset and at every step) as a float32 ``info["is_success"]``, as Fetch writes it, the one key the library reads; TorchRL's info
     reader takes numpy scalars, not Python numbers."""
 
     def __init__(self, env: gym.Env, success_key: str):
         super().__init__(env)
         self.success_key = success_key
+
+    def reset(self, **kwargs):
+        obs, info = self.env.reset(**kwargs)
+        info[keys.SUCCESS] = np.float32(info.get(self.success_key, 0.0))
+        return obs, info
 
     def step(self, action):
         obs, reward, terminated, truncated, info = self.env.step(action)
