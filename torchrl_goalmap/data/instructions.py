@@ -20,6 +20,7 @@ One file holds one kind.
 
 from __future__ import annotations
 
+import functools
 import json
 import math
 from dataclasses import dataclass
@@ -82,7 +83,7 @@ class InstructionSet:
         if self.kind == LANGUAGE:
             return AXES * LEVELS
         if self.kind == CUSTOM:
-            return user_embeddings(self.language, self.vocabulary[:1]).shape[-1]
+            return self.custom_table.shape[-1]
         return len(self.vocabulary) if self.kind == SYMBOLIC else self.codes.shape[-1]
 
     def code_of(self, instruction) -> torch.Tensor:
@@ -146,6 +147,11 @@ class InstructionSet:
             self.language,
         )
 
+    @functools.cached_property
+    def custom_table(self) -> torch.Tensor:
+        """A custom set's embeddings: the user's encoder on its vocabulary, computed once."""
+        return user_embeddings(self.language, self.vocabulary)
+
     def make_encoder(self) -> TensorDictModule:
         """``instruction`` → ``instruction_embedding`` for this set's kind (language sets also
         write ``instruction_known``)."""
@@ -158,7 +164,7 @@ class InstructionSet:
             )
         if self.kind == CUSTOM:
             return TensorDictModule(
-                EmbeddingLookup(user_embeddings(self.language, self.vocabulary)),
+                EmbeddingLookup(self.custom_table),
                 in_keys=[keys.INSTRUCTION],
                 out_keys=[keys.INSTRUCTION_EMBEDDING],
             )
@@ -357,9 +363,10 @@ def load_demonstrations(
     goals_t = torch.tensor(goals, dtype=torch.float32)
     if user_encoder is not None:
         vocabulary = tuple(dict.fromkeys(_hashable(i) for i in instructions))
-        user_embeddings(user_encoder, vocabulary)  # a wrong encoder is one line, here
         codes = torch.tensor([[vocabulary.index(_hashable(i))] for i in instructions])
-        return InstructionSet(CUSTOM, instructions, codes, goals_t, vocabulary, user_encoder)
+        custom = InstructionSet(CUSTOM, instructions, codes, goals_t, vocabulary, user_encoder)
+        custom.custom_table  # noqa: B018 - a wrong encoder is one line, here, before any training
+        return custom
     found = next(iter(kinds))
     wanted = {"auto": found, LANGUAGE: SYMBOLIC}.get(encoder, encoder)
     if wanted != found:

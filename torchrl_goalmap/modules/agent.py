@@ -96,25 +96,17 @@ def make_agent(
     actor_fn, actor_path = resolve(actor, "policy.actor")
     critic_fn, critic_path = resolve(critic, "policy.critic")
     normalizer = GoalObsNormalizer(obs_dim, goal_dim)
-    pi = GoalConditionedActor(
-        env.action_spec,
-        obs_dim,
-        goal_dim,
-        normalizer,
-        num_cells,
-        net=None
-        if actor_fn is None
-        else user_net(actor_fn, "policy.actor", dims, obs_dim + goal_dim, action_dim),
+    actor_net = actor_fn and user_net(
+        actor_fn, "policy.actor", dims, obs_dim + goal_dim, action_dim
     )
+    pi = GoalConditionedActor(
+        env.action_spec, obs_dim, goal_dim, normalizer, num_cells, net=actor_net
+    )
+    # built after the actor, as the networks' initialisations draw from torch's generator
+    critic_in = obs_dim + goal_dim + action_dim
+    critic_net = critic_fn and user_net(critic_fn, "policy.critic", dims, critic_in, 1)
     q = GoalConditionedCritic(
-        env.action_spec,
-        obs_dim,
-        goal_dim,
-        normalizer,
-        num_cells,
-        net=None
-        if critic_fn is None
-        else user_net(critic_fn, "policy.critic", dims, obs_dim + goal_dim + action_dim, 1),
+        env.action_spec, obs_dim, goal_dim, normalizer, num_cells, net=critic_net
     )
     return GoalAgent(
         pi,

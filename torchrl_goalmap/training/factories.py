@@ -14,7 +14,7 @@ import copy
 from dataclasses import dataclass
 
 import torch
-from tensordict import TensorDictBase
+from tensordict import TensorDict, TensorDictBase
 from tensordict.nn import TensorDictSequential
 
 from torchrl_goalmap import keys
@@ -109,8 +109,6 @@ class Exploration:
 
     def sync(self, agent: GoalAgent) -> None:
         """After an update cycle: the snapshot's statistics, the CPU copy's weights."""
-        from tensordict import TensorDict
-
         self.snapshot.sync_from(agent.normalizer)
         if self.collect is not self.exploration:
             TensorDict.from_module(self.collect).data.update_(
