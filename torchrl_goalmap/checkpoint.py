@@ -11,8 +11,9 @@ from torchrl_goalmap.errors import CheckpointError
 
 POLICY_FORMAT = "torchrl_goalmap.policy/1"
 DISTANCE_FORMAT = "torchrl_goalmap.distance/3"
-# /2: one Adam for both networks, recipe sections split; earlier train states are refused.
-TRAIN_STATE_FORMAT = "torchrl_goalmap.train_state/2"
+# /3: the collector's, the evaluation env's and the process's random state, the metrics
+# files' lengths (an exact resume); earlier train states are refused.
+TRAIN_STATE_FORMAT = "torchrl_goalmap.train_state/3"
 
 
 def save(obj: dict, path: str | Path) -> None:

@@ -32,6 +32,7 @@ from torchrl_goalmap import keys
 from torchrl_goalmap.config import EnvConfig
 from torchrl_goalmap.envs.action_spaces import make_action_frame
 from torchrl_goalmap.envs.fetch import GraspedStart, JointReadout, goal_box_of, share_mujoco_model
+from torchrl_goalmap.envs.snapshot import ResumableEnv, ResumeState
 from torchrl_goalmap.envs.task import GoalTask, describe_task
 from torchrl_goalmap.seeding import seed_everything
 
@@ -72,16 +73,21 @@ class SuccessInfo(gym.Wrapper):
 
 
 def _make_gym(
-    task: TaskLike, render_mode: str | None = None, grasped_start: float = 0.0
+    task: TaskLike,
+    render_mode: str | None = None,
+    grasped_start: float = 0.0,
+    resumable: bool = True,
 ) -> gym.Env:
     """gymnasium's env for ``task``; a Fetch env's robot joints read by address
-    (:class:`JointReadout`)."""
+    (:class:`JointReadout`); outermost, the :class:`ResumableEnv` a checkpoint reads."""
     task = as_task(task)
     env = task.make_gym(render_mode)
     JointReadout.install(env)  # a no-op for other envs
     if not task.is_fetch:  # Fetch writes is_success as a numpy float already
         env = SuccessInfo(env, task.success_key)
-    return GraspedStart(env, grasped_start) if grasped_start else env  # < 0: its error
+    if grasped_start:
+        env = GraspedStart(env, grasped_start)  # < 0: its error
+    return ResumableEnv(env) if resumable else env
 
 
 def _make_instructed_gym(
@@ -93,7 +99,17 @@ def _make_instructed_gym(
     order: str,
 ) -> gym.Env:
     """:func:`_make_gym` in instruction mode (:class:`InstructedGoal`); picklable as a partial."""
-    return InstructedGoal(_make_gym(task, render_mode, grasped_start), codes, goals, order=order)
+    inner = _make_gym(task, render_mode, grasped_start, resumable=False)
+    return ResumableEnv(InstructedGoal(inner, codes, goals, order=order))
+
+
+def restart_cycle(env) -> None:
+    """The next reset of a TorchRL env in instruction mode (``instruction_order="cycle"``)
+    takes the first instruction again."""
+    layer = env.base_env._env
+    while not isinstance(layer, InstructedGoal):
+        layer = layer.env
+    layer.restart_cycle()
 
 
 def goal_box(task: TaskLike) -> tuple[torch.Tensor, torch.Tensor]:
@@ -134,6 +150,13 @@ class InstructedGoal(gym.Wrapper):
     def restart_cycle(self) -> None:
         """The next reset takes the first instruction again (``order="cycle"``)."""
         self._next = 0
+
+    def resume_state(self) -> dict[str, torch.Tensor]:
+        """The cycle's position (its random stream is found as any generator is)."""
+        return {"next": torch.tensor(self._next)}
+
+    def load_resume_state(self, state: dict[str, torch.Tensor]) -> None:
+        self._next = int(state["next"])
 
     def reset(self, *, seed=None, options=None):
         if seed is not None:
@@ -176,6 +199,7 @@ def make_env(
     num_envs: int = 1,
     grasped_start: float = 0.0,
     share_model: bool = True,
+    own_process: bool = False,
 ) -> TransformedEnv:
     """A goal task as TorchRL sees it.
 
@@ -236,6 +260,7 @@ def make_env(
     frame = make_action_frame(action_frame)
     if frame is not None:
         env.append_transform(frame)
+    env.append_transform(ResumeState(process_rng=own_process))
     if seed is not None:
         env.set_seed(seed)
     env.goal_task = task  # what episodes run to and evaluations read: its length, its goals
@@ -259,4 +284,4 @@ def make_worker_env(task: TaskLike, *, seed: int, **kwargs) -> TransformedEnv:
     own stream and the same in every run (a fresh process otherwise starts torch's default
     seed, and every worker would draw the same noise)."""
     seed_everything(seed)
-    return make_env(task, seed=seed, **kwargs)
+    return make_env(task, seed=seed, own_process=True, **kwargs)

@@ -54,6 +54,7 @@ from torchrl_goalmap.training.factories import (
     make_training_envs,
     reward_range,
 )
+from torchrl_goalmap.training import resume as resume_state
 from torchrl_goalmap.training.optim import adam_implementation
 
 __all__ = ["DDPGUpdater", "PolicyResult", "UpdateInfo", "instruction_keys", "train_policy"]
@@ -186,6 +187,8 @@ def save_train_state(run_dir: Path, agent: GoalAgent, updater: DDPGUpdater, buff
     aside, the new one into its place, and the old one removed. A stop at any moment leaves a
     whole checkpoint — ``checkpoint/`` or, between the two renames, ``checkpoint.old/`` — whose
     state, buffer, normaliser and progress agree (:func:`checkpoint_dir` finds it).
+    ``progress``: the loop's counters and what the next step depends on (the collector's and
+    the evaluation env's state, this process's generators, the metrics files' lengths).
     """
     run_dir = Path(run_dir)
     new = run_dir / f"{CHECKPOINT_DIR}.new-{os.getpid()}"
@@ -197,7 +200,6 @@ def save_train_state(run_dir: Path, agent: GoalAgent, updater: DDPGUpdater, buff
             "format": checkpoint.TRAIN_STATE_FORMAT,
             "updater": updater.state_dict(),
             "normalizer": agent.normalizer.state_dict(),
-            "torch_rng": torch.get_rng_state(),
             **progress,
         },
         new / TRAIN_STATE_FILE,
@@ -220,14 +222,14 @@ def checkpoint_dir(run_dir: Path) -> Path | None:
 
 
 def load_train_state(path: Path, agent: GoalAgent, updater: DDPGUpdater, buffer) -> dict:
-    """Restores a checkpoint directory of :func:`save_train_state`; every file is read with
+    """Restores updater, normaliser and buffer from a checkpoint directory of
+    :func:`save_train_state` and returns the rest of its state; every file is read with
     ``weights_only=True``."""
     state = checkpoint.load(path / TRAIN_STATE_FILE, checkpoint.TRAIN_STATE_FORMAT)
     updater.load_state_dict(state["updater"])
     agent.normalizer.load_state_dict(state["normalizer"])
     load_buffer(buffer, path / BUFFER_FILE)
-    torch.set_rng_state(state["torch_rng"])
-    return {k: state[k] for k in ("env_steps", "train_s", "next_eval", "evals")}
+    return {k: v for k, v in state.items() if k not in ("format", "updater", "normalizer")}
 
 
 @dataclass
@@ -298,6 +300,7 @@ def train_policy(
     found = checkpoint_dir(run_dir) if run_dir is not None and resume else None
     if found is not None:
         state = load_train_state(found, agent, updater, buffer)
+        parts.sync(agent)  # the collection policy acts with the restored statistics
     elif resume and run_dir is not None:
         print(
             f"goalmap: no checkpoint in {str(run_dir)!r} yet; training starts from 0 env steps",
@@ -306,6 +309,7 @@ def train_policy(
     evals: list[dict] = state["evals"]
     env_steps, next_eval = state["env_steps"], state["next_eval"]
     remaining = ccfg.total_frames - env_steps
+    exact = found is not None and bool(state.get("collector"))
     collector = (
         make_collector(
             env,
@@ -313,7 +317,7 @@ def train_policy(
             seeds.collector(env_steps),
             parts.collect,
             ccfg,
-            remaining,
+            ccfg.total_frames if exact else remaining,  # an exact resume restores its count
             action_frame=recipe.env.action_frame,
             grasped_start=recipe.policy.grasped_start,
             **method.mode,
@@ -321,6 +325,12 @@ def train_policy(
         if remaining > 0
         else None
     )
+    if found is not None:
+        if collector is not None:
+            resume_state.restore_collector(collector, state)
+        if run_dir is not None and "metrics" in state:
+            resume_state.rewind_metrics(run_dir, state["metrics"])
+        print(resume_message(found, env_steps, state, recipe, logger), file=sys.stderr)
     logger = logger if logger is not None else make_logger(recipe.logger, run_dir)
     bar = tqdm(
         total=ccfg.total_frames,
@@ -358,10 +368,13 @@ def train_policy(
                 train_s=clock.train_s(),
                 next_eval=next_eval,
                 evals=evals,
+                **resume_state.take(collector, ccfg, eval_env, run_dir),
             )
 
     every = recipe.checkpoint.every_frames if run_dir is not None else 0
     next_checkpoint = env_steps + every
+    if found is not None:
+        resume_state.restore(eval_env, state)  # last: nothing built after it may draw
     with _StopRequests() as stop:
         for batch in collector if collector is not None else ():
             batch = batch.reshape(-1).to(device)  # worker by worker: episodes stay contiguous
@@ -386,12 +399,12 @@ def train_policy(
                 next_checkpoint += every
             if stop.signum is not None:
                 break
+    if stop.signum is not None and run_dir is not None:
+        save_checkpoint()  # before the collector shuts down: its workers' state goes in too
     if collector is not None:
         shutdown_collector(collector)
     if stop.signum is not None:
         bar.close()
-        if run_dir is not None:
-            save_checkpoint()
         env.close()
         eval_env.close()
         raise TrainingStopped(stop.signum, env_steps, run_dir is not None)
@@ -403,6 +416,19 @@ def train_policy(
     env.close()
     eval_env.close()
     return PolicyResult(agent, env_steps, clock.train_s(), evals)
+
+
+def resume_message(found: Path, env_steps: int, state: dict, recipe: Recipe, logger) -> str:
+    """One line: where the run resumes, and whether it goes on to the bit."""
+    backend = recipe.logger.backend if logger is None else None
+    why = [state["inexact"]] if state.get("inexact") else []
+    why += resume_state.limits(recipe.collector, backend)
+    if not state.get("collector") and not why:
+        why.append("the checkpoint holds no collector state")
+    head = f"goalmap: resuming from {str(found)!r} at {env_steps} env steps"
+    if why:
+        return f"{head}; not to the bit: {'; '.join(dict.fromkeys(why))}"
+    return f"{head}, to the bit (as if never stopped)"
 
 
 def log_cycle(logger, batch: TensorDictBase, out: dict, env_steps: int) -> None:

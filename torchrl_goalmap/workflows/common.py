@@ -20,6 +20,7 @@ from torchrl_goalmap.data.instructions import InstructionSet
 from torchrl_goalmap.device import resolve_device
 from torchrl_goalmap.envs import goal_box, make_env
 from torchrl_goalmap.envs.action_spaces import hold_action
+from torchrl_goalmap.envs.goal_env import restart_cycle
 from torchrl_goalmap.errors import ConfigError
 from torchrl_goalmap.modules.agent import load_policy
 from torchrl_goalmap.modules.distance_head import DistanceHead
@@ -161,7 +162,7 @@ def evaluate_instructions(
         instructions.make_encoder(), planner, agent.actor, hold_action=still
     )
     rollouts: list = []
-    gym_env.restart_cycle()  # instruction i in episode i: building the env reset it once
+    restart_cycle(env)  # instruction i in episode i: building the env reset it once
     for _ in range(episodes):  # one at a time: the render callback knows the episode
         rollouts.extend(
             run_episodes(env, pipeline, 1, callback=render if render_episodes else None)
@@ -187,7 +188,7 @@ def evaluate_instructions(
     result["per_instruction"] = rows
     if oracle:
         oracle_env = make_env(task, seed=seed, **env_kwargs)
-        oracle_env.base_env._env.restart_cycle()
+        restart_cycle(oracle_env)
         given = run_episodes(oracle_env, oracle_pipeline(agent.actor), episodes)
         oracle_env.close()
         result["oracle_success_rate"] = episode_metrics(given)["success_rate"]
