@@ -252,6 +252,7 @@ def make_env(
     env = TransformedEnv(
         base,
         Compose(
+            ResumeState(process_rng=own_process),
             DoubleToFloat(),
             RenameTransform(in_keys=[DESIRED_GOAL], out_keys=[goal_out], create_copy=False),
             InitTracker(),
@@ -260,7 +261,6 @@ def make_env(
     frame = make_action_frame(action_frame)
     if frame is not None:
         env.append_transform(frame)
-    env.append_transform(ResumeState(process_rng=own_process))
     if seed is not None:
         env.set_seed(seed)
     env.goal_task = task  # what episodes run to and evaluations read: its length, its goals

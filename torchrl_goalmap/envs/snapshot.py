@@ -180,7 +180,9 @@ def load_env_state(env: gym.Env, state: dict[str, torch.Tensor]) -> None:
             mujoco.mj_setState(model, data, saved, spec)
         else:
             prefix = f"own/{key}/"
-            obj.load_resume_state({k[len(prefix) :]: v for k, v in state.items() if k.startswith(prefix)})
+            obj.load_resume_state(
+                {k[len(prefix) :]: v for k, v in state.items() if k.startswith(prefix)}
+            )
 
 
 class ResumableEnv(gym.Wrapper):

@@ -54,8 +54,14 @@ from torchrl_goalmap.training.factories import (
     make_training_envs,
     reward_range,
 )
-from torchrl_goalmap.training import resume as resume_state
 from torchrl_goalmap.training.optim import adam_implementation
+from torchrl_goalmap.training.resume import (
+    limits,
+    restore_collector,
+    restore_resume_state,
+    rewind_metrics,
+    take_resume_state,
+)
 
 __all__ = ["DDPGUpdater", "PolicyResult", "UpdateInfo", "instruction_keys", "train_policy"]
 
@@ -327,9 +333,9 @@ def train_policy(
     )
     if found is not None:
         if collector is not None:
-            resume_state.restore_collector(collector, state)
+            restore_collector(collector, state)
         if run_dir is not None and "metrics" in state:
-            resume_state.rewind_metrics(run_dir, state["metrics"])
+            rewind_metrics(run_dir, state["metrics"])
         print(resume_message(found, env_steps, state, recipe, logger), file=sys.stderr)
     logger = logger if logger is not None else make_logger(recipe.logger, run_dir)
     bar = tqdm(
@@ -368,13 +374,13 @@ def train_policy(
                 train_s=clock.train_s(),
                 next_eval=next_eval,
                 evals=evals,
-                **resume_state.take(collector, ccfg, eval_env, run_dir),
+                **take_resume_state(collector, ccfg, eval_env, run_dir),
             )
 
     every = recipe.checkpoint.every_frames if run_dir is not None else 0
     next_checkpoint = env_steps + every
     if found is not None:
-        resume_state.restore(eval_env, state)  # last: nothing built after it may draw
+        restore_resume_state(eval_env, state)  # last: nothing built after it may draw
     with _StopRequests() as stop:
         for batch in collector if collector is not None else ():
             batch = batch.reshape(-1).to(device)  # worker by worker: episodes stay contiguous
@@ -422,7 +428,7 @@ def resume_message(found: Path, env_steps: int, state: dict, recipe: Recipe, log
     """One line: where the run resumes, and whether it goes on to the bit."""
     backend = recipe.logger.backend if logger is None else None
     why = [state["inexact"]] if state.get("inexact") else []
-    why += resume_state.limits(recipe.collector, backend)
+    why += limits(recipe.collector, backend)
     if not state.get("collector") and not why:
         why.append("the checkpoint holds no collector state")
     head = f"goalmap: resuming from {str(found)!r} at {env_steps} env steps"

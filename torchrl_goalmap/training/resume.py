@@ -6,7 +6,7 @@ update depend on: each collector env's state before its latest reset and each co
 process's generators (``collector.state_dict()``, through :class:`~..envs.snapshot.ResumeState`),
 the evaluation env's state, this process's generators (exploration noise in a one-process
 collector, replay sampling, HER's goal draws), and how far each metrics file has been written.
-:func:`take` gathers them; :func:`restore` puts them back once the parts are rebuilt.
+:func:`take_resume_state` gathers them; :func:`restore_resume_state` puts them back once the parts are rebuilt.
 
 What cannot be put back to the bit is named, once, in the resume message (:func:`limits`):
 asynchronous or Ray collection (what a worker collects depends on timing), an episode in
@@ -83,8 +83,8 @@ def rewind_metrics(run_dir: Path, lengths: dict[str, int]) -> None:
                 f.truncate(size)
 
 
-def take(collector, cfg: CollectorConfig, eval_env, run_dir: Path) -> dict:
-    """Everything :func:`restore` needs, as tensors and plain values."""
+def take_resume_state(collector, cfg: CollectorConfig, eval_env, run_dir: Path) -> dict:
+    """Everything :func:`restore_resume_state` needs, as tensors and plain values."""
     state, why = collector_state(collector, cfg)
     return {
         "collector": state,
@@ -106,7 +106,7 @@ def restore_collector(collector, state: dict) -> bool:
     return True
 
 
-def restore(eval_env, state: dict) -> None:
+def restore_resume_state(eval_env, state: dict) -> None:
     """The evaluation env's state (applied at its next reset) and this process's generators:
     the last step before the loop goes on, once every part is rebuilt."""
     if state.get("eval_env"):
