@@ -24,7 +24,7 @@ import sys
 import time
 from pathlib import Path
 
-from torchrl_goalmap.errors import GoalmapError, TrainingStopped
+from torchrl_goalmap.errors import ConfigError, GoalmapError, TrainingStopped
 from torchrl_goalmap.record import write_result
 
 COMMANDS = ("train-policy", "train-distance", "evaluate", "run")
@@ -63,6 +63,11 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("overrides", nargs="*", help="section.key=value overrides")
     p.add_argument(
         "--out", default=None, help="run directory (default: runs/<recipe>-baseline-<time>)"
+    )
+    p.add_argument(
+        "--resume",
+        action="store_true",
+        help="baseline.kind=rl: continue training from the run directory's last checkpoint",
     )
     p = sub.add_parser("adapt", help="retrain only the distance head on new demonstrations")
     p.add_argument("recipe")
@@ -176,9 +181,14 @@ def _main(argv) -> int:
         from torchrl_goalmap.workflows.run import prepare_run_dir
 
         recipe = load_recipe(args.recipe, args.overrides)
+        if args.resume and recipe.baseline.kind != "rl":
+            raise ConfigError(
+                f"--resume with baseline.kind={recipe.baseline.kind}: behaviour cloning trains "
+                "in one go, without checkpoints; valid with baseline.kind=rl"
+            )
         load_instructions(recipe)  # the demonstrations are checked before any training
         run_dir = prepare_run_dir(recipe, args.out or _default_out(args.recipe + "-baseline"))
-        s = run_baseline(recipe, run_dir)
+        s = run_baseline(recipe, run_dir, resume=args.resume)
         oracle = s["oracle_success_rate"]
         print(
             f"{s['task']}: {s['baseline']} baseline success {s['success_rate']:.3f}"

@@ -178,12 +178,14 @@ class InstructedGoal(gym.Wrapper):
                 pass
         obs[DESIRED_GOAL] = goal.copy()
         self._code = self._codes[index]
-        obs[keys.INSTRUCTION] = self._code
+        # a copy each time: TorchRL may share an observation's memory, and a tensordict zeroed
+        # in place (a collector's reset) would otherwise zero a row of the instruction table
+        obs[keys.INSTRUCTION] = self._code.copy()
         return obs, info
 
     def step(self, action):
         obs, reward, terminated, truncated, info = self.env.step(action)
-        obs[keys.INSTRUCTION] = self._code
+        obs[keys.INSTRUCTION] = self._code.copy()
         return obs, reward, terminated, truncated, info
 
 

@@ -378,7 +378,9 @@ def train_policy(
             )
 
     every = recipe.checkpoint.every_frames if run_dir is not None else 0
-    next_checkpoint = env_steps + every
+    next_checkpoint = (
+        (env_steps // every + 1) * every if every else 0
+    )  # a resume keeps the schedule
     if found is not None:
         restore_resume_state(eval_env, state)  # last: nothing built after it may draw
     with _StopRequests() as stop:

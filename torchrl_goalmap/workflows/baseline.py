@@ -28,14 +28,20 @@ from torchrl_goalmap.training.bc import evaluate_instruction_policy, record_expe
 from torchrl_goalmap.training.policy import train_policy
 
 
-def run_baseline(recipe: Recipe, run_dir: Path | None, *, progress: bool = True) -> dict:
+def run_baseline(
+    recipe: Recipe, run_dir: Path | None, *, progress: bool = True, resume: bool = False
+) -> dict:
+    """Trains and evaluates ``recipe.baseline.kind``; ``resume``: the RL baseline goes on from
+    ``run_dir``'s last checkpoint (behaviour cloning trains in one go, without checkpoints)."""
     seed_everything(recipe.seed)
     instructions = load_instructions(recipe)
     kind = recipe.baseline.kind
     start = time.perf_counter()
     figures: dict = {}
     if kind == "rl":
-        result = train_policy(recipe, run_dir, instructions=instructions, progress=progress)
+        result = train_policy(
+            recipe, run_dir, instructions=instructions, progress=progress, resume=resume
+        )
         policy = TensorDictSequential(instructions.make_encoder(), result.agent.actor)
         env_steps, oracle, wall = result.env_steps, None, result.wall_time_s
         figures["curve"] = result.evals
