@@ -345,7 +345,7 @@ class EvaluationConfig:
 class CheckpointConfig:
     every_frames: int = doc(
         50_000,
-        "Save the whole training state (buffer included) every this many env steps, for resuming; 0: never.",
+        "Save the whole training state (buffer included) every this many env steps, for resuming; 0: never. A resume continues to the bit (every random stream, each env's pending reset, the metrics files cut back), except with collector.kind=async, collector.backend=ray, an episode in progress at the checkpoint, or a logger other than csv; the resume message says which.",
         ge=0,
     )
 
