@@ -2,7 +2,8 @@
 off — for several source trees of this library, side by side in one run.
 
     python benchmarks/training_speed.py --tree before=/path/to/checkout --tree after=. \
-        [--recipe recipes/fetch_push.yaml] [--frames 4000] [--rounds 3] [--out-name NAME]
+        [--recipe recipes/fetch_push.yaml] [--frames 4000] [--rounds 3] [--out-name NAME] \
+        [--run-dir] [key=value ...]
 
 Each tree is a checkout of torchrl_goalmap (a ``git worktree`` of an older commit, say); each
 run is a fresh process that imports the package from its tree, so one tree's code never sees
@@ -10,6 +11,10 @@ another's. Rounds interleave the trees (every other round in reverse order), so 
 machine's drift hits them alike; each tree's figure is the median over rounds, and each ratio
 to the first tree is the median of the per-round ratios. This is the measure the library's
 rule for keeping a speed-up is stated in: a fast path stays only where it moves this figure.
+
+``--run-dir``: each run trains into a temporary run directory, as ``goalmap train-policy --out``
+does (metrics CSVs, checkpoints every ``checkpoint.every_frames`` given as an override), and the
+clock is the wall clock between evaluations, checkpoints included: the cost of checkpointing.
 
 Writes benchmarks/results/training_speed.json (or ``--out-name``) and its PNG.
 """
@@ -40,6 +45,24 @@ from torchrl_goalmap.training.policy import train_policy
 if __name__ == "__main__":
     result = train_policy(load_recipe(sys.argv[1], sys.argv[2:]), progress=False)
     print(json.dumps([(e["env_steps"], e["wall_s"]) for e in result.evals]))
+"""
+
+# the same in a temporary run directory; the clock: wall time since the start at each
+# evaluation, so that checkpoints (which the training clock leaves out) count
+_RUN_IN_DIR = """
+import json, sys, tempfile, time
+from torchrl_goalmap.config import load_recipe
+from torchrl_goalmap.training.policy import train_policy
+if __name__ == "__main__":
+    start, clock = time.perf_counter(), []
+    with tempfile.TemporaryDirectory() as run_dir:
+        train_policy(
+            load_recipe(sys.argv[1], sys.argv[2:]),
+            run_dir,
+            progress=False,
+            on_eval=lambda e: clock.append((e["env_steps"], time.perf_counter() - start)),
+        )
+    print(json.dumps(clock))
 """
 
 
@@ -111,6 +134,11 @@ def main(argv=None) -> int:
     )
     parser.add_argument("--rounds", type=int, default=3)
     parser.add_argument("--out-name", default="training_speed")
+    parser.add_argument(
+        "--run-dir",
+        action="store_true",
+        help="train into a run directory and time checkpoints too (see the module's doc)",
+    )
     parser.add_argument("overrides", nargs="*", help="recipe overrides, key=value")
     args = parser.parse_args(argv)
     trees = {}
@@ -132,7 +160,14 @@ def main(argv=None) -> int:
         order = list(trees) if i % 2 == 0 else list(trees)[::-1]
         rounds.append(
             {
-                n: run_tree(trees[n], recipe, args.frames, args.warmup_frames, args.overrides)
+                n: run_tree(
+                    trees[n],
+                    recipe,
+                    args.frames,
+                    args.warmup_frames,
+                    args.overrides,
+                    script=_RUN_IN_DIR if args.run_dir else _RUN,
+                )
                 for n in order
             }
         )
@@ -147,6 +182,7 @@ def main(argv=None) -> int:
         "frames": args.frames,
         "warmup_frames": args.warmup_frames,
         "overrides": args.overrides,
+        "clock": "wall, checkpoints included" if args.run_dir else "training (no run directory)",
         "trees": {n: {"path": str(p), "commit": commit(p)} for n, p in trees.items()},
         "machine_cpu": cpu_model(),
         "steps_per_s": {n: statistics.median(r[n]["steps_per_s"] for r in rounds) for n in trees},
