@@ -1,9 +1,11 @@
 """Runs the goalmap CLI and SIGKILLs its whole process group (collector workers included, as a
 preempted job dies) at a chosen moment, given as ``GOALMAP_TEST_KILL``:
 
-- ``update:N``: at the N-th gradient update of this process (in the middle of an update cycle);
-- ``checkpoint:N``: halfway through writing the N-th checkpoint of this process (its buffer
-  file written, its state file not).
+- ``update:N``: at the N-th optimiser step of this process (DDPG: in the middle of an update
+  cycle; behaviour cloning: between two steps);
+- ``checkpoint:N``: halfway through writing the N-th checkpoint of this process (policy
+  training: its buffer file written, its state file not; behaviour cloning: its state written
+  to the temporary file, not yet switched in).
 
 Without the variable it is the plain CLI.
 """
@@ -11,6 +13,7 @@ Without the variable it is the plain CLI.
 import os
 import signal
 import sys
+from pathlib import Path
 
 
 def _die():
@@ -18,22 +21,26 @@ def _die():
 
 
 def _arm(where: str, n: int) -> None:
+    import torch
+
+    from torchrl_goalmap import checkpoint
+    from torchrl_goalmap.run_files import BC_STATE_FILE
     from torchrl_goalmap.training import policy
 
     count = 0
     if where == "update":
-        update = policy.DDPGUpdater.update
+        step = torch.optim.Adam.step
 
-        def counted_update(self, batch):
+        def counted_step(self, *args, **kwargs):
             nonlocal count
             count += 1
             if count == n:
                 _die()
-            return update(self, batch)
+            return step(self, *args, **kwargs)
 
-        policy.DDPGUpdater.update = counted_update
+        torch.optim.Adam.step = counted_step
     elif where == "checkpoint":
-        save_buffer = policy.save_buffer
+        save_buffer, save = policy.save_buffer, checkpoint.save
 
         def dies_midway(buffer, path):
             nonlocal count
@@ -42,7 +49,17 @@ def _arm(where: str, n: int) -> None:
             if count == n:
                 _die()
 
-        policy.save_buffer = dies_midway
+        def bc_dies_midway(obj, path):
+            nonlocal count
+            if Path(path).name != BC_STATE_FILE:
+                return save(obj, path)
+            count += 1
+            if count == n:
+                torch.save(obj, Path(path).with_suffix(".pt.tmp"))
+                _die()
+            return save(obj, path)
+
+        policy.save_buffer, checkpoint.save = dies_midway, bc_dies_midway
     else:
         raise SystemExit(f"GOALMAP_TEST_KILL={where}:{n}; valid: update:N, checkpoint:N")
 

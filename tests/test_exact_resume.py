@@ -9,6 +9,7 @@ of an update cycle, halfway through writing a checkpoint, and at whatever moment
 in once a later checkpoint exists. SIGTERM and SIGINT stop at the end of a cycle.
 """
 
+import json
 import os
 import signal
 import subprocess
@@ -20,7 +21,14 @@ import pytest
 import torch
 
 from torchrl_goalmap import checkpoint
-from torchrl_goalmap.run_files import BUFFER_FILE, CHECKPOINT_DIR, POLICY_FILE, TRAIN_STATE_FILE
+from torchrl_goalmap.run_files import (
+    BC_STATE_FILE,
+    BUFFER_FILE,
+    CHECKPOINT_DIR,
+    POLICY_FILE,
+    SUMMARY_FILE,
+    TRAIN_STATE_FILE,
+)
 
 pytestmark = pytest.mark.slow
 
@@ -45,6 +53,14 @@ CONFIGS = {
     "policy-1-worker": ["train-policy", "collector.workers=1"],
     "policy-2-workers": ["train-policy", "collector.workers=2"],
     "rl-baseline-1-worker": ["baseline", "baseline.kind=rl", "collector.workers=1"],
+    "bc-baseline": [
+        "baseline",
+        "baseline.kind=bc",
+        "baseline.bc_pairs=500",
+        "baseline.bc_steps=2400",
+        "baseline.bc_checkpoint_every=400",
+        "baseline.bc_batch_size=64",
+    ],
 }
 
 
@@ -149,7 +165,7 @@ def _reference(config: str, tmp_path_factory) -> dict:
     return _REFERENCE[config]
 
 
-@pytest.mark.parametrize("config", list(CONFIGS))
+@pytest.mark.parametrize("config", [c for c in CONFIGS if c != "bc-baseline"])
 def test_sigkilled_three_times_and_resumed_is_the_run_never_stopped(
     config, tmp_path, tmp_path_factory
 ):
@@ -189,3 +205,45 @@ def test_sigterm_then_sigint_and_resumed_is_the_run_never_stopped(
     code, err = _finish(_start(config, out, resume=True))
     assert code == 0, err
     _assert_same(_result(out), _reference(config, tmp_path_factory))
+
+
+def _bc_step(out: Path) -> int:
+    try:
+        return checkpoint.read(out / CHECKPOINT_DIR / BC_STATE_FILE)["step"]
+    except Exception:  # noqa: BLE001 - not there yet
+        return -1
+
+
+def _bc_result(out: Path) -> dict:
+    summary = json.loads((out / SUMMARY_FILE).read_text())
+    state = checkpoint.read(out / CHECKPOINT_DIR / BC_STATE_FILE)
+    parts = {"summary": summary, **{k: state[k] for k in ("actor", "normalizer", "optim", "loss")}}
+    return {"tensors": dict(_flat(parts)), "metrics": {}}
+
+
+def test_behaviour_cloning_killed_three_times_and_resumed_is_the_run_never_stopped(tmp_path):
+    ref = tmp_path / "never-stopped"
+    code, err = _finish(_start("bc-baseline", ref, resume=False))
+    assert code == 0, err
+    out = tmp_path / "killed"
+    code, err = _finish(_start("bc-baseline", out, resume=False, kill="update:700"))
+    assert code == -signal.SIGKILL and _bc_step(out) == 400, err
+    code, err = _finish(_start("bc-baseline", out, resume=True, kill="checkpoint:2"))
+    assert code == -signal.SIGKILL and _bc_step(out) == 800, err  # 1200 died being written
+    proc = _start("bc-baseline", out, resume=True)
+    deadline = time.monotonic() + 300
+    while _bc_step(out) <= 1200:
+        assert proc.poll() is None and time.monotonic() < deadline, proc.communicate()
+        time.sleep(0.02)
+    os.killpg(proc.pid, signal.SIGKILL)
+    proc.wait()
+    proc = _start("bc-baseline", out, resume=True)
+    while _bc_step(out) <= 1600 and proc.poll() is None:
+        time.sleep(0.02)
+    proc.send_signal(signal.SIGTERM)  # the fourth stop: at the end of a step, state saved
+    code, err = _finish(proc)
+    assert code in (0, 143), err
+    if code == 143:
+        code, err = _finish(_start("bc-baseline", out, resume=True))
+    assert code == 0, err
+    _assert_same(_bc_result(out), _bc_result(ref))

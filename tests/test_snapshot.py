@@ -19,7 +19,11 @@ from torchrl_goalmap.envs.snapshot import (
 from torchrl_goalmap.errors import CheckpointError
 
 ROOT = Path(__file__).parents[1]
-USER_TASK = ["env.task=UserPoint2d-v0", "env.gym_packages=[user_goal_env]", "env.success_key=success"]
+USER_TASK = [
+    "env.task=UserPoint2d-v0",
+    "env.gym_packages=[user_goal_env]",
+    "env.success_key=success",
+]
 
 
 def _env(which: str, seed: int):

@@ -14,6 +14,7 @@ DISTANCE_FORMAT = "torchrl_goalmap.distance/3"
 # /3: the collector's, the evaluation env's and the process's random state, the metrics
 # files' lengths (an exact resume); earlier train states are refused.
 TRAIN_STATE_FORMAT = "torchrl_goalmap.train_state/3"
+BC_STATE_FORMAT = "torchrl_goalmap.bc_state/1"
 
 
 def save(obj: dict, path: str | Path) -> None:

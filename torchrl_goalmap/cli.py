@@ -24,7 +24,7 @@ import sys
 import time
 from pathlib import Path
 
-from torchrl_goalmap.errors import ConfigError, GoalmapError, TrainingStopped
+from torchrl_goalmap.errors import GoalmapError, TrainingStopped
 from torchrl_goalmap.record import write_result
 
 COMMANDS = ("train-policy", "train-distance", "evaluate", "run")
@@ -67,7 +67,7 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument(
         "--resume",
         action="store_true",
-        help="baseline.kind=rl: continue training from the run directory's last checkpoint",
+        help="continue training from the run directory's last checkpoint",
     )
     p = sub.add_parser("adapt", help="retrain only the distance head on new demonstrations")
     p.add_argument("recipe")
@@ -181,11 +181,6 @@ def _main(argv) -> int:
         from torchrl_goalmap.workflows.run import prepare_run_dir
 
         recipe = load_recipe(args.recipe, args.overrides)
-        if args.resume and recipe.baseline.kind != "rl":
-            raise ConfigError(
-                f"--resume with baseline.kind={recipe.baseline.kind}: behaviour cloning trains "
-                "in one go, without checkpoints; valid with baseline.kind=rl"
-            )
         load_instructions(recipe)  # the demonstrations are checked before any training
         run_dir = prepare_run_dir(recipe, args.out or _default_out(args.recipe + "-baseline"))
         s = run_baseline(recipe, run_dir, resume=args.resume)
@@ -321,7 +316,7 @@ def main(argv=None) -> int:
         saved = "checkpoint written" if stop.checkpointed else "no run directory, nothing saved"
         resume = f"; resume with: goalmap {where}" + ("" if "--resume" in where else " --resume")
         print(
-            f"goalmap: stopped by signal {stop.signum} at {stop.env_steps} env steps, {saved}"
+            f"goalmap: stopped by signal {stop.signum} at {stop.at}, {saved}"
             + (resume if stop.checkpointed else ""),
             file=sys.stderr,
         )

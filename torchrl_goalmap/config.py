@@ -366,6 +366,11 @@ class BaselineConfig:
     bc_steps: int = doc(5000, "bc: gradient steps.", ge=1)
     bc_batch_size: int = doc(256, "bc: batch of pairs per step (at most the dataset).", ge=1)
     bc_lr: float = doc(1e-3, "bc: Adam learning rate.", gt=0.0)
+    bc_checkpoint_every: int = doc(
+        1000,
+        "bc: save the clone's training state (weights, normaliser, optimiser, generators) every this many steps into the run directory, for goalmap baseline --resume, which goes on to the bit; 0: never.",
+        ge=0,
+    )
 
 
 @dataclass

@@ -25,6 +25,7 @@ class TrainingStopped(Exception):
     """Training was asked to stop (SIGINT, SIGTERM) and stopped at the end of an update cycle,
     its checkpoint written. Not bad input: the CLI exits with 128 + the signal's number."""
 
-    def __init__(self, signum: int, env_steps: int, checkpointed: bool):
-        super().__init__(f"stopped by signal {signum} at {env_steps} env steps")
+    def __init__(self, signum: int, env_steps: int, checkpointed: bool, at: str | None = None):
+        self.at = at or f"{env_steps} env steps"  # where training stood
+        super().__init__(f"stopped by signal {signum} at {self.at}")
         self.signum, self.env_steps, self.checkpointed = signum, env_steps, checkpointed

@@ -19,6 +19,7 @@ GOAL_PAIRS_FILE = "goal_pairs.pt"
 CHECKPOINT_DIR = "checkpoint"
 TRAIN_STATE_FILE = "train_state.pt"  # inside CHECKPOINT_DIR
 BUFFER_FILE = "replay_buffer.pt"  # inside CHECKPOINT_DIR
+BC_STATE_FILE = "bc_state.pt"  # inside CHECKPOINT_DIR: behaviour cloning's training state
 DISTANCE_FILE = "distance_head.pt"
 STAGES_FILE = "stages.json"
 SUMMARY_FILE = "summary.json"

@@ -11,8 +11,10 @@ and action bounds), its normaliser fitted once on the dataset.
 from __future__ import annotations
 
 import math
+import sys
 import time
 from dataclasses import dataclass
+from pathlib import Path
 
 import torch
 from tensordict import TensorDict
@@ -20,18 +22,22 @@ from tensordict.nn import TensorDictSequential
 from torchrl.objectives import BCLoss
 from tqdm import tqdm
 
-from torchrl_goalmap import keys
+from torchrl_goalmap import checkpoint, keys
 from torchrl_goalmap.assets import zoo_path
 from torchrl_goalmap.collectors.episodes import episode_metrics, run_episodes
 from torchrl_goalmap.config import Recipe
 from torchrl_goalmap.data.expert import expert_pairs, make_pairs_buffer
 from torchrl_goalmap.data.instructions import InstructionSet
 from torchrl_goalmap.envs import make_env
+from torchrl_goalmap.envs.snapshot import load_process_rng_state, process_rng_state
+from torchrl_goalmap.errors import CheckpointError, TrainingStopped
 from torchrl_goalmap.modules.agent import GoalAgent, load_policy, make_instruction_agent
 from torchrl_goalmap.modules.pipeline import oracle_pipeline
+from torchrl_goalmap.run_files import BC_STATE_FILE, CHECKPOINT_DIR
 from torchrl_goalmap.seeding import Seeds
 from torchrl_goalmap.tasks import EPISODE_STEPS
 from torchrl_goalmap.training.optim import adam_implementation
+from torchrl_goalmap.training.policy import StopRequests
 
 
 @dataclass
@@ -78,9 +84,21 @@ def record_expert(
 
 
 def train_bc(
-    recipe: Recipe, instructions: InstructionSet, data: TensorDict, *, progress: bool = False
+    recipe: Recipe,
+    instructions: InstructionSet,
+    data: TensorDict,
+    *,
+    progress: bool = False,
+    run_dir: str | Path | None = None,
+    resume: bool = False,
 ) -> BCResult:
-    """Clones ``data`` (:func:`record_expert`) for ``baseline.bc_steps`` steps."""
+    """Clones ``data`` (:func:`record_expert`) for ``baseline.bc_steps`` steps.
+
+    With ``run_dir``, the training state goes to ``run_dir/checkpoint/bc_state.pt`` every
+    ``baseline.bc_checkpoint_every`` steps and at a SIGTERM or SIGINT (then
+    :class:`TrainingStopped`); ``resume=True`` goes on from it, to the bit: the same weights,
+    normaliser, optimiser state, generators, and the pairs of the epoch still to draw.
+    """
     cfg = recipe.baseline
     start = time.perf_counter()
     env = make_env(recipe.env, instructions=instructions, action_frame=recipe.env.action_frame)
@@ -96,14 +114,62 @@ def train_bc(
     buffer = make_pairs_buffer(
         data.select(keys.OBSERVATION, keys.INSTRUCTION_EMBEDDING, keys.ACTION), cfg.bc_batch_size
     )
-    value = torch.zeros(())
-    for _ in tqdm(range(cfg.bc_steps), desc="behaviour cloning", disable=not progress):
-        value = loss(buffer.sample())["loss_bc"]
-        optim.zero_grad(set_to_none=True)
-        value.backward()
-        optim.step()
+    path = Path(run_dir) / CHECKPOINT_DIR / BC_STATE_FILE if run_dir is not None else None
+    step, value = 0, torch.zeros(())
+    if resume and path is not None and path.exists():
+        step, value = _load_bc_state(path, agent, optim, buffer)
+        print(f"goalmap: behaviour cloning resumes at step {step}, to the bit", file=sys.stderr)
+
+    def save() -> None:
+        checkpoint.save(
+            {
+                "format": checkpoint.BC_STATE_FORMAT,
+                "step": step,
+                "loss": value.detach(),
+                "actor": agent.actor.state_dict(),
+                "normalizer": agent.normalizer.state_dict(),
+                "optim": optim.state_dict(),
+                "sampler": dict(buffer.sampler.state_dict()),  # this epoch's pairs still to draw
+                "process_rng": process_rng_state(),
+            },
+            path,
+        )
+
+    every = cfg.bc_checkpoint_every if path is not None else 0
+    bar = tqdm(total=cfg.bc_steps, initial=step, desc="behaviour cloning", disable=not progress)
+    with StopRequests() as stop:
+        while step < cfg.bc_steps and stop.signum is None:
+            value = loss(buffer.sample())["loss_bc"]
+            optim.zero_grad(set_to_none=True)
+            value.backward()
+            optim.step()
+            step += 1
+            bar.update(1)
+            if every and step % every == 0:
+                save()
+    bar.close()
+    if stop.signum is not None:
+        if path is not None:
+            save()
+        raise TrainingStopped(stop.signum, 0, path is not None, at=f"behaviour-cloning step {step}")
     policy = TensorDictSequential(encoder, agent.actor)
     return BCResult(agent, policy, time.perf_counter() - start, value.item())
+
+
+def _load_bc_state(path: Path, agent: GoalAgent, optim, buffer) -> tuple[int, torch.Tensor]:
+    state = checkpoint.load(path, checkpoint.BC_STATE_FORMAT)
+    try:
+        agent.actor.load_state_dict(state["actor"])
+        agent.normalizer.load_state_dict(state["normalizer"])
+        optim.load_state_dict(state["optim"])
+        buffer.sampler.load_state_dict(state["sampler"])
+        load_process_rng_state(state["process_rng"])
+        return int(state["step"]), state["loss"]
+    except (KeyError, RuntimeError, ValueError) as err:
+        raise CheckpointError(
+            f"behaviour-cloning state {str(path)!r} does not fit this recipe's clone: "
+            f"{str(err).splitlines()[0]}"
+        ) from None
 
 
 def evaluate_instruction_policy(

@@ -143,7 +143,7 @@ class DDPGUpdater:
             ) from None
 
 
-class _StopRequests:
+class StopRequests:
     """Turns SIGINT and SIGTERM into a request that the loop honours at the end of an update
     cycle, where state, buffer and progress agree and a checkpoint can be written."""
 
@@ -383,7 +383,7 @@ def train_policy(
     )  # a resume keeps the schedule
     if found is not None:
         restore_resume_state(eval_env, state)  # last: nothing built after it may draw
-    with _StopRequests() as stop:
+    with StopRequests() as stop:
         for batch in collector if collector is not None else ():
             batch = batch.reshape(-1).to(device)  # worker by worker: episodes stay contiguous
             method.store(batch, agent, buffer, loss.in_keys)

@@ -31,8 +31,9 @@ from torchrl_goalmap.training.policy import train_policy
 def run_baseline(
     recipe: Recipe, run_dir: Path | None, *, progress: bool = True, resume: bool = False
 ) -> dict:
-    """Trains and evaluates ``recipe.baseline.kind``; ``resume``: the RL baseline goes on from
-    ``run_dir``'s last checkpoint (behaviour cloning trains in one go, without checkpoints)."""
+    """Trains and evaluates ``recipe.baseline.kind``; ``resume``: training goes on from
+    ``run_dir``'s last checkpoint (the expert's episodes of behaviour cloning are recorded
+    again: seeded, they are the same)."""
     seed_everything(recipe.seed)
     instructions = load_instructions(recipe)
     kind = recipe.baseline.kind
@@ -47,7 +48,9 @@ def run_baseline(
         figures["curve"] = result.evals
     else:
         data = record_expert(recipe, instructions, recipe.baseline.bc_pairs)
-        result = train_bc(recipe, instructions, data.pairs, progress=progress)
+        result = train_bc(
+            recipe, instructions, data.pairs, progress=progress, run_dir=run_dir, resume=resume
+        )
         policy = result.policy
         env_steps, oracle, wall = 0, data.expert_success_rate, result.wall_time_s
         figures.update(
