@@ -25,6 +25,7 @@ from torchrl_goalmap.run_files import (
     BC_STATE_FILE,
     BUFFER_FILE,
     CHECKPOINT_DIR,
+    GOAL_PAIRS_FILE,
     POLICY_FILE,
     SUMMARY_FILE,
     TRAIN_STATE_FILE,
@@ -124,7 +125,8 @@ def _flat(value, prefix=""):
 
 def _result(out: Path) -> dict:
     """What must match: the policy file, the last checkpoint's updater (networks, targets,
-    optimiser), normaliser, evaluations and buffer, and every metrics file."""
+    optimiser), normaliser, evaluations and buffer, every metrics file, and the goal pairs the
+    evaluation env gives after training (its episodes tell whether its state was restored)."""
     state = checkpoint.read(out / CHECKPOINT_DIR / TRAIN_STATE_FILE)
     parts = {
         "policy": checkpoint.read(out / POLICY_FILE),
@@ -134,6 +136,8 @@ def _result(out: Path) -> dict:
         "env_steps": state["env_steps"],
         "buffer": checkpoint.read(out / CHECKPOINT_DIR / BUFFER_FILE),
     }
+    if (out / GOAL_PAIRS_FILE).exists():  # policy training's; the RL baseline writes none
+        parts["goal_pairs"] = checkpoint.read(out / GOAL_PAIRS_FILE)
     metrics = {
         str(p.relative_to(out)): p.read_text() for p in sorted((out / "metrics").rglob("*.csv"))
     }

@@ -213,6 +213,11 @@ class ResumableEnv(gym.Wrapper):
         self.steps += 1
         return self.env.step(action)
 
+    def state_now(self) -> dict[str, torch.Tensor]:
+        """What the next reset starts from: a restored state not yet applied (an env idle since
+        a resume, such as the evaluation env between two evaluations), else the env's own."""
+        return dict(self.pending) if self.pending is not None else env_state(self.env)
+
 
 def resumable_envs(torchrl_env) -> list[ResumableEnv]:
     """The :class:`ResumableEnv` of each gym env under a TorchRL ``GymWrapper`` (one, or a

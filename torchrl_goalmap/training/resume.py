@@ -20,7 +20,6 @@ from pathlib import Path
 
 from torchrl_goalmap.config import CollectorConfig
 from torchrl_goalmap.envs.snapshot import (
-    env_state,
     load_process_rng_state,
     process_rng_state,
     resumable_envs,
@@ -89,7 +88,7 @@ def take_resume_state(collector, cfg: CollectorConfig, eval_env, run_dir: Path) 
     return {
         "collector": state,
         "inexact": why,
-        "eval_env": env_state(resumable_envs(eval_env)[0].env),
+        "eval_env": resumable_envs(eval_env)[0].state_now(),
         "process_rng": process_rng_state(),
         "metrics": metrics_lengths(run_dir),
     }
