@@ -5,6 +5,7 @@ off — for several source trees of this library, side by side in one run.
         [--recipe recipes/fetch_push.yaml] [--frames 4000] [--rounds 3] [--out-name NAME] \
         [--run-dir] [key=value ...]
 
+A relative ``--recipe`` is read from each tree, so every tree trains the recipe as it shipped it.
 Each tree is a checkout of torchrl_goalmap (a ``git worktree`` of an older commit, say); each
 run is a fresh process that imports the package from its tree, so one tree's code never sees
 another's. Rounds interleave the trees (every other round in reverse order), so that the
@@ -151,10 +152,16 @@ def main(argv=None) -> int:
             )
             return 2
         trees[name] = Path(path).resolve()
-    recipe = Path(args.recipe)
-    if not recipe.is_file():  # relative to the repository's root, as the README writes it
-        recipe = Path(__file__).resolve().parent.parent / args.recipe
-    recipe = str(recipe.resolve())
+    # a relative recipe is each tree's own copy (an older tree may not read a newer recipe's
+    # keys): every tree trains the recipe as it shipped it
+    recipes = {
+        n: str(Path(args.recipe) if Path(args.recipe).is_absolute() else p / args.recipe)
+        for n, p in trees.items()
+    }
+    missing = [r for r in recipes.values() if not Path(r).is_file()]
+    if missing:
+        print(f"training_speed: --recipe {args.recipe!r}: {missing[0]} not found", file=sys.stderr)
+        return 2
     rounds = []
     for i in range(args.rounds):
         order = list(trees) if i % 2 == 0 else list(trees)[::-1]
@@ -162,7 +169,7 @@ def main(argv=None) -> int:
             {
                 n: run_tree(
                     trees[n],
-                    recipe,
+                    recipes[n],
                     args.frames,
                     args.warmup_frames,
                     args.overrides,

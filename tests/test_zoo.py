@@ -7,11 +7,11 @@ import pytest
 import torch
 
 from torchrl_goalmap import checkpoint
-from torchrl_goalmap.assets import ZOO_DIR, zoo_goal_pairs_path, zoo_index, zoo_path
+from torchrl_goalmap.assets import ZOO_DIR, zoo_env, zoo_goal_pairs_path, zoo_index, zoo_path
 from torchrl_goalmap.collectors.episodes import run_episodes
 from torchrl_goalmap.config import load_recipe
 from torchrl_goalmap.data.goal_pairs import load_goal_pairs
-from torchrl_goalmap.envs import TASKS, make_env
+from torchrl_goalmap.envs import TASKS, as_task, make_env
 from torchrl_goalmap.errors import CheckpointError
 from torchrl_goalmap.workflows.zoo import load_zoo_policy
 
@@ -22,7 +22,8 @@ RECIPES = sorted((Path(__file__).parents[1] / "recipes").glob("*.yaml"))
 @pytest.mark.parametrize("task", sorted(INDEX))
 def test_zoo_entry_is_complete_and_loads_weights_only(task):
     entry = INDEX[task]
-    assert task in TASKS
+    described = as_task(zoo_env(task))  # a task beyond Fetch stores the env it acts in
+    assert described.id == task and (task in TASKS or "env" in entry)
     assert 0.0 <= entry["recorded_success_rate"] <= 1.0
     assert entry["recorded_episodes"] >= 100 and entry["env_steps"] > 0
     assert entry["train_command"].startswith("goalmap ")
@@ -30,18 +31,19 @@ def test_zoo_entry_is_complete_and_loads_weights_only(task):
     assert state["format"] == checkpoint.POLICY_FORMAT and state["task"] == task
     assert "critic" not in state, "the zoo ships the actor and normaliser only"
     pairs = load_goal_pairs(zoo_goal_pairs_path(task))
-    assert pairs.batch_size[0] >= 100 and pairs["asked_goal"].shape[-1] == 3
+    assert pairs.batch_size[0] >= 100 and pairs["asked_goal"].shape[-1] == described.goal_dim
 
 
 @pytest.mark.parametrize("task", sorted(INDEX))
 def test_zoo_policy_acts_in_its_env(task):
-    env = make_env(task, seed=0)
+    env = make_env(zoo_env(task), seed=0)
     agent, info = load_zoo_policy(task, env)
     assert info["env_steps"] == INDEX[task]["env_steps"]
     (episode,) = run_episodes(env, agent.actor, 1, max_steps=5)
     env.close()
     action = episode["action"]
-    assert action.shape == (5, 4) and torch.isfinite(action).all() and action.abs().max() <= 1.0
+    assert action.shape == (5, env.action_spec.shape[-1]) and torch.isfinite(action).all()
+    assert action.abs().max() <= 1.0
 
 
 @pytest.mark.parametrize("path", RECIPES, ids=lambda p: p.name)
@@ -51,8 +53,8 @@ def test_recipes_that_default_to_the_zoo_have_a_zoo_policy(path):
         assert recipe.env.task in INDEX, f"{path.name} uses the zoo, which has no {recipe.env.task}"
 
 
-def test_every_task_is_in_the_zoo():
-    assert sorted(INDEX) == sorted(TASKS)
+def test_every_fetch_task_and_the_maze_are_in_the_zoo():
+    assert set(TASKS) | {"PointMaze_UMaze-v3"} <= set(INDEX)
 
 
 @pytest.mark.parametrize(

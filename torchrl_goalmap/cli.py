@@ -265,7 +265,7 @@ def _main(argv) -> int:
         recipe = load_recipe(run_dir / "recipe.yaml")
         entry = add_to_zoo(
             run_dir / "policy.pt",
-            recipe.env.task,
+            recipe.env,
             episodes=args.episodes,
             command=args.train_command,
         )

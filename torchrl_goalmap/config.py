@@ -649,6 +649,11 @@ def recipe_to_dict(recipe: Recipe) -> dict:
     return dataclasses.asdict(recipe)
 
 
+def env_section(data: dict) -> EnvConfig:
+    """An ``env`` section from a mapping (as a zoo entry stores it), checked as a recipe's is."""
+    return _build(EnvConfig, data, "env.")
+
+
 def describe_keys(cls=Recipe, prefix: str = "") -> list[str]:
     """One line per recipe key with its default and documentation, section by section."""
     lines = []

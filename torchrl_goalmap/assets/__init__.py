@@ -1,8 +1,10 @@
 """Files bundled with the package: demonstration sets, the spatial-language prior and the zoo.
 
 ``zoo/index.json`` records, per task, the policy file, the deterministic success it was recorded
-at (over how many episodes), the env steps it was trained for, and the command that trained it.
-Zoo files hold actor weights and normaliser statistics only and load with ``weights_only=True``.
+at (over how many episodes), the env steps it was trained for, and the command that trained it;
+an entry of a task beyond Fetch also stores the recipe's ``env`` section it was trained and is
+evaluated in (``zoo_env``: its kwargs, episode length, success key). Zoo files hold actor
+weights and normaliser statistics only and load with ``weights_only=True``.
 """
 
 from __future__ import annotations
@@ -11,7 +13,6 @@ import json
 from pathlib import Path
 
 from torchrl_goalmap.errors import CheckpointError
-from torchrl_goalmap.tasks import check_task
 
 ASSETS_DIR = Path(__file__).parent
 DEMOS_DIR = ASSETS_DIR / "demonstrations"
@@ -26,7 +27,6 @@ def zoo_index() -> dict:
 
 def zoo_path(task: str) -> Path:
     """The zoo's policy file for ``task``; a task without one is a ``CheckpointError``."""
-    check_task(task)
     entry = zoo_index().get(task)
     if entry is None:
         available = ", ".join(zoo_index()) or "none"
@@ -41,6 +41,15 @@ def zoo_entry(task: str) -> dict:
     """The index entry of ``task`` (file, recorded success, env steps, training command)."""
     zoo_path(task)
     return zoo_index()[task]
+
+
+def zoo_env(task: str):
+    """What a zoo policy acts in: its entry's ``env`` section (an ``EnvConfig``), or the task
+    id for an entry without one (the Fetch tasks, made as registered)."""
+    from torchrl_goalmap.config import env_section
+
+    section = zoo_entry(task).get("env")
+    return env_section(section) if section else task
 
 
 def zoo_goal_pairs_path(task: str) -> Path:
