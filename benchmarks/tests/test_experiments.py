@@ -301,3 +301,15 @@ def test_code_map_bound_smoke(tmp_path):
     assert summary["seeds"] == 1 and "hidden_layer_known" not in summary
     assert summary["ridge"]["median"] == 1.0
     assert summary["forward_kernel_ridge"]["median"] >= 0.9
+
+
+def test_own_task_instructions_smoke(tmp_path):
+    """Random places of a task beyond Fetch (the zoo's maze), followed by pipeline and oracle."""
+    out = tmp_path / "own.json"
+    args = ["--k", "2", "--draws", "1", "--tests-per-place", "1", "distance.steps=5"]
+    data = _run("own_task_instructions", args, out)
+    (draw,) = data["draws"]
+    assert data["task"] == "PointMaze_UMaze-v3" and draw["tests"] == 2 and len(draw["places"]) == 2
+    places = torch.tensor(draw["places"])
+    assert (places[0] - places[1]).norm() >= data["separation"]  # the places stay apart
+    assert 0 <= draw["success_rate"] <= 1 and 0 <= draw["oracle_success_rate"] <= 1
