@@ -1,6 +1,6 @@
 """The end-to-end baselines stopped and resumed end with the bits of the runs never stopped:
-the RL baseline (``goalmap baseline … baseline.kind=rl``) killed three times, behaviour cloning
-killed three times and stopped by SIGTERM."""
+the RL baseline (``goalmap baseline … baseline.kind=rl``) killed three times, and stopped by
+SIGTERM then SIGINT; behaviour cloning killed three times and stopped by SIGTERM."""
 
 import json
 import os
@@ -13,6 +13,9 @@ from resume_chain import assert_same, finish, flat, start
 from test_exact_resume import (
     test_sigkilled_three_times_and_resumed_is_the_run_never_stopped as sigkill_chain,
 )
+from test_exact_resume import (
+    test_sigterm_then_sigint_and_resumed_is_the_run_never_stopped as signal_chain,
+)
 
 from torchrl_goalmap import checkpoint
 from torchrl_goalmap.run_files import BC_STATE_FILE, CHECKPOINT_DIR, SUMMARY_FILE
@@ -24,6 +27,12 @@ def test_the_rl_baseline_killed_three_times_and_resumed_is_the_run_never_stopped
     tmp_path, tmp_path_factory
 ):
     sigkill_chain("rl-baseline-1-worker", tmp_path, tmp_path_factory)
+
+
+def test_the_rl_baseline_stopped_by_sigterm_then_sigint_and_resumed_is_the_run_never_stopped(
+    tmp_path, tmp_path_factory
+):
+    signal_chain("rl-baseline-1-worker", tmp_path, tmp_path_factory)
 
 
 def bc_step(out: Path) -> int:
