@@ -134,7 +134,7 @@ def plot(result: dict, path: Path) -> None:
         f"{result['ratio']['median']:.2f}, worst {result['ratio']['worst']:.2f})",
         fontsize=9,
     )
-    ax.legend(fontsize=8)
+    ax.legend(fontsize=8, loc="lower right")
     fig.tight_layout()
     fig.savefig(path, dpi=120)
     plt.close(fig)
