@@ -304,3 +304,17 @@ def test_a_planted_pickle_in_the_zoo_is_refused(tmp_path, monkeypatch, capsys, c
     code = main(argv)
     assert code == 2 and not marker.exists()
     assert "corrupt or not a torch file" in capsys.readouterr().err
+
+
+def test_resume_with_another_seed_is_one_line_and_keeps_the_run_as_it_was(tmp_path, capsys):
+    from torchrl_goalmap.cli import main
+
+    args = ["train-policy", str(ROOT / "recipes" / "fetch_reach.yaml"), *ARGS]
+    args += ["collector.total_frames=200", "evaluation.every_frames=0", "--out", str(tmp_path)]
+    assert main(args) == 0
+    recipe = (tmp_path / "recipe.yaml").read_text()
+    capsys.readouterr()
+    assert main([*args, "--resume", "seed=7"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and "seed" in err and "started with seed 0" in err, err
+    assert (tmp_path / "recipe.yaml").read_text() == recipe  # nothing rewritten

@@ -182,6 +182,10 @@ def _main(argv) -> int:
 
         recipe = load_recipe(args.recipe, args.overrides)
         load_instructions(recipe)  # the demonstrations are checked before any training
+        if args.resume and args.out:
+            from torchrl_goalmap.training.policy import check_resume_seed
+
+            check_resume_seed(args.out, recipe.seed)  # before the run's recipe is rewritten
         run_dir = prepare_run_dir(recipe, args.out or _default_out(args.recipe + "-baseline"))
         s = run_baseline(recipe, run_dir, resume=args.resume)
         oracle = s["oracle_success_rate"]
@@ -281,6 +285,10 @@ def _main(argv) -> int:
     check_task_id(recipe.env.task, recipe.env.gym_packages)
     # Validate the demonstrations before any training time is spent.
     load_instructions(recipe)
+    if getattr(args, "resume", False) and args.out:
+        from torchrl_goalmap.training.policy import check_resume_seed
+
+        check_resume_seed(args.out, recipe.seed)  # before the run's recipe is rewritten
     run_dir = run.prepare_run_dir(recipe, args.out or _default_out(args.recipe))
     if args.command in ("train-policy", "run"):
         print(

@@ -37,7 +37,7 @@ from torchrl_goalmap.run_files import BC_STATE_FILE, CHECKPOINT_DIR
 from torchrl_goalmap.seeding import Seeds
 from torchrl_goalmap.tasks import EPISODE_STEPS
 from torchrl_goalmap.training.optim import adam_implementation
-from torchrl_goalmap.training.policy import StopRequests
+from torchrl_goalmap.training.policy import StopRequests, check_same_seed
 
 
 @dataclass
@@ -115,16 +115,22 @@ def train_bc(
         data.select(keys.OBSERVATION, keys.INSTRUCTION_EMBEDDING, keys.ACTION), cfg.bc_batch_size
     )
     path = Path(run_dir) / CHECKPOINT_DIR / BC_STATE_FILE if run_dir is not None else None
-    step, value = 0, torch.zeros(())
+    step, value, before_s = 0, torch.zeros(()), 0.0
     if resume and path is not None and path.exists():
-        step, value = _load_bc_state(path, agent, optim, buffer)
-        print(f"goalmap: behaviour cloning resumes at step {step}, to the bit", file=sys.stderr)
+        step, value, before_s = _load_bc_state(path, agent, optim, buffer, recipe.seed)
+        print(
+            f"goalmap: resuming behaviour cloning from {str(path)!r} at step {step}, to the bit "
+            "(as if never stopped)",
+            file=sys.stderr,
+        )
 
     def save() -> None:
         checkpoint.save(
             {
                 "format": checkpoint.BC_STATE_FORMAT,
                 "step": step,
+                "seed": recipe.seed,
+                "train_s": before_s + time.perf_counter() - start,  # across resumes
                 "loss": value.detach(),
                 "actor": agent.actor.state_dict(),
                 "normalizer": agent.normalizer.state_dict(),
@@ -153,18 +159,21 @@ def train_bc(
             save()
         raise TrainingStopped(stop.signum, 0, path is not None, at=f"behaviour-cloning step {step}")
     policy = TensorDictSequential(encoder, agent.actor)
-    return BCResult(agent, policy, time.perf_counter() - start, value.item())
+    return BCResult(agent, policy, before_s + time.perf_counter() - start, value.item())
 
 
-def _load_bc_state(path: Path, agent: GoalAgent, optim, buffer) -> tuple[int, torch.Tensor]:
+def _load_bc_state(
+    path: Path, agent: GoalAgent, optim, buffer, seed: int
+) -> tuple[int, torch.Tensor, float]:
     state = checkpoint.load(path, checkpoint.BC_STATE_FORMAT)
+    check_same_seed(state.get("seed"), seed, path)
     try:
         agent.actor.load_state_dict(state["actor"])
         agent.normalizer.load_state_dict(state["normalizer"])
         optim.load_state_dict(state["optim"])
         buffer.sampler.load_state_dict(state["sampler"])
         load_process_rng_state(state["process_rng"])
-        return int(state["step"]), state["loss"]
+        return int(state["step"]), state["loss"], float(state["train_s"])
     except (KeyError, RuntimeError, ValueError) as err:
         raise CheckpointError(
             f"behaviour-cloning state {str(path)!r} does not fit this recipe's clone: "

@@ -31,7 +31,7 @@ from torchrl_goalmap.data.goal_pairs import goal_pairs, save_goal_pairs
 from torchrl_goalmap.data.instructions import InstructionSet
 from torchrl_goalmap.device import resolve_device
 from torchrl_goalmap.envs.goal_env import TaskLike, as_task
-from torchrl_goalmap.errors import CheckpointError, TrainingStopped
+from torchrl_goalmap.errors import CheckpointError, ConfigError, TrainingStopped
 from torchrl_goalmap.modules.agent import GoalAgent, save_policy
 from torchrl_goalmap.objectives.ddpg import GoalDDPGLoss
 from torchrl_goalmap.record import cpu_model
@@ -306,6 +306,7 @@ def train_policy(
     found = checkpoint_dir(run_dir) if run_dir is not None and resume else None
     if found is not None:
         state = load_train_state(found, agent, updater, buffer)
+        check_same_seed(state.get("seed"), recipe.seed, found)
         parts.sync(agent)  # the collection policy acts with the restored statistics
     elif resume and run_dir is not None:
         print(
@@ -374,6 +375,7 @@ def train_policy(
                 train_s=clock.train_s(),
                 next_eval=next_eval,
                 evals=evals,
+                seed=recipe.seed,
                 **take_resume_state(collector, ccfg, eval_env, run_dir),
             )
 
@@ -424,6 +426,30 @@ def train_policy(
     env.close()
     eval_env.close()
     return PolicyResult(agent, env_steps, clock.train_s(), evals)
+
+
+def check_same_seed(saved: int | None, seed: int, found: Path) -> None:
+    """A resumed run keeps the seed it was started with: its streams come from the checkpoint,
+    and a new ``seed`` would only make the run directory's recipe misstate how it was made."""
+    if saved is not None and saved != seed:
+        raise ConfigError(
+            f"recipe key 'seed': {seed} on --resume of {str(found)!r}, a run started with seed "
+            f"{saved}; valid: {saved} (or a new --out for another seed)"
+        )
+
+
+def check_resume_seed(run_dir: str | Path, seed: int) -> None:
+    """:func:`check_same_seed` against the checkpoints already in ``run_dir``, before anything
+    in it is written (the CLI calls it ahead of writing the run's recipe)."""
+    from torchrl_goalmap.run_files import BC_STATE_FILE
+
+    found = checkpoint_dir(run_dir)
+    paths = [found / TRAIN_STATE_FILE] if found is not None else []
+    if (Path(run_dir) / CHECKPOINT_DIR / BC_STATE_FILE).exists():
+        paths.append(Path(run_dir) / CHECKPOINT_DIR / BC_STATE_FILE)
+    for path in paths:
+        state = checkpoint.read(path)
+        check_same_seed(state.get("seed") if isinstance(state, dict) else None, seed, path.parent)
 
 
 def resume_message(found: Path, env_steps: int, state: dict, recipe: Recipe, logger) -> str:
