@@ -128,6 +128,7 @@ def result_of(out: Path) -> dict:
         "policy": checkpoint.read(out / POLICY_FILE),
         "updater": state["updater"],
         "normalizer": state["normalizer"],
+        "process_rng": state["process_rng"],  # torch's, numpy's and Python's, where they stand
         "evals": state["evals"],
         "env_steps": state["env_steps"],
         "buffer": checkpoint.read(out / CHECKPOINT_DIR / BUFFER_FILE),

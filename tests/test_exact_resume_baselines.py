@@ -45,7 +45,8 @@ def bc_step(out: Path) -> int:
 def bc_result(out: Path) -> dict:
     summary = json.loads((out / SUMMARY_FILE).read_text())
     state = checkpoint.read(out / CHECKPOINT_DIR / BC_STATE_FILE)
-    parts = {"summary": summary, **{k: state[k] for k in ("actor", "normalizer", "optim", "loss")}}
+    kept = ("actor", "normalizer", "optim", "loss", "process_rng")
+    parts = {"summary": summary, **{k: state[k] for k in kept}}
     return {"tensors": dict(flat(parts)), "metrics": {}}
 
 

@@ -2,14 +2,19 @@
 
 from __future__ import annotations
 
+import random
+
 import numpy as np
 import torch
 
 
 def seed_everything(seed: int) -> None:
-    """Seeds torch's and numpy's global generators (envs are seeded by their factories)."""
+    """Seeds torch's, numpy's and Python's global generators (envs are seeded by their
+    factories). Nothing in the library draws from Python's; seeding it too makes a checkpoint's
+    copy of it the same in a run and in its resumption."""
     torch.manual_seed(seed)
     np.random.seed(seed)
+    random.seed(seed)
 
 
 class Seeds:
