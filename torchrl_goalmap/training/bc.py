@@ -37,7 +37,8 @@ from torchrl_goalmap.run_files import BC_STATE_FILE, CHECKPOINT_DIR
 from torchrl_goalmap.seeding import Seeds
 from torchrl_goalmap.tasks import EPISODE_STEPS
 from torchrl_goalmap.training.optim import adam_implementation
-from torchrl_goalmap.training.policy import StopRequests, check_same_seed
+from torchrl_goalmap.training.policy import StopRequests
+from torchrl_goalmap.training.resume import check_same_seed
 
 
 @dataclass

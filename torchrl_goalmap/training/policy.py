@@ -31,11 +31,12 @@ from torchrl_goalmap.data.goal_pairs import goal_pairs, save_goal_pairs
 from torchrl_goalmap.data.instructions import InstructionSet
 from torchrl_goalmap.device import resolve_device
 from torchrl_goalmap.envs.goal_env import TaskLike, as_task
-from torchrl_goalmap.errors import CheckpointError, ConfigError, TrainingStopped
+from torchrl_goalmap.errors import CheckpointError, TrainingStopped
 from torchrl_goalmap.modules.agent import GoalAgent, save_policy
 from torchrl_goalmap.objectives.ddpg import GoalDDPGLoss
 from torchrl_goalmap.record import cpu_model
 from torchrl_goalmap.run_files import (
+    BC_STATE_FILE,
     BUFFER_FILE,
     CHECKPOINT_DIR,
     GOAL_PAIRS_FILE,
@@ -56,6 +57,7 @@ from torchrl_goalmap.training.factories import (
 )
 from torchrl_goalmap.training.optim import adam_implementation
 from torchrl_goalmap.training.resume import (
+    check_same_seed,
     limits,
     restore_collector,
     restore_resume_state,
@@ -380,9 +382,8 @@ def train_policy(
             )
 
     every = recipe.checkpoint.every_frames if run_dir is not None else 0
-    next_checkpoint = (
-        (env_steps // every + 1) * every if every else 0
-    )  # a resume keeps the schedule
+    # on multiples of every_frames, however often the run was resumed
+    next_checkpoint = (env_steps // every + 1) * every if every else 0
     if found is not None:
         restore_resume_state(eval_env, state)  # last: nothing built after it may draw
     with StopRequests() as stop:
@@ -428,21 +429,9 @@ def train_policy(
     return PolicyResult(agent, env_steps, clock.train_s(), evals)
 
 
-def check_same_seed(saved: int | None, seed: int, found: Path) -> None:
-    """A resumed run keeps the seed it was started with: its streams come from the checkpoint,
-    and a new ``seed`` would only make the run directory's recipe misstate how it was made."""
-    if saved is not None and saved != seed:
-        raise ConfigError(
-            f"recipe key 'seed': {seed} on --resume of {str(found)!r}, a run started with seed "
-            f"{saved}; valid: {saved} (or a new --out for another seed)"
-        )
-
-
 def check_resume_seed(run_dir: str | Path, seed: int) -> None:
     """:func:`check_same_seed` against the checkpoints already in ``run_dir``, before anything
     in it is written (the CLI calls it ahead of writing the run's recipe)."""
-    from torchrl_goalmap.run_files import BC_STATE_FILE
-
     found = checkpoint_dir(run_dir)
     paths = [found / TRAIN_STATE_FILE] if found is not None else []
     if (Path(run_dir) / CHECKPOINT_DIR / BC_STATE_FILE).exists():

@@ -24,17 +24,23 @@ from torchrl_goalmap.envs.snapshot import (
     process_rng_state,
     resumable_envs,
 )
+from torchrl_goalmap.errors import ConfigError
 
 METRICS_DIR = "metrics"
 
 
+def collection_limits(cfg: CollectorConfig) -> list[str]:
+    """Why this collection cannot resume to the bit (empty: it can)."""
+    if cfg.backend == "ray":
+        return ["collector.backend=ray (remote collectors keep no state a checkpoint reads)"]
+    if cfg.kind == "async" and cfg.workers > 1:
+        return ["collector.kind=async (what a worker collects depends on timing)"]
+    return []
+
+
 def limits(cfg: CollectorConfig, logger_backend: str | None) -> list[str]:
     """Why a resume of a run of this collection and logger cannot be exact (empty: it is)."""
-    reasons = []
-    if cfg.backend == "ray":
-        reasons.append("collector.backend=ray (remote collectors keep no state a checkpoint reads)")
-    elif cfg.kind == "async" and cfg.workers > 1:
-        reasons.append("collector.kind=async (what a worker collects depends on timing)")
+    reasons = collection_limits(cfg)
     if logger_backend not in ("csv", "none"):
         reasons.append(
             f"logger.backend={logger_backend or 'a logger of your own'} (its files cannot be "
@@ -43,9 +49,19 @@ def limits(cfg: CollectorConfig, logger_backend: str | None) -> list[str]:
     return reasons
 
 
+def check_same_seed(saved: int | None, seed: int, found: Path) -> None:
+    """A resumed run keeps the seed it was started with: its streams come from the checkpoint,
+    and a new ``seed`` would only make the run directory's recipe misstate how it was made."""
+    if saved is not None and saved != seed:
+        raise ConfigError(
+            f"recipe key 'seed': {seed} on --resume of {str(found)!r}, a run started with seed "
+            f"{saved}; valid: {saved} (or a new --out for another seed)"
+        )
+
+
 def collector_state(collector, cfg: CollectorConfig) -> tuple[dict | None, str | None]:
     """The collector's ``state_dict`` where it can be resumed to the bit, else ``(None, why)``."""
-    if collector is None or limits(cfg, "csv"):
+    if collector is None or collection_limits(cfg):
         return None, None
     try:
         state = collector.state_dict()
