@@ -7,8 +7,10 @@ Without ``--run``, the distance head is trained here on synthetic goal-reaching 
 that lands 2 cm short in x, 5 mm noise) for ``--instructions`` numeric instructions whose codes
 are an invertible map of their goals. With ``--run DIR``, the head and demonstrations of that
 run directory are used. CEM settings are the recipe defaults unless given. Latency is measured
-twice per batch size: under the recipe's time budget T_S (how many iterations fit is reported),
-and with every iteration run (no T_S, no tolerance stop). Writes
+twice per batch size: as ``make_planner`` builds it from the recipe's planner section (its
+tolerance stop; how many iterations ran is reported), and with every iteration run (no
+tolerance stop). Planning the largest batch twice from the same seed checks that the defaults
+are deterministic. Writes
 benchmarks/results/cem_search.json and cem_search.png.
 """
 
@@ -31,7 +33,7 @@ from torchrl_goalmap import keys
 from torchrl_goalmap.config import DistanceConfig, PlannerConfig
 from torchrl_goalmap.data.instructions import NUMERIC, InstructionSet
 from torchrl_goalmap.envs import goal_box
-from torchrl_goalmap.modules.planner import CEMGoalPlanner
+from torchrl_goalmap.modules.planner import CEMGoalPlanner, make_planner
 from torchrl_goalmap.training.distance import build_tuples, train_distance_head
 
 
@@ -141,8 +143,8 @@ def main(argv=None) -> int:
         gaps.append((cem_dist[i, 0] - grid_dist).item())
     within = sum(e <= 0.005 for e in errors) / len(errors)
 
-    # Latency as the pipeline uses it: the recipe's CEM settings and time budget.
-    timed = planner_with(cfg.time_budget_s, cfg.tolerance)
+    # Latency as the pipeline uses it: make_planner over the recipe's planner section.
+    timed = make_planner(head, cfg, low, high, None)
     full = planner_with(float("inf"), 0.0)
     latency, iterations_run, latency_full = {}, {}, {}
     for b in args.batch_sizes:
@@ -152,10 +154,19 @@ def main(argv=None) -> int:
         iterations_run[str(b)] = timed.last_iterations  # < iterations: stopped by T_S or tolerance
         latency_full[str(b)] = latency_ms(full, emb, 50 if b <= 16 else 10)
         print(
-            f"batch {b}: {latency[str(b)]:.2f} ms under T_S ({iterations_run[str(b)]} iterations), "
+            f"batch {b}: {latency[str(b)]:.2f} ms with the defaults ({iterations_run[str(b)]} "
+            f"iterations), "
             f"{latency_full[str(b)]:.2f} ms for all {cfg.iterations}",
             flush=True,
         )
+
+    # The defaults plan without a time budget: the same seed gives the same goals, bit for bit.
+    emb = embeddings[torch.randint(len(iset), (max(args.batch_sizes),))]
+    torch.manual_seed(1)
+    first = timed.plan(emb)
+    torch.manual_seed(1)
+    again = timed.plan(emb)
+    deterministic = all(torch.equal(a, b) for a, b in zip(first, again, strict=True))
 
     path = write_json(
         f"{args.out_name}.json",
@@ -174,6 +185,7 @@ def main(argv=None) -> int:
             },
             "distance_gap_to_grid": {"median": statistics.median(gaps), "max": max(gaps)},
             "latency_ms": latency,
+            "deterministic": deterministic,
             "iterations_run": iterations_run,
             "latency_all_iterations_ms": latency_full,
         },
@@ -185,7 +197,7 @@ def main(argv=None) -> int:
     axes[0].set_xlabel("‖CEM goal − grid optimum‖ (mm)")
     axes[0].set_ylabel("instructions")
     xs = [int(b) for b in latency]
-    axes[1].loglog(xs, list(latency.values()), marker="o", label=f"under T_S={cfg.time_budget_s}s")
+    axes[1].loglog(xs, list(latency.values()), marker="o", label="make_planner defaults")
     axes[1].loglog(
         xs, list(latency_full.values()), marker="s", label=f"all {cfg.iterations} iterations"
     )

@@ -21,7 +21,11 @@ class KnownDistance(nn.Module):
 
 
 def _planner(head, **kw):
+    # A head without shared_cost_fn plans every generation per instruction: the population of
+    # a search that starts from a uniform look at the box.
     kw.setdefault("iterations", 20)
+    kw.setdefault("population", 256)
+    kw.setdefault("elites", 32)
     return CEMGoalPlanner(head, LOW, HIGH, time_budget_s=10.0, tolerance=1e-4, **kw)
 
 

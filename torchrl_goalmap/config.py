@@ -284,14 +284,14 @@ class DistanceConfig:
 
 @dataclass
 class PlannerConfig:
-    population: int = doc(256, "CEM candidates per iteration and instruction.", ge=1)
+    population: int = doc(64, "CEM candidates per iteration and instruction.", ge=1)
     elites: int = doc(
-        32, "Lowest-distance candidates refitted each iteration (at most the population).", ge=1
+        8, "Lowest-distance candidates refitted each iteration (at most the population).", ge=1
     )
     iterations: int = doc(10, "Maximum CEM iterations.", ge=1)
     first_population: int = doc(
-        0,
-        "Size of a first, uniform generation shared by every instruction planned at once (separable head: r(g) computed once for all); 0: per instruction, of size population.",
+        4096,
+        "Size of a first, uniform generation shared by every instruction planned at once (a head with shared_cost_fn, as the library's: r(g) computed once for all, so a wide first look costs one pass for the whole batch); 0, or a head without it: the first generation is per instruction, of size population.",
         ge=0,
     )
     time_budget_s: float = doc(
