@@ -29,10 +29,15 @@ from torchrl_goalmap.errors import TrainingStopped
 from torchrl_goalmap.modules.pipeline import instruction_pipeline, oracle_pipeline
 from torchrl_goalmap.record import commit, provenance, write_result
 from torchrl_goalmap.seeding import Seeds, seed_everything
-from torchrl_goalmap.training.bc import evaluate_instruction_policy, record_expert, train_bc
 from torchrl_goalmap.training.distance import build_tuples, train_distance_head
-from torchrl_goalmap.training.policy import PolicyResult, train_policy
+from torchrl_goalmap.training.policy import PolicyResult
 from torchrl_goalmap.workflows.common import calibrated_threshold, recipe_planner
+from torchrl_goalmap.workflows.train import (
+    evaluate_instruction_policy,
+    record_expert,
+    train_bc,
+    train_policy,
+)
 from torchrl_goalmap.workflows.zoo import load_zoo_policy
 
 RECIPES = Path(__file__).parents[1] / "recipes"

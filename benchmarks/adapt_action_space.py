@@ -38,15 +38,17 @@ from _experiments import (
 
 from torchrl_goalmap.assets import zoo_goal_pairs_path
 from torchrl_goalmap.data.goal_pairs import load_goal_pairs
-from torchrl_goalmap.data.instructions import load_instructions
 from torchrl_goalmap.envs import goal_box
 from torchrl_goalmap.modules.pipeline import instruction_pipeline
 from torchrl_goalmap.run_files import POLICY_FILE
 from torchrl_goalmap.seeding import seed_everything
-from torchrl_goalmap.training.bc import evaluate_instruction_policy
 from torchrl_goalmap.training.distance import build_tuples, train_distance_head
-from torchrl_goalmap.training.policy import train_policy
 from torchrl_goalmap.workflows.common import calibrated_threshold, recipe_planner
+from torchrl_goalmap.workflows.train import (
+    evaluate_instruction_policy,
+    load_instructions,
+    train_policy,
+)
 
 MATCH = 0.95
 ROOT = Path(__file__).resolve().parents[1]

@@ -42,9 +42,9 @@ from torchrl_goalmap.envs import goal_box, make_env
 from torchrl_goalmap.modules.agent import load_policy
 from torchrl_goalmap.modules.pipeline import instruction_pipeline
 from torchrl_goalmap.seeding import seed_everything
-from torchrl_goalmap.training.bc import evaluate_instruction_policy, record_expert, train_bc
 from torchrl_goalmap.training.distance import build_tuples, train_distance_head
 from torchrl_goalmap.workflows.common import calibrated_threshold, recipe_planner
+from torchrl_goalmap.workflows.train import evaluate_instruction_policy, record_expert, train_bc
 
 MATCH = 0.95
 ROOT = Path(__file__).resolve().parents[1]

@@ -37,8 +37,8 @@ from training_speed import run_tree
 _RUN = """
 import json, sys
 from torchrl_goalmap.config import load_recipe
-from torchrl_goalmap.data.instructions import load_instructions
-from torchrl_goalmap.training.policy import train_policy
+from torchrl_goalmap.workflows.train import load_instructions
+from torchrl_goalmap.workflows.train import train_policy
 if __name__ == "__main__":
     kind, path, *overrides = sys.argv[1:]
     recipe = load_recipe(path, overrides)
@@ -52,8 +52,7 @@ ROOT = Path(__file__).resolve().parent.parent
 
 def bc_speed(task: str, pairs: int, steps: int, overrides: list[str]) -> dict:
     from torchrl_goalmap.config import load_recipe
-    from torchrl_goalmap.data.instructions import load_instructions
-    from torchrl_goalmap.training.bc import record_expert, train_bc
+    from torchrl_goalmap.workflows.train import load_instructions, record_expert, train_bc
 
     recipe = load_recipe(TASK_RECIPES[task], [f"baseline.bc_steps={steps}", *overrides])
     instructions = load_instructions(recipe)

@@ -51,7 +51,7 @@ from _experiments import (
     stoppable,
 )
 
-from torchrl_goalmap.data.instructions import load_instructions
+from torchrl_goalmap.workflows.train import load_instructions
 
 MATCH = 0.95  # "matches ours": a median success at least this fraction of ours' final median
 

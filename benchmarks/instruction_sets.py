@@ -47,7 +47,6 @@ from tensordict.nn import TensorDictModule, TensorDictSequential
 from torchrl_goalmap import keys
 from torchrl_goalmap.assets import zoo_goal_pairs_path, zoo_path
 from torchrl_goalmap.collectors.episodes import run_episodes
-from torchrl_goalmap.data.instructions import load_instructions
 from torchrl_goalmap.envs import goal_box, make_env
 from torchrl_goalmap.modules.agent import load_policy
 from torchrl_goalmap.modules.distance_head import ridge_fit
@@ -60,6 +59,7 @@ from torchrl_goalmap.workflows.common import (
     plan_instructions,
     recipe_planner,
 )
+from torchrl_goalmap.workflows.train import load_instructions
 
 SEED_BASE = 10_000
 SUCCESS_RADIUS_M = 0.05

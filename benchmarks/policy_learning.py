@@ -29,7 +29,7 @@ from torchrl_goalmap import checkpoint
 from torchrl_goalmap.config import load_recipe
 from torchrl_goalmap.modules.precision import AUTO, hidden_dtype
 from torchrl_goalmap.run_files import CHECKPOINT_DIR, TRAIN_STATE_FILE
-from torchrl_goalmap.training.policy import train_policy
+from torchrl_goalmap.workflows.train import train_policy
 
 RECIPES = Path(__file__).parents[1] / "recipes"
 # the recipe an in-script run starts from (others: base.yaml with env.task set)

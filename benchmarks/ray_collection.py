@@ -52,7 +52,8 @@ from torchrl_goalmap.modules.agent import make_agent
 from torchrl_goalmap.modules.exploration import GaussianEpsilonNoise
 from torchrl_goalmap.modules.normalizer import NormalizerSnapshot
 from torchrl_goalmap.objectives.ddpg import GoalDDPGLoss
-from torchrl_goalmap.training.policy import DDPGUpdater, train_policy
+from torchrl_goalmap.training.policy import DDPGUpdater
+from torchrl_goalmap.workflows.train import train_policy
 
 RECIPES = Path(__file__).parents[1] / "recipes"
 VARIANTS = {

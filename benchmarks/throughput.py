@@ -440,7 +440,7 @@ def training_loop(task: str, steps: int, workers: int, envs: int) -> dict:
     per 200 steps, the Push recipe's cycle), evaluation off: sync and async collectors with one
     env per worker, and sync with ``envs`` envs per worker (2: the recipes' layout)."""
     from torchrl_goalmap.collectors.local import learner_threads
-    from torchrl_goalmap.training.policy import train_policy
+    from torchrl_goalmap.workflows.train import train_policy
 
     out = {}
     runs = [("sync", 1), ("async", 1)] + ([("sync", envs)] if envs > 1 else [])

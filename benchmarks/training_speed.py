@@ -42,7 +42,10 @@ from _common import RESULTS, commit, write_json
 _RUN = """
 import json, sys
 from torchrl_goalmap.config import load_recipe
-from torchrl_goalmap.training.policy import train_policy
+try:
+    from torchrl_goalmap.workflows.train import train_policy
+except ImportError:  # a tree from before train_policy joined the workflows
+    from torchrl_goalmap.training.policy import train_policy
 if __name__ == "__main__":
     result = train_policy(load_recipe(sys.argv[1], sys.argv[2:]), progress=False)
     print(json.dumps([(e["env_steps"], e["wall_s"]) for e in result.evals]))
@@ -53,7 +56,10 @@ if __name__ == "__main__":
 _RUN_IN_DIR = """
 import json, sys, tempfile, time
 from torchrl_goalmap.config import load_recipe
-from torchrl_goalmap.training.policy import train_policy
+try:
+    from torchrl_goalmap.workflows.train import train_policy
+except ImportError:  # a tree from before train_policy joined the workflows
+    from torchrl_goalmap.training.policy import train_policy
 if __name__ == "__main__":
     start, clock = time.perf_counter(), []
     with tempfile.TemporaryDirectory() as run_dir:

@@ -26,7 +26,6 @@ import matplotlib.pyplot as plt
 from _common import RESULTS, write_json
 
 from torchrl_goalmap.config import load_recipe
-from torchrl_goalmap.data.instructions import load_instructions
 from torchrl_goalmap.seeding import Seeds, seed_everything
 from torchrl_goalmap.workflows.common import (
     calibrated_threshold,
@@ -35,6 +34,7 @@ from torchrl_goalmap.workflows.common import (
     policy_files,
     recipe_planner,
 )
+from torchrl_goalmap.workflows.train import load_instructions
 
 RECIPES = {
     "FetchReach-v4": "recipes/fetch_reach.yaml",

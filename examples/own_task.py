@@ -18,11 +18,10 @@ import numpy as np
 from torch import nn
 
 from torchrl_goalmap.config import load_recipe
-from torchrl_goalmap.data.instructions import load_instructions
 from torchrl_goalmap.envs import describe_task, make_env
 from torchrl_goalmap.modules import instruction_pipeline, load_policy
-from torchrl_goalmap.training.policy import train_policy
 from torchrl_goalmap.workflows.common import calibrated_threshold, fit_distance_head, recipe_planner
+from torchrl_goalmap.workflows.train import load_instructions, train_policy
 
 
 class PointReach(gym.Env):

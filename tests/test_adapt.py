@@ -186,8 +186,8 @@ def test_leave_one_out_is_small_on_an_affine_set_and_large_on_a_contradictory_on
 
 def test_leave_one_out_says_why_not_for_symbolic_sets():
     from torchrl_goalmap.config import load_recipe
-    from torchrl_goalmap.data.instructions import load_instructions
     from torchrl_goalmap.workflows.adapt import leave_one_out
+    from torchrl_goalmap.workflows.train import load_instructions
 
     recipe = load_recipe(Path(__file__).parents[1] / "recipes" / "fetch_reach.yaml")
     out = leave_one_out(recipe, load_instructions(recipe), None)

@@ -14,7 +14,8 @@ from torchrl_goalmap.envs import make_env
 from torchrl_goalmap.modules.agent import make_instruction_agent
 from torchrl_goalmap.modules.exploration import GaussianEpsilonNoise
 from torchrl_goalmap.objectives.ddpg import GoalDDPGLoss
-from torchrl_goalmap.training.policy import instruction_keys, train_policy
+from torchrl_goalmap.training.factories import instruction_keys
+from torchrl_goalmap.workflows.train import train_policy
 
 GOAL_KEYS = {keys.GOAL, keys.TARGET_GOAL, keys.ACHIEVED_GOAL, "desired_goal"}
 
@@ -63,8 +64,8 @@ def test_baseline_buffer_stores_no_goal(instructed):
 def test_training_loop_keeps_goals_out_of_the_baselines_buffer(monkeypatch, tmp_path):
     """A real (tiny) RL baseline run: every batch the buffer is extended with is goal-free."""
     from torchrl_goalmap.data import her
-    from torchrl_goalmap.data.instructions import load_instructions
     from torchrl_goalmap.training import factories
+    from torchrl_goalmap.workflows.train import load_instructions
 
     seen = []
     real = her.make_plain_buffer
@@ -121,8 +122,12 @@ def test_expert_dataset_holds_exactly_n_pairs():
 
 @pytest.mark.slow
 def test_bc_reproduces_most_of_the_experts_success_on_reach():
-    from torchrl_goalmap.data.instructions import load_instructions
-    from torchrl_goalmap.training.bc import evaluate_instruction_policy, record_expert, train_bc
+    from torchrl_goalmap.workflows.train import (
+        evaluate_instruction_policy,
+        load_instructions,
+        record_expert,
+        train_bc,
+    )
 
     recipe = load_recipe(None, ["baseline.bc_steps=800"])
     iset = load_instructions(recipe)

@@ -9,7 +9,7 @@ from torchrl_goalmap.config import load_recipe
 from torchrl_goalmap.device import resolve_device
 from torchrl_goalmap.errors import ConfigError
 from torchrl_goalmap.modules.normalizer import GoalObsNormalizer
-from torchrl_goalmap.training.policy import train_policy
+from torchrl_goalmap.workflows.train import train_policy
 
 
 def test_auto_is_cuda_where_there_is_one_else_cpu():

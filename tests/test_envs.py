@@ -11,7 +11,7 @@ from torchrl_goalmap.envs import TASKS, env_goal_box, goal_box, make_env
 from torchrl_goalmap.envs.fetch import JointReadout, _register_fetch, share_mujoco_model
 from torchrl_goalmap.envs.goal_env import _make_gym
 from torchrl_goalmap.errors import ConfigError, UnknownTaskError
-from torchrl_goalmap.training.policy import train_policy
+from torchrl_goalmap.workflows.train import train_policy
 
 
 def test_training_env_exposes_goal(reach_env):

@@ -118,7 +118,7 @@ def test_goals_outside_the_box_and_conflicting_duplicates_are_refused(tmp_path):
     import json as _json
 
     from torchrl_goalmap.config import load_recipe
-    from torchrl_goalmap.data.instructions import load_instructions
+    from torchrl_goalmap.workflows.train import load_instructions
 
     def write(lines):
         path = tmp_path / "d.jsonl"

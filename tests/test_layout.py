@@ -84,3 +84,37 @@ def test_no_commit_hash_in_code_recipes_or_docs():
             if re.search(r"[a-f]", word) and re.search(r"[0-9]", word):
                 found.append(f"{f.relative_to(ROOT)}: {word}")
     assert not found, found
+
+
+# Where a whole recipe may be read: the recipe's own module, the use cases and the CLI.
+RECIPE_FLOORS = ("torchrl_goalmap.config", "torchrl_goalmap.workflows", "torchrl_goalmap.cli")
+
+
+def recipe_readers(modules: dict[str, Path]) -> list[str]:
+    """Functions outside the recipe floors that take a ``recipe`` (by name or annotation), and
+    modules there that import ``Recipe``."""
+    found = []
+    for name, path in modules.items():
+        if name.startswith(RECIPE_FLOORS) or name == "torchrl_goalmap.__main__":
+            continue
+        for node in ast.walk(ast.parse(path.read_text())):
+            if isinstance(node, ast.ImportFrom) and any(a.name == "Recipe" for a in node.names):
+                found.append(f"{name} imports Recipe")
+            if isinstance(node, (ast.FunctionDef, ast.AsyncFunctionDef)):
+                args = node.args
+                for a in [*args.posonlyargs, *args.args, *args.kwonlyargs]:
+                    note = ast.unparse(a.annotation) if a.annotation else ""
+                    if a.arg == "recipe" or "Recipe" in note:
+                        found.append(f"{name}.{node.name}({a.arg})")
+    return found
+
+
+def test_nothing_below_the_workflows_takes_a_recipe(tmp_path):
+    modules = {_module_name(p): p for p in PACKAGE.rglob("*.py")}
+    assert recipe_readers(modules) == []
+    # the check finds a planted reader
+    planted = tmp_path / "planted.py"
+    planted.write_text("def build(recipe):\n    return recipe.env\n")
+    assert recipe_readers({"torchrl_goalmap.envs.planted": planted}) == [
+        "torchrl_goalmap.envs.planted.build(recipe)"
+    ]

@@ -6,7 +6,7 @@ float32 output layer); its learning curves are measured in benchmarks/policy_lea
 import pytest
 
 from torchrl_goalmap.config import load_recipe
-from torchrl_goalmap.training.policy import train_policy
+from torchrl_goalmap.workflows.train import train_policy
 
 # Two hidden layers of 64 learn FetchReach within this budget as 3 x 256 does; the learning
 # claims below do not depend on the width, and the tier's time does.

@@ -95,7 +95,7 @@ def test_her_reward_is_the_envs_own_compute_reward():
     successes (Fetch: rewards equal)."""
     import user_goal_env
 
-    from torchrl_goalmap.training.policy import train_policy
+    from torchrl_goalmap.workflows.train import train_policy
 
     recipe = load_recipe(BASE, [*USER_2D, *SMALL, "collector.total_frames=200"])
     seen = []

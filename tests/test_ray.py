@@ -15,7 +15,7 @@ from torchrl_goalmap.errors import ConfigError
 from torchrl_goalmap.modules.agent import make_agent
 from torchrl_goalmap.modules.exploration import GaussianEpsilonNoise
 from torchrl_goalmap.modules.normalizer import NormalizerSnapshot
-from torchrl_goalmap.training.policy import train_policy
+from torchrl_goalmap.workflows.train import train_policy
 
 pytestmark = pytest.mark.slow
 

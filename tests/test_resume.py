@@ -5,7 +5,7 @@ import torch
 from torchrl_goalmap.config import load_recipe
 from torchrl_goalmap.record import cpu_model
 from torchrl_goalmap.run_files import CHECKPOINT_DIR, TRAIN_STATE_FILE
-from torchrl_goalmap.training.policy import train_policy
+from torchrl_goalmap.workflows.train import train_policy
 
 TINY = [
     "evaluation.every_frames=100",

@@ -75,7 +75,7 @@ def test_process_generators_come_back_as_they_were():
 
 
 def test_an_observation_zeroed_in_place_leaves_the_instruction_table_whole():
-    from torchrl_goalmap.data.instructions import load_instructions
+    from torchrl_goalmap.workflows.train import load_instructions
 
     iset = load_instructions(load_recipe(ROOT / "recipes" / "fetch_reach.yaml", []))
     env = make_env("FetchReach-v4", seed=0, instructions=iset, instruction_order="cycle")
@@ -90,13 +90,16 @@ def test_the_resume_message_names_what_keeps_a_resume_from_the_bit():
 
     state = {"collector": {"frames": 1}, "inexact": None}
     exact = load_recipe(None, [])
-    assert resume_message(Path("ck"), 100, state, exact, None).endswith(
+    assert resume_message(Path("ck"), 100, state, exact.collector, "csv").endswith(
         "to the bit (as if never stopped)"
     )
     asynchronous = load_recipe(None, ["collector.workers=2", "collector.kind=async"])
-    line = resume_message(Path("ck"), 100, {"collector": None, "inexact": None}, asynchronous, None)
+    line = resume_message(
+        Path("ck"), 100, {"collector": None, "inexact": None}, asynchronous.collector, "csv"
+    )
     assert "not to the bit: collector.kind=async" in line
     mid = {"collector": None, "inexact": "an episode was in progress at the checkpoint"}
-    assert "episode was in progress" in resume_message(Path("ck"), 100, mid, exact, None)
+    assert "episode was in progress" in resume_message(Path("ck"), 100, mid, exact.collector, "csv")
     tb = load_recipe(None, ["logger.backend=tensorboard"])
-    assert "logger.backend=tensorboard" in resume_message(Path("ck"), 100, state, tb, None)
+    line = resume_message(Path("ck"), 100, state, tb.collector, tb.logger.backend)
+    assert "logger.backend=tensorboard" in line

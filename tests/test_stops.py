@@ -91,9 +91,10 @@ def test_sigterm_and_sigint_checkpoint_and_say_how_to_resume(tmp_path, sig, stat
 def test_a_kill_while_writing_a_checkpoint_leaves_the_previous_one_whole(tmp_path, monkeypatch):
     from torchrl_goalmap.config import load_recipe
     from torchrl_goalmap.training import policy
+    from torchrl_goalmap.workflows.train import train_policy
 
     recipe = load_recipe(None, [*ARGS, "collector.total_frames=200", "evaluation.every_frames=0"])
-    policy.train_policy(recipe, tmp_path, progress=False)
+    train_policy(recipe, tmp_path, progress=False)
     before = _state(tmp_path)["env_steps"]
 
     def dies_midway(buffer, path):
@@ -103,11 +104,11 @@ def test_a_kill_while_writing_a_checkpoint_leaves_the_previous_one_whole(tmp_pat
     monkeypatch.setattr(policy, "save_buffer", dies_midway)
     recipe = load_recipe(None, [*ARGS, "collector.total_frames=400", "evaluation.every_frames=0"])
     with pytest.raises(KeyboardInterrupt):
-        policy.train_policy(recipe, tmp_path, progress=False, resume=True)
+        train_policy(recipe, tmp_path, progress=False, resume=True)
     assert policy.checkpoint_dir(tmp_path) == tmp_path / CHECKPOINT_DIR
     assert _state(tmp_path)["env_steps"] == before  # the previous checkpoint, whole
     monkeypatch.undo()
-    result = policy.train_policy(recipe, tmp_path, progress=False, resume=True)
+    result = train_policy(recipe, tmp_path, progress=False, resume=True)
     assert result.env_steps == 400
 
 
@@ -137,7 +138,7 @@ class _Planted:
 def test_a_planted_pickle_in_a_checkpoint_is_refused_and_never_runs(tmp_path, name, capsys):
     from torchrl_goalmap.cli import main
     from torchrl_goalmap.config import load_recipe
-    from torchrl_goalmap.training.policy import train_policy
+    from torchrl_goalmap.workflows.train import train_policy
 
     out = tmp_path / "run"
     recipe = load_recipe(None, [*ARGS, "collector.total_frames=200", "evaluation.every_frames=0"])
@@ -197,7 +198,7 @@ def test_a_second_process_refuses_a_run_directory_in_use(tmp_path, capsys):
 def test_resume_without_a_checkpoint_says_so_and_an_uncreatable_out_is_one_line(tmp_path, capsys):
     from torchrl_goalmap.cli import main
     from torchrl_goalmap.config import load_recipe
-    from torchrl_goalmap.training.policy import train_policy
+    from torchrl_goalmap.workflows.train import train_policy
 
     recipe = load_recipe(None, [*ARGS, "collector.total_frames=100", "evaluation.every_frames=0"])
     assert train_policy(recipe, tmp_path / "fresh", progress=False, resume=True).env_steps == 100

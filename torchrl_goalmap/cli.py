@@ -176,9 +176,9 @@ def _main(argv) -> int:
         return 0
     if args.command == "baseline":
         from torchrl_goalmap.config import load_recipe
-        from torchrl_goalmap.data.instructions import load_instructions
         from torchrl_goalmap.workflows.baseline import run_baseline
         from torchrl_goalmap.workflows.run import prepare_run_dir
+        from torchrl_goalmap.workflows.train import load_instructions
 
         recipe = load_recipe(args.recipe, args.overrides)
         load_instructions(recipe)  # the demonstrations are checked before any training
@@ -276,10 +276,10 @@ def _main(argv) -> int:
         print(json.dumps({recipe.env.task: entry}))
         return 0
     from torchrl_goalmap.config import load_recipe
-    from torchrl_goalmap.data.instructions import load_instructions
     from torchrl_goalmap.envs import check_task_id
     from torchrl_goalmap.run_files import SUMMARY_FILE
     from torchrl_goalmap.workflows import run
+    from torchrl_goalmap.workflows.train import load_instructions
 
     recipe = load_recipe(args.recipe, args.overrides)
     check_task_id(recipe.env.task, recipe.env.gym_packages)

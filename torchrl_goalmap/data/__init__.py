@@ -5,8 +5,8 @@ from torchrl_goalmap.data.her import make_her_buffer
 from torchrl_goalmap.data.instructions import (
     InstructionSet,
     load_demonstrations,
-    load_instructions,
     read_eval_lines,
+    read_instructions,
 )
 
 __all__ = [
@@ -14,7 +14,7 @@ __all__ = [
     "goal_pairs",
     "load_demonstrations",
     "load_goal_pairs",
-    "load_instructions",
+    "read_instructions",
     "make_her_buffer",
     "read_eval_lines",
     "save_goal_pairs",

@@ -391,11 +391,11 @@ def load_demonstrations(
     return InstructionSet(NUMERIC, instructions, torch.tensor(instructions), goals_t)
 
 
-def load_instructions(recipe, path: str | Path | None = None) -> InstructionSet:
-    """The demonstrations of ``recipe`` (or ``path``) with the recipe's encoder settings, their
-    goals checked against the task's goal dimension and box (where the task has one)."""
-    cfg = recipe.instructions
-    task = describe_task(recipe.env)
+def read_instructions(cfg, env, path: str | Path | None = None) -> InstructionSet:
+    """The demonstrations of an ``instructions`` section (or ``path``) with its encoder
+    settings, their goals checked against the goal dimension and box of ``env`` (an ``env``
+    section, an id or a :class:`~torchrl_goalmap.envs.GoalTask`; the box where it has one)."""
+    task = describe_task(env)
     return load_demonstrations(
         path if path is not None else cfg.demonstrations,
         goal_dim=task.goal_dim,

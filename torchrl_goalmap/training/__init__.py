@@ -1,6 +1,7 @@
-"""Training loops: the goal-conditioned policy (DDPG + HER) and the distance head."""
+"""Training loops over built parts: the goal-conditioned policy (DDPG + HER), behaviour cloning
+and the distance head. From a recipe: :mod:`torchrl_goalmap.workflows.train`."""
 
 from torchrl_goalmap.training.distance import build_tuples, train_distance_head
-from torchrl_goalmap.training.policy import DDPGUpdater, PolicyResult, train_policy
+from torchrl_goalmap.training.policy import DDPGUpdater, PolicyLoop, PolicyResult
 
-__all__ = ["DDPGUpdater", "PolicyResult", "build_tuples", "train_distance_head", "train_policy"]
+__all__ = ["DDPGUpdater", "PolicyLoop", "PolicyResult", "build_tuples", "train_distance_head"]

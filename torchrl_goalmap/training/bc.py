@@ -23,19 +23,14 @@ from torchrl.objectives import BCLoss
 from tqdm import tqdm
 
 from torchrl_goalmap import checkpoint, keys
-from torchrl_goalmap.assets import zoo_path
 from torchrl_goalmap.collectors.episodes import episode_metrics, run_episodes
-from torchrl_goalmap.config import Recipe
+from torchrl_goalmap.config import BaselineConfig
 from torchrl_goalmap.data.expert import expert_pairs, make_pairs_buffer
-from torchrl_goalmap.data.instructions import InstructionSet
-from torchrl_goalmap.envs import make_env
 from torchrl_goalmap.envs.snapshot import load_process_rng_state, process_rng_state
 from torchrl_goalmap.errors import CheckpointError, TrainingStopped
-from torchrl_goalmap.modules.agent import GoalAgent, load_policy, make_instruction_agent
+from torchrl_goalmap.modules.agent import GoalAgent
 from torchrl_goalmap.modules.pipeline import oracle_pipeline
 from torchrl_goalmap.run_files import BC_STATE_FILE, CHECKPOINT_DIR
-from torchrl_goalmap.seeding import Seeds
-from torchrl_goalmap.tasks import EPISODE_STEPS
 from torchrl_goalmap.training.optim import adam_implementation
 from torchrl_goalmap.training.policy import StopRequests
 from torchrl_goalmap.training.resume import check_same_seed
@@ -56,56 +51,38 @@ class BCResult:
     final_loss: float
 
 
-def expert_file(recipe: Recipe):
-    source = recipe.baseline.bc_expert
-    return zoo_path(recipe.env.task) if source == "zoo" else source
-
-
-def record_expert(
-    recipe: Recipe, instructions: InstructionSet, pairs: int, seed: int | None = None
-) -> ExpertData:
-    """Exactly ``pairs`` state-action pairs of the expert following ``instructions`` (drawn at
-    random per episode, seeded), and the expert's success over the episodes it took."""
-    task = recipe.env.task
-    env = make_env(
-        recipe.env,
-        seed=Seeds(recipe.seed).expert if seed is None else seed,
-        instructions=instructions,
-        action_frame=recipe.env.action_frame,
-    )
-    agent, _ = load_policy(
-        expert_file(recipe), env, task, actor=recipe.policy.actor, critic=recipe.policy.critic
-    )
-    episodes = math.ceil(pairs / EPISODE_STEPS)
-    rollouts = run_episodes(env, oracle_pipeline(agent.actor), episodes)
-    env.close()
+def record_expert(env, expert, pairs: int, episode_steps: int) -> ExpertData:
+    """Exactly ``pairs`` state-action pairs of ``expert`` (an actor on (observation, goal))
+    handed each episode's g* in ``env`` (an instructed env: its instructions drawn at random
+    per episode, seeded), and the expert's success over the episodes it took."""
+    episodes = math.ceil(pairs / episode_steps)
+    rollouts = run_episodes(env, oracle_pipeline(expert), episodes)
     return ExpertData(
         expert_pairs(rollouts, pairs), episode_metrics(rollouts)["success_rate"], episodes
     )
 
 
 def train_bc(
-    recipe: Recipe,
-    instructions: InstructionSet,
+    cfg: BaselineConfig,
+    agent: GoalAgent,
+    encoder,
     data: TensorDict,
     *,
+    seed: int,
     progress: bool = False,
     run_dir: str | Path | None = None,
     resume: bool = False,
 ) -> BCResult:
-    """Clones ``data`` (:func:`record_expert`) for ``baseline.bc_steps`` steps.
+    """Clones ``data`` (:func:`record_expert`) into ``agent`` (an instruction agent:
+    :func:`~torchrl_goalmap.modules.agent.make_instruction_agent`) for ``cfg.bc_steps`` steps;
+    ``encoder``: the instruction encoder, fixed, ahead of its actor.
 
     With ``run_dir``, the training state goes to ``run_dir/checkpoint/bc_state.pt`` every
-    ``baseline.bc_checkpoint_every`` steps and at a SIGTERM or SIGINT (then
+    ``cfg.bc_checkpoint_every`` steps and at a SIGTERM or SIGINT (then
     :class:`TrainingStopped`); ``resume=True`` goes on from it, to the bit: the same weights,
     normaliser, optimiser state, generators, and the pairs of the epoch still to draw.
     """
-    cfg = recipe.baseline
     start = time.perf_counter()
-    env = make_env(recipe.env, instructions=instructions, action_frame=recipe.env.action_frame)
-    agent = make_instruction_agent(env, instructions.embedding_dim, recipe.policy.num_cells)
-    env.close()
-    encoder = instructions.make_encoder()
     with torch.no_grad():  # the encoders are fixed: embed the dataset once
         data = encoder(data.clone())
     agent.normalizer.update(data[keys.OBSERVATION], data[keys.INSTRUCTION_EMBEDDING])
@@ -118,7 +95,7 @@ def train_bc(
     path = Path(run_dir) / CHECKPOINT_DIR / BC_STATE_FILE if run_dir is not None else None
     step, value, before_s = 0, torch.zeros(()), 0.0
     if resume and path is not None and path.exists():
-        step, value, before_s = _load_bc_state(path, agent, optim, buffer, recipe.seed)
+        step, value, before_s = _load_bc_state(path, agent, optim, buffer, seed)
         print(
             f"goalmap: resuming behaviour cloning from {str(path)!r} at step {step}, to the bit "
             "(as if never stopped)",
@@ -130,7 +107,7 @@ def train_bc(
             {
                 "format": checkpoint.BC_STATE_FORMAT,
                 "step": step,
-                "seed": recipe.seed,
+                "seed": seed,
                 "train_s": before_s + time.perf_counter() - start,  # across resumes
                 "loss": value.detach(),
                 "actor": agent.actor.state_dict(),
@@ -180,20 +157,3 @@ def _load_bc_state(
             f"behaviour-cloning state {str(path)!r} does not fit this recipe's clone: "
             f"{str(err).splitlines()[0]}"
         ) from None
-
-
-def evaluate_instruction_policy(
-    recipe: Recipe, instructions: InstructionSet, policy, episodes: int
-) -> dict:
-    """Success of an end-to-end policy (encoder → actor) on ``instructions``, in turn, against
-    each one's g*: the env's own success."""
-    env = make_env(
-        recipe.env,
-        seed=Seeds(recipe.seed).instruction_eval,
-        instructions=instructions,
-        instruction_order="cycle",
-        action_frame=recipe.env.action_frame,
-    )
-    metrics = episode_metrics(run_episodes(env, policy, episodes))
-    env.close()
-    return metrics

@@ -1,7 +1,9 @@
-"""Stage 2: train the goal-conditioned policy with DDPG + HER.
+"""Stage 2's training loop over built parts: collector (actor + exploration noise) → replay
+buffer (HER for goals) → GoalDDPGLoss → Adam → TorchRL's SoftUpdate, with deterministic
+evaluation on a separate env, checkpoints and stop requests.
 
-collector (actor + exploration noise) → HER replay buffer → GoalDDPGLoss → Adam → TorchRL's
-SoftUpdate, with deterministic evaluation on a separate env.
+The parts come from the factory floor (:mod:`.factories`); the recipe-level composition is
+:func:`torchrl_goalmap.workflows.train.train_policy`.
 """
 
 from __future__ import annotations
@@ -24,13 +26,10 @@ from tqdm import tqdm
 
 from torchrl_goalmap import checkpoint, keys
 from torchrl_goalmap.collectors.episodes import episode_metrics, run_episodes
-from torchrl_goalmap.collectors.local import make_collector, ships_weights, shutdown_collector
-from torchrl_goalmap.config import LossConfig, OptimConfig, Recipe, check_recipe
+from torchrl_goalmap.collectors.local import ships_weights, shutdown_collector
+from torchrl_goalmap.config import CollectorConfig, EvaluationConfig, LossConfig, OptimConfig
 from torchrl_goalmap.data.buffer_io import load_buffer, save_buffer
 from torchrl_goalmap.data.goal_pairs import goal_pairs, save_goal_pairs
-from torchrl_goalmap.data.instructions import InstructionSet
-from torchrl_goalmap.device import resolve_device
-from torchrl_goalmap.envs.goal_env import TaskLike, as_task
 from torchrl_goalmap.errors import CheckpointError, TrainingStopped
 from torchrl_goalmap.modules.agent import GoalAgent, save_policy
 from torchrl_goalmap.objectives.ddpg import GoalDDPGLoss
@@ -43,29 +42,21 @@ from torchrl_goalmap.run_files import (
     POLICY_FILE,
     TRAIN_STATE_FILE,
 )
-from torchrl_goalmap.seeding import Seeds, seed_everything
-from torchrl_goalmap.training.factories import (
-    GoalMethod,
-    InstructionMethod,
-    check_collection,
-    instruction_keys,
-    make_exploration,
-    make_logger,
-    make_loss,
-    make_training_envs,
-    reward_range,
-)
 from torchrl_goalmap.training.optim import adam_implementation
 from torchrl_goalmap.training.resume import (
     check_same_seed,
     limits,
-    restore_collector,
-    restore_resume_state,
-    rewind_metrics,
     take_resume_state,
 )
 
-__all__ = ["DDPGUpdater", "PolicyResult", "UpdateInfo", "instruction_keys", "train_policy"]
+__all__ = [
+    "DDPGUpdater",
+    "PolicyLoop",
+    "PolicyResult",
+    "UpdateInfo",
+    "resume_train_state",
+    "save_train_state",
+]
 
 
 @dataclass
@@ -252,181 +243,175 @@ class UpdateInfo:
     agent: GoalAgent
 
 
-def train_policy(
-    recipe: Recipe,
-    run_dir: str | Path | None = None,
-    *,
-    instructions: InstructionSet | None = None,
-    task: TaskLike | None = None,
-    actor=None,
-    critic=None,
-    logger=None,
-    callbacks: Sequence[Callable[[UpdateInfo], None]] = (),
-    on_eval: Callable[[dict], None] | None = None,
-    evaluate_with: Callable[[GoalAgent], dict] | None = None,
-    progress: bool = True,
-    resume: bool = False,
-) -> PolicyResult:
-    """Trains the policy of ``recipe``; writes ``policy.pt`` and ``goal_pairs.pt`` to ``run_dir``.
+def resume_train_state(
+    run_dir: str | Path | None,
+    agent: GoalAgent,
+    updater: DDPGUpdater,
+    buffer,
+    seed: int,
+    first_eval: int,
+) -> tuple[dict, Path | None]:
+    """The loop's state at its start, and the checkpoint it came from: fresh (``run_dir`` None
+    or without a checkpoint yet), or ``run_dir``'s last checkpoint, whose updater, normaliser
+    and buffer are restored into the parts given (a checkpoint of another seed is refused)."""
+    state = {"env_steps": 0, "train_s": 0.0, "next_eval": first_eval, "evals": []}
+    found = checkpoint_dir(run_dir) if run_dir is not None else None
+    if found is None:
+        if run_dir is not None:
+            print(
+                f"goalmap: no checkpoint in {str(run_dir)!r} yet; training starts from 0 env steps",
+                file=sys.stderr,
+            )
+        return state, None
+    state = load_train_state(found, agent, updater, buffer)
+    check_same_seed(state.get("seed"), seed, found)
+    return state, found
 
-    A table of contents over the factory floor (:mod:`.factories`): task, envs, agent,
-    exploration, loss, updater, buffer, collector, logger, then the loop. Every
-    ``checkpoint.every_frames`` env steps the whole training state goes to ``run_dir``;
-    ``resume=True`` continues from it.
 
-    ``instructions``: train the end-to-end RL baseline on that instruction set instead
-    (:class:`~.factories.InstructionMethod`: the same factories, loop and updates).
-    ``task``: a gymnasium goal env of one's own (an id, a :class:`GoalTask` or a callable
-    returning the env) instead of the recipe's ``env`` section. ``actor``, ``critic``: network
-    factories (``policy.actor``/``policy.critic``). ``logger``: any TorchRL ``Logger`` (default:
-    the recipe's ``logger`` section). ``callbacks``: called after every gradient update with an
-    :class:`UpdateInfo`. ``evaluate_with(agent)``: extra figures for each evaluation; its time
-    is not training time.
+class PolicyLoop:
+    """Stage 2's loop over built parts: each collected batch is stored, followed by
+    ``updates_per_batch`` updates, a target update and the collection policy's sync; every
+    ``evaluation.every_frames`` env steps an evaluation, every ``checkpoint_every`` (with a
+    ``run_dir``) a checkpoint, on multiples however often the run was resumed. A SIGINT or
+    SIGTERM ends it at the end of an update cycle, with a checkpoint, as
+    :class:`TrainingStopped`.
+
+    ``state``: where it starts (:func:`resume_train_state`). ``callbacks``: called after every
+    update with an :class:`UpdateInfo`; ``on_eval``: with each evaluation's record;
+    ``evaluate_with(agent)``: extra figures per evaluation, whose time is not training time.
     """
-    check_recipe(recipe)  # a recipe built or changed in Python is checked as a file's would be
-    seeds = Seeds(recipe.seed)
-    task = as_task(task if task is not None else recipe.env)
-    check_collection(recipe.collector, task)
-    device = resolve_device(recipe.device)
-    seed_everything(seeds.base)
-    ccfg, ecfg = recipe.collector, recipe.evaluation
-    method = (
-        GoalMethod(task)
-        if instructions is None
-        else InstructionMethod(task, instructions, recipe.buffer)
-    )
 
-    env, eval_env = make_training_envs(task, recipe.env, recipe.policy, seeds, **method.mode)
-    agent = method.make_agent(env, recipe.policy, actor, critic).to(device)
-    parts = make_exploration(agent, env, recipe.exploration, device, method.encoder)
-    loss = make_loss(agent, recipe.loss, recipe.optim, reward_range(recipe.buffer, task))
-    updater = DDPGUpdater.from_sections(loss, recipe.optim, recipe.loss)
-    buffer = method.make_buffer(recipe.buffer, device)
+    def __init__(
+        self,
+        method,
+        agent: GoalAgent,
+        parts,
+        updater: DDPGUpdater,
+        buffer,
+        eval_env,
+        *,
+        collector_cfg: CollectorConfig,
+        evaluation: EvaluationConfig,
+        updates_per_batch: int,
+        device: torch.device,
+        state: dict,
+        run_dir: str | Path | None = None,
+        checkpoint_every: int = 0,
+        seed: int = 0,
+        logger=None,
+        callbacks: Sequence[Callable[[UpdateInfo], None]] = (),
+        on_eval: Callable[[dict], None] | None = None,
+        evaluate_with: Callable[[GoalAgent], dict] | None = None,
+        progress: bool = True,
+    ):
+        self.method, self.agent, self.parts = method, agent, parts
+        self.updater, self.buffer, self.eval_env = updater, buffer, eval_env
+        self.collector_cfg, self.evaluation = collector_cfg, evaluation
+        self.updates_per_batch, self.device = updates_per_batch, device
+        self.run_dir, self.seed, self.logger = run_dir, seed, logger
+        self.callbacks, self.on_eval, self.evaluate_with = tuple(callbacks), on_eval, evaluate_with
+        self.evals: list[dict] = state["evals"]
+        self.env_steps, self.next_eval = state["env_steps"], state["next_eval"]
+        self.clock = _TrainClock(state["train_s"])
+        self.every = checkpoint_every if run_dir is not None else 0
+        self.next_checkpoint = (self.env_steps // self.every + 1) * self.every if self.every else 0
+        self.collector = None
+        self.bar = tqdm(
+            total=collector_cfg.total_frames,
+            initial=self.env_steps,
+            desc=f"{'policy' if method.writes_goal_pairs else 'RL baseline'} {method.task.id}",
+            unit="step",
+            disable=not progress,
+        )
 
-    # --- resume: everything a stopped run needs to go on where its last checkpoint left it
-    state = {"env_steps": 0, "train_s": 0.0, "next_eval": ecfg.every_frames, "evals": []}
-    found = checkpoint_dir(run_dir) if run_dir is not None and resume else None
-    if found is not None:
-        state = load_train_state(found, agent, updater, buffer)
-        check_same_seed(state.get("seed"), recipe.seed, found)
-        parts.sync(agent)  # the collection policy acts with the restored statistics
-    elif resume and run_dir is not None:
-        print(
-            f"goalmap: no checkpoint in {str(run_dir)!r} yet; training starts from 0 env steps",
-            file=sys.stderr,
-        )
-    evals: list[dict] = state["evals"]
-    env_steps, next_eval = state["env_steps"], state["next_eval"]
-    remaining = ccfg.total_frames - env_steps
-    exact = found is not None and bool(state.get("collector"))
-    collector = (
-        make_collector(
-            env,
-            task,
-            seeds.collector(env_steps),
-            parts.collect,
-            ccfg,
-            ccfg.total_frames if exact else remaining,  # an exact resume restores its count
-            action_frame=recipe.env.action_frame,
-            grasped_start=recipe.policy.grasped_start,
-            **method.mode,
-        )
-        if remaining > 0
-        else None
-    )
-    if found is not None:
+    def run(self, collector) -> PolicyResult:
+        """Trains until ``collector`` (``None``: nothing left to collect) is done; shuts it
+        down; evaluates at the last env step where no evaluation ran yet."""
+        self.collector = collector
+        loss_keys = self.updater.loss.in_keys
+        with StopRequests() as stop:
+            for batch in collector if collector is not None else ():
+                batch = batch.reshape(-1).to(self.device)  # worker by worker: episodes whole
+                self.method.store(batch, self.agent, self.buffer, loss_keys)
+                for i in range(self.updates_per_batch):
+                    out = self.updater.update(self.buffer.sample())
+                    for callback in self.callbacks:
+                        callback(
+                            UpdateInfo(
+                                self.env_steps, i, out["loss_actor"], out["loss_value"], self.agent
+                            )
+                        )
+                self.updater.update_targets()
+                self.parts.sync(self.agent)
+                if ships_weights(self.collector_cfg):
+                    collector.update_policy_weights_(self.parts.collect)
+                self.env_steps += batch.numel()
+                self.bar.update(batch.numel())
+                if self.logger is not None and self.updates_per_batch:
+                    log_cycle(self.logger, batch, out, self.env_steps)
+                if self.evaluation.every_frames and self.env_steps >= self.next_eval:
+                    self.evaluate()
+                    self.next_eval += self.evaluation.every_frames
+                if self.every and self.env_steps >= self.next_checkpoint:
+                    self.save_checkpoint()
+                    self.next_checkpoint += self.every
+                if stop.signum is not None:
+                    break
+        if stop.signum is not None and self.run_dir is not None:
+            self.save_checkpoint()  # before the collector shuts down: its workers' state too
         if collector is not None:
-            restore_collector(collector, state)
-        if run_dir is not None and "metrics" in state:
-            rewind_metrics(run_dir, state["metrics"])
-        print(resume_message(found, env_steps, state, recipe, logger), file=sys.stderr)
-    logger = logger if logger is not None else make_logger(recipe.logger, run_dir)
-    bar = tqdm(
-        total=ccfg.total_frames,
-        initial=env_steps,
-        desc=f"policy {task.id}",
-        unit="step",
-        disable=not progress,
-    )
-    clock = _TrainClock(state["train_s"])
+            shutdown_collector(collector)
+        if stop.signum is not None:
+            self.bar.close()
+            raise TrainingStopped(stop.signum, self.env_steps, self.run_dir is not None)
+        if not self.evals or self.evals[-1]["env_steps"] != self.env_steps:
+            self.evaluate()
+        self.bar.close()
+        return PolicyResult(self.agent, self.env_steps, self.clock.train_s(), self.evals)
 
-    def evaluate() -> dict:
-        with clock.paused():
-            metrics = episode_metrics(run_episodes(eval_env, parts.acting, ecfg.train_episodes))
-            if evaluate_with is not None:
-                metrics.update(evaluate_with(agent))
+    def evaluate(self) -> dict:
+        """Deterministic episodes on the evaluation env; their time is not training time."""
+        with self.clock.paused():
+            episodes = run_episodes(
+                self.eval_env, self.parts.acting, self.evaluation.train_episodes
+            )
+            metrics = episode_metrics(episodes)
+            if self.evaluate_with is not None:
+                metrics.update(self.evaluate_with(self.agent))
         # wall_s counts training (collection + updates), not the evaluations themselves; cpu
         # names the machine that ran it (a resumed run may span machines)
-        record = {"env_steps": env_steps, "wall_s": clock.train_s(), "cpu": cpu_model(), **metrics}
-        evals.append(record)
-        if logger is not None:
-            logger.log_scalar("eval/success_rate", metrics["success_rate"], step=env_steps)
-        if on_eval is not None:
-            on_eval(record)
-        bar.set_postfix(success=f"{metrics['success_rate']:.2f}")
+        record = {
+            "env_steps": self.env_steps,
+            "wall_s": self.clock.train_s(),
+            "cpu": cpu_model(),
+            **metrics,
+        }
+        self.evals.append(record)
+        if self.logger is not None:
+            self.logger.log_scalar(
+                "eval/success_rate", metrics["success_rate"], step=self.env_steps
+            )
+        if self.on_eval is not None:
+            self.on_eval(record)
+        self.bar.set_postfix(success=f"{metrics['success_rate']:.2f}")
         return record
 
-    def save_checkpoint() -> None:
-        with clock.paused():
+    def save_checkpoint(self) -> None:
+        with self.clock.paused():
             save_train_state(
-                run_dir,
-                agent,
-                updater,
-                buffer,
-                env_steps=env_steps,
-                train_s=clock.train_s(),
-                next_eval=next_eval,
-                evals=evals,
-                seed=recipe.seed,
-                **take_resume_state(collector, ccfg, eval_env, run_dir),
+                self.run_dir,
+                self.agent,
+                self.updater,
+                self.buffer,
+                env_steps=self.env_steps,
+                train_s=self.clock.train_s(),
+                next_eval=self.next_eval,
+                evals=self.evals,
+                seed=self.seed,
+                **take_resume_state(
+                    self.collector, self.collector_cfg, self.eval_env, self.run_dir
+                ),
             )
-
-    every = recipe.checkpoint.every_frames if run_dir is not None else 0
-    # on multiples of every_frames, however often the run was resumed
-    next_checkpoint = (env_steps // every + 1) * every if every else 0
-    if found is not None:
-        restore_resume_state(eval_env, state)  # last: nothing built after it may draw
-    with StopRequests() as stop:
-        for batch in collector if collector is not None else ():
-            batch = batch.reshape(-1).to(device)  # worker by worker: episodes stay contiguous
-            method.store(batch, agent, buffer, loss.in_keys)
-            for i in range(recipe.optim.updates_per_batch):
-                out = updater.update(buffer.sample())
-                for callback in callbacks:
-                    callback(UpdateInfo(env_steps, i, out["loss_actor"], out["loss_value"], agent))
-            updater.update_targets()
-            parts.sync(agent)
-            if ships_weights(ccfg):
-                collector.update_policy_weights_(parts.collect)
-            env_steps += batch.numel()
-            bar.update(batch.numel())
-            if logger is not None and recipe.optim.updates_per_batch:
-                log_cycle(logger, batch, out, env_steps)
-            if ecfg.every_frames and env_steps >= next_eval:
-                evaluate()
-                next_eval += ecfg.every_frames
-            if every and env_steps >= next_checkpoint:
-                save_checkpoint()
-                next_checkpoint += every
-            if stop.signum is not None:
-                break
-    if stop.signum is not None and run_dir is not None:
-        save_checkpoint()  # before the collector shuts down: its workers' state goes in too
-    if collector is not None:
-        shutdown_collector(collector)
-    if stop.signum is not None:
-        bar.close()
-        env.close()
-        eval_env.close()
-        raise TrainingStopped(stop.signum, env_steps, run_dir is not None)
-    if not evals or evals[-1]["env_steps"] != env_steps:
-        evaluate()
-    bar.close()
-    if run_dir is not None:
-        finish(run_dir, agent, method, recipe, env_steps, evals, eval_env, parts.acting)
-    env.close()
-    eval_env.close()
-    return PolicyResult(agent, env_steps, clock.train_s(), evals)
 
 
 def check_resume_seed(run_dir: str | Path, seed: int) -> None:
@@ -441,11 +426,13 @@ def check_resume_seed(run_dir: str | Path, seed: int) -> None:
         check_same_seed(state.get("seed") if isinstance(state, dict) else None, seed, path.parent)
 
 
-def resume_message(found: Path, env_steps: int, state: dict, recipe: Recipe, logger) -> str:
-    """One line: where the run resumes, and whether it goes on to the bit."""
-    backend = recipe.logger.backend if logger is None else None
+def resume_message(
+    found: Path, env_steps: int, state: dict, collector: CollectorConfig, logger_backend
+) -> str:
+    """One line: where the run resumes, and whether it goes on to the bit (``logger_backend``:
+    the recipe's, or ``None`` for a logger handed in)."""
     why = [state["inexact"]] if state.get("inexact") else []
-    why += limits(recipe.collector, backend)
+    why += limits(collector, logger_backend)
     if not state.get("collector") and not why:
         why.append("the checkpoint holds no collector state")
     head = f"goalmap: resuming from {str(found)!r} at {env_steps} env steps"
@@ -466,20 +453,28 @@ def log_cycle(logger, batch: TensorDictBase, out: dict, env_steps: int) -> None:
     )
 
 
-def finish(run_dir, agent, method, recipe: Recipe, env_steps, evals, eval_env, acting) -> None:
+def finish(
+    run_dir,
+    method,
+    result: PolicyResult,
+    eval_env,
+    acting,
+    action_frame: str,
+    goal_pairs_episodes: int,
+) -> None:
     """The run's ``policy.pt`` and, for stage 2, the (asked g, reached g′) pairs the distance
-    head learns from: where the policy really gets."""
-    run_dir = Path(run_dir)
+    head learns from: where the policy really gets (``goal_pairs_episodes`` episodes)."""
+    run_dir, agent = Path(run_dir), result.agent
     save_policy(
         agent,
         run_dir / POLICY_FILE,
         task=method.task.id,
         num_cells=agent.actor.num_cells,
-        env_steps=env_steps,
-        success_rate=evals[-1]["success_rate"],
-        action_frame=recipe.env.action_frame,
+        env_steps=result.env_steps,
+        success_rate=result.evals[-1]["success_rate"],
+        action_frame=action_frame,
         inputs=method.inputs,
     )
-    if recipe.evaluation.goal_pairs_episodes and method.writes_goal_pairs:
-        pairs = goal_pairs(run_episodes(eval_env, acting, recipe.evaluation.goal_pairs_episodes))
+    if goal_pairs_episodes and method.writes_goal_pairs:
+        pairs = goal_pairs(run_episodes(eval_env, acting, goal_pairs_episodes))
         save_goal_pairs(pairs, run_dir / GOAL_PAIRS_FILE)

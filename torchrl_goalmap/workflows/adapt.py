@@ -15,12 +15,7 @@ from pathlib import Path
 import torch
 
 from torchrl_goalmap.config import Recipe
-from torchrl_goalmap.data.instructions import (
-    SYMBOLIC,
-    InstructionSet,
-    load_instructions,
-    read_eval_lines,
-)
+from torchrl_goalmap.data.instructions import SYMBOLIC, InstructionSet, read_eval_lines
 from torchrl_goalmap.modules.agent import check_action_frame
 from torchrl_goalmap.record import write_result
 from torchrl_goalmap.run_files import SUMMARY_FILE
@@ -33,6 +28,7 @@ from torchrl_goalmap.workflows.common import (
     policy_files,
     recipe_planner,
 )
+from torchrl_goalmap.workflows.train import load_instructions
 
 SUCCESS_RADIUS_M = 0.05  # the Fetch tasks' success radius
 

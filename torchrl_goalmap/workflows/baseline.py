@@ -1,9 +1,9 @@
 """``goalmap baseline``: the paper's end-to-end baselines on a recipe's instruction set.
 
 ``baseline.kind: rl`` — DDPG on (observation, instruction embedding), without goals or HER,
-trained by stage 2's own loop (:func:`~torchrl_goalmap.training.policy.train_policy` with
+trained by stage 2's own loop (:func:`~torchrl_goalmap.workflows.train.train_policy` with
 ``instructions``) for ``collector.total_frames`` env steps. ``bc`` — behaviour cloning of
-``baseline.bc_pairs`` expert pairs (:mod:`torchrl_goalmap.training.bc`).
+``baseline.bc_pairs`` expert pairs (:mod:`torchrl_goalmap.training.bc`, from the recipe by :mod:`torchrl_goalmap.workflows.train`).
 
 Both write ``summary.json`` with the fields of ``goalmap evaluate``, measured the same way (the
 instructions in turn, ``evaluation.episodes`` deterministic episodes, success against g*), so
@@ -20,12 +20,16 @@ from pathlib import Path
 from tensordict.nn import TensorDictSequential
 
 from torchrl_goalmap.config import Recipe
-from torchrl_goalmap.data.instructions import load_instructions
 from torchrl_goalmap.record import write_result
 from torchrl_goalmap.run_files import SUMMARY_FILE
 from torchrl_goalmap.seeding import seed_everything
-from torchrl_goalmap.training.bc import evaluate_instruction_policy, record_expert, train_bc
-from torchrl_goalmap.training.policy import train_policy
+from torchrl_goalmap.workflows.train import (
+    evaluate_instruction_policy,
+    load_instructions,
+    record_expert,
+    train_bc,
+    train_policy,
+)
 
 
 def run_baseline(

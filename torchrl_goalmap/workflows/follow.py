@@ -9,7 +9,6 @@ from pathlib import Path
 import torch
 
 from torchrl_goalmap.config import Recipe
-from torchrl_goalmap.data.instructions import load_instructions
 from torchrl_goalmap.envs import goal_box
 from torchrl_goalmap.errors import DemonstrationsError
 from torchrl_goalmap.modules.agent import check_action_frame
@@ -24,6 +23,7 @@ from torchrl_goalmap.workflows.common import (
     policy_files,
     recipe_planner,
 )
+from torchrl_goalmap.workflows.train import load_instructions
 
 MAX_INSTRUCTION_CHARS = 10_000  # a sentence or a code, not a document
 

@@ -14,7 +14,6 @@ import yaml
 
 from torchrl_goalmap.assets import zoo_entry, zoo_goal_pairs_path, zoo_path
 from torchrl_goalmap.config import Recipe, recipe_to_dict
-from torchrl_goalmap.data.instructions import load_instructions
 from torchrl_goalmap.errors import CheckpointError, ConfigError
 from torchrl_goalmap.modules.agent import check_action_frame, policy_info
 from torchrl_goalmap.modules.distance_head import load_distance_head, save_distance_head
@@ -29,13 +28,13 @@ from torchrl_goalmap.run_files import (
     SUMMARY_FILE,
 )
 from torchrl_goalmap.seeding import Seeds, seed_everything
-from torchrl_goalmap.training.policy import train_policy
 from torchrl_goalmap.workflows.common import (
     calibrated_threshold,
     evaluate_instructions,
     fit_distance_head,
     recipe_planner,
 )
+from torchrl_goalmap.workflows.train import load_instructions, train_policy
 
 
 def prepare_run_dir(recipe: Recipe, run_dir: str | Path) -> Path:

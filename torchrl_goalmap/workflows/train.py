@@ -1,0 +1,259 @@
+"""Training from a recipe: the compositions the use cases share, each a table of contents over
+the factory floor (:mod:`torchrl_goalmap.training.factories`) that hands every part its own
+section and the objects already built.
+
+:func:`train_policy` (stage 2, and the RL baseline with ``instructions``), and behaviour
+cloning's three steps (:func:`record_expert`, :func:`train_bc`,
+:func:`evaluate_instruction_policy`). Below this floor nothing reads a whole recipe.
+"""
+
+from __future__ import annotations
+
+import sys
+from collections.abc import Callable, Sequence
+from pathlib import Path
+
+from torchrl_goalmap.assets import zoo_path
+from torchrl_goalmap.collectors.episodes import episode_metrics, run_episodes
+from torchrl_goalmap.collectors.local import make_collector
+from torchrl_goalmap.config import Recipe, check_recipe
+from torchrl_goalmap.data.instructions import InstructionSet, read_instructions
+from torchrl_goalmap.device import resolve_device
+from torchrl_goalmap.envs import as_task, make_env
+from torchrl_goalmap.envs.goal_env import TaskLike
+from torchrl_goalmap.modules.agent import GoalAgent, load_policy, make_instruction_agent
+from torchrl_goalmap.seeding import Seeds, seed_everything
+from torchrl_goalmap.training import bc
+from torchrl_goalmap.training.factories import (
+    GoalMethod,
+    InstructionMethod,
+    check_collection,
+    make_exploration,
+    make_logger,
+    make_loss,
+    make_training_envs,
+    reward_range,
+)
+from torchrl_goalmap.training.policy import (
+    DDPGUpdater,
+    PolicyLoop,
+    PolicyResult,
+    UpdateInfo,
+    finish,
+    resume_message,
+    resume_train_state,
+)
+from torchrl_goalmap.training.resume import restore_collector, restore_resume_state, rewind_metrics
+
+__all__ = [
+    "evaluate_instruction_policy",
+    "load_instructions",
+    "record_expert",
+    "train_bc",
+    "train_policy",
+]
+
+
+def load_instructions(recipe: Recipe, path: str | Path | None = None) -> InstructionSet:
+    """The recipe's demonstrations (or those of ``path``), encoded as its ``instructions``
+    section says and checked against its task's goals."""
+    return read_instructions(recipe.instructions, recipe.env, path)
+
+
+def train_policy(
+    recipe: Recipe,
+    run_dir: str | Path | None = None,
+    *,
+    instructions: InstructionSet | None = None,
+    task: TaskLike | None = None,
+    actor=None,
+    critic=None,
+    logger=None,
+    callbacks: Sequence[Callable[[UpdateInfo], None]] = (),
+    on_eval: Callable[[dict], None] | None = None,
+    evaluate_with: Callable[[GoalAgent], dict] | None = None,
+    progress: bool = True,
+    resume: bool = False,
+) -> PolicyResult:
+    """Trains the policy of ``recipe``; writes ``policy.pt`` and ``goal_pairs.pt`` to ``run_dir``.
+
+    Task, envs, agent, exploration, loss, updater, buffer, (resume), collector, logger, loop.
+    Every ``checkpoint.every_frames`` env steps the whole training state goes to ``run_dir``;
+    ``resume=True`` continues from it.
+
+    ``instructions``: train the end-to-end RL baseline on that instruction set instead
+    (:class:`~torchrl_goalmap.training.factories.InstructionMethod`: the same factories, loop
+    and updates). ``task``: a gymnasium goal env of one's own (an id, a ``GoalTask`` or a
+    callable returning the env) instead of the recipe's ``env`` section. ``actor``, ``critic``:
+    network factories (``policy.actor``/``policy.critic``). ``logger``: any TorchRL ``Logger``
+    (default: the recipe's ``logger`` section). ``callbacks``, ``on_eval``, ``evaluate_with``:
+    as :class:`~torchrl_goalmap.training.policy.PolicyLoop` takes them.
+    """
+    check_recipe(recipe)  # a recipe built or changed in Python is checked as a file's would be
+    seeds = Seeds(recipe.seed)
+    task = as_task(task if task is not None else recipe.env)
+    ccfg = recipe.collector
+    check_collection(ccfg, task)
+    device = resolve_device(recipe.device)
+    seed_everything(seeds.base)
+    method = (
+        GoalMethod(task)
+        if instructions is None
+        else InstructionMethod(task, instructions, recipe.buffer)
+    )
+
+    env, eval_env = make_training_envs(task, recipe.env, recipe.policy, seeds, **method.mode)
+    agent = method.make_agent(env, recipe.policy, actor, critic).to(device)
+    parts = make_exploration(agent, env, recipe.exploration, device, method.encoder)
+    loss = make_loss(agent, recipe.loss, recipe.optim, reward_range(recipe.buffer, task))
+    updater = DDPGUpdater.from_sections(loss, recipe.optim, recipe.loss)
+    buffer = method.make_buffer(recipe.buffer, device)
+    state, found = resume_train_state(
+        run_dir if resume else None,
+        agent,
+        updater,
+        buffer,
+        recipe.seed,
+        recipe.evaluation.every_frames,
+    )
+    if found is not None:
+        parts.sync(agent)  # the collection policy acts with the restored statistics
+    remaining = ccfg.total_frames - state["env_steps"]
+    exact = found is not None and bool(state.get("collector"))
+    collector = (
+        make_collector(
+            env,
+            task,
+            seeds.collector(state["env_steps"]),
+            parts.collect,
+            ccfg,
+            ccfg.total_frames if exact else remaining,  # an exact resume restores its count
+            action_frame=recipe.env.action_frame,
+            grasped_start=recipe.policy.grasped_start,
+            **method.mode,
+        )
+        if remaining > 0
+        else None
+    )
+    if found is not None:
+        if collector is not None:
+            restore_collector(collector, state)
+        if run_dir is not None and "metrics" in state:
+            rewind_metrics(run_dir, state["metrics"])
+        backend = recipe.logger.backend if logger is None else None
+        print(resume_message(found, state["env_steps"], state, ccfg, backend), file=sys.stderr)
+    loop = PolicyLoop(
+        method,
+        agent,
+        parts,
+        updater,
+        buffer,
+        eval_env,
+        collector_cfg=ccfg,
+        evaluation=recipe.evaluation,
+        updates_per_batch=recipe.optim.updates_per_batch,
+        device=device,
+        state=state,
+        run_dir=run_dir,
+        checkpoint_every=recipe.checkpoint.every_frames,
+        seed=recipe.seed,
+        logger=logger if logger is not None else make_logger(recipe.logger, run_dir),
+        callbacks=callbacks,
+        on_eval=on_eval,
+        evaluate_with=evaluate_with,
+        progress=progress,
+    )
+    if found is not None:
+        restore_resume_state(eval_env, state)  # last: nothing built after it may draw
+    try:
+        result = loop.run(collector)
+        if run_dir is not None:
+            finish(
+                run_dir,
+                method,
+                result,
+                eval_env,
+                parts.acting,
+                recipe.env.action_frame,
+                recipe.evaluation.goal_pairs_episodes,
+            )
+    finally:
+        env.close()
+        eval_env.close()
+    return result
+
+
+def expert_file(recipe: Recipe):
+    """The policy file ``baseline.bc_expert`` names (``zoo``: the task's zoo policy)."""
+    source = recipe.baseline.bc_expert
+    return zoo_path(recipe.env.task) if source == "zoo" else source
+
+
+def record_expert(
+    recipe: Recipe, instructions: InstructionSet, pairs: int, seed: int | None = None
+) -> bc.ExpertData:
+    """:func:`torchrl_goalmap.training.bc.record_expert` with the recipe's expert following
+    ``instructions`` in its env and action space."""
+    task = as_task(recipe.env)
+    env = make_env(
+        recipe.env,
+        seed=Seeds(recipe.seed).expert if seed is None else seed,
+        instructions=instructions,
+        action_frame=recipe.env.action_frame,
+    )
+    try:
+        expert, _ = load_policy(
+            expert_file(recipe),
+            env,
+            task.id,
+            actor=recipe.policy.actor,
+            critic=recipe.policy.critic,
+        )
+        return bc.record_expert(env, expert.actor, pairs, task.episode_steps)
+    finally:
+        env.close()
+
+
+def train_bc(
+    recipe: Recipe,
+    instructions: InstructionSet,
+    data,
+    *,
+    progress: bool = False,
+    run_dir: str | Path | None = None,
+    resume: bool = False,
+) -> bc.BCResult:
+    """Behaviour cloning of ``data`` by the recipe's ``baseline`` section, into stage 2's
+    actor with the instruction embedding where the goal was (:func:`~torchrl_goalmap.training.
+    bc.train_bc`)."""
+    env = make_env(recipe.env, instructions=instructions, action_frame=recipe.env.action_frame)
+    agent = make_instruction_agent(env, instructions.embedding_dim, recipe.policy.num_cells)
+    env.close()
+    return bc.train_bc(
+        recipe.baseline,
+        agent,
+        instructions.make_encoder(),
+        data,
+        seed=recipe.seed,
+        progress=progress,
+        run_dir=run_dir,
+        resume=resume,
+    )
+
+
+def evaluate_instruction_policy(
+    recipe: Recipe, instructions: InstructionSet, policy, episodes: int
+) -> dict:
+    """Success of an end-to-end policy (encoder → actor) on ``instructions``, in turn, against
+    each one's g*: the env's own success."""
+    env = make_env(
+        recipe.env,
+        seed=Seeds(recipe.seed).instruction_eval,
+        instructions=instructions,
+        instruction_order="cycle",
+        action_frame=recipe.env.action_frame,
+    )
+    try:
+        return episode_metrics(run_episodes(env, policy, episodes))
+    finally:
+        env.close()
