@@ -178,3 +178,55 @@ def test_adapt_english_follows_unseen_paraphrases_and_refuses_nonsense(tmp_path)
     assert s["success_rate"] >= 0.8 * s["oracle_success_rate"], s["per_instruction"]
     assert s["rejected"]["out_of_domain"] == len(refuse)
     assert s["rejected"]["valid"] <= 1
+
+
+@pytest.fixture(scope="module")
+def own_model(tmp_path_factory):
+    """A sentence model of a user's own, in a local directory: the bundled MiniLM followed by
+    a random 64-d projection (another model, another embedding size)."""
+    from sentence_transformers import SentenceTransformer, models
+
+    torch.manual_seed(0)
+    dense = models.Dense(language.EMBEDDING_DIM, 64, activation_function=torch.nn.Tanh())
+    path = tmp_path_factory.mktemp("model") / "mine"
+    SentenceTransformer(modules=[*language.sentence_model(), dense], device="cpu").save(str(path))
+    return str(path)
+
+
+def test_a_sentence_model_of_ones_own_reads_instructions_through_its_own_prior(
+    own_model, tmp_path, capsys
+):
+    from torchrl_goalmap.config import InstructionsConfig
+    from torchrl_goalmap.data.instructions import read_instructions
+
+    prior = tmp_path / "prior.pt"
+    argv = ["train-language-prior", "--model", own_model, "--out", str(prior), "--steps", "50"]
+    assert main(argv) == 0
+    assert language.load_prior(prior)[2]["model"] == own_model
+    cfg = InstructionsConfig(
+        demonstrations="fetch_reach_english_train.jsonl",
+        encoder="language",
+        model=own_model,
+        prior=str(prior),
+    )
+    iset = read_instructions(cfg, "FetchReach-v4")
+    assert iset.language.embedder.dim == 64
+    td = TensorDict({keys.INSTRUCTION: iset.codes[:3]}, [3])
+    assert iset.make_encoder()(td)[keys.INSTRUCTION_EMBEDDING].shape == (3, 9)
+    own = language.sentence_model(own_model).encode(["to the left"])
+    assert own.shape == (1, 64)  # its embeddings, not the bundled model's
+
+
+def test_a_model_without_its_prior_or_missing_is_one_line_and_exit_2(own_model, tmp_path, capsys):
+    with_bundled_prior = ["instructions.encoder=language", f"instructions.model={own_model}"]
+    demos = "instructions.demonstrations=fetch_reach_english_train.jsonl"
+    out = ["--out", str(tmp_path / "run")]
+    assert main(["train-distance", RECIPE, *out, demos, *with_bundled_prior]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1
+    assert "instructions.model" in err and "train-language-prior --model" in err
+    missing = ["instructions.encoder=language", "instructions.model=/no/such/model"]
+    assert main(["train-distance", RECIPE, *out, demos, *missing]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1
+    assert "'/no/such/model'" in err and "nothing is downloaded" in err

@@ -10,7 +10,8 @@
     goalmap keys                                                (every recipe key, documented)
     goalmap evaluate-zoo [TASK ...] [--episodes N] [--out DIR]  (zoo policies on true goals)
     goalmap zoo-add RUN_DIR --train-command "..." [--episodes N] (store a trained policy in the zoo)
-    goalmap train-language-prior [--demos english_prior.jsonl] [--out FILE]  (extra: language)
+    goalmap train-language-prior [--demos english_prior.jsonl] [--model M] [--out FILE]
+                                                              (extra: language)
 
 Bad input (recipe, demonstrations, task, checkpoint) prints one line and exits with status 2.
 """
@@ -115,9 +116,16 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--task", default="FetchReach-v4", help="task whose goal box the goals lie in")
     p.add_argument("--steps", type=int, default=800)
     p.add_argument(
+        "--model",
+        default="",
+        help="sentence-transformers model the prior reads (instructions.model): a local model "
+        "directory or a cached name; default: the bundled all-MiniLM-L6-v2",
+    )
+    p.add_argument(
         "--out",
         default=None,
-        help="prior file (default: the bundled zoo/spatial_language_prior.pt)",
+        help="prior file (default: the bundled zoo/spatial_language_prior.pt; required with "
+        "--model, which the bundled prior does not read)",
     )
     return parser
 
@@ -147,9 +155,13 @@ def _main(argv) -> int:
         from torchrl_goalmap.assets import DEFAULT_PRIOR_FILE
         from torchrl_goalmap.training.language_prior import build_prior
 
+        if args.model and not args.out:
+            parser.error("--model needs --out: the bundled prior reads the bundled model")
         out = Path(args.out) if args.out else DEFAULT_PRIOR_FILE
         command = "goalmap " + " ".join(argv)
-        meta = build_prior(args.demos, args.task, out, steps=args.steps, command=command)
+        meta = build_prior(
+            args.demos, args.task, out, steps=args.steps, command=command, model=args.model
+        )
         print(
             f"language prior: {out} ({meta['sentences']} sentences, "
             f"training axis accuracy {meta['train_axis_accuracy']:.3f})"

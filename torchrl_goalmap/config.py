@@ -246,6 +246,10 @@ class InstructionsConfig:
         le=1.0,
     )
     prior: str = doc("", "language: spatial-language prior file; empty: the bundled one.")
+    model: str = doc(
+        "",
+        "language: the sentence-transformers model sentences are embedded with — a local model directory or the name of a model in the local Hugging Face cache (nothing downloads); '': the bundled all-MiniLM-L6-v2. Another model needs a prior trained with it (goalmap train-language-prior --model, then instructions.prior).",
+    )
 
 
 @dataclass

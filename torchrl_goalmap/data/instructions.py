@@ -39,6 +39,7 @@ from torchrl_goalmap.modules.language import (
     AXES,
     LEVELS,
     LanguageFeatures,
+    SentenceEmbedder,
     SentenceLookup,
     load_prior,
 )
@@ -312,6 +313,7 @@ def load_demonstrations(
     familiarity_threshold: float = 0.5,
     prior: str | None = None,
     goal_box: tuple[torch.Tensor, torch.Tensor] | None = None,
+    model: str = "",
 ) -> InstructionSet:
     """Reads and validates a demonstrations file; every problem names the line and the value.
 
@@ -322,7 +324,9 @@ def load_demonstrations(
 
     ``encoder``: ``auto`` (numbers → numeric, strings → symbolic), or one of ``symbolic``,
     ``numeric``, ``language``. A language set loads the spatial-language prior (``prior``: a
-    file; the bundled one by default) and teaches it the demonstrations' sentences.
+    file; the bundled one by default) and teaches it the demonstrations' sentences; ``model``:
+    the sentence model it reads them with (``""``: the bundled MiniLM), the one the prior was
+    trained on.
     """
     user_encoder = None
     if callable(encoder) or is_import_path(str(encoder)):
@@ -379,8 +383,20 @@ def load_demonstrations(
         codes = torch.tensor([[vocabulary.index(i)] for i in instructions], dtype=torch.int64)
         if encoder != LANGUAGE:
             return InstructionSet(SYMBOLIC, instructions, codes, goals_t, vocabulary)
-        net, known, _ = load_prior(prior)
-        features = LanguageFeatures(net, known, familiarity_threshold)
+        embedder = SentenceEmbedder(name=model)
+        if model:
+            embedder.model  # noqa: B018 - a model that cannot load is its own line, first
+        net, known, meta = load_prior(prior)
+        if meta["model"] != model:
+            read_by = repr(meta["model"]) if meta["model"] else "the bundled all-MiniLM-L6-v2"
+            given = model or "''"
+            raise ConfigError(
+                f"recipe key 'instructions.model': {model!r}, but the language prior "
+                f"{str(prior or 'bundled')!r} reads sentences embedded by {read_by}; train one "
+                f"for this model (goalmap train-language-prior --model {given} --out FILE) and "
+                "set instructions.prior to it"
+            )
+        features = LanguageFeatures(net, known, familiarity_threshold, embedder)
         features.teach(vocabulary)
         return InstructionSet(LANGUAGE, instructions, codes, goals_t, vocabulary, features)
     lengths = {len(i) for i in instructions}
@@ -403,6 +419,7 @@ def read_instructions(cfg, env, path: str | Path | None = None) -> InstructionSe
         familiarity_threshold=cfg.familiarity_threshold,
         prior=cfg.prior or None,
         goal_box=task.box if task.goal_low is not None else None,
+        model=cfg.model,
     )
 
 

@@ -22,14 +22,16 @@ def build_prior(
     hidden: int = 64,
     seed: int = 0,
     command: str = "",
+    model: str = "",
 ) -> dict:
-    """Trains the prior on an English demonstrations file and saves it with the familiarity set."""
+    """Trains the prior on an English demonstrations file and saves it with the familiarity set;
+    ``model``: the sentence model it reads (``instructions.model``; ``""``: the bundled one)."""
     demos_set = load_demonstrations(demos)  # read as plain strings: the prior is what is built
     if demos_set.kind != "symbolic":
         raise GoalmapError(
             f"{demos}: the language prior needs English sentences, not {demos_set.kind} codes"
         )
-    embedder = SentenceEmbedder()
+    embedder = SentenceEmbedder(name=model)
     low, high = goal_box(task)
     prior = train_prior(
         demos_set.instructions,
@@ -55,5 +57,6 @@ def build_prior(
         "train_axis_accuracy": accuracy.item(),
         "command": command,
     }
-    save_prior(prior, embedder(list(dict.fromkeys(demos_set.instructions))), out, **meta)
+    known = embedder(list(dict.fromkeys(demos_set.instructions)))
+    save_prior(prior, known, out, model=model, **meta)
     return meta
