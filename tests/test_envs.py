@@ -229,3 +229,17 @@ def test_share_mujoco_model_refuses_different_models():
     envs = [_make_gym("FetchPush-v4"), _make_gym("FetchReach-v4")]
     with pytest.raises(ValueError, match="same MuJoCo model"):
         share_mujoco_model(envs)
+
+
+def test_goal_box_makes_no_env_per_call(monkeypatch):
+    import gymnasium
+
+    first = goal_box("FetchPush-v4")[0]  # described once per task
+    made = []
+    make = gymnasium.make
+    monkeypatch.setattr(gymnasium, "make", lambda *a, **k: made.append(a) or make(*a, **k))
+    for _ in range(3):
+        low, high = goal_box("FetchPush-v4")
+        low += 1.0  # a copy: the description stays as it was
+    assert made == []
+    assert torch.equal(goal_box("FetchPush-v4")[0], first)
