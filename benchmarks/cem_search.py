@@ -17,6 +17,7 @@ benchmarks/results/cem_search.json and cem_search.png.
 from __future__ import annotations
 
 import argparse
+import json
 import statistics
 import sys
 import time
@@ -79,6 +80,36 @@ def grid_optimum(head, embedding, low, high, points: int = 41, refine: int = 21)
     best, _ = search(low, high, points)
     step = (high - low) / (points - 1)
     return search(torch.maximum(best - 2 * step, low), torch.minimum(best + 2 * step, high), refine)
+
+
+def plot(result: dict, path) -> None:
+    """The goal errors' histogram and the latencies of a cem_search.json result."""
+    fig, axes = plt.subplots(1, 2, figsize=(10, 4))
+    errors = result["goal_error_to_grid_mm"].get("all")
+    if errors is not None:
+        axes[0].hist(errors, bins=30)
+    else:
+        axes[0].text(0.5, 0.5, "per-instruction errors not recorded", ha="center")
+    axes[0].axvline(5, color="red", ls="--")
+    axes[0].set_xlabel("‖CEM goal − grid optimum‖ (mm)")
+    axes[0].set_ylabel("instructions")
+    latency, latency_full = result["latency_ms"], result["latency_all_iterations_ms"]
+    xs = [int(b) for b in latency]
+    axes[1].loglog(xs, list(latency.values()), marker="o", label="make_planner defaults")
+    axes[1].loglog(
+        xs,
+        list(latency_full.values()),
+        marker="s",
+        label=f"all {result['planner']['iterations']} iterations",
+    )
+    axes[1].axhline(300, color="red", ls="--", lw=0.8)
+    axes[1].legend()
+    axes[1].set_xlabel("instructions planned at once")
+    axes[1].set_ylabel("latency (ms, median)")
+    axes[1].grid(alpha=0.3, which="both")
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
 
 
 def latency_ms(planner, embeddings, repeats: int) -> float:
@@ -182,6 +213,7 @@ def main(argv=None) -> int:
             "goal_error_to_grid_mm": {
                 "median": 1000 * statistics.median(errors),
                 "max": 1000 * max(errors),
+                "all": [1000 * e for e in errors],
             },
             "distance_gap_to_grid": {"median": statistics.median(gaps), "max": max(gaps)},
             "latency_ms": latency,
@@ -191,23 +223,7 @@ def main(argv=None) -> int:
         },
     )
 
-    fig, axes = plt.subplots(1, 2, figsize=(10, 4))
-    axes[0].hist([1000 * e for e in errors], bins=30)
-    axes[0].axvline(5, color="red", ls="--")
-    axes[0].set_xlabel("‖CEM goal − grid optimum‖ (mm)")
-    axes[0].set_ylabel("instructions")
-    xs = [int(b) for b in latency]
-    axes[1].loglog(xs, list(latency.values()), marker="o", label="make_planner defaults")
-    axes[1].loglog(
-        xs, list(latency_full.values()), marker="s", label=f"all {cfg.iterations} iterations"
-    )
-    axes[1].axhline(300, color="red", ls="--", lw=0.8)
-    axes[1].legend()
-    axes[1].set_xlabel("instructions planned at once")
-    axes[1].set_ylabel("latency (ms, median)")
-    axes[1].grid(alpha=0.3, which="both")
-    fig.tight_layout()
-    fig.savefig(RESULTS / f"{args.out_name}.png", dpi=120)
+    plot(json.loads(path.read_text()), RESULTS / f"{args.out_name}.png")
     print(f"wrote {path}: within_5mm_fraction={within:.3f}, latency_ms={latency}")
     return 0
 

@@ -16,6 +16,7 @@ her_sampling.png.
 from __future__ import annotations
 
 import argparse
+import json
 import statistics
 import sys
 
@@ -34,6 +35,22 @@ from torchrl_goalmap.modules.agent import make_agent
 from torchrl_goalmap.objectives.ddpg import GoalDDPGLoss
 
 TASK = "FetchPush-v4"
+
+
+def plot(result: dict, path) -> None:
+    """her_sampling.png from a her_sampling.json result."""
+    rows = result["by_fill"]
+    samplers = [k for k in rows[0] if k not in ("fill", "ratio_to_stock")]
+    fig, ax = plt.subplots(figsize=(6, 4))
+    for name in samplers:
+        ax.plot([r["fill"] for r in rows], [r[name] for r in rows], "o-", label=name)
+    ax.set_xscale("log")
+    ax.set_xlabel("transitions stored")
+    ax.set_ylabel(f"one HER sample, batch {result['batch_size']} (ms)")
+    ax.legend()
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
 
 
 def main(argv=None) -> int:
@@ -85,15 +102,7 @@ def main(argv=None) -> int:
             "by_fill": rows,
         },
     )
-    fig, ax = plt.subplots(figsize=(6, 4))
-    for name in samplers:
-        ax.plot([r["fill"] for r in rows], [r[name] for r in rows], "o-", label=name)
-    ax.set_xscale("log")
-    ax.set_xlabel("transitions stored")
-    ax.set_ylabel(f"one HER sample, batch {args.batch_size} (ms)")
-    ax.legend()
-    fig.tight_layout()
-    fig.savefig(RESULTS / "her_sampling.png", dpi=120)
+    plot(json.loads(path.read_text()), RESULTS / "her_sampling.png")
     print(f"wrote {path}")
     return 0
 

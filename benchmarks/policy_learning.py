@@ -159,6 +159,44 @@ def summarise(task_runs: list[dict], target: float) -> dict:
     }
 
 
+def plot(result: dict, path) -> None:
+    """policy_learning.png from a policy_learning.json result: every run's curve against env
+    steps and against training wall seconds, a row per task."""
+    runs, summary = result["runs"], result["summary"]
+    tasks = list(summary)
+    fig, axes = plt.subplots(len(tasks), 2, figsize=(13, 4 * len(tasks)), squeeze=False)
+    legends = []
+    for row, task in zip(axes, tasks, strict=True):
+        for r in (r for r in runs if r["task"] == task):
+            xs = [e["env_steps"] for e in r["evals"]]
+            ws = [e["wall_s"] for e in r["evals"]]
+            ys = [e["success_rate"] for e in r["evals"]]
+            on = f", on {' + '.join(r['cpus'])}" if r.get("cpus") else ""
+            label = f"{r['variant']}, seed {r['seed']} ({r.get('eval_episodes')} episodes per point{on})"
+            row[0].plot(xs, ys, marker=".", label=label)
+            row[1].plot(ws, ys, marker=".", label=label)
+        for ax, xlabel in zip(row, ("env steps", "training wall seconds"), strict=True):
+            ax.axhline(summary[task]["target"], color="grey", lw=0.8, ls="--")
+            ax.set_xlabel(xlabel)
+            ax.set_ylabel("deterministic success")
+            ax.set_title(task, fontsize=9)
+            ax.set_ylim(-0.02, 1.02)
+            ax.grid(alpha=0.3)
+        row[0].xaxis.set_major_formatter(
+            FuncFormatter(lambda x, _: f"{x / 1000:.0f}k" if abs(x) >= 10_000 else f"{x:.0f}")
+        )
+        # beside the row, not over its curves
+        legend = row[1].legend(
+            fontsize=6, loc="upper left", bbox_to_anchor=(1.02, 1.0), borderaxespad=0
+        )
+        legend.set_in_layout(False)  # the axes keep their size; the saved image widens instead
+        legends.append(legend)
+    fig.suptitle("DDPG + HER (torchrl_goalmap)")
+    fig.tight_layout(rect=(0, 0, 1, 0.98))  # room for the title
+    fig.savefig(path, dpi=120, bbox_inches="tight", bbox_extra_artists=legends)
+    plt.close(fig)
+
+
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--tasks", nargs="*", default=["FetchReach-v4"])
@@ -293,39 +331,7 @@ def main(argv=None) -> int:
         },
     )
 
-    tasks = list(summary)
-    fig, axes = plt.subplots(len(tasks), 2, figsize=(13, 4 * len(tasks)), squeeze=False)
-    legends = []
-    for row, task in zip(axes, tasks, strict=True):
-        for r in (r for r in runs if r["task"] == task):
-            xs = [e["env_steps"] for e in r["evals"]]
-            ws = [e["wall_s"] for e in r["evals"]]
-            ys = [e["success_rate"] for e in r["evals"]]
-            on = f", on {' + '.join(r['cpus'])}" if r.get("cpus") else ""
-            label = f"{r['variant']}, seed {r['seed']} ({r.get('eval_episodes')} episodes per point{on})"
-            row[0].plot(xs, ys, marker=".", label=label)
-            row[1].plot(ws, ys, marker=".", label=label)
-        for ax, xlabel in zip(row, ("env steps", "training wall seconds"), strict=True):
-            ax.axhline(summary[task]["target"], color="grey", lw=0.8, ls="--")
-            ax.set_xlabel(xlabel)
-            ax.set_ylabel("deterministic success")
-            ax.set_title(task, fontsize=9)
-            ax.set_ylim(-0.02, 1.02)
-            ax.grid(alpha=0.3)
-        row[0].xaxis.set_major_formatter(
-            FuncFormatter(lambda x, _: f"{x / 1000:.0f}k" if abs(x) >= 10_000 else f"{x:.0f}")
-        )
-        # beside the row, not over its curves
-        legend = row[1].legend(
-            fontsize=6, loc="upper left", bbox_to_anchor=(1.02, 1.0), borderaxespad=0
-        )
-        legend.set_in_layout(False)  # the axes keep their size; the saved image widens instead
-        legends.append(legend)
-    fig.suptitle("DDPG + HER (torchrl_goalmap)")
-    fig.tight_layout(rect=(0, 0, 1, 0.98))  # room for the title
-    fig.savefig(
-        RESULTS / "policy_learning.png", dpi=120, bbox_inches="tight", bbox_extra_artists=legends
-    )
+    plot(json.loads(path.read_text()), RESULTS / "policy_learning.png")
     print(f"wrote {path}")
     print(summary)
     return 0

@@ -47,6 +47,34 @@ from torchrl_goalmap.training.factories import make_exploration, make_training_e
 ROOT = Path(__file__).resolve().parent.parent
 
 
+def plot(result: dict, path) -> None:
+    """resume_cost.png from a resume_cost.json result."""
+    per = result["per_checkpoint_ms"]
+    names = [
+        "env state\nper reset",
+        "collector\nstate_dict",
+        "eval env\nstate",
+        "process\ngenerators",
+    ]
+    values = [
+        result["per_reset_env_state_ms"],
+        per["collector_state_dict"],
+        per["evaluation_env_state"],
+        per["process_generators"],
+    ]
+    fig, ax = plt.subplots(figsize=(5.2, 3.0))
+    ax.bar(names, values, color="C0")
+    ax.set_ylabel("ms (median)")
+    ax.set_title(
+        f"exact resume: {100 * result['share_of_training_time']['total']:.2f} % of training time "
+        f"({result['machine_cpu']})",
+        fontsize=8,
+    )
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+
+
 def median_s(fn, repeats: int) -> float:
     times = []
     for _ in range(repeats):
@@ -116,24 +144,7 @@ def main(argv=None) -> int:
     }
     result["share_of_training_time"]["total"] = sum(result["share_of_training_time"].values())
     path = write_json("resume_cost.json", result)
-    fig, ax = plt.subplots(figsize=(5.2, 3.0))
-    names = [
-        "env state\nper reset",
-        "collector\nstate_dict",
-        "eval env\nstate",
-        "process\ngenerators",
-    ]
-    values = [1e3 * reset_s, 1e3 * state_dict_s, 1e3 * eval_s, 1e3 * rng_s]
-    ax.bar(names, values, color="C0")
-    ax.set_ylabel("ms (median)")
-    ax.set_title(
-        f"exact resume: {100 * result['share_of_training_time']['total']:.2f} % of training time "
-        f"({cpu_model()})",
-        fontsize=8,
-    )
-    fig.tight_layout()
-    fig.savefig(RESULTS / "resume_cost.png", dpi=120)
-    plt.close(fig)
+    plot(json.loads(path.read_text()), RESULTS / "resume_cost.png")
     print(json.dumps(result, indent=1))
     print(f"wrote {path}")
     return 0

@@ -16,6 +16,7 @@ decide the ratio. Writes benchmarks/results/update_precision.json and update_pre
 from __future__ import annotations
 
 import argparse
+import json
 import os
 import statistics
 import sys
@@ -86,6 +87,31 @@ def update_ms(batch_size: int, repeats: int) -> dict:
     }
 
 
+def plot(result: dict, path) -> None:
+    """update_precision.png from an update_precision.json result."""
+    by_batch = result["update_ms_by_batch_size"]
+    sizes = list(by_batch)
+    names = [n for n in NAMES if n in next(iter(by_batch.values()))]
+    fig, ax = plt.subplots(figsize=(6, 4))
+    width = 0.8 / max(len(names), 1)
+    xs = range(len(sizes))
+    for i, name in enumerate(names):
+        ax.bar(
+            [x + (i - (len(names) - 1) / 2) * width for x in xs],
+            [by_batch[b][name] for b in sizes],
+            width,
+            label=name,
+        )
+    ax.set_xticks(list(xs), [f"batch {b}" for b in sizes])
+    threads = result.get("torch_threads", result["machine"].get("torch_threads"))
+    ax.set_ylabel(f"one DDPG update, {threads} threads (ms)")
+    ax.set_title(f"bf16 flags: {', '.join(result['cpu_bf16_flags']) or 'none'}", fontsize=9)
+    ax.legend()
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+
+
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--batch-sizes", default="256,1024")
@@ -104,24 +130,10 @@ def main(argv=None) -> int:
             "task": TASK,
             "measured_as": f"cycles of {CYCLE} updates + 1 target update, / {CYCLE}",
             "update_ms_by_batch_size": by_batch,
+            "torch_threads": torch.get_num_threads(),
         },
     )
-    fig, ax = plt.subplots(figsize=(6, 4))
-    width = 0.2
-    xs = range(len(sizes))
-    for i, name in enumerate(NAMES):
-        ax.bar(
-            [x + (i - 1.5) * width for x in xs],
-            [by_batch[str(b)][name] for b in sizes],
-            width,
-            label=name,
-        )
-    ax.set_xticks(list(xs), [f"batch {b}" for b in sizes])
-    ax.set_ylabel(f"one DDPG update, {torch.get_num_threads()} threads (ms)")
-    ax.set_title(f"bf16 flags: {', '.join(cpu_bf16_flags()) or 'none'}", fontsize=9)
-    ax.legend()
-    fig.tight_layout()
-    fig.savefig(RESULTS / "update_precision.png", dpi=120)
+    plot(json.loads(path.read_text()), RESULTS / "update_precision.png")
     print(f"wrote {path}")
     print(by_batch)
     return 0

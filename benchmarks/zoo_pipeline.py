@@ -69,6 +69,34 @@ def follow(recipe, instructions, head, policy_file, episodes: int, oracle: bool)
     return out
 
 
+def plot(result: dict, path) -> None:
+    """Success per task under both planner settings and the oracle's."""
+    by_task = result["by_task"]
+    fig, ax = plt.subplots(figsize=(7, 3.5))
+    names = list(by_task)
+    xs = range(len(names))
+    for shift, (label, get) in enumerate(
+        [
+            ("defaults", lambda r: r["defaults"]["success_rate"]),
+            ("previous defaults", lambda r: r["previous"]["success_rate"]),
+            ("oracle (g* given)", lambda r: r["defaults"]["oracle_success_rate"]),
+        ]
+    ):
+        ax.bar(
+            [x + 0.27 * (shift - 1) for x in xs],
+            [get(by_task[n]) for n in names],
+            0.27,
+            label=label,
+        )
+    ax.set_xticks(list(xs), [n.replace("Fetch", "").replace("-v4", "") for n in names])
+    ax.set_ylabel("instruction success")
+    ax.set_ylim(0, 1.05)
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+
+
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--tasks", nargs="+", default=list(RECIPES), choices=list(RECIPES))
@@ -101,28 +129,7 @@ def main(argv=None) -> int:
                 "by_task": by_task,
             },
         )
-    fig, ax = plt.subplots(figsize=(7, 3.5))
-    names = list(by_task)
-    xs = range(len(names))
-    for shift, (label, get) in enumerate(
-        [
-            ("defaults", lambda r: r["defaults"]["success_rate"]),
-            ("previous defaults", lambda r: r["previous"]["success_rate"]),
-            ("oracle (g* given)", lambda r: r["defaults"]["oracle_success_rate"]),
-        ]
-    ):
-        ax.bar(
-            [x + 0.27 * (shift - 1) for x in xs],
-            [get(by_task[n]) for n in names],
-            0.27,
-            label=label,
-        )
-    ax.set_xticks(list(xs), [n.replace("Fetch", "").replace("-v4", "") for n in names])
-    ax.set_ylabel("instruction success")
-    ax.set_ylim(0, 1.05)
-    ax.legend(fontsize=8)
-    fig.tight_layout()
-    fig.savefig(RESULTS / f"{a.out_name}.png", dpi=120)
+    plot(json.loads(out.read_text()), RESULTS / f"{a.out_name}.png")
     return 0
 
 

@@ -235,3 +235,16 @@ def test_results_keep_the_tasks_of_earlier_commands(tmp_path, monkeypatch):
     second.put("B/ours/1", {"task": "B", "frame": "xyz_only"})
     assert second.distinct("task") == ["A", "B"]
     assert second.distinct("task", "frame") == [("A", "base"), ("B", "xyz_only")]
+
+
+def test_every_result_with_a_figure_is_redrawn_from_its_json(tmp_path):
+    figures = pytest.importorskip("figures")
+    results = Path(__file__).parents[1] / "results"
+    without = {"reproducibility", "zoo_reproduce"}
+    for path in results.glob("*.json"):
+        assert (figures.drawer(path.stem) is None) == (path.stem in without), path.name
+    copy = tmp_path / "resume_cost.json"
+    copy.write_text((results / "resume_cost.json").read_text())
+    figures.drawer("resume_cost")(copy)
+    assert (tmp_path / "resume_cost.png").stat().st_size > 0
+    assert figures.drawer("training_speed_task_floor") is figures.DRAW["training_speed"]
