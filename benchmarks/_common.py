@@ -4,6 +4,7 @@ speed (a raw gymnasium loop), so that seconds from two machines can be told apar
 
 from __future__ import annotations
 
+import functools
 import time
 from pathlib import Path
 
@@ -17,13 +18,23 @@ __all__ = [
     "machine",
     "raw_loop",
     "raw_steps_per_s",
+    "speed_at_start",
     "write_json",
     "write_result",
 ]
 
 
 def write_json(name: str, payload: dict) -> Path:
-    return write_result(RESULTS / name, payload)
+    """``results/NAME`` with the machine's own speed beside its description: one raw
+    gymnasium loop's steps/s, measured once per process (at its first result, or earlier where
+    a script asks :func:`speed_at_start` first)."""
+    return write_result(RESULTS / name, {"raw_steps_per_s": speed_at_start(), **payload})
+
+
+@functools.cache
+def speed_at_start() -> float:
+    """:func:`raw_steps_per_s`, once per process."""
+    return raw_steps_per_s()
 
 
 def raw_loop(pool: list, steps: int) -> float:

@@ -16,6 +16,7 @@ import time
 from collections.abc import Callable
 from pathlib import Path
 
+from _common import speed_at_start
 from tensordict import TensorDict
 from tensordict.nn import TensorDictSequential
 
@@ -79,7 +80,9 @@ class Results:
         return [k if len(fields) > 1 else k[0] for k in seen]
 
     def save(self) -> None:
-        meta = provenance()  # kept in memory too: the plots title the machine
+        # kept in memory too: the plots title the machine; the raw loop's speed is this
+        # process's (a file gathers invocations, perhaps machines: each run keeps its own)
+        meta = {**provenance(), "raw_steps_per_s": speed_at_start()}
         self.data.update(meta)
         write_result(self.path, self.data, meta)
 

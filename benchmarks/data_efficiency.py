@@ -33,7 +33,7 @@ import matplotlib
 
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt
-from _common import RESULTS, raw_steps_per_s
+from _common import RESULTS, speed_at_start
 from _experiments import (
     EPISODE_STEPS,
     Results,
@@ -132,7 +132,7 @@ def run(a: argparse.Namespace) -> int:
             "match": MATCH,
             # the machine's own speed where this invocation started (a resumed point spans
             # starts, perhaps machines: each run records its own too)
-            "raw_steps_per_s": raw_steps_per_s(),
+            "raw_steps_per_s": speed_at_start(),
         },
     )
     # A task's runs keep the command and budget they were made with when another task is added.
