@@ -8,7 +8,11 @@ in the original space with no new demonstrations: at each evaluation, the whole 
 that head, the CEM planner and the new actor. The RL baseline retrains in the new space; BC
 clones N pairs of an expert acting in it (ours' retrained policy, given g*). One evaluation
 function for all. Ratios under ``"ratios"``: the RL episodes and BC pairs needed to reach 0.95 x
-ours' final median. Resumable; writes benchmarks/results/adapt_action_space.json and .png.
+ours' final median. ``--methods`` picks the arms (BC needs ours' policy of the same seed: its
+expert). Resumable: a finished point is kept in the results file, and each point that trains
+(ours, RL) checkpoints into ``--runs-dir`` every ``--checkpoint-every`` env steps, so that a
+point stopped by SIGTERM (exit 143) continues there when the command is rerun. Writes
+benchmarks/results/adapt_action_space.json and .png.
 """
 
 from __future__ import annotations
@@ -34,6 +38,8 @@ from _experiments import (
     recipe_for,
     run_bc,
     run_rl,
+    stoppable,
+    train_point,
 )
 
 from torchrl_goalmap.assets import zoo_goal_pairs_path
@@ -47,7 +53,6 @@ from torchrl_goalmap.workflows.common import calibrated_threshold, recipe_planne
 from torchrl_goalmap.workflows.train import (
     evaluate_instruction_policy,
     load_instructions,
-    train_policy,
 )
 
 MATCH = 0.95
@@ -73,7 +78,7 @@ def run_ours(recipe, instructions, episodes: int, run_dir: Path) -> dict:
         m = evaluate_instruction_policy(recipe, instructions, pipe, episodes)
         return {"instruction_success_rate": m["success_rate"]}
 
-    result = train_policy(recipe, run_dir, progress=False, evaluate_with=evaluate)
+    result = train_point(recipe, run_dir, evaluate_with=evaluate)
     return {
         "curve": [curve_point(r) for r in result.evals],
         "env_steps": result.env_steps,
@@ -87,8 +92,27 @@ def main(argv=None) -> int:
     p.add_argument("--tasks", nargs="+", default=["FetchReach-v4"])
     p.add_argument("--frames", nargs="+", default=["xyz_only", "mirror_y"])
     p.add_argument("--seeds", nargs="+", type=int, default=[0, 1, 2])
-    p.add_argument("--budget", type=int, default=4000)
-    p.add_argument("--rl-factor", type=float, default=3.0)
+    p.add_argument("--budget", type=int, default=4000, help="ours: env steps of retraining")
+    p.add_argument("--rl-factor", type=float, default=3.0, help="RL budget = this x --budget")
+    p.add_argument(
+        "--rl-frames",
+        type=int,
+        help="RL budget in env steps instead of --rl-factor x --budget (ours' own budget)",
+    )
+    p.add_argument(
+        "--methods",
+        nargs="+",
+        choices=("ours", "rl", "bc"),
+        default=["ours", "rl", "bc"],
+        help="which methods to run (the results file keeps the others' runs; bc needs ours' "
+        "policy in its run directory: the expert acting in the new space)",
+    )
+    p.add_argument(
+        "--checkpoint-every",
+        type=int,
+        default=20_000,
+        help="env steps between a training point's checkpoints; a rerun resumes the point",
+    )
     p.add_argument("--eval-every", type=int, default=500)
     p.add_argument("--eval-episodes", type=int, default=24)
     p.add_argument("--bc-pairs", default=",".join(str(2**k) for k in range(3, 14)))
@@ -98,11 +122,14 @@ def main(argv=None) -> int:
     )
     p.add_argument("--out", type=Path, default=RESULTS / "adapt_action_space.json")
     a = p.parse_args(argv)
+    return stoppable(lambda: run(a, sys.argv[1:] if argv is None else argv))
+
+
+def run(a: argparse.Namespace, argv) -> int:
     res = Results(
         a.out,
         {
-            "command": "python benchmarks/adapt_action_space.py "
-            + " ".join(sys.argv[1:] if argv is None else argv),
+            "command": "python benchmarks/adapt_action_space.py " + " ".join(argv),
             "match": MATCH,
             "budget": a.budget,
             "rl_factor": a.rl_factor,
@@ -115,10 +142,13 @@ def main(argv=None) -> int:
                 f"evaluation.every_frames={a.eval_every}",
                 *a.override,
             ]
+            trains = [f"checkpoint.every_frames={a.checkpoint_every}"]
             for seed in a.seeds:
                 run_dir = a.runs_dir / f"adapt_action_space_{task}_{frame}_{seed}"
                 key = f"{task}/{frame}/ours/{seed}"
-                if not res.has(key) or not (run_dir / POLICY_FILE).exists():
+                if "ours" in a.methods and (
+                    not res.has(key) or not (run_dir / POLICY_FILE).exists()
+                ):
                     r = recipe_for(
                         task,
                         seed,
@@ -126,6 +156,7 @@ def main(argv=None) -> int:
                             f"collector.total_frames={a.budget}",
                             f"evaluation.train_episodes={a.eval_episodes}",
                             "evaluation.goal_pairs_episodes=0",
+                            *trains,
                             *common,
                         ],
                     )
@@ -141,17 +172,19 @@ def main(argv=None) -> int:
                     )
                     print(key, res.data["runs"][key]["curve"][-1], flush=True)
                 key = f"{task}/{frame}/rl/{seed}"
-                if not res.has(key):
-                    frames = int(a.rl_factor * a.budget) // 50 * 50
+                if "rl" in a.methods and not res.has(key):
+                    frames = a.rl_frames or int(a.rl_factor * a.budget) // 50 * 50
                     r = recipe_for(
                         task,
                         seed,
                         [
                             f"collector.total_frames={frames}",
                             "evaluation.train_episodes=1",
+                            *trains,
                             *common,
                         ],
                     )
+                    rl_dir = a.runs_dir / f"adapt_action_space_{task}_{frame}_rl_{seed}"
                     res.put(
                         key,
                         {
@@ -159,13 +192,14 @@ def main(argv=None) -> int:
                             "frame": frame,
                             "method": "rl",
                             "seed": seed,
-                            **run_rl(r, load_instructions(r), a.eval_episodes),
+                            "budget": frames,
+                            **run_rl(r, load_instructions(r), a.eval_episodes, rl_dir),
                         },
                     )
                     print(key, res.data["runs"][key]["curve"][-1], flush=True)
                 for n in [int(n) for n in a.bc_pairs.split(",") if n]:
                     key = f"{task}/{frame}/bc/{seed}/{n}"
-                    if not res.has(key):
+                    if "bc" in a.methods and not res.has(key):
                         # the expert acting in the new space: ours' retrained policy, given g*
                         r = recipe_for(
                             task, seed, [*common, f"baseline.bc_expert={run_dir / POLICY_FILE}"]
