@@ -273,6 +273,8 @@ def test_a_user_action_transform_that_is_not_one_is_exit_2(tmp_path, capsys):
     for value, message in (
         ("user_parts:not_a_transform", "Transform"),
         ("no_such_frame", "env.action_transform"),
+        ("user_parts:needs_arguments", "no arguments"),
+        ("user_parts:leaf_spec_step", "transform_action_spec"),
     ):
         args = [*SMALL, "collector.frames_per_batch=50", f"env.action_transform={value}"]
         args.append(f"instructions.demonstrations={demos}")
@@ -347,3 +349,34 @@ def test_a_user_encoder_that_is_not_one_is_one_line(tmp_path, capsys):
         assert main([*args, "--out", str(tmp_path / "a")]) == 2
         err = capsys.readouterr().err.strip().splitlines()
         assert len(err) == 1 and message in err[0], err
+
+
+def test_the_oracle_runs_in_the_recipes_env_and_evaluation_checks_the_action_frame(
+    tmp_path, monkeypatch
+):
+    """Pipeline and oracle follow the instructions in the same env (the recipe's env section:
+    kwargs, length, success key, box), and a policy of another action space is refused."""
+    from torchrl_goalmap.cli import main
+    from torchrl_goalmap.errors import ConfigError
+    from torchrl_goalmap.workflows import common
+
+    demos = _demos(tmp_path, [[0.5, 0.5]])
+    args = [*USER_2D, *SMALL, "env.max_episode_steps=10", f"instructions.demonstrations={demos}"]
+    out = tmp_path / "run"
+    assert (
+        main(["train-policy", str(BASE), *args, "collector.frames_per_batch=20", "--out", str(out)])
+        == 0
+    )
+    assert main(["train-distance", str(BASE), *args, "--out", str(out)]) == 0
+    made = []
+    make_env = common.make_env
+    monkeypatch.setattr(
+        common, "make_env", lambda env, **kw: made.append(env) or make_env(env, **kw)
+    )
+    recipe = load_recipe(BASE, [*args, "evaluation.episodes=2"])
+    assert main(["evaluate", str(BASE), *args, "evaluation.episodes=2", "--out", str(out)]) == 0
+    assert len(made) == 2 and all(env == recipe.env for env in made), made
+    with pytest.raises(ConfigError, match="action frame"):
+        from torchrl_goalmap.workflows.run import stage_evaluate
+
+        stage_evaluate(load_recipe(BASE, [*args, "env.action_frame=half_gain"]), out)

@@ -55,6 +55,21 @@ def not_a_transform():
     return 42
 
 
+def needs_arguments(radius):
+    return PolarStep()
+
+
+class LeafSpecStep(PolarStep):
+    """A transform written for a leaf action spec: TorchRL hands it the whole Composite."""
+
+    def transform_action_spec(self, action_spec):
+        return Bounded(-1.0, 1.0, (*action_spec["missing"].shape[:-1], 2))
+
+
+def leaf_spec_step() -> Transform:
+    return LeafSpecStep()
+
+
 SEEN: list = []  # every instruction the encoder below was handed, as typed
 
 

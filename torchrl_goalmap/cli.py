@@ -10,7 +10,7 @@
     goalmap keys                                                (every recipe key, documented)
     goalmap evaluate-zoo [TASK ...] [--episodes N] [--out DIR]  (zoo policies on true goals)
     goalmap zoo-add RUN_DIR --train-command "..." [--episodes N] (store a trained policy in the zoo)
-    goalmap train-language-prior [--demos english_prior.jsonl] [--model M] [--out FILE]
+    goalmap train-language-prior --out FILE [--demos english_prior.jsonl] [--model M]
                                                               (extra: language)
 
 Bad input (recipe, demonstrations, task, checkpoint) prints one line and exits with status 2.
@@ -123,9 +123,9 @@ def _parser() -> argparse.ArgumentParser:
     )
     p.add_argument(
         "--out",
-        default=None,
-        help="prior file (default: the bundled zoo/spatial_language_prior.pt; required with "
-        "--model, which the bundled prior does not read)",
+        required=True,
+        help="prior file to write (then instructions.prior=FILE); the bundled one is "
+        "torchrl_goalmap/assets/zoo/spatial_language_prior.pt",
     )
     return parser
 
@@ -152,12 +152,9 @@ def _main(argv) -> int:
     if extra:
         args.overrides += extra
     if args.command == "train-language-prior":
-        from torchrl_goalmap.assets import DEFAULT_PRIOR_FILE
         from torchrl_goalmap.training.language_prior import build_prior
 
-        if args.model and not args.out:
-            parser.error("--model needs --out: the bundled prior reads the bundled model")
-        out = Path(args.out) if args.out else DEFAULT_PRIOR_FILE
+        out = Path(args.out)
         command = "goalmap " + " ".join(argv)
         meta = build_prior(
             args.demos, args.task, out, steps=args.steps, command=command, model=args.model

@@ -33,7 +33,7 @@ from torch import nn
 from torchrl_goalmap import keys
 from torchrl_goalmap.assets import DEMOS_DIR
 from torchrl_goalmap.envs import describe_task
-from torchrl_goalmap.errors import ConfigError, DemonstrationsError
+from torchrl_goalmap.errors import CheckpointError, ConfigError, DemonstrationsError
 from torchrl_goalmap.imports import is_import_path, resolve
 from torchrl_goalmap.modules.language import (
     AXES,
@@ -386,15 +386,24 @@ def load_demonstrations(
         embedder = SentenceEmbedder(name=model)
         if model:
             embedder.model  # noqa: B018 - a model that cannot load is its own line, first
-        net, known, meta = load_prior(prior)
+        try:
+            net, known, meta = load_prior(prior)
+        except CheckpointError as err:
+            raise ConfigError(f"recipe key 'instructions.prior': {err}") from None
         if meta["model"] != model:
-            read_by = repr(meta["model"]) if meta["model"] else "the bundled all-MiniLM-L6-v2"
-            given = model or "''"
+            where = str(prior or "bundled")
+            if not model:  # a prior of another model, read with the bundled one
+                raise ConfigError(
+                    f"recipe key 'instructions.model': '' (the bundled all-MiniLM-L6-v2), but "
+                    f"the language prior {where!r} reads sentences embedded by "
+                    f"{meta['model']!r}; set instructions.model={meta['model']}"
+                )
             raise ConfigError(
-                f"recipe key 'instructions.model': {model!r}, but the language prior "
-                f"{str(prior or 'bundled')!r} reads sentences embedded by {read_by}; train one "
-                f"for this model (goalmap train-language-prior --model {given} --out FILE) and "
-                "set instructions.prior to it"
+                f"recipe key 'instructions.model': {model!r}, but the language prior {where!r} "
+                f"reads sentences embedded by "
+                f"{repr(meta['model']) if meta['model'] else 'the bundled all-MiniLM-L6-v2'}; "
+                f"train one for this model (goalmap train-language-prior --model {model} --out "
+                "FILE) and set instructions.prior to it"
             )
         features = LanguageFeatures(net, known, familiarity_threshold, embedder)
         features.teach(vocabulary)

@@ -79,7 +79,14 @@ def make_action_frame(name: str) -> Transform | None:
     ``module:callable`` (``env.action_transform``), called with no arguments."""
     if is_import_path(name):
         factory = load_object(name, "env.action_transform")
-        transform = factory()
+        try:
+            transform = factory()
+        except Exception as err:  # noqa: BLE001 - a user's factory may raise anything
+            raise ConfigError(
+                f"recipe key 'env.action_transform': {name}() raised {type(err).__name__} "
+                f"({str(err).splitlines()[0] if str(err) else ''}); valid: a callable taking "
+                "no arguments and returning a torchrl.envs.Transform"
+            ) from None
         if not isinstance(transform, Transform):
             raise ConfigError(
                 f"recipe key 'env.action_transform': {name}() returned a "

@@ -8,6 +8,7 @@ env's real goal; a line whose goal is ``null`` should be refused (``understood=F
 
 from __future__ import annotations
 
+import dataclasses
 import statistics
 import time
 from pathlib import Path
@@ -60,6 +61,8 @@ def adapt(
     adapt_s = time.perf_counter() - start
     summary = {
         "task": task,
+        # what read the instructions: the demonstrations, encoder, sentence model, prior
+        "instructions_section": dataclasses.asdict(recipe.instructions),
         "demonstrations": len(train_set),
         "adapt_wall_time_s": adapt_s,
         "refusal_threshold": threshold,

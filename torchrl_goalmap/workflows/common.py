@@ -22,7 +22,7 @@ from torchrl_goalmap.envs import goal_box, make_env
 from torchrl_goalmap.envs.action_spaces import hold_action
 from torchrl_goalmap.envs.goal_env import restart_cycle
 from torchrl_goalmap.errors import ConfigError
-from torchrl_goalmap.modules.agent import load_policy
+from torchrl_goalmap.modules.agent import check_action_frame, load_policy
 from torchrl_goalmap.modules.distance_head import DistanceHead
 from torchrl_goalmap.modules.pipeline import instruction_pipeline, oracle_pipeline
 from torchrl_goalmap.modules.planner import CEMGoalPlanner, make_planner, refusal_threshold
@@ -141,6 +141,7 @@ def evaluate_instructions(
         action_frame=recipe.env.action_frame,
         render_mode="rgb_array" if render_episodes else None,
     )
+    check_action_frame(policy_file, recipe.env.action_frame)  # evaluate, adapt, follow alike
     env = make_env(recipe.env, seed=seed, **env_kwargs)
     agent, _ = load_policy(
         policy_file, env, task, actor=recipe.policy.actor, critic=recipe.policy.critic
@@ -187,7 +188,7 @@ def evaluate_instructions(
         )
     result["per_instruction"] = rows
     if oracle:
-        oracle_env = make_env(task, seed=seed, **env_kwargs)
+        oracle_env = make_env(recipe.env, seed=seed, **env_kwargs)  # the same env as the pipeline's
         restart_cycle(oracle_env)
         given = run_episodes(oracle_env, oracle_pipeline(agent.actor), episodes)
         oracle_env.close()

@@ -4,6 +4,7 @@
 from __future__ import annotations
 
 import atexit
+import dataclasses
 import json
 import os
 import shutil
@@ -193,6 +194,8 @@ def stage_evaluate(
     stages = _stages(run_dir)
     summary = {
         "task": task,
+        # what read the instructions: the demonstrations, encoder, sentence model, prior
+        "instructions_section": dataclasses.asdict(recipe.instructions),
         "env_steps": info.get("env_steps"),
         "wall_time_s": sum(s.get("wall_time_s", 0.0) for s in stages.values()),
         "success_rate": metrics["success_rate"],
