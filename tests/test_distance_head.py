@@ -112,6 +112,7 @@ def test_the_linear_path_starts_at_the_least_squares_fit():
 
 @pytest.mark.parametrize("path, bound", [("linear+mlp", 0.005), ("mlp", None)])
 def test_eight_demonstrations_of_an_affine_map_carry_over_to_unseen_codes(path, bound):
+    torch.manual_seed(0)  # the head's initialisation: the same whatever ran before
     demos, _, _ = _affine_set(8, 0)
     unseen, _, _ = _affine_set(200, 0)
     unseen = InstructionSet(NUMERIC, [], unseen.codes[8:], unseen.goals[8:])
@@ -123,7 +124,7 @@ def test_eight_demonstrations_of_an_affine_map_carry_over_to_unseen_codes(path, 
     if bound is not None:
         assert err.median() < bound
     else:  # the paper's MLP alone, on codes of this scale, does not: the comparison is real
-        assert err.median() > 0.02
+        assert err.median() > 0.015  # 0.024-0.031 over initial seeds 0-4; the linear path ~0
 
 
 def test_the_anchors_pin_both_halves_to_the_goals_they_stand_for():
