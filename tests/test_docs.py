@@ -1,5 +1,6 @@
 """The user docs: the README stays short and its Python example runs (it is the example script)."""
 
+import fnmatch
 import re
 import runpy
 from pathlib import Path
@@ -55,3 +56,30 @@ def test_recipe_keys_page_lists_every_key():
     for line in describe_keys():
         key = line[1:].split("]")[0] if line.startswith("[") else line.split(" = ")[0]
         assert key in page, f"docs/recipes.md misses {key}: regenerate it with goalmap keys"
+
+
+def benchmarks_index_gaps(index: str, results: Path) -> list[str]:
+    """Entries of ``results`` (a file's stem, a folder's name) that the index does not cite,
+    by name or by a glob it writes (``adapt_*``)."""
+    globs = [w for w in re.findall(r"[\w*]+", index) if "*" in w]
+    missing = []
+    for entry in sorted(results.iterdir()):
+        name = entry.name if entry.is_dir() else entry.stem
+        cited = re.search(rf"\b{re.escape(name)}\b", index) or any(
+            fnmatch.fnmatch(name, g) for g in globs
+        )
+        if not cited:
+            missing.append(entry.name)
+    return missing
+
+
+def test_the_benchmarks_index_is_short_and_cites_every_result(tmp_path):
+    index = (ROOT / "benchmarks" / "README.md").read_text()
+    assert len(index.encode()) <= 12_000
+    assert not (ROOT / "benchmarks" / "HISTORY.md").exists()
+    assert benchmarks_index_gaps(index, ROOT / "benchmarks" / "results") == []
+    for image in re.findall(r"!\[[^\]]*\]\(([^)]+)\)", index):
+        assert (ROOT / "benchmarks" / image).exists(), image
+    (tmp_path / "uncited.json").write_text("{}")
+    (tmp_path / "adapt_x").mkdir()
+    assert benchmarks_index_gaps("see adapt_* only", tmp_path) == ["uncited.json"]
