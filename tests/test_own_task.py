@@ -235,6 +235,7 @@ def test_bad_user_parts_are_one_line_and_exit_2(override, message, tmp_path, cap
     )
     err = capsys.readouterr().err.strip().splitlines()
     assert status == 2 and len(err) == 1 and message in err[0], err
+    assert not (tmp_path / "r").exists()  # refused: no run directory left behind
 
 
 def test_the_refusal_hold_keeps_the_arm_still_under_an_action_space_whose_zero_moves_it():
@@ -380,3 +381,8 @@ def test_the_oracle_runs_in_the_recipes_env_and_evaluation_checks_the_action_fra
         from torchrl_goalmap.workflows.run import stage_evaluate
 
         stage_evaluate(load_recipe(BASE, [*args, "env.action_frame=half_gain"]), out)
+    kept = (out / "recipe.yaml").read_bytes()
+    monkeypatch.undo()
+    refused = ["evaluate", str(BASE), *args, "env.action_frame=half_gain", "--out", str(out)]
+    assert main(refused) == 2
+    assert (out / "recipe.yaml").read_bytes() == kept  # the run's recipe as it was

@@ -186,7 +186,7 @@ def _main(argv) -> int:
     if args.command == "baseline":
         from torchrl_goalmap.config import load_recipe
         from torchrl_goalmap.workflows.baseline import run_baseline
-        from torchrl_goalmap.workflows.run import prepare_run_dir
+        from torchrl_goalmap.workflows.run import opened_run_dir
         from torchrl_goalmap.workflows.train import load_instructions
 
         recipe = load_recipe(args.recipe, args.overrides)
@@ -195,8 +195,9 @@ def _main(argv) -> int:
             from torchrl_goalmap.training.policy import check_resume_seed
 
             check_resume_seed(args.out, recipe.seed)  # before the run's recipe is rewritten
-        run_dir = prepare_run_dir(recipe, args.out or _default_out(args.recipe + "-baseline"))
-        s = run_baseline(recipe, run_dir, resume=args.resume)
+        out = args.out or _default_out(args.recipe + "-baseline")
+        with opened_run_dir(recipe, out) as run_dir:
+            s = run_baseline(recipe, run_dir, resume=args.resume)
         oracle = s["oracle_success_rate"]
         print(
             f"{s['task']}: {s['baseline']} baseline success {s['success_rate']:.3f}"
@@ -298,27 +299,27 @@ def _main(argv) -> int:
         from torchrl_goalmap.training.policy import check_resume_seed
 
         check_resume_seed(args.out, recipe.seed)  # before the run's recipe is rewritten
-    run_dir = run.prepare_run_dir(recipe, args.out or _default_out(args.recipe))
-    if args.command in ("train-policy", "run"):
-        print(
-            json.dumps(
-                {"train_policy": run.stage_train_policy(recipe, run_dir, resume=args.resume)}
+    with run.opened_run_dir(recipe, args.out or _default_out(args.recipe)) as run_dir:
+        if args.command in ("train-policy", "run"):
+            print(
+                json.dumps(
+                    {"train_policy": run.stage_train_policy(recipe, run_dir, resume=args.resume)}
+                )
             )
-        )
-    if args.command in ("train-distance", "run"):
-        print(json.dumps({"train_distance": run.stage_train_distance(recipe, run_dir)}))
-    if args.command in ("evaluate", "run"):
-        head_dir = getattr(args, "distance_from", None)
-        video = getattr(args, "video", None)
-        if video:
-            os.environ.setdefault("MUJOCO_GL", "egl")
-        summary = run.stage_evaluate(
-            recipe, run_dir, Path(head_dir) if head_dir else None, video=video
-        )
-        _print_summary(summary)
-        if video:
-            print(f"video: {video}")
-        print(f"summary: {run_dir / SUMMARY_FILE}")
+        if args.command in ("train-distance", "run"):
+            print(json.dumps({"train_distance": run.stage_train_distance(recipe, run_dir)}))
+        if args.command in ("evaluate", "run"):
+            head_dir = getattr(args, "distance_from", None)
+            video = getattr(args, "video", None)
+            if video:
+                os.environ.setdefault("MUJOCO_GL", "egl")
+            summary = run.stage_evaluate(
+                recipe, run_dir, Path(head_dir) if head_dir else None, video=video
+            )
+            _print_summary(summary)
+            if video:
+                print(f"video: {video}")
+            print(f"summary: {run_dir / SUMMARY_FILE}")
     return 0
 
 

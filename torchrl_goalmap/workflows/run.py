@@ -9,13 +9,14 @@ import json
 import os
 import shutil
 import time
+from contextlib import contextmanager
 from pathlib import Path
 
 import yaml
 
 from torchrl_goalmap.assets import zoo_entry, zoo_goal_pairs_path, zoo_path
 from torchrl_goalmap.config import Recipe, recipe_to_dict
-from torchrl_goalmap.errors import CheckpointError, ConfigError
+from torchrl_goalmap.errors import CheckpointError, ConfigError, GoalmapError
 from torchrl_goalmap.modules.agent import check_action_frame, policy_info
 from torchrl_goalmap.modules.distance_head import load_distance_head, save_distance_head
 from torchrl_goalmap.record import log_video, make_logger, write_result, write_video
@@ -48,6 +49,36 @@ def prepare_run_dir(recipe: Recipe, run_dir: str | Path) -> Path:
     lock_run_dir(run_dir)
     (run_dir / RECIPE_FILE).write_text(yaml.safe_dump(recipe_to_dict(recipe), sort_keys=False))
     return run_dir
+
+
+@contextmanager
+def opened_run_dir(recipe: Recipe, run_dir: str | Path):
+    """:func:`prepare_run_dir` for one command; where the command then refuses its input (a
+    ``GoalmapError``) before writing anything else, the directory is left as it was found: its
+    previous ``recipe.yaml`` back, or a directory this call created removed."""
+    run_dir = Path(run_dir)
+    existed = run_dir.exists()
+    recipe_file = run_dir / RECIPE_FILE
+    before = recipe_file.read_bytes() if recipe_file.is_file() else None
+    start = time.time()
+    path = prepare_run_dir(recipe, run_dir)
+    try:
+        yield path
+    except GoalmapError:
+        ours = {recipe_file, run_dir / LOCK_FILE}
+        written = [
+            f
+            for f in run_dir.rglob("*")
+            if f not in ours and f.is_file() and f.stat().st_mtime >= start
+        ]
+        if not written:  # refused before anything else was written: nothing to keep
+            if before is not None:
+                recipe_file.write_bytes(before)
+            else:
+                recipe_file.unlink(missing_ok=True)
+            if not existed and not any(f.is_file() and f not in ours for f in run_dir.rglob("*")):
+                shutil.rmtree(run_dir, ignore_errors=True)
+        raise
 
 
 def lock_run_dir(run_dir: Path) -> None:
