@@ -59,3 +59,14 @@ def test_reduced_action_spaces_give_the_actor_another_output_size():
     full = frame._inv_apply_transform(torch.tensor([[0.3, -0.2]]))
     assert torch.equal(full, torch.tensor([[0.3, -0.2, 0.0, 0.0]]))  # no dz, no gripper command
     env.close()
+
+
+def test_a_policy_loaded_into_an_env_of_another_action_size_names_the_mismatch():
+    from torchrl_goalmap.assets import zoo_path
+    from torchrl_goalmap.errors import CheckpointError
+    from torchrl_goalmap.modules.agent import load_policy
+
+    env = make_env("FetchReach-v4", action_frame="xyz_only")
+    with pytest.raises(CheckpointError, match=r"env.action_frame.*size mismatch"):
+        load_policy(zoo_path("FetchReach-v4"), env, "FetchReach-v4")
+    env.close()

@@ -223,8 +223,14 @@ def load_agent_state(agent: GoalAgent, state: dict, path) -> None:
             agent.critic.load_state_dict(state["critic"])
         agent.normalizer.load_state_dict(state["normalizer"])
     except (RuntimeError, ValueError, KeyError) as err:
+        # torch's message opens with a header line; the first mismatch says what differs
+        lines = [line.strip() for line in str(err).splitlines() if line.strip()]
+        detail = next(
+            (line for line in lines if "size mismatch" in line), lines[0] if lines else ""
+        )
         raise CheckpointError(
-            f"policy {str(path)!r} does not fit this env: {str(err).splitlines()[0]}"
+            f"policy {str(path)!r} does not fit this env (is env.action_frame or "
+            f"env.action_transform the one it was trained with?): {detail}"
         ) from None
 
 
