@@ -33,7 +33,8 @@ def load_object(spec: str, key: str) -> Callable:
     except ImportError as err:
         raise ConfigError(
             f"recipe key {key!r}: module {module_name!r} cannot be imported ({err}); valid: "
-            f"'module:callable' with an importable module"
+            f"'module:callable' with an importable module (a module of your own: its folder on "
+            f"PYTHONPATH, which the goalmap command does not extend)"
         ) from None
     for part in attr.split("."):
         try:

@@ -42,7 +42,8 @@ def import_gym_packages(packages) -> None:
         except ImportError as err:
             raise ConfigError(
                 f"recipe key 'env.gym_packages': module {name!r} cannot be imported ({err}); "
-                f"valid: importable module names that register gymnasium envs"
+                f"valid: importable module names that register gymnasium envs (a module of "
+                f"your own: its folder on PYTHONPATH, which the goalmap command does not extend)"
             ) from None
 
 
