@@ -54,8 +54,10 @@ EPISODE_STEPS = 50
 class Results:
     """A JSON file of runs keyed by name; a rerun skips every run already in it."""
 
-    def __init__(self, path: Path, meta: dict):
-        self.path = path
+    def __init__(self, path: Path, meta: dict, measured: bool = True):
+        """``measured=False``: this process redraws what the file holds, measuring nothing
+        (the machine's speed the file records stays that of the runs' own invocation)."""
+        self.path, self.measured = path, measured
         self.data = json.loads(path.read_text()) if path.exists() else {"runs": {}}
         self.data.update(meta)
 
@@ -82,7 +84,9 @@ class Results:
     def save(self) -> None:
         # kept in memory too: the plots title the machine; the raw loop's speed is this
         # process's (a file gathers invocations, perhaps machines: each run keeps its own)
-        meta = {**provenance(), "raw_steps_per_s": speed_at_start()}
+        meta = provenance()
+        if self.measured:
+            meta["raw_steps_per_s"] = speed_at_start()
         self.data.update(meta)
         write_result(self.path, self.data, meta)
 

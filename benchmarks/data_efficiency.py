@@ -113,7 +113,7 @@ def main(argv=None) -> int:
     )
     a = p.parse_args(argv)
     if a.replot:
-        res = Results(a.out, {})
+        res = Results(a.out, {}, measured=False)
         return finish(res, a.out)
     a.argv = sys.argv[1:] if argv is None else argv
     if a.ours_from == "zoo" and "rl" in a.methods and a.rl_frames is None:

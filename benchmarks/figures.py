@@ -22,7 +22,7 @@ from _common import RESULTS
 def _results(path: Path):
     from _experiments import Results
 
-    return Results(path, {})
+    return Results(path, {}, measured=False)
 
 
 def _by_runs(module: str, columns):
