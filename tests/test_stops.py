@@ -319,3 +319,25 @@ def test_resume_with_another_seed_is_one_line_and_keeps_the_run_as_it_was(tmp_pa
     err = capsys.readouterr().err.strip()
     assert len(err.splitlines()) == 1 and "seed" in err and "started with seed 0" in err, err
     assert (tmp_path / "recipe.yaml").read_text() == recipe  # nothing rewritten
+
+
+def test_a_refused_command_leaves_its_run_directory_as_it_found_it(tmp_path):
+    from torchrl_goalmap.config import load_recipe
+    from torchrl_goalmap.errors import ConfigError
+    from torchrl_goalmap.workflows.run import opened_run_dir
+
+    recipe = load_recipe(None, [])
+    fresh = tmp_path / "fresh"
+    with pytest.raises(ConfigError), opened_run_dir(recipe, fresh):
+        raise ConfigError("refused")
+    assert not fresh.exists()  # created by the command, nothing written: gone
+    old = tmp_path / "old"
+    old.mkdir()
+    (old / "recipe.yaml").write_text("seed: 7\n")
+    with pytest.raises(ConfigError), opened_run_dir(load_recipe(None, ["seed=3"]), old):
+        raise ConfigError("refused")
+    assert (old / "recipe.yaml").read_text() == "seed: 7\n"  # the run's own recipe back
+    with pytest.raises(ConfigError), opened_run_dir(load_recipe(None, ["seed=3"]), old) as d:
+        (d / "policy.pt").write_bytes(b"trained")  # something was written: all of it stays
+        raise ConfigError("refused late")
+    assert (old / "policy.pt").exists() and "seed: 3" in (old / "recipe.yaml").read_text()
