@@ -26,14 +26,8 @@ import matplotlib.pyplot as plt
 from _common import RESULTS, write_json
 
 from torchrl_goalmap.config import load_recipe
-from torchrl_goalmap.seeding import Seeds, seed_everything
-from torchrl_goalmap.workflows.common import (
-    calibrated_threshold,
-    evaluate_instructions,
-    fit_distance_head,
-    policy_files,
-    recipe_planner,
-)
+from torchrl_goalmap.seeding import seed_everything
+from torchrl_goalmap.workflows.common import fit_distance_head, plan_and_follow, policy_files
 from torchrl_goalmap.workflows.train import load_instructions
 
 RECIPES = {
@@ -47,16 +41,7 @@ PREVIOUS = ["planner.population=256", "planner.elites=32", "planner.first_popula
 
 def follow(recipe, instructions, head, policy_file, episodes: int, oracle: bool) -> dict:
     seed_everything(recipe.seed)  # CEM draws from torch's generator, as `goalmap evaluate` does
-    planner = recipe_planner(recipe, head, calibrated_threshold(recipe, head, instructions))
-    run = evaluate_instructions(
-        recipe,
-        instructions,
-        planner,
-        policy_file,
-        episodes,
-        seed=Seeds(recipe.seed).instruction_eval,
-        oracle=oracle,
-    )
+    planner, run = plan_and_follow(recipe, instructions, head, policy_file, episodes, oracle=oracle)
     out = {
         "planner": dataclasses.asdict(recipe.planner),
         "success_rate": run["success_rate"],

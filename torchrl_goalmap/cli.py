@@ -191,12 +191,8 @@ def _main(argv) -> int:
 
         recipe = load_recipe(args.recipe, args.overrides)
         load_instructions(recipe)  # the demonstrations are checked before any training
-        if args.resume and args.out:
-            from torchrl_goalmap.training.policy import check_resume_seed
-
-            check_resume_seed(args.out, recipe.seed)  # before the run's recipe is rewritten
         out = args.out or _default_out(args.recipe + "-baseline")
-        with opened_run_dir(recipe, out) as run_dir:
+        with opened_run_dir(recipe, out, resume=args.resume) as run_dir:
             s = run_baseline(recipe, run_dir, resume=args.resume)
         oracle = s["oracle_success_rate"]
         print(
@@ -295,11 +291,8 @@ def _main(argv) -> int:
     check_task_id(recipe.env.task, recipe.env.gym_packages)
     # Validate the demonstrations before any training time is spent.
     load_instructions(recipe)
-    if getattr(args, "resume", False) and args.out:
-        from torchrl_goalmap.training.policy import check_resume_seed
-
-        check_resume_seed(args.out, recipe.seed)  # before the run's recipe is rewritten
-    with run.opened_run_dir(recipe, args.out or _default_out(args.recipe)) as run_dir:
+    resume = getattr(args, "resume", False)
+    with run.opened_run_dir(recipe, args.out or _default_out(args.recipe), resume) as run_dir:
         if args.command in ("train-policy", "run"):
             print(
                 json.dumps(

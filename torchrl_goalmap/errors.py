@@ -1,6 +1,13 @@
 """User-facing errors. The CLI prints them as one line and exits with status 2."""
 
 
+def first_line(err: BaseException, default: str = "") -> str:
+    """The first line of an exception's message (``default`` for an empty one): what a
+    one-line error quotes of a failure it reports."""
+    lines = str(err).splitlines()
+    return lines[0] if lines else default
+
+
 class GoalmapError(Exception):
     """Base class: bad input from the user (recipe, demonstrations, task, checkpoint)."""
 

@@ -391,19 +391,17 @@ def load_demonstrations(
         except CheckpointError as err:
             raise ConfigError(f"recipe key 'instructions.prior': {err}") from None
         if meta["model"] != model:
-            where = str(prior or "bundled")
-            if not model:  # a prior of another model, read with the bundled one
-                raise ConfigError(
-                    f"recipe key 'instructions.model': '' (the bundled all-MiniLM-L6-v2), but "
-                    f"the language prior {where!r} reads sentences embedded by "
-                    f"{meta['model']!r}; set instructions.model={meta['model']}"
-                )
-            raise ConfigError(
-                f"recipe key 'instructions.model': {model!r}, but the language prior {where!r} "
-                f"reads sentences embedded by "
-                f"{repr(meta['model']) if meta['model'] else 'the bundled all-MiniLM-L6-v2'}; "
+            read_by = repr(meta["model"]) if meta["model"] else "the bundled all-MiniLM-L6-v2"
+            fix = (
                 f"train one for this model (goalmap train-language-prior --model {model} --out "
                 "FILE) and set instructions.prior to it"
+                if model
+                else f"set instructions.model={meta['model']}"
+            )
+            raise ConfigError(
+                f"recipe key 'instructions.model': {model!r}"
+                f"{'' if model else ' (the bundled all-MiniLM-L6-v2)'}, but the language prior "
+                f"{str(prior or 'bundled')!r} reads sentences embedded by {read_by}; {fix}"
             )
         features = LanguageFeatures(net, known, familiarity_threshold, embedder)
         features.teach(vocabulary)

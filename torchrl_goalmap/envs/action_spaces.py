@@ -18,7 +18,7 @@ from torchrl.data import Bounded, Composite
 from torchrl.envs.transforms import Transform
 
 from torchrl_goalmap import keys
-from torchrl_goalmap.errors import ConfigError
+from torchrl_goalmap.errors import ConfigError, first_line
 from torchrl_goalmap.imports import is_import_path, load_object
 
 
@@ -84,7 +84,7 @@ def make_action_frame(name: str) -> Transform | None:
         except Exception as err:  # noqa: BLE001 - a user's factory may raise anything
             raise ConfigError(
                 f"recipe key 'env.action_transform': {name}() raised {type(err).__name__} "
-                f"({str(err).splitlines()[0] if str(err) else ''}); valid: a callable taking "
+                f"({first_line(err)}); valid: a callable taking "
                 "no arguments and returning a torchrl.envs.Transform"
             ) from None
         if not isinstance(transform, Transform):

@@ -34,7 +34,7 @@ from torchrl_goalmap.envs.action_spaces import make_action_frame
 from torchrl_goalmap.envs.fetch import GraspedStart, JointReadout, goal_box_of, share_mujoco_model
 from torchrl_goalmap.envs.snapshot import ResumableEnv, ResumeState
 from torchrl_goalmap.envs.task import GoalTask, describe_task
-from torchrl_goalmap.errors import ConfigError
+from torchrl_goalmap.errors import ConfigError, first_line
 from torchrl_goalmap.seeding import seed_everything
 
 DESIRED_GOAL = "desired_goal"
@@ -269,7 +269,7 @@ def make_env(
         except Exception as err:  # noqa: BLE001 - a user's transform may raise anything
             raise ConfigError(
                 f"recipe key 'env.action_transform': {action_frame!r}'s transform_action_spec "
-                f"failed ({type(err).__name__}: {str(err).splitlines()[0] if str(err) else ''}); "
+                f"failed ({type(err).__name__}: {first_line(err)}); "
                 "valid: a Transform whose transform_action_spec takes the env's action spec "
                 "(TorchRL passes the whole Composite: replace its 'action' entry) and returns it"
             ) from None

@@ -10,7 +10,7 @@ import torch
 from torch import nn
 
 from torchrl_goalmap import checkpoint, keys
-from torchrl_goalmap.errors import CheckpointError, ConfigError
+from torchrl_goalmap.errors import CheckpointError, ConfigError, first_line
 from torchrl_goalmap.imports import resolve
 from torchrl_goalmap.modules.actor import GoalConditionedActor
 from torchrl_goalmap.modules.critic import GoalConditionedCritic
@@ -65,7 +65,7 @@ def user_net(factory: NetFactory, key: str, dims: tuple[int, int, int], in_dim: 
     except Exception as err:  # noqa: BLE001 - a user's network: any failure is this one line
         raise ConfigError(
             f"recipe key {key!r}: {name}{dims} fails on inputs of shape (2, {in_dim}): "
-            f"{type(err).__name__}: {str(err).splitlines()[0] if str(err) else ''}"
+            f"{type(err).__name__}: {first_line(err)}"
         ) from None
     if not isinstance(out, torch.Tensor) or tuple(out.shape) != (2, out_dim):
         shape = tuple(out.shape) if isinstance(out, torch.Tensor) else type(out).__name__

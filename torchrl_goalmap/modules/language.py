@@ -32,7 +32,7 @@ from torch import nn
 
 from torchrl_goalmap import checkpoint
 from torchrl_goalmap.assets import DEFAULT_PRIOR_FILE
-from torchrl_goalmap.errors import ConfigError, GoalmapError
+from torchrl_goalmap.errors import ConfigError, GoalmapError, first_line
 
 PRIOR_FORMAT = "torchrl_goalmap.language_prior/1"
 EMBEDDING_DIM = 384  # all-MiniLM-L6-v2
@@ -80,7 +80,7 @@ def sentence_model(name: str = ""):
         raise ConfigError(
             f"recipe key 'instructions.model': {name!r} is neither a sentence-transformers model "
             f"directory nor a model in the local Hugging Face cache ({type(err).__name__}: "
-            f"{str(err).splitlines()[0] if str(err) else 'no detail'}); nothing is downloaded; "
+            f"{first_line(err, 'no detail')}); nothing is downloaded; "
             "valid: '' (the bundled all-MiniLM-L6-v2), a local model directory, or a cached name"
         ) from None
 

@@ -335,12 +335,12 @@ class PolicyLoop:
                 self.method.store(batch, self.agent, self.buffer, loss_keys)
                 for i in range(self.updates_per_batch):
                     out = self.updater.update(self.buffer.sample())
-                    for callback in self.callbacks:
-                        callback(
-                            UpdateInfo(
-                                self.env_steps, i, out["loss_actor"], out["loss_value"], self.agent
-                            )
+                    if self.callbacks:
+                        info = UpdateInfo(
+                            self.env_steps, i, out["loss_actor"], out["loss_value"], self.agent
                         )
+                        for callback in self.callbacks:
+                            callback(info)
                 self.updater.update_targets()
                 self.parts.sync(self.agent)
                 if ships_weights(self.collector_cfg):

@@ -201,6 +201,34 @@ def evaluate_instructions(
     return result
 
 
+def plan_and_follow(
+    recipe: Recipe,
+    instructions: InstructionSet,
+    head: DistanceHead,
+    policy_file,
+    episodes: int,
+    *,
+    oracle: bool = True,
+    render_episodes: int = 0,
+) -> tuple[CEMGoalPlanner, dict]:
+    """The recipe's planner over ``head`` (its refusal threshold calibrated on
+    ``instructions`` where the recipe says so) and :func:`evaluate_instructions` with it, on
+    the recipe's instruction-evaluation seed, as ``goalmap evaluate`` follows a run's
+    instructions. The planner draws from torch's generator: seed it first."""
+    planner = recipe_planner(recipe, head, calibrated_threshold(recipe, head, instructions))
+    metrics = evaluate_instructions(
+        recipe,
+        instructions,
+        planner,
+        policy_file,
+        episodes,
+        seed=Seeds(recipe.seed).instruction_eval,
+        oracle=oracle,
+        render_episodes=render_episodes,
+    )
+    return planner, metrics
+
+
 def evaluate_lines(
     recipe: Recipe,
     train_set: InstructionSet,

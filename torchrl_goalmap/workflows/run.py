@@ -29,13 +29,9 @@ from torchrl_goalmap.run_files import (
     STAGES_FILE,
     SUMMARY_FILE,
 )
-from torchrl_goalmap.seeding import Seeds, seed_everything
-from torchrl_goalmap.workflows.common import (
-    calibrated_threshold,
-    evaluate_instructions,
-    fit_distance_head,
-    recipe_planner,
-)
+from torchrl_goalmap.seeding import seed_everything
+from torchrl_goalmap.training.policy import check_resume_seed
+from torchrl_goalmap.workflows.common import fit_distance_head, plan_and_follow
 from torchrl_goalmap.workflows.train import load_instructions, train_policy
 
 
@@ -52,11 +48,14 @@ def prepare_run_dir(recipe: Recipe, run_dir: str | Path) -> Path:
 
 
 @contextmanager
-def opened_run_dir(recipe: Recipe, run_dir: str | Path):
+def opened_run_dir(recipe: Recipe, run_dir: str | Path, resume: bool = False):
     """:func:`prepare_run_dir` for one command; where the command then refuses its input (a
     ``GoalmapError``) before writing anything else, the directory is left as it was found: its
-    previous ``recipe.yaml`` back, or a directory this call created removed."""
+    previous ``recipe.yaml`` back, or a directory this call created removed. ``resume``: the
+    seed is checked against the run's checkpoints first, before its recipe is rewritten."""
     run_dir = Path(run_dir)
+    if resume:
+        check_resume_seed(run_dir, recipe.seed)
     existed = run_dir.exists()
     recipe_file = run_dir / RECIPE_FILE
     before = recipe_file.read_bytes() if recipe_file.is_file() else None
@@ -76,7 +75,7 @@ def opened_run_dir(recipe: Recipe, run_dir: str | Path):
                 recipe_file.write_bytes(before)
             else:
                 recipe_file.unlink(missing_ok=True)
-            if not existed and not any(f.is_file() and f not in ours for f in run_dir.rglob("*")):
+            if not existed:  # everything in it is this command's, and nothing was written
                 shutil.rmtree(run_dir, ignore_errors=True)
         raise
 
@@ -204,15 +203,13 @@ def stage_evaluate(
     head = load_distance_head(
         (distance_from or run_dir) / DISTANCE_FILE, instructions.embedding_dim
     )
-    planner = recipe_planner(recipe, head, calibrated_threshold(recipe, head, instructions))
     # the oracle: the same actor given g*, on the same instructions and seeds
-    metrics = evaluate_instructions(
+    planner, metrics = plan_and_follow(
         recipe,
         instructions,
-        planner,
+        head,
         policy_file,
         episodes,
-        seed=Seeds(recipe.seed).instruction_eval,
         render_episodes=min(len(instructions), 8) if video else 0,
     )
     if video:
