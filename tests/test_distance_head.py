@@ -78,9 +78,15 @@ def test_offsets_no_fit_predicts_are_not_compensated():
         emb[keys.INSTRUCTION_EMBEDDING]
     )
     assert (goal - iset.goals).norm(dim=-1).max() < 0.01
-    # without held-out pairs the correction is kept whole (the gain is not estimated)
+    assert result.reached_gain_from == "200 held-out (g, g′) pairs"
+    # without held-out pairs the correction is kept whole, and the result says why
     whole = DistanceConfig(steps=5, calibration_pairs=0.0)
-    assert train_distance_head(tuples, LOW, HIGH, whole, progress=False).reached_gain is None
+    kept = train_distance_head(tuples, LOW, HIGH, whole, progress=False)
+    assert kept.reached_gain == 1.0 and "calibration_pairs=0" in kept.reached_gain_from
+    few = train_distance_head(tuples[:9], LOW, HIGH, DistanceConfig(steps=5), progress=False)
+    assert few.reached_gain == 1.0 and "fewer than 10" in few.reached_gain_from
+    plain = DistanceConfig(steps=5, output="norm")
+    assert train_distance_head(tuples, LOW, HIGH, plain, progress=False).reached_gain is None
 
 
 def _affine_set(n: int, seed: int) -> tuple[InstructionSet, torch.Tensor, torch.Tensor]:

@@ -171,3 +171,13 @@ def test_evaluate_video_writes_the_pipelines_episodes(tmp_path):
     video = tmp_path / "eval.mp4"
     assert main(["evaluate", str(reach), *TINY[1:], "--out", str(out), "--video", str(video)]) == 0
     assert video.exists() and video.stat().st_size > 1000
+    import imageio.v2 as imageio
+
+    from torchrl_goalmap.envs import describe_task
+    from torchrl_goalmap.workflows import load_instructions
+
+    recipe = load_recipe(reach, TINY[1:])
+    rendered = min(len(load_instructions(recipe)), 8, recipe.evaluation.episodes)
+    steps = describe_task(recipe.env).episode_steps
+    # each episode's start and the state after every one of its steps
+    assert imageio.get_reader(str(video)).count_frames() == rendered * (steps + 1)

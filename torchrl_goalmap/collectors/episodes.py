@@ -12,16 +12,33 @@ from torchrl_goalmap.envs.goal_env import episode_steps
 
 @torch.no_grad()
 def run_episodes(
-    env, policy, episodes: int, max_steps: int | None = None, callback=None
+    env, policy, episodes: int, max_steps: int | None = None, frame=None
 ) -> list[TensorDict]:
     """``episodes`` deterministic rollouts, one tensordict ``[T]`` each, ``T`` up to
     ``max_steps`` (default: the task's episode length; an episode that ends at its goal is
-    shorter); ``callback`` as ``EnvBase.rollout``'s (called after each step: rendering)."""
+    shorter). ``frame()``, when given, is called on the state after the reset and after every
+    step: ``T + 1`` calls an episode (``EnvBase.rollout``'s own callback misses the first state
+    and the last)."""
     max_steps = max_steps or episode_steps(env)
     out = []
     with set_exploration_type(ExplorationType.DETERMINISTIC):
         for _ in range(episodes):
-            out.append(env.rollout(max_steps, policy, break_when_any_done=True, callback=callback))
+            if frame is None:
+                out.append(env.rollout(max_steps, policy, break_when_any_done=True))
+                continue
+            start = env.reset()
+            frame()
+            out.append(
+                env.rollout(
+                    max_steps,
+                    policy,
+                    break_when_any_done=True,
+                    auto_reset=False,
+                    tensordict=start,
+                    callback=lambda *_: frame(),
+                )
+            )
+            frame()
     return out
 
 

@@ -86,7 +86,10 @@ class DistanceResult:
     final_loss: float
     wall_time_s: float
     tuples: int
-    reached_gain: float | None = None  # the separable head's calibrated gain of r's correction
+    # the gain of r's correction the planner uses (``None``: the head has no r) and where it came
+    # from, so that a summary says why a gain is not estimated
+    reached_gain: float | None = None
+    reached_gain_from: str = ""
 
 
 def split_pairs(tuples: TensorDict, fraction: float) -> tuple[TensorDict, TensorDict | None]:
@@ -118,8 +121,19 @@ def train_distance_head(
 ) -> DistanceResult:
     start = time.perf_counter()
     held_out = None
-    if cfg.output == "separable" and cfg.calibration_pairs > 0:
+    if cfg.output != "separable":
+        gain_from = f"distance.output={cfg.output!r} has no r(g) to correct the asked goal"
+    elif cfg.calibration_pairs <= 0:
+        gain_from = "distance.calibration_pairs=0: r's correction kept whole, not estimated"
+    else:
         tuples, held_out = split_pairs(tuples, cfg.calibration_pairs)
+        gain_from = (
+            f"distance.calibration_pairs={cfg.calibration_pairs} of the distinct (g, g′) pairs "
+            f"hold out fewer than {MIN_CALIBRATION_PAIRS}: r's correction kept whole, not "
+            "estimated"
+            if held_out is None
+            else f"{held_out.shape[0]} held-out (g, g′) pairs"
+        )
     embeddings = tuples[keys.INSTRUCTION_EMBEDDING]
     head = DistanceHead(
         embeddings.shape[-1],
@@ -159,10 +173,10 @@ def train_distance_head(
         optim.step()
         if logger is not None and step % 100 == 0:
             logger.log_scalar("loss/distance", loss.item(), step=step)
-    gain = None
+    gain = head.module.reached_gain.item() if cfg.output == "separable" else None
     if held_out is not None:
         held_out = held_out.to(device)
         gain = head.calibrate_reached(held_out["asked_goal"], held_out["reached_goal"])
     with torch.no_grad():
         final = distance_loss(head, tuples).item()
-    return DistanceResult(head, final, time.perf_counter() - start, n, gain)
+    return DistanceResult(head, final, time.perf_counter() - start, n, gain, gain_from)

@@ -67,6 +67,7 @@ def adapt(
         "adapt_wall_time_s": adapt_s,
         "refusal_threshold": threshold,
         "reached_gain": fitted.reached_gain,
+        "reached_gain_from": fitted.reached_gain_from,
         "policy": str(policy_file),
     }
     if leave_out:

@@ -149,9 +149,8 @@ def evaluate_instructions(
     frames: list = []
     gym_env = env.base_env._env
 
-    def render(*_):
-        if len(rollouts) < render_episodes:
-            frames.append(gym_env.render())
+    def render():
+        frames.append(gym_env.render())
 
     still = hold_action(env) if not recipe.env.hold_action else torch.tensor(recipe.env.hold_action)
     if still.numel() != env.action_spec.shape[-1]:
@@ -164,9 +163,9 @@ def evaluate_instructions(
     )
     rollouts: list = []
     restart_cycle(env)  # instruction i in episode i: building the env reset it once
-    for _ in range(episodes):  # one at a time: the render callback knows the episode
+    for i in range(episodes):  # one at a time: only the first are rendered
         rollouts.extend(
-            run_episodes(env, pipeline, 1, callback=render if render_episodes else None)
+            run_episodes(env, pipeline, 1, frame=render if i < render_episodes else None)
         )
     env.close()
     result = episode_metrics(rollouts)

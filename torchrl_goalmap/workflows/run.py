@@ -183,6 +183,7 @@ def stage_train_distance(recipe: Recipe, run_dir: Path) -> dict:
         "final_loss": result.final_loss,
         "wall_time_s": result.wall_time_s,
         "reached_gain": result.reached_gain,
+        "reached_gain_from": result.reached_gain_from,
     }
     _record_stage(run_dir, "train_distance", **figures)
     return figures
@@ -193,8 +194,9 @@ def stage_evaluate(
 ) -> dict:
     """Pipeline and oracle on the recipe's instructions. ``distance_from``: take the distance
     head from another run directory, unchanged (a new action space retrains only the policy).
-    ``video``: also render one pipeline episode per instruction (at most 8) to this file, and to
-    the wandb or TensorBoard logger when the recipe selects one."""
+    ``video``: also render one pipeline episode per instruction (at most 8, and at most
+    ``evaluation.episodes``) to this file, and to the wandb or TensorBoard logger when the recipe
+    selects one."""
     start = time.perf_counter()
     seed_everything(recipe.seed)  # CEM samples from torch's generator
     task, episodes = recipe.env.task, recipe.evaluation.episodes
