@@ -61,9 +61,14 @@ def test_adapt_retrains_the_head_and_counts_refusals(tmp_path):
     assert s["rejected"]["valid_total"] == 2
     rows = {r["instruction"]: r for r in s["per_instruction"]}
     assert rows["bake a cake"]["understood"] is False
-    assert {"chosen_goal", "predicted_distance", "understood", "success"} <= set(
-        rows["far left high"]
-    )
+    # the same row names as evaluate's
+    assert {
+        "chosen_goal",
+        "predicted_distance",
+        "understood",
+        "success_rate",
+        "target_goal",
+    } <= set(rows["far left high"])
     assert not (out / "policy.pt").exists(), "the policy is reused, not retrained"
 
 

@@ -239,16 +239,19 @@ def evaluate_lines(
     """An evaluation file's lines ``(instruction, g* or None)``, encoded like ``train_set``: each
     line is planned; the lines with a goal are followed (:func:`evaluate_instructions`); those
     without one should be refused. A line planned but refused, or that cannot be encoded,
-    counts as a failure."""
+    counts as a failure. Its ``per_instruction`` rows use ``evaluate``'s names (``target_goal``,
+    ``success_rate``), the target ``None`` on a line that should be refused."""
     rows = plan_instructions(train_set, planner, [instruction for instruction, _ in lines])
     follow, refuse = [], []
     for row, (_, goal) in zip(rows, lines, strict=True):
-        row["goal"] = goal
+        row["target_goal"] = goal
         (follow if goal is not None else refuse).append(row)
     to_run = [r for r in follow if train_set.understands(r["instruction"])]
     oracle = None
     if to_run:
-        subset = train_set.subset([r["instruction"] for r in to_run], [r["goal"] for r in to_run])
+        subset = train_set.subset(
+            [r["instruction"] for r in to_run], [r["target_goal"] for r in to_run]
+        )
         run = evaluate_instructions(
             recipe,
             subset,
@@ -259,16 +262,16 @@ def evaluate_lines(
         )
         oracle = run["oracle_success_rate"]
         for r, ran in zip(to_run, run["per_instruction"], strict=True):
-            r["success"] = ran["success_rate"] if r["understood"] else 0.0
+            r["success_rate"] = ran["success_rate"] if r["understood"] else 0.0
     for r in follow:
-        r.setdefault("success", 0.0)
+        r.setdefault("success_rate", 0.0)
     errors = [
-        torch.tensor(r["chosen_goal"]).sub(torch.tensor(r["goal"])).norm().item()
+        torch.tensor(r["chosen_goal"]).sub(torch.tensor(r["target_goal"])).norm().item()
         for r in follow
         if "chosen_goal" in r
     ]
     return {
-        "success_rate": sum(r["success"] for r in follow) / max(len(follow), 1),
+        "success_rate": sum(r["success_rate"] for r in follow) / max(len(follow), 1),
         # the oracle follows the same lines (those the vocabulary can encode) given g*
         "oracle_success_rate": oracle if oracle is not None else 0.0,
         "goal_error_m": sum(errors) / len(errors) if errors else None,
