@@ -40,7 +40,7 @@ PREVIOUS = ["planner.population=256", "planner.elites=32", "planner.first_popula
 
 
 def follow(recipe, instructions, head, policy_file, episodes: int, oracle: bool) -> dict:
-    seed_everything(recipe.seed)  # CEM draws from torch's generator, as `goalmap evaluate` does
+    seed_everything(recipe.seed)  # as `goalmap evaluate` does
     planner, run = plan_and_follow(recipe, instructions, head, policy_file, episodes, oracle=oracle)
     out = {
         "planner": dataclasses.asdict(recipe.planner),

@@ -107,3 +107,42 @@ def test_real_separable_head_shared_cost_matches_its_cost():
     per = head.cost_fn(emb)(goals.expand(4, -1, -1)).squeeze(-1)
     torch.testing.assert_close(shared, per, atol=1e-5, rtol=1e-5)
     assert DistanceHead(5, LOW, HIGH, output="norm").shared_cost_fn(emb) is None
+
+
+class BumpyDistance(KnownDistance):
+    """‖g − c‖ plus ripples a few millimetres deep: a search whose result depends on its draws."""
+
+    def distance(self, embedding, goal):
+        return super().distance(embedding, goal) + 0.003 * torch.sin(400 * goal).sum(
+            -1, keepdim=True
+        )
+
+
+def test_a_seeded_plan_depends_on_its_instruction_alone():
+    """With a seed, an instruction's plan is the same in a batch of one and in a batch of many,
+    and whatever drew from torch's global generator before: ``follow`` and ``evaluate`` agree."""
+    torch.manual_seed(0)
+    targets = LOW + (HIGH - LOW) * torch.rand(16, 3)
+    for head in (BumpyDistance(), SharedKnownDistance()):
+        planner = _planner(head, population=32, elites=8, iterations=8, seed=7)
+        together, dist = planner.plan(targets)
+        for i in (0, 5, 15):
+            torch.manual_seed(100 + i)  # another history of the global generator
+            alone, alone_dist = planner.plan(targets[i : i + 1])
+            torch.testing.assert_close(alone[0], together[i], atol=1e-6, rtol=0)
+            torch.testing.assert_close(alone_dist[0], dist[i], atol=1e-6, rtol=0)
+        assert not torch.equal(planner.plan(targets)[0], _planner(head, seed=8).plan(targets)[0])
+
+
+def test_an_instruction_stops_on_its_own_tolerance():
+    """One instruction converges at once (its minimum is a box corner), the others go on; the
+    converged one keeps its goal, so its plan is what it was planned alone."""
+    head = KnownDistance()
+    planner = _planner(head, population=64, elites=8, iterations=30, seed=0)
+    corner = torch.tensor([[5.0, 5.0, 5.0]])  # clipped onto HIGH: the elites collapse early
+    inner = (LOW + HIGH) / 2 + torch.tensor([[0.01, -0.02, 0.03]])
+    alone, _ = planner.plan(corner)
+    stopped = planner.last_iterations
+    both, _ = planner.plan(torch.cat([corner, inner]))
+    assert planner.last_iterations > stopped, "the inner instruction searched on"
+    torch.testing.assert_close(both[0], alone[0], atol=1e-6, rtol=0)

@@ -304,7 +304,9 @@ class PlannerConfig:
         ge=0.0,
     )
     tolerance: float = doc(
-        1e-3, "Stop once every coordinate's elite std is below this (metres).", ge=0.0
+        1e-3,
+        "An instruction's search stops once every coordinate of its elite std is below this (metres); the planner stops when every instruction's has.",
+        ge=0.0,
     )
     refusal: bool = doc(
         True,

@@ -31,6 +31,7 @@ class Seeds:
         "follow": 30_000,  # the episodes of goalmap follow and adapt's evaluation lines
         "expert": 40_000,  # the expert's episodes behaviour cloning learns from
         "pairs": 50_000,  # the (asked, reached) goal pairs of an experiment's head
+        "planner": 60_000,  # the planner's own generator, drawn afresh for every plan
     }
 
     def __init__(self, base: int):

@@ -25,8 +25,9 @@ class CEMGoalPlanner(TensorDictModuleBase):
     the goal box (the first generation uniform over the box; with ``first_population`` and a head
     that can share work across instructions, one uniform generation of that size serves the whole
     batch), keep the ``elites`` with the lowest
-    Dist(c, g), refit mean and std, repeat for ``iterations`` or until every std is below
-    ``tolerance`` or ``time_budget_s`` (T_S) has passed. Returns the best goal seen.
+    Dist(c, g), refit mean and std, repeat for ``iterations`` or until every instruction's std is
+    below ``tolerance`` (an instruction stops there, the others go on) or ``time_budget_s`` (T_S)
+    has passed. Returns the best goal seen.
 
     With ``is_init`` in the input (``InitTracker``), it plans only for batch entries whose
     episode just started and repeats its plan on later steps; without it, it plans every call.
@@ -37,6 +38,10 @@ class CEMGoalPlanner(TensorDictModuleBase):
         population, elites, iterations, time_budget_s, tolerance: CEM settings.
         first_population: size of a first generation shared by every instruction of a batch
             (used when the head has ``shared_cost_fn``; 0: per-instruction like the others).
+        seed: the seed of the planner's own generator, drawn afresh for every plan: a plan is
+            then a function of the instruction's embedding and the head, the same in a batch
+            of one (``goalmap follow``) as in a batch of many (``goalmap evaluate``), whatever
+            drew from torch's generator before. ``None``: draws from torch's global generator.
         refusal_threshold: a planned distance above it means the instruction is not understood
             (``understood=False``); ``None``: every instruction is understood. Where the
             encoder wrote ``instruction_known=False`` (an unfamiliar sentence) it is not
@@ -60,6 +65,7 @@ class CEMGoalPlanner(TensorDictModuleBase):
         min_std: float = 0.0,
         first_population: int = 4096,
         refusal_threshold: float | None = None,
+        seed: int | None = None,
         in_keys: tuple[NestedKey, ...] = (keys.INSTRUCTION_EMBEDDING,),
         out_keys: tuple[NestedKey, ...] = (keys.GOAL, keys.DISTANCE, keys.UNDERSTOOD),
         init_key: NestedKey = keys.IS_INIT,
@@ -75,6 +81,7 @@ class CEMGoalPlanner(TensorDictModuleBase):
         self.time_budget_s, self.tolerance, self.min_std = time_budget_s, tolerance, min_std
         self.first_population = first_population
         self.refusal_threshold = refusal_threshold
+        self.seed = seed
         self.in_keys, self.out_keys, self.init_key = list(in_keys), list(out_keys), init_key
         self.known_key = known_key
         self._plan: tuple[torch.Tensor, torch.Tensor] | None = None
@@ -83,23 +90,30 @@ class CEMGoalPlanner(TensorDictModuleBase):
     @torch.inference_mode()
     def plan(self, embedding: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """CEM for a batch of embeddings ``(B, E)`` → goals ``(B, G)``, distances ``(B, 1)``, on
-        the planner's device (the distance head's)."""
+        the planner's device (the distance head's).
+
+        Every instruction of the batch searches with the same standard draws (common random
+        numbers) and stops on its own tolerance, so an instruction's plan does not depend on
+        what else is planned beside it; with ``seed`` it is a function of the embedding and
+        the head alone."""
         start = time.perf_counter()
         embedding = embedding.to(self.goal_low.device)
         b, n, k = embedding.shape[0], self.population, self.elites
         low, high = self.goal_low, self.goal_high
+        draws = self._generator()
         cost = self._cost_fn(embedding)
         shared = getattr(self.distance_head, "shared_cost_fn", None)
         shared = shared(embedding) if shared is not None and self.first_population else None
         # Generation 0 is uniform over the box; the best goal so far is kept in every later
         # generation (elitism), so the best of the last generation is the best seen.
+        first = self.first_population if shared is not None else n
+        uniform = torch.rand(first, low.numel(), device=low.device, generator=draws)
+        goals = low + (high - low) * uniform
         if shared is not None:
-            goals = low + (high - low) * torch.rand(
-                self.first_population, low.numel(), device=low.device
-            )
             dist = shared(goals)  # (B, N0): r(g) once per goal, compared with every s(c)
         else:
-            goals = low + (high - low) * torch.rand(b, n, low.numel(), device=low.device)
+            goals = goals.expand(b, -1, -1)
+        searching = torch.ones(b, dtype=torch.bool, device=low.device)
         for it in range(self.iterations):
             if it > 0 or shared is None:
                 dist = cost(goals).squeeze(-1)  # (B, N)
@@ -111,18 +125,28 @@ class CEMGoalPlanner(TensorDictModuleBase):
             )
             self.last_iterations = it + 1
             std = elite.std(1)
+            searching = searching & (std.amax(-1) >= self.tolerance)
             if (
                 it + 1 == self.iterations
-                or std.max() < self.tolerance
+                or not searching.any()
                 or 0 < self.time_budget_s < time.perf_counter() - start
             ):
                 break
+            noise = torch.randn(n, low.numel(), device=low.device, generator=draws)
             mean, std = elite.mean(1, keepdim=True), std.clamp_min(self.min_std).unsqueeze(1)
-            goals = torch.clamp(
-                mean + std * torch.randn(b, n, low.numel(), device=low.device), low, high
-            )
+            goals = torch.clamp(mean + std * noise, low, high)
+            # an instruction whose search has converged keeps its best goal: each generation
+            # of it is that goal alone, whatever the others still search
+            goals = torch.where(searching[:, None, None], goals, elite[:, :1])
             goals[:, 0] = elite[:, 0]
         return elite[:, 0].clone(), elite_dist[:, :1].clone()
+
+    def _generator(self) -> torch.Generator | None:
+        """A generator seeded with ``seed`` afresh for every plan; ``None`` (torch's global
+        one) without a seed."""
+        if self.seed is None:
+            return None
+        return torch.Generator(device=self.goal_low.device).manual_seed(self.seed)
 
     def _cost_fn(self, embedding: torch.Tensor):
         fast = getattr(self.distance_head, "cost_fn", None)
@@ -170,8 +194,10 @@ def make_planner(
     goal_low: torch.Tensor,
     goal_high: torch.Tensor,
     threshold: float | None,
+    seed: int | None = None,
 ) -> CEMGoalPlanner:
-    """The planner of a recipe's ``planner`` section over ``head`` and the goal box."""
+    """The planner of a recipe's ``planner`` section over ``head`` and the goal box, drawing
+    from its own generator seeded with ``seed`` (``None``: torch's global one)."""
     return CEMGoalPlanner(
         head,
         goal_low,
@@ -183,6 +209,7 @@ def make_planner(
         time_budget_s=cfg.time_budget_s,
         tolerance=cfg.tolerance,
         refusal_threshold=threshold,
+        seed=seed,
     ).to(next(head.parameters()).device)
 
 
@@ -202,12 +229,13 @@ def refusal_threshold(
     goal_low: torch.Tensor,
     goal_high: torch.Tensor,
     embeddings: torch.Tensor,
+    seed: int | None = None,
 ) -> float | None:
     """The threshold the ``planner`` section asks for: none, a fixed one, or calibrated on the
-    demonstrations' ``embeddings`` (:func:`calibrate_refusal`)."""
+    demonstrations' ``embeddings`` (:func:`calibrate_refusal`, planning with ``seed``)."""
     if not cfg.refusal:
         return None
     if cfg.refusal_threshold > 0:
         return cfg.refusal_threshold
-    planner = make_planner(head, cfg, goal_low, goal_high, None)
+    planner = make_planner(head, cfg, goal_low, goal_high, None, seed)
     return calibrate_refusal(planner, embeddings, cfg.refusal_margin, cfg.refusal_floor)

@@ -72,16 +72,18 @@ def calibrated_threshold(
     """The refusal threshold the recipe's ``planner`` section asks for, calibrated on
     ``instructions`` where it says so."""
     low, high = goal_box(recipe.env)
+    embeddings = demonstration_embeddings(instructions)
     return refusal_threshold(
-        head, recipe.planner, low, high, demonstration_embeddings(instructions)
+        head, recipe.planner, low, high, embeddings, Seeds(recipe.seed).planner
     )
 
 
 def recipe_planner(recipe: Recipe, head: DistanceHead, threshold: float | None) -> CEMGoalPlanner:
-    """The recipe's planner over ``head``, both on the recipe's device."""
+    """The recipe's planner over ``head``, both on the recipe's device, with the recipe's
+    planner seed: a plan is the same in ``evaluate``, ``follow`` and ``adapt``."""
     low, high = goal_box(recipe.env)
     head = head.to(resolve_device(recipe.device))
-    return make_planner(head, recipe.planner, low, high, threshold)
+    return make_planner(head, recipe.planner, low, high, threshold, Seeds(recipe.seed).planner)
 
 
 def plan_instructions(
@@ -213,7 +215,7 @@ def plan_and_follow(
     """The recipe's planner over ``head`` (its refusal threshold calibrated on
     ``instructions`` where the recipe says so) and :func:`evaluate_instructions` with it, on
     the recipe's instruction-evaluation seed, as ``goalmap evaluate`` follows a run's
-    instructions. The planner draws from torch's generator: seed it first."""
+    instructions. The planner draws from its own generator, seeded from the recipe's seed."""
     planner = recipe_planner(recipe, head, calibrated_threshold(recipe, head, instructions))
     metrics = evaluate_instructions(
         recipe,

@@ -198,7 +198,7 @@ def stage_evaluate(
     ``evaluation.episodes``) to this file, and to the wandb or TensorBoard logger when the recipe
     selects one."""
     start = time.perf_counter()
-    seed_everything(recipe.seed)  # CEM samples from torch's generator
+    seed_everything(recipe.seed)
     task, episodes = recipe.env.task, recipe.evaluation.episodes
     instructions = load_instructions(recipe)
     policy_file = run_dir / POLICY_FILE
