@@ -181,3 +181,20 @@ def test_evaluate_video_writes_the_pipelines_episodes(tmp_path):
     steps = describe_task(recipe.env).episode_steps
     # each episode's start and the state after every one of its steps
     assert imageio.get_reader(str(video)).count_frames() == rendered * (steps + 1)
+
+
+def test_follow_plans_an_instruction_as_evaluate_does(tmp_path):
+    """Each instruction planned alone (``follow``) and among all of a run's (``evaluate``): the
+    same goal, whatever else drew from torch's generator in either command."""
+    from torchrl_goalmap.workflows.follow import follow
+
+    out = tmp_path / "run"
+    reach = next(p for p in RECIPES if p.name == "fetch_reach.yaml")
+    assert main(["run", str(reach), *TINY[1:], "distance.steps=50", "--out", str(out)]) == 0
+    rows = json.loads((out / "summary.json").read_text())["per_instruction"]
+    recipe = load_recipe(reach, TINY[1:])
+    for row in rows:
+        alone = follow(recipe, row["instruction"], run_dir=str(out))
+        torch.testing.assert_close(
+            torch.tensor(alone["chosen_goal"]), torch.tensor(row["chosen_goal"]), atol=1e-6, rtol=0
+        )
