@@ -334,7 +334,7 @@ class EvaluationConfig:
     )
     every_frames: int = doc(
         1000,
-        "During policy training: a deterministic evaluation every this many env steps (0: only at the end).",
+        "During policy training: a deterministic evaluation every this many env steps (0: only at the end). Checked after each collected batch: it runs at the first batch boundary at or past each multiple and is recorded at the env steps it ran at.",
         ge=0,
     )
     train_episodes: int = doc(
@@ -351,7 +351,7 @@ class EvaluationConfig:
 class CheckpointConfig:
     every_frames: int = doc(
         50_000,
-        "Save the whole training state (buffer included) every this many env steps, for resuming; 0: never. A resume continues to the bit (every random stream, each env's pending reset, the metrics files cut back), except with collector.kind=async, collector.backend=ray, an episode in progress at the checkpoint, or a logger other than csv; the resume message says which.",
+        "Save the whole training state (buffer included) every this many env steps (at the first batch boundary at or past each multiple), for resuming; 0: never. A resume continues to the bit (every random stream, each env's pending reset, the metrics files cut back), except with collector.kind=async, collector.backend=ray, an episode in progress at the checkpoint, or a logger other than csv; the resume message says which.",
         ge=0,
     )
 
