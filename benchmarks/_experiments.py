@@ -303,6 +303,23 @@ def not_reached(within, unit: str) -> str:
     return f"not reached within {within} {unit}" if within else "not run"
 
 
+def rl_reading(ours, rl, target: float, ours_seeds: int, rl_seeds: int) -> str:
+    """The RL comparison in one line, from the median curves: the episodes at which the RL
+    baseline reached ours' level (``target``), or what it reached at its budget beside ours."""
+    rl_ep = first_reaching(rl, target)
+    if rl_ep is not None:
+        return (
+            f"the RL baseline reaches ours' level at {rl_ep} episodes "
+            f"(ours {first_reaching(ours, target)})"
+        )
+    if rl:
+        return (
+            f"at {rl[-1][0]} episodes the RL baseline reaches {rl[-1][1]:.2f} "
+            f"(ours {ours[-1][1]:.2f}, median of {rl_seeds} and {ours_seeds} seeds)"
+        )
+    return "RL baseline not run"
+
+
 def bc_by_pairs(runs: list[dict]) -> dict[int, list[float]]:
     """BC's success per dataset size N, one value per seed."""
     out: dict[int, list[float]] = {}

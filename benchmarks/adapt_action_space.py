@@ -36,6 +36,7 @@ from _experiments import (
     median_curve,
     not_reached,
     recipe_for,
+    rl_reading,
     run_bc,
     run_rl,
     stoppable,
@@ -121,7 +122,14 @@ def main(argv=None) -> int:
         "--runs-dir", type=Path, default=ROOT / "runs", help="where trained policies are kept"
     )
     p.add_argument("--out", type=Path, default=RESULTS / "adapt_action_space.json")
+    p.add_argument(
+        "--replot",
+        action="store_true",
+        help="only recompute the ratios and the figure from the runs the results file holds",
+    )
     a = p.parse_args(argv)
+    if a.replot:
+        return finish(Results(a.out, {}, measured=False), a.out)
     return stoppable(lambda: run(a, sys.argv[1:] if argv is None else argv))
 
 
@@ -218,24 +226,32 @@ def run(a: argparse.Namespace, argv) -> int:
                             },
                         )
                         print(key, run["success_rate"], flush=True)
+    return finish(res, a.out)
+
+
+def finish(res: Results, out: Path) -> int:
+    """The ratios of every (task, frame) the results file holds, saved, and the figure."""
     cols = [(t, f) for t, f in res.distinct("task", "frame") if f is not None]
     res.data["ratios"] = {f"{t}/{f}": ratios(res, t, f) for t, f in cols}
     res.save()
-    plot(res, cols, a.out.with_suffix(".png"))
+    plot(res, cols, out.with_suffix(".png"))
     print(res.data["ratios"])
     return 0
 
 
 def ratios(res: Results, task: str, frame: str) -> dict:
-    ours = median_curve(res.runs(task=task, frame=frame, method="ours"))
-    rl = median_curve(res.runs(task=task, frame=frame, method="rl"))
+    ours_runs = res.runs(task=task, frame=frame, method="ours")
+    rl_runs = res.runs(task=task, frame=frame, method="rl")
+    ours, rl = median_curve(ours_runs), median_curve(rl_runs)
     if not ours:
         return {}
     target = MATCH * ours[-1][1]
     ours_ep, rl_ep = first_reaching(ours, target), first_reaching(rl, target)
-    bc = bc_by_pairs(res.runs(task=task, frame=frame, method="bc"))
+    bc_runs = res.runs(task=task, frame=frame, method="bc")
+    bc = bc_by_pairs(bc_runs)
     n = next((n for n in sorted(bc) if median(bc[n]) >= target), None)
     return {
+        "reading": rl_reading(ours, rl, target, len(ours_runs), len(rl_runs)),
         "ours_final_median_success": ours[-1][1],
         "target_success": target,
         "ours_new_demonstrations": 0,
@@ -245,8 +261,12 @@ def ratios(res: Results, task: str, frame: str) -> dict:
         else not_reached(rl[-1][0] if rl else None, "episodes"),
         "rl_over_ours_episodes": (rl_ep / ours_ep) if rl_ep and ours_ep else None,
         "rl_final_median_success": rl[-1][1] if rl else None,
+        "rl_budget_episodes": rl[-1][0] if rl else None,
         "bc_pairs_to_target": n if n is not None else not_reached(max(bc, default=None), "pairs"),
         "bc_median_success_by_pairs": {k: median(v) for k, v in sorted(bc.items())},
+        "seeds": len(ours_runs),
+        "rl_seeds": len(rl_runs),
+        "bc_seeds": len({r["seed"] for r in bc_runs}),
     }
 
 

@@ -44,6 +44,7 @@ from _experiments import (
     not_reached,
     point_dir,
     recipe_for,
+    rl_reading,
     run_bc,
     run_ours,
     run_ours_zoo,
@@ -231,17 +232,8 @@ def ratios(res: Results, task: str) -> dict:
     bc_n = next((n for n in sorted(bc) if median(bc[n]) >= target), None)
     rl_max = rl[-1][0] if rl else None
     rl_runs = res.runs(task=task, method="rl")
-    if rl_ep is not None:
-        reading = f"the RL baseline reaches ours' level at {rl_ep} episodes (ours {ours_ep})"
-    elif rl:
-        reading = (
-            f"at {rl_max} episodes the RL baseline reaches {rl[-1][1]:.2f} "
-            f"(ours {final:.2f}, median of {len(rl_runs)} and {len(ours_runs)} seeds)"
-        )
-    else:
-        reading = "RL baseline not run"
     return {
-        "reading": reading,
+        "reading": rl_reading(ours, rl, target, len(ours_runs), len(rl_runs)),
         "ours_final_median_success": final,
         "target_success": target,
         "ours_episodes_to_target": ours_ep,

@@ -166,7 +166,16 @@ def test_adapt_action_space_smoke(tmp_path):
         *TINY,
     ]
     data = _run("adapt_action_space", args, tmp_path / "aas.json")
-    assert data["ratios"]["FetchReach-v4/xyz_only"]["ours_new_demonstrations"] == 0
+    ratios = data["ratios"]["FetchReach-v4/xyz_only"]
+    assert ratios["ours_new_demonstrations"] == 0
+    assert ratios["rl_seeds"] == 1 and ratios["rl_budget_episodes"] == 2
+    assert ratios["reading"].startswith(("at 2 episodes the RL", "the RL baseline reaches"))
+    # --replot recomputes the ratios from the runs alone: a file copied from a pinned tree
+    (tmp_path / "aas.png").unlink()
+    data["ratios"] = {}
+    (tmp_path / "aas.json").write_text(json.dumps(data))
+    replotted = _run("adapt_action_space", ["--replot"], tmp_path / "aas.json")
+    assert replotted["ratios"]["FetchReach-v4/xyz_only"] == ratios
 
 
 def teardown_module():
