@@ -9,8 +9,8 @@ are an invertible map of their goals. With ``--run DIR``, the head and demonstra
 run directory are used. CEM settings are the recipe defaults unless given. Latency is measured
 twice per batch size: as ``make_planner`` builds it from the recipe's planner section (its
 tolerance stop; how many iterations ran is reported), and with every iteration run (no
-tolerance stop). Planning the largest batch twice from the same seed checks that the defaults
-are deterministic. Writes
+tolerance stop). Planning the largest batch twice with the same planner seed, torch's
+generator drawn from in between, checks that the defaults are deterministic. Writes
 benchmarks/results/cem_search.json and cem_search.png.
 """
 
@@ -35,7 +35,10 @@ from torchrl_goalmap.config import DistanceConfig, PlannerConfig
 from torchrl_goalmap.data.instructions import NUMERIC, InstructionSet
 from torchrl_goalmap.envs import goal_box
 from torchrl_goalmap.modules.planner import CEMGoalPlanner, make_planner
+from torchrl_goalmap.seeding import Seeds
 from torchrl_goalmap.training.distance import build_tuples, train_distance_head
+
+SEED = Seeds(0).planner  # a recipe's planner seed at the default seed
 
 
 def synthetic_head(n_instructions: int, low, high, seed: int = 0):
@@ -159,6 +162,7 @@ def main(argv=None) -> int:
             iterations=cfg.iterations,
             time_budget_s=time_budget_s,
             tolerance=tolerance,
+            seed=SEED,
         )
 
     planner = planner_with(10.0, cfg.tolerance)
@@ -175,7 +179,7 @@ def main(argv=None) -> int:
     within = sum(e <= 0.005 for e in errors) / len(errors)
 
     # Latency as the pipeline uses it: make_planner over the recipe's planner section.
-    timed = make_planner(head, cfg, low, high, None)
+    timed = make_planner(head, cfg, low, high, None, SEED)
     full = planner_with(float("inf"), 0.0)
     latency, iterations_run, latency_full = {}, {}, {}
     for b in args.batch_sizes:
@@ -191,11 +195,11 @@ def main(argv=None) -> int:
             flush=True,
         )
 
-    # The defaults plan without a time budget: the same seed gives the same goals, bit for bit.
+    # The defaults plan without a time budget: the same seed gives the same goals, bit for bit,
+    # whatever drew from torch's generator in between.
     emb = embeddings[torch.randint(len(iset), (max(args.batch_sizes),))]
-    torch.manual_seed(1)
     first = timed.plan(emb)
-    torch.manual_seed(1)
+    torch.rand(1000)
     again = timed.plan(emb)
     deterministic = all(torch.equal(a, b) for a, b in zip(first, again, strict=True))
 
