@@ -70,6 +70,14 @@ def test_adapt_retrains_the_head_and_counts_refusals(tmp_path):
         "target_goal",
     } <= set(rows["far left high"])
     assert not (out / "policy.pt").exists(), "the policy is reused, not retrained"
+    assert s["instructions_section"]["demonstrations"] == train, "the set the head learned"
+    # follow plans with the adapted head as adapt did
+    from torchrl_goalmap.config import load_recipe
+    from torchrl_goalmap.workflows.follow import follow
+
+    adapted = load_recipe(recipe, ["distance.steps=300", f"instructions.demonstrations={train}"])
+    alone = follow(adapted, "far left high", distance_from=str(out))
+    assert alone["chosen_goal"] == pytest.approx(rows["far left high"]["chosen_goal"], abs=1e-6)
 
 
 @pytest.mark.slow
@@ -127,6 +135,8 @@ def test_follow_unknown_instruction_names_the_known_ones(capsys):
     recipe = str(Path(__file__).parents[1] / "recipes" / "fetch_reach.yaml")
     assert main(["follow", recipe, "--instruction", "bake a cake"]) == 2
     assert "unknown instruction 'bake a cake'; known: 'centre'" in capsys.readouterr().err
+    assert main(["follow", recipe, "--instruction", "far left hgh"]) == 2
+    assert "(did you mean 'far left high'?)" in capsys.readouterr().err
 
 
 def test_adapt_refuses_a_policy_trained_in_another_action_frame(tmp_path, capsys):

@@ -38,6 +38,9 @@ def _bad(tmp_path, lines):
             "list of 3 numbers",
         ),
         (lambda p: [RECIPE, _bad(p, [])], "no demonstrations"),
+        # a video that could not be written is refused before any episode runs
+        (lambda p: [RECIPE, "--video", str(p / "nowhere" / "x.mp4")], "does not exist"),
+        (lambda p: [RECIPE, "--video", str(p / "x.txt")], "unknown video format '.txt'"),
     ],
 )
 def test_bad_input_is_one_line_and_status_2(tmp_path, make_args, message, capsys):
@@ -49,6 +52,26 @@ def test_bad_input_is_one_line_and_status_2(tmp_path, make_args, message, capsys
     assert len(errors) == 1 and message in errors[0], err
     assert "Traceback" not in err
     assert not (tmp_path / "run" / "policy.pt").exists()
+
+
+@pytest.mark.parametrize("command", ["evaluate", "train-distance"])
+def test_a_command_that_reads_a_run_says_when_there_is_none(tmp_path, command, capsys):
+    from torchrl_goalmap.cli import main
+
+    assert main([command, RECIPE, "--out", str(tmp_path / "nodir")]) == 2
+    assert main([command, RECIPE]) == 2
+    err = capsys.readouterr().err.splitlines()
+    assert "--out '" in err[0] and "is no directory" in err[0] and "no --out given" in err[1]
+    assert not (tmp_path / "nodir").exists()
+
+
+def test_follow_refuses_an_unwritable_video_before_it_runs(tmp_path, capsys):
+    from torchrl_goalmap.cli import main
+
+    video = str(tmp_path / "nowhere" / "x.mp4")
+    assert main(["follow", RECIPE, "--instruction", "centre", "--video", video]) == 2
+    err = capsys.readouterr().err
+    assert err.count("goalmap: error:") == 1 and "folder" in err and "does not exist" in err
 
 
 @pytest.mark.slow

@@ -5,7 +5,7 @@
     goalmap evaluate       RECIPE [--out DIR] [key=value ...]
     goalmap run            RECIPE [--out DIR] [key=value ...]   (all three in turn)
     goalmap adapt RECIPE --demos TRAIN.jsonl [--eval TEST.jsonl] [--policy zoo|RUN] [--out DIR]
-    goalmap follow RECIPE --instruction "..." [--video out.mp4] [--run DIR]
+    goalmap follow RECIPE --instruction "..." [--video out.mp4] [--run DIR] [--distance-from DIR]
     goalmap baseline       RECIPE [--out DIR] [key=value ...]   (baseline.kind: rl or bc)
     goalmap keys                                                (every recipe key, documented)
     goalmap evaluate-zoo [TASK ...] [--episodes N] [--out DIR]  (zoo policies on true goals)
@@ -26,7 +26,7 @@ import time
 from pathlib import Path
 
 from torchrl_goalmap.errors import GoalmapError, TrainingStopped
-from torchrl_goalmap.record import write_result
+from torchrl_goalmap.record import check_video_path, write_result
 
 COMMANDS = ("train-policy", "train-distance", "evaluate", "run")
 
@@ -43,7 +43,8 @@ def _parser() -> argparse.ArgumentParser:
             p.add_argument(
                 "--video",
                 default=None,
-                help="also render the pipeline's episodes to this file (MUJOCO_GL=egl)",
+                help="also render the pipeline's first episodes (one per instruction, at most 8) "
+                "to this file: .mp4 (the 'video' extra), .gif, .mkv, .avi, .mov, .webm",
             )
         if name == "evaluate":
             p.add_argument(
@@ -93,7 +94,15 @@ def _parser() -> argparse.ArgumentParser:
         "--run", default=None, help="run directory whose policy and distance head to use"
     )
     p.add_argument("--policy", default="zoo", help="without --run: 'zoo' or a run directory")
-    p.add_argument("--video", default=None, help="write the rollout to this file (MUJOCO_GL=egl)")
+    p.add_argument(
+        "--distance-from",
+        default=None,
+        help="a run or `goalmap adapt` directory whose distance head to use (the recipe's "
+        "instructions must be the ones it learned: instructions.demonstrations=...)",
+    )
+    p.add_argument(
+        "--video", default=None, help="write the rollout to this file (.mp4, .gif, … as evaluate's)"
+    )
     sub.add_parser("keys", help="list every recipe key with its default and documentation")
     p = sub.add_parser("evaluate-zoo", help="evaluate zoo policies on true goals")
     p.add_argument("tasks", nargs="*", help="tasks (default: every task in the zoo)")
@@ -247,11 +256,17 @@ def _main(argv) -> int:
         from torchrl_goalmap.workflows.follow import follow, parse_instruction
 
         if args.video:
+            check_video_path(args.video)
             os.environ.setdefault("MUJOCO_GL", "egl")
         recipe = load_recipe(args.recipe, args.overrides)
         instruction = parse_instruction(args.instruction)
         r = follow(
-            recipe, instruction, run_dir=args.run, policy_source=args.policy, video=args.video
+            recipe,
+            instruction,
+            run_dir=args.run,
+            policy_source=args.policy,
+            distance_from=args.distance_from,
+            video=args.video,
         )
         goal = ", ".join(f"{x:.3f}" for x in r["chosen_goal"])
         print(
@@ -289,8 +304,20 @@ def _main(argv) -> int:
 
     recipe = load_recipe(args.recipe, args.overrides)
     check_task_id(recipe.env.task, recipe.env.gym_packages)
+    if getattr(args, "video", None):
+        check_video_path(args.video)
     # Validate the demonstrations before any training time is spent.
     load_instructions(recipe)
+    if args.command in ("train-distance", "evaluate") and not (
+        args.out and Path(args.out).is_dir()
+    ):
+        from torchrl_goalmap.errors import ConfigError
+
+        given = f"--out {args.out!r} is no directory" if args.out else "no --out given"
+        raise ConfigError(
+            f"goalmap {args.command} reads a run directory: {given}; train one with "
+            "'goalmap train-policy RECIPE --out DIR' (or 'goalmap run') first"
+        )
     resume = getattr(args, "resume", False)
     with run.opened_run_dir(recipe, args.out or _default_out(args.recipe), resume) as run_dir:
         if args.command in ("train-policy", "run"):

@@ -140,6 +140,35 @@ def make_logger(backend: str, run_dir: str | Path, exp_name: str, project: str =
     raise ConfigError(f"unknown logger.backend {backend!r}; valid: {', '.join(BACKENDS)}")
 
 
+# what a video file's suffix needs: imageio writes these through ffmpeg (the 'video' extra),
+# .gif through Pillow (installed with matplotlib)
+VIDEO_SUFFIXES = {".mp4": "ffmpeg", ".mkv": "ffmpeg", ".avi": "ffmpeg", ".mov": "ffmpeg",
+                  ".webm": "ffmpeg", ".gif": "pillow"}  # fmt: skip
+
+
+def check_video_path(path: str | Path) -> None:
+    """Refuses, in one line and before any episode runs, a video file that could not be
+    written: an unknown suffix, a folder that does not exist, an mp4 without ffmpeg."""
+    path = Path(path)
+    need = VIDEO_SUFFIXES.get(path.suffix.lower())
+    if need is None:
+        raise ConfigError(
+            f"--video {str(path)!r}: unknown video format {path.suffix or '(no suffix)'!r}; "
+            f"valid: {', '.join(VIDEO_SUFFIXES)}"
+        )
+    if path.is_dir() or not path.parent.is_dir():
+        where = "is a folder" if path.is_dir() else f"folder {str(path.parent)!r} does not exist"
+        raise ConfigError(f"--video {str(path)!r}: {where}")
+    if need == "ffmpeg":
+        try:
+            import imageio_ffmpeg  # noqa: F401
+        except ImportError:
+            raise ConfigError(
+                f"--video {str(path)!r}: {path.suffix} needs ffmpeg: pip install "
+                "'torchrl_goalmap[video]' (or write a .gif)"
+            ) from None
+
+
 def write_video(path: str | Path, frames: list, fps: int = 25) -> None:
     """``frames`` (H x W x 3 arrays) as a video file; MP4 needs the extra 'video' (an ffmpeg
     shipped in a wheel)."""

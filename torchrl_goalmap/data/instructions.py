@@ -20,6 +20,7 @@ One file holds one kind.
 
 from __future__ import annotations
 
+import difflib
 import functools
 import json
 import math
@@ -97,8 +98,11 @@ class InstructionSet:
             instruction = _hashable(instruction)
         if self.kind in (SYMBOLIC, LANGUAGE, CUSTOM):
             if instruction not in self.vocabulary:
+                near = difflib.get_close_matches(str(instruction), map(str, self.vocabulary), 1)
                 raise DemonstrationsError(
-                    f"unknown instruction {instruction!r}; known: {', '.join(map(repr, self.vocabulary))}"
+                    f"unknown instruction {instruction!r}"
+                    + (f" (did you mean {near[0]!r}?)" if near else "")
+                    + f"; known: {', '.join(map(repr, self.vocabulary))}"
                 )
             return torch.tensor([self.vocabulary.index(instruction)], dtype=torch.int64)
         try:

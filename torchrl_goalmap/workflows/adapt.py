@@ -18,8 +18,9 @@ import torch
 from torchrl_goalmap.config import Recipe
 from torchrl_goalmap.data.instructions import SYMBOLIC, InstructionSet, read_eval_lines
 from torchrl_goalmap.modules.agent import check_action_frame
+from torchrl_goalmap.modules.distance_head import save_distance_head
 from torchrl_goalmap.record import write_result
-from torchrl_goalmap.run_files import SUMMARY_FILE
+from torchrl_goalmap.run_files import DISTANCE_FILE, SUMMARY_FILE
 from torchrl_goalmap.seeding import seed_everything
 from torchrl_goalmap.workflows.common import (
     calibrated_threshold,
@@ -45,16 +46,20 @@ def adapt(
 ) -> dict:
     """Retrains the head on ``demos``; with ``eval_path``, follows its lines. ``leave_out``: also
     the leave-one-out estimate (:func:`leave_one_out`), which retrains the head once per
-    demonstration."""
+    demonstration. Writes the head (``distance_head.pt``) and ``summary.json`` to ``out_dir``."""
     seed_everything(recipe.seed)
     task = recipe.env.task
+    # the recipe as adapted: its summary records the demonstrations the head learned from
+    recipe = dataclasses.replace(
+        recipe, instructions=dataclasses.replace(recipe.instructions, demonstrations=str(demos))
+    )
     policy_file, pairs_file = policy_files(policy_source, task)
     check_action_frame(policy_file, recipe.env.action_frame)
     # --- stage 1 only: the head, from the new demonstrations and the stored (g, g′) pairs.
     # The clock includes reading and encoding the demonstrations (for English: loading the
     # sentence model and the prior).
     start = time.perf_counter()
-    train_set = load_instructions(recipe, demos)
+    train_set = load_instructions(recipe)
     fitted = fit_distance_head(recipe, train_set, pairs_file)
     head = fitted.head
     threshold = calibrated_threshold(recipe, head, train_set)
@@ -84,6 +89,8 @@ def adapt(
             )
         )
     out_dir.mkdir(parents=True, exist_ok=True)
+    # the adapted head, for `goalmap follow --distance-from` and `evaluate --distance-from`
+    save_distance_head(head, out_dir / DISTANCE_FILE, task=task)
     write_result(out_dir / SUMMARY_FILE, summary)
     return summary
 

@@ -66,12 +66,14 @@ def follow(
     *,
     run_dir: str | None = None,
     policy_source: str = "zoo",
+    distance_from: str | None = None,
     video: str | None = None,
 ) -> dict:
     """Plans a goal for ``instruction`` and runs one deterministic episode toward it.
 
-    The head comes from ``run_dir`` when given, else it is trained here (seconds) from the
-    recipe's demonstrations and the policy's stored goal pairs. When the instruction is one of
+    The policy comes from ``run_dir`` when given, else from ``policy_source``; the head from
+    ``distance_from`` (a run or ``goalmap adapt`` directory), else from ``run_dir``, else it is
+    trained here (seconds) from the recipe's demonstrations and the policy's stored goal pairs. When the instruction is one of
     the demonstrations, its g* is the env's real goal and success is the env's own; otherwise
     success is reaching the chosen goal.
     """
@@ -81,10 +83,13 @@ def follow(
     if not demos.understands(instruction):
         demos.code_of(instruction)  # an unknown word is an error naming the known ones
     if run_dir is not None:
-        policy_file = Path(run_dir) / POLICY_FILE
-        head = load_distance_head(Path(run_dir) / DISTANCE_FILE, demos.embedding_dim)
+        policy_file, pairs_file = Path(run_dir) / POLICY_FILE, None
     else:
         policy_file, pairs_file = policy_files(policy_source, task)
+    if distance_from is not None or run_dir is not None:
+        head_dir = Path(distance_from if distance_from is not None else run_dir)
+        head = load_distance_head(head_dir / DISTANCE_FILE, demos.embedding_dim)
+    else:
         head = fit_distance_head(recipe, demos, pairs_file).head
     check_action_frame(policy_file, recipe.env.action_frame)
     planner = recipe_planner(recipe, head, calibrated_threshold(recipe, head, demos))
