@@ -25,7 +25,7 @@ from torchrl_goalmap.collectors.episodes import run_episodes
 from torchrl_goalmap.config import Recipe, load_recipe
 from torchrl_goalmap.data.goal_pairs import goal_pairs, load_goal_pairs
 from torchrl_goalmap.data.instructions import InstructionSet
-from torchrl_goalmap.envs import goal_box, make_env
+from torchrl_goalmap.envs import describe_task, goal_box, make_env
 from torchrl_goalmap.errors import TrainingStopped
 from torchrl_goalmap.modules.pipeline import instruction_pipeline, oracle_pipeline
 from torchrl_goalmap.record import commit, provenance, write_result
@@ -48,7 +48,6 @@ TASK_RECIPES = {
     "FetchPickAndPlace-v4": RECIPES / "fetch_pick_and_place.yaml",
     "FetchSlide-v4": RECIPES / "fetch_slide.yaml",
 }
-EPISODE_STEPS = 50
 
 
 class Results:
@@ -117,8 +116,38 @@ def stoppable(main: Callable[[], int]) -> int:
         return 128 + stop.signum
 
 
+OWN_RECIPES: dict[str, Path] = {}  # task id -> a recipe file given in --tasks
+
+
+def resolve_tasks(entries: list[str]) -> list[str]:
+    """The task ids of ``--tasks`` entries: a shipped task's id (its recipe under ``recipes/``)
+    or a recipe file of one's own, any goal task (its ``env.task`` is the id the results are
+    keyed by). Raises ``ValueError`` with one line for anything else."""
+    tasks = []
+    for entry in entries:
+        if entry in TASK_RECIPES:
+            tasks.append(entry)
+        elif entry.endswith((".yaml", ".yml")) and Path(entry).is_file():
+            task = load_recipe(entry).env.task
+            OWN_RECIPES[task] = Path(entry).resolve()
+            tasks.append(task)
+        else:
+            raise ValueError(
+                f"--tasks {entry!r}: neither a shipped task ({', '.join(TASK_RECIPES)}) nor a "
+                "recipe file (.yaml)"
+            )
+    return tasks
+
+
 def recipe_for(task: str, seed: int, overrides=()) -> Recipe:
-    return load_recipe(TASK_RECIPES[task], ["policy.source=train", f"seed={seed}", *overrides])
+    path = OWN_RECIPES.get(task, TASK_RECIPES.get(task))
+    return load_recipe(path, ["policy.source=train", f"seed={seed}", *overrides])
+
+
+def episode_steps(recipe: Recipe) -> int:
+    """The steps of one episode of the recipe's task (its time limit): the unit that turns env
+    steps into the episodes the paper's figures count."""
+    return describe_task(recipe.env).episode_steps
 
 
 def pipeline_evaluator(
@@ -132,10 +161,9 @@ def pipeline_evaluator(
     from ``pairs_episodes`` deterministic episodes (or the recorded ``pairs`` of that actor), a
     distance head on ``instructions`` (the recipe's ``distance`` section), the CEM planner — on
     ``episodes`` episodes."""
-    task = recipe.env.task
-    low, high = goal_box(task)
+    low, high = goal_box(recipe.env)
     pairs_env = (
-        make_env(task, seed=Seeds(recipe.seed).pairs, action_frame=recipe.env.action_frame)
+        make_env(recipe.env, seed=Seeds(recipe.seed).pairs, action_frame=recipe.env.action_frame)
         if pairs is None
         else None
     )
@@ -172,12 +200,12 @@ def instruction_evaluator(recipe: Recipe, instructions: InstructionSet, episodes
     return evaluate
 
 
-def curve_point(record: dict) -> dict:
-    """One evaluation: success of the whole instruction-following policy; for ours also the
-    success of its stage 2 on true goals (``goal_success_rate``)."""
+def curve_point(record: dict, steps: int) -> dict:
+    """One evaluation (``steps``: an episode's steps): success of the whole instruction-following
+    policy; for ours also the success of its stage 2 on true goals (``goal_success_rate``)."""
     return {
         "env_steps": record["env_steps"],
-        "episodes": record["env_steps"] // EPISODE_STEPS,
+        "episodes": record["env_steps"] // steps,
         "wall_s": record["wall_s"],
         "success_rate": record["instruction_success_rate"],
         "goal_success_rate": record["success_rate"],
@@ -197,7 +225,7 @@ def run_ours(
     evaluate = pipeline_evaluator(recipe, instructions, pairs_episodes, episodes)
     result = train_point(recipe, run_dir, evaluate_with=evaluate)
     return {
-        "curve": [curve_point(r) for r in result.evals],
+        "curve": [curve_point(r, episode_steps(recipe)) for r in result.evals],
         "env_steps": result.env_steps,
         "train_s": result.wall_time_s,
         "steps_per_s": result.env_steps / result.wall_time_s,
@@ -214,7 +242,7 @@ def run_ours_zoo(recipe: Recipe, instructions: InstructionSet, episodes: int) ->
     ``run_ours`` evaluates each of its points."""
     seed_everything(recipe.seed)
     task = recipe.env.task
-    env = make_env(task, seed=recipe.seed)
+    env = make_env(recipe.env, seed=recipe.seed)
     agent, _ = load_zoo_policy(task, env)
     env.close()
     env_steps = zoo_entry(task)["env_steps"]
@@ -230,7 +258,7 @@ def run_ours_zoo(recipe: Recipe, instructions: InstructionSet, episodes: int) ->
         "success_rate": oracle["success_rate"],
     }
     return {
-        "curve": [curve_point(point)],
+        "curve": [curve_point(point, episode_steps(recipe))],
         "env_steps": env_steps,
         "policy": "zoo",
         "demonstrations": len(instructions),
@@ -257,7 +285,7 @@ def run_rl(
         evaluate_with=instruction_evaluator(recipe, eval_set or instructions, episodes),
     )
     return {
-        "curve": [curve_point(r) for r in result.evals],
+        "curve": [curve_point(r, episode_steps(recipe)) for r in result.evals],
         "env_steps": result.env_steps,
         "train_s": result.wall_time_s,
         "steps_per_s": result.env_steps / result.wall_time_s,

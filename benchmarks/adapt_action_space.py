@@ -31,11 +31,13 @@ from _experiments import (
     Results,
     bc_by_pairs,
     curve_point,
+    episode_steps,
     first_reaching,
     median,
     median_curve,
     not_reached,
     recipe_for,
+    resolve_tasks,
     rl_reading,
     run_bc,
     run_rl,
@@ -63,7 +65,7 @@ ROOT = Path(__file__).resolve().parents[1]
 def original_head(recipe, instructions):
     """The head of the original action space: the recipe's demonstrations over the zoo policy's
     stored goal-reaching pairs (the zoo's policy acts in the original space)."""
-    low, high = goal_box(recipe.env.task)
+    low, high = goal_box(recipe.env)
     pairs = load_goal_pairs(zoo_goal_pairs_path(recipe.env.task))
     tuples = build_tuples(instructions, pairs, instructions.make_encoder())
     return train_distance_head(tuples, low, high, recipe.distance, progress=False).head
@@ -81,7 +83,7 @@ def run_ours(recipe, instructions, episodes: int, run_dir: Path) -> dict:
 
     result = train_point(recipe, run_dir, evaluate_with=evaluate)
     return {
-        "curve": [curve_point(r) for r in result.evals],
+        "curve": [curve_point(r, episode_steps(recipe)) for r in result.evals],
         "env_steps": result.env_steps,
         "train_s": result.wall_time_s,
         "new_demonstrations": 0,
@@ -90,7 +92,12 @@ def run_ours(recipe, instructions, episodes: int, run_dir: Path) -> dict:
 
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    p.add_argument("--tasks", nargs="+", default=["FetchReach-v4"])
+    p.add_argument(
+        "--tasks",
+        nargs="+",
+        default=["FetchReach-v4"],
+        help="shipped task ids, or recipe files of one's own goal tasks (any gymnasium GoalEnv)",
+    )
     p.add_argument("--frames", nargs="+", default=["xyz_only", "mirror_y"])
     p.add_argument("--seeds", nargs="+", type=int, default=[0, 1, 2])
     p.add_argument("--budget", type=int, default=4000, help="ours: env steps of retraining")
@@ -128,6 +135,10 @@ def main(argv=None) -> int:
         help="only recompute the ratios and the figure from the runs the results file holds",
     )
     a = p.parse_args(argv)
+    try:
+        a.tasks = resolve_tasks(a.tasks)
+    except ValueError as err:
+        p.error(str(err))
     if a.replot:
         return finish(Results(a.out, {}, measured=False), a.out)
     return stoppable(lambda: run(a, sys.argv[1:] if argv is None else argv))
@@ -181,7 +192,8 @@ def run(a: argparse.Namespace, argv) -> int:
                     print(key, res.data["runs"][key]["curve"][-1], flush=True)
                 key = f"{task}/{frame}/rl/{seed}"
                 if "rl" in a.methods and not res.has(key):
-                    frames = a.rl_frames or int(a.rl_factor * a.budget) // 50 * 50
+                    steps = episode_steps(recipe_for(task, seed, common))  # whole episodes
+                    frames = a.rl_frames or int(a.rl_factor * a.budget) // steps * steps
                     r = recipe_for(
                         task,
                         seed,

@@ -35,15 +35,16 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt
 from _common import RESULTS, speed_at_start
 from _experiments import (
-    EPISODE_STEPS,
     Results,
     bc_by_pairs,
+    episode_steps,
     first_reaching,
     median,
     median_curve,
     not_reached,
     point_dir,
     recipe_for,
+    resolve_tasks,
     rl_reading,
     run_bc,
     run_ours,
@@ -59,7 +60,12 @@ MATCH = 0.95  # "matches ours": a median success at least this fraction of ours'
 
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    p.add_argument("--tasks", nargs="+", default=["FetchReach-v4"])
+    p.add_argument(
+        "--tasks",
+        nargs="+",
+        default=["FetchReach-v4"],
+        help="shipped task ids, or recipe files of one's own goal tasks (any gymnasium GoalEnv)",
+    )
     p.add_argument("--seeds", nargs="+", type=int, default=[0, 1, 2])
     p.add_argument("--budget", type=int, default=4000, help="ours: env steps of stage 2 training")
     p.add_argument("--rl-factor", type=float, default=3.0, help="RL budget = this x --budget")
@@ -113,6 +119,10 @@ def main(argv=None) -> int:
         help="only recompute the ratios and the figure from the runs the results file holds",
     )
     a = p.parse_args(argv)
+    try:
+        a.tasks = resolve_tasks(a.tasks)
+    except ValueError as err:
+        p.error(str(err))
     if a.replot:
         res = Results(a.out, {}, measured=False)
         return finish(res, a.out)
@@ -173,7 +183,8 @@ def run(a: argparse.Namespace) -> int:
                 print(key, res.data["runs"][key]["curve"][-1], flush=True)
             key = f"{task}/rl/{seed}"
             if "rl" in a.methods and not res.has(key):
-                frames = a.rl_frames or int(a.rl_factor * a.budget) // 50 * 50
+                steps = episode_steps(recipe_for(task, seed, common))  # whole episodes
+                frames = a.rl_frames or int(a.rl_factor * a.budget) // steps * steps
                 recipe = recipe_for(
                     task,
                     seed,
@@ -273,14 +284,14 @@ def plot(res: Results, tasks, path: Path) -> None:
                     label={"ours": "ours (pipeline)", "rl": "RL baseline"}[method],
                 )
                 ax.fill_between(x, lo, hi, color=color, alpha=0.2)
-        budgets = {r["budget"] for r in res.runs(task=task, method="rl") if r.get("budget")}
+        # the RL runs given a budget end there: their last point is that budget in episodes
+        rl_runs = res.runs(task=task, method="rl")
+        budgets = [r["curve"][-1]["episodes"] for r in rl_runs if r.get("budget")]
         ours_runs = res.runs(task=task, method="ours")
         if budgets and any(r.get("policy") == "zoo" for r in ours_runs):
             # ours is the zoo's policy, trained past its level: the RL arm's budget is the env
             # steps ours' stage 2 took to reach that level (policy_learning.json)
-            ax.axvline(
-                max(budgets) // EPISODE_STEPS, color="C0", ls=":", label="ours' budget (its level)"
-            )
+            ax.axvline(max(budgets), color="C0", ls=":", label="ours' budget (its level)")
         ax.set(
             title=f"{task}: Fig. 2",
             xlabel="training episodes",

@@ -62,6 +62,34 @@ def test_data_efficiency_smoke(tmp_path):
     assert len(_run("data_efficiency", args, out)["runs"]) == before[1]  # resumed: nothing rerun
 
 
+def test_data_efficiency_on_a_users_own_goal_task(tmp_path, monkeypatch):
+    """``--tasks`` takes a recipe file of one's own goal task: the results are keyed by its
+    task, and episodes are counted in its own episode length (30 steps here, not Fetch's 50)."""
+    monkeypatch.syspath_prepend(str(BENCH.parent / "tests"))  # user_goal_env.py
+    demos = tmp_path / "demos.jsonl"
+    goals = [[0.5, 0.5, 0.1], [-0.5, 0.2, 0.0], [0.1, -0.6, 0.3]]
+    demos.write_text("".join(json.dumps({"instruction": f"place {i}", "goal": g}) + "\n"
+                             for i, g in enumerate(goals)))  # fmt: skip
+    recipe = tmp_path / "point3d.yaml"
+    recipe.write_text(
+        f"base: {BENCH.parent / 'recipes' / 'base.yaml'}\n"
+        "env: {task: UserPoint3d-v0, gym_packages: [user_goal_env]}\n"
+        f"instructions: {{demonstrations: {demos}}}\n"
+        "collector: {frames_per_batch: 30}\n"
+    )
+    args = ["--tasks", str(recipe), "--methods", "ours", "rl", *TINY_BUDGET]
+    args += ["--pairs-episodes", "2", "--runs-dir", str(tmp_path / "runs"), *TINY]
+    data = _run("data_efficiency", args, tmp_path / "de.json")
+    ours, rl = data["runs"]["UserPoint3d-v0/ours/0"], data["runs"]["UserPoint3d-v0/rl/0"]
+    assert rl["budget"] == 90, "the RL budget is whole episodes of the task"
+    for run in (ours, rl):
+        assert all(p["episodes"] == p["env_steps"] // 30 for p in run["curve"]), run["curve"]
+    assert data["ratios"]["UserPoint3d-v0"]["ours_demonstrations"] == 3
+    with pytest.raises(SystemExit) as stop:
+        __import__("data_efficiency").main(["--tasks", "NoSuchTask-v0"])
+    assert stop.value.code == 2
+
+
 def test_data_efficiency_ours_from_the_zoo(tmp_path):
     """Ours as the zoo's policy at its recorded env steps, with its recorded goal pairs: one
     point, no RL arm."""
