@@ -6,12 +6,14 @@ import subprocess
 import sys
 from pathlib import Path
 
+import numpy as np
 import pytest
 import torch
 
 from torchrl_goalmap import keys
 from torchrl_goalmap.config import EnvConfig, load_recipe
 from torchrl_goalmap.envs import describe_task, goal_box, make_env
+from torchrl_goalmap.errors import ConfigError
 
 ROOT = Path(__file__).parents[1]
 TESTS = Path(__file__).parent
@@ -74,6 +76,29 @@ def test_the_task_is_read_from_the_env():
     assert reach.reward_range == (-1.0, 0.0) and not reach.terminates_at_goal
     # once per section: no env per call
     assert describe_task(EnvConfig(task="UserPoint2d-v0", gym_packages=["user_goal_env"])) is two
+
+
+def test_the_success_radius_is_the_envs_own_or_the_recipes():
+    import user_goal_env
+
+    user = describe_task(EnvConfig(task="UserPoint2d-v0", gym_packages=["user_goal_env"]))
+    assert user.radius == user_goal_env.RADIUS  # where its compute_reward steps
+    assert describe_task("FetchPush-v4").radius == 0.05  # Fetch's distance_threshold, exactly
+    assert describe_task("PointMaze_UMaze-v3").radius == 0.45
+
+    def dense():
+        env = user_goal_env.PointGoalEnv(dim=2)
+        env.compute_reward = lambda a, d, info: -np.linalg.norm(np.subtract(a, d), axis=-1)
+        return env
+
+    with pytest.raises(ConfigError, match="'env.success_radius'"):
+        _ = describe_task(EnvConfig(task="dense", max_episode_steps=20), factory=dense).radius
+    assert (
+        describe_task(
+            EnvConfig(task="dense", max_episode_steps=20, success_radius=0.2), factory=dense
+        ).radius
+        == 0.2
+    )
 
 
 @pytest.mark.parametrize("task, dim, steps", [("UserPoint2d-v0", 2, 20), ("UserPoint3d-v0", 3, 30)])
@@ -329,6 +354,13 @@ def test_a_user_encoder_through_adapt_and_follow_reads_instructions_as_typed(tmp
     new = "somewhere far to the left, up high"
     assert main(["follow", recipe, *enc, "--instruction", new]) == 0
     assert new in user_parts.SEEN
+    # without a demonstrated goal, success is the chosen goal reached within the task's radius
+    from torchrl_goalmap.workflows.follow import follow
+
+    for radius, success in ((10.0, True), (1e-9, False)):
+        cfg = load_recipe(recipe, [*enc, f"env.success_radius={radius}"])
+        result = follow(cfg, new, distance_from=str(out))
+        assert result["target_goal"] is None and result["success"] is success
 
 
 def test_a_user_encoder_that_is_not_one_is_one_line(tmp_path, capsys):

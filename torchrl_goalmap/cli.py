@@ -244,8 +244,13 @@ def _main(argv) -> int:
             print(
                 f"leave-one-out: each demonstration planned by a head trained on the others is "
                 f"{e['median'] * 1000:.0f} mm from its goal at the median, {e['max'] * 1000:.0f} mm "
-                f"at worst; {loo['within_success_radius']:.0%} within the 5 cm success radius"
-                + ("" if e["median"] <= 0.05 else " — expect unseen instructions to miss")
+                f"at worst; {loo['within_success_radius']:.0%} within the task's "
+                f"{loo['success_radius']:g} m success radius"
+                + (
+                    ""
+                    if e["median"] <= loo["success_radius"]
+                    else " — expect unseen instructions to miss"
+                )
             )
         elif loo:
             print(f"leave-one-out: not estimated ({loo['why_not']})")

@@ -75,6 +75,11 @@ class EnvConfig:
         "",
         "The env's info key of its success flag; '': is_success where the env writes it (Fetch), else success (the mazes).",
     )
+    success_radius: float = doc(
+        0.0,
+        "Goal distance within which the task counts a goal reached (follow's success for an instruction without a demonstrated goal, adapt's leave-one-out); 0: the env's distance_threshold (Fetch: 0.05), else the radius at which its compute_reward steps (the mazes: 0.45). Set it where the reward is dense.",
+        ge=0.0,
+    )
     action_frame: str = doc(
         "identity",
         f"Action space the policy acts in: a shipped frame ({', '.join(ACTION_FRAMES)}: a linear frame of the env's, or fewer action dimensions — xyz_only: no gripper command; planar: dx, dy — with an actor of another output size) or, as env.action_transform, your own. Retrain only the policy.",

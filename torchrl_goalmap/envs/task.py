@@ -81,6 +81,7 @@ class GoalTask:
     reward_away: float
     terminates_at_goal: bool
     has_compute_reward: bool
+    success_radius: float | None = None  # None: neither the recipe nor the env says it
     gym_packages: tuple[str, ...] = ()
     kwargs: dict = field(default_factory=dict)
     factory: Callable[[], gym.Env] | None = None
@@ -96,6 +97,18 @@ class GoalTask:
                 f"is unbounded; set both to the {self.goal_dim}-d box its goals are drawn from"
             )
         return self.goal_low, self.goal_high
+
+    @property
+    def radius(self) -> float:
+        """The goal distance within which this task counts a goal reached; where neither the
+        recipe nor the env says it, one line naming the key to set."""
+        if self.success_radius is None:
+            raise ConfigError(
+                f"recipe key 'env.success_radius': {self.id!r}'s compute_reward is not a step of "
+                f"the goal distance, so its success radius is not known; set it to a positive "
+                f"distance"
+            )
+        return self.success_radius
 
     @property
     def is_fetch(self) -> bool:
@@ -144,7 +157,11 @@ class GoalTask:
 def _config_key(cfg: EnvConfig) -> str:
     return json.dumps(
         {k: getattr(cfg, k) for k in ("task", "gym_packages", "kwargs", "goal_low", "goal_high")}
-        | {"steps": cfg.max_episode_steps, "success": cfg.success_key},
+        | {
+            "steps": cfg.max_episode_steps,
+            "success": cfg.success_key,
+            "radius": cfg.success_radius,
+        },
         sort_keys=True,
         default=str,
     )
@@ -246,10 +263,37 @@ def _read(cfg: EnvConfig, env: gym.Env, factory) -> GoalTask:
         reward_away=away,
         terminates_at_goal=ends,
         has_compute_reward=has_reward,
+        success_radius=cfg.success_radius or _success_radius(u, goal, at_goal, away, has_reward),
         gym_packages=tuple(cfg.gym_packages),
         kwargs=dict(cfg.kwargs),
         factory=factory,
     )
+
+
+def _success_radius(u, goal: np.ndarray, at_goal: float, away: float, has_reward: bool):
+    """The env's ``distance_threshold`` (Fetch's), else the goal distance at which its
+    ``compute_reward`` steps from the at-goal value to the away value (a maze's radius), found by
+    bisection along one direction; None where the reward is not such a step (a dense reward)."""
+    threshold = getattr(u, "distance_threshold", None)
+    if isinstance(threshold, (int, float)) and threshold > 0:
+        return float(threshold)
+    if not has_reward or at_goal == away:
+        return None
+    direction = np.ones_like(goal) / np.sqrt(goal.size)
+
+    def reward(d: float) -> float:
+        return float(np.asarray(u.compute_reward(goal + d * direction, goal, {}))) + 0.0
+
+    near, far = 0.0, 1e3
+    for _ in range(60):
+        mid = (near + far) / 2
+        near, far = (mid, far) if reward(mid) == at_goal else (near, mid)
+    # a step: the at-goal value up to the radius, the away value beyond it
+    probes = (near / 2, near), (far, 2 * far, 10 * far)
+    if near > 0 and all(reward(d) == at_goal for d in probes[0]):
+        if all(reward(d) == away for d in probes[1]):
+            return round(far, 9)  # the bisection's last float digits are not the env's
+    return None
 
 
 def _goal_box(cfg: EnvConfig, env: gym.Env, desired, goal_dim: int):

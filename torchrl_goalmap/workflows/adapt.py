@@ -17,6 +17,7 @@ import torch
 
 from torchrl_goalmap.config import Recipe
 from torchrl_goalmap.data.instructions import SYMBOLIC, InstructionSet, read_eval_lines
+from torchrl_goalmap.envs import describe_task
 from torchrl_goalmap.modules.agent import check_action_frame
 from torchrl_goalmap.modules.distance_head import save_distance_head
 from torchrl_goalmap.record import write_result
@@ -31,8 +32,6 @@ from torchrl_goalmap.workflows.common import (
     recipe_planner,
 )
 from torchrl_goalmap.workflows.train import load_instructions
-
-SUCCESS_RADIUS_M = 0.05  # the Fetch tasks' success radius
 
 
 def adapt(
@@ -55,6 +54,9 @@ def adapt(
     )
     policy_file, pairs_file = policy_files(policy_source, task)
     check_action_frame(policy_file, recipe.env.action_frame)
+    # leave-one-out counts errors within the task's radius: a task that does not say it is one
+    # line now, not after the head is trained
+    radius = describe_task(recipe.env).radius if leave_out else None
     # --- stage 1 only: the head, from the new demonstrations and the stored (g, g′) pairs.
     # The clock includes reading and encoding the demonstrations (for English: loading the
     # sentence model and the prior).
@@ -76,7 +78,7 @@ def adapt(
         "policy": str(policy_file),
     }
     if leave_out:
-        summary["leave_one_out"] = leave_one_out(recipe, train_set, pairs_file)
+        summary["leave_one_out"] = leave_one_out(recipe, train_set, pairs_file, radius)
     if eval_path is not None:
         summary.update(
             evaluate_lines(
@@ -95,7 +97,9 @@ def adapt(
     return summary
 
 
-def leave_one_out(recipe: Recipe, train_set: InstructionSet, pairs_file) -> dict:
+def leave_one_out(
+    recipe: Recipe, train_set: InstructionSet, pairs_file, success_radius: float
+) -> dict:
     """What to expect of instructions the set does not hold: for each demonstration, a head
     trained on the others plans it, and the planned goal's distance from its demonstrated g* is
     that demonstration's error. A set whose map from instruction to goal the head can learn from
@@ -130,6 +134,6 @@ def leave_one_out(recipe: Recipe, train_set: InstructionSet, pairs_file) -> dict
             "max": ordered[-1],
             "per_demonstration": errors,
         },
-        "success_radius_m": SUCCESS_RADIUS_M,
-        "within_success_radius": sum(e <= SUCCESS_RADIUS_M for e in errors) / n,
+        "success_radius": success_radius,
+        "within_success_radius": sum(e <= success_radius for e in errors) / n,
     }

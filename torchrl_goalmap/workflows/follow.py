@@ -9,7 +9,7 @@ from pathlib import Path
 import torch
 
 from torchrl_goalmap.config import Recipe
-from torchrl_goalmap.envs import goal_box
+from torchrl_goalmap.envs import describe_task, goal_box
 from torchrl_goalmap.errors import DemonstrationsError
 from torchrl_goalmap.modules.agent import check_action_frame
 from torchrl_goalmap.modules.distance_head import load_distance_head
@@ -75,7 +75,7 @@ def follow(
     ``distance_from`` (a run or ``goalmap adapt`` directory), else from ``run_dir``, else it is
     trained here (seconds) from the recipe's demonstrations and the policy's stored goal pairs. When the instruction is one of
     the demonstrations, its g* is the env's real goal and success is the env's own; otherwise
-    success is reaching the chosen goal.
+    success is reaching the chosen goal within the task's success radius (``env.success_radius``).
     """
     seed_everything(recipe.seed)
     task = recipe.env.task
@@ -95,6 +95,8 @@ def follow(
     planner = recipe_planner(recipe, head, calibrated_threshold(recipe, head, demos))
     known = [i for i, c in enumerate(demos.instructions) if c == instruction]
     target = demos.goals[known[0]] if known else None
+    # without a g*, success is reaching the chosen goal within the task's own radius
+    radius = describe_task(recipe.env).radius if target is None else None
     # an instruction without a demonstration has no g*: the env's goal is a placeholder, and
     # success is reaching the chosen goal
     single = demos.subset(
@@ -115,7 +117,7 @@ def follow(
         "target_goal": None if target is None else target.tolist(),
         "success": bool(row["success_rate"] == 1.0)
         if target is not None
-        else bool((reached - chosen).norm() < 0.05),
+        else bool((reached - chosen).norm() < radius),
     }
     if video:
         write_video(video, run["frames"])
