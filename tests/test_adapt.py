@@ -129,6 +129,14 @@ def test_follow_one_instruction(tmp_path, capsys):
     out = capsys.readouterr().out
     assert "instruction 'far left high': goal (" in out and "understood" in out
     assert video.stat().st_size > 1000
+    # --json: the same result as one object a script can read
+    args = ["follow", recipe, "distance.steps=300", "--instruction", "far left high", "--json"]
+    assert main(args) == 0
+    result = json.loads(capsys.readouterr().out)
+    assert result["instruction"] == "far left high" and len(result["chosen_goal"]) == 3
+    assert result["target_goal"] is not None and isinstance(result["success"], bool)
+    goal = ", ".join(f"{x:.3f}" for x in result["chosen_goal"])
+    assert f"goal ({goal})" in out  # the plan the sentence reported
 
 
 def test_follow_unknown_instruction_names_the_known_ones(capsys):

@@ -5,7 +5,7 @@
     goalmap evaluate       RECIPE [--out DIR] [key=value ...]
     goalmap run            RECIPE [--out DIR] [key=value ...]   (all three in turn)
     goalmap adapt RECIPE --demos TRAIN.jsonl [--eval TEST.jsonl] [--policy zoo|RUN] [--out DIR]
-    goalmap follow RECIPE --instruction "..." [--video out.mp4] [--run DIR] [--distance-from DIR]
+    goalmap follow RECIPE --instruction "..." [--video out.mp4] [--run DIR] [--distance-from DIR] [--json]
     goalmap baseline       RECIPE [--out DIR] [key=value ...]   (baseline.kind: rl or bc)
     goalmap keys                                                (every recipe key, documented)
     goalmap evaluate-zoo [TASK ...] [--episodes N] [--out DIR]  (zoo policies on true goals)
@@ -102,6 +102,12 @@ def _parser() -> argparse.ArgumentParser:
     )
     p.add_argument(
         "--video", default=None, help="write the rollout to this file (.mp4, .gif, … as evaluate's)"
+    )
+    p.add_argument(
+        "--json",
+        action="store_true",
+        help="print the result as one JSON object (instruction, chosen, reached and target "
+        "goals, predicted distance, understood, success) instead of a sentence",
     )
     sub.add_parser("keys", help="list every recipe key with its default and documentation")
     p = sub.add_parser("evaluate-zoo", help="evaluate zoo policies on true goals")
@@ -273,6 +279,9 @@ def _main(argv) -> int:
             distance_from=args.distance_from,
             video=args.video,
         )
+        if args.json:
+            print(json.dumps(r))
+            return 0
         goal = ", ".join(f"{x:.3f}" for x in r["chosen_goal"])
         print(
             f"instruction {r['instruction']!r}: goal ({goal}), predicted distance "
