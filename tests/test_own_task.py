@@ -224,6 +224,28 @@ def test_user_networks_by_import_path_train_save_and_reload(tmp_path):
     assert goal_box(recipe.env)[0].numel() == 3
 
 
+@pytest.mark.slow
+def test_a_user_logger_gets_every_stages_metrics_and_the_video(tmp_path):
+    import user_parts
+
+    from torchrl_goalmap.cli import main
+
+    demos = _demos(tmp_path, [[0.5, 0.5], [-0.5, 0.2]])
+    args = [*USER_2D, *SMALL, f"instructions.demonstrations={demos}"]
+    args += ["logger.backend=user_parts:ListLogger", "evaluation.every_frames=40"]
+    out = tmp_path / "run"
+    user_parts.LOGGED.clear()
+    assert main(["run", str(BASE), *args, "--out", str(out)]) == 0
+    video = ["--video", str(tmp_path / "v.gif")]
+    assert main(["evaluate", str(BASE), *args, "--out", str(out), *video]) == 0
+    logged = {(exp, name.split("/")[0]) for exp, name, _, _ in user_parts.LOGGED}
+    assert {("policy", "train"), ("policy", "eval"), ("policy", "loss")} <= logged, logged
+    assert any(exp == "distance" for exp, *_ in user_parts.LOGGED)
+    videos = [v for exp, _, v, _ in user_parts.LOGGED if exp == "evaluate" and isinstance(v, tuple)]
+    assert videos and len(videos[0]) == 5  # (1, T, C, H, W)
+    assert not (out / "metrics" / "policy").exists()  # the user's logger, not the CSV one
+
+
 @pytest.mark.parametrize(
     "override, message",
     [
@@ -239,6 +261,9 @@ def test_user_networks_by_import_path_train_save_and_reload(tmp_path):
         (["policy.actor=user_parts:not_a_module"], "policy.actor"),
         (["policy.actor=user_parts:wrong_shape"], "policy.actor"),
         (["collector.frames_per_batch=30", *USER_2D], "collector.frames_per_batch"),
+        (["logger.backend=mlflow"], "logger.backend"),
+        (["logger.backend=user_parts:missing"], "logger.backend"),
+        (["logger.backend=user_parts:not_a_logger"], "logger.backend"),
     ],
 )
 def test_bad_user_parts_are_one_line_and_exit_2(override, message, tmp_path, capsys):

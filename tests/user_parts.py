@@ -4,6 +4,7 @@ import torch
 from torch import nn
 from torchrl.data import Bounded, Composite
 from torchrl.envs.transforms import Transform
+from torchrl.record.loggers import Logger
 
 
 def actor(obs_dim: int, goal_dim: int, action_dim: int) -> nn.Module:
@@ -86,3 +87,35 @@ def letters(instructions: list) -> torch.Tensor:
 
 def not_an_encoder(instructions: list):
     return [0.0] * len(instructions)
+
+
+class ListLogger(Logger):
+    """A user's TorchRL logger: every scalar and video it is given, kept in :data:`LOGGED`."""
+
+    def __init__(self, exp_name: str, log_dir: str):
+        super().__init__(exp_name=exp_name, log_dir=log_dir)
+
+    def _create_experiment(self):
+        return None
+
+    def log_scalar(self, name: str, value: float, step: int | None = None) -> None:
+        LOGGED.append((self.exp_name, name, float(value), step))
+
+    def log_video(self, name: str, video, step: int | None = None, **kwargs) -> None:
+        LOGGED.append((self.exp_name, name, tuple(video.shape), step))
+
+    def log_hparams(self, cfg) -> None:
+        pass
+
+    def log_histogram(self, name: str, data, **kwargs) -> None:
+        pass
+
+    def __repr__(self) -> str:
+        return f"ListLogger({self.exp_name!r})"
+
+
+LOGGED: list = []
+
+
+def not_a_logger(exp_name: str, log_dir: str):
+    return object()

@@ -386,9 +386,9 @@ class BaselineConfig:
 
 @dataclass
 class LoggerConfig:
-    backend: Literal["csv", "wandb", "tensorboard", "none"] = doc(
+    backend: str = doc(
         "csv",
-        "Metrics logger: csv (TorchRL CSVLogger), wandb (offline), tensorboard (TorchRL TensorboardLogger; extra 'tensorboard') or none. Metrics are namespaced alike in each: train/, eval/, loss/.",
+        "Metrics logger: csv (TorchRL CSVLogger), wandb (offline), tensorboard (TorchRL TensorboardLogger; extra 'tensorboard'), none, or your own: 'module:callable' called as factory(exp_name=..., log_dir=RUN/metrics) and returning a TorchRL Logger (MLFlowLogger, a subclass of your own), which also gets the evaluation videos. Metrics are namespaced alike in each: train/, eval/, loss/.",
     )
     project: str = doc("torchrl_goalmap", "wandb project name.")
 
@@ -551,6 +551,12 @@ def check_recipe(recipe: Recipe) -> Recipe:
         raise ConfigError(
             f"recipe key 'instructions.encoder': {enc!r} is not a valid choice; valid: auto, "
             f"language, symbolic, numeric or 'module:callable'"
+        )
+    backend = recipe.logger.backend
+    if backend not in ("csv", "wandb", "tensorboard", "none") and not is_import_path(backend):
+        raise ConfigError(
+            f"recipe key 'logger.backend': {backend!r} is not a valid choice; valid: csv, wandb, "
+            f"tensorboard, none or 'module:callable'"
         )
     env = recipe.env
     for key in ("action_frame", "action_transform"):

@@ -1,5 +1,6 @@
 """What a run leaves behind: result files that say where they come from, metrics loggers
-(TorchRL's CSVLogger by default, wandb offline or TensorBoard when the recipe selects one), videos.
+(TorchRL's CSVLogger by default; wandb offline, TensorBoard or a user's TorchRL logger when the recipe
+selects one), videos.
 """
 
 from __future__ import annotations
@@ -12,6 +13,7 @@ from functools import cache
 from pathlib import Path
 
 from torchrl_goalmap.errors import ConfigError, GoalmapError
+from torchrl_goalmap.imports import is_import_path, load_object
 
 BACKENDS = ("csv", "wandb", "tensorboard", "none")
 
@@ -137,7 +139,24 @@ def make_logger(backend: str, run_dir: str | Path, exp_name: str, project: str =
             ) from None
     if backend == "none":
         return _NoLogger()
-    raise ConfigError(f"unknown logger.backend {backend!r}; valid: {', '.join(BACKENDS)}")
+    if is_import_path(backend):
+        return _user_logger(backend, exp_name, log_dir)
+    raise ConfigError(
+        f"unknown logger.backend {backend!r}; valid: {', '.join(BACKENDS)} or 'module:callable'"
+    )
+
+
+def _user_logger(spec: str, exp_name: str, log_dir: str):
+    """A user's logger: ``spec`` called as ``factory(exp_name=..., log_dir=...)`` and returning a
+    TorchRL ``Logger`` (MLflow's, or one's own subclass); anything with ``log_scalar`` is taken."""
+    logger = load_object(spec, "logger.backend")(exp_name=exp_name, log_dir=log_dir)
+    if not callable(getattr(logger, "log_scalar", None)):
+        raise ConfigError(
+            f"recipe key 'logger.backend': {spec!r} returned {type(logger).__name__}; valid: a "
+            f"callable of (exp_name, log_dir) returning a TorchRL Logger (log_scalar(name, "
+            f"value, step))"
+        )
+    return logger
 
 
 # what a video file's suffix needs: imageio writes these through ffmpeg (the 'video' extra),
@@ -184,11 +203,14 @@ def write_video(path: str | Path, frames: list, fps: int = 25) -> None:
 
 
 def log_video(logger, name: str, frames: list, step: int = 0) -> None:
-    """The frames to a logger that takes videos (TorchRL's wandb and TensorBoard loggers)."""
-    if logger is None or type(logger).__name__ not in ("WandbLogger", "TensorboardLogger"):
-        return
+    """The frames to a logger that takes videos: a TorchRL ``Logger`` other than the CSV one
+    (wandb's, TensorBoard's, a user's)."""
     import numpy as np
     import torch
+    from torchrl.record.loggers import CSVLogger, Logger
+
+    if not isinstance(logger, Logger) or isinstance(logger, CSVLogger):
+        return
 
     video = torch.from_numpy(np.stack(frames)).permute(0, 3, 1, 2).unsqueeze(0)  # 1 T C H W
     logger.log_video(name, video, step=step)
