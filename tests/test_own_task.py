@@ -101,6 +101,20 @@ def test_the_success_radius_is_the_envs_own_or_the_recipes():
     )
 
 
+def test_goalmap_task_prints_what_was_read_from_the_env(capsys):
+    import user_goal_env
+
+    from torchrl_goalmap.cli import main
+
+    assert main(["task", str(BASE), *USER_2D, "env.max_episode_steps=25"]) == 0
+    read = json.loads(capsys.readouterr().out)
+    assert (read["id"], read["goal_dim"], read["episode_steps"]) == ("UserPoint2d-v0", 2, 25)
+    assert (read["success_key"], read["success_radius"]) == ("success", user_goal_env.RADIUS)
+    assert (read["reward_at_goal"], read["reward_away"]) == (user_goal_env.AT_GOAL, 3.0)
+    assert (read["goal_low"], read["goal_high"], read["action_dim"]) == ([-1, -1], [1, 1], 2)
+    assert main(["task", str(BASE), "env.task=NoSuchEnv-v0"]) == 2
+
+
 @pytest.mark.parametrize("task, dim, steps", [("UserPoint2d-v0", 2, 20), ("UserPoint3d-v0", 3, 30)])
 def test_episodes_run_to_the_tasks_length_and_success_reaches_is_success(task, dim, steps):
     from torchrl_goalmap.collectors.episodes import run_episodes

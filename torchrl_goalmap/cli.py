@@ -110,6 +110,13 @@ def _parser() -> argparse.ArgumentParser:
         "goals, predicted distance, understood, success) instead of a sentence",
     )
     sub.add_parser("keys", help="list every recipe key with its default and documentation")
+    p = sub.add_parser(
+        "task",
+        help="what the library reads from the recipe's env (goal box, episode length, success "
+        "key and radius, rewards), as JSON, before anything trains",
+    )
+    p.add_argument("recipe")
+    p.add_argument("overrides", nargs="*", help="section.key=value overrides")
     p = sub.add_parser("evaluate-zoo", help="evaluate zoo policies on true goals")
     p.add_argument("tasks", nargs="*", help="tasks (default: every task in the zoo)")
     p.add_argument("--episodes", type=int, default=100)
@@ -183,6 +190,13 @@ def _main(argv) -> int:
         from torchrl_goalmap.config import describe_keys
 
         print("\n".join(describe_keys()))
+        return 0
+    if args.command == "task":
+        from torchrl_goalmap.config import load_recipe
+        from torchrl_goalmap.envs import describe_task
+
+        task = describe_task(load_recipe(args.recipe, args.overrides).env)
+        print(json.dumps(task.summary(), indent=2))
         return 0
     if args.command == "evaluate-zoo":
         from torchrl_goalmap.workflows.zoo import evaluate_zoo

@@ -121,6 +121,16 @@ class GoalTask:
             self.reward_at_goal, self.reward_away
         )
 
+    def summary(self) -> dict:
+        """What was read, JSON-ready (``goalmap task`` prints it): every field but the factory."""
+        box = {
+            k: None if v is None else v.tolist()
+            for k, v in (("goal_low", self.goal_low), ("goal_high", self.goal_high))
+        }
+        skip = ("goal_low", "goal_high", "factory", "_reward_env", "kwargs", "gym_packages")
+        fields = {k: v for k, v in self.__dict__.items() if k not in skip}
+        return {**fields, **box, "gym_packages": list(self.gym_packages), "kwargs": self.kwargs}
+
     def make_gym(self, render_mode: str | None = None) -> gym.Env:
         """A fresh gymnasium env of this task, with its episode length."""
         if self.factory is not None:
