@@ -1,5 +1,6 @@
 """`goalmap adapt`: only the distance head is retrained; refusals are counted, not followed."""
 
+import importlib
 import json
 from pathlib import Path
 
@@ -109,7 +110,7 @@ def test_adapt_refuses_an_encodable_instruction_by_the_planners_threshold(tmp_pa
 
 
 @pytest.mark.slow
-def test_follow_one_instruction(tmp_path, capsys):
+def test_follow_one_instruction(tmp_path, capsys, monkeypatch):
     recipe = str(Path(__file__).parents[1] / "recipes" / "fetch_reach.yaml")
     video = tmp_path / "out.mp4"
     assert (
@@ -129,10 +130,22 @@ def test_follow_one_instruction(tmp_path, capsys):
     out = capsys.readouterr().out
     assert "instruction 'far left high': goal (" in out and "understood" in out
     assert video.stat().st_size > 1000
-    # --json: the same result as one object a script can read
+    # --json: the same result as one object a script can read, alone on stdout even where a
+    # library prints a notice
+    follow_module = importlib.import_module("torchrl_goalmap.workflows.follow")
+
+    real = follow_module.follow
+
+    def noisy(*args, **kwargs):
+        print("[INFO] a library's notice")
+        return real(*args, **kwargs)
+
+    monkeypatch.setattr(follow_module, "follow", noisy)
     args = ["follow", recipe, "distance.steps=300", "--instruction", "far left high", "--json"]
     assert main(args) == 0
-    result = json.loads(capsys.readouterr().out)
+    printed = capsys.readouterr()
+    assert "a library's notice" in printed.err
+    result = json.loads(printed.out)
     assert result["instruction"] == "far left high" and len(result["chosen_goal"]) == 3
     assert result["target_goal"] is not None and isinstance(result["success"], bool)
     goal = ", ".join(f"{x:.3f}" for x in result["chosen_goal"])

@@ -278,6 +278,8 @@ def test_a_user_logger_gets_every_stages_metrics_and_the_video(tmp_path):
         (["logger.backend=mlflow"], "logger.backend"),
         (["logger.backend=user_parts:missing"], "logger.backend"),
         (["logger.backend=user_parts:not_a_logger"], "logger.backend"),
+        (["logger.backend=user_parts:raising_logger"], "no tracking server"),
+        (["logger.backend="], "no value"),
     ],
 )
 def test_bad_user_parts_are_one_line_and_exit_2(override, message, tmp_path, capsys):

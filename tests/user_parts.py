@@ -119,3 +119,7 @@ LOGGED: list = []
 
 def not_a_logger(exp_name: str, log_dir: str):
     return object()
+
+
+def raising_logger(exp_name: str, log_dir: str):
+    raise RuntimeError("no tracking server at localhost:5000")

@@ -19,6 +19,7 @@ Bad input (recipe, demonstrations, task, checkpoint) prints one line and exits w
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import os
 import sys
@@ -285,14 +286,17 @@ def _main(argv) -> int:
             os.environ.setdefault("MUJOCO_GL", "egl")
         recipe = load_recipe(args.recipe, args.overrides)
         instruction = parse_instruction(args.instruction)
-        r = follow(
-            recipe,
-            instruction,
-            run_dir=args.run,
-            policy_source=args.policy,
-            distance_from=args.distance_from,
-            video=args.video,
-        )
+        # with --json, stdout is the JSON object alone: whatever else prints (a library's
+        # notice) goes to stderr
+        with contextlib.redirect_stdout(sys.stderr if args.json else sys.stdout):
+            r = follow(
+                recipe,
+                instruction,
+                run_dir=args.run,
+                policy_source=args.policy,
+                distance_from=args.distance_from,
+                video=args.video,
+            )
         if args.json:
             print(json.dumps(r))
             return 0

@@ -504,6 +504,9 @@ def _check_value(value, expected, key: str, meta: dict):
         if expected in (int, float):
             _check_bounds(value, meta, key)
         return value
+    if value is None:  # `key=` on the command line, `key:` in YAML
+        empty = " (for the empty string write key='')" if expected is str else ""
+        raise ConfigError(f"recipe key {key!r}: no value; expected {expected.__name__}{empty}")
     raise ConfigError(
         f"recipe key {key!r}: expected {expected.__name__}, got {value!r} ({type(value).__name__})"
     )

@@ -12,7 +12,7 @@ import subprocess
 from functools import cache
 from pathlib import Path
 
-from torchrl_goalmap.errors import ConfigError, GoalmapError
+from torchrl_goalmap.errors import ConfigError, GoalmapError, first_line
 from torchrl_goalmap.imports import is_import_path, load_object
 
 BACKENDS = ("csv", "wandb", "tensorboard", "none")
@@ -149,7 +149,14 @@ def make_logger(backend: str, run_dir: str | Path, exp_name: str, project: str =
 def _user_logger(spec: str, exp_name: str, log_dir: str):
     """A user's logger: ``spec`` called as ``factory(exp_name=..., log_dir=...)`` and returning a
     TorchRL ``Logger`` (MLflow's, or one's own subclass); anything with ``log_scalar`` is taken."""
-    logger = load_object(spec, "logger.backend")(exp_name=exp_name, log_dir=log_dir)
+    factory = load_object(spec, "logger.backend")
+    try:
+        logger = factory(exp_name=exp_name, log_dir=log_dir)
+    except Exception as err:  # noqa: BLE001 - a user's logger: any failure is this one line
+        raise ConfigError(
+            f"recipe key 'logger.backend': {spec}(exp_name={exp_name!r}, log_dir=...) raised "
+            f"{type(err).__name__}: {first_line(err)}"
+        ) from None
     if not callable(getattr(logger, "log_scalar", None)):
         raise ConfigError(
             f"recipe key 'logger.backend': {spec!r} returned {type(logger).__name__}; valid: a "
