@@ -226,5 +226,5 @@ def test_leave_one_out_says_why_not_for_symbolic_sets():
     from torchrl_goalmap.workflows.train import load_instructions
 
     recipe = load_recipe(Path(__file__).parents[1] / "recipes" / "fetch_reach.yaml")
-    out = leave_one_out(recipe, load_instructions(recipe), None, 0.05)
+    out = leave_one_out(recipe, load_instructions(recipe), None)
     assert out == {"goal_error_m": None, "why_not": "symbolic codes"}

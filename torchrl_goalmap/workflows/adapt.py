@@ -98,11 +98,12 @@ def adapt(
 
 
 def leave_one_out(
-    recipe: Recipe, train_set: InstructionSet, pairs_file, success_radius: float
+    recipe: Recipe, train_set: InstructionSet, pairs_file, success_radius: float | None = None
 ) -> dict:
     """What to expect of instructions the set does not hold: for each demonstration, a head
     trained on the others plans it, and the planned goal's distance from its demonstrated g* is
-    that demonstration's error. A set whose map from instruction to goal the head can learn from
+    that demonstration's error, counted within ``success_radius`` (default: the task's own,
+    ``env.success_radius``). A set whose map from instruction to goal the head can learn from
     the others predicts small errors; one whose demonstrations contradict each other, large ones.
 
     Symbolic sets are not estimated: a symbol the head never saw carries no meaning to plan
@@ -112,6 +113,8 @@ def leave_one_out(
     if train_set.kind == SYMBOLIC or n < 3:
         why = "symbolic codes" if train_set.kind == SYMBOLIC else "fewer than 3 demonstrations"
         return {"goal_error_m": None, "why_not": why}
+    if success_radius is None:
+        success_radius = describe_task(recipe.env).radius
     errors = []
     for i in range(n):
         keep = [j for j in range(n) if j != i]
