@@ -134,9 +134,19 @@ def test_goals_outside_the_box_and_conflicting_duplicates_are_refused(tmp_path):
         load_instructions(recipe, write([good, far]))
     twin = {"instruction": "a", "goal": [1.44, 0.75, 0.53]}
     with pytest.raises(
-        DemonstrationsError, match="demonstrated at line 1 with a goal 0.100 m away"
+        DemonstrationsError, match="demonstrated at line 1 with a goal 0.100 away, more than 0.05"
     ):
         load_instructions(recipe, write([good, twin]))
+    # two goals of one instruction within the task's success radius are one place to it
+    near = {"instruction": "a", "goal": [1.37, 0.75, 0.53]}
+    assert len(load_instructions(recipe, write([good, near]))) == 2
+    maze = load_recipe(Path(__file__).parents[1] / "recipes" / "point_maze_umaze.yaml")
+    spot, apart = [0.5, 0.5], [0.5, 0.8]  # 0.3 apart: within the maze's 0.45
+    lines = [{"instruction": "a", "goal": spot}, {"instruction": "a", "goal": apart}]
+    assert len(load_instructions(maze, write(lines))) == 2
+    lines[1]["goal"] = [-0.5, 0.8]
+    with pytest.raises(DemonstrationsError, match="more than 0.45"):
+        load_instructions(maze, write(lines))
     same = {"instruction": "a", "goal": [1.341, 0.75, 0.53]}  # a repeat within a centimetre is fine
     assert len(load_instructions(recipe, write([good, same]))) == 2
     (tmp_path / "bin.jsonl").write_bytes(b"\xff\xfe\x81")

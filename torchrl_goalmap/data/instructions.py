@@ -48,7 +48,7 @@ from torchrl_goalmap.modules.language import (
 SYMBOLIC, NUMERIC, LANGUAGE = "symbolic", "numeric", "language"
 CUSTOM = "custom"  # a user's encoder (instructions.encoder: module:callable)
 GOAL_BOX_MARGIN = 0.05  # m beyond the task's goal box that a demonstrated goal may lie
-DUPLICATE_TOLERANCE = 0.01  # m between two goals of one instruction
+DUPLICATE_TOLERANCE = 0.01  # between two goals of one instruction, where the task has no radius
 MAX_DEMOS_BYTES = 16 << 20
 ENCODERS = ("auto", SYMBOLIC, NUMERIC, LANGUAGE)
 
@@ -318,13 +318,15 @@ def load_demonstrations(
     prior: str | None = None,
     goal_box: tuple[torch.Tensor, torch.Tensor] | None = None,
     model: str = "",
+    same_goal: float = DUPLICATE_TOLERANCE,
 ) -> InstructionSet:
     """Reads and validates a demonstrations file; every problem names the line and the value.
 
     With ``goal_box`` (the task's), a goal more than :data:`GOAL_BOX_MARGIN` outside it is an
     error: one stray line would otherwise inflate the calibrated refusal threshold. The same
-    instruction demonstrated with goals more than :data:`DUPLICATE_TOLERANCE` apart is an error
-    too: the set contradicts itself.
+    instruction demonstrated with goals more than ``same_goal`` apart is an error too: the set
+    contradicts itself. :func:`read_instructions` passes the task's success radius, within which
+    the task itself cannot tell two goals apart (:data:`DUPLICATE_TOLERANCE` where it has none).
 
     ``encoder``: ``auto`` (numbers → numeric, strings → symbolic), or one of ``symbolic``,
     ``numeric``, ``language``. A language set loads the spatial-language prior (``prior``: a
@@ -354,10 +356,11 @@ def load_demonstrations(
         if key in first_line:
             other_line, other = first_line[key]
             gap = float(torch.tensor(goal).sub(torch.tensor(other)).norm())
-            if gap > DUPLICATE_TOLERANCE:
+            if gap > same_goal:
                 raise DemonstrationsError(
                     f"{where}: instruction {instruction!r} is demonstrated at line {other_line} "
-                    f"with a goal {gap:.3f} m away; one instruction, one goal"
+                    f"with a goal {gap:.3f} away, more than {same_goal:g} (the task's success "
+                    f"radius); one instruction, one goal"
                 )
         else:
             first_line[key] = (lineno, goal)
@@ -431,6 +434,7 @@ def read_instructions(cfg, env, path: str | Path | None = None) -> InstructionSe
         prior=cfg.prior or None,
         goal_box=task.box if task.goal_low is not None else None,
         model=cfg.model,
+        same_goal=task.success_radius or DUPLICATE_TOLERANCE,
     )
 
 
