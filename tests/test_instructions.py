@@ -118,6 +118,7 @@ def test_goals_outside_the_box_and_conflicting_duplicates_are_refused(tmp_path):
     import json as _json
 
     from torchrl_goalmap.config import load_recipe
+    from torchrl_goalmap.envs import describe_task
     from torchrl_goalmap.workflows.train import load_instructions
 
     def write(lines):
@@ -147,6 +148,19 @@ def test_goals_outside_the_box_and_conflicting_duplicates_are_refused(tmp_path):
     lines[1]["goal"] = [-0.5, 0.8]
     with pytest.raises(DemonstrationsError, match="more than 0.45"):
         load_instructions(maze, write(lines))
+    # a goal within the success radius of the box is met by one inside it: 0.4 out on the
+    # maze (radius 0.45) is kept, 0.06 out on Fetch (radius 0.05) is not
+    edge = [{"instruction": "a", "goal": [1.65, 0.0]}]
+    assert len(load_instructions(maze, write(edge))) == 1
+    edge[0]["goal"] = [1.75, 0.0]
+    with pytest.raises(DemonstrationsError, match=r"\+- 0.45\)"):
+        load_instructions(maze, write(edge))
+    box_high = describe_task(recipe.env).goal_high.tolist()
+    out = {"instruction": "a", "goal": [box_high[0] + 0.06, *box_high[1:]]}
+    with pytest.raises(DemonstrationsError, match=r"outside the task's goal box on axis 0"):
+        load_instructions(recipe, write([out]))
+    out["goal"][0] = box_high[0] + 0.04
+    assert len(load_instructions(recipe, write([out]))) == 1
     same = {"instruction": "a", "goal": [1.341, 0.75, 0.53]}  # a repeat within a centimetre is fine
     assert len(load_instructions(recipe, write([good, same]))) == 2
     (tmp_path / "bin.jsonl").write_bytes(b"\xff\xfe\x81")

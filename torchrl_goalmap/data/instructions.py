@@ -47,7 +47,9 @@ from torchrl_goalmap.modules.language import (
 
 SYMBOLIC, NUMERIC, LANGUAGE = "symbolic", "numeric", "language"
 CUSTOM = "custom"  # a user's encoder (instructions.encoder: module:callable)
-GOAL_BOX_MARGIN = 0.05  # m beyond the task's goal box that a demonstrated goal may lie
+# how far beyond the task's goal box a demonstrated goal may lie where the task has no success
+# radius; with one, the radius: a goal that close to the box is met by a goal inside it
+GOAL_BOX_MARGIN = 0.05
 DUPLICATE_TOLERANCE = 0.01  # between two goals of one instruction, where the task has no radius
 MAX_DEMOS_BYTES = 16 << 20
 ENCODERS = ("auto", SYMBOLIC, NUMERIC, LANGUAGE)
@@ -319,14 +321,17 @@ def load_demonstrations(
     goal_box: tuple[torch.Tensor, torch.Tensor] | None = None,
     model: str = "",
     same_goal: float = DUPLICATE_TOLERANCE,
+    box_margin: float = GOAL_BOX_MARGIN,
 ) -> InstructionSet:
     """Reads and validates a demonstrations file; every problem names the line and the value.
 
-    With ``goal_box`` (the task's), a goal more than :data:`GOAL_BOX_MARGIN` outside it is an
-    error: one stray line would otherwise inflate the calibrated refusal threshold. The same
+    With ``goal_box`` (the task's), a goal more than ``box_margin`` outside it is an error: one
+    stray line would otherwise inflate the calibrated refusal threshold. The same
     instruction demonstrated with goals more than ``same_goal`` apart is an error too: the set
-    contradicts itself. :func:`read_instructions` passes the task's success radius, within which
-    the task itself cannot tell two goals apart (:data:`DUPLICATE_TOLERANCE` where it has none).
+    contradicts itself. :func:`read_instructions` passes the task's success radius as both: the
+    task cannot tell apart two goals within it, and a goal that close to the box is met by one
+    the planner finds inside (:data:`DUPLICATE_TOLERANCE` and :data:`GOAL_BOX_MARGIN` where it
+    has none).
 
     ``encoder``: ``auto`` (numbers → numeric, strings → symbolic), or one of ``symbolic``,
     ``numeric``, ``language``. A language set loads the spatial-language prior (``prior``: a
@@ -351,7 +356,7 @@ def load_demonstrations(
         instruction = _check_instruction(record["instruction"], where)
         goal = _check_goal(record["goal"], goal_dim, where)
         if goal_box is not None:
-            _check_in_box(goal, goal_box, where)
+            _check_in_box(goal, goal_box, where, box_margin)
         key = json.dumps(instruction)
         if key in first_line:
             other_line, other = first_line[key]
@@ -435,16 +440,17 @@ def read_instructions(cfg, env, path: str | Path | None = None) -> InstructionSe
         goal_box=task.box if task.goal_low is not None else None,
         model=cfg.model,
         same_goal=task.success_radius or DUPLICATE_TOLERANCE,
+        box_margin=task.success_radius or GOAL_BOX_MARGIN,
     )
 
 
-def _check_in_box(goal: list[float], box, where: str) -> None:
+def _check_in_box(goal: list[float], box, where: str, margin: float) -> None:
     low, high = (b.tolist() for b in box)
     for axis, (v, lo, hi) in enumerate(zip(goal, low, high, strict=True)):
-        if not lo - GOAL_BOX_MARGIN <= v <= hi + GOAL_BOX_MARGIN:
+        if not lo - margin <= v <= hi + margin:
             raise DemonstrationsError(
                 f"{where}: goal {goal} lies outside the task's goal box on axis {axis} "
-                f"({v:.3f} not in [{lo:.3f}, {hi:.3f}] +- {GOAL_BOX_MARGIN} m)"
+                f"({v:.3f} not in [{lo:.3f}, {hi:.3f}] +- {margin:g})"
             )
 
 
