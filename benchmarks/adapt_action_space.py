@@ -301,7 +301,7 @@ def plot(res: Results, cols: list[tuple[str, str]], path: Path) -> None:
             ylabel="success",
             ylim=(-0.02, 1.02),
         )
-        ax.legend(loc="lower right", fontsize=7)
+        ax.legend(loc="center right", fontsize=7)
         ax = axes[1][col]
         bc = bc_by_pairs(res.runs(task=task, frame=frame, method="bc"))
         if bc:
