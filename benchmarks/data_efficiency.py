@@ -298,7 +298,7 @@ def plot(res: Results, tasks, path: Path) -> None:
             ylabel="success",
             ylim=(-0.02, 1.02),
         )
-        ax.legend(loc="lower right")
+        ax.legend(loc="center right")
         ax = axes[1][col]
         bc: dict[int, list[float]] = {}
         expert = []
