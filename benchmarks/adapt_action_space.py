@@ -320,7 +320,7 @@ def plot(res: Results, cols: list[tuple[str, str]], path: Path) -> None:
             ylabel="success",
             ylim=(-0.02, 1.02),
         )
-        ax.legend(loc="lower right", fontsize=7)
+        ax.legend(loc="center left", fontsize=7)
     fig.suptitle(f"{res.data.get('commit')} · {res.data['machine']['cpu_model']}", fontsize=8)
     fig.tight_layout()
     fig.savefig(path, dpi=110)
