@@ -60,8 +60,8 @@ def test_recipe_keys_page_lists_every_key():
 
 def benchmarks_index_gaps(index: str, results: Path) -> list[str]:
     """Entries of ``results`` (a file's stem, a folder's name) that the index does not cite,
-    by name or by a glob it writes (``adapt_*``)."""
-    globs = [w for w in re.findall(r"[\w*]+", index) if "*" in w]
+    by name or by a glob it writes (``adapt_*``; a lone ``*``, as in ``g\*``, is no glob)."""
+    globs = [w for w in re.findall(r"[\w*]+", index) if "*" in w and w.strip("*")]
     missing = []
     for entry in sorted(results.iterdir()):
         name = entry.name if entry.is_dir() else entry.stem
@@ -83,3 +83,5 @@ def test_the_benchmarks_index_is_short_and_cites_every_result(tmp_path):
     (tmp_path / "uncited.json").write_text("{}")
     (tmp_path / "adapt_x").mkdir()
     assert benchmarks_index_gaps("see adapt_* only", tmp_path) == ["uncited.json"]
+    # the real index: its adapt_* cites the folder, nothing in it cites the file
+    assert benchmarks_index_gaps(index, tmp_path) == ["uncited.json"]
