@@ -28,7 +28,7 @@ from torchrl_goalmap.data.instructions import InstructionSet
 from torchrl_goalmap.envs import describe_task, goal_box, make_env
 from torchrl_goalmap.errors import TrainingStopped
 from torchrl_goalmap.modules.pipeline import instruction_pipeline, oracle_pipeline
-from torchrl_goalmap.record import commit, provenance, write_result
+from torchrl_goalmap.record import commit, cpu_model, provenance, write_result
 from torchrl_goalmap.seeding import Seeds, seed_everything
 from torchrl_goalmap.training.distance import build_tuples, train_distance_head
 from torchrl_goalmap.training.policy import PolicyResult
@@ -64,8 +64,9 @@ class Results:
         return key in self.data["runs"]
 
     def put(self, key: str, run: dict) -> None:
-        # the code that made this run (a results file gathers runs made at several commits)
-        self.data["runs"][key] = {**run, "commit": commit()}
+        # the code and the processor that made this run (a results file gathers runs made at
+        # several commits, perhaps on several machines)
+        self.data["runs"][key] = {"cpu": cpu_model(), **run, "commit": commit()}
         self.save()
 
     def runs(self, **match) -> list[dict]:
@@ -81,13 +82,24 @@ class Results:
         return [k if len(fields) > 1 else k[0] for k in seen]
 
     def save(self) -> None:
-        # kept in memory too: the plots title the machine; the raw loop's speed is this
-        # process's (a file gathers invocations, perhaps machines: each run keeps its own)
+        # the raw loop's speed is this process's (a file gathers invocations, perhaps machines:
+        # each run keeps its own). A redraw measures nothing: the file keeps the commit and
+        # machine of the invocation that last measured
         meta = provenance()
         if self.measured:
             meta["raw_steps_per_s"] = speed_at_start()
+        else:
+            meta = {k: self.data.get(k, v) for k, v in meta.items()}
         self.data.update(meta)
         write_result(self.path, self.data, meta)
+
+    def made_by(self) -> str:
+        """The commits and processors of the stored runs, for a figure's title (a run made
+        before runs recorded their processor counts as unrecorded)."""
+        runs = self.data["runs"].values()
+        commits = sorted({str(r.get("commit") or "unrecorded") for r in runs})
+        cpus = sorted({str(r.get("cpu") or "unrecorded") for r in runs})
+        return f"runs at {', '.join(commits)} · on {', '.join(cpus)}"
 
 
 def point_dir(runs_dir: Path | None, key: str) -> Path | None:

@@ -321,7 +321,7 @@ def plot(res: Results, cols: list[tuple[str, str]], path: Path) -> None:
             ylim=(-0.02, 1.02),
         )
         ax.legend(loc="center left", fontsize=7)
-    fig.suptitle(f"{res.data.get('commit')} · {res.data['machine']['cpu_model']}", fontsize=8)
+    fig.suptitle(res.made_by(), fontsize=8)
     fig.tight_layout()
     fig.savefig(path, dpi=110)
 

@@ -324,7 +324,7 @@ def plot(res: Results, tasks, path: Path) -> None:
             ylim=(-0.02, 1.02),
         )
         ax.legend(loc="center left")
-    fig.suptitle(f"{res.data.get('commit')} · {res.data['machine']['cpu_model']}", fontsize=8)
+    fig.suptitle(res.made_by(), fontsize=8)
     fig.tight_layout()
     fig.savefig(path, dpi=110)
 

@@ -59,7 +59,7 @@ def test_recipe_keys_page_lists_every_key():
 
 
 def benchmarks_index_gaps(index: str, results: Path) -> list[str]:
-    """Entries of ``results`` (a file's stem, a folder's name) that the index does not cite,
+    r"""Entries of ``results`` (a file's stem, a folder's name) that the index does not cite,
     by name or by a glob it writes (``adapt_*``; a lone ``*``, as in ``g\*``, is no glob)."""
     globs = [w for w in re.findall(r"[\w*]+", index) if "*" in w and w.strip("*")]
     missing = []

@@ -237,6 +237,33 @@ def test_results_keep_the_tasks_of_earlier_commands(tmp_path, monkeypatch):
     assert second.distinct("task", "frame") == [("A", "base"), ("B", "xyz_only")]
 
 
+def test_each_run_says_its_commit_and_cpu_and_a_redraw_keeps_the_files(tmp_path, monkeypatch):
+    """A run records the commit and processor that made it (a file gathers several); a redraw
+    (``measured=False``) leaves the file's commit and machine those of the invocation that
+    measured, and a figure's title names every run's commit and processor."""
+    monkeypatch.syspath_prepend(str(Path(__file__).parents[1]))
+    from _experiments import Results
+
+    from torchrl_goalmap import record
+
+    path = tmp_path / "r.json"
+    Results(path, {}).put("A/ours/0", {"task": "A"})
+    run = json.loads(path.read_text())["runs"]["A/ours/0"]
+    assert run["cpu"] == record.cpu_model() and run["commit"] == record.commit()
+    data = json.loads(path.read_text())
+    data["commit"], data["machine"]["cpu_model"] = "abc1234", "Other CPU"
+    data["runs"]["B/rl/0"] = {"task": "B", "cpu": "Other CPU", "commit": "abc1234"}
+    data["runs"]["C/bc/0"] = {"task": "C"}  # made before runs said their processor
+    path.write_text(json.dumps(data))
+    redraw = Results(path, {}, measured=False)
+    redraw.save()
+    kept = json.loads(path.read_text())
+    assert kept["commit"] == "abc1234" and kept["machine"]["cpu_model"] == "Other CPU"
+    title = redraw.made_by()
+    for part in ("abc1234", record.commit(), "Other CPU", record.cpu_model(), "unrecorded"):
+        assert part in title
+
+
 def test_every_result_with_a_figure_is_redrawn_from_its_json(tmp_path):
     figures = pytest.importorskip("figures")
     results = Path(__file__).parents[1] / "results"
