@@ -290,8 +290,8 @@ def plot(res: Results, tasks, path: Path) -> None:
         ours_runs = res.runs(task=task, method="ours")
         if budgets and any(r.get("policy") == "zoo" for r in ours_runs):
             # ours is the zoo's policy, trained past its level: the RL arm's budget is the env
-            # steps ours' stage 2 took to reach that level (policy_learning.json)
-            ax.axvline(max(budgets), color="C0", ls=":", label="ours' budget (its level)")
+            # steps ours' stage 2 took to reach that level (policy_learning.json), or a multiple
+            ax.axvline(max(budgets), color="C3", ls=":", label="RL's budget")
         ax.set(
             title=f"{task}: Fig. 2",
             xlabel="training episodes",
