@@ -1,0 +1,188 @@
+"""Stage 2's levers screened: one recipe variant per lever, trained on one task, each a
+checkpointed ``goalmap train-policy`` run that resumes after any stop.
+
+    python benchmarks/stage2_screen.py --task FetchPush-v4 --frames 150000 --variants recipe upd80
+    python benchmarks/stage2_screen.py --task FetchPush-v4 --frames 150000 --summarise
+
+A variant is a name from :data:`VARIANTS` (a list of recipe overrides on the task's recipe) or
+``NAME=key=value,key=value``. Runs live in ``--runs-dir/TASK/NAME-sSEED``; a run with a
+``policy.pt`` is done and is not trained again, one with a checkpoint resumes. After each run the
+results file (``--out``, default ``stage2_screen.json``) is rewritten from every run directory
+of the task: each variant's curve (env steps, training wall seconds, success), the env steps and
+wall seconds at which it first reaches ``--target``, and its best success. Wall seconds are
+those of a run that may have shared the machine: compare them only between runs of one campaign.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+from _common import RESULTS, speed_at_start, write_result
+from policy_learning import TARGETS, TASK_RECIPES, evals_of, settings_of
+
+from torchrl_goalmap import checkpoint
+from torchrl_goalmap.config import load_recipe
+from torchrl_goalmap.run_files import CHECKPOINT_DIR, POLICY_FILE, TRAIN_STATE_FILE
+
+# Each lever alone, against the task's recipe (``recipe``).
+VARIANTS: dict[str, list[str]] = {
+    "recipe": [],
+    # replay ratio: twice the updates per collected step, or a quarter of the batch
+    "upd80": ["optim.updates_per_batch=80"],
+    "b256_u80": ["buffer.batch_size=256", "optim.updates_per_batch=80"],
+    # less exploration noise (the HER paper's 0.2 / 0.3 were tuned with 19 workers)
+    "noise_low": ["exploration.noise_std=0.1", "exploration.random_eps=0.1"],
+    "her_ratio_0.5": ["buffer.her_ratio=0.5"],
+    "tau_0.1": ["loss.tau=0.1"],
+}
+
+# What a screen run does not need: the end-of-run goal pairs, frequent checkpoints.
+RUN_OVERRIDES = ["policy.source=train", "evaluation.goal_pairs_episodes=0"]
+
+
+def parse_variant(spec: str) -> tuple[str, list[str]]:
+    if "=" not in spec:
+        if spec not in VARIANTS:
+            raise SystemExit(
+                f"stage2_screen: variant {spec!r} is not one of {sorted(VARIANTS)}; or write "
+                f"NAME=key=value,key=value"
+            )
+        return spec, VARIANTS[spec]
+    name, overrides = spec.split("=", 1)
+    return name, [o for o in overrides.split(",") if o]
+
+
+def run_one(task: str, name: str, overrides: list[str], seed: int, args) -> Path:
+    """Trains (or resumes) one variant's run; returns its directory."""
+    run_dir = Path(args.runs_dir) / task / f"{name}-s{seed}"
+    if (run_dir / POLICY_FILE).exists():
+        return run_dir
+    cmd = [
+        sys.executable,
+        "-m",
+        "torchrl_goalmap",
+        "train-policy",
+        str(TASK_RECIPES[task]),
+        "--out",
+        str(run_dir),
+        *(["--resume"] if (run_dir / CHECKPOINT_DIR).exists() else []),
+        f"seed={seed}",
+        f"collector.total_frames={args.frames}",
+        # an evaluation at every checkpoint, the last one included: the checkpoint holds the curve
+        f"evaluation.every_frames={args.eval_every}",
+        f"checkpoint.every_frames={args.eval_every}",
+        *RUN_OVERRIDES,
+        *overrides,
+    ]
+    print(" ".join(cmd), flush=True)
+    subprocess.run(cmd, check=True, env={**os.environ, "TQDM_DISABLE": "1"})
+    return run_dir
+
+
+def read_run(run_dir: Path) -> dict | None:
+    """A run directory's evaluations and settings (``None`` before its first checkpoint)."""
+    state_file = run_dir / CHECKPOINT_DIR / TRAIN_STATE_FILE
+    if not state_file.exists():
+        return None
+    state = checkpoint.load(state_file, checkpoint.TRAIN_STATE_FORMAT)
+    recipe = load_recipe(run_dir / "recipe.yaml")
+    name, seed = run_dir.name.rsplit("-s", 1)
+    return {
+        "variant": name,
+        "seed": int(seed),
+        "source": str(run_dir),
+        "done": (run_dir / POLICY_FILE).exists(),
+        "eval_episodes": recipe.evaluation.train_episodes,
+        "settings": settings_of(recipe),
+        **evals_of(state["evals"]),
+    }
+
+
+def first_at(evals: list[dict], target: float) -> dict | None:
+    """The first evaluation at ``target`` or above (success rates are float32: a tolerance)."""
+    return next((e for e in evals if e["success_rate"] >= target - 1e-6), None)
+
+
+def summarise(runs: list[dict], target: float) -> dict:
+    out = {}
+    for r in runs:
+        hit = first_at(r["evals"], target)
+        best = max(r["evals"], key=lambda e: e["success_rate"]) if r["evals"] else None
+        last = r["evals"][-1] if r["evals"] else None
+        out[f"{r['variant']}-s{r['seed']}"] = {
+            "env_steps_to_target": hit and hit["env_steps"],
+            "wall_s_to_target": hit and round(hit["wall_s"], 1),
+            "best_success": best and best["success_rate"],
+            "best_at_env_steps": best and best["env_steps"],
+            "last_env_steps": last and last["env_steps"],
+            "last_success": last and last["success_rate"],
+            "env_steps_per_s": last and round(last["env_steps"] / max(last["wall_s"], 1e-9), 1),
+            "done": r["done"],
+        }
+    return out
+
+
+def main(argv=None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--task", default="FetchPush-v4", choices=sorted(TASK_RECIPES))
+    parser.add_argument("--frames", type=int, default=150_000)
+    parser.add_argument("--seeds", type=int, nargs="+", default=[0])
+    parser.add_argument("--variants", nargs="*", default=[])
+    parser.add_argument("--runs-dir", default="runs/screen")
+    parser.add_argument(
+        "--eval-every", type=int, default=10_000, help="evaluation and checkpoint period"
+    )
+    parser.add_argument("--target", type=float, default=None)
+    parser.add_argument("--out", default="stage2_screen.json")
+    parser.add_argument(
+        "--summarise", action="store_true", help="only rewrite the results from the run dirs"
+    )
+    args = parser.parse_args(argv)
+    target = args.target if args.target is not None else TARGETS.get(args.task, 0.9)
+    command = "python benchmarks/stage2_screen.py " + " ".join(
+        sys.argv[1:] if argv is None else argv
+    )
+
+    def write() -> Path:
+        task_dir = Path(args.runs_dir) / args.task
+        runs = [r for d in sorted(task_dir.glob("*-s*")) if (r := read_run(d)) is not None]
+        path = Path(args.out)
+        path = path if path.is_absolute() or path.parent != Path(".") else RESULTS / path
+        old = json.loads(path.read_text()) if path.exists() else {}
+        tasks = old.get("tasks", {})
+        tasks[args.task] = {
+            "target": target,
+            "frames": args.frames,
+            "runs": runs,
+            "summary": summarise(runs, target),
+        }
+        commands = [c for c in old.get("commands", []) if c != command] + [command]
+        return write_result(
+            path,
+            {
+                "raw_steps_per_s": speed_at_start(),
+                "command": command,
+                "commands": commands,
+                "tasks": tasks,
+            },
+        )
+
+    if not args.summarise:
+        for spec in args.variants:
+            name, overrides = parse_variant(spec)
+            for seed in args.seeds:
+                run_one(args.task, name, overrides, seed, args)
+                write()
+    path = write()
+    print(f"wrote {path}")
+    print(json.dumps(json.loads(path.read_text())["tasks"][args.task]["summary"], indent=1))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
