@@ -69,6 +69,8 @@ def settings_of(recipe) -> dict:
         "updates_per_batch": r.optim.updates_per_batch,
         "update_precision": r.optim.precision,
         "grasped_start": r.policy.grasped_start,
+        "loss": r.loss.kind,
+        "critic_norm": r.policy.critic_norm,
     }
     if out["update_precision"] == AUTO:
         out["update_precision"] = "float32" if hidden_dtype(AUTO) is None else "bfloat16"
@@ -86,6 +88,9 @@ def variant_of(run: dict) -> str:
         f"{st.get('envs_per_worker', 1)} envs, {st['updates_per_batch']} updates per "
         f"{st['frames_per_batch']} steps"
         + ("" if precision == "float32" else f", {precision} updates")
+        # runs recorded before they were keys trained DDPG with the plain critic
+        + ("" if st.get("loss", "ddpg") == "ddpg" else f", {st['loss']} loss")
+        + ("" if st.get("critic_norm", "none") == "none" else f", {st['critic_norm']}-norm critic")
         # runs recorded before it was a key started as the task does
         + (
             f", {st['grasped_start']:g} of episodes start grasped"

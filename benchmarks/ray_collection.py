@@ -52,7 +52,7 @@ from torchrl_goalmap.modules.agent import make_agent
 from torchrl_goalmap.modules.exploration import GaussianEpsilonNoise
 from torchrl_goalmap.modules.normalizer import NormalizerSnapshot
 from torchrl_goalmap.objectives.ddpg import GoalDDPGLoss
-from torchrl_goalmap.training.policy import DDPGUpdater
+from torchrl_goalmap.training.policy import Updater
 from torchrl_goalmap.workflows.train import train_policy
 
 RECIPES = Path(__file__).parents[1] / "recipes"
@@ -101,7 +101,7 @@ def learner_update_ms(task: str, recipe_path: Path) -> dict:
     batch = env.rollout(recipe.buffer.batch_size, break_when_any_done=False)
     batch["next", keys.REWARD] = -torch.ones(recipe.buffer.batch_size, 1)
     agent = make_agent(env, recipe.policy.num_cells)
-    updater = DDPGUpdater.from_sections(
+    updater = Updater.from_sections(
         GoalDDPGLoss(agent.actor, agent.critic), recipe.optim, recipe.loss
     )
     torch.set_num_threads(os.cpu_count() or 1)

@@ -21,7 +21,7 @@ headline, which stays against the single raw loop. Also ``k`` (the headline's en
 of torchrl_goalmap's envs, stepping one MuJoCo model, in turn on one core: a worker's
 simulators without a vector env or TorchRL.
 
-The update is timed for torchrl_goalmap (``DDPGUpdater``), TorchRL's own ``DDPGLoss.forward``
+The update is timed for torchrl_goalmap (``Updater``), TorchRL's own ``DDPGLoss.forward``
 route to the same losses, and plain PyTorch with each Adam implementation (default per-tensor
 loop, foreach, fused), with in-place ReLUs, with its losses under ``torch.compile``, and with
 every choice torchrl_goalmap's update makes (one fused Adam for both networks, one backward).
@@ -64,7 +64,7 @@ from torchrl_goalmap.modules.agent import make_agent
 from torchrl_goalmap.modules.exploration import GaussianEpsilonNoise
 from torchrl_goalmap.modules.normalizer import NormalizerSnapshot
 from torchrl_goalmap.objectives.ddpg import GoalDDPGLoss
-from torchrl_goalmap.training.policy import DDPGUpdater
+from torchrl_goalmap.training.policy import Updater
 
 
 def _gym(task: str, goalmap_readout: bool) -> gym.Env:
@@ -349,7 +349,7 @@ def update_times(task: str, repeats: int, batch_size: int = 256, rounds: int = 2
     recipe = load_recipe(None, [f"env.task={task}"])
     agent = make_agent(env)
     loss = GoalDDPGLoss(agent.actor, agent.critic)
-    updater = DDPGUpdater.from_sections(loss, recipe.optim, recipe.loss)
+    updater = Updater.from_sections(loss, recipe.optim, recipe.loss)
     obs_dim, goal_dim = batch[keys.OBSERVATION].shape[-1], batch[keys.GOAL].shape[-1]
     plain = PlainDDPG(obs_dim, goal_dim, batch[keys.ACTION].shape[-1])
     # the same with Adam's multi-tensor and fused implementations (CPU Adam's default loops over
@@ -384,7 +384,7 @@ def update_times(task: str, repeats: int, batch_size: int = 256, rounds: int = 2
     # slower (denormals), and networks that saw more updates would be timed in another phase
     trl_agent = make_agent(env)
     trl_loss = GoalDDPGLoss(trl_agent.actor, trl_agent.critic)
-    trl_updater = DDPGUpdater.from_sections(trl_loss, recipe.optim, recipe.loss)
+    trl_updater = Updater.from_sections(trl_loss, recipe.optim, recipe.loss)
 
     def torchrl_loss_cycle():
         for _ in range(cycle):

@@ -7,7 +7,7 @@ Three updates on the same batch, timed one after another in each of ``--pairs`` 
 other round in reverse order), a target update every 40 rounds (not timed), Python's cyclic
 garbage collector off:
 
-* ``goalmap``: ``DDPGUpdater.update``;
+* ``goalmap``: ``Updater.update``;
 * ``plain_torch_as_goalmap``: throughput.py's plain PyTorch with one fused Adam, one backward,
   in-place ReLUs, the normaliser and TD target in place (its update is held equal to goalmap's
   in benchmarks/tests/test_harness.py);
@@ -45,7 +45,7 @@ from torchrl_goalmap.config import load_recipe
 from torchrl_goalmap.envs import make_env
 from torchrl_goalmap.modules.agent import make_agent
 from torchrl_goalmap.objectives.ddpg import GoalDDPGLoss
-from torchrl_goalmap.training.policy import DDPGUpdater
+from torchrl_goalmap.training.policy import Updater
 
 TASK = "FetchPush-v4"
 VARIANTS = ("goalmap", "plain_torch_as_goalmap", "plain_code_on_goalmap_networks")
@@ -59,7 +59,7 @@ def pairs(batch_size: int, n: int) -> dict:
     agent = make_agent(env)
     loss = GoalDDPGLoss(agent.actor, agent.critic)
     updater_recipe = load_recipe(None, [f"env.task={TASK}"])
-    updater = DDPGUpdater.from_sections(loss, updater_recipe.optim, updater_recipe.loss)
+    updater = Updater.from_sections(loss, updater_recipe.optim, updater_recipe.loss)
     dims = (
         batch[keys.OBSERVATION].shape[-1],
         batch[keys.GOAL].shape[-1],
@@ -70,7 +70,7 @@ def pairs(batch_size: int, n: int) -> dict:
     # the control runs on networks and an Adam goalmap builds, not on the very ones goalmap's
     # variant trains: each set of networks sees as many updates (see throughput.update_times)
     ours = make_agent(env)
-    ours_updater = DDPGUpdater.from_sections(
+    ours_updater = Updater.from_sections(
         GoalDDPGLoss(ours.actor, ours.critic), updater_recipe.optim, updater_recipe.loss
     )
     on_ours.actor, on_ours.critic = ours.actor.module.mlp, ours.critic.module.mlp

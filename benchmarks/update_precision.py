@@ -35,7 +35,7 @@ from torchrl_goalmap.envs import make_env
 from torchrl_goalmap.modules.agent import make_agent
 from torchrl_goalmap.modules.precision import cpu_bf16_flags
 from torchrl_goalmap.objectives.ddpg import GoalDDPGLoss
-from torchrl_goalmap.training.policy import DDPGUpdater
+from torchrl_goalmap.training.policy import Updater
 
 TASK = "FetchPush-v4"
 CYCLE = 40
@@ -58,7 +58,7 @@ def update_ms(batch_size: int, repeats: int) -> dict:
     for name, dtype in (("goalmap_float32", None), ("goalmap_bfloat16", torch.bfloat16)):
         agent = make_agent(make_env(TASK, seed=0))
         agent.normalizer.update(t[0], t[1])
-        updaters[name] = DDPGUpdater.from_sections(
+        updaters[name] = Updater.from_sections(
             GoalDDPGLoss(agent.actor, agent.critic, hidden_dtype=dtype), cfg.optim, cfg.loss
         )
 

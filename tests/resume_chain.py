@@ -49,6 +49,9 @@ TIMES = ("wall_s", "wall_time_s", "total_time_s", "train_s", "cpu", "commit", "m
 CONFIGS = {
     "policy-1-worker": ["train-policy", "collector.workers=1"],
     "policy-2-workers": ["train-policy", "collector.workers=2"],
+    # a stochastic actor (sampling draws, the temperature) and TD3's actor delay
+    "policy-sac": ["train-policy", "collector.workers=1", "loss.kind=sac"],
+    "policy-td3": ["train-policy", "collector.workers=1", "loss.kind=td3"],
     "rl-baseline-1-worker": ["baseline", "baseline.kind=rl", "collector.workers=1"],
     "bc-baseline": [
         "baseline",

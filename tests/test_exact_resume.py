@@ -19,7 +19,9 @@ from resume_chain import (
 pytestmark = pytest.mark.slow
 
 
-@pytest.mark.parametrize("config", ["policy-1-worker", "policy-2-workers"])
+@pytest.mark.parametrize(
+    "config", ["policy-1-worker", "policy-2-workers", "policy-sac", "policy-td3"]
+)
 def test_sigkilled_three_times_and_resumed_is_the_run_never_stopped(
     config, tmp_path, tmp_path_factory
 ):

@@ -6,7 +6,13 @@ from torchrl.objectives import DDPGLoss, SoftUpdate
 
 from torchrl_goalmap import keys
 from torchrl_goalmap.modules.agent import make_agent
-from torchrl_goalmap.objectives.ddpg import LOSS_TERMS, GoalDDPGLoss, ddpg_loss
+from torchrl_goalmap.objectives.ddpg import (
+    LOSS_TERMS,
+    ClippedTD0Estimator,
+    GoalDDPGLoss,
+    ddpg_loss,
+    set_value_estimator,
+)
 
 
 def _batch(env, n=32):
@@ -66,11 +72,10 @@ def test_target_is_clipped_to_the_return_range(reach_env):
     with torch.no_grad():
         agent.critic.module.mlp[-1].bias.fill_(-1e3)  # a wildly pessimistic critic ...
         loss.target_value_network_params.update_(loss.value_network_params.data)
-        low = loss.value_estimator.value_estimate(batch, target_params=loss._cached_target_params)
+        low = loss(batch.clone())["target_value"]
         agent.critic.module.mlp[-1].bias.fill_(1e3)  # ... and a wildly optimistic one
         loss.target_value_network_params.update_(loss.value_network_params.data)
-        loss._cached_target_params  # noqa: B018
-        high = loss.value_estimator.value_estimate(batch, target_params=loss._cached_target_params)
+        high = loss(batch.clone())["target_value"]
     assert torch.allclose(low, torch.full_like(low, -1 / (1 - gamma)))
     assert torch.all(high <= 0)
 
@@ -79,13 +84,36 @@ def test_action_penalty_raises_actor_loss(reach_env):
     agent, loss0 = _setup(reach_env, action_l2=0.0)
     loss1 = GoalDDPGLoss(agent.actor, agent.critic, action_l2=1.0)
     batch = _batch(reach_env)
-    a0, a1 = loss0.loss_actor(batch)[0], loss1.loss_actor(batch)[0]
+    a0, a1 = loss0(batch.clone())["loss_actor"], loss1(batch.clone())["loss_actor"]
     assert a1 > a0
+    torch.testing.assert_close(a1 - a0, loss1(batch.clone())["action_l2"])
 
 
 def _torchrl_forward(loss):
-    """``DDPGLoss.forward`` on ``loss``: TorchRL's route, with this loss's clip and penalty."""
-    return lambda td: DDPGLoss.forward(loss, td)
+    """``DDPGLoss.forward`` on ``loss``: TorchRL's route, its TD target clipped as ``loss``
+    clips it (a value estimator set through TorchRL's public setter) and the action penalty
+    added to its actor loss."""
+    estimator = ClippedTD0Estimator(
+        gamma=loss.gamma,
+        value_network=loss.actor_critic,
+        clip_min=loss.clip[0],
+        clip_max=loss.clip[1],
+    )
+    k = loss.tensor_keys
+    estimator.set_keys(
+        value=k.state_action_value, reward=k.reward, done=k.done, terminated=k.terminated
+    )
+    set_value_estimator(loss, estimator)
+
+    def forward(td):
+        out = DDPGLoss.forward(loss, td)
+        action = loss.actor_network(td.select(*loss.actor_network.in_keys).copy())[keys.ACTION]
+        l2 = (action / loss._action_max).pow(2).mean()
+        out["loss_actor"] = out["loss_actor"] + loss.action_l2 * l2
+        out["action_l2"] = l2.detach()
+        return out
+
+    return forward
 
 
 def test_forward_equals_torchrl_ddpg_loss(reach_env):
@@ -233,10 +261,10 @@ def test_other_actor_modules_take_torchrls_route(reach_env):
     out["loss_actor"].backward()
     assert actor.module.net.weight.grad.abs().sum() > 0
 
-    from torchrl_goalmap.training.policy import DDPGUpdater
+    from torchrl_goalmap.training.policy import Updater
 
     before = actor.module.net.weight.detach().clone()
-    DDPGUpdater(loss, lr_actor=1e-3, lr_critic=1e-3, tau=0.05).update(batch)
+    Updater(loss, lr_actor=1e-3, lr_critic=1e-3, tau=0.05).update(batch)
     assert not torch.equal(actor.module.net.weight, before)
 
 
@@ -246,31 +274,36 @@ def test_forward_follows_target_updates_and_loads(reach_env):
     agent, loss = _setup(reach_env)
     batch = _batch(reach_env)
     keys_before = set(loss.state_dict())
+    assert not any("value_estimator" in k for k in keys_before)  # the clip is the loss's own
     loss(batch.clone())
     assert set(loss.state_dict()) == keys_before
+    # a train state written while the loss kept a TorchRL value estimator still loads
+    legacy = {**loss.state_dict(), "_value_estimator.gamma": torch.tensor(0.98)}
+    loss.load_state_dict(legacy)
     updater = SoftUpdate(loss, tau=0.5)
     saved = {k: v.clone() for k, v in loss.state_dict().items()}
     with torch.no_grad():
         for p in list(agent.actor.parameters()) + list(agent.critic.parameters()):
             p.add_(0.1 * torch.randn_like(p))
     updater.step()
+    reference = _torchrl_forward(loss)
     torch.testing.assert_close(
-        loss(batch.clone())["target_value"], _torchrl_forward(loss)(batch.clone())["target_value"]
+        loss(batch.clone())["target_value"], reference(batch.clone())["target_value"]
     )
-    loss.load_state_dict(saved)
+    loss.load_state_dict(saved, strict=False)  # the reference added TorchRL's estimator
     torch.testing.assert_close(
-        loss(batch.clone())["target_value"], _torchrl_forward(loss)(batch.clone())["target_value"]
+        loss(batch.clone())["target_value"], reference(batch.clone())["target_value"]
     )
 
 
 def test_updater_adam_matches_default_adam_and_resumes_its_own_states(reach_env):
-    """``DDPGUpdater``'s Adam (fused on CPU) moves the parameters as ``torch.optim.Adam``'s default
+    """``Updater``'s Adam (fused on CPU) moves the parameters as ``torch.optim.Adam``'s default
     implementation does over several updates, a state it saved resumes exactly, and a state of
     another layout is refused."""
     import copy
     from types import SimpleNamespace
 
-    from torchrl_goalmap.training.policy import DDPGUpdater, adam_implementation
+    from torchrl_goalmap.training.policy import Updater, adam_implementation
 
     cfg = SimpleNamespace(lr_actor=1e-3, lr_critic=1e-3, tau=0.05)
     torch.manual_seed(0)
@@ -278,7 +311,7 @@ def test_updater_adam_matches_default_adam_and_resumes_its_own_states(reach_env)
     torch.manual_seed(0)
     _, ref_loss = _setup(reach_env)
     start = copy.deepcopy(list(loss.parameters()))
-    updater = DDPGUpdater(loss, **vars(cfg))
+    updater = Updater(loss, **vars(cfg))
     assert adam_implementation(list(loss.parameters())) == {"fused": True, "foreach": False}
     # the trainable tensors only: not the action-box buffers beside them
     stepped = [p for g in updater.optim.param_groups for p in g["params"]]
@@ -309,7 +342,7 @@ def test_updater_adam_matches_default_adam_and_resumes_its_own_states(reach_env)
     def fresh_updater(normalizer):  # the normaliser is saved beside the updater (train state)
         new_agent, new_loss = _setup(reach_env)
         new_agent.normalizer.load_state_dict(normalizer.state_dict())
-        return DDPGUpdater(new_loss, **vars(cfg))
+        return Updater(new_loss, **vars(cfg))
 
     # a state of this updater resumes exactly: the next update is the uninterrupted run's
     resumed = fresh_updater(agent.normalizer)
@@ -331,10 +364,10 @@ def test_updater_uses_a_group_per_network_when_learning_rates_differ(reach_env):
     """Different learning rates: one Adam, a group per network, each network at its own rate
     (a first Adam step moves each parameter by about its learning rate)."""
 
-    from torchrl_goalmap.training.policy import DDPGUpdater
+    from torchrl_goalmap.training.policy import Updater
 
     _, loss = _setup(reach_env)
-    updater = DDPGUpdater(loss, lr_actor=1e-4, lr_critic=1e-2, tau=0.05)
+    updater = Updater(loss, lr_actor=1e-4, lr_critic=1e-2, tau=0.05)
     assert [g["lr"] for g in updater.optim.param_groups] == [1e-4, 1e-2]
     actor_w = loss.actor_network.module.mlp[0].weight
     critic_w = loss.value_network.module.mlp[0].weight
@@ -348,12 +381,12 @@ def test_updater_refuses_a_state_of_other_networks(reach_env):
     from types import SimpleNamespace
 
     from torchrl_goalmap.errors import CheckpointError
-    from torchrl_goalmap.training.policy import DDPGUpdater
+    from torchrl_goalmap.training.policy import Updater
 
     cfg = SimpleNamespace(lr_actor=1e-3, lr_critic=1e-3, tau=0.05)
-    state = DDPGUpdater(_setup(reach_env)[1], **vars(cfg)).state_dict()
+    state = Updater(_setup(reach_env)[1], **vars(cfg)).state_dict()
     state["optim"]["param_groups"][0]["params"] = state["optim"]["param_groups"][0]["params"][:-2]
-    target = DDPGUpdater(_setup(reach_env)[1], **vars(cfg))
+    target = Updater(_setup(reach_env)[1], **vars(cfg))
     with pytest.raises(CheckpointError, match="does not fit these networks"):
         target.load_state_dict(state)
 

@@ -109,11 +109,15 @@ class PolicyConfig:
     )
     actor: str = doc(
         "",
-        "Your own actor network, 'module:callable' called as factory(obs_dim, goal_dim, action_dim) and returning an nn.Module from the normalised, concatenated (observation, goal) to actions in [-1, 1]; the library keeps the normaliser, keys, action bounds and losses around it. '': an MLP of policy.num_cells.",
+        "Your own actor network, 'module:callable' called as factory(obs_dim, goal_dim, action_dim) and returning an nn.Module from the normalised, concatenated (observation, goal) to actions in [-1, 1] (for a stochastic loss.kind: 2 x action_dim outputs, a Gaussian's location and pre-softplus scale); the library keeps the normaliser, keys, action bounds and losses around it. '': an MLP of policy.num_cells.",
     )
     critic: str = doc(
         "",
-        "Your own critic network, 'module:callable' called as factory(obs_dim, goal_dim, action_dim) and returning an nn.Module from the normalised, concatenated (observation, goal, action in [-1, 1]) to Q of shape (n, 1). '': an MLP of policy.num_cells.",
+        "Your own critic network, 'module:callable' called as factory(obs_dim, goal_dim, action_dim) and returning an nn.Module from the normalised, concatenated (observation, goal, action in [-1, 1]) to Q of shape (n, 1) (loss.kind=tqc: (n, loss.quantiles)). '': an MLP of policy.num_cells.",
+    )
+    critic_norm: Literal["none", "layer", "batch"] = doc(
+        "none",
+        "Normalisation after each hidden layer of the library's critic MLP: none, layer (LayerNorm), batch (batch renormalisation, CrossQ's).",
     )
     grasped_start: float = doc(
         0.0,
@@ -223,15 +227,23 @@ class OptimConfig:
 
 @dataclass
 class LossConfig:
+    kind: Literal["ddpg", "td3", "sac", "tqc", "crossq", "redq"] = doc(
+        "ddpg",
+        "Stage 2's off-policy loss, TorchRL's own: ddpg (the paper's: DDPGLoss with the HER paper's target clip and action penalty), td3 (TD3Loss: twin critics, target smoothing, the actor updated every other step; the same clip), sac (SACLoss), tqc (TQCLoss: 2 critics of loss.quantiles return quantiles), crossq (CrossQLoss: no target networks; pair with policy.critic_norm=batch), redq (REDQLoss: 10 critics). sac, tqc, crossq and redq train a stochastic actor (a tanh-squashed Gaussian, sampled when collecting, its mode when evaluating), so exploration.noise_std and random_eps do not apply to them; a policy.actor factory then returns 2 x action_dim outputs. docs/performance.md says which to pick.",
+    )
     gamma: float = doc(
-        0.98, "Discount; the TD target is clipped to [-1/(1-gamma), 0].", gt=0.0, lt=1.0
+        0.98,
+        "Discount; ddpg and td3 clip the TD target to the returns the rewards allow ([-1/(1-gamma), 0] for Fetch).",
+        gt=0.0,
+        lt=1.0,
     )
     tau: float = doc(
         0.05, "Soft target update rate per update cycle (HER paper: polyak 0.95).", gt=0.0, le=1.0
     )
     action_l2: float = doc(
-        1.0, "Coefficient of the L2 penalty on actions in the actor loss.", ge=0.0
+        1.0, "ddpg: coefficient of the L2 penalty on actions in the actor loss.", ge=0.0
     )
+    quantiles: int = doc(25, "tqc: return quantiles of each critic.", ge=2)
 
 
 @dataclass
@@ -417,7 +429,9 @@ class Recipe:
     optim: OptimConfig = field(
         default_factory=OptimConfig, metadata={"doc": "Optimisers and updates."}
     )
-    loss: LossConfig = field(default_factory=LossConfig, metadata={"doc": "DDPG loss."})
+    loss: LossConfig = field(
+        default_factory=LossConfig, metadata={"doc": "Stage 2's off-policy loss."}
+    )
     instructions: InstructionsConfig = field(
         default_factory=InstructionsConfig, metadata={"doc": "Instruction set."}
     )

@@ -70,9 +70,9 @@ def test_plain_update_computes_goalmaps_losses(reach_env, kw):
     after = [*plain.actor.parameters(), *plain.critic.parameters()]
     assert all(not torch.equal(b, a) for b, a in zip(before, after, strict=True))
     if kw.get("one_adam"):  # the very update torchrl_goalmap's updater makes
-        from torchrl_goalmap.training.policy import DDPGUpdater
+        from torchrl_goalmap.training.policy import Updater
 
-        DDPGUpdater(loss, lr_actor=1e-3, lr_critic=1e-3, tau=0.05).update(batch)
+        Updater(loss, lr_actor=1e-3, lr_critic=1e-3, tau=0.05).update(batch)
         goalmap = [*agent.actor.module.mlp.parameters(), *agent.critic.module.mlp.parameters()]
         for a, g in zip(after, goalmap, strict=True):
             torch.testing.assert_close(a, g)

@@ -1,14 +1,16 @@
-"""The goal-conditioned actor π(observation, goal) → action, bounded to the action spec."""
+"""The goal-conditioned actors, bounded to the action spec: deterministic π(observation, goal) →
+action (DDPG, TD3) and stochastic, a tanh-squashed Gaussian over actions (SAC, TQC, CrossQ, REDQ).
+"""
 
 from __future__ import annotations
 
 from collections.abc import Sequence
 
 import torch
-from tensordict.nn import TensorDictModule
+from tensordict.nn import NormalParamExtractor, TensorDictModule
 from tensordict.utils import NestedKey
 from torch import nn
-from torchrl.modules import MLP
+from torchrl.modules import MLP, ProbabilisticActor, TanhNormal
 
 from torchrl_goalmap import keys
 from torchrl_goalmap.modules.normalizer import GoalObsNormalizer, NormalizerSnapshot
@@ -128,4 +130,90 @@ class GoalConditionedActor(TensorDictModule):
             self.out_keys,
             mlp=self.module.mlp if self.module.squash else None,
             net=None if self.module.squash else self.module.mlp,
+        )
+
+
+class _GaussianNet(nn.Module):
+    """(observation, goal) → (loc, scale) of the Gaussian a ``TanhNormal`` squashes into the
+    action box: the network's ``2 · action_dim`` outputs split, the scale made positive."""
+
+    def __init__(self, obs_dim, goal_dim, action_dim, normalizer, num_cells, mlp=None):
+        super().__init__()
+        self.mlp = (
+            mlp
+            if mlp is not None
+            else MLP(
+                in_features=obs_dim + goal_dim,
+                out_features=2 * action_dim,
+                num_cells=list(num_cells),
+                activation_class=nn.ReLU,
+                activation_kwargs={"inplace": True},
+            )
+        )
+        self.split = NormalParamExtractor()
+        self.normalizer = normalizer  # plain attribute: see normalizer.py
+
+    input = _ActorNet.input
+
+    def forward(self, observation: torch.Tensor, goal: torch.Tensor):
+        return self.split(self.mlp(self.input(observation, goal)))
+
+
+class StochasticGoalActor(ProbabilisticActor):
+    """(``observation``, ``goal``) → ``action`` drawn from a tanh-squashed Gaussian over the
+    action box: the actor of the entropy-regularised losses (``loss.kind`` sac, tqc, crossq,
+    redq). Collection samples it; deterministic episodes (evaluation, the pipeline) act with its
+    mode, so it chains behind the planner as the deterministic actor does.
+
+    ``net``: a network of one's own on the normalised, concatenated (observation, goal) with
+    ``2 · action_dim`` outputs, the Gaussian's location and pre-softplus scale (``policy.actor``'s
+    factories make one). Other arguments as :class:`GoalConditionedActor`'s.
+    """
+
+    def __init__(
+        self,
+        action_spec,
+        obs_dim: int,
+        goal_dim: int,
+        normalizer: GoalObsNormalizer | NormalizerSnapshot,
+        num_cells: Sequence[int] = (256, 256, 256),
+        in_keys: Sequence[NestedKey] = (keys.OBSERVATION, keys.GOAL),
+        out_keys: Sequence[NestedKey] = (keys.ACTION,),
+        net: nn.Module | None = None,
+    ):
+        low = torch.as_tensor(action_spec.space.low, dtype=torch.float32).reshape(-1)
+        high = torch.as_tensor(action_spec.space.high, dtype=torch.float32).reshape(-1)
+        params = TensorDictModule(
+            _GaussianNet(obs_dim, goal_dim, low.numel(), normalizer, num_cells, net),
+            in_keys=list(in_keys),
+            out_keys=["loc", "scale"],
+        )
+        super().__init__(
+            params,
+            in_keys=["loc", "scale"],
+            out_keys=list(out_keys),
+            spec=action_spec,
+            distribution_class=TanhNormal,
+            distribution_kwargs={"low": low, "high": high},
+        )
+        self.action_spec = action_spec
+        self._dims = (obs_dim, goal_dim, tuple(num_cells))
+        self._keys = (list(in_keys), list(out_keys))
+
+    @property
+    def num_cells(self) -> tuple[int, ...]:
+        return self._dims[2]
+
+    def collection_copy(self, snapshot: NormalizerSnapshot) -> StochasticGoalActor:
+        """An actor sharing this one's network but normalising with ``snapshot`` (as
+        :meth:`GoalConditionedActor.collection_copy`)."""
+        obs_dim, goal_dim, num_cells = self._dims
+        return StochasticGoalActor(
+            self.action_spec,
+            obs_dim,
+            goal_dim,
+            snapshot,
+            num_cells,
+            *self._keys,
+            net=self.module[0].module.mlp,
         )

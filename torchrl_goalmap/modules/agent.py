@@ -12,9 +12,10 @@ from torch import nn
 from torchrl_goalmap import checkpoint, keys
 from torchrl_goalmap.errors import CheckpointError, ConfigError, first_line
 from torchrl_goalmap.imports import resolve
-from torchrl_goalmap.modules.actor import GoalConditionedActor
+from torchrl_goalmap.modules.actor import GoalConditionedActor, StochasticGoalActor
 from torchrl_goalmap.modules.critic import GoalConditionedCritic
 from torchrl_goalmap.modules.normalizer import GoalObsNormalizer
+from torchrl_goalmap.objectives.off_policy import DETERMINISTIC, NetworkShape
 
 NetFactory = Callable[[int, int, int], nn.Module]  # (obs_dim, goal_dim, action_dim) -> network
 UNNAMED = "<no import path>"  # a factory object a policy file cannot name
@@ -22,13 +23,14 @@ UNNAMED = "<no import path>"  # a factory object a policy file cannot name
 
 @dataclass
 class GoalAgent:
-    actor: GoalConditionedActor
+    actor: GoalConditionedActor | StochasticGoalActor
     critic: GoalConditionedCritic
     normalizer: GoalObsNormalizer
     # the import paths of the user's network factories ('' for the library's MLPs), recorded in
     # policy files so that whatever loads one rebuilds the same networks
     actor_factory: str = ""
     critic_factory: str = ""
+    shape: NetworkShape = DETERMINISTIC
 
     def to(self, device) -> GoalAgent:
         """Actor, critic and normaliser on ``device`` (in place; returns the agent)."""
@@ -44,9 +46,16 @@ def env_dims(env) -> tuple[int, int]:
     return spec[keys.OBSERVATION].shape[-1], spec[keys.ACHIEVED_GOAL].shape[-1]
 
 
-def user_net(factory: NetFactory, key: str, dims: tuple[int, int, int], in_dim: int, out_dim: int):
+def user_net(
+    factory: NetFactory,
+    key: str,
+    dims: tuple[int, int, int],
+    in_dim: int,
+    out_dim: int,
+    why: str = "",
+):
     """``factory(*dims)``, checked: an ``nn.Module`` mapping ``(n, in_dim)`` to ``(n, out_dim)``;
-    anything else is one line naming ``key``."""
+    anything else is one line naming ``key`` (and ``why`` the loss wants ``out_dim``)."""
     name = getattr(factory, "__qualname__", repr(factory))
     try:
         net = factory(*dims)
@@ -69,10 +78,43 @@ def user_net(factory: NetFactory, key: str, dims: tuple[int, int, int], in_dim: 
         ) from None
     if not isinstance(out, torch.Tensor) or tuple(out.shape) != (2, out_dim):
         shape = tuple(out.shape) if isinstance(out, torch.Tensor) else type(out).__name__
+        because = f" (loss.kind asks for {why})" if why else ""
         raise ConfigError(
-            f"recipe key {key!r}: {name}{dims} maps (2, {in_dim}) to {shape}; valid: (2, {out_dim})"
+            f"recipe key {key!r}: {name}{dims} maps (2, {in_dim}) to {shape}; valid: "
+            f"(2, {out_dim}){because}"
         )
     return net
+
+
+def _networks(
+    action_spec, obs_dim, cond_dim, num_cells, shape: NetworkShape, cond_key, actor_net, critic_fn
+):
+    """Actor and critic on (observation, ``cond_key``) sharing one normaliser; ``critic_fn()``
+    builds the user's critic network after the actor (the networks' initialisations draw from
+    torch's generator in this order)."""
+    normalizer = GoalObsNormalizer(obs_dim, cond_dim)
+    actor_cls = StochasticGoalActor if shape.stochastic else GoalConditionedActor
+    pi = actor_cls(
+        action_spec,
+        obs_dim,
+        cond_dim,
+        normalizer,
+        num_cells,
+        in_keys=(keys.OBSERVATION, cond_key),
+        net=actor_net,
+    )
+    q = GoalConditionedCritic(
+        action_spec,
+        obs_dim,
+        cond_dim,
+        normalizer,
+        num_cells,
+        in_keys=(keys.OBSERVATION, cond_key, keys.ACTION),
+        net=critic_fn(),
+        outputs=shape.critic_outputs,
+        norm=shape.critic_norm,
+    )
+    return pi, q, normalizer
 
 
 def make_agent(
@@ -81,32 +123,55 @@ def make_agent(
     *,
     actor: NetFactory | str | None = None,
     critic: NetFactory | str | None = None,
+    shape: NetworkShape = DETERMINISTIC,
 ) -> GoalAgent:
     """Stage 2's agent: actor π(observation, goal) and critic Q(observation, goal, action).
 
     ``actor``, ``critic``: factories (or their ``module:callable`` paths, ``policy.actor`` and
     ``policy.critic``) called as ``factory(obs_dim, goal_dim, action_dim)``, returning the
     network on the normalised, concatenated inputs: (observation, goal) → actions in [-1, 1]
-    for the actor, (observation, goal, action) → Q for the critic. The agent keeps the
+    for the actor (a stochastic actor's: ``2 · action_dim`` outputs, location and scale), and
+    (observation, goal, action) → Q (TQC's: its quantiles) for the critic. The agent keeps the
     normaliser, keys and action bounds around them. ``None``: MLPs of ``num_cells``.
+    ``shape``: the networks the loss trains (``objectives.off_policy.network_shape``).
     """
     obs_dim, goal_dim = env_dims(env)
     action_dim = env.action_spec.shape[-1]
     dims = (obs_dim, goal_dim, action_dim)
     actor_fn, actor_path = resolve(actor, "policy.actor")
     critic_fn, critic_path = resolve(critic, "policy.critic")
-    normalizer = GoalObsNormalizer(obs_dim, goal_dim)
+    actor_out = 2 * action_dim if shape.stochastic else action_dim
+    why = {
+        "policy.actor": f"a stochastic actor: location and scale of {action_dim} actions"
+        if shape.stochastic
+        else "",
+        "policy.critic": f"{shape.critic_outputs} return quantiles"
+        if shape.critic_outputs > 1
+        else "",
+    }
     actor_net = actor_fn and user_net(
-        actor_fn, "policy.actor", dims, obs_dim + goal_dim, action_dim
+        actor_fn, "policy.actor", dims, obs_dim + goal_dim, actor_out, why["policy.actor"]
     )
-    pi = GoalConditionedActor(
-        env.action_spec, obs_dim, goal_dim, normalizer, num_cells, net=actor_net
-    )
-    # built after the actor, as the networks' initialisations draw from torch's generator
     critic_in = obs_dim + goal_dim + action_dim
-    critic_net = critic_fn and user_net(critic_fn, "policy.critic", dims, critic_in, 1)
-    q = GoalConditionedCritic(
-        env.action_spec, obs_dim, goal_dim, normalizer, num_cells, net=critic_net
+    pi, q, normalizer = _networks(
+        env.action_spec,
+        obs_dim,
+        goal_dim,
+        num_cells,
+        shape,
+        keys.GOAL,
+        actor_net,
+        lambda: (
+            critic_fn
+            and user_net(
+                critic_fn,
+                "policy.critic",
+                dims,
+                critic_in,
+                shape.critic_outputs,
+                why["policy.critic"],
+            )
+        ),
     )
     return GoalAgent(
         pi,
@@ -114,34 +179,29 @@ def make_agent(
         normalizer,
         actor_factory=actor_path or (UNNAMED if actor_fn is not None else ""),
         critic_factory=critic_path or (UNNAMED if critic_fn is not None else ""),
+        shape=shape,
     )
 
 
-def make_instruction_agent(env, embedding_dim: int, num_cells=(256, 256, 256)) -> GoalAgent:
+def make_instruction_agent(
+    env, embedding_dim: int, num_cells=(256, 256, 256), shape: NetworkShape = DETERMINISTIC
+) -> GoalAgent:
     """The end-to-end baselines' agent: the very networks of :func:`make_agent` (widths,
-    normaliser, action bounds), reading the ``instruction_embedding`` where stage 2 reads its
-    ``goal``: actor π(observation, e(c)), critic Q(observation, e(c), action). No goal reaches
-    them."""
+    normaliser, action bounds, the loss's ``shape``), reading the ``instruction_embedding``
+    where stage 2 reads its ``goal``: actor π(observation, e(c)), critic Q(observation, e(c),
+    action). No goal reaches them."""
     obs_dim, _ = env_dims(env)
-    normalizer = GoalObsNormalizer(obs_dim, embedding_dim)
-    emb = keys.INSTRUCTION_EMBEDDING
-    actor = GoalConditionedActor(
+    pi, q, normalizer = _networks(
         env.action_spec,
         obs_dim,
         embedding_dim,
-        normalizer,
         num_cells,
-        in_keys=(keys.OBSERVATION, emb),
+        shape,
+        keys.INSTRUCTION_EMBEDDING,
+        None,
+        lambda: None,
     )
-    critic = GoalConditionedCritic(
-        env.action_spec,
-        obs_dim,
-        embedding_dim,
-        normalizer,
-        num_cells,
-        in_keys=(keys.OBSERVATION, emb, keys.ACTION),
-    )
-    return GoalAgent(actor, critic, normalizer)
+    return GoalAgent(pi, q, normalizer, shape=shape)
 
 
 def save_policy(
@@ -157,6 +217,9 @@ def save_policy(
         "num_cells": list(num_cells),
         "actor_factory": agent.actor_factory,
         "critic_factory": agent.critic_factory,
+        "actor_kind": agent.shape.actor_kind,
+        "critic_outputs": agent.shape.critic_outputs,
+        "critic_norm": agent.shape.critic_norm,
         "actor": agent.actor.state_dict(),
         "normalizer": agent.normalizer.state_dict(),
         "info": info,
@@ -173,8 +236,13 @@ def load_policy(
     *,
     actor: NetFactory | str | None = None,
     critic: NetFactory | str | None = None,
+    shape: NetworkShape | None = None,
 ) -> tuple[GoalAgent, dict]:
     """Rebuilds the agent for ``env`` from a policy checkpoint and checks the task and shapes.
+
+    ``shape``: the networks the caller will train (``loss.kind``'s); a file of other networks
+    (a deterministic actor where the loss trains a stochastic one) is one line. ``None``: the
+    file's own, whatever it is (acting only).
 
     A policy trained with a user's network factory records its import path; the same factory
     must be named here (``actor``/``critic``, the recipe's ``policy.actor``/``policy.critic``)
@@ -209,9 +277,29 @@ def load_policy(
                 f"names policy.{key}={path_given or given!r} (unset it to load this policy)"
             )
         factories[key] = given if recorded else None
-    agent = make_agent(env, state["num_cells"], **factories)
+    saved = policy_shape(state)
+    if shape is not None and (saved.actor_kind, saved.critic_outputs) != (
+        shape.actor_kind,
+        shape.critic_outputs,
+    ):
+        raise CheckpointError(
+            f"policy {str(path)!r} has a {saved.actor_kind} actor and {saved.critic_outputs} "
+            f"critic output(s); this recipe's loss.kind trains a {shape.actor_kind} actor and "
+            f"{shape.critic_outputs}: train from scratch (policy.init_from='') or set the "
+            f"loss.kind it was trained with"
+        )
+    agent = make_agent(env, state["num_cells"], shape=saved, **factories)
     load_agent_state(agent, state, path)
     return agent, state.get("info", {})
+
+
+def policy_shape(state: dict) -> NetworkShape:
+    """The networks a policy file holds (files written before other losses: DDPG's)."""
+    return NetworkShape(
+        stochastic=state.get("actor_kind", "deterministic") == "stochastic",
+        critic_outputs=state.get("critic_outputs", 1),
+        critic_norm=state.get("critic_norm", "none"),
+    )
 
 
 def load_agent_state(agent: GoalAgent, state: dict, path) -> None:

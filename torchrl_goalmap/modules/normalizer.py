@@ -14,9 +14,11 @@ import torch
 def normalise(
     x: torch.Tensor, mean: torch.Tensor, std: torch.Tensor, clip_obs: float, clip_range: float
 ) -> torch.Tensor:
-    """``clip((clip(x, ±clip_obs) − mean) / std, ±clip_range)``: one new tensor (the first
-    clamp's), the rest in place on it; ``x`` is left alone."""
-    return x.clamp(-clip_obs, clip_obs).sub_(mean).div_(std).clamp_(-clip_range, clip_range)
+    """``clip((clip(x, ±clip_obs) − mean) / std, ±clip_range)``: the first clamp's new tensor,
+    shifted and scaled in place; ``x`` is left alone. The last clamp is not in place: torch.func
+    has no batching rule for an in-place clamp, and the ensembles of TD3 and the SAC family
+    run their critics under ``vmap``."""
+    return x.clamp(-clip_obs, clip_obs).sub_(mean).div_(std).clamp(-clip_range, clip_range)
 
 
 class RunningNormalizer:

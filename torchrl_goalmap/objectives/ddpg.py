@@ -16,8 +16,8 @@ actor and critic: each state normalised once for both networks, the target netwo
 the target parameters swapped in (``to_module``, as ``DDPGLoss`` does). That skips
 ``DDPGLoss.forward``'s TensorDict selections and copies, which move the FetchPush recipe's
 training env steps/s by more than the library's 2 % line (``benchmarks/training_speed.py``;
-figures in benchmarks/README.md). Other networks — a user's own actor for a new action space —
-take ``DDPGLoss.forward`` itself, with the same clip and penalty.
+figures in benchmarks/README.md). Other ``TensorDictModule`` networks go through the same
+function, called on the batch's entries as TorchRL calls them.
 """
 
 from __future__ import annotations
@@ -113,6 +113,13 @@ def ddpg_loss(
     )
 
 
+def set_value_estimator(loss, estimator) -> None:
+    """``loss.value_estimator = estimator`` through TorchRL's public setter. (A plain assignment
+    of a module to an ``nn.Module`` attribute registers a submodule and never reaches the
+    property's setter.)"""
+    type(loss).value_estimator.fset(loss, estimator)
+
+
 class ClippedTD0Estimator(TD0Estimator):
     """TD(0) target ``r + γ (1 − terminated) Q′(s′, π′(s′))`` clipped to ``[clip_min, clip_max]``."""
 
@@ -129,6 +136,11 @@ class ClippedTD0Estimator(TD0Estimator):
 class GoalDDPGLoss(DDPGLoss):
     """``DDPGLoss`` with a clipped TD target and an action L2 penalty (HER paper, App. A).
 
+    One route computes the loss: :func:`ddpg_loss` on the four networks as functions of a
+    state. On this package's actor and critic (sharing a normaliser) a state is the normalised
+    (observation, goal), computed once for all four networks; on other ``TensorDictModule``
+    networks it is the batch's input entries, which the networks read as TorchRL runs them.
+
     Args:
         actor_network, value_network: as for ``DDPGLoss``.
         gamma: discount.
@@ -136,7 +148,8 @@ class GoalDDPGLoss(DDPGLoss):
         clip_target: clip the TD target to the returns ``reward_range`` allows.
         reward_range: ``(lowest, highest)`` reward of one step (the task's: ``GoalTask``).
         hidden_dtype: ``torch.bfloat16`` runs the networks' hidden layers under autocast in this
-            loss (``precision.py``); ``None``: float32 throughout.
+            loss (``precision.py``; other networks run wholly under it, their outputs returned
+            in float32); ``None``: float32 throughout.
         **kwargs: forwarded to ``DDPGLoss`` (``delay_actor``, ``delay_value`` …).
     """
 
@@ -156,28 +169,12 @@ class GoalDDPGLoss(DDPGLoss):
         kwargs.setdefault("delay_value", True)
         super().__init__(actor_network, value_network, **kwargs)
         self.gamma, self.action_l2, self.hidden_dtype = gamma, action_l2, hidden_dtype
-        low, high = reward_range
-        self.clip = (
-            (low / (1.0 - gamma), high / (1.0 - gamma))
-            if clip_target
-            else (-float("inf"), float("inf"))
-        )
-        self._value_estimator = ClippedTD0Estimator(
-            gamma=gamma,
-            value_network=self.actor_critic,
-            clip_min=self.clip[0],
-            clip_max=self.clip[1],
-        )
-        self._value_estimator.set_keys(
-            value=self.tensor_keys.state_action_value,
-            reward=self.tensor_keys.reward,
-            done=self.tensor_keys.done,
-            terminated=self.tensor_keys.terminated,
-        )
+        self.clip = target_clip(gamma, reward_range) if clip_target else (-_INF, _INF)
         self._action_key = actor_network.out_keys[0]
         self._obs_key, self._goal_key = actor_network.in_keys[:2]
         high_t = torch.as_tensor(actor_network.action_spec.space.high, dtype=torch.float32)
         self.register_buffer("_action_max", high_t.reshape(-1).abs().clamp_min(1e-6))
+        self.register_load_state_dict_pre_hook(_drop_value_estimator)
         actor, critic = self.actor_network.module, self.value_network.module
         self.own_networks = (
             isinstance(actor, _ActorNet)
@@ -186,46 +183,12 @@ class GoalDDPGLoss(DDPGLoss):
         )
 
     def forward(self, tensordict: TensorDictBase) -> TensorDict:
-        """Both losses (:data:`LOSS_TERMS`): :func:`ddpg_loss` on this package's networks,
-        ``DDPGLoss.forward`` on others (with ``hidden_dtype``, wholly under autocast, the losses
-        returned in float32)."""
-        if not self.own_networks:
-            h = self.hidden_dtype
-            with torch.autocast(
-                self._action_max.device.type, dtype=h or torch.bfloat16, enabled=h is not None
-            ):
-                out = super().forward(tensordict)
-            return out.apply(lambda t: t.float() if t.is_floating_point() else t) if h else out
-        actor, critic, h = self.actor_network.module, self.value_network.module, self.hidden_dtype
+        """Both losses and their diagnostics (:data:`LOSS_TERMS`), in float32."""
         k = self.tensor_keys
-        # actor and critic share the normaliser: each state is normalised once
-        x = actor.input(tensordict.get(self._obs_key), tensordict.get(self._goal_key))
-        next_x = actor.input(
-            tensordict.get(("next", self._obs_key)), tensordict.get(("next", self._goal_key))
-        )
-
-        def target_actor(x):
-            with self.target_actor_network_params.to_module(
-                self.actor_network, preserve_module_state=False
-            ):
-                return actor.from_input(x, h)
-
-        def target_critic(x, a):
-            with self.target_value_network_params.to_module(
-                self.value_network, preserve_module_state=False
-            ):
-                return critic.from_input(x, a, h)
-
-        def frozen_critic(x, a):
-            with _no_grad_for(critic):
-                return critic.from_input(x, a, h)
-
-        nets = Networks(
-            actor=lambda x: actor.from_input(x, h),
-            critic=lambda x, a: critic.from_input(x, a, h),
-            frozen_critic=frozen_critic,
-            target_actor=target_actor,
-            target_critic=target_critic,
+        nets, x, next_x = (
+            self._own_networks(tensordict)
+            if self.own_networks
+            else self._module_networks(tensordict)
         )
         batch = Transitions(
             x,
@@ -240,29 +203,94 @@ class GoalDDPGLoss(DDPGLoss):
             gamma=self.gamma,
             clip=self.clip,
             action_l2=self.action_l2,
-            action_scale=critic.action_scale,
+            action_scale=self._action_max,
         )
         return TensorDict(terms._asdict(), batch_size=[])
 
-    def loss_actor(self, tensordict: TensorDictBase):
-        """The actor half of ``DDPGLoss.forward`` (other networks): −Q(s, π(s)) plus the action
-        penalty, the critic out of the graph."""
-        td = tensordict.select(
-            *self.actor_in_keys, *self.value_exclusive_keys, strict=False
-        ).detach()
-        # The networks' own parameters are the live ones (``actor_network_params`` shares their
-        # storage), so no functional swap is needed for a forward with them.
-        td = self.actor_network(td)
-        # The critic is used, not trained, here: its parameters stop requiring grad while this
-        # graph is recorded, so the backward computes no gradient for them at all. (DDPGLoss's
-        # cached "detached" copies still require grad in torchrl 0.14.1: every actor backward
-        # would compute and accumulate critic weight gradients that nobody reads.)
-        with _no_grad_for(self.value_network):
-            td = self.value_network(td)
-        q = td.get(self.tensor_keys.state_action_value).squeeze(-1)
-        action = td.get(self._action_key)
-        l2 = (action / self._action_max).pow(2).mean()
-        return -q.mean() + self.action_l2 * l2, {"action_l2": l2.detach()}
+    def _targets(self, params, network, call):
+        """``call`` run with ``params`` (the target copy) swapped into ``network``."""
+
+        def run(*args):
+            with params.to_module(network, preserve_module_state=False):
+                return call(*args)
+
+        return run
+
+    def _own_networks(self, tensordict):
+        """This package's networks on the normalised state, normalised once for all four."""
+        actor, critic, h = self.actor_network.module, self.value_network.module, self.hidden_dtype
+        x = actor.input(tensordict.get(self._obs_key), tensordict.get(self._goal_key))
+        next_x = actor.input(
+            tensordict.get(("next", self._obs_key)), tensordict.get(("next", self._goal_key))
+        )
+
+        def pi(x):
+            return actor.from_input(x, h)
+
+        def q(x, a):
+            return critic.from_input(x, a, h)
+
+        return self._networks(pi, q), x, next_x
+
+    def _module_networks(self, tensordict):
+        """Any ``TensorDictModule`` actor and critic, on the batch's input entries (wholly
+        under autocast with ``hidden_dtype``)."""
+        h, k = self.hidden_dtype, self.tensor_keys
+        in_keys = list(dict.fromkeys([*self.actor_in_keys, *self.value_exclusive_keys]))
+        in_keys = [key for key in in_keys if key != self._action_key]
+        state = tensordict.select(*in_keys, strict=False)
+        next_state = tensordict.get("next").select(*in_keys, strict=False)
+
+        def autocast():
+            device = self._action_max.device.type
+            return torch.autocast(device, dtype=h or torch.bfloat16, enabled=h is not None)
+
+        def pi(s):
+            with autocast():
+                return self.actor_network(s.copy()).get(self._action_key).float()
+
+        def q(s, a):
+            with autocast():
+                out = self.value_network(s.copy().set(self._action_key, a))
+                return out.get(k.state_action_value).float()
+
+        return self._networks(pi, q), state, next_state
+
+    def _networks(self, pi, q) -> Networks:
+        return Networks(
+            actor=pi,
+            critic=q,
+            frozen_critic=_frozen(self.value_network, q),
+            target_actor=self._targets(self.target_actor_network_params, self.actor_network, pi),
+            target_critic=self._targets(self.target_value_network_params, self.value_network, q),
+        )
+
+
+_INF = float("inf")
+
+
+def _drop_value_estimator(module, state_dict, prefix, *args) -> None:
+    """Train states written while this loss kept a clipped TorchRL value estimator hold its
+    ``gamma``; the loss now computes its target itself, so the entry is dropped on loading."""
+    for key in [k for k in state_dict if k.startswith(f"{prefix}_value_estimator.")]:
+        del state_dict[key]
+
+
+def target_clip(gamma: float, reward_range: tuple[float, float]) -> tuple[float, float]:
+    """The returns one step's rewards in ``reward_range`` allow: ``[low, high] / (1 − γ)``."""
+    low, high = reward_range
+    return low / (1.0 - gamma), high / (1.0 - gamma)
+
+
+def _frozen(module: torch.nn.Module, call):
+    """``call`` with ``module``'s parameters out of the graph: the actor half uses the critic,
+    it does not train it (no gradient is computed for the critic's weights at all)."""
+
+    def run(*args):
+        with _no_grad_for(module):
+            return call(*args)
+
+    return run
 
 
 class _no_grad_for:

@@ -48,7 +48,12 @@ from torchrl_goalmap.modules.agent import (
 from torchrl_goalmap.modules.exploration import GaussianEpsilonNoise
 from torchrl_goalmap.modules.normalizer import NormalizerSnapshot
 from torchrl_goalmap.modules.precision import hidden_dtype
-from torchrl_goalmap.objectives.ddpg import GoalDDPGLoss
+from torchrl_goalmap.objectives.off_policy import (
+    DETERMINISTIC,
+    NetworkShape,
+    make_goal_loss,
+    network_shape,
+)
 from torchrl_goalmap.record import make_logger as make_backend_logger
 from torchrl_goalmap.seeding import Seeds
 
@@ -119,13 +124,17 @@ class Exploration:
 def make_exploration(
     agent: GoalAgent, env, cfg: ExplorationConfig, device: torch.device, encoder=()
 ) -> Exploration:
-    """Gaussian-plus-ε exploration around the agent's actor (``encoder`` modules ahead of it)."""
+    """Gaussian-plus-ε exploration around the agent's deterministic actor; a stochastic actor
+    explores by sampling itself (``encoder`` modules ahead of either)."""
     snapshot = NormalizerSnapshot(agent.normalizer)
-    exploration = TensorDictSequential(
-        *encoder,
-        agent.actor.collection_copy(snapshot),
-        GaussianEpsilonNoise(env.action_spec, cfg.noise_std, cfg.random_eps),
-    ).to(device)
+    noise = (
+        []
+        if agent.shape.stochastic
+        else [GaussianEpsilonNoise(env.action_spec, cfg.noise_std, cfg.random_eps)]
+    )
+    exploration = TensorDictSequential(*encoder, agent.actor.collection_copy(snapshot), *noise).to(
+        device
+    )
     collect = exploration if device.type == "cpu" else copy.deepcopy(exploration).to("cpu")
     if collect is exploration:
         acting = TensorDictSequential(*encoder, agent.actor) if encoder else agent.actor
@@ -139,15 +148,22 @@ def reward_range(buffer_cfg: BufferConfig, task: GoalTask) -> tuple[float, float
     return task.reward_range if buffer_cfg.reward == "env" else (-1.0, 0.0)
 
 
+def agent_shape(cfg: LossConfig, policy_cfg: PolicyConfig) -> NetworkShape:
+    """The networks the recipe's ``loss.kind`` trains."""
+    return network_shape(cfg.kind, quantiles=cfg.quantiles, critic_norm=policy_cfg.critic_norm)
+
+
 def make_loss(
     agent: GoalAgent,
     cfg: LossConfig,
     optim_cfg: OptimConfig,
     rewards: tuple[float, float],
-) -> GoalDDPGLoss:
-    """TorchRL's DDPG loss with the HER paper's target clip (to the returns ``rewards``
-    allow) and action penalty."""
-    return GoalDDPGLoss(
+):
+    """TorchRL's ``loss.kind`` loss on the agent (:mod:`torchrl_goalmap.objectives.off_policy`):
+    DDPG with the HER paper's target clip (to the returns ``rewards`` allow) and action penalty
+    by default."""
+    return make_goal_loss(
+        cfg.kind,
         agent.actor,
         agent.critic,
         gamma=cfg.gamma,
@@ -212,16 +228,18 @@ class GoalMethod:
         self.encoder: list = []
         self._keep = None
 
-    def make_agent(self, env, cfg: PolicyConfig, actor=None, critic=None) -> GoalAgent:
+    def make_agent(
+        self, env, cfg: PolicyConfig, actor=None, critic=None, shape=DETERMINISTIC
+    ) -> GoalAgent:
         actor = actor if actor is not None else cfg.actor or None
         critic = critic if critic is not None else cfg.critic or None
         # built even when replaced by a trained one: its initialisation draws from torch's
         # generator, and what follows (exploration noise, replay sampling) must draw the same
-        agent = make_agent(env, cfg.num_cells, actor=actor, critic=critic)
+        agent = make_agent(env, cfg.num_cells, actor=actor, critic=critic, shape=shape)
         if not cfg.init_from:
             return agent
         path = zoo_path(self.task.id) if cfg.init_from == "zoo" else cfg.init_from
-        return load_policy(path, env, self.task.id, actor=actor, critic=critic)[0]
+        return load_policy(path, env, self.task.id, actor=actor, critic=critic, shape=shape)[0]
 
     def make_buffer(self, cfg: BufferConfig, device):
         return make_buffer(cfg, self.task, device)
@@ -254,13 +272,17 @@ class InstructionMethod(GoalMethod):
         self.encoder = [instructions.make_encoder()]
         self.reward_fn = goal_reward(buffer_cfg, task, goal_key=keys.TARGET_GOAL)
 
-    def make_agent(self, env, cfg: PolicyConfig, actor=None, critic=None) -> GoalAgent:
+    def make_agent(
+        self, env, cfg: PolicyConfig, actor=None, critic=None, shape=DETERMINISTIC
+    ) -> GoalAgent:
         if actor is not None or critic is not None or cfg.actor or cfg.critic:
             raise ConfigError(
                 "recipe keys 'policy.actor', 'policy.critic': the RL baseline keeps the "
                 "library's networks (its comparison with ours is of the same networks); unset them"
             )
-        agent = make_instruction_agent(env, self.instructions.embedding_dim, cfg.num_cells)
+        agent = make_instruction_agent(
+            env, self.instructions.embedding_dim, cfg.num_cells, shape=shape
+        )
         if cfg.init_from:
             load_instruction_agent(agent, cfg.init_from, self.task.id)
         return agent

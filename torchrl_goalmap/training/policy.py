@@ -1,5 +1,5 @@
 """Stage 2's training loop over built parts: collector (actor + exploration noise) → replay
-buffer (HER for goals) → GoalDDPGLoss → Adam → TorchRL's SoftUpdate, with deterministic
+buffer (HER for goals) → the ``loss.kind`` loss → Adam → TorchRL's SoftUpdate, with deterministic
 evaluation on a separate env, checkpoints and stop requests.
 
 The parts come from the factory floor (:mod:`.factories`); the recipe-level composition is
@@ -8,6 +8,7 @@ The parts come from the factory floor (:mod:`.factories`); the recipe-level comp
 
 from __future__ import annotations
 
+import copy
 import os
 import shutil
 import signal
@@ -32,7 +33,9 @@ from torchrl_goalmap.data.buffer_io import load_buffer, save_buffer
 from torchrl_goalmap.data.goal_pairs import goal_pairs, save_goal_pairs
 from torchrl_goalmap.errors import CheckpointError, TrainingStopped
 from torchrl_goalmap.modules.agent import GoalAgent, save_policy
+from torchrl_goalmap.modules.precision import hidden_dtype
 from torchrl_goalmap.objectives.ddpg import GoalDDPGLoss
+from torchrl_goalmap.objectives.off_policy import ACTOR_DELAY, critic_loss_key
 from torchrl_goalmap.record import cpu_model
 from torchrl_goalmap.run_files import (
     BC_STATE_FILE,
@@ -50,7 +53,7 @@ from torchrl_goalmap.training.resume import (
 )
 
 __all__ = [
-    "DDPGUpdater",
+    "Updater",
     "PolicyLoop",
     "PolicyResult",
     "UpdateInfo",
@@ -67,62 +70,124 @@ class PolicyResult:
     evals: list[dict]
 
 
-class DDPGUpdater:
-    """One DDPG update step and the soft target update, with a state dict.
+class Updater:
+    """One update of stage 2's loss (any ``loss.kind``) and the soft target update, with a
+    state dict.
 
-    One Adam steps both networks: a single parameter group when the two learning rates agree
-    (one fused kernel per step), else one group per network. The arithmetic is that of an Adam
-    per network; one optimiser saves its per-step overhead.
+    One Adam steps every trained tensor of the loss: a single parameter group when the two
+    learning rates agree (one fused kernel per step), else the actor's group (with the
+    entropy temperature of the SAC family) and the critics'. The arithmetic is that of an Adam
+    per network; one optimiser saves its per-step overhead. One backward over the summed losses
+    is exact: each of TorchRL's losses reaches only its own tensors' gradients (the actor loss
+    reads the critics detached, the critic loss detached actions). ``actor_delay``: the actor's
+    loss joins one update in that many (TD3's). ``autocast``: a dtype the whole loss runs under
+    (the losses other than DDPG, which runs its hidden layers in it itself).
     """
 
-    def __init__(self, loss: GoalDDPGLoss, *, lr_actor: float, lr_critic: float, tau: float):
-        self.loss = loss
-        # The networks' parameter TensorDicts also hold the action-box buffers: Adam would skip
-        # them at every step.
-        actor, critic = ([t for t in ts if t.requires_grad] for ts in self._network_tensors())
-        self._adam_impl = adam_implementation(actor + critic)
+    def __init__(
+        self,
+        loss,
+        *,
+        lr_actor: float,
+        lr_critic: float,
+        tau: float,
+        actor_delay: int = 1,
+        autocast: torch.dtype | None = None,
+    ):
+        self.loss, self.actor_delay, self.autocast = loss, actor_delay, autocast
+        self.updates = 0
+        actor, critic, other = self._trained_tensors()
+        self._adam_impl = adam_implementation(actor + critic + other)
         groups = (
-            [{"params": actor + critic, "lr": lr_actor}]
+            [{"params": actor + critic + other, "lr": lr_actor}]
             if lr_actor == lr_critic
-            else [{"params": actor, "lr": lr_actor}, {"params": critic, "lr": lr_critic}]
+            else [
+                {"params": actor + other, "lr": lr_actor},
+                {"params": critic, "lr": lr_critic},
+            ]
         )
         self.optim = torch.optim.Adam(groups, **self._adam_impl)
-        self.target_update = SoftUpdate(loss, tau=tau)
-
-    @classmethod
-    def from_sections(cls, loss: GoalDDPGLoss, optim: OptimConfig, loss_cfg: LossConfig):
-        """The updater of a recipe's ``optim`` and ``loss`` sections."""
-        return cls(loss, lr_actor=optim.lr_actor, lr_critic=optim.lr_critic, tau=loss_cfg.tau)
-
-    def update(self, batch: TensorDict) -> dict[str, torch.Tensor]:
-        """One update on ``batch``; its ``loss_actor`` and ``loss_value``, detached."""
-        out = self.loss(batch)
-        loss_actor, loss_value = out["loss_actor"], out["loss_value"]
-        # One backward over the sum is exact: each loss reaches only its own network's gradients
-        # (the actor loss reads detached critic parameters, the critic loss a detached action).
-        (loss_actor + loss_value).backward()
-        self.optim.step()
-        self.optim.zero_grad(set_to_none=True)
-        return {"loss_actor": loss_actor.detach(), "loss_value": loss_value.detach()}
-
-    def update_targets(self) -> None:
-        self.target_update.step()
-
-    def _network_tensors(self) -> tuple[list[torch.Tensor], list[torch.Tensor]]:
-        """Every tensor of the actor's and the critic's parameter TensorDicts (action-box
-        buffers included)."""
-        return (
-            list(self.loss.actor_network_params.values(True, True)),
-            list(self.loss.value_network_params.values(True, True)),
+        # CrossQ keeps no target networks: nothing to update
+        self.target_update = (
+            SoftUpdate(loss, tau=tau)
+            if any(name.startswith("target_") for name, _ in loss.named_buffers())
+            or any(name.startswith("target_") for name, _ in loss.named_parameters())
+            else None
         )
 
+    @classmethod
+    def from_sections(cls, loss, optim: OptimConfig, loss_cfg: LossConfig):
+        """The updater of a recipe's ``optim`` and ``loss`` sections."""
+        return cls(
+            loss,
+            lr_actor=optim.lr_actor,
+            lr_critic=optim.lr_critic,
+            tau=loss_cfg.tau,
+            actor_delay=ACTOR_DELAY.get(loss_cfg.kind, 1),
+            autocast=None if isinstance(loss, GoalDDPGLoss) else hidden_dtype(optim.precision),
+        )
+
+    def update(self, batch: TensorDict) -> dict[str, torch.Tensor]:
+        """One update on ``batch``; its ``loss_actor`` and ``loss_value`` (the critics'),
+        detached, and the temperature's ``loss_alpha`` where the loss has one."""
+        h = self.autocast
+        with torch.autocast(batch.device.type, dtype=h or torch.bfloat16, enabled=h is not None):
+            out = self.loss(batch)
+        critic_key = critic_loss_key(out)
+        terms = {k: out[k].float() for k in out.keys() if k.startswith("loss_")}
+        if self.updates % self.actor_delay:
+            del terms["loss_actor"]
+        sum(terms.values()).backward()
+        self.optim.step()
+        self.optim.zero_grad(set_to_none=True)
+        self.updates += 1
+        report = {"loss_actor": out["loss_actor"].detach(), "loss_value": out[critic_key].detach()}
+        if "loss_alpha" in terms:
+            report["loss_alpha"] = out["loss_alpha"].detach()
+        return report
+
+    def update_targets(self) -> None:
+        if self.target_update is not None:
+            self.target_update.step()
+
+    def _trained_tensors(self) -> tuple[list, list, list]:
+        """The tensors Adam steps: the actor's, the critics', and the rest (the SAC family's
+        log-temperature). The networks' parameter TensorDicts also hold the action-box buffers,
+        which do not require grad: Adam would skip them at every step."""
+        loss = self.loss
+        critic_params = getattr(loss, "qvalue_network_params", None)
+        if critic_params is None:  # DDPG's one critic
+            critic_params = loss.value_network_params
+        actor = [t for t in loss.actor_network_params.values(True, True) if t.requires_grad]
+        critic = [t for t in critic_params.values(True, True) if t.requires_grad]
+        seen = {id(t) for t in actor + critic}
+        other = [p for p in loss.parameters() if p.requires_grad and id(p) not in seen]
+        return actor, critic, other
+
+    def critic_state(self) -> dict:
+        """The trained critic as the agent's critic module holds it: DDPG trains the module's
+        own parameters; an ensemble (TD3, the SAC family) is expanded copies, of which the first
+        is returned."""
+        loss = self.loss
+        params = getattr(loss, "qvalue_network_params", None)
+        if params is None:
+            return loss.value_network.state_dict()
+        first = params.data[0] if params.batch_size and params.batch_size[0] > 1 else params.data
+        module = copy.deepcopy(loss.qvalue_network)
+        first.to_module(module)
+        return module.state_dict()
+
     def state_dict(self) -> dict:
-        return {"loss": self.loss.state_dict(), "optim": self.optim.state_dict()}
+        return {
+            "loss": self.loss.state_dict(),
+            "optim": self.optim.state_dict(),
+            "updates": self.updates,
+        }
 
     def load_state_dict(self, state: dict) -> None:
         """The loss and the optimiser of a state saved by this updater; a state of another
         shape (other networks, another optimiser layout) is a ``CheckpointError``."""
-        if set(state) != {"loss", "optim"}:
+        if not {"loss", "optim"} <= set(state) <= {"loss", "optim", "updates"}:
             raise CheckpointError(
                 f"the saved updater state holds {sorted(state)}; expected "
                 f"'loss' and 'optim' (a train state of this library version)"
@@ -134,6 +199,7 @@ class DDPGUpdater:
             raise CheckpointError(
                 f"the saved updater state does not fit these networks: {str(err).splitlines()[0]}"
             ) from None
+        self.updates = state.get("updates", 0)
 
 
 class StopRequests:
@@ -179,7 +245,7 @@ class _TrainClock:
             self._paused_s += time.perf_counter() - t0
 
 
-def save_train_state(run_dir: Path, agent: GoalAgent, updater: DDPGUpdater, buffer, **progress):
+def save_train_state(run_dir: Path, agent: GoalAgent, updater: Updater, buffer, **progress):
     """The whole training state as one checkpoint directory, switched in by renames.
 
     The new checkpoint is written to a directory of its own; then the current one is renamed
@@ -220,7 +286,7 @@ def checkpoint_dir(run_dir: Path) -> Path | None:
     return None
 
 
-def load_train_state(path: Path, agent: GoalAgent, updater: DDPGUpdater, buffer) -> dict:
+def load_train_state(path: Path, agent: GoalAgent, updater: Updater, buffer) -> dict:
     """Restores updater, normaliser and buffer from a checkpoint directory of
     :func:`save_train_state` and returns the rest of its state; every file is read with
     ``weights_only=True``."""
@@ -246,7 +312,7 @@ class UpdateInfo:
 def resume_train_state(
     run_dir: str | Path | None,
     agent: GoalAgent,
-    updater: DDPGUpdater,
+    updater: Updater,
     buffer,
     seed: int,
     first_eval: int,
@@ -286,7 +352,7 @@ class PolicyLoop:
         method,
         agent: GoalAgent,
         parts,
-        updater: DDPGUpdater,
+        updater: Updater,
         buffer,
         eval_env,
         *,
@@ -457,6 +523,7 @@ def finish(
     run_dir,
     method,
     result: PolicyResult,
+    updater: Updater,
     eval_env,
     acting,
     action_frame: str,
@@ -465,6 +532,7 @@ def finish(
     """The run's ``policy.pt`` and, for stage 2, the (asked g, reached g′) pairs the distance
     head learns from: where the policy really gets (``goal_pairs_episodes`` episodes)."""
     run_dir, agent = Path(run_dir), result.agent
+    agent.critic.load_state_dict(updater.critic_state())  # an ensemble's first critic
     save_policy(
         agent,
         run_dir / POLICY_FILE,

@@ -27,6 +27,7 @@ from torchrl_goalmap.training import bc
 from torchrl_goalmap.training.factories import (
     GoalMethod,
     InstructionMethod,
+    agent_shape,
     check_collection,
     make_exploration,
     make_logger,
@@ -35,10 +36,10 @@ from torchrl_goalmap.training.factories import (
     reward_range,
 )
 from torchrl_goalmap.training.policy import (
-    DDPGUpdater,
     PolicyLoop,
     PolicyResult,
     UpdateInfo,
+    Updater,
     finish,
     resume_message,
     resume_train_state,
@@ -103,10 +104,11 @@ def train_policy(
     )
 
     env, eval_env = make_training_envs(task, recipe.env, recipe.policy, seeds, **method.mode)
-    agent = method.make_agent(env, recipe.policy, actor, critic).to(device)
+    shape = agent_shape(recipe.loss, recipe.policy)
+    agent = method.make_agent(env, recipe.policy, actor, critic, shape).to(device)
     parts = make_exploration(agent, env, recipe.exploration, device, method.encoder)
     loss = make_loss(agent, recipe.loss, recipe.optim, reward_range(recipe.buffer, task))
-    updater = DDPGUpdater.from_sections(loss, recipe.optim, recipe.loss)
+    updater = Updater.from_sections(loss, recipe.optim, recipe.loss)
     buffer = method.make_buffer(recipe.buffer, device)
     state, found = resume_train_state(
         run_dir if resume else None,
@@ -172,6 +174,7 @@ def train_policy(
                 run_dir,
                 method,
                 result,
+                updater,
                 eval_env,
                 parts.acting,
                 recipe.env.action_frame,

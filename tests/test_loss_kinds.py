@@ -1,0 +1,126 @@
+"""``loss.kind``: TorchRL's off-policy losses on the goal-conditioned networks, one updater."""
+
+import pytest
+import torch
+from tensordict import TensorDict
+from torchrl.envs.utils import ExplorationType, set_exploration_type
+
+from torchrl_goalmap import keys
+from torchrl_goalmap.config import load_recipe
+from torchrl_goalmap.errors import CheckpointError, ConfigError
+from torchrl_goalmap.modules.actor import StochasticGoalActor
+from torchrl_goalmap.modules.agent import load_policy, make_agent, save_policy
+from torchrl_goalmap.objectives.off_policy import LOSS_KINDS, network_shape
+from torchrl_goalmap.training.factories import agent_shape, make_exploration, make_loss
+from torchrl_goalmap.training.policy import Updater
+
+
+def _batch(env, n=40):
+    td = env.rollout(n)
+    td["next", keys.REWARD] = -(torch.rand(n, 1) < 0.7).float()
+    return td
+
+
+def _parts(env, kind, *overrides):
+    recipe = load_recipe(
+        "recipes/fetch_reach.yaml", [f"loss.kind={kind}", "policy.num_cells=[32,32]", *overrides]
+    )
+    agent = make_agent(env, recipe.policy.num_cells, shape=agent_shape(recipe.loss, recipe.policy))
+    agent.normalizer.update(torch.randn(100, 10), torch.randn(100, 3))
+    loss = make_loss(agent, recipe.loss, recipe.optim, (-1.0, 0.0))
+    return recipe, agent, loss, Updater.from_sections(loss, recipe.optim, recipe.loss)
+
+
+@pytest.mark.parametrize("kind", LOSS_KINDS)
+def test_every_kind_updates_actor_and_critic_with_finite_losses(reach_env, kind):
+    norm = ["policy.critic_norm=batch"] if kind == "crossq" else []
+    _, agent, loss, updater = _parts(reach_env, kind, *norm)
+    batch = _batch(reach_env)
+    actor_before = [p.detach().clone() for p in agent.actor.parameters()]
+    critic = loss.qvalue_network_params if kind != "ddpg" else loss.value_network_params
+    critic_before = critic.detach().clone()
+    for _ in range(2):  # TD3 steps its actor on the first of every two updates
+        out = updater.update(batch.clone())
+    assert torch.isfinite(out["loss_actor"]) and torch.isfinite(out["loss_value"])
+    assert any(
+        not torch.equal(a, b) for a, b in zip(actor_before, agent.actor.parameters(), strict=True)
+    )
+    assert not (critic.detach() == critic_before).all()
+    updater.update_targets()
+    assert (updater.target_update is None) == (kind == "crossq")
+
+
+@pytest.mark.parametrize("kind", ["td3", "sac"])
+def test_the_updater_state_resumes_the_same_next_update(reach_env, kind):
+    """An updater restored from a state dict makes the update the saved one would have (TD3's
+    actor delay and SAC's temperature included)."""
+    torch.manual_seed(0)
+    _, agent, _, first = _parts(reach_env, kind)
+    batch = _batch(reach_env)
+    first.update(batch.clone())
+    state = first.state_dict()
+    torch.manual_seed(1)
+    _, agent2, _, second = _parts(reach_env, kind)
+    second.load_state_dict(state)
+    agent2.normalizer.load_state_dict(agent.normalizer.state_dict())  # saved beside the updater
+    assert second.updates == first.updates == 1
+    torch.manual_seed(2)
+    a = first.update(batch.clone())
+    torch.manual_seed(2)
+    b = second.update(batch.clone())
+    for k in a:
+        torch.testing.assert_close(a[k], b[k])
+
+
+def test_stochastic_kinds_sample_when_collecting_and_act_with_the_mode(reach_env):
+    recipe, agent, _, _ = _parts(reach_env, "sac")
+    assert isinstance(agent.actor, StochasticGoalActor)
+    parts = make_exploration(agent, reach_env, recipe.exploration, torch.device("cpu"))
+    # no Gaussian-plus-epsilon noise module behind a stochastic actor
+    assert len(parts.exploration) == 1
+    td = reach_env.reset()
+    with set_exploration_type(ExplorationType.RANDOM):
+        samples = torch.stack([parts.exploration(td.clone())[keys.ACTION] for _ in range(8)])
+    with set_exploration_type(ExplorationType.DETERMINISTIC):
+        modes = torch.stack([agent.actor(td.clone())[keys.ACTION] for _ in range(2)])
+    assert samples.std(0).sum() > 0 and torch.equal(modes[0], modes[1])
+    low = torch.as_tensor(reach_env.action_spec.space.low)
+    high = torch.as_tensor(reach_env.action_spec.space.high)
+    assert (samples >= low).all() and (samples <= high).all()
+
+
+def test_a_stochastic_policy_file_loads_and_acts_the_same(reach_env, tmp_path):
+    _, agent, _, _ = _parts(reach_env, "tqc")
+    save_policy(agent, tmp_path / "p.pt", task="FetchReach-v4", num_cells=(32, 32))
+    loaded, _ = load_policy(tmp_path / "p.pt", reach_env, "FetchReach-v4")
+    assert loaded.shape == agent.shape and loaded.critic.outputs == 25
+    td = reach_env.reset()
+    with set_exploration_type(ExplorationType.DETERMINISTIC):
+        torch.testing.assert_close(agent.actor(td.clone())["action"], loaded.actor(td)["action"])
+
+
+def test_a_policy_of_other_networks_is_refused_for_init_from(reach_env, tmp_path):
+    _, agent, _, _ = _parts(reach_env, "ddpg")
+    save_policy(agent, tmp_path / "p.pt", task="FetchReach-v4", num_cells=(32, 32))
+    with pytest.raises(CheckpointError, match="deterministic actor.*loss.kind trains a stochastic"):
+        load_policy(tmp_path / "p.pt", reach_env, "FetchReach-v4", shape=network_shape("sac"))
+
+
+def test_a_deterministic_user_actor_for_sac_is_one_line(reach_env):
+    with pytest.raises(ConfigError, match=r"policy.actor.*valid: \(2, 8\).*stochastic actor"):
+        make_agent(reach_env, actor="user_parts:actor", shape=network_shape("sac"))
+    with pytest.raises(ConfigError, match=r"policy.critic.*valid: \(2, 25\).*quantiles"):
+        make_agent(reach_env, critic="user_parts:critic", shape=network_shape("tqc"))
+
+
+def test_an_unknown_kind_names_the_valid_ones():
+    with pytest.raises(ConfigError, match="loss.kind.*ddpg.*redq"):
+        load_recipe("recipes/fetch_reach.yaml", ["loss.kind=ppo"])
+
+
+def test_other_kinds_run_under_bfloat16_autocast(reach_env):
+    _, _, loss, updater = _parts(reach_env, "sac", "optim.precision=bfloat16")
+    assert updater.autocast is torch.bfloat16
+    out = updater.update(_batch(reach_env))
+    assert out["loss_actor"].dtype == torch.float32 and torch.isfinite(out["loss_value"])
+    assert isinstance(TensorDict.from_module(loss), TensorDict)

@@ -1,0 +1,117 @@
+"""Stage 2's loss by ``loss.kind``: TorchRL's own off-policy losses on the goal-conditioned actor
+and critic, each trained with HER by the same loop.
+
+* ``ddpg`` — :class:`~torchrl_goalmap.objectives.ddpg.GoalDDPGLoss`, the paper's.
+* ``td3`` — ``TD3Loss``: twin critics, smoothed target actions, the actor updated every other
+  step (:data:`ACTOR_DELAY`); its TD target clipped to the returns the rewards allow, as DDPG's.
+* ``sac`` — ``SACLoss`` (twin critics, a learned temperature).
+* ``tqc`` — ``TQCLoss``: 2 critics of ``loss.quantiles`` return quantiles, the top 2 of each
+  dropped from the pooled target (Kuznetsov et al.'s settings for the robotics tasks).
+* ``crossq`` — ``CrossQLoss``: no target networks; the critic sees current and next states in
+  one batch, which a batch-normalised critic (``policy.critic_norm=batch``) is built for.
+* ``redq`` — ``REDQLoss``: 10 critics, the target a minimum over 2 drawn at random.
+
+The last four act with a stochastic actor (:class:`~torchrl_goalmap.modules.actor.
+StochasticGoalActor`). The entropy-regularised soft values can leave the range of the task's
+returns, so their targets are left unclipped.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import torch
+from torchrl.objectives import CrossQLoss, REDQLoss, SACLoss, TD3Loss, TQCLoss
+
+from torchrl_goalmap.objectives.ddpg import (
+    ClippedTD0Estimator,
+    GoalDDPGLoss,
+    set_value_estimator,
+    target_clip,
+)
+
+STOCHASTIC_KINDS = ("sac", "tqc", "crossq", "redq")
+LOSS_KINDS = ("ddpg", "td3", *STOCHASTIC_KINDS)
+# TD3 steps its actor once per this many critic updates (Fujimoto et al.'s policy delay).
+ACTOR_DELAY = {"td3": 2}
+
+
+@dataclass(frozen=True)
+class NetworkShape:
+    """What a loss asks of the networks: a stochastic actor (``2 · action_dim`` outputs, a
+    Gaussian's location and scale), the critic's outputs (1, or TQC's quantiles) and the
+    normalisation of the library critic's hidden layers."""
+
+    stochastic: bool = False
+    critic_outputs: int = 1
+    critic_norm: str = "none"
+
+    @property
+    def actor_kind(self) -> str:
+        return "stochastic" if self.stochastic else "deterministic"
+
+
+DETERMINISTIC = NetworkShape()  # DDPG's networks, and any policy file written before the others
+
+
+def network_shape(kind: str, *, quantiles: int = 25, critic_norm: str = "none") -> NetworkShape:
+    """The networks ``loss.kind=kind`` trains."""
+    return NetworkShape(
+        stochastic=kind in STOCHASTIC_KINDS,
+        critic_outputs=quantiles if kind == "tqc" else 1,
+        critic_norm=critic_norm,
+    )
+
+
+def make_goal_loss(
+    kind: str,
+    actor,
+    critic,
+    *,
+    gamma: float,
+    action_l2: float = 1.0,
+    reward_range: tuple[float, float] = (-1.0, 0.0),
+    hidden_dtype: torch.dtype | None = None,
+):
+    """The ``kind`` loss on ``actor`` and ``critic``, with discount ``gamma``. ``action_l2`` and
+    ``hidden_dtype`` are DDPG's own (other losses run wholly under the updater's autocast);
+    ``reward_range`` bounds DDPG's and TD3's targets."""
+    if kind == "ddpg":
+        return GoalDDPGLoss(
+            actor,
+            critic,
+            gamma=gamma,
+            action_l2=action_l2,
+            reward_range=reward_range,
+            hidden_dtype=hidden_dtype,
+        )
+    if kind == "td3":
+        loss = TD3Loss(actor, critic, action_spec=actor.action_spec, loss_function="l2")
+        low, high = target_clip(gamma, reward_range)
+        estimator = ClippedTD0Estimator(
+            gamma=gamma, value_network=None, clip_min=low, clip_max=high
+        )
+        k = loss.tensor_keys
+        estimator.set_keys(
+            value=k.state_action_value, reward=k.reward, done=k.done, terminated=k.terminated
+        )
+        set_value_estimator(loss, estimator)
+        return loss
+    if kind == "sac":
+        loss = SACLoss(actor, critic, loss_function="l2")
+    elif kind == "tqc":
+        loss = TQCLoss(actor, critic, num_qvalue_nets=2, top_quantiles_to_drop_per_net=2)
+    elif kind == "crossq":
+        loss = CrossQLoss(actor, critic, loss_function="l2")
+    elif kind == "redq":
+        loss = REDQLoss(actor, critic, loss_function="l2")
+    else:
+        raise ValueError(f"loss kind {kind!r}; valid: {', '.join(LOSS_KINDS)}")
+    loss.make_value_estimator(gamma=gamma)
+    return loss
+
+
+def critic_loss_key(out) -> str:
+    """The critic's loss entry of a loss's output (``loss_value`` for DDPG, ``loss_qvalue``
+    for the others)."""
+    return "loss_value" if "loss_value" in out.keys() else "loss_qvalue"
