@@ -39,6 +39,14 @@ VARIANTS: dict[str, list[str]] = {
     "noise_low": ["exploration.noise_std=0.1", "exploration.random_eps=0.1"],
     "her_ratio_0.5": ["buffer.her_ratio=0.5"],
     "tau_0.1": ["loss.tau=0.1"],
+    # a LayerNorm after each hidden layer of the critic
+    "ddpg_layernorm": ["policy.critic_norm=layer"],
+    # TorchRL's other losses, at their own defaults
+    "td3": ["loss.kind=td3"],
+    "sac": ["loss.kind=sac"],
+    "tqc": ["loss.kind=tqc"],
+    "crossq": ["loss.kind=crossq", "policy.critic_norm=batch"],
+    "redq": ["loss.kind=redq"],
 }
 
 # What a screen run does not need: the end-of-run goal pairs, frequent checkpoints.
