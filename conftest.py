@@ -5,6 +5,9 @@ import torch
 
 os.environ.setdefault("WANDB_MODE", "offline")
 os.environ.setdefault("MUJOCO_GL", "egl")  # offscreen rendering for `follow --video`
+# One torch thread in every test process and in the commands the tests start: the thread
+# count changes float sums, and the bit-identity tests compare runs made apart.
+os.environ.setdefault("OMP_NUM_THREADS", "1")
 torch.set_num_threads(1)
 
 

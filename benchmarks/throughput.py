@@ -439,7 +439,8 @@ def training_loop(task: str, steps: int, workers: int, envs: int) -> dict:
     """Env steps per second of the whole training loop (collection + 40 updates of batch 1024
     per 200 steps, the Push recipe's cycle), evaluation off: sync and async collectors with one
     env per worker, and sync with ``envs`` envs per worker (2: the recipes' layout)."""
-    from torchrl_goalmap.collectors.local import learner_threads
+    import torch
+
     from torchrl_goalmap.workflows.train import train_policy
 
     out = {}
@@ -466,7 +467,7 @@ def training_loop(task: str, steps: int, workers: int, envs: int) -> dict:
         result = train_policy(recipe, progress=False)
         name = mode if k == 1 else f"{mode}_{k}_envs_per_worker"
         out[name] = result.env_steps / result.wall_time_s
-        out[f"{name}_learner_threads"] = learner_threads(recipe.collector)
+        out[f"{name}_learner_threads"] = torch.get_num_threads()  # the run's last share
     return out
 
 

@@ -163,7 +163,7 @@ class CollectorConfig:
     total_frames: int = doc(5000, "Env steps of policy training.", ge=0)
     learner_threads: int = doc(
         0,
-        "Torch threads of the learner process; 0: every core for sync (the workers wait during updates), the cores left after the workers for async.",
+        "Torch threads of the learner (updates and evaluations); 0: an equal share of the cores this process may use among the live goalmap runs on the machine, less the cores async workers keep busy, checked every update cycle (OMP_NUM_THREADS in the environment overrides it). Set a number for bit-identical reruns: the thread count changes the update's float sums.",
         ge=0,
     )
     backend: Literal["local", "ray"] = doc(

@@ -4,9 +4,9 @@ hands ``collector.backend=ray`` to :mod:`torchrl_goalmap.collectors.distributed`
 
 from __future__ import annotations
 
-import os
 from functools import partial
 
+import torch
 from torchrl.collectors import Collector, MultiAsyncCollector, MultiSyncCollector
 
 from torchrl_goalmap.collectors.distributed import make_ray_collector, shutdown_ray_collector
@@ -81,7 +81,7 @@ def make_collector(
             policy,
             frames_per_batch=cfg.frames_per_batch,
             total_frames=total_frames,
-            num_threads=learner_threads(cfg),
+            num_threads=torch.get_num_threads(),  # the learner's share (threads.py)
         )
     return MultiSyncCollector(
         factories,
@@ -89,22 +89,14 @@ def make_collector(
         frames_per_batch=cfg.frames_per_batch,
         total_frames=total_frames,
         cat_results="stack",
-        num_threads=learner_threads(cfg),
+        num_threads=torch.get_num_threads(),  # the learner's share (threads.py)
     )
 
 
-def learner_threads(cfg: CollectorConfig) -> int:
-    """Torch threads for the learner process of a multi-process collector.
-
-    torchrl's multi-process collectors set the main process to ``cores − workers`` threads (1 on
-    two cores). That suits async collection, where the workers keep stepping during updates; a
-    sync collector's workers wait while the learner updates, so the update may use every core
-    (at batch 1024 about twice as fast on two cores as on one).
-    """
-    if cfg.learner_threads:
-        return cfg.learner_threads
-    cores = os.cpu_count() or 1
-    return cores if cfg.kind == "sync" else max(1, cores - cfg.workers)
+def busy_cores(cfg: CollectorConfig) -> int:
+    """The cores collection keeps busy while the learner updates: an async collector's workers
+    keep stepping; a sync collector's wait, so the update may use their cores."""
+    return cfg.workers if cfg.kind == "async" and cfg.workers > 1 else 0
 
 
 def ships_weights(cfg: CollectorConfig) -> bool:

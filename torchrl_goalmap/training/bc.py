@@ -120,7 +120,12 @@ def train_bc(
         )
 
     every = cfg.bc_checkpoint_every if path is not None else 0
-    bar = tqdm(total=cfg.bc_steps, initial=step, desc="behaviour cloning", disable=not progress)
+    bar = tqdm(
+        total=cfg.bc_steps,
+        initial=step,
+        desc="behaviour cloning",
+        disable=None if progress else True,
+    )
     with StopRequests() as stop:
         while step < cfg.bc_steps and stop.signum is None:
             value = loss(buffer.sample())["loss_bc"]

@@ -162,7 +162,7 @@ def train_distance_head(
     )
     anchored = cfg.output == "separable" and cfg.anchor_weight > 0
     n = tuples.shape[0]
-    for step in tqdm(range(cfg.steps), desc="distance head", disable=not progress):
+    for step in tqdm(range(cfg.steps), desc="distance head", disable=None if progress else True):
         batch = tuples[torch.randint(n, (min(cfg.batch_size, n),), device=tuples.device)]
         if anchored:
             loss = anchored_loss(head, batch, cfg.anchor_weight)

@@ -369,8 +369,10 @@ class PolicyLoop:
         on_eval: Callable[[dict], None] | None = None,
         evaluate_with: Callable[[GoalAgent], dict] | None = None,
         progress: bool = True,
+        threads=None,
     ):
         self.method, self.agent, self.parts = method, agent, parts
+        self.threads = threads
         self.updater, self.buffer, self.eval_env = updater, buffer, eval_env
         self.collector_cfg, self.evaluation = collector_cfg, evaluation
         self.updates_per_batch, self.device = updates_per_batch, device
@@ -387,13 +389,15 @@ class PolicyLoop:
             initial=self.env_steps,
             desc=f"{'policy' if method.writes_goal_pairs else 'RL baseline'} {method.task.id}",
             unit="step",
-            disable=not progress,
+            disable=None if progress else True,  # None: shown on a terminal only
         )
 
     def run(self, collector) -> PolicyResult:
         """Trains until ``collector`` (``None``: nothing left to collect) is done; shuts it
         down; evaluates at the last env step where no evaluation ran yet."""
         self.collector = collector
+        if self.threads is not None:
+            self.threads.refresh()  # says the learner's threads as training starts
         loss_keys = self.updater.loss.in_keys
         with StopRequests() as stop:
             for batch in collector if collector is not None else ():
@@ -413,6 +417,8 @@ class PolicyLoop:
                     collector.update_policy_weights_(self.parts.collect)
                 self.env_steps += batch.numel()
                 self.bar.update(batch.numel())
+                if self.threads is not None:
+                    self.threads.refresh()  # another run started or ended: a new share
                 if self.logger is not None and self.updates_per_batch:
                     log_cycle(self.logger, batch, out, self.env_steps)
                 if self.evaluation.every_frames and self.env_steps >= self.next_eval:
@@ -474,6 +480,7 @@ class PolicyLoop:
                 next_eval=self.next_eval,
                 evals=self.evals,
                 seed=self.seed,
+                threads=torch.get_num_threads(),
                 **take_resume_state(
                     self.collector, self.collector_cfg, self.eval_env, self.run_dir
                 ),
@@ -493,12 +500,25 @@ def check_resume_seed(run_dir: str | Path, seed: int) -> None:
 
 
 def resume_message(
-    found: Path, env_steps: int, state: dict, collector: CollectorConfig, logger_backend
+    found: Path,
+    env_steps: int,
+    state: dict,
+    collector: CollectorConfig,
+    logger_backend,
+    threads: int | None = None,
 ) -> str:
     """One line: where the run resumes, and whether it goes on to the bit (``logger_backend``:
-    the recipe's, or ``None`` for a logger handed in)."""
+    the recipe's, or ``None`` for a logger handed in; ``threads``: the learner's torch threads
+    now, against the checkpoint's)."""
     why = [state["inexact"]] if state.get("inexact") else []
     why += limits(collector, logger_backend)
+    saved = state.get("threads")
+    if threads is not None and saved is not None and saved != threads:
+        why.append(
+            f"the learner runs on {threads} torch thread(s) where the checkpoint's ran on "
+            f"{saved} (the thread count changes the update's float sums; "
+            f"collector.learner_threads={saved} keeps it)"
+        )
     if not state.get("collector") and not why:
         why.append("the checkpoint holds no collector state")
     head = f"goalmap: resuming from {str(found)!r} at {env_steps} env steps"

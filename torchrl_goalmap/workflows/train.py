@@ -15,7 +15,7 @@ from pathlib import Path
 
 from torchrl_goalmap.assets import zoo_path
 from torchrl_goalmap.collectors.episodes import episode_metrics, run_episodes
-from torchrl_goalmap.collectors.local import make_collector
+from torchrl_goalmap.collectors.local import busy_cores, make_collector
 from torchrl_goalmap.config import Recipe, check_recipe
 from torchrl_goalmap.data.instructions import InstructionSet, read_instructions
 from torchrl_goalmap.device import resolve_device
@@ -23,6 +23,7 @@ from torchrl_goalmap.envs import as_task, make_env
 from torchrl_goalmap.envs.goal_env import TaskLike
 from torchrl_goalmap.modules.agent import GoalAgent, load_policy, make_instruction_agent
 from torchrl_goalmap.seeding import Seeds, seed_everything
+from torchrl_goalmap.threads import ThreadShare
 from torchrl_goalmap.training import bc
 from torchrl_goalmap.training.factories import (
     GoalMethod,
@@ -120,6 +121,8 @@ def train_policy(
     )
     if found is not None:
         parts.sync(agent)  # the collection policy acts with the restored statistics
+    threads = ThreadShare(ccfg.learner_threads, busy_cores(ccfg))
+    threads.__enter__()  # left in the finally below, with the envs
     remaining = ccfg.total_frames - state["env_steps"]
     exact = found is not None and bool(state.get("collector"))
     collector = (
@@ -143,7 +146,8 @@ def train_policy(
         if run_dir is not None and "metrics" in state:
             rewind_metrics(run_dir, state["metrics"])
         backend = recipe.logger.backend if logger is None else None
-        print(resume_message(found, state["env_steps"], state, ccfg, backend), file=sys.stderr)
+        message = resume_message(found, state["env_steps"], state, ccfg, backend, threads.threads)
+        print(message, file=sys.stderr)
     loop = PolicyLoop(
         method,
         agent,
@@ -164,6 +168,7 @@ def train_policy(
         on_eval=on_eval,
         evaluate_with=evaluate_with,
         progress=progress,
+        threads=threads,
     )
     if found is not None:
         restore_resume_state(eval_env, state)  # last: nothing built after it may draw
@@ -181,6 +186,7 @@ def train_policy(
                 recipe.evaluation.goal_pairs_episodes,
             )
     finally:
+        threads.__exit__(None, None, None)
         env.close()
         eval_env.close()
     return result
