@@ -1,6 +1,7 @@
 """The checkpoint zoo: every committed entry is complete, loads with weights_only=True into its
 task's env, and every recipe that defaults to the zoo has a policy there."""
 
+import re
 from pathlib import Path
 
 import pytest
@@ -32,6 +33,18 @@ def test_zoo_entry_is_complete_and_loads_weights_only(task):
     assert "critic" not in state, "the zoo ships the actor and normaliser only"
     pairs = load_goal_pairs(zoo_goal_pairs_path(task))
     assert pairs.batch_size[0] >= 100 and pairs["asked_goal"].shape[-1] == described.goal_dim
+
+
+@pytest.mark.parametrize("task", sorted(INDEX))
+def test_zoo_commands_name_todays_recipe_keys(task):
+    """Every section.key=value a zoo entry's commands pass is a key a recipe has today."""
+    from torchrl_goalmap.config import leaf_keys
+
+    known = set(leaf_keys())
+    entry = INDEX[task]
+    for text in (entry["train_command"], entry.get("made_by", "")):
+        for key in re.findall(r"\b([a-z_]+\.[a-z_0-9]+)=", text):
+            assert key in known, f"{task}: {key!r} is no recipe key today"
 
 
 @pytest.mark.parametrize("task", sorted(INDEX))

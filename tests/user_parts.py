@@ -123,3 +123,21 @@ def not_a_logger(exp_name: str, log_dir: str):
 
 def raising_logger(exp_name: str, log_dir: str):
     raise RuntimeError("no tracking server at localhost:5000")
+
+
+class _NanAfter(nn.Module):
+    """An actor that works, then returns NaN from its ``calls``-th forward on: a user's network
+    that diverges mid-run."""
+
+    def __init__(self, in_dim: int, action_dim: int, calls: int):
+        super().__init__()
+        self.net, self.calls, self.seen = nn.Linear(in_dim, action_dim), calls, 0
+
+    def forward(self, x):
+        self.seen += 1
+        out = torch.tanh(self.net(x))
+        return out * float("nan") if self.seen > self.calls else out
+
+
+def nan_after_100_calls(obs_dim: int, goal_dim: int, action_dim: int) -> nn.Module:
+    return _NanAfter(obs_dim + goal_dim, action_dim, 100)

@@ -26,7 +26,7 @@ import sys
 import time
 from pathlib import Path
 
-from torchrl_goalmap.errors import GoalmapError, TrainingStopped
+from torchrl_goalmap.errors import GoalmapError, RunFailed, TrainingStopped
 from torchrl_goalmap.record import check_video_path, write_result
 
 COMMANDS = ("train-policy", "train-distance", "evaluate", "run")
@@ -157,11 +157,29 @@ def _default_out(recipe_path: str) -> Path:
     return Path("runs") / f"{Path(recipe_path).stem}-{time.strftime('%Y%m%d-%H%M%S')}"
 
 
-def _print_summary(summary: dict) -> None:
+def demonstrations_given(recipe) -> bool:
+    """Whether the recipe names demonstrations or its task has bundled ones."""
+    from torchrl_goalmap.tasks import BUNDLED_DEMONSTRATIONS
+
+    return bool(recipe.instructions.demonstrations) or recipe.env.task in BUNDLED_DEMONSTRATIONS
+
+
+def distance_text(d: float, task: str, goal_dim: int) -> str:
+    """A goal-space distance as a reader takes it: millimetres for the Fetch tasks' 3-d goals
+    (metres), else the number, named as the norm over the task's goal dimensions."""
+    from torchrl_goalmap.tasks import TASKS
+
+    if task in TASKS:
+        return f"{d * 1000:.1f} mm"
+    return f"{d:.4g} (norm of the {goal_dim}-d goal difference)"
+
+
+def _print_summary(summary: dict, goal_dim: int) -> None:
+    error = distance_text(summary["goal_error_m"], summary["task"], goal_dim)
     print(
         f"{summary['task']}: pipeline success {summary['success_rate']:.3f}, "
         f"oracle success {summary['oracle_success_rate']:.3f}, "
-        f"goal error {summary['goal_error_m'] * 1000:.1f} mm over {summary['episodes']} episodes "
+        f"goal error {error} over {summary['episodes']} episodes "
         f"({summary['env_steps']} policy env steps, {summary['wall_time_s']:.0f} s)"
     )
 
@@ -195,9 +213,13 @@ def _main(argv) -> int:
     if args.command == "task":
         from torchrl_goalmap.config import load_recipe
         from torchrl_goalmap.envs import describe_task
+        from torchrl_goalmap.workflows.defaults import task_defaults
 
-        task = describe_task(load_recipe(args.recipe, args.overrides).env)
-        print(json.dumps(task.summary(), indent=2))
+        recipe = load_recipe(args.recipe, args.overrides)
+        task = describe_task(recipe.env)
+        task.box  # noqa: B018 - a task the planner cannot search: one line, exit 2
+        summary = {**task.summary(), "derived_defaults": task_defaults(recipe, task)}
+        print(json.dumps(summary, indent=2))
         return 0
     if args.command == "evaluate-zoo":
         from torchrl_goalmap.workflows.zoo import evaluate_zoo
@@ -231,6 +253,7 @@ def _main(argv) -> int:
             + f" over {s['episodes']} episodes ({s['env_steps']} env steps, "
             f"{s['wall_time_s']:.0f} s)"
         )
+        print(f"policy: {s['policy']}")
         print(f"summary: {run_dir / 'summary.json'}")
         return 0
     if args.command == "adapt":
@@ -301,9 +324,16 @@ def _main(argv) -> int:
             print(json.dumps(r))
             return 0
         goal = ", ".join(f"{x:.3f}" for x in r["chosen_goal"])
+        task, dim = recipe.env.task, r["goal_dim"]
+        threshold = r["refusal_threshold"]
+        verdict = (
+            f"understood {r['understood']} (refused above {distance_text(threshold, task, dim)})"
+            if threshold is not None
+            else f"understood {r['understood']} (planner.refusal off)"
+        )
         print(
             f"instruction {r['instruction']!r}: goal ({goal}), predicted distance "
-            f"{r['predicted_distance'] * 1000:.1f} mm, understood {r['understood']}, "
+            f"{distance_text(r['predicted_distance'], task, dim)}, {verdict}, "
             + (
                 "reached it"
                 if r["success"]
@@ -338,8 +368,10 @@ def _main(argv) -> int:
     check_task_id(recipe.env.task, recipe.env.gym_packages)
     if getattr(args, "video", None):
         check_video_path(args.video)
-    # Validate the demonstrations before any training time is spent.
-    load_instructions(recipe)
+    # Validate the demonstrations before any training time is spent (policy training alone
+    # reads none: a task without any trains its policy all the same).
+    if args.command != "train-policy" or demonstrations_given(recipe):
+        load_instructions(recipe)
     if args.command in ("train-distance", "evaluate") and not (
         args.out and Path(args.out).is_dir()
     ):
@@ -368,7 +400,9 @@ def _main(argv) -> int:
             summary = run.stage_evaluate(
                 recipe, run_dir, Path(head_dir) if head_dir else None, video=video
             )
-            _print_summary(summary)
+            from torchrl_goalmap.envs import describe_task
+
+            _print_summary(summary, describe_task(recipe.env).goal_dim)
             if video:
                 print(f"video: {video}")
             print(f"summary: {run_dir / SUMMARY_FILE}")
@@ -391,9 +425,26 @@ def main(argv=None) -> int:
             file=sys.stderr,
         )
         return 128 + stop.signum
+    except RunFailed as fail:
+        print(failure_message(fail, sys.argv[1:] if argv is None else argv), file=sys.stderr)
+        return 1
     except KeyboardInterrupt:
         print("goalmap: interrupted", file=sys.stderr)
         return 130
+
+
+def failure_message(fail: RunFailed, argv) -> str:
+    """The user's own error (where there is one), then one line: what failed at which env
+    step, the last checkpoint kept, and the command that resumes from it."""
+    where = " ".join(argv)
+    if fail.checkpoint is not None:
+        path, steps = fail.checkpoint
+        resume = where if "--resume" in where else f"{where} --resume"
+        kept = f"last checkpoint {path!r} at {steps} env steps; resume with: goalmap {resume}"
+    else:
+        kept = "no checkpoint was written (checkpoint.every_frames and a run directory keep one)"
+    line = f"goalmap: {fail.what} at {fail.env_steps} env steps; {kept}"
+    return f"{fail.report}\n{line}" if fail.report else line
 
 
 if __name__ == "__main__":

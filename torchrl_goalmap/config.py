@@ -156,9 +156,9 @@ class CollectorConfig:
         "With envs_per_worker > 1: a worker's envs step one MuJoCo model, each with its own state (the same trajectories, faster collection). false: a model per env, for code that changes the model per env (domain randomisation).",
     )
     frames_per_batch: int = doc(
-        100,
-        "Env steps collected per update cycle, over all workers and envs: a whole number of episodes of each (Fetch: a multiple of 50 x workers x envs_per_worker; async: of one worker, 50 x envs_per_worker); any size for a task whose episodes end at the goal (one env).",
-        ge=1,
+        0,
+        "Env steps collected per update cycle, over all workers and envs: a whole number of episodes of each (a multiple of the episode length x workers x envs_per_worker; async: of one worker, episode length x envs_per_worker); any size for a task whose episodes end at the goal (one env). 0: two episodes of each env (Fetch, one env: 100); goalmap task shows it.",
+        ge=0,
     )
     total_frames: int = doc(5000, "Env steps of policy training.", ge=0)
     learner_threads: int = doc(
@@ -208,9 +208,9 @@ class BufferConfig:
         "The training reward of a relabelled transition — env: the env's own compute_reward (its success radius and reward values); threshold: -[d > buffer.reward_threshold] on every sampled transition, for a radius tighter than the env's (the Fetch recipes train so; at the env's radius the two are equal).",
     )
     reward_threshold: float = doc(
-        0.05,
-        "reward=threshold: success radius (m) of the training reward -[d > radius]; Fetch's own is 0.05. Smaller trains a more precise policy.",
-        gt=0.0,
+        0.0,
+        "reward=threshold: success radius of the training reward -[d > radius]; 0: the task's own (env.success_radius, else the env's: Fetch's 0.05). Smaller trains a more precise policy.",
+        ge=0.0,
     )
 
 
@@ -249,8 +249,8 @@ class LossConfig:
 @dataclass
 class InstructionsConfig:
     demonstrations: str = doc(
-        "fetch_reach_places.jsonl",
-        "Demonstrations file (JSON lines of instruction, goal); a bare name looks in the bundled demonstrations folder.",
+        "",
+        "Demonstrations file (JSON lines of instruction, goal); a bare name looks in the bundled demonstrations folder. '': the task's bundled places (the Fetch tasks, PointMaze_UMaze), none elsewhere: policy training needs none, the commands that plan say to set it.",
     )
     encoder: str = doc(
         "auto",
@@ -338,8 +338,8 @@ class PlannerConfig:
         gt=0.0,
     )
     refusal_floor: float = doc(
-        0.15,
-        "... and at least this (m): a goal the arm is predicted to miss by half the workspace is not understood.",
+        0.0,
+        "... and at least this: a goal the arm is predicted to miss by far is not understood. 0: three of the task's success radii (Fetch: 0.15 m), a tenth of the goal box's diagonal where the radius is not known.",
         ge=0.0,
     )
 
@@ -350,17 +350,17 @@ class EvaluationConfig:
         100, "Episodes of the instruction pipeline and of the oracle (goalmap evaluate).", ge=1
     )
     every_frames: int = doc(
-        1000,
-        "During policy training: a deterministic evaluation every this many env steps (0: only at the end). Checked after each collected batch: it runs at the first batch boundary at or past each multiple and is recorded at the env steps it ran at.",
-        ge=0,
+        -1,
+        "During policy training: a deterministic evaluation every this many env steps (0: only at the end; -1: every 20 of the task's episodes, Fetch's 1,000 steps). Checked after each collected batch: it runs at the first batch boundary at or past each multiple and is recorded at the env steps it ran at.",
+        ge=-1,
     )
     train_episodes: int = doc(
         20, "Episodes of each deterministic evaluation during policy training.", ge=1
     )
     goal_pairs_episodes: int = doc(
-        200,
-        "Deterministic episodes at the end of policy training whose (asked goal, reached goal) pairs feed the distance head.",
-        ge=0,
+        -1,
+        "Deterministic episodes at the end of policy training whose (asked goal, reached goal) pairs feed the distance head (0: none; -1: 10,000 env steps' worth of the task's episodes, at least 20: Fetch's 200).",
+        ge=-1,
     )
 
 
@@ -538,8 +538,8 @@ def _build(cls, data: dict, prefix: str = ""):
         key = prefix + str(name)
         if name not in fields:
             valid = [prefix + n for n in fields]
-            close = difflib.get_close_matches(key, valid, n=1)
-            hint = f"did you mean {close[0]!r}? " if close else ""
+            close = nearest_key(key)
+            hint = f"did you mean {close!r}? " if close else ""
             raise ConfigError(f"unknown recipe key {key!r}; {hint}valid keys: {', '.join(valid)}")
         expected = hints[name]
         if dataclasses.is_dataclass(expected):
@@ -547,6 +547,30 @@ def _build(cls, data: dict, prefix: str = ""):
         else:
             kwargs[name] = _check_value(value, expected, key, fields[name].metadata)
     return cls(**kwargs)
+
+
+def leaf_keys(cls=None, prefix: str = "") -> list[str]:
+    """Every dotted key a recipe has (``seed``, ``env.task`` …)."""
+    cls = Recipe if cls is None else cls
+    hints, out = typing.get_type_hints(cls), []
+    for f in dataclasses.fields(cls):
+        if dataclasses.is_dataclass(hints[f.name]):
+            out += leaf_keys(hints[f.name], f"{prefix}{f.name}.")
+        else:
+            out.append(prefix + f.name)
+    return out
+
+
+def nearest_key(key: str) -> str | None:
+    """The recipe key ``key`` most likely meant, searched in every section: the same name in
+    another section first (``optim.gamma`` → ``loss.gamma``), else the closest spelling."""
+    keys_ = leaf_keys()
+    name = key.rsplit(".", 1)[-1]
+    same_name = [k for k in keys_ if k.rsplit(".", 1)[-1] == name and k != key]
+    if same_name:
+        return same_name[0]
+    close = difflib.get_close_matches(key, keys_, n=1, cutoff=0.6)
+    return close[0] if close else None
 
 
 def check_recipe(recipe: Recipe) -> Recipe:

@@ -36,3 +36,24 @@ class TrainingStopped(Exception):
         self.at = at or f"{env_steps} env steps"  # where training stood
         super().__init__(f"stopped by signal {signum} at {self.at}")
         self.signum, self.env_steps, self.checkpointed = signum, env_steps, checkpointed
+
+
+class RunFailed(Exception):
+    """A run that started stopped on a failure of a part the user brought (their env raised, a
+    value turned non-finite). Not bad input: the CLI prints ``report`` (the user's own error,
+    where there is one), then one line with where training stood, the last checkpoint and how
+    to resume, and exits with status 1.
+
+    ``checkpoint``: ``(path, env_steps)`` of the last whole checkpoint, or ``None``."""
+
+    def __init__(
+        self,
+        what: str,
+        env_steps: int,
+        checkpoint: tuple[str, int] | None,
+        report: str = "",
+        resumable: bool = True,
+    ):
+        super().__init__(f"{what} at {env_steps} env steps")
+        self.what, self.env_steps, self.checkpoint = what, env_steps, checkpoint
+        self.report, self.resumable = report, resumable

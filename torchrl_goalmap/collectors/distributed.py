@@ -22,7 +22,15 @@ from torchrl_goalmap.errors import ConfigError
 
 # What a worker process needs from the learner's environment: rendering backend, thread counts,
 # and where to import the package from when it is not installed on the node.
-PASSED_ENV_VARS = ("MUJOCO_GL", "OMP_NUM_THREADS", "MKL_NUM_THREADS", "PYTHONPATH", "WANDB_MODE")
+# (GOALMAP_ENV_REPORTS: where a remote env that raises writes its report, envs/guard.py.)
+PASSED_ENV_VARS = (
+    "MUJOCO_GL",
+    "OMP_NUM_THREADS",
+    "MKL_NUM_THREADS",
+    "PYTHONPATH",
+    "WANDB_MODE",
+    "GOALMAP_ENV_REPORTS",
+)
 
 
 def import_ray():

@@ -25,7 +25,9 @@ BUFFER_FORMAT = "torchrl_goalmap.replay_buffer/1"
 def buffer_state(buffer) -> dict:
     """What :func:`load_buffer_state` restores: the stored transitions and the writer cursor."""
     n = len(buffer)
-    data = buffer.storage[:n] if n else None
+    # a copy of the stored rows: a slice is a view, and torch.save writes a view's whole
+    # storage (the buffer's capacity, however little of it is filled)
+    data = buffer.storage[:n].clone() if n else None
     return {
         "format": BUFFER_FORMAT,
         "len": n,

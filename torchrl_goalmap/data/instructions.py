@@ -44,6 +44,7 @@ from torchrl_goalmap.modules.language import (
     SentenceLookup,
     load_prior,
 )
+from torchrl_goalmap.tasks import BUNDLED_DEMONSTRATIONS
 
 SYMBOLIC, NUMERIC, LANGUAGE = "symbolic", "numeric", "language"
 CUSTOM = "custom"  # a user's encoder (instructions.encoder: module:callable)
@@ -426,13 +427,27 @@ def load_demonstrations(
     return InstructionSet(NUMERIC, instructions, torch.tensor(instructions), goals_t)
 
 
+def demonstrations_file(name: str, task: str) -> str:
+    """``instructions.demonstrations``, or where it is empty the task's bundled places; a task
+    with none is one line naming the key."""
+    if name:
+        return name
+    if task in BUNDLED_DEMONSTRATIONS:
+        return BUNDLED_DEMONSTRATIONS[task]
+    raise ConfigError(
+        f"recipe key 'instructions.demonstrations': {task!r} has no bundled demonstrations; "
+        f'set it to a JSON-lines file of {{"instruction": ..., "goal": [...]}} lines '
+        f"(docs/own_task.md). Policy training alone needs none."
+    )
+
+
 def read_instructions(cfg, env, path: str | Path | None = None) -> InstructionSet:
     """The demonstrations of an ``instructions`` section (or ``path``) with its encoder
     settings, their goals checked against the goal dimension and box of ``env`` (an ``env``
     section, an id or a :class:`~torchrl_goalmap.envs.GoalTask`; the box where it has one)."""
     task = describe_task(env)
     return load_demonstrations(
-        path if path is not None else cfg.demonstrations,
+        path if path is not None else demonstrations_file(cfg.demonstrations, task.id),
         goal_dim=task.goal_dim,
         encoder=cfg.encoder,
         familiarity_threshold=cfg.familiarity_threshold,

@@ -32,6 +32,7 @@ from torchrl_goalmap import keys
 from torchrl_goalmap.config import EnvConfig
 from torchrl_goalmap.envs.action_spaces import make_action_frame
 from torchrl_goalmap.envs.fetch import GraspedStart, JointReadout, goal_box_of, share_mujoco_model
+from torchrl_goalmap.envs.guard import EnvGuard, mark_worker_process
 from torchrl_goalmap.envs.snapshot import ResumableEnv, ResumeState
 from torchrl_goalmap.envs.task import GoalTask, describe_task
 from torchrl_goalmap.errors import ConfigError, first_line
@@ -79,11 +80,13 @@ def _make_gym(
     grasped_start: float = 0.0,
     resumable: bool = True,
 ) -> gym.Env:
-    """gymnasium's env for ``task``; a Fetch env's robot joints read by address
-    (:class:`JointReadout`); outermost, the :class:`ResumableEnv` a checkpoint reads."""
+    """gymnasium's env for ``task``, guarded (:class:`EnvGuard`); a Fetch env's robot joints
+    read by address (:class:`JointReadout`); outermost, the :class:`ResumableEnv` a checkpoint
+    reads."""
     task = as_task(task)
     env = task.make_gym(render_mode)
     JointReadout.install(env)  # a no-op for other envs
+    env = EnvGuard(env)  # what the env raises reaches the learner as its own error
     if not task.is_fetch:  # Fetch writes is_success as a numpy float already
         env = SuccessInfo(env, task.success_key)
     if grasped_start:
@@ -268,7 +271,7 @@ def make_env(
             env.action_spec  # noqa: B018 - a transform_action_spec that fails: one line, here
         except Exception as err:  # noqa: BLE001 - a user's transform may raise anything
             raise ConfigError(
-                f"recipe key 'env.action_transform': {action_frame!r}'s transform_action_spec "
+                f"recipe key 'env.action_transform': the transform_action_spec of {action_frame!r} "
                 f"failed ({type(err).__name__}: {first_line(err)}); "
                 "valid: a Transform whose transform_action_spec takes the env's action spec "
                 "(TorchRL passes the whole Composite: replace its 'action' entry) and returns it"
@@ -296,4 +299,5 @@ def make_worker_env(task: TaskLike, *, seed: int, **kwargs) -> TransformedEnv:
     own stream and the same in every run (a fresh process otherwise starts torch's default
     seed, and every worker would draw the same noise)."""
     seed_everything(seed)
+    mark_worker_process()  # an env that raises here reports to the learner (guard.py)
     return make_env(task, seed=seed, own_process=True, **kwargs)

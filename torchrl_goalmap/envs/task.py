@@ -80,6 +80,10 @@ class GoalTask:
     reward_at_goal: float
     reward_away: float
     terminates_at_goal: bool
+    # where an episode's end is read: "compute_terminated" (the env answers for any goal, so a
+    # relabelled goal can end its transition), or "step" (it does not implement it: the
+    # episodes end as its step reports, and relabelled transitions never end)
+    termination: str
     has_compute_reward: bool
     success_radius: float | None = None  # None: neither the recipe nor the env says it
     gym_packages: tuple[str, ...] = ()
@@ -93,7 +97,7 @@ class GoalTask:
         the env says it, one line naming the keys to set."""
         if self.goal_low is None:
             raise ConfigError(
-                f"recipe keys 'env.goal_low', 'env.goal_high': {self.id!r}'s desired_goal space "
+                f"recipe keys 'env.goal_low', 'env.goal_high': the desired_goal space of {self.id!r} "
                 f"is unbounded; set both to the {self.goal_dim}-d box its goals are drawn from"
             )
         return self.goal_low, self.goal_high
@@ -104,7 +108,7 @@ class GoalTask:
         recipe nor the env says it, one line naming the key to set."""
         if self.success_radius is None:
             raise ConfigError(
-                f"recipe key 'env.success_radius': {self.id!r}'s compute_reward is not a step of "
+                f"recipe key 'env.success_radius': the compute_reward of {self.id!r} is not a step of "
                 f"the goal distance, so its success radius is not known; set it to a positive "
                 f"distance"
             )
@@ -123,8 +127,9 @@ class GoalTask:
 
     def summary(self) -> dict:
         """What was read, JSON-ready (``goalmap task`` prints it): every field but the factory."""
+        # each float32 corner as its shortest decimal (0.989, not 0.9890000224113464)
         box = {
-            k: None if v is None else v.tolist()
+            k: None if v is None else [float(str(np.float32(x))) for x in v.tolist()]
             for k, v in (("goal_low", self.goal_low), ("goal_high", self.goal_high))
         }
         skip = ("goal_low", "goal_high", "factory", "_reward_env", "kwargs", "gym_packages")
@@ -151,6 +156,22 @@ class GoalTask:
             self._reward_env = self.make_gym()
         reward = self._reward_env.unwrapped.compute_reward(achieved, desired, {})
         return np.asarray(reward, dtype=np.float64).reshape(achieved.shape[:-1])
+
+    def check_compute_reward(self, n: int = 3) -> None:
+        """The env's ``compute_reward`` gives one value per goal of a batch (HER rewards whole
+        sampled batches in one call), or one line naming ``buffer.reward``."""
+        if self._reward_env is None:
+            self._reward_env = self.make_gym()
+        achieved = np.zeros((n, self.goal_dim))
+        desired = np.linspace(0.0, 1.0, n)[:, None] + np.zeros((n, self.goal_dim))
+        reward = np.asarray(self._reward_env.unwrapped.compute_reward(achieved, desired, {}))
+        if reward.size != n:
+            raise ConfigError(
+                f"recipe key 'buffer.reward': the compute_reward of env {self.id!r} returns shape "
+                f"{tuple(reward.shape)} for a batch of {n} goals of shape ({n}, "
+                f"{self.goal_dim}); valid: env with one reward per goal (compute_reward "
+                f"vectorised over a leading axis, as gymnasium-robotics' are), or threshold"
+            )
 
     def __getstate__(self):
         return {**self.__dict__, "_reward_env": None}  # workers make their own
@@ -249,7 +270,7 @@ def _read(cfg: EnvConfig, env: gym.Env, factory) -> GoalTask:
     if success_key not in info:
         raise ConfigError(
             f"recipe key 'env.success_key': {cfg.success_key or '(unset)'!r} is not in "
-            f"{cfg.task!r}'s step info {sorted(info)}; valid: the info key of its success flag"
+            f"the step info of {cfg.task!r}, {sorted(info)}; valid: the info key of its success flag"
         )
     u = env.unwrapped
     goal = obs["achieved_goal"].astype(np.float64)
@@ -258,8 +279,7 @@ def _read(cfg: EnvConfig, env: gym.Env, factory) -> GoalTask:
     # + 0.0: Fetch's "-[d > r]" gives -0.0 at the goal, a sign no clip should inherit
     at_goal = float(np.asarray(u.compute_reward(goal, goal, {}))) + 0.0 if has_reward else 0.0
     away = float(np.asarray(u.compute_reward(far, goal, {}))) + 0.0 if has_reward else -1.0
-    terminated = getattr(u, "compute_terminated", None)
-    ends = bool(terminated(goal, goal, {})) if callable(terminated) else False
+    ends, termination = _terminates_at_goal(u, goal)
     return GoalTask(
         id=cfg.task,
         goal_low=low,
@@ -272,12 +292,26 @@ def _read(cfg: EnvConfig, env: gym.Env, factory) -> GoalTask:
         reward_at_goal=at_goal,
         reward_away=away,
         terminates_at_goal=ends,
+        termination=termination,
         has_compute_reward=has_reward,
         success_radius=cfg.success_radius or _success_radius(u, goal, at_goal, away, has_reward),
         gym_packages=tuple(cfg.gym_packages),
         kwargs=dict(cfg.kwargs),
         factory=factory,
     )
+
+
+def _terminates_at_goal(u, goal: np.ndarray) -> tuple[bool, str]:
+    """Whether the env's episodes end at their goal, asked of its ``compute_terminated``. A
+    ``GoalEnv`` that leaves it to the base class (which raises ``NotImplementedError``; gymnasium
+    does not enforce the abstract method) has its termination read from ``step`` instead."""
+    terminated = getattr(u, "compute_terminated", None)
+    if not callable(terminated):
+        return False, "step"
+    try:
+        return bool(terminated(goal, goal, {})), "compute_terminated"
+    except NotImplementedError:
+        return False, "step"
 
 
 def _success_radius(u, goal: np.ndarray, at_goal: float, away: float, has_reward: bool):

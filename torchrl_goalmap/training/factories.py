@@ -189,6 +189,7 @@ def goal_reward(cfg: BufferConfig, task: GoalTask, goal_key=keys.GOAL):
             f"recipe key 'buffer.reward': env {task.id!r} has no compute_reward; valid: "
             f"threshold (with buffer.reward_threshold)"
         )
+    task.check_compute_reward()  # before any training: HER rewards whole batches at once
     return EnvGoalReward(task.compute_reward, goal_key=goal_key)
 
 

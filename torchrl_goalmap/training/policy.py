@@ -31,7 +31,8 @@ from torchrl_goalmap.collectors.local import ships_weights, shutdown_collector
 from torchrl_goalmap.config import CollectorConfig, EvaluationConfig, LossConfig, OptimConfig
 from torchrl_goalmap.data.buffer_io import load_buffer, save_buffer
 from torchrl_goalmap.data.goal_pairs import goal_pairs, save_goal_pairs
-from torchrl_goalmap.errors import CheckpointError, TrainingStopped
+from torchrl_goalmap.envs.guard import env_report
+from torchrl_goalmap.errors import CheckpointError, RunFailed, TrainingStopped
 from torchrl_goalmap.modules.agent import GoalAgent, save_policy
 from torchrl_goalmap.modules.precision import hidden_dtype
 from torchrl_goalmap.objectives.ddpg import GoalDDPGLoss
@@ -202,6 +203,27 @@ class Updater:
         self.updates = state.get("updates", 0)
 
 
+def non_finite_parameters(updater: Updater) -> str:
+    """The names of the loss's trained tensors that hold a non-finite value ('' when none)."""
+    bad = [
+        name
+        for name, p in updater.loss.named_parameters()
+        if p.requires_grad and not bool(torch.isfinite(p).all())
+    ]
+    return ", ".join(bad[:3]) + (f" and {len(bad) - 3} more" if len(bad) > 3 else "")
+
+
+def shutdown_quietly(collector) -> None:
+    """Shuts a collector down after a failure; a collector that fails to shut down (its
+    worker is what failed) does not hide the failure."""
+    if collector is None:
+        return
+    try:
+        shutdown_collector(collector)
+    except Exception:  # noqa: BLE001, S110 - the first failure is the one to report
+        pass
+
+
 class StopRequests:
     """Turns SIGINT and SIGTERM into a request that the loop honours at the end of an update
     cycle, where state, buffer and progress agree and a checkpoint can be written."""
@@ -370,6 +392,7 @@ class PolicyLoop:
         evaluate_with: Callable[[GoalAgent], dict] | None = None,
         progress: bool = True,
         threads=None,
+        env_reports: str | Path | None = None,
     ):
         self.method, self.agent, self.parts = method, agent, parts
         self.threads = threads
@@ -384,6 +407,9 @@ class PolicyLoop:
         self.every = checkpoint_every if run_dir is not None else 0
         self.next_checkpoint = (self.env_steps // self.every + 1) * self.every if self.every else 0
         self.collector = None
+        self.env_reports = env_reports
+        # the env steps of the last checkpoint: the resumed one's, until this run saves one
+        self.saved_at = self.env_steps if run_dir is not None and self.env_steps else None
         self.bar = tqdm(
             total=collector_cfg.total_frames,
             initial=self.env_steps,
@@ -398,11 +424,49 @@ class PolicyLoop:
         self.collector = collector
         if self.threads is not None:
             self.threads.refresh()  # says the learner's threads as training starts
+        try:
+            return self._run(collector)
+        except RunFailed:
+            shutdown_quietly(collector)
+            raise
+        except Exception as err:
+            shutdown_quietly(collector)
+            found = env_report(err, self.env_reports)
+            if found is None:
+                raise
+            summary, report = found
+            raise RunFailed(summary, self.env_steps, self.last_checkpoint(), report) from None
+
+    def last_checkpoint(self) -> tuple[str, int] | None:
+        """``(path, env steps)`` of the run's last whole checkpoint, if it has one."""
+        found = checkpoint_dir(self.run_dir) if self.run_dir is not None else None
+        return None if found is None or self.saved_at is None else (str(found), self.saved_at)
+
+    def _check_finite(self, batch, out) -> None:
+        """Stops the run on a non-finite action collected, loss or parameter, before anything
+        of this cycle is saved."""
+        what = None
+        if not bool(torch.isfinite(batch[keys.ACTION]).all()):
+            what = "action (collected by the policy)"
+        elif out is not None and not all(bool(torch.isfinite(v).all()) for v in out.values()):
+            what = "loss (" + ", ".join(k for k, v in out.items() if not torch.isfinite(v)) + ")"
+        else:
+            bad = non_finite_parameters(self.updater)
+            what = f"parameter ({bad})" if bad else None
+        if what is not None:
+            raise RunFailed(
+                f"a non-finite {what}; nothing non-finite was saved",
+                self.env_steps,
+                self.last_checkpoint(),
+            )
+
+    def _run(self, collector) -> PolicyResult:
         loss_keys = self.updater.loss.in_keys
         with StopRequests() as stop:
             for batch in collector if collector is not None else ():
                 batch = batch.reshape(-1).to(self.device)  # worker by worker: episodes whole
                 self.method.store(batch, self.agent, self.buffer, loss_keys)
+                out = None
                 for i in range(self.updates_per_batch):
                     out = self.updater.update(self.buffer.sample())
                     if self.callbacks:
@@ -416,6 +480,7 @@ class PolicyLoop:
                 if ships_weights(self.collector_cfg):
                     collector.update_policy_weights_(self.parts.collect)
                 self.env_steps += batch.numel()
+                self._check_finite(batch, out)
                 self.bar.update(batch.numel())
                 if self.threads is not None:
                     self.threads.refresh()  # another run started or ended: a new share
@@ -469,6 +534,7 @@ class PolicyLoop:
         return record
 
     def save_checkpoint(self) -> None:
+        self.saved_at = self.env_steps
         with self.clock.paused():
             save_train_state(
                 self.run_dir,
@@ -553,6 +619,11 @@ def finish(
     head learns from: where the policy really gets (``goal_pairs_episodes`` episodes)."""
     run_dir, agent = Path(run_dir), result.agent
     agent.critic.load_state_dict(updater.critic_state())  # an ensemble's first critic
+    bad = non_finite_parameters(updater)
+    if bad:
+        raise RunFailed(
+            f"a non-finite parameter ({bad}); no policy.pt written", result.env_steps, None
+        )
     save_policy(
         agent,
         run_dir / POLICY_FILE,
@@ -565,4 +636,10 @@ def finish(
     )
     if goal_pairs_episodes and method.writes_goal_pairs:
         pairs = goal_pairs(run_episodes(eval_env, acting, goal_pairs_episodes))
+        if not all(bool(torch.isfinite(v).all()) for v in pairs.values()):
+            raise RunFailed(
+                "non-finite goals in the policy's goal pairs; goal_pairs.pt not written",
+                result.env_steps,
+                None,
+            )
         save_goal_pairs(pairs, run_dir / GOAL_PAIRS_FILE)

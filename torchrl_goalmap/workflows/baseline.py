@@ -21,7 +21,7 @@ from tensordict.nn import TensorDictSequential
 
 from torchrl_goalmap.config import Recipe
 from torchrl_goalmap.record import write_result
-from torchrl_goalmap.run_files import SUMMARY_FILE
+from torchrl_goalmap.run_files import POLICY_FILE, SUMMARY_FILE
 from torchrl_goalmap.seeding import seed_everything
 from torchrl_goalmap.workflows.train import (
     evaluate_instruction_policy,
@@ -72,6 +72,8 @@ def run_baseline(
         "episodes": metrics["episodes"],
         "instructions": len(instructions),
         "total_time_s": time.perf_counter() - start,
+        # the trained baseline's policy file (encoder settings: the recipe's instructions)
+        "policy": None if run_dir is None else str(Path(run_dir) / POLICY_FILE),
         **figures,
     }
     if run_dir is not None:

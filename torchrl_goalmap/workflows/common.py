@@ -18,7 +18,7 @@ from torchrl_goalmap.config import Recipe
 from torchrl_goalmap.data.goal_pairs import load_goal_pairs
 from torchrl_goalmap.data.instructions import InstructionSet
 from torchrl_goalmap.device import resolve_device
-from torchrl_goalmap.envs import goal_box, make_env
+from torchrl_goalmap.envs import as_task, goal_box, make_env
 from torchrl_goalmap.envs.action_spaces import hold_action
 from torchrl_goalmap.envs.goal_env import restart_cycle
 from torchrl_goalmap.errors import ConfigError
@@ -29,6 +29,7 @@ from torchrl_goalmap.modules.planner import CEMGoalPlanner, make_planner, refusa
 from torchrl_goalmap.run_files import GOAL_PAIRS_FILE, POLICY_FILE
 from torchrl_goalmap.seeding import Seeds
 from torchrl_goalmap.training.distance import DistanceResult, build_tuples, train_distance_head
+from torchrl_goalmap.workflows.defaults import with_task_defaults
 
 
 def policy_files(source: str, task: str) -> tuple[Path, Path]:
@@ -73,9 +74,8 @@ def calibrated_threshold(
     ``instructions`` where it says so."""
     low, high = goal_box(recipe.env)
     embeddings = demonstration_embeddings(instructions)
-    return refusal_threshold(
-        head, recipe.planner, low, high, embeddings, Seeds(recipe.seed).planner
-    )
+    planner_cfg = with_task_defaults(recipe, as_task(recipe.env)).planner  # its refusal floor
+    return refusal_threshold(head, planner_cfg, low, high, embeddings, Seeds(recipe.seed).planner)
 
 
 def recipe_planner(recipe: Recipe, head: DistanceHead, threshold: float | None) -> CEMGoalPlanner:

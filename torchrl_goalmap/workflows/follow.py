@@ -113,6 +113,9 @@ def follow(
         "chosen_goal": row["chosen_goal"],
         "predicted_distance": row["predicted_distance"],
         "understood": row["understood"],
+        # the predicted distance above which the planner refuses (None: it refuses nothing)
+        "refusal_threshold": planner.refusal_threshold,
+        "goal_dim": len(row["chosen_goal"]),
         "reached_goal": row["reached_goal"],
         "target_goal": None if target is None else target.tolist(),
         "success": bool(row["success_rate"] == 1.0)

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import sys
 from collections.abc import Callable, Sequence
+from contextlib import ExitStack
 from pathlib import Path
 
 from torchrl_goalmap.assets import zoo_path
@@ -21,7 +22,14 @@ from torchrl_goalmap.data.instructions import InstructionSet, read_instructions
 from torchrl_goalmap.device import resolve_device
 from torchrl_goalmap.envs import as_task, make_env
 from torchrl_goalmap.envs.goal_env import TaskLike
-from torchrl_goalmap.modules.agent import GoalAgent, load_policy, make_instruction_agent
+from torchrl_goalmap.envs.guard import env_reports
+from torchrl_goalmap.modules.agent import (
+    GoalAgent,
+    load_policy,
+    make_instruction_agent,
+    save_policy,
+)
+from torchrl_goalmap.run_files import POLICY_FILE
 from torchrl_goalmap.seeding import Seeds, seed_everything
 from torchrl_goalmap.threads import ThreadShare
 from torchrl_goalmap.training import bc
@@ -46,6 +54,7 @@ from torchrl_goalmap.training.policy import (
     resume_train_state,
 )
 from torchrl_goalmap.training.resume import restore_collector, restore_resume_state, rewind_metrics
+from torchrl_goalmap.workflows.defaults import with_task_defaults
 
 __all__ = [
     "evaluate_instruction_policy",
@@ -94,6 +103,7 @@ def train_policy(
     check_recipe(recipe)  # a recipe built or changed in Python is checked as a file's would be
     seeds = Seeds(recipe.seed)
     task = as_task(task if task is not None else recipe.env)
+    recipe = with_task_defaults(recipe, task)  # counts in its episodes, its success radius
     ccfg = recipe.collector
     check_collection(ccfg, task)
     device = resolve_device(recipe.device)
@@ -121,8 +131,11 @@ def train_policy(
     )
     if found is not None:
         parts.sync(agent)  # the collection policy acts with the restored statistics
-    threads = ThreadShare(ccfg.learner_threads, busy_cores(ccfg))
-    threads.__enter__()  # left in the finally below, with the envs
+    # the learner's thread share, and where envs in any process report what they raise: both
+    # set before the collector starts its workers, left in the finally below
+    parts_of_run = ExitStack()
+    threads = parts_of_run.enter_context(ThreadShare(ccfg.learner_threads, busy_cores(ccfg)))
+    reports = parts_of_run.enter_context(env_reports())
     remaining = ccfg.total_frames - state["env_steps"]
     exact = found is not None and bool(state.get("collector"))
     collector = (
@@ -169,6 +182,7 @@ def train_policy(
         evaluate_with=evaluate_with,
         progress=progress,
         threads=threads,
+        env_reports=reports,
     )
     if found is not None:
         restore_resume_state(eval_env, state)  # last: nothing built after it may draw
@@ -186,7 +200,7 @@ def train_policy(
                 recipe.evaluation.goal_pairs_episodes,
             )
     finally:
-        threads.__exit__(None, None, None)
+        parts_of_run.close()
         env.close()
         eval_env.close()
     return result
@@ -238,7 +252,7 @@ def train_bc(
     env = make_env(recipe.env, instructions=instructions, action_frame=recipe.env.action_frame)
     agent = make_instruction_agent(env, instructions.embedding_dim, recipe.policy.num_cells)
     env.close()
-    return bc.train_bc(
+    result = bc.train_bc(
         recipe.baseline,
         agent,
         instructions.make_encoder(),
@@ -248,6 +262,18 @@ def train_bc(
         run_dir=run_dir,
         resume=resume,
     )
+    if run_dir is not None:  # the cloned policy, as a policy file the RL baseline's loads alike
+        save_policy(
+            agent,
+            Path(run_dir) / POLICY_FILE,
+            task=as_task(recipe.env).id,
+            num_cells=agent.actor.num_cells,
+            with_critic=False,
+            action_frame=recipe.env.action_frame,
+            inputs="instruction",
+            baseline="bc",
+        )
+    return result
 
 
 def evaluate_instruction_policy(
