@@ -48,6 +48,11 @@ def test_unknown_key_suggests_the_nearest(tmp_path):
         load_recipe(tmp_path / "r.yaml")
     with pytest.raises(ConfigError, match="did you mean 'planner'"):
         load_recipe(None, ["planer.population=3"])
+    # a key of another section: the suggestion searches every section
+    with pytest.raises(ConfigError, match="'optim.gamma'; did you mean 'loss.gamma'"):
+        load_recipe(None, ["optim.gamma=0.9"])
+    with pytest.raises(ConfigError, match="did you mean 'exploration.noise_std'"):
+        load_recipe(None, ["policy.noise_std=0.1"])
 
 
 def test_wrong_type_names_the_key():

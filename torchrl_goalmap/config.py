@@ -538,7 +538,7 @@ def _build(cls, data: dict, prefix: str = ""):
         key = prefix + str(name)
         if name not in fields:
             valid = [prefix + n for n in fields]
-            close = nearest_key(key)
+            close = nearest_key(key, valid)
             hint = f"did you mean {close!r}? " if close else ""
             raise ConfigError(f"unknown recipe key {key!r}; {hint}valid keys: {', '.join(valid)}")
         expected = hints[name]
@@ -561,16 +561,20 @@ def leaf_keys(cls=None, prefix: str = "") -> list[str]:
     return out
 
 
-def nearest_key(key: str) -> str | None:
-    """The recipe key ``key`` most likely meant, searched in every section: the same name in
-    another section first (``optim.gamma`` → ``loss.gamma``), else the closest spelling."""
+def nearest_key(key: str, here: list[str] = ()) -> str | None:
+    """The recipe key ``key`` most likely meant: the same name in another section first
+    (``optim.gamma`` → ``loss.gamma``), else the closest spelling among the keys ``here`` (its
+    own section's), else among every section's."""
     keys_ = leaf_keys()
     name = key.rsplit(".", 1)[-1]
     same_name = [k for k in keys_ if k.rsplit(".", 1)[-1] == name and k != key]
     if same_name:
         return same_name[0]
-    close = difflib.get_close_matches(key, keys_, n=1, cutoff=0.6)
-    return close[0] if close else None
+    for candidates in (list(here), keys_):
+        close = difflib.get_close_matches(key, candidates, n=1)
+        if close:
+            return close[0]
+    return None
 
 
 def check_recipe(recipe: Recipe) -> Recipe:
