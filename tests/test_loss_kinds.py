@@ -124,3 +124,28 @@ def test_other_kinds_run_under_bfloat16_autocast(reach_env):
     out = updater.update(_batch(reach_env))
     assert out["loss_actor"].dtype == torch.float32 and torch.isfinite(out["loss_value"])
     assert isinstance(TensorDict.from_module(loss), TensorDict)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("kind", ["td3", "sac"])
+def test_the_rl_baseline_trains_with_other_kinds_on_instruction_embeddings(kind):
+    """The end-to-end RL baseline takes loss.kind as stage 2 does: the same networks (a
+    stochastic actor for SAC) on (observation, instruction embedding)."""
+    from torchrl_goalmap.workflows.train import load_instructions, train_policy
+
+    recipe = load_recipe(
+        None,
+        [
+            f"loss.kind={kind}",
+            "collector.total_frames=100",
+            "optim.updates_per_batch=2",
+            "buffer.batch_size=8",
+            "policy.num_cells=[8]",
+            "evaluation.every_frames=0",
+            "evaluation.train_episodes=1",
+        ],
+    )
+    result = train_policy(recipe, instructions=load_instructions(recipe), progress=False)
+    assert result.env_steps == 100
+    assert isinstance(result.agent.actor, StochasticGoalActor) == (kind == "sac")
+    assert result.agent.actor.in_keys[1] == keys.INSTRUCTION_EMBEDDING

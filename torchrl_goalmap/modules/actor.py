@@ -17,6 +17,12 @@ from torchrl_goalmap.modules.normalizer import GoalObsNormalizer, NormalizerSnap
 from torchrl_goalmap.modules.precision import mlp_forward
 
 
+def action_bounds(action_spec) -> tuple[torch.Tensor, torch.Tensor]:
+    """The action box's corners, flat float32 tensors."""
+    low = torch.as_tensor(action_spec.space.low, dtype=torch.float32).reshape(-1)
+    return low, torch.as_tensor(action_spec.space.high, dtype=torch.float32).reshape(-1)
+
+
 class _ActorNet(nn.Module):
     def __init__(
         self,
@@ -96,8 +102,7 @@ class GoalConditionedActor(TensorDictModule):
         mlp: nn.Module | None = None,
         net: nn.Module | None = None,
     ):
-        low = torch.as_tensor(action_spec.space.low, dtype=torch.float32).reshape(-1)
-        high = torch.as_tensor(action_spec.space.high, dtype=torch.float32).reshape(-1)
+        low, high = action_bounds(action_spec)
         module = _ActorNet(
             obs_dim,
             goal_dim,
@@ -181,8 +186,7 @@ class StochasticGoalActor(ProbabilisticActor):
         out_keys: Sequence[NestedKey] = (keys.ACTION,),
         net: nn.Module | None = None,
     ):
-        low = torch.as_tensor(action_spec.space.low, dtype=torch.float32).reshape(-1)
-        high = torch.as_tensor(action_spec.space.high, dtype=torch.float32).reshape(-1)
+        low, high = action_bounds(action_spec)
         params = TensorDictModule(
             _GaussianNet(obs_dim, goal_dim, low.numel(), normalizer, num_cells, net),
             in_keys=list(in_keys),
