@@ -21,7 +21,9 @@ from __future__ import annotations
 import argparse
 import contextlib
 import json
+import logging
 import os
+import shlex
 import sys
 import time
 from pathlib import Path
@@ -218,6 +220,8 @@ def _main(argv) -> int:
         recipe = load_recipe(args.recipe, args.overrides)
         task = describe_task(recipe.env)
         task.box  # noqa: B018 - a task the planner cannot search: one line, exit 2
+        if recipe.buffer.reward == "env" and task.has_compute_reward:
+            task.check_compute_reward()  # HER's reward: one value per goal of a batch
         summary = {**task.summary(), "derived_defaults": task_defaults(recipe, task)}
         print(json.dumps(summary, indent=2))
         return 0
@@ -244,7 +248,7 @@ def _main(argv) -> int:
         recipe = load_recipe(args.recipe, args.overrides)
         load_instructions(recipe)  # the demonstrations are checked before any training
         out = args.out or _default_out(args.recipe + "-baseline")
-        with opened_run_dir(recipe, out, resume=args.resume) as run_dir:
+        with opened_run_dir(recipe, out, resume=args.resume, trains=True) as run_dir:
             s = run_baseline(recipe, run_dir, resume=args.resume)
         oracle = s["oracle_success_rate"]
         print(
@@ -383,7 +387,9 @@ def _main(argv) -> int:
             "'goalmap train-policy RECIPE --out DIR' (or 'goalmap run') first"
         )
     resume = getattr(args, "resume", False)
-    with run.opened_run_dir(recipe, args.out or _default_out(args.recipe), resume) as run_dir:
+    trains = args.command in ("train-policy", "run") and recipe.policy.source == "train"
+    out = args.out or _default_out(args.recipe)
+    with run.opened_run_dir(recipe, out, resume, trains=trains) as run_dir:
         if args.command in ("train-policy", "run"):
             print(
                 json.dumps(
@@ -410,15 +416,16 @@ def _main(argv) -> int:
 
 
 def main(argv=None) -> int:
+    # TorchRL's INFO lines (a storage's size, in colour) are not the command's output
+    logging.getLogger("torchrl").setLevel(logging.WARNING)
     try:
         return _main(sys.argv[1:] if argv is None else argv)
     except GoalmapError as err:
         print(f"goalmap: error: {err}", file=sys.stderr)
         return 2
     except TrainingStopped as stop:
-        where = " ".join(sys.argv[1:] if argv is None else argv)
         saved = "checkpoint written" if stop.checkpointed else "no run directory, nothing saved"
-        resume = f"; resume with: goalmap {where}" + ("" if "--resume" in where else " --resume")
+        resume = f"; resume with: {resume_command(sys.argv[1:] if argv is None else argv)}"
         print(
             f"goalmap: stopped by signal {stop.signum} at {stop.at}, {saved}"
             + (resume if stop.checkpointed else ""),
@@ -433,17 +440,22 @@ def main(argv=None) -> int:
         return 130
 
 
+def resume_command(argv) -> str:
+    """The command line that resumes this one, quoted for a shell."""
+    args = list(argv) + ([] if "--resume" in argv else ["--resume"])
+    return shlex.join(["goalmap", *args])
+
+
 def failure_message(fail: RunFailed, argv) -> str:
-    """The user's own error (where there is one), then one line: what failed at which env
-    step, the last checkpoint kept, and the command that resumes from it."""
-    where = " ".join(argv)
+    """The user's own error (where there is one), then one line: what failed where, what was
+    kept, the last checkpoint, and the command that resumes from it."""
     if fail.checkpoint is not None:
         path, steps = fail.checkpoint
-        resume = where if "--resume" in where else f"{where} --resume"
-        kept = f"last checkpoint {path!r} at {steps} env steps; resume with: goalmap {resume}"
+        kept = f"last checkpoint {path!r} at {steps} env steps; resume with: {resume_command(argv)}"
     else:
-        kept = "no checkpoint was written (checkpoint.every_frames and a run directory keep one)"
-    line = f"goalmap: {fail.what} at {fail.env_steps} env steps; {kept}"
+        kept = "no checkpoint yet (none was due, or checkpoint.every_frames=0 or no --out)"
+    note = f"; {fail.note}" if fail.note else ""
+    line = f"goalmap: {fail.what} {fail.where}{note}; {kept}"
     return f"{fail.report}\n{line}" if fail.report else line
 
 

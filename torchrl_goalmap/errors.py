@@ -44,16 +44,18 @@ class RunFailed(Exception):
     where there is one), then one line with where training stood, the last checkpoint and how
     to resume, and exits with status 1.
 
-    ``checkpoint``: ``(path, env_steps)`` of the last whole checkpoint, or ``None``."""
+    ``where``: where training stood, as a phrase ("in the update cycle ending at 480 env
+    steps"); ``note``: what was (not) kept; ``checkpoint``: ``(path, env_steps)`` of the last
+    whole checkpoint, or ``None``."""
 
     def __init__(
         self,
         what: str,
-        env_steps: int,
+        where: str,
         checkpoint: tuple[str, int] | None,
         report: str = "",
-        resumable: bool = True,
+        note: str = "",
     ):
-        super().__init__(f"{what} at {env_steps} env steps")
-        self.what, self.env_steps, self.checkpoint = what, env_steps, checkpoint
-        self.report, self.resumable = report, resumable
+        super().__init__(f"{what} {where}")
+        self.what, self.where, self.checkpoint = what, where, checkpoint
+        self.report, self.note = report, note

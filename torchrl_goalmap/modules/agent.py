@@ -78,7 +78,7 @@ def user_net(
         ) from None
     if not isinstance(out, torch.Tensor) or tuple(out.shape) != (2, out_dim):
         shape = tuple(out.shape) if isinstance(out, torch.Tensor) else type(out).__name__
-        because = f" (loss.kind asks for {why})" if why else ""
+        because = f" (this loss.kind asks for {why})" if why else ""
         raise ConfigError(
             f"recipe key {key!r}: {name}{dims} maps (2, {in_dim}) to {shape}; valid: "
             f"(2, {out_dim}){because}"
@@ -142,12 +142,14 @@ def make_agent(
     critic_fn, critic_path = resolve(critic, "policy.critic")
     actor_out = 2 * action_dim if shape.stochastic else action_dim
     why = {
-        "policy.actor": f"a stochastic actor: location and scale of {action_dim} actions"
+        "policy.actor": f"a stochastic actor: for each of {action_dim} actions a location "
+        f"and a pre-softplus scale, no tanh; loss.kind ddpg or td3 takes a deterministic one"
         if shape.stochastic
-        else "",
+        else f"a deterministic actor: {action_dim} actions in [-1, 1]; loss.kind sac, tqc, "
+        f"crossq or redq takes a stochastic one of {2 * action_dim} outputs",
         "policy.critic": f"{shape.critic_outputs} return quantiles"
         if shape.critic_outputs > 1
-        else "",
+        else "one Q value",
     }
     actor_net = actor_fn and user_net(
         actor_fn, "policy.actor", dims, obs_dim + goal_dim, actor_out, why["policy.actor"]

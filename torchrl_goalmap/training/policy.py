@@ -435,7 +435,8 @@ class PolicyLoop:
             if found is None:
                 raise
             summary, report = found
-            raise RunFailed(summary, self.env_steps, self.last_checkpoint(), report) from None
+            where = f"while collecting or evaluating after {self.env_steps} env steps"
+            raise RunFailed(summary, where, self.last_checkpoint(), report) from None
 
     def last_checkpoint(self) -> tuple[str, int] | None:
         """``(path, env steps)`` of the run's last whole checkpoint, if it has one."""
@@ -455,9 +456,10 @@ class PolicyLoop:
             what = f"parameter ({bad})" if bad else None
         if what is not None:
             raise RunFailed(
-                f"a non-finite {what}; nothing non-finite was saved",
-                self.env_steps,
+                f"a non-finite {what}",
+                f"in the update cycle ending at {self.env_steps} env steps",
                 self.last_checkpoint(),
+                note="nothing non-finite was saved",
             )
 
     def _run(self, collector) -> PolicyResult:
@@ -597,6 +599,8 @@ def log_cycle(logger, batch: TensorDictBase, out: dict, env_steps: int) -> None:
     """An update cycle's last losses and the success of the episodes it collected."""
     logger.log_scalar("loss/actor", out["loss_actor"].item(), step=env_steps)
     logger.log_scalar("loss/critic", out["loss_value"].item(), step=env_steps)
+    if "loss_alpha" in out:  # the SAC family's temperature
+        logger.log_scalar("loss/alpha", out["loss_alpha"].item(), step=env_steps)
     done = batch["next", keys.DONE].squeeze(-1)
     logger.log_scalar(
         "train/episode_success",
@@ -622,7 +626,10 @@ def finish(
     bad = non_finite_parameters(updater)
     if bad:
         raise RunFailed(
-            f"a non-finite parameter ({bad}); no policy.pt written", result.env_steps, None
+            f"a non-finite parameter ({bad})",
+            f"at the end of training ({result.env_steps} env steps)",
+            None,
+            note="no policy.pt written",
         )
     save_policy(
         agent,
@@ -638,8 +645,9 @@ def finish(
         pairs = goal_pairs(run_episodes(eval_env, acting, goal_pairs_episodes))
         if not all(bool(torch.isfinite(v).all()) for v in pairs.values()):
             raise RunFailed(
-                "non-finite goals in the policy's goal pairs; goal_pairs.pt not written",
-                result.env_steps,
+                "non-finite goals in the policy's goal pairs",
+                f"at the end of training ({result.env_steps} env steps)",
                 None,
+                note="goal_pairs.pt not written",
             )
         save_goal_pairs(pairs, run_dir / GOAL_PAIRS_FILE)

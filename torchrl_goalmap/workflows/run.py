@@ -21,9 +21,11 @@ from torchrl_goalmap.modules.agent import check_action_frame, policy_info
 from torchrl_goalmap.modules.distance_head import load_distance_head, save_distance_head
 from torchrl_goalmap.record import log_video, make_logger, write_result, write_video
 from torchrl_goalmap.run_files import (
+    CHECKPOINT_DIR,
     DISTANCE_FILE,
     GOAL_PAIRS_FILE,
     LOCK_FILE,
+    METRICS_DIR,
     POLICY_FILE,
     RECIPE_FILE,
     STAGES_FILE,
@@ -47,15 +49,29 @@ def prepare_run_dir(recipe: Recipe, run_dir: str | Path) -> Path:
     return run_dir
 
 
+# What a training run leaves that a second one from scratch would mix with its own: metrics
+# appended to, an earlier policy's goal pairs kept beside a new policy.
+TRAINING_OUTPUTS = (POLICY_FILE, GOAL_PAIRS_FILE, CHECKPOINT_DIR, METRICS_DIR)
+
+
 @contextmanager
-def opened_run_dir(recipe: Recipe, run_dir: str | Path, resume: bool = False):
+def opened_run_dir(recipe: Recipe, run_dir: str | Path, resume: bool = False, trains: bool = False):
     """:func:`prepare_run_dir` for one command; where the command then refuses its input (a
     ``GoalmapError``) before writing anything else, the directory is left as it was found: its
     previous ``recipe.yaml`` back, or a directory this call created removed. ``resume``: the
-    seed is checked against the run's checkpoints first, before its recipe is rewritten."""
+    seed is checked against the run's checkpoints first, before its recipe is rewritten.
+    ``trains``: the command trains from scratch, and a directory holding an earlier training
+    run is refused (one line, nothing in it touched)."""
     run_dir = Path(run_dir)
     if resume:
         check_resume_seed(run_dir, recipe.seed)
+    elif trains:
+        earlier = [name for name in TRAINING_OUTPUTS if (run_dir / name).exists()]
+        if earlier:
+            raise ConfigError(
+                f"--out {str(run_dir)!r} holds an earlier run ({', '.join(earlier)}); "
+                f"--resume continues it, a new --out starts another (nothing in it was changed)"
+            )
     existed = run_dir.exists()
     recipe_file = run_dir / RECIPE_FILE
     before = recipe_file.read_bytes() if recipe_file.is_file() else None
