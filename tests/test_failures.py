@@ -142,18 +142,33 @@ def test_a_compute_reward_that_returns_one_value_for_a_batch_is_one_line(tmp_pat
     assert not (tmp_path / "run" / CHECKPOINT_DIR).exists()  # nothing trained
 
 
-@pytest.mark.parametrize("workers", [1, 2])
-def test_an_env_that_raises_stops_with_its_own_error_and_resumes_after_the_fix(tmp_path, workers):
-    """The env raises in step (in the learner's process, or a collector worker's): its own
-    error with its own frames only, one line with the env step, the checkpoint kept and the
-    resume command, exit 1; once the file that makes it fail is gone, --resume ends the run."""
+@pytest.mark.parametrize(
+    "collection",
+    [
+        ["collector.workers=1"],
+        ["collector.workers=2"],
+        # remote collectors on a local Ray cluster; the env's flag variable passed to them
+        [
+            "collector.backend=ray",
+            "collector.workers=2",
+            "collector.ray_env_vars=USER_ENV_FAIL_FILE",
+        ],
+    ],
+    ids=["learner", "worker", "ray"],
+)
+def test_an_env_that_raises_stops_with_its_own_error_and_resumes_after_the_fix(
+    tmp_path, collection
+):
+    """The env raises in step (in the learner's process, a collector worker's or a Ray
+    actor's): its own error with its own frames only, one line with where training stood, the
+    checkpoint kept and the resume command, exit 1; once the file that makes it fail is gone,
+    --resume ends the run."""
     flag = tmp_path / "broken"
     flag.write_text("")
     out = tmp_path / "run"
     args = [
-        "train-policy", BASE, "env.task=UserRaising-v0", *USER, *SMALL,
-        f"collector.workers={workers}", "collector.total_frames=800",
-        "checkpoint.every_frames=160", "--out", str(out),
+        "train-policy", BASE, "env.task=UserRaising-v0", *USER, *SMALL, *collection,
+        "collector.total_frames=800", "checkpoint.every_frames=160", "--out", str(out),
     ]  # fmt: skip
     env = {"USER_ENV_FAIL_FILE": str(flag)}
     run = goalmap(*args, env=env)
