@@ -58,7 +58,10 @@ def settings_of(recipe) -> dict:
     """The policy settings that tell runs of one task apart. ``update_precision: auto`` is
     resolved on the machine that reads the recipe (float32 or bfloat16), as training there would
     resolve it: give background runs an explicit precision, as benchmarks/results/ COMMANDs do."""
-    r = recipe
+    from torchrl_goalmap.envs import describe_task
+    from torchrl_goalmap.workflows.defaults import with_task_defaults
+
+    r = with_task_defaults(recipe, describe_task(recipe.env))  # the sizes the run used
     out = {
         "batch_size": r.buffer.batch_size,
         "gamma": r.loss.gamma,
