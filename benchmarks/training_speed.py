@@ -146,9 +146,17 @@ def main(argv=None) -> int:
         action="store_true",
         help="train into a run directory and time checkpoints too (see the module's doc)",
     )
+    parser.add_argument(
+        "--variant",
+        action="append",
+        default=[],
+        metavar="NAME=KEY=VALUE[,KEY=VALUE]",
+        help="an arm on the first tree with these overrides besides the common ones (a "
+        "recipe variant, say a stage-2 lever, timed beside the recipe)",
+    )
     parser.add_argument("overrides", nargs="*", help="recipe overrides, key=value")
     args = parser.parse_args(argv)
-    trees = {}
+    trees, extra = {}, {}
     for item in args.tree:
         name, sep, path = item.partition("=")
         if not sep or not name or not Path(path, "torchrl_goalmap").is_dir():
@@ -158,6 +166,14 @@ def main(argv=None) -> int:
             )
             return 2
         trees[name] = Path(path).resolve()
+        extra[name] = []
+    for item in args.variant:
+        name, sep, overrides = item.partition("=")
+        if not sep or not name or name in trees:
+            print(f"training_speed: --variant {item!r}; expected a new NAME=KEY=VALUE,...")
+            return 2
+        trees[name] = next(iter(trees.values()))
+        extra[name] = [o for o in overrides.split(",") if o]
     # a relative recipe is each tree's own copy (an older tree may not read a newer recipe's
     # keys): every tree trains the recipe as it shipped it
     recipes = {
@@ -178,7 +194,7 @@ def main(argv=None) -> int:
                     recipes[n],
                     args.frames,
                     args.warmup_frames,
-                    args.overrides,
+                    [*args.overrides, *extra[n]],
                     script=_RUN_IN_DIR if args.run_dir else _RUN,
                 )
                 for n in order
@@ -196,7 +212,10 @@ def main(argv=None) -> int:
         "warmup_frames": args.warmup_frames,
         "overrides": args.overrides,
         "clock": "wall, checkpoints included" if args.run_dir else "training (no run directory)",
-        "trees": {n: {"path": str(p), "commit": commit(p)} for n, p in trees.items()},
+        "trees": {
+            n: {"path": str(p), "commit": commit(p), "overrides": extra[n]}
+            for n, p in trees.items()
+        },
         "machine_cpu": cpu_model(),
         "steps_per_s": {n: statistics.median(r[n]["steps_per_s"] for r in rounds) for n in trees},
         "ratios_to_" + first: {
