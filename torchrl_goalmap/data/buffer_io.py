@@ -32,7 +32,7 @@ def buffer_state(buffer) -> dict:
         "format": BUFFER_FORMAT,
         "len": n,
         "capacity": buffer.storage.max_size,
-        "cursor": int(getattr(buffer.writer, "_cursor", n)),
+        "cursor": int(buffer.writer.state_dict().get("_cursor", n)),
         "data": {} if data is None else data.flatten_keys("/").to_dict(),
     }
 
@@ -58,6 +58,9 @@ def load_buffer(buffer, path: str | Path) -> None:
             raise CheckpointError(f"replay buffer {str(path)!r} does not hold tensors")
         data = TensorDict(flat, batch_size=[n]).unflatten_keys("/")
         buffer.extend(data)  # indices 0..n-1, as stored
-    buffer.writer._cursor = int(state["cursor"]) % max(buffer.storage.max_size, 1)
+    # the next write where it would have gone: the writer's own state, its cursor set
+    writer_state = buffer.writer.state_dict()
+    writer_state["_cursor"] = int(state["cursor"]) % max(buffer.storage.max_size, 1)
+    buffer.writer.load_state_dict(writer_state)
     if hasattr(buffer, "_writes"):
         buffer._writes += 1  # the HER buffer's episode cache is stale
