@@ -183,6 +183,7 @@ def goal_reward(cfg: BufferConfig, task: GoalTask, goal_key=keys.GOAL):
     """The training reward of a transition against ``goal_key``: the env's own
     ``compute_reward`` (``buffer.reward=env``) or ``−[d > buffer.reward_threshold]``."""
     if cfg.reward == "threshold":
+        check_reward_threshold(cfg, task)
         return SparseGoalReward(cfg.reward_threshold, goal_key=goal_key)
     if not task.has_compute_reward:
         raise ConfigError(
@@ -193,10 +194,21 @@ def goal_reward(cfg: BufferConfig, task: GoalTask, goal_key=keys.GOAL):
     return EnvGoalReward(task.compute_reward, goal_key=goal_key)
 
 
+def check_reward_threshold(cfg: BufferConfig, task: GoalTask) -> None:
+    """A threshold reward needs a radius: the recipe's, or the task's own (derived)."""
+    if cfg.reward == "threshold" and cfg.reward_threshold <= 0:
+        raise ConfigError(
+            f"recipe key 'buffer.reward_threshold': 0 takes the task's success radius, and "
+            f"{task.id!r} does not say one; set buffer.reward_threshold (or env.success_radius) "
+            f"to a positive distance, or buffer.reward=env"
+        )
+
+
 def make_buffer(cfg: BufferConfig, task: GoalTask, device: torch.device):
     """The HER buffer of stage 2: relabelled with future achieved goals, rewarded as
     :func:`goal_reward` says, terminal at the goal where the task's episodes end there."""
     env_reward = cfg.reward == "env"
+    check_reward_threshold(cfg, task)
     return make_her_buffer(
         buffer_capacity(cfg, task),
         cfg.batch_size,
