@@ -83,12 +83,28 @@ def test_a_goal_env_with_only_compute_reward_trains_with_no_collector_evaluation
         "planner.refusal_floor": 0.3,
     }
     out = tmp_path / "run"
+    # no collector, evaluation or planner key: every size is the task's (5,000 env steps)
+    small_networks = ["policy.num_cells=[16]", "optim.updates_per_batch=2", "buffer.batch_size=16"]
     run = goalmap(
-        "train-policy", BASE, "env.task=UserGoalEnv40-v0", *USER, *SMALL,
-        "collector.total_frames=160", "--out", str(out),
+        "train-policy", BASE, "env.task=UserGoalEnv40-v0", *USER, *small_networks,
+        "--out", str(out),
     )  # fmt: skip
     assert run.returncode == 0, run.stderr[-2000:]
-    assert (out / POLICY_FILE).exists()
+    # 5,000 is no whole number of 80-step batches: the run says so and ends the last batch
+    assert "training runs to 5040" in run.stderr
+    assert json.loads(run.stdout.splitlines()[-1])["train_policy"]["env_steps"] == 5040
+    pairs = torch.load(out / "goal_pairs.pt", weights_only=True)
+    assert pairs["asked_goal"].shape == (250, 2)  # 10,000 env steps' worth of 40-step episodes
+    evals = (out / "metrics" / "policy" / "scalars" / "eval" / "success_rate.csv").read_text()
+    assert [int(line.split(",")[0]) for line in evals.split()] == [
+        800,
+        1600,
+        2400,
+        3200,
+        4000,
+        4800,
+        5040,
+    ]
 
 
 @pytest.mark.parametrize(

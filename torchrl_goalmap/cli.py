@@ -416,8 +416,10 @@ def _main(argv) -> int:
 
 
 def main(argv=None) -> int:
-    # TorchRL's INFO lines (a storage's size, in colour) are not the command's output
-    logging.getLogger("torchrl").setLevel(logging.WARNING)
+    # TorchRL's INFO lines (a storage's size, in colour) are not the command's output; its
+    # level is read from the environment when torchrl is first imported (workers inherit it)
+    os.environ.setdefault("RL_LOGGING_LEVEL", "WARNING")
+    logging.getLogger("torchrl").setLevel(os.environ["RL_LOGGING_LEVEL"])
     try:
         return _main(sys.argv[1:] if argv is None else argv)
     except GoalmapError as err:

@@ -106,6 +106,13 @@ def train_policy(
     recipe = with_task_defaults(recipe, task)  # counts in its episodes, its success radius
     ccfg = recipe.collector
     check_collection(ccfg, task)
+    if ccfg.total_frames % ccfg.frames_per_batch:  # TorchRL's collectors finish the last batch
+        whole = -(-ccfg.total_frames // ccfg.frames_per_batch) * ccfg.frames_per_batch
+        print(
+            f"goalmap: collector.total_frames={ccfg.total_frames} is not a whole number of "
+            f"batches of {ccfg.frames_per_batch} env steps; training runs to {whole}",
+            file=sys.stderr,
+        )
     device = resolve_device(recipe.device)
     seed_everything(seeds.base)
     method = (
