@@ -38,6 +38,8 @@ VARIANTS: dict[str, list[str]] = {
     # less exploration noise (the HER paper's 0.2 / 0.3 were tuned with 19 workers)
     "noise_low": ["exploration.noise_std=0.1", "exploration.random_eps=0.1"],
     "her_ratio_0.5": ["buffer.her_ratio=0.5"],
+    # the noise falls to a quarter over the first 100,000 env steps
+    "noise_decay": ["exploration.decay_frames=100000", "exploration.final_scale=0.25"],
     "tau_0.1": ["loss.tau=0.1"],
     # a LayerNorm after each hidden layer of the critic
     "ddpg_layernorm": ["policy.critic_norm=layer"],

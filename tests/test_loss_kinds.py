@@ -149,3 +149,23 @@ def test_the_rl_baseline_trains_with_other_kinds_on_instruction_embeddings(kind)
     assert result.env_steps == 100
     assert isinstance(result.agent.actor, StochasticGoalActor) == (kind == "sac")
     assert result.agent.actor.in_keys[1] == keys.INSTRUCTION_EMBEDDING
+
+
+def test_an_exploration_schedule_scales_the_noise_and_a_constant_one_keeps_its_state(reach_env):
+    """exploration.decay_frames: noise_std and random_eps fall linearly to final_scale, on the
+    env steps collected; without it the noise module's state is what it always was."""
+    recipe, agent, _, _ = _parts(
+        reach_env, "ddpg", "exploration.decay_frames=1000", "exploration.final_scale=0.0"
+    )
+    parts = make_exploration(agent, reach_env, recipe.exploration, torch.device("cpu"))
+    parts.sync(agent, 500)
+    assert float(parts.noise.scale) == 0.5
+    parts.sync(agent, 5000)
+    assert float(parts.noise.scale) == 0.0
+    td = reach_env.reset()
+    with set_exploration_type(ExplorationType.RANDOM):
+        explored = parts.exploration(td.clone())[keys.ACTION]
+    torch.testing.assert_close(explored, agent.actor(td.clone())[keys.ACTION])  # no noise left
+    constant, _, _, _ = _parts(reach_env, "ddpg")
+    plain = make_exploration(agent, reach_env, constant.exploration, torch.device("cpu"))
+    assert "scale" not in dict(plain.exploration[-1].named_buffers())

@@ -135,6 +135,17 @@ class ExplorationConfig:
     random_eps: float = doc(
         0.3, "Probability of a uniformly random exploration action.", ge=0.0, le=1.0
     )
+    decay_frames: int = doc(
+        0,
+        "Env steps over which noise_std and random_eps fall linearly to final_scale of their values, then stay; 0: constant (the HER paper's).",
+        ge=0,
+    )
+    final_scale: float = doc(
+        0.25,
+        "With decay_frames: the fraction of noise_std and random_eps left at its end.",
+        ge=0.0,
+        le=1.0,
+    )
 
 
 @dataclass

@@ -77,7 +77,10 @@ def mark_worker_process() -> None:
 
 class EnvGuard(gym.Wrapper):
     """Turns an exception of the wrapped env's ``reset`` or ``step`` into :class:`EnvRaised`,
-    written to the report directory as well where one is named."""
+    written to the report directory as well where one is named. It holds no state: a
+    checkpoint's env state is keyed as without it (``snapshot_transparent``)."""
+
+    snapshot_transparent = True
 
     def reset(self, **kwargs):
         try:

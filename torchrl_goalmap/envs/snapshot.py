@@ -121,7 +121,10 @@ def _mujoco_pairs(layer) -> list[tuple[str, object, object]]:
 def _walk(env):
     """``(key, kind, object)`` of every piece of env state, keyed by layer index and name."""
     seen: set[int] = set()
-    for i, layer in enumerate(_layers(env)):
+    # a wrapper that holds no state of its own (``snapshot_transparent``) takes no index: a
+    # checkpoint's keys do not depend on it
+    layers = [la for la in _layers(env) if not getattr(type(la), "snapshot_transparent", False)]
+    for i, layer in enumerate(layers):
         for name, value in sorted(vars(layer).items()):
             if isinstance(value, np.random.Generator) and id(value) not in seen:
                 seen.add(id(value))

@@ -111,10 +111,17 @@ class Exploration:
     exploration: TensorDictSequential
     collect: TensorDictSequential
     acting: torch.nn.Module
+    # the exploration schedule: (decay_frames, final_scale) and the noise it scales
+    schedule: tuple[int, float] = (0, 1.0)
+    noise: GaussianEpsilonNoise | None = None
 
-    def sync(self, agent: GoalAgent) -> None:
-        """After an update cycle: the snapshot's statistics, the CPU copy's weights."""
+    def sync(self, agent: GoalAgent, env_steps: int = 0) -> None:
+        """After an update cycle (``env_steps`` collected): the snapshot's statistics, the
+        noise's scale on its schedule, the CPU copy's weights."""
         self.snapshot.sync_from(agent.normalizer)
+        frames, final = self.schedule
+        if frames and self.noise is not None:
+            self.noise.set_scale(1.0 - (1.0 - final) * min(1.0, env_steps / frames))
         if self.collect is not self.exploration:
             TensorDict.from_module(self.collect).data.update_(
                 TensorDict.from_module(self.exploration).data
@@ -130,17 +137,27 @@ def make_exploration(
     noise = (
         []
         if agent.shape.stochastic
-        else [GaussianEpsilonNoise(env.action_spec, cfg.noise_std, cfg.random_eps)]
+        else [
+            GaussianEpsilonNoise(
+                env.action_spec,
+                cfg.noise_std,
+                cfg.random_eps,
+                scheduled=cfg.decay_frames > 0,
+            )
+        ]
     )
     exploration = TensorDictSequential(*encoder, agent.actor.collection_copy(snapshot), *noise).to(
         device
     )
+    schedule = (cfg.decay_frames, cfg.final_scale)
     collect = exploration if device.type == "cpu" else copy.deepcopy(exploration).to("cpu")
     if collect is exploration:
         acting = TensorDictSequential(*encoder, agent.actor) if encoder else agent.actor
     else:
         acting = collect  # its noise is off in deterministic episodes
-    return Exploration(snapshot, exploration, collect, acting)
+    return Exploration(
+        snapshot, exploration, collect, acting, schedule, exploration[-1] if noise else None
+    )
 
 
 def reward_range(buffer_cfg: BufferConfig, task: GoalTask) -> tuple[float, float]:

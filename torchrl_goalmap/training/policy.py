@@ -478,7 +478,7 @@ class PolicyLoop:
                         for callback in self.callbacks:
                             callback(info)
                 self.updater.update_targets()
-                self.parts.sync(self.agent)
+                self.parts.sync(self.agent, self.env_steps + batch.numel())
                 if ships_weights(self.collector_cfg):
                     collector.update_policy_weights_(self.parts.collect)
                 self.env_steps += batch.numel()

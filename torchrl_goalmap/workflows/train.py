@@ -137,7 +137,8 @@ def train_policy(
         recipe.evaluation.every_frames,
     )
     if found is not None:
-        parts.sync(agent)  # the collection policy acts with the restored statistics
+        # the collection policy acts with the restored statistics and exploration schedule
+        parts.sync(agent, state["env_steps"])
     # the learner's thread share, and where envs in any process report what they raise: both
     # set before the collector starts its workers, left in the finally below
     parts_of_run = ExitStack()
