@@ -124,3 +124,22 @@ def test_unknown_option_is_still_an_error(capsys):
     with pytest.raises(SystemExit):
         cli.main(["train-policy", RECIPE, "--bogus"])
     assert "unrecognized arguments: --bogus" in capsys.readouterr().err
+
+
+def test_a_fresh_run_into_an_earlier_runs_directory_is_refused(tmp_path, capsys):
+    """A training command from scratch into an --out that holds an earlier run (its metrics
+    would be appended to, its goal pairs kept beside the new policy) is one line, exit 2,
+    nothing in it touched; --resume continues it."""
+    from torchrl_goalmap.cli import main
+
+    out = tmp_path / "run"
+    (out / "metrics").mkdir(parents=True)
+    (out / "goal_pairs.pt").write_bytes(b"earlier")
+    (out / "recipe.yaml").write_text("earlier: recipe\n")
+    before = {p.name: p.stat().st_mtime_ns for p in out.rglob("*")}
+    args = [RECIPE, "policy.source=train", "collector.total_frames=100", "--out", str(out)]
+    assert main(["train-policy", *args]) == 2
+    (line,) = capsys.readouterr().err.strip().splitlines()
+    assert "holds an earlier run (goal_pairs.pt, metrics)" in line and "--resume" in line
+    assert {p.name: p.stat().st_mtime_ns for p in out.rglob("*")} == before
+    assert (out / "recipe.yaml").read_text() == "earlier: recipe\n"
