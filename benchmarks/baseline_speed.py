@@ -37,6 +37,7 @@ from training_speed import run_tree
 _RUN = """
 import json, sys
 from torchrl_goalmap.config import load_recipe
+from torchrl_goalmap.workflows.defaults import resolved
 from torchrl_goalmap.workflows.train import load_instructions
 from torchrl_goalmap.workflows.train import train_policy
 if __name__ == "__main__":
@@ -140,7 +141,7 @@ def main(argv=None) -> int:
                 }
             )
             print(task, {a: round(r["steps_per_s"], 1) for a, r in rounds[-1].items()}, flush=True)
-        cfg = load_recipe(recipe, overrides)
+        cfg = resolved(load_recipe(recipe, overrides))  # the sizes the runs trained with
         updates_per_step = cfg.optim.updates_per_batch / cfg.collector.frames_per_batch
         speed = {a: statistics.median(r[a]["steps_per_s"] for r in rounds) for a in ARMS}
         bc = bc_speed(task, args.bc_pairs, args.bc_steps, args.overrides)

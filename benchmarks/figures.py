@@ -81,6 +81,8 @@ DRAW = {
     "policy_learning": _by_result("policy_learning"),
     "cem_search": _by_result("cem_search"),
     "zoo_pipeline": _by_result("zoo_pipeline"),
+    "concurrent_runs": _by_result("concurrent_runs"),
+    "stage2_screen": _by_result("stage2_screen"),
 }
 
 

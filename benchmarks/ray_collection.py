@@ -53,6 +53,7 @@ from torchrl_goalmap.modules.exploration import GaussianEpsilonNoise
 from torchrl_goalmap.modules.normalizer import NormalizerSnapshot
 from torchrl_goalmap.objectives.ddpg import GoalDDPGLoss
 from torchrl_goalmap.training.policy import Updater
+from torchrl_goalmap.workflows.defaults import resolved
 from torchrl_goalmap.workflows.train import train_policy
 
 RECIPES = Path(__file__).parents[1] / "recipes"
@@ -96,7 +97,7 @@ def collection_rate(task: str, overrides: list[str], steps: int) -> float:
 
 
 def learner_update_ms(task: str, recipe_path: Path) -> dict:
-    recipe = load_recipe(recipe_path, ["policy.source=train", "optim.precision=float32"])
+    recipe = resolved(load_recipe(recipe_path, ["policy.source=train", "optim.precision=float32"]))
     env = make_env(task, seed=0)
     batch = env.rollout(recipe.buffer.batch_size, break_when_any_done=False)
     batch["next", keys.REWARD] = -torch.ones(recipe.buffer.batch_size, 1)

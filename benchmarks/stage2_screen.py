@@ -137,6 +137,32 @@ def summarise(runs: list[dict], target: float) -> dict:
     return out
 
 
+def plot(result: dict, path) -> None:
+    """Each variant's success against env steps, a panel per task, the target dashed."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    tasks = result["tasks"]
+    fig, axes = plt.subplots(1, len(tasks), figsize=(7 * len(tasks), 4.2), squeeze=False)
+    for ax, (task, t) in zip(axes[0], tasks.items(), strict=True):
+        for r in t["runs"]:
+            xs = [e["env_steps"] for e in r["evals"]]
+            ys = [e["success_rate"] for e in r["evals"]]
+            ax.plot(xs, ys, marker=".", label=f"{r['variant']} (seed {r['seed']})")
+        ax.axhline(t["target"], color="grey", lw=0.8, ls="--")
+        ax.set_xlabel("env steps")
+        ax.set_ylabel(f"deterministic success ({t['runs'][0]['eval_episodes']} episodes)")
+        ax.set_title(f"{task}: stage-2 levers, one seed each", fontsize=9)
+        ax.set_ylim(-0.02, 1.02)
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=7, loc="upper left")
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+
+
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--task", default="FetchPush-v4", choices=sorted(TASK_RECIPES))
@@ -189,6 +215,7 @@ def main(argv=None) -> int:
                 run_one(args.task, name, overrides, seed, args)
                 write()
     path = write()
+    plot(json.loads(path.read_text()), path.with_suffix(".png"))
     print(f"wrote {path}")
     print(json.dumps(json.loads(path.read_text())["tasks"][args.task]["summary"], indent=1))
     return 0

@@ -257,7 +257,7 @@ def _main(argv) -> int:
             + f" over {s['episodes']} episodes ({s['env_steps']} env steps, "
             f"{s['wall_time_s']:.0f} s)"
         )
-        print(f"policy: {s['policy']}")
+        print(f"policy: {run_dir / s['policy']}")
         print(f"summary: {run_dir / 'summary.json'}")
         return 0
     if args.command == "adapt":

@@ -168,7 +168,7 @@ class CollectorConfig:
     )
     frames_per_batch: int = doc(
         0,
-        "Env steps collected per update cycle, over all workers and envs: a whole number of episodes of each (a multiple of the episode length x workers x envs_per_worker; async: of one worker, episode length x envs_per_worker); any size for a task whose episodes end at the goal (one env). 0: two episodes of each env (Fetch, one env: 100); goalmap task shows it.",
+        "Env steps collected per update cycle, over all workers and envs: a whole number of episodes of each (a multiple of the episode length x workers x envs_per_worker; async: of one worker, episode length x envs_per_worker); any size for a task whose episodes end at the goal (one env). 0: an episode of each env, two with one env (Fetch, one or two envs: 100); goalmap task shows it.",
         ge=0,
     )
     total_frames: int = doc(5000, "Env steps of policy training.", ge=0)

@@ -72,8 +72,9 @@ def run_baseline(
         "episodes": metrics["episodes"],
         "instructions": len(instructions),
         "total_time_s": time.perf_counter() - start,
-        # the trained baseline's policy file (encoder settings: the recipe's instructions)
-        "policy": None if run_dir is None else str(Path(run_dir) / POLICY_FILE),
+        # the trained baseline's policy file in the run directory (its encoder: the recipe's
+        # instructions section)
+        "policy": None if run_dir is None else POLICY_FILE,
         **figures,
     }
     if run_dir is not None:

@@ -6,7 +6,7 @@ default (shown as its ``derived`` value) is read off the task's description. For
 
 | key | derived as | Fetch |
 |---|---|---|
-| ``collector.frames_per_batch`` | 2 episodes of every env of a batch | 100 (one env) |
+| ``collector.frames_per_batch`` | an episode of every env of a batch, two with one env | 100 (one or two envs) |
 | ``evaluation.every_frames`` | 20 episodes | 1,000 |
 | ``evaluation.goal_pairs_episodes`` | 10,000 env steps' worth, at least 20 | 200 |
 | ``buffer.reward_threshold`` | the success radius | 0.05 |
@@ -52,7 +52,9 @@ def derive(section: str, key: str, recipe: Recipe, task: GoalTask):
     """The task's value of ``section.key``."""
     steps = task.episode_steps
     if (section, key) == ("collector", "frames_per_batch"):
-        return 2 * steps * (1 if task.terminates_at_goal else batch_envs(recipe))
+        # one episode of every env of a batch, and at least two episodes in all
+        envs = 1 if task.terminates_at_goal else batch_envs(recipe)
+        return steps * envs * (2 if envs == 1 else 1)
     if (section, key) == ("evaluation", "every_frames"):
         return EVAL_EPISODES_APART * steps
     if (section, key) == ("evaluation", "goal_pairs_episodes"):
@@ -85,3 +87,10 @@ def with_task_defaults(recipe: Recipe, task: GoalTask) -> Recipe:
         recipe,
         **{s: dataclasses.replace(getattr(recipe, s), **kv) for s, kv in changes.items()},
     )
+
+
+def resolved(recipe: Recipe) -> Recipe:
+    """``recipe`` with its task's defaults set (:func:`with_task_defaults` of its ``env``)."""
+    from torchrl_goalmap.envs import describe_task
+
+    return with_task_defaults(recipe, describe_task(recipe.env))

@@ -106,13 +106,7 @@ def train_policy(
     recipe = with_task_defaults(recipe, task)  # counts in its episodes, its success radius
     ccfg = recipe.collector
     check_collection(ccfg, task)
-    if ccfg.total_frames % ccfg.frames_per_batch:  # TorchRL's collectors finish the last batch
-        whole = -(-ccfg.total_frames // ccfg.frames_per_batch) * ccfg.frames_per_batch
-        print(
-            f"goalmap: collector.total_frames={ccfg.total_frames} is not a whole number of "
-            f"batches of {ccfg.frames_per_batch} env steps; training runs to {whole}",
-            file=sys.stderr,
-        )
+
     device = resolve_device(recipe.device)
     seed_everything(seeds.base)
     method = (
@@ -194,6 +188,13 @@ def train_policy(
     )
     if found is not None:
         restore_resume_state(eval_env, state)  # last: nothing built after it may draw
+    if ccfg.total_frames % ccfg.frames_per_batch:  # TorchRL's collectors finish the last batch
+        whole = -(-ccfg.total_frames // ccfg.frames_per_batch) * ccfg.frames_per_batch
+        print(
+            f"goalmap: collector.total_frames={ccfg.total_frames} is not a whole number of "
+            f"batches of {ccfg.frames_per_batch} env steps; training runs to {whole}",
+            file=sys.stderr,
+        )
     try:
         result = loop.run(collector)
         if run_dir is not None:
