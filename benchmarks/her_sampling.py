@@ -3,12 +3,12 @@ training fills it, next to the stock ``torchrl.data.HERReplayBuffer`` relabellin
 
     python benchmarks/her_sampling.py [--fills 5000,100000,1000000] [--repeats 200]
 
-Two buffers of capacity 1M are filled with the same FetchPush-v4 transitions (one 5,000-step
-rollout, repeated: 50-step episodes): one with every key an env step yields, one with the keys
-training stores (``her.stored_keys``: what the loss reads and HER relabels). At each fill, on the
-first buffer: ``stock_her`` (``HERReplayBuffer._sample``, which gathers every key of each
-goal-source transition) and ``goalmap_all_keys`` (the goal sources' achieved goal read alone);
-on the second, ``goalmap`` (the training path). Interleaved five times (median), one thread, as a
+Three buffers of capacity 1M are filled with the same FetchPush-v4 transitions (one 5,000-step
+rollout, repeated: 50-step episodes): the stock ``HERReplayBuffer`` (``stock_her``, which gathers
+every key of each goal-source transition) and torchrl_goalmap's (``goalmap_all_keys``, the goal
+sources' achieved goal read alone) with every key an env step yields, and torchrl_goalmap's with
+the keys training stores (``goalmap``, the training path: ``her.stored_keys``, what the loss reads
+and HER relabels). Interleaved five times (median), one thread, as a
 sync learner samples between updates. Writes benchmarks/results/her_sampling.json and
 her_sampling.png.
 """
@@ -27,7 +27,7 @@ import matplotlib.pyplot as plt
 import torch
 from _common import RESULTS, write_json
 from throughput import time_ms
-from torchrl.data import HERReplayBuffer
+from torchrl.data import HERReplayBuffer, LazyTensorStorage
 
 from torchrl_goalmap.data.her import make_her_buffer, stored_keys
 from torchrl_goalmap.envs import make_env
@@ -66,9 +66,18 @@ def main(argv=None) -> int:
     chunk = env.rollout(5000, break_when_any_done=False).reshape(-1)
     agent = make_agent(env)
     full, kept = (make_her_buffer(max(fills), args.batch_size) for _ in range(2))
+    stock = HERReplayBuffer(
+        reward_fn=full.reward_fn,
+        her_ratio=full.her_ratio,
+        strategy=full.strategy,
+        goal_key=full.goal_key,
+        achieved_goal_key=full.achieved_goal_key,
+        storage=LazyTensorStorage(max(fills)),
+        batch_size=args.batch_size,
+    )
     keep = stored_keys(chunk, GoalDDPGLoss(agent.actor, agent.critic).in_keys, kept)
     samplers = {
-        "stock_her": lambda: HERReplayBuffer._sample(full, args.batch_size),
+        "stock_her": stock.sample,
         "goalmap_all_keys": full.sample,
         "goalmap": kept.sample,
     }
@@ -78,6 +87,7 @@ def main(argv=None) -> int:
         while stored < fill:
             part = chunk[: fill - stored]
             full.extend(part)
+            stock.extend(part)
             kept.extend(part.select(*keep))
             stored = len(full)
         runs = {name: [] for name in samplers}

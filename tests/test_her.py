@@ -4,6 +4,7 @@ Fixture: achieved_goal before step t is [ep, t, 0] and after it [ep, t + 1, 0], 
 relabel (the stock default) and a post-step one can be told apart.
 """
 
+import pytest
 import torch
 from tensordict import TensorDict
 from torchrl.data import HERReplayBuffer
@@ -90,19 +91,52 @@ def test_no_relabelling_without_her():
     assert torch.all(batch[keys.GOAL][:, 0] >= 100)
 
 
-def test_relabelling_matches_the_stock_buffer_draw_for_draw():
-    """The one-column goal read changes the cost, not the batch: same seed, same batch as
-    ``HERReplayBuffer``'s own relabelling on the same storage (wrapped around, too)."""
-    for rb in (
-        _filled(her_ratio=0.8, reward_threshold=None),
-        _filled(capacity=2 * T + 2, episodes=5, her_ratio=0.8, reward_threshold=None),
-    ):
-        torch.manual_seed(0)
-        ours = rb.sample()
-        torch.manual_seed(0)
-        stock, _ = HERReplayBuffer._sample(rb, 512)
-        assert (ours == stock).all()
-        assert (ours[keys.GOAL][:, 0] < 100).any(), "nothing was relabelled"
+@pytest.mark.parametrize("strategy", ["future", "final", "episode", "random"])
+@pytest.mark.parametrize(
+    "fill", [dict(episodes=4), dict(capacity=2 * T + 2, episodes=5), dict(episodes=3, partial=2)]
+)
+def test_relabelling_matches_the_stock_buffer_draw_for_draw(strategy, fill):
+    """The library's own relabelling on public calls changes the cost, not the batch: same
+    seed, same batch as ``HERReplayBuffer`` filled alike (wrapped around, and with an unfinished
+    last episode, too)."""
+    from torchrl.data import LazyTensorStorage
+
+    from torchrl_goalmap.data.her import SparseGoalReward
+
+    fill = dict(fill)
+    partial = fill.pop("partial", 0)
+    capacity = fill.get("capacity", 100)
+    ours = make_her_buffer(capacity, 512, her_ratio=0.8, reward_threshold=None, strategy=strategy)
+    stock = HERReplayBuffer(
+        reward_fn=SparseGoalReward(),
+        her_ratio=0.8,
+        strategy=strategy,
+        goal_key=keys.GOAL,
+        achieved_goal_key=keys.NEXT_ACHIEVED_GOAL,
+        storage=LazyTensorStorage(capacity),
+        batch_size=512,
+    )
+    episodes = [_episode(ep) for ep in range(fill["episodes"])]
+    episodes += [_episode(9)[:partial]] if partial else []
+    for rb in (ours, stock):
+        for episode in episodes:
+            rb.extend(episode)
+    torch.manual_seed(0)
+    a = ours.sample()
+    torch.manual_seed(0)
+    b = stock.sample()
+    assert (a == b).all()
+    assert (a[keys.GOAL][:, 0] < 100).any(), "nothing was relabelled"
+
+
+def test_a_buffer_with_no_episode_flags_says_which_keys_it_needs():
+    rb = make_her_buffer(100, 8)
+    data = _episode(0)
+    del data[keys.NEXT, keys.DONE]
+    del data[keys.NEXT, "terminated"]
+    rb.extend(data)
+    with pytest.raises(KeyError, match="done"):
+        rb.sample()
 
 
 def test_stored_keys_are_what_the_loss_and_her_read():

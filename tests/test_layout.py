@@ -118,3 +118,100 @@ def test_nothing_below_the_workflows_takes_a_recipe(tmp_path):
     assert recipe_readers({"torchrl_goalmap.envs.planted": planted}) == [
         "torchrl_goalmap.envs.planted.build(recipe)"
     ]
+
+
+# Private names of other libraries the package reads on purpose, each with why: none is TorchRL's.
+FOREIGN_PRIVATE_OK = {
+    "_exit": "os._exit: a collector worker that reported its env's failure ends at once",
+    "_fields": "a namedtuple's public field list",
+    "_asdict": "a namedtuple's public conversion",
+    # gymnasium-robotics' MujocoRobotEnv has no public way to set a state and re-read it
+    "_utils": "gymnasium-robotics' MuJoCo helpers",
+    "_mujoco": "gymnasium-robotics' MuJoCo module",
+    "_step_callback": "gymnasium-robotics' post-step hook",
+    "_get_obs": "gymnasium-robotics' observation",
+    "_set_action": "gymnasium-robotics' action hook",
+    "_version": "torch.Tensor's in-place version counter (autograd's): the planner's cache key",
+}
+
+
+def _private_names_used(tree: ast.AST) -> dict[str, int]:
+    """Each ``x._name`` read or called (not dunder), with a line where it occurs."""
+    used = {}
+    for node in ast.walk(tree):
+        name = None
+        if isinstance(node, ast.Attribute):
+            name = node.attr
+        elif (  # getattr(x, "_name"), hasattr(x, "_name")
+            isinstance(node, ast.Call)
+            and isinstance(node.func, ast.Name)
+            and node.func.id in ("getattr", "hasattr", "setattr")
+            and len(node.args) > 1
+            and isinstance(node.args[1], ast.Constant)
+            and isinstance(node.args[1].value, str)
+        ):
+            name = node.args[1].value
+        if name and re.fullmatch(r"_[a-z]\w*", name) and not name.endswith("__"):
+            used.setdefault(name, node.lineno)
+    return used
+
+
+def _private_names_defined(trees) -> set[str]:
+    """The private names a set of modules defines: functions, classes, and attributes or
+    variables they assign."""
+    out = set()
+    for tree in trees:
+        for node in ast.walk(tree):
+            if isinstance(node, (ast.FunctionDef, ast.AsyncFunctionDef, ast.ClassDef)):
+                out.add(node.name)
+            elif isinstance(node, ast.Attribute) and isinstance(node.ctx, ast.Store):
+                out.add(node.attr)
+            elif isinstance(node, ast.Name) and isinstance(node.ctx, ast.Store):
+                out.add(node.id)
+            elif isinstance(node, ast.arg):
+                out.add(node.arg)
+    return {n for n in out if n.startswith("_")}
+
+
+def _torchrl_private_names() -> set[str]:
+    import tensordict
+    import torchrl
+
+    names = set()
+    for root in (Path(torchrl.__file__).parent, Path(tensordict.__file__).parent):
+        for path in root.rglob("*.py"):
+            text = path.read_text(errors="replace")
+            names.update(re.findall(r"def (_[a-z]\w*)", text))
+            names.update(re.findall(r"\.(_[a-z]\w*)\s*=[^=]", text))
+    return names
+
+
+def private_torchrl_uses(package: Path, torchrl_names: set[str]) -> list[str]:
+    """``file:line name`` for each private TorchRL or tensordict name ``package`` reads that it
+    does not define itself."""
+    trees = {p: ast.parse(p.read_text()) for p in sorted(package.rglob("*.py"))}
+    own = _private_names_defined(trees.values())
+    return [
+        f"{path.relative_to(package.parent)}:{line} {name}"
+        for path, tree in trees.items()
+        for name, line in _private_names_used(tree).items()
+        if name in torchrl_names and name not in own and name not in FOREIGN_PRIVATE_OK
+    ]
+
+
+def test_the_private_scan_finds_a_planted_private_torchrl_access(tmp_path):
+    package = tmp_path / "pkg"
+    package.mkdir()
+    (package / "m.py").write_text(
+        "def f(buffer, env, c):\n"
+        "    return buffer._storage, env.base_env._env, buffer.storage, getattr(c, '_policy')\n"
+    )
+    found = private_torchrl_uses(package, _torchrl_private_names())
+    assert sorted(f.split()[-1] for f in found) == ["_env", "_policy", "_storage"]
+
+
+def test_the_package_reads_no_private_torchrl_attribute():
+    """TorchRL's private attributes change without notice: the package reads its public API
+    and owns what TorchRL has no public way to do (HER's episode ranges)."""
+    found = private_torchrl_uses(ROOT / "torchrl_goalmap", _torchrl_private_names())
+    assert not found, "private TorchRL/tensordict names read:\n" + "\n".join(found)

@@ -138,3 +138,10 @@ def shutdown_ray_collector(collector) -> None:
     ray = sys.modules.get("ray")
     if _STARTED_RAY.pop(id(collector), False) and ray is not None and ray.is_initialized():
         ray.shutdown()
+
+
+def is_ray_collector(collector) -> bool:
+    """Whether ``collector`` is TorchRL's ``RayCollector`` (without importing Ray's side of
+    TorchRL when no Ray collector was ever made)."""
+    module = sys.modules.get("torchrl.collectors.distributed")
+    return module is not None and isinstance(collector, module.RayCollector)

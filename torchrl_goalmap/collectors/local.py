@@ -8,8 +8,13 @@ from functools import partial
 
 import torch
 from torchrl.collectors import Collector, MultiAsyncCollector, MultiSyncCollector
+from torchrl.weight_update import SharedMemWeightSyncScheme
 
-from torchrl_goalmap.collectors.distributed import make_ray_collector, shutdown_ray_collector
+from torchrl_goalmap.collectors.distributed import (
+    is_ray_collector,
+    make_ray_collector,
+    shutdown_ray_collector,
+)
 from torchrl_goalmap.config import CollectorConfig
 from torchrl_goalmap.envs import make_env, make_worker_env
 
@@ -75,22 +80,20 @@ def make_collector(
         )
         for i in range(cfg.workers)
     ]
-    if cfg.kind == "async":
-        return MultiAsyncCollector(
-            factories,
-            policy,
-            frames_per_batch=cfg.frames_per_batch,
-            total_frames=total_frames,
-            num_threads=torch.get_num_threads(),  # the learner's share (threads.py)
-        )
-    return MultiSyncCollector(
-        factories,
-        policy,
+    # the scheme TorchRL would make itself, made here so that shutdown_collector can close it
+    schemes = {"policy": SharedMemWeightSyncScheme()}
+    common = dict(
         frames_per_batch=cfg.frames_per_batch,
         total_frames=total_frames,
-        cat_results="stack",
         num_threads=torch.get_num_threads(),  # the learner's share (threads.py)
+        weight_sync_schemes=schemes,
     )
+    if cfg.kind == "async":
+        collector = MultiAsyncCollector(factories, policy, **common)
+    else:
+        collector = MultiSyncCollector(factories, policy, cat_results="stack", **common)
+    collector.goalmap_weight_schemes = list(schemes.values())
+    return collector
 
 
 def busy_cores(cfg: CollectorConfig) -> int:
@@ -112,9 +115,9 @@ def shutdown_collector(collector) -> None:
     open; the scheme's ``__del__`` then shuts it down whenever the garbage collector runs, and
     starting a queue thread from there can deadlock the process (seen in the test suite).
     """
-    if type(collector).__name__ == "RayCollector":
+    if is_ray_collector(collector):
         shutdown_ray_collector(collector)
         return
     collector.shutdown()
-    for scheme in (getattr(collector, "_weight_sync_schemes", None) or {}).values():
+    for scheme in getattr(collector, "goalmap_weight_schemes", []):
         scheme.shutdown()

@@ -62,5 +62,3 @@ def load_buffer(buffer, path: str | Path) -> None:
     writer_state = buffer.writer.state_dict()
     writer_state["_cursor"] = int(state["cursor"]) % max(buffer.storage.max_size, 1)
     buffer.writer.load_state_dict(writer_state)
-    if hasattr(buffer, "_writes"):
-        buffer._writes += 1  # the HER buffer's episode cache is stale

@@ -1,4 +1,5 @@
-"""Hindsight experience replay wiring around ``torchrl.data.HERReplayBuffer``.
+"""Hindsight experience replay on TorchRL's replay buffer: :class:`GoalHERReplayBuffer` relabels
+as ``torchrl.data.HERReplayBuffer`` does, through the buffer's public API.
 
 Two traps, both handled here:
 
@@ -9,9 +10,9 @@ Two traps, both handled here:
   With the ``future`` strategy the source step is drawn from [t, episode end], so the goal
   reached by step t itself (a success) can be chosen: every relabelled goal is from the present or
   the future of the same episode, never its past.
-* **The episode cache.** The stock buffer keys its episode-boundary cache on the writer's cursor
-  tensor, which fails ("Boolean value of Tensor … ambiguous") once the storage is full. This
-  subclass keys it on the number of writes instead.
+* **The episode cache.** The stock buffer keys its episode-boundary cache on the storage's private
+  cursor, which once failed ("Boolean value of Tensor … ambiguous") when the storage was full.
+  This buffer keys it on its number of writes and the writer's public state.
 
 Sampling is cheaper than the stock buffer's (``benchmarks/her_sampling.py``): training stores
 only the keys the loss and HER read (``stored_keys``), and the goal sources' achieved goal is
@@ -25,13 +26,27 @@ from __future__ import annotations
 
 import torch
 from tensordict import TensorDictBase
-from torchrl.data import HERReplayBuffer, LazyTensorStorage, TensorDictReplayBuffer
+from torchrl.data import (
+    HindsightStrategy,
+    LazyTensorStorage,
+    RandomSampler,
+    TensorDictReplayBuffer,
+)
 
 from torchrl_goalmap import keys
 
 
-class GoalHERReplayBuffer(HERReplayBuffer):
-    """``HERReplayBuffer`` whose episode cache is keyed on an integer write count.
+class GoalHERReplayBuffer(TensorDictReplayBuffer):
+    """A ``TensorDictReplayBuffer`` that relabels the first ``her_ratio`` of each sampled batch
+    with goals achieved later in the same episode, on TorchRL's public buffer API only.
+
+    It relabels as ``torchrl.data.HERReplayBuffer`` does (the same sampler, the same random
+    draws: a batch is bit-identical to the stock buffer's on the same storage and seed), with
+    three differences. The episode ends are cached on the number of writes and the writer's
+    cursor (its ``state_dict``), which stays valid once the storage is full; the goal sources'
+    achieved goal is read as one column, where the stock buffer gathers every key of every
+    source transition and keeps one; and the stock buffer's hooks are private, so the relabelling
+    lives here, on top of the public ``sample``.
 
     With ``relabel_all_rewards=True`` the rewards of the transitions HER leaves alone are
     recomputed by ``reward_fn`` too, so that a training reward stricter than the env's (a tighter
@@ -45,62 +60,38 @@ class GoalHERReplayBuffer(HERReplayBuffer):
 
     def __init__(
         self,
-        *args,
+        reward_fn,
+        *,
+        her_ratio: float = 0.8,
+        strategy: str = "future",
+        goal_key=keys.GOAL,
+        achieved_goal_key=keys.NEXT_ACHIEVED_GOAL,
+        reward_key=("next", keys.REWARD),
+        end_key=("next", "done"),
         relabel_all_rewards: bool = False,
         terminal_reward: float | None = None,
         **kwargs,
     ):
-        super().__init__(*args, **kwargs)
-        self._writes = 0
+        if not 0.0 <= her_ratio <= 1.0:
+            raise ValueError(f"her_ratio must be in [0, 1], got {her_ratio}")
+        kwargs.setdefault("sampler", RandomSampler())
+        super().__init__(**kwargs)
+        self.reward_fn = reward_fn
+        self.her_ratio = her_ratio
+        self.strategy = HindsightStrategy(strategy)
+        self.goal_key = goal_key
+        self.next_goal_key = ("next", *_as_tuple(goal_key))
+        self.achieved_goal_key = achieved_goal_key
+        self.reward_key = reward_key
+        self.end_key = end_key
+        self.terminated_key = (*_as_tuple(end_key)[:-1], "terminated")
         self.relabel_all_rewards = relabel_all_rewards
         self.terminal_reward = terminal_reward
+        self._writes = 0
+        self._ends_key: tuple | None = None
+        self._ends = torch.zeros(0, dtype=torch.long)
 
-    def _sample(self, batch_size):
-        # TorchRL's relabelling (its episode cache, goal-source draw and reward_fn), except that
-        # the goal sources' achieved goal is read as one column, where the stock buffer gathers
-        # every key of every source transition and keeps one.
-        data, info = super(HERReplayBuffer, self)._sample(batch_size)
-        self._relabel(data, info["index"])
-        if self.relabel_all_rewards:
-            with data.unlock_():
-                self._set_reward(data)
-        return data, info
-
-    def _set_reward(self, data: TensorDictBase) -> None:
-        reward = self.reward_fn(data)
-        data.set_(self.reward_key, reward.to(data.get(self.reward_key).dtype))
-        if self.terminal_reward is not None:
-            terminated = self._terminated_key()
-            data.set_(
-                terminated, (reward == self.terminal_reward).reshape(data.get(terminated).shape)
-            )
-
-    def _relabel(self, data: TensorDictBase, index) -> None:
-        """Gives the first ``her_ratio`` of a sampled batch HER goals and their rewards, in place."""
-        self._validate_storage_keys()
-        index = torch.as_tensor(index[0] if isinstance(index, tuple) else index)
-        n_her = int(index.shape[0] * self.her_ratio)
-        ends = self._get_episode_ends(self._storage)
-        if n_her == 0 or len(ends) == 0:
-            return
-        steps = index[:n_her]
-        starts, stops = self._get_episode_range(steps, ends)
-        goals = self._achieved_goals(
-            self._sample_goal_indices(steps, starts, stops, len(self._storage))
-        )
-        relabelled = data[:n_her]
-        with data.unlock_():
-            relabelled.set_(self.goal_key, goals)
-            if relabelled.get(self._next_key(self.goal_key), None) is not None:
-                relabelled.set_(self._next_key(self.goal_key), goals)
-            if not self.relabel_all_rewards:  # else _sample recomputes the whole batch's
-                self._set_reward(relabelled)
-
-    def _achieved_goals(self, index: torch.Tensor) -> torch.Tensor:
-        columns = getattr(self._storage, "_storage", None)  # a tensor storage's TensorDict
-        if isinstance(columns, TensorDictBase):
-            return columns.get(self.achieved_goal_key)[index]
-        return self._storage.get(index).get(self.achieved_goal_key)
+    # -- writes: each one makes the episode ends stale ------------------------------------------
 
     def extend(self, data, *args, **kwargs):
         self._writes += 1
@@ -112,25 +103,119 @@ class GoalHERReplayBuffer(HERReplayBuffer):
 
     def loads(self, path):
         out = super().loads(path)
-        self._writes += 1  # a loaded storage invalidates the episode cache
+        self._writes += 1
         return out
 
-    def _storage_cache_key(self, storage) -> tuple:
-        return (self._writes, len(storage))
+    # -- sampling ---------------------------------------------------------------------------------
+
+    def sample(self, batch_size: int | None = None, return_info: bool = False):
+        data, info = super().sample(batch_size, return_info=True)
+        self._relabel(data, info["index"])
+        if self.relabel_all_rewards:
+            with data.unlock_():
+                self._set_reward(data)
+        return (data, info) if return_info else data
+
+    def episode_ends(self) -> torch.Tensor:
+        """The storage index of each stored episode's last transition, sorted, on the CPU; the
+        last (unfinished) episode ends at the newest transition."""
+        n = len(self.storage)
+        cursor = self.writer.state_dict().get("_cursor")
+        key = (self._writes, n, cursor)
+        if key != self._ends_key:
+            self._ends = self._find_episode_ends(n, cursor)
+            self._ends_key = key
+        return self._ends
+
+    def _find_episode_ends(self, n: int, cursor) -> torch.Tensor:
+        if n == 0:
+            return torch.zeros(0, dtype=torch.long)
+        stored = self.storage[:]
+        flags = [
+            f
+            for f in (stored.get(self.end_key, None), stored.get(self.terminated_key, None))
+            if f is not None
+        ]
+        if not flags:
+            raise KeyError(
+                f"the replay buffer holds neither {self.end_key!r} nor {self.terminated_key!r}: "
+                f"HER finds its episodes by them"
+            )
+        boundary = flags[0].bool() if len(flags) == 1 else flags[0].bool() | flags[1].bool()
+        ends = boundary.to("cpu").reshape(-1)[:n].nonzero(as_tuple=True)[0]
+        full = n == self.storage.max_size and self._writes > 0
+        # the newest transition closes the episode being written: once the storage has wrapped
+        # it sits just before the writer's cursor, else at the end of the storage
+        newest = (int(cursor) - 1) % n if full and cursor is not None else n - 1
+        if newest not in ends.tolist():
+            ends = torch.sort(torch.cat([ends, ends.new_tensor([newest])])).values
+        return ends
+
+    def _relabel(self, data: TensorDictBase, index) -> None:
+        """Gives the first ``her_ratio`` of a sampled batch HER goals and their rewards, in place."""
+        for key, name in (
+            (self.goal_key, "goal_key"),
+            (self.achieved_goal_key, "achieved_goal_key"),
+        ):
+            if data.get(key, None) is None:
+                raise KeyError(f"the replay buffer holds no {key!r} ({name}); HER relabels with it")
+        index = torch.as_tensor(index[0] if isinstance(index, tuple) else index)
+        n_her = int(index.shape[0] * self.her_ratio)
+        ends = self.episode_ends()
+        if n_her == 0 or len(ends) == 0:
+            return
+        steps = index[:n_her].to(ends.device)
+        goals = self.storage[:].get(self.achieved_goal_key)[self._goal_sources(steps, ends)]
+        relabelled = data[:n_her]
+        with data.unlock_():
+            relabelled.set_(self.goal_key, goals)
+            if relabelled.get(self.next_goal_key, None) is not None:
+                relabelled.set_(self.next_goal_key, goals)
+            if not self.relabel_all_rewards:  # else sample() recomputes the whole batch's
+                self._set_reward(relabelled)
+
+    def _goal_sources(self, steps: torch.Tensor, ends: torch.Tensor) -> torch.Tensor:
+        """For each sampled step, the storage index whose achieved goal becomes its goal."""
+        n = steps.shape[0]
+        if self.strategy == HindsightStrategy.RANDOM:
+            return torch.randint(len(self.storage), (n,))
+        at = torch.searchsorted(ends, steps).clamp(max=len(ends) - 1)
+        last = ends[at]
+        if self.strategy == HindsightStrategy.FINAL:
+            return last.clone()
+        if self.strategy == HindsightStrategy.FUTURE:
+            # uniform over [step, episode end]: the step's own reached goal (a success) included
+            span = (last - steps).clamp(min=0).float()
+            return steps + (torch.rand(n) * (span + 1)).long().clamp(max=span.long())
+        first = torch.where(at == 0, torch.zeros_like(last), ends[(at - 1).clamp(min=0)] + 1)
+        return first + (torch.rand(n) * (last - first + 1).float()).long()
+
+    def _set_reward(self, data: TensorDictBase) -> None:
+        reward = self.reward_fn(data)
+        data.set_(self.reward_key, reward.to(data.get(self.reward_key).dtype))
+        if self.terminal_reward is not None:
+            terminated = self.terminated_key
+            data.set_(
+                terminated, (reward == self.terminal_reward).reshape(data.get(terminated).shape)
+            )
 
 
-def stored_keys(batch: TensorDictBase, loss_keys, buffer: HERReplayBuffer) -> list:
+def _as_tuple(key) -> tuple:
+    return key if isinstance(key, tuple) else (key,)
+
+
+def stored_keys(batch: TensorDictBase, loss_keys, buffer: GoalHERReplayBuffer) -> list:
     """The keys of a collected ``batch`` that ``buffer`` needs: what the loss reads (its
     ``in_keys``) and what HER relabels and finds episode ends with (the buffer's own keys). The
     rest (the pre-step achieved goal, success and ``is_init`` flags, truncation, collector ids:
     half the leaves) would be gathered at every sample only to be dropped."""
     her = [
         buffer.goal_key,
-        buffer._next_key(buffer.goal_key),
+        buffer.next_goal_key,
         buffer.achieved_goal_key,
         buffer.reward_key,
         buffer.end_key,
-        buffer._terminated_key(),
+        buffer.terminated_key,
     ]
     wanted = [k[0] if isinstance(k, tuple) and len(k) == 1 else k for k in (*her, *loss_keys)]
     present = set(batch.keys(True, True))

@@ -110,7 +110,7 @@ def _make_instructed_gym(
 def restart_cycle(env) -> None:
     """The next reset of a TorchRL env in instruction mode (``instruction_order="cycle"``)
     takes the first instruction again."""
-    layer = env.base_env._env
+    layer = env.base_env.gym_env
     while not isinstance(layer, InstructedGoal):
         layer = layer.env
     layer.restart_cycle()
@@ -250,10 +250,12 @@ def make_env(
         )
         if share_model and render_mode is None and task.is_fetch:
             share_mujoco_model(vector.envs)
-        base = GymWrapper(vector, device=device)
+        gym_env = vector
         info_spec = Composite({keys.SUCCESS: Unbounded((num_envs,))}, shape=[num_envs])
     else:
-        base = GymWrapper(make_one(), device=device)
+        gym_env = make_one()
+    base = GymWrapper(gym_env, device=device)
+    base.gym_env = gym_env  # the library's own handle on what it wrapped (render, resume, goals)
     base.set_info_dict_reader(default_info_dict_reader([keys.SUCCESS], spec=info_spec))
     env = TransformedEnv(
         base,
@@ -290,7 +292,7 @@ def episode_steps(env, default: int = 1000) -> int:
 
 def env_goal_box(env: TransformedEnv) -> tuple[torch.Tensor, torch.Tensor]:
     """The goal box of a Fetch env made by :func:`make_env`, read off its simulator."""
-    return goal_box_of(env.base_env._env.unwrapped)
+    return goal_box_of(env.base_env.gym_env.unwrapped)
 
 
 def make_worker_env(task: TaskLike, *, seed: int, **kwargs) -> TransformedEnv:

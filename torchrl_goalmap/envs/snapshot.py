@@ -226,7 +226,7 @@ def resumable_envs(torchrl_env) -> list[ResumableEnv]:
     """The :class:`ResumableEnv` of each gym env under a TorchRL ``GymWrapper`` (one, or a
     vector env's sub-envs), in order."""
     base = getattr(torchrl_env, "base_env", torchrl_env)
-    gym_env = getattr(base, "_env", None)
+    gym_env = getattr(base, "gym_env", None)  # set by make_env
     envs = list(getattr(gym_env, "envs", [gym_env]))
     out = []
     for env in envs:

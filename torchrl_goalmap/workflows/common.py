@@ -149,7 +149,7 @@ def evaluate_instructions(
         policy_file, env, task, actor=recipe.policy.actor, critic=recipe.policy.critic
     )
     frames: list = []
-    gym_env = env.base_env._env
+    gym_env = env.base_env.gym_env
 
     def render():
         frames.append(gym_env.render())
