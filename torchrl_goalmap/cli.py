@@ -31,13 +31,13 @@ from pathlib import Path
 from torchrl_goalmap.errors import GoalmapError, RunFailed, TrainingStopped
 from torchrl_goalmap.record import check_video_path, write_result
 
-COMMANDS = ("train-policy", "train-distance", "evaluate", "run")
+RUN_COMMANDS = ("train-policy", "train-distance", "evaluate", "run")
 
 
 def _parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="goalmap", description=__doc__.split("\n\n")[0])
     sub = parser.add_subparsers(dest="command", required=True)
-    for name in COMMANDS:
+    for name in RUN_COMMANDS:
         p = sub.add_parser(name)
         p.add_argument("recipe", help="recipe YAML file (see recipes/)")
         p.add_argument("overrides", nargs="*", help="section.key=value overrides")
@@ -186,182 +186,200 @@ def _print_summary(summary: dict, goal_dim: int) -> None:
     )
 
 
-def _main(argv) -> int:
-    parser = _parser()
-    args, extra = parser.parse_known_args(argv)
-    # overrides may also follow the options (… RECIPE --resume key=value)
-    if extra and (not hasattr(args, "overrides") or any(e.startswith("-") for e in extra)):
-        parser.error(f"unrecognized arguments: {' '.join(extra)}")
-    if extra:
-        args.overrides += extra
-    if args.command == "train-language-prior":
-        from torchrl_goalmap.training.language_prior import build_prior
+def _cmd_train_language_prior(args, argv) -> int:
+    """goalmap train-language-prior: an instruction encoder's prior from demonstrations."""
+    from torchrl_goalmap.training.language_prior import build_prior
 
-        out = Path(args.out)
-        command = "goalmap " + " ".join(argv)
-        meta = build_prior(
-            args.demos, args.task, out, steps=args.steps, command=command, model=args.model
-        )
+    out = Path(args.out)
+    command = "goalmap " + " ".join(argv)
+    meta = build_prior(
+        args.demos, args.task, out, steps=args.steps, command=command, model=args.model
+    )
+    print(
+        f"language prior: {out} ({meta['sentences']} sentences, "
+        f"training axis accuracy {meta['train_axis_accuracy']:.3f})"
+    )
+    return 0
+
+
+def _cmd_keys(args, argv) -> int:
+    """goalmap keys: every recipe key, its default and what it means."""
+    from torchrl_goalmap.config import describe_keys
+
+    print("\n".join(describe_keys()))
+    return 0
+
+
+def _cmd_task(args, argv) -> int:
+    """goalmap task: what the library reads off a recipe's task, its derived defaults too."""
+    from torchrl_goalmap.config import load_recipe
+    from torchrl_goalmap.envs import describe_task
+    from torchrl_goalmap.workflows.defaults import task_defaults
+
+    recipe = load_recipe(args.recipe, args.overrides)
+    task = describe_task(recipe.env)
+    task.box  # noqa: B018 - a task the planner cannot search: one line, exit 2
+    if recipe.buffer.reward == "env" and task.has_compute_reward:
+        task.check_compute_reward()  # HER's reward: one value per goal of a batch
+    summary = {**task.summary(), "derived_defaults": task_defaults(recipe, task)}
+    print(json.dumps(summary, indent=2))
+    return 0
+
+
+def _cmd_evaluate_zoo(args, argv) -> int:
+    """goalmap evaluate-zoo: the zoo's policies on their tasks' true goals."""
+    from torchrl_goalmap.workflows.zoo import evaluate_zoo
+
+    results = evaluate_zoo(args.tasks, args.episodes)
+    out = Path(args.out) if args.out else Path("runs") / f"zoo-{time.strftime('%Y%m%d-%H%M%S')}"
+    out.mkdir(parents=True, exist_ok=True)
+    write_result(out / "summary.json", results)
+    for task, r in results.items():
         print(
-            f"language prior: {out} ({meta['sentences']} sentences, "
-            f"training axis accuracy {meta['train_axis_accuracy']:.3f})"
+            f"{task}: success {r['success_rate']:.3f} over {r['episodes']} episodes "
+            f"(recorded {r['recorded_success_rate']:.3f})"
         )
-        return 0
-    if args.command == "keys":
-        from torchrl_goalmap.config import describe_keys
+    print(f"summary: {out / 'summary.json'}")
+    return 0
 
-        print("\n".join(describe_keys()))
-        return 0
-    if args.command == "task":
-        from torchrl_goalmap.config import load_recipe
-        from torchrl_goalmap.envs import describe_task
-        from torchrl_goalmap.workflows.defaults import task_defaults
 
-        recipe = load_recipe(args.recipe, args.overrides)
-        task = describe_task(recipe.env)
-        task.box  # noqa: B018 - a task the planner cannot search: one line, exit 2
-        if recipe.buffer.reward == "env" and task.has_compute_reward:
-            task.check_compute_reward()  # HER's reward: one value per goal of a batch
-        summary = {**task.summary(), "derived_defaults": task_defaults(recipe, task)}
-        print(json.dumps(summary, indent=2))
-        return 0
-    if args.command == "evaluate-zoo":
-        from torchrl_goalmap.workflows.zoo import evaluate_zoo
+def _cmd_baseline(args, argv) -> int:
+    """goalmap baseline: an end-to-end baseline (DDPG on (c, o), or BC) trained and scored."""
+    from torchrl_goalmap.config import load_recipe
+    from torchrl_goalmap.workflows.baseline import run_baseline
+    from torchrl_goalmap.workflows.run import opened_run_dir
+    from torchrl_goalmap.workflows.train import load_instructions
 
-        results = evaluate_zoo(args.tasks, args.episodes)
-        out = Path(args.out) if args.out else Path("runs") / f"zoo-{time.strftime('%Y%m%d-%H%M%S')}"
-        out.mkdir(parents=True, exist_ok=True)
-        write_result(out / "summary.json", results)
-        for task, r in results.items():
-            print(
-                f"{task}: success {r['success_rate']:.3f} over {r['episodes']} episodes "
-                f"(recorded {r['recorded_success_rate']:.3f})"
-            )
-        print(f"summary: {out / 'summary.json'}")
-        return 0
-    if args.command == "baseline":
-        from torchrl_goalmap.config import load_recipe
-        from torchrl_goalmap.workflows.baseline import run_baseline
-        from torchrl_goalmap.workflows.run import opened_run_dir
-        from torchrl_goalmap.workflows.train import load_instructions
+    recipe = load_recipe(args.recipe, args.overrides)
+    load_instructions(recipe)  # the demonstrations are checked before any training
+    out = args.out or _default_out(args.recipe + "-baseline")
+    with opened_run_dir(recipe, out, resume=args.resume, trains=True) as run_dir:
+        s = run_baseline(recipe, run_dir, resume=args.resume)
+    oracle = s["oracle_success_rate"]
+    print(
+        f"{s['task']}: {s['baseline']} baseline success {s['success_rate']:.3f}"
+        + (f", expert {oracle:.3f}" if oracle is not None else "")
+        + f" over {s['episodes']} episodes ({s['env_steps']} env steps, "
+        f"{s['wall_time_s']:.0f} s)"
+    )
+    print(f"policy: {run_dir / s['policy']}")
+    print(f"summary: {run_dir / 'summary.json'}")
+    return 0
 
-        recipe = load_recipe(args.recipe, args.overrides)
-        load_instructions(recipe)  # the demonstrations are checked before any training
-        out = args.out or _default_out(args.recipe + "-baseline")
-        with opened_run_dir(recipe, out, resume=args.resume, trains=True) as run_dir:
-            s = run_baseline(recipe, run_dir, resume=args.resume)
-        oracle = s["oracle_success_rate"]
+
+def _cmd_adapt(args, argv) -> int:
+    """goalmap adapt: only the distance head retrained on new demonstrations."""
+    from torchrl_goalmap.config import load_recipe
+    from torchrl_goalmap.envs import check_task_id
+    from torchrl_goalmap.workflows.adapt import adapt
+
+    recipe = load_recipe(args.recipe, args.overrides)
+    check_task_id(recipe.env.task, recipe.env.gym_packages)
+    out = Path(args.out) if args.out else _default_out(args.recipe + "-adapt")
+    s = adapt(
+        recipe,
+        args.demos,
+        args.eval,
+        out,
+        args.policy,
+        args.episodes_per_instruction,
+        leave_out=not args.no_leave_one_out,
+    )
+    line = f"{s['task']}: head retrained on {s['demonstrations']} demonstrations in {s['adapt_wall_time_s']:.1f} s"
+    if "success_rate" in s:
+        r = s["rejected"]
+        line += (
+            f"; pipeline success {s['success_rate']:.3f}, oracle {s['oracle_success_rate']:.3f}, "
+            f"refused {r['out_of_domain']}/{r['out_of_domain_total']} out-of-domain and "
+            f"{r['valid']}/{r['valid_total']} valid instructions"
+        )
+    print(line)
+    loo = s.get("leave_one_out", {})
+    if loo.get("goal_error_m"):
+        e = loo["goal_error_m"]
         print(
-            f"{s['task']}: {s['baseline']} baseline success {s['success_rate']:.3f}"
-            + (f", expert {oracle:.3f}" if oracle is not None else "")
-            + f" over {s['episodes']} episodes ({s['env_steps']} env steps, "
-            f"{s['wall_time_s']:.0f} s)"
-        )
-        print(f"policy: {run_dir / s['policy']}")
-        print(f"summary: {run_dir / 'summary.json'}")
-        return 0
-    if args.command == "adapt":
-        from torchrl_goalmap.config import load_recipe
-        from torchrl_goalmap.envs import check_task_id
-        from torchrl_goalmap.workflows.adapt import adapt
-
-        recipe = load_recipe(args.recipe, args.overrides)
-        check_task_id(recipe.env.task, recipe.env.gym_packages)
-        out = Path(args.out) if args.out else _default_out(args.recipe + "-adapt")
-        s = adapt(
-            recipe,
-            args.demos,
-            args.eval,
-            out,
-            args.policy,
-            args.episodes_per_instruction,
-            leave_out=not args.no_leave_one_out,
-        )
-        line = f"{s['task']}: head retrained on {s['demonstrations']} demonstrations in {s['adapt_wall_time_s']:.1f} s"
-        if "success_rate" in s:
-            r = s["rejected"]
-            line += (
-                f"; pipeline success {s['success_rate']:.3f}, oracle {s['oracle_success_rate']:.3f}, "
-                f"refused {r['out_of_domain']}/{r['out_of_domain_total']} out-of-domain and "
-                f"{r['valid']}/{r['valid_total']} valid instructions"
-            )
-        print(line)
-        loo = s.get("leave_one_out", {})
-        if loo.get("goal_error_m"):
-            e = loo["goal_error_m"]
-            print(
-                f"leave-one-out: each demonstration planned by a head trained on the others is "
-                f"{e['median'] * 1000:.0f} mm from its goal at the median, {e['max'] * 1000:.0f} mm "
-                f"at worst; {loo['within_success_radius']:.0%} within the task's "
-                f"{loo['success_radius']:g} m success radius"
-                + (
-                    ""
-                    if e["median"] <= loo["success_radius"]
-                    else " — expect unseen instructions to miss"
-                )
-            )
-        elif loo:
-            print(f"leave-one-out: not estimated ({loo['why_not']})")
-        print(f"summary: {out / 'summary.json'}")
-        return 0
-    if args.command == "follow":
-        from torchrl_goalmap.config import load_recipe
-        from torchrl_goalmap.workflows.follow import follow, parse_instruction
-
-        if args.video:
-            check_video_path(args.video)
-            os.environ.setdefault("MUJOCO_GL", "egl")
-        recipe = load_recipe(args.recipe, args.overrides)
-        instruction = parse_instruction(args.instruction)
-        # with --json, stdout is the JSON object alone: whatever else prints (a library's
-        # notice) goes to stderr
-        with contextlib.redirect_stdout(sys.stderr if args.json else sys.stdout):
-            r = follow(
-                recipe,
-                instruction,
-                run_dir=args.run,
-                policy_source=args.policy,
-                distance_from=args.distance_from,
-                video=args.video,
-            )
-        if args.json:
-            print(json.dumps(r))
-            return 0
-        goal = ", ".join(f"{x:.3f}" for x in r["chosen_goal"])
-        task, dim = recipe.env.task, r["goal_dim"]
-        threshold = r["refusal_threshold"]
-        verdict = (
-            f"understood {r['understood']} (refused above {distance_text(threshold, task, dim)})"
-            if threshold is not None
-            else f"understood {r['understood']} (planner.refusal off)"
-        )
-        print(
-            f"instruction {r['instruction']!r}: goal ({goal}), predicted distance "
-            f"{distance_text(r['predicted_distance'], task, dim)}, {verdict}, "
+            f"leave-one-out: each demonstration planned by a head trained on the others is "
+            f"{e['median'] * 1000:.0f} mm from its goal at the median, {e['max'] * 1000:.0f} mm "
+            f"at worst; {loo['within_success_radius']:.0%} within the task's "
+            f"{loo['success_radius']:g} m success radius"
             + (
-                "reached it"
-                if r["success"]
-                else "did not get there"
-                if r["understood"]
-                else "the arm held its position"
+                ""
+                if e["median"] <= loo["success_radius"]
+                else " — expect unseen instructions to miss"
             )
-            + (f"; video: {r['video']}" if r.get("video") else "")
         )
-        return 0
-    if args.command == "zoo-add":
-        from torchrl_goalmap.config import load_recipe
-        from torchrl_goalmap.workflows.zoo import add_to_zoo
+    elif loo:
+        print(f"leave-one-out: not estimated ({loo['why_not']})")
+    print(f"summary: {out / 'summary.json'}")
+    return 0
 
-        run_dir = Path(args.run_dir)
-        recipe = load_recipe(run_dir / "recipe.yaml")
-        entry = add_to_zoo(
-            run_dir / "policy.pt",
-            recipe.env,
-            episodes=args.episodes,
-            command=args.train_command,
+
+def _cmd_follow(args, argv) -> int:
+    """goalmap follow: one episode for one instruction."""
+    from torchrl_goalmap.config import load_recipe
+    from torchrl_goalmap.workflows.follow import follow, parse_instruction
+
+    if args.video:
+        check_video_path(args.video)
+        os.environ.setdefault("MUJOCO_GL", "egl")
+    recipe = load_recipe(args.recipe, args.overrides)
+    instruction = parse_instruction(args.instruction)
+    # with --json, stdout is the JSON object alone: whatever else prints (a library's
+    # notice) goes to stderr
+    with contextlib.redirect_stdout(sys.stderr if args.json else sys.stdout):
+        r = follow(
+            recipe,
+            instruction,
+            run_dir=args.run,
+            policy_source=args.policy,
+            distance_from=args.distance_from,
+            video=args.video,
         )
-        print(json.dumps({recipe.env.task: entry}))
+    if args.json:
+        print(json.dumps(r))
         return 0
+    goal = ", ".join(f"{x:.3f}" for x in r["chosen_goal"])
+    task, dim = recipe.env.task, r["goal_dim"]
+    threshold = r["refusal_threshold"]
+    verdict = (
+        f"understood {r['understood']} (refused above {distance_text(threshold, task, dim)})"
+        if threshold is not None
+        else f"understood {r['understood']} (planner.refusal off)"
+    )
+    print(
+        f"instruction {r['instruction']!r}: goal ({goal}), predicted distance "
+        f"{distance_text(r['predicted_distance'], task, dim)}, {verdict}, "
+        + (
+            "reached it"
+            if r["success"]
+            else "did not get there"
+            if r["understood"]
+            else "the arm held its position"
+        )
+        + (f"; video: {r['video']}" if r.get("video") else "")
+    )
+    return 0
+
+
+def _cmd_zoo_add(args, argv) -> int:
+    """goalmap zoo-add: a run's policy scored and entered in the zoo."""
+    from torchrl_goalmap.config import load_recipe
+    from torchrl_goalmap.workflows.zoo import add_to_zoo
+
+    run_dir = Path(args.run_dir)
+    recipe = load_recipe(run_dir / "recipe.yaml")
+    entry = add_to_zoo(
+        run_dir / "policy.pt",
+        recipe.env,
+        episodes=args.episodes,
+        command=args.train_command,
+    )
+    print(json.dumps({recipe.env.task: entry}))
+    return 0
+
+
+def _cmd_run_stages(args, argv) -> int:
+    """train-policy, train-distance, evaluate and run: stages of one run directory."""
     from torchrl_goalmap.config import load_recipe
     from torchrl_goalmap.envs import check_task_id
     from torchrl_goalmap.run_files import SUMMARY_FILE
@@ -413,6 +431,34 @@ def _main(argv) -> int:
                 print(f"video: {video}")
             print(f"summary: {run_dir / SUMMARY_FILE}")
     return 0
+
+
+# each subcommand: a function of its parsed arguments (and the command line, for the records)
+HANDLERS = {
+    "train-language-prior": _cmd_train_language_prior,
+    "keys": _cmd_keys,
+    "task": _cmd_task,
+    "evaluate-zoo": _cmd_evaluate_zoo,
+    "baseline": _cmd_baseline,
+    "adapt": _cmd_adapt,
+    "follow": _cmd_follow,
+    "zoo-add": _cmd_zoo_add,
+    "train-policy": _cmd_run_stages,
+    "train-distance": _cmd_run_stages,
+    "evaluate": _cmd_run_stages,
+    "run": _cmd_run_stages,
+}
+
+
+def _main(argv) -> int:
+    parser = _parser()
+    args, extra = parser.parse_known_args(argv)
+    # overrides may also follow the options (… RECIPE --resume key=value)
+    if extra and (not hasattr(args, "overrides") or any(e.startswith("-") for e in extra)):
+        parser.error(f"unrecognized arguments: {' '.join(extra)}")
+    if extra:
+        args.overrides += extra
+    return HANDLERS[args.command](args, argv)
 
 
 def main(argv=None) -> int:
