@@ -37,7 +37,6 @@ from training_speed import run_tree
 _RUN = """
 import json, sys
 from torchrl_goalmap.config import load_recipe
-from torchrl_goalmap.workflows.defaults import resolved
 from torchrl_goalmap.workflows.train import load_instructions
 from torchrl_goalmap.workflows.train import train_policy
 if __name__ == "__main__":
@@ -110,6 +109,7 @@ def main(argv=None) -> int:
         return 2
     from torchrl_goalmap.config import load_recipe
     from torchrl_goalmap.record import cpu_model
+    from torchrl_goalmap.workflows.defaults import resolved
 
     overrides = ["policy.source=train", *args.overrides]
     result = {

@@ -146,3 +146,26 @@ def test_an_instruction_stops_on_its_own_tolerance():
     both, _ = planner.plan(torch.cat([corner, inner]))
     assert planner.last_iterations > stopped, "the inner instruction searched on"
     torch.testing.assert_close(both[0], alone[0], atol=1e-6, rtol=0)
+
+
+def test_the_kept_first_generation_plans_as_one_computed_afresh():
+    """The seeded first generation's r(g) is computed once and kept while the head's weights
+    are unchanged; a weight changed in place makes it computed again."""
+    from torchrl_goalmap.modules.distance_head import DistanceHead
+
+    torch.manual_seed(0)
+    head, emb = DistanceHead(5, LOW, HIGH, output="separable"), torch.randn(3, 5)
+    calls = []
+    features = head.module.goal_features
+    head.module.goal_features = lambda goals: calls.append(len(goals)) or features(goals)
+    planner = _planner(head, seed=7, first_population=512)
+    first = planner.plan(emb)
+    again = planner.plan(emb[:1])
+    assert calls == [512], "the second plan reuses the first generation's r(g)"
+    torch.testing.assert_close(again[0][0], first[0][0], atol=1e-6, rtol=0)
+    with torch.no_grad():
+        next(head.parameters()).add_(0.05)
+    changed = planner.plan(emb)
+    assert calls == [512, 512]
+    fresh = _planner(head, seed=7, first_population=512).plan(emb)
+    assert torch.equal(changed[0], fresh[0]) and torch.equal(changed[1], fresh[1])

@@ -126,13 +126,23 @@ class _DistanceNet(nn.Module):
 
         Only the separable head can share work across instructions: r(g) is computed once per
         goal and compared with every s(c), so a batch costs N + B MLP passes instead of N × B.
+        The returned function also takes ``features=`` (:meth:`goal_features` of the goals,
+        computed earlier) in place of the goals.
         """
         if self.output != "separable":
             return None
         target = self._demonstrated(embedding)  # (B, G)
-        return lambda goals: torch.cdist(
-            target.unsqueeze(0), self._reached_chunked(goals).unsqueeze(0)
-        )[0]
+
+        def cost(goals=None, *, features=None):
+            reached = self._reached_chunked(goals) if features is None else features
+            return torch.cdist(target.unsqueeze(0), reached.unsqueeze(0))[0]
+
+        return cost
+
+    def goal_features(self, goals: torch.Tensor) -> torch.Tensor:
+        """r(g) of goals ``(N, G)``: the separable head's part of Dist that depends on the goal
+        alone, which a planner may keep for goals it asks again (its seeded first generation)."""
+        return self._reached_chunked(goals)
 
     def _reached_chunked(self, goals: torch.Tensor) -> torch.Tensor:
         flat = goals.reshape(-1, goals.shape[-1])
@@ -290,6 +300,11 @@ class DistanceHead(TensorDictModule):
     def shared_cost_fn(self, embedding: torch.Tensor):
         """``goals (N, G) → Dist (B, N)`` with goals shared by all instructions, or ``None``."""
         return self.module.shared_cost_fn(embedding)
+
+    @property
+    def goal_features(self):
+        """The separable head's r(g) (:meth:`DistanceHead.goal_features`), or ``None``."""
+        return self.module.goal_features if self.module.output == "separable" else None
 
 
 def save_distance_head(head: DistanceHead, path, *, task: str) -> None:

@@ -85,6 +85,7 @@ class CEMGoalPlanner(TensorDictModuleBase):
         self.in_keys, self.out_keys, self.init_key = list(in_keys), list(out_keys), init_key
         self.known_key = known_key
         self._plan: tuple[torch.Tensor, torch.Tensor] | None = None
+        self._first_cache: tuple | None = None
         self.last_iterations = 0
 
     @torch.inference_mode()
@@ -109,8 +110,9 @@ class CEMGoalPlanner(TensorDictModuleBase):
         first = self.first_population if shared is not None else n
         uniform = torch.rand(first, low.numel(), device=low.device, generator=draws)
         goals = low + (high - low) * uniform
-        if shared is not None:
-            dist = shared(goals)  # (B, N0): r(g) once per goal, compared with every s(c)
+        if shared is not None:  # (B, N0): r(g) once per goal, compared with every s(c)
+            features = self._first_features(goals)
+            dist = shared(goals) if features is None else shared(features=features)
         else:
             goals = goals.expand(b, -1, -1)
         searching = torch.ones(b, dtype=torch.bool, device=low.device)
@@ -140,6 +142,24 @@ class CEMGoalPlanner(TensorDictModuleBase):
             goals = torch.where(searching[:, None, None], goals, elite[:, :1])
             goals[:, 0] = elite[:, 0]
         return elite[:, 0].clone(), elite_dist[:, :1].clone()
+
+    def _first_features(self, goals: torch.Tensor) -> torch.Tensor | None:
+        """The head's r(g) of the shared first generation, kept between plans: with a seed that
+        generation is the same every plan, so while the head's weights are unchanged (checked by
+        their in-place version counters) its r(g) is too. ``None`` where the head has no
+        ``goal_features`` or the plan is unseeded."""
+        features_fn = getattr(self.distance_head, "goal_features", None)
+        if features_fn is None or self.seed is None:
+            return None
+        tensors = [*self.distance_head.parameters(), *self.distance_head.buffers()]
+        try:
+            version = tuple((t.data_ptr(), t._version) for t in tensors)
+        except RuntimeError:  # an inference tensor keeps no version: nothing to key a cache on
+            return features_fn(goals)
+        cached = self._first_cache
+        if cached is None or cached[0] != version or not torch.equal(cached[1], goals):
+            self._first_cache = cached = (version, goals, features_fn(goals))
+        return cached[2]
 
     def _generator(self) -> torch.Generator | None:
         """A generator seeded with ``seed`` afresh for every plan; ``None`` (torch's global
