@@ -15,7 +15,11 @@ from torchrl_goalmap.modules.distance_head import (
     save_distance_head,
 )
 from torchrl_goalmap.modules.planner import CEMGoalPlanner
-from torchrl_goalmap.training.distance import build_tuples, train_distance_head
+from torchrl_goalmap.training.distance import (
+    build_tuples,
+    train_distance_head,
+    train_distance_heads,
+)
 
 LOW, HIGH = torch.tensor([1.1918, 0.5991, 0.3847]), torch.tensor([1.4918, 0.8991, 0.6847])
 
@@ -35,6 +39,33 @@ def test_tuples_follow_eq1():
         tuples["target_distance"],
         (tuples[keys.GOAL] - tuples[keys.TARGET_GOAL]).norm(dim=-1, keepdim=True),
     )
+
+
+def _biased_tuples(iset, bias, n=1000):
+    asked = LOW + (HIGH - LOW) * torch.rand(n, 3)
+    pairs = TensorDict({"asked_goal": asked, "reached_goal": asked - torch.tensor(bias)}, [n])
+    return build_tuples(iset, pairs, iset.make_encoder())
+
+
+@pytest.mark.slow
+def test_heads_trained_together_each_fit_their_own_set_as_one_fit_alone():
+    """Two sets whose policies miss in opposite directions, trained as one stacked update: each
+    head learns its own set's bias, and fits it as well as a head trained alone."""
+    torch.manual_seed(0)
+    iset = load_demonstrations("fetch_reach_places.jsonl")
+    biases = ([0.02, 0.0, 0.0], [-0.02, 0.0, 0.0])
+    sets = [_biased_tuples(iset, b) for b in biases]
+    cfg = DistanceConfig(steps=1000)
+    together = train_distance_heads(sets, LOW, HIGH, cfg)
+    alone = train_distance_head(sets[1], LOW, HIGH, cfg, progress=False)
+    emb = iset.make_encoder()(TensorDict({keys.INSTRUCTION: iset.codes}, [len(iset)]))
+    for result, bias in zip(together, biases, strict=True):
+        assert result.final_loss < max(2 * alone.final_loss, 1e-4)
+        goal, _ = CEMGoalPlanner(result.head, LOW, HIGH, iterations=15).plan(
+            emb[keys.INSTRUCTION_EMBEDDING]
+        )
+        err = (goal - (iset.goals + torch.tensor(bias))).norm(dim=-1)
+        assert err.mean() < 0.02, err
 
 
 @pytest.mark.slow

@@ -14,6 +14,7 @@ policy's offsets that a fit predicts on pairs it did not see).
 
 from __future__ import annotations
 
+import copy
 import time
 from dataclasses import dataclass
 
@@ -109,17 +110,9 @@ def split_pairs(tuples: TensorDict, fraction: float) -> tuple[TensorDict, Tensor
     return tuples[~out[pair_of]], held_out
 
 
-def train_distance_head(
-    tuples: TensorDict,
-    goal_low: torch.Tensor,
-    goal_high: torch.Tensor,
-    cfg: DistanceConfig,
-    *,
-    progress: bool = True,
-    logger=None,
-    device: torch.device | str = "cpu",
-) -> DistanceResult:
-    start = time.perf_counter()
+def _new_head(tuples: TensorDict, goal_low, goal_high, cfg: DistanceConfig):
+    """A fresh head for ``tuples``, its calibration pairs held out: ``(head, training tuples,
+    held-out pairs or None, where the gain of r's correction comes from)``."""
     held_out = None
     if cfg.output != "separable":
         gain_from = f"distance.output={cfg.output!r} has no r(g) to correct the asked goal"
@@ -145,21 +138,58 @@ def train_distance_head(
     )
     demos = torch.cat([embeddings, tuples[keys.TARGET_GOAL]], -1).unique(dim=0)
     head.fit_demonstrations(demos[:, : embeddings.shape[-1]], demos[:, embeddings.shape[-1] :])
-    head = head.to(device)
-    tuples = tuples.to(device)
-    residual = {id(p) for p in head.residual_parameters()}
+    return head, tuples, held_out, gain_from
+
+
+def _adamw(named_params: list, residual_names: set, cfg: DistanceConfig) -> torch.optim.AdamW:
+    """AdamW with decoupled weight decay on the residual corrections alone."""
     groups = [
-        {"params": [p for p in head.parameters() if id(p) not in residual], "weight_decay": 0.0},
+        {"params": [p for k, p in named_params if k not in residual_names], "weight_decay": 0.0},
         {
-            "params": [p for p in head.parameters() if id(p) in residual],
+            "params": [p for k, p in named_params if k in residual_names],
             "weight_decay": cfg.residual_weight_decay,
         },
     ]
-    optim = torch.optim.AdamW(
+    return torch.optim.AdamW(
         [g for g in groups if g["params"]],
         lr=cfg.lr,
-        **adam_implementation([p for g in groups for p in g["params"]]),
+        **adam_implementation([p for _, p in named_params]),
     )
+
+
+def _residual_names(head: DistanceHead) -> set[str]:
+    residual = {id(p) for p in head.residual_parameters()}
+    return {k for k, p in head.module.named_parameters() if id(p) in residual}
+
+
+def _finished(head, tuples, held_out, cfg, gain_from, start, device) -> DistanceResult:
+    """The trained head calibrated on its held-out pairs, with its final loss."""
+    gain = head.module.reached_gain.item() if cfg.output == "separable" else None
+    if held_out is not None:
+        held_out = held_out.to(device)
+        gain = head.calibrate_reached(held_out["asked_goal"], held_out["reached_goal"])
+    with torch.no_grad():
+        final = distance_loss(head, tuples).item()
+    return DistanceResult(
+        head, final, time.perf_counter() - start, tuples.shape[0], gain, gain_from
+    )
+
+
+def train_distance_head(
+    tuples: TensorDict,
+    goal_low: torch.Tensor,
+    goal_high: torch.Tensor,
+    cfg: DistanceConfig,
+    *,
+    progress: bool = True,
+    logger=None,
+    device: torch.device | str = "cpu",
+) -> DistanceResult:
+    start = time.perf_counter()
+    head, tuples, held_out, gain_from = _new_head(tuples, goal_low, goal_high, cfg)
+    head = head.to(device)
+    tuples = tuples.to(device)
+    optim = _adamw(list(head.module.named_parameters()), _residual_names(head), cfg)
     anchored = cfg.output == "separable" and cfg.anchor_weight > 0
     n = tuples.shape[0]
     for step in tqdm(range(cfg.steps), desc="distance head", disable=None if progress else True):
@@ -173,10 +203,175 @@ def train_distance_head(
         optim.step()
         if logger is not None and step % 100 == 0:
             logger.log_scalar("loss/distance", loss.item(), step=step)
-    gain = head.module.reached_gain.item() if cfg.output == "separable" else None
-    if held_out is not None:
-        held_out = held_out.to(device)
-        gain = head.calibrate_reached(held_out["asked_goal"], held_out["reached_goal"])
+    return _finished(head, tuples, held_out, cfg, gain_from, start, device)
+
+
+# the columns a training step reads, in the order _FoldLoss takes them
+_STEP_KEYS = (
+    keys.INSTRUCTION_EMBEDDING,
+    keys.GOAL,
+    "target_distance",
+    "reached_goal",
+    keys.TARGET_GOAL,
+)
+
+
+def _padded(column: torch.Tensor, length: int) -> torch.Tensor:
+    pad = column.new_zeros((length - column.shape[0], *column.shape[1:]))
+    return torch.cat([column, pad])
+
+
+class _FoldLoss(torch.nn.Module):
+    """One head's training loss on plain tensors, for ``torch.func.functional_call`` over
+    stacked weights (the loss reads the separable head's halves, not only its forward)."""
+
+    def __init__(self, net: torch.nn.Module, anchor_weight: float):
+        super().__init__()
+        self.net, self.anchor_weight = net, anchor_weight
+
+    def forward(self, embedding, goal, target_distance, reached_goal, target_goal):
+        net = self.net
+        if net.output != "separable" or self.anchor_weight <= 0:
+            return (net(embedding, goal) - target_distance).pow(2).mean()
+        reached, demonstrated = net._reached(goal), net._demonstrated(embedding)
+        pred = torch.linalg.vector_norm(reached - demonstrated, dim=-1, keepdim=True)
+        anchors = (reached - reached_goal).pow(2).sum(-1) + (demonstrated - target_goal).pow(2).sum(
+            -1
+        )
+        return (pred - target_distance).pow(2).mean() + self.anchor_weight * anchors.mean()
+
+
+def train_distance_heads(
+    tuple_sets: list[TensorDict],
+    goal_low: torch.Tensor,
+    goal_high: torch.Tensor,
+    cfg: DistanceConfig,
+    *,
+    device: torch.device | str = "cpu",
+) -> list[DistanceResult]:
+    """One head per tuple set, trained together: each has its own initial weights, scaling,
+    held-out calibration pairs and batches, as :func:`train_distance_head` gives it, and all
+    take their ``cfg.steps`` AdamW steps as one update of their stacked weights
+    (``torch.func``: ``stack_module_state``, ``functional_call`` under ``vmap``), which costs
+    far less than one fit after another where one fit's step is mostly overhead. A step's batch
+    is the same size in every set (the smallest set's size where a set holds fewer tuples than
+    ``cfg.batch_size``). Every set's embeddings must have one width."""
+    start = time.perf_counter()
+    if len(tuple_sets) == 1:
+        return [train_distance_head(tuple_sets[0], goal_low, goal_high, cfg, progress=False)]
+    heads, train_sets, held, gain_froms = zip(
+        *(_new_head(t, goal_low, goal_high, cfg) for t in tuple_sets), strict=True
+    )
+    nets = [h.module.to(device) for h in heads]
+    params, buffers = torch.func.stack_module_state(nets)
+    loss_module = _FoldLoss(copy.deepcopy(nets[0]).to("meta"), cfg.anchor_weight)
+    named = [(k, params[k]) for k in params]
+    optim = _adamw(named, _residual_names(heads[0]), cfg)
+    sizes = torch.tensor([t.shape[0] for t in train_sets], device=device)
+    width = int(sizes.max())
+    # each set's columns padded to the largest set's length; a set draws only its own rows
+    columns = [
+        torch.stack([_padded(t[k], width) for t in train_sets]).to(device) for k in _STEP_KEYS
+    ]
+    batch = min(cfg.batch_size, int(sizes.min()))
+    folds = torch.arange(len(nets), device=device)[:, None]
+
+    def fold_loss(p, b, *cols):
+        state = {**{f"net.{k}": v for k, v in p.items()}, **{f"net.{k}": v for k, v in b.items()}}
+        return torch.func.functional_call(loss_module, state, cols)
+
+    losses = torch.func.vmap(fold_loss)
+    for _ in range(cfg.steps):
+        rows = (torch.rand(len(nets), batch, device=device) * sizes[:, None]).long()
+        loss = losses(params, buffers, *(c[folds, rows] for c in columns)).sum()
+        optim.zero_grad(set_to_none=True)
+        loss.backward()
+        optim.step()
+    results = []
     with torch.no_grad():
-        final = distance_loss(head, tuples).item()
-    return DistanceResult(head, final, time.perf_counter() - start, n, gain, gain_from)
+        for i, head in enumerate(heads):
+            for k, p in head.module.named_parameters():
+                p.copy_(params[k][i])
+    for head, t, h, why in zip(heads, train_sets, held, gain_froms, strict=True):
+        results.append(_finished(head, t.to(device), h, cfg, why, start, device))
+    return results
+
+
+class _InstructionHalf(torch.nn.Module):
+    """A separable head's s(c) alone, for ``functional_call`` over stacked weights."""
+
+    def __init__(self, net: torch.nn.Module):
+        super().__init__()
+        self.net = net
+
+    def forward(self, embedding):
+        return self.net._demonstrated(embedding)
+
+
+def retrain_instruction_halves(
+    head: DistanceHead,
+    tuple_sets: list[TensorDict],
+    cfg: DistanceConfig,
+    *,
+    device: torch.device | str = "cpu",
+) -> list[DistanceHead]:
+    """For each tuple set, a copy of the separable ``head`` whose instruction half s(c) is
+    trained afresh on that set (its own scaling, ridge start and ``cfg.steps`` AdamW steps of
+    the anchored Eq. 2 loss) while its goal half r(g), the policy's offsets, stays ``head``'s.
+
+    This is the leave-one-out's fit: what an unseen instruction tests is how s(c) carries over
+    from the others, and r(g) is learned from the (g, g′) pairs that every set shares. With r
+    fixed, r(g) is computed once for every pair and s(c) once per distinct demonstration a
+    step, so all sets train together (``torch.func.vmap``) for less than one full fit costs.
+    Every set must hold the same number of demonstrations, crossed with the same pairs.
+    """
+    if head.module.output != "separable":
+        raise ValueError("only a separable head has an instruction half to retrain")
+    heads, demos = [], []
+    for tuples in tuple_sets:
+        fresh, *_ = _new_head(tuples, head.module.goal_low, head.module.goal_high, cfg)
+        # the goal half, and its calibrated gain, are the head's own
+        fresh.module.reached.load_state_dict(head.module.reached.state_dict())
+        fresh.module.reached_gain.copy_(head.module.reached_gain)
+        heads.append(fresh.to(device))
+        e = tuples[keys.INSTRUCTION_EMBEDDING]
+        demos.append(torch.cat([e, tuples[keys.TARGET_GOAL]], -1).unique(dim=0))
+    width = tuple_sets[0][keys.INSTRUCTION_EMBEDDING].shape[-1]
+    demos = torch.stack(demos).to(device)  # (K, m, E + G), sorted alike in every set
+    embeddings, targets = demos[..., :width], demos[..., width:]
+    pairs = torch.cat([tuple_sets[0][keys.GOAL], tuple_sets[0]["reached_goal"]], -1).unique(dim=0)
+    asked, reached_goal = pairs[:, : targets.shape[-1]], pairs[:, targets.shape[-1] :]
+    with torch.no_grad():
+        reached = head.module.to(device)._reached(asked.to(device))  # r(g), once per pair
+    reached_goal = reached_goal.to(device)
+
+    params, buffers = torch.func.stack_module_state([h.module for h in heads])
+    trained = [k for k in params if k.startswith("demonstrated")]
+    half = _InstructionHalf(copy.deepcopy(heads[0].module).to("meta"))
+    optim = _adamw([(k, params[k]) for k in trained], _residual_names(heads[0]), cfg)
+    frozen = {k: v.detach() for k, v in params.items() if k not in trained}
+
+    def demonstrated(p, b, e):
+        state = {f"net.{k}": v for k, v in {**p, **b}.items()}
+        return torch.func.functional_call(half, state, (e,))
+
+    s_of = torch.func.vmap(demonstrated)
+    k_sets, m = embeddings.shape[:2]
+    batch = min(cfg.batch_size, m * pairs.shape[0])
+    sets = torch.arange(k_sets, device=device)[:, None]
+    for _ in range(cfg.steps):
+        j = torch.randint(m, (k_sets, batch), device=device)  # a demonstration of each set
+        p = torch.randint(pairs.shape[0], (k_sets, batch), device=device)  # a (g, g′) pair
+        s = s_of({**frozen, **{k: params[k] for k in trained}}, buffers, embeddings)[sets, j]
+        g_star = targets[sets, j]
+        d = torch.linalg.vector_norm(reached_goal[p] - g_star, dim=-1)
+        pred = torch.linalg.vector_norm(reached[p] - s, dim=-1)
+        loss = (pred - d).pow(2).mean(-1) + cfg.anchor_weight * (s - g_star).pow(2).sum(-1).mean(-1)
+        optim.zero_grad(set_to_none=True)
+        loss.sum().backward()
+        optim.step()
+    with torch.no_grad():
+        for i, h in enumerate(heads):
+            for k in trained:
+                h.module.get_parameter(k).copy_(params[k][i])
+    return heads

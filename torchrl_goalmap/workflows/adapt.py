@@ -27,6 +27,7 @@ from torchrl_goalmap.workflows.common import (
     calibrated_threshold,
     evaluate_lines,
     fit_distance_head,
+    fit_distance_heads,
     plan_instructions,
     policy_files,
     recipe_planner,
@@ -78,7 +79,9 @@ def adapt(
         "policy": str(policy_file),
     }
     if leave_out:
-        summary["leave_one_out"] = leave_one_out(recipe, train_set, pairs_file, radius)
+        start = time.perf_counter()
+        loo = leave_one_out(recipe, train_set, pairs_file, radius, head=head)
+        summary["leave_one_out"] = {**loo, "wall_time_s": time.perf_counter() - start}
     if eval_path is not None:
         summary.update(
             evaluate_lines(
@@ -98,13 +101,21 @@ def adapt(
 
 
 def leave_one_out(
-    recipe: Recipe, train_set: InstructionSet, pairs_file, success_radius: float | None = None
+    recipe: Recipe,
+    train_set: InstructionSet,
+    pairs_file,
+    success_radius: float | None = None,
+    head=None,
 ) -> dict:
     """What to expect of instructions the set does not hold: for each demonstration, a head
     trained on the others plans it, and the planned goal's distance from its demonstrated g* is
     that demonstration's error, counted within ``success_radius`` (default: the task's own,
     ``env.success_radius``). A set whose map from instruction to goal the head can learn from
     the others predicts small errors; one whose demonstrations contradict each other, large ones.
+
+    With the set's own separable ``head`` (trained on the same pairs), each fold keeps its goal
+    half r(g), learned from the policy's pairs that every fold shares, and retrains only the
+    instruction half s(c), all folds at once; without it, each fold trains a whole head.
 
     Symbolic sets are not estimated: a symbol the head never saw carries no meaning to plan
     from (those sets are for the symbols they demonstrate).
@@ -115,15 +126,20 @@ def leave_one_out(
         return {"goal_error_m": None, "why_not": why}
     if success_radius is None:
         success_radius = describe_task(recipe.env).radius
-    errors = []
+    others = []
     for i in range(n):
         keep = [j for j in range(n) if j != i]
-        others = train_set.subset(
-            [train_set.instructions[j] for j in keep], train_set.goals[keep].tolist()
+        others.append(
+            train_set.subset(
+                [train_set.instructions[j] for j in keep], train_set.goals[keep].tolist()
+            )
         )
-        head = fit_distance_head(recipe, others, pairs_file).head
+    errors = []
+    for i, (subset, fold_head) in enumerate(
+        zip(others, fit_distance_heads(recipe, others, pairs_file, head), strict=True)
+    ):
         (row,) = plan_instructions(
-            others, recipe_planner(recipe, head, None), [train_set.instructions[i]]
+            subset, recipe_planner(recipe, fold_head, None), [train_set.instructions[i]]
         )
         errors.append(
             float(torch.tensor(row["chosen_goal"]).sub(train_set.goals[i]).norm())

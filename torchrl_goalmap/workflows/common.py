@@ -28,7 +28,13 @@ from torchrl_goalmap.modules.pipeline import instruction_pipeline, oracle_pipeli
 from torchrl_goalmap.modules.planner import CEMGoalPlanner, make_planner, refusal_threshold
 from torchrl_goalmap.run_files import GOAL_PAIRS_FILE, POLICY_FILE
 from torchrl_goalmap.seeding import Seeds
-from torchrl_goalmap.training.distance import DistanceResult, build_tuples, train_distance_head
+from torchrl_goalmap.training.distance import (
+    DistanceResult,
+    build_tuples,
+    retrain_instruction_halves,
+    train_distance_head,
+    train_distance_heads,
+)
 from torchrl_goalmap.workflows.defaults import with_task_defaults
 
 
@@ -48,10 +54,9 @@ def fit_distance_head(
     progress: bool = False,
 ) -> DistanceResult:
     """Stage 1 from the demonstrations and the policy's stored (g, g′) pairs."""
-    tuples = build_tuples(instructions, load_goal_pairs(pairs_file), instructions.make_encoder())
     low, high = goal_box(recipe.env)
     return train_distance_head(
-        tuples,
+        distance_tuples(instructions, load_goal_pairs(pairs_file)),
         low,
         high,
         recipe.distance,
@@ -59,6 +64,39 @@ def fit_distance_head(
         progress=progress,
         device=resolve_device(recipe.device),
     )
+
+
+def distance_tuples(instructions: InstructionSet, pairs) -> TensorDict:
+    """Stage 1's training tuples: every (g, g′) pair crossed with every demonstration, the
+    instructions encoded by the set's own encoder."""
+    return build_tuples(instructions, pairs, instructions.make_encoder())
+
+
+def fit_distance_heads(
+    recipe: Recipe,
+    instruction_sets: list[InstructionSet],
+    pairs_file: Path,
+    head: DistanceHead | None = None,
+) -> list[DistanceHead]:
+    """One head per instruction set on the same (g, g′) pairs. With a separable ``head``
+    trained on the same pairs: copies of it, each with its instruction half retrained on its
+    set (:func:`~torchrl_goalmap.training.distance.retrain_instruction_halves`); else whole
+    heads trained together (:func:`~torchrl_goalmap.training.distance.train_distance_heads`),
+    or one after another where the sets' embeddings differ in width or number."""
+    pairs = load_goal_pairs(pairs_file)
+    sets = [distance_tuples(s, pairs) for s in instruction_sets]
+    low, high = goal_box(recipe.env)
+    device = resolve_device(recipe.device)
+    alike = len({t[keys.INSTRUCTION_EMBEDDING].shape[-1] for t in sets}) == 1
+    if alike and head is not None and head.module.output == "separable":
+        if len({len(s) for s in instruction_sets}) == 1:
+            return retrain_instruction_halves(head, sets, recipe.distance, device=device)
+    if not alike:
+        return [
+            train_distance_head(t, low, high, recipe.distance, progress=False, device=device).head
+            for t in sets
+        ]
+    return [r.head for r in train_distance_heads(sets, low, high, recipe.distance, device=device)]
 
 
 def demonstration_embeddings(instructions: InstructionSet) -> torch.Tensor:
