@@ -17,6 +17,7 @@ from torchrl_goalmap.modules.distance_head import (
 from torchrl_goalmap.modules.planner import CEMGoalPlanner
 from torchrl_goalmap.training.distance import (
     build_tuples,
+    retrain_instruction_halves,
     train_distance_head,
     train_distance_heads,
 )
@@ -66,6 +67,32 @@ def test_heads_trained_together_each_fit_their_own_set_as_one_fit_alone():
         )
         err = (goal - (iset.goals + torch.tensor(bias))).norm(dim=-1)
         assert err.mean() < 0.02, err
+
+
+@pytest.mark.slow
+def test_a_retrained_instruction_half_keeps_the_goal_half_and_learns_its_own_set():
+    """Each fold keeps the head's r(g) to the bit and fits s(c) to its own demonstrations: a
+    set whose goals are moved 3 cm plans 3 cm away, the unmoved one where the head does."""
+    torch.manual_seed(0)
+    iset = load_demonstrations("fetch_reach_places.jsonl")
+    shift = torch.tensor([0.0, 0.03, 0.0])
+    moved = iset.subset(list(iset.instructions), (iset.goals + shift).tolist())
+    cfg = DistanceConfig(steps=1000)
+    head = train_distance_head(_biased_tuples(iset, [0.02, 0, 0]), LOW, HIGH, cfg).head
+    sets = [_biased_tuples(s, [0.02, 0, 0]) for s in (iset, moved)]
+    same, shifted = retrain_instruction_halves(head, sets, cfg)
+    for fold in (same, shifted):
+        for a, b in zip(
+            fold.module.reached.parameters(), head.module.reached.parameters(), strict=True
+        ):
+            assert torch.equal(a, b)
+    emb = iset.make_encoder()(TensorDict({keys.INSTRUCTION: iset.codes}, [len(iset)]))
+    plans = [
+        CEMGoalPlanner(h, LOW, HIGH, iterations=15).plan(emb[keys.INSTRUCTION_EMBEDDING])[0]
+        for h in (head, same, shifted)
+    ]
+    assert (plans[1] - plans[0]).norm(dim=-1).max() < 0.01
+    assert ((plans[2] - plans[0]) - shift).norm(dim=-1).max() < 0.01
 
 
 @pytest.mark.slow
