@@ -297,15 +297,28 @@ def train_distance_heads(
     return results
 
 
-class _InstructionHalf(torch.nn.Module):
-    """A separable head's s(c) alone, for ``functional_call`` over stacked weights."""
+def _stacked_layers(mlp: torch.nn.Module) -> list:
+    """``mlp``'s layers in order, ``("linear", name)`` or ``("relu", name)``, for
+    :func:`_run_stacked` (whose weights are every set's copy of that layer's, stacked)."""
+    layers = []
+    for name, module in mlp.named_children():
+        if isinstance(module, torch.nn.Linear):
+            layers.append(("linear", name))
+        elif isinstance(module, torch.nn.ReLU):
+            layers.append(("relu", name))
+        else:
+            raise TypeError(f"an instruction half of {type(module).__name__} layers")
+    return layers
 
-    def __init__(self, net: torch.nn.Module):
-        super().__init__()
-        self.net = net
 
-    def forward(self, embedding):
-        return self.net._demonstrated(embedding)
+def _run_stacked(x: torch.Tensor, layers: list, weights: dict, prefix: str) -> torch.Tensor:
+    for kind, name in layers:
+        if kind == "relu":
+            x = torch.relu(x)
+        else:
+            w, b = weights[f"{prefix}.{name}.weight"], weights[f"{prefix}.{name}.bias"]
+            x = torch.baddbmm(b.unsqueeze(1), x, w.transpose(1, 2))
+    return x
 
 
 def retrain_instruction_halves(
@@ -322,48 +335,61 @@ def retrain_instruction_halves(
     This is the leave-one-out's fit: what an unseen instruction tests is how s(c) carries over
     from the others, and r(g) is learned from the (g, g′) pairs that every set shares. With r
     fixed, r(g) is computed once for every pair and s(c) once per distinct demonstration a
-    step, so all sets train together (``torch.func.vmap``) for less than one full fit costs.
-    Every set must hold the same number of demonstrations, crossed with the same pairs.
+    step, every set's s(c) as one batched matrix product over stacked weights, so all sets
+    train together for less than one full fit costs. Every set must hold the same number of
+    demonstrations, crossed with the same pairs.
     """
-    if head.module.output != "separable":
+    net = head.module
+    if net.output != "separable":
         raise ValueError("only a separable head has an instruction half to retrain")
     heads, demos = [], []
     for tuples in tuple_sets:
-        fresh, *_ = _new_head(tuples, head.module.goal_low, head.module.goal_high, cfg)
+        fresh, *_ = _new_head(tuples, net.goal_low, net.goal_high, cfg)
         # the goal half, and its calibrated gain, are the head's own
-        fresh.module.reached.load_state_dict(head.module.reached.state_dict())
-        fresh.module.reached_gain.copy_(head.module.reached_gain)
+        fresh.module.reached.load_state_dict(net.reached.state_dict())
+        fresh.module.reached_gain.copy_(net.reached_gain)
         heads.append(fresh.to(device))
         e = tuples[keys.INSTRUCTION_EMBEDDING]
         demos.append(torch.cat([e, tuples[keys.TARGET_GOAL]], -1).unique(dim=0))
     width = tuple_sets[0][keys.INSTRUCTION_EMBEDDING].shape[-1]
-    demos = torch.stack(demos).to(device)  # (K, m, E + G), sorted alike in every set
-    embeddings, targets = demos[..., :width], demos[..., width:]
+    demos = torch.stack(demos).to(device)  # (K, m, E + G)
+    targets = demos[..., width:]
+    nets = [h.module for h in heads]
+    # each set's embeddings as its own head scales them
+    scaled = torch.stack(
+        [
+            (d[:, :width] - n.embedding_center) / n.embedding_scale
+            for d, n in zip(demos, nets, strict=True)
+        ]
+    )
     pairs = torch.cat([tuple_sets[0][keys.GOAL], tuple_sets[0]["reached_goal"]], -1).unique(dim=0)
-    asked, reached_goal = pairs[:, : targets.shape[-1]], pairs[:, targets.shape[-1] :]
+    goal_dim = targets.shape[-1]
     with torch.no_grad():
-        reached = head.module.to(device)._reached(asked.to(device))  # r(g), once per pair
-    reached_goal = reached_goal.to(device)
+        reached = net.to(device)._reached(pairs[:, :goal_dim].to(device))  # r(g), once per pair
+    reached_goal = pairs[:, goal_dim:].to(device)
 
-    params, buffers = torch.func.stack_module_state([h.module for h in heads])
-    trained = [k for k in params if k.startswith("demonstrated")]
-    half = _InstructionHalf(copy.deepcopy(heads[0].module).to("meta"))
-    optim = _adamw([(k, params[k]) for k in trained], _residual_names(heads[0]), cfg)
-    frozen = {k: v.detach() for k, v in params.items() if k not in trained}
+    trained = [k for k, _ in nets[0].named_parameters() if k.startswith("demonstrated")]
+    weights = {
+        k: torch.stack([n.get_parameter(k).detach() for n in nets]).requires_grad_()
+        for k in trained
+    }
+    optim = _adamw(list(weights.items()), _residual_names(heads[0]), cfg)
+    layers = _stacked_layers(nets[0].demonstrated)
+    linear = net.instruction_path == "linear+mlp"
+    center, half = net.goal_center.to(device), net.goal_half_width.to(device)
 
-    def demonstrated(p, b, e):
-        state = {f"net.{k}": v for k, v in {**p, **b}.items()}
-        return torch.func.functional_call(half, state, (e,))
-
-    s_of = torch.func.vmap(demonstrated)
-    k_sets, m = embeddings.shape[:2]
+    k_sets, m = scaled.shape[:2]
     batch = min(cfg.batch_size, m * pairs.shape[0])
     sets = torch.arange(k_sets, device=device)[:, None]
     for _ in range(cfg.steps):
+        out = _run_stacked(scaled, layers, weights, "demonstrated")
+        if linear:
+            w, b = weights["demonstrated_linear.weight"], weights["demonstrated_linear.bias"]
+            out = out + torch.baddbmm(b.unsqueeze(1), scaled, w.transpose(1, 2))
+        s_all = center + half * out  # (K, m, G): s(c) of each set's demonstrations
         j = torch.randint(m, (k_sets, batch), device=device)  # a demonstration of each set
         p = torch.randint(pairs.shape[0], (k_sets, batch), device=device)  # a (g, g′) pair
-        s = s_of({**frozen, **{k: params[k] for k in trained}}, buffers, embeddings)[sets, j]
-        g_star = targets[sets, j]
+        s, g_star = s_all[sets, j], targets[sets, j]
         d = torch.linalg.vector_norm(reached_goal[p] - g_star, dim=-1)
         pred = torch.linalg.vector_norm(reached[p] - s, dim=-1)
         loss = (pred - d).pow(2).mean(-1) + cfg.anchor_weight * (s - g_star).pow(2).sum(-1).mean(-1)
@@ -371,7 +397,7 @@ def retrain_instruction_halves(
         loss.sum().backward()
         optim.step()
     with torch.no_grad():
-        for i, h in enumerate(heads):
+        for i, n in enumerate(nets):
             for k in trained:
-                h.module.get_parameter(k).copy_(params[k][i])
+                n.get_parameter(k).copy_(weights[k][i])
     return heads
