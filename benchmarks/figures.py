@@ -83,6 +83,7 @@ DRAW = {
     "zoo_pipeline": _by_result("zoo_pipeline"),
     "concurrent_runs": _by_result("concurrent_runs"),
     "stage2_screen": _by_result("stage2_screen"),
+    "adapt_speed": _by_result("adapt_speed"),
 }
 
 

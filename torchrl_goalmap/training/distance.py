@@ -68,13 +68,21 @@ def anchored_loss(head: DistanceHead, batch: TensorDict, anchor_weight: float) -
     frame is pinned for free.
     """
     net = head.module
-    reached = net._reached(batch[keys.GOAL])
-    demonstrated = net._demonstrated(batch[keys.INSTRUCTION_EMBEDDING])
+    return anchored_terms(
+        net._reached(batch[keys.GOAL]),
+        net._demonstrated(batch[keys.INSTRUCTION_EMBEDDING]),
+        batch["target_distance"],
+        batch["reached_goal"],
+        batch[keys.TARGET_GOAL],
+        anchor_weight,
+    )
+
+
+def anchored_terms(reached, demonstrated, target_distance, reached_goal, target_goal, weight):
+    """:func:`anchored_loss` on plain tensors: r(g), s(c), d ``(…, 1)``, g′ and g*."""
     pred = torch.linalg.vector_norm(reached - demonstrated, dim=-1, keepdim=True)
-    anchors = (reached - batch["reached_goal"]).pow(2).sum(-1) + (
-        demonstrated - batch[keys.TARGET_GOAL]
-    ).pow(2).sum(-1)
-    return (pred - batch["target_distance"]).pow(2).mean() + anchor_weight * anchors.mean()
+    anchors = (reached - reached_goal).pow(2).sum(-1) + (demonstrated - target_goal).pow(2).sum(-1)
+    return (pred - target_distance).pow(2).mean() + weight * anchors.mean()
 
 
 # Fewer held-out pairs than this estimate r's gain too loosely: the correction is kept whole.
@@ -233,12 +241,14 @@ class _FoldLoss(torch.nn.Module):
         net = self.net
         if net.output != "separable" or self.anchor_weight <= 0:
             return (net(embedding, goal) - target_distance).pow(2).mean()
-        reached, demonstrated = net._reached(goal), net._demonstrated(embedding)
-        pred = torch.linalg.vector_norm(reached - demonstrated, dim=-1, keepdim=True)
-        anchors = (reached - reached_goal).pow(2).sum(-1) + (demonstrated - target_goal).pow(2).sum(
-            -1
+        return anchored_terms(
+            net._reached(goal),
+            net._demonstrated(embedding),
+            target_distance,
+            reached_goal,
+            target_goal,
+            self.anchor_weight,
         )
-        return (pred - target_distance).pow(2).mean() + self.anchor_weight * anchors.mean()
 
 
 def train_distance_heads(
