@@ -25,10 +25,9 @@ import matplotlib.pyplot as plt
 from _common import RESULTS, write_json
 from matplotlib.ticker import FuncFormatter
 
-from torchrl_goalmap import checkpoint
 from torchrl_goalmap.config import load_recipe
 from torchrl_goalmap.modules.precision import AUTO, hidden_dtype
-from torchrl_goalmap.run_files import CHECKPOINT_DIR, TRAIN_STATE_FILE
+from torchrl_goalmap.training.checkpointer import RunCheckpoint
 from torchrl_goalmap.workflows.train import train_policy
 
 RECIPES = Path(__file__).parents[1] / "recipes"
@@ -241,9 +240,7 @@ def main(argv=None) -> int:
     runs = []
     for spec in args.add_run:
         task, seed, run_dir = spec.split(":", 2)
-        state = checkpoint.load(
-            Path(run_dir) / CHECKPOINT_DIR / TRAIN_STATE_FILE, checkpoint.TRAIN_STATE_FORMAT
-        )
+        state = RunCheckpoint(run_dir, "train").progress()
         recipe = load_recipe(Path(run_dir) / "recipe.yaml")
         runs.append(
             {

@@ -47,7 +47,7 @@ from torchrl_goalmap import keys
 from torchrl_goalmap.collectors.distributed import import_ray, ray_init_config
 from torchrl_goalmap.collectors.local import make_collector, shutdown_collector
 from torchrl_goalmap.config import load_recipe
-from torchrl_goalmap.envs import make_env
+from torchrl_goalmap.envs import EnvFactory, make_env
 from torchrl_goalmap.modules.agent import make_agent
 from torchrl_goalmap.modules.exploration import GaussianEpsilonNoise
 from torchrl_goalmap.modules.normalizer import NormalizerSnapshot
@@ -79,7 +79,7 @@ def collection_rate(task: str, overrides: list[str], steps: int) -> float:
         GaussianEpsilonNoise(env.action_spec),
     )
     total = steps + 2 * cfg.frames_per_batch
-    collector = make_collector(env, task, 0, policy, cfg, total)
+    collector = make_collector(EnvFactory(task), 0, policy, cfg, total, env=env)
     try:
         it = iter(collector)
         next(it)

@@ -37,7 +37,7 @@ from _common import RESULTS, write_json
 
 from torchrl_goalmap.collectors.local import make_collector, shutdown_collector
 from torchrl_goalmap.config import load_recipe
-from torchrl_goalmap.envs import as_task, make_env
+from torchrl_goalmap.envs import EnvFactory, as_task, make_env
 from torchrl_goalmap.envs.snapshot import env_state, process_rng_state, resumable_envs
 from torchrl_goalmap.modules.agent import make_agent
 from torchrl_goalmap.record import cpu_model
@@ -99,19 +99,20 @@ def main(argv=None) -> int:
         steps_per_s = speed["steps_per_s"]["after"]
 
     # at every reset, in a collector process: the env's state before it
-    env = make_env(recipe.env, seed=0)
+    env = make_env(recipe.env, seed=0, resumable=True)
     env.rollout(task.episode_steps, break_when_any_done=False)
     gym_env = resumable_envs(env)[0].env
     reset_s = median_s(lambda: env_state(gym_env), a.repeats)
 
     # at every checkpoint, in the learner
     seeds = Seeds(recipe.seed)
-    train_env, eval_env = make_training_envs(task, recipe.env, recipe.policy, seeds)
+    envs = EnvFactory(task, recipe.env.action_frame, recipe.policy.grasped_start)
+    train_env, eval_env = make_training_envs(envs, seeds)
     eval_env.reset()
     agent = make_agent(train_env, recipe.policy.num_cells)
     parts = make_exploration(agent, train_env, recipe.exploration, torch.device("cpu"))
     collector = make_collector(
-        train_env, task, seeds.collector(0), parts.collect, recipe.collector, 10**9
+        envs, seeds.collector(0), parts.collect, recipe.collector, 10**9, env=train_env
     )
     next(iter(collector))  # one batch: every worker env has reset since it started
     state_dict_s = median_s(collector.state_dict, a.repeats)

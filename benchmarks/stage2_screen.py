@@ -25,9 +25,9 @@ from pathlib import Path
 from _common import RESULTS, speed_at_start, write_result
 from policy_learning import TARGETS, TASK_RECIPES, evals_of, settings_of
 
-from torchrl_goalmap import checkpoint
 from torchrl_goalmap.config import load_recipe
-from torchrl_goalmap.run_files import CHECKPOINT_DIR, POLICY_FILE, TRAIN_STATE_FILE
+from torchrl_goalmap.run_files import CHECKPOINT_DIR, POLICY_FILE
+from torchrl_goalmap.training.checkpointer import RunCheckpoint
 
 # Each lever alone, against the task's recipe (``recipe``).
 VARIANTS: dict[str, list[str]] = {
@@ -96,10 +96,9 @@ def run_one(task: str, name: str, overrides: list[str], seed: int, args) -> Path
 
 def read_run(run_dir: Path) -> dict | None:
     """A run directory's evaluations and settings (``None`` before its first checkpoint)."""
-    state_file = run_dir / CHECKPOINT_DIR / TRAIN_STATE_FILE
-    if not state_file.exists():
+    state = RunCheckpoint(run_dir, "train").progress()
+    if state is None:
         return None
-    state = checkpoint.load(state_file, checkpoint.TRAIN_STATE_FORMAT)
     recipe = load_recipe(run_dir / "recipe.yaml")
     name, seed = run_dir.name.rsplit("-s", 1)
     return {

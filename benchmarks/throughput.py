@@ -57,7 +57,7 @@ from torchrl_goalmap import keys
 from torchrl_goalmap.collectors.local import make_collector, shutdown_collector
 from torchrl_goalmap.config import load_recipe
 from torchrl_goalmap.data.her import make_her_buffer
-from torchrl_goalmap.envs import make_env
+from torchrl_goalmap.envs import EnvFactory, make_env
 from torchrl_goalmap.envs.fetch import _register_fetch, share_mujoco_model
 from torchrl_goalmap.envs.goal_env import _make_gym
 from torchrl_goalmap.modules.agent import make_agent
@@ -143,7 +143,8 @@ def training_path(
         agent.actor.collection_copy(NormalizerSnapshot(agent.normalizer)),
         GaussianEpsilonNoise(env.action_spec),
     )
-    collector = make_collector(env, task, 0, policy, recipe.collector, steps + 2 * per_batch)
+    envs = EnvFactory(task, share_model=recipe.collector.share_model)
+    collector = make_collector(envs, 0, policy, recipe.collector, steps + 2 * per_batch, env=env)
     it = iter(collector)
     next(it)  # start-up (process spawn, first reset) is not throughput
     n, t0 = 0, time.perf_counter()

@@ -21,13 +21,8 @@ from pathlib import Path
 import torch
 
 from torchrl_goalmap import checkpoint
-from torchrl_goalmap.run_files import (
-    BUFFER_FILE,
-    CHECKPOINT_DIR,
-    GOAL_PAIRS_FILE,
-    POLICY_FILE,
-    TRAIN_STATE_FILE,
-)
+from torchrl_goalmap.run_files import GOAL_PAIRS_FILE, POLICY_FILE
+from torchrl_goalmap.training.checkpointer import RunCheckpoint
 
 ROOT = Path(__file__).parents[1]
 DRIVER = Path(__file__).with_name("stop_driver.py")
@@ -92,9 +87,8 @@ def finish(proc, timeout: float = 300) -> tuple[int, str]:
 
 
 def saved_steps(out: Path) -> int:
-    path = out / CHECKPOINT_DIR / TRAIN_STATE_FILE
     try:
-        return checkpoint.read(path)["env_steps"]
+        return RunCheckpoint(out, "train").progress()["env_steps"]
     except Exception:  # noqa: BLE001 - not there yet, or being switched in
         return -1
 
@@ -126,15 +120,15 @@ def result_of(out: Path) -> dict:
     """What must match: the policy file, the last checkpoint's updater (networks, targets,
     optimiser), normaliser, evaluations and buffer, every metrics file, and the goal pairs the
     evaluation env gives after training (its episodes tell whether its state was restored)."""
-    state = checkpoint.read(out / CHECKPOINT_DIR / TRAIN_STATE_FILE)
+    state = RunCheckpoint(out, "train").saved()
     parts = {
         "policy": checkpoint.read(out / POLICY_FILE),
         "updater": state["updater"],
         "normalizer": state["normalizer"],
-        "process_rng": state["process_rng"],  # torch's, numpy's and Python's, where they stand
-        "evals": state["evals"],
-        "env_steps": state["env_steps"],
-        "buffer": checkpoint.read(out / CHECKPOINT_DIR / BUFFER_FILE),
+        "rng": state["rng"],  # torch's, numpy's and Python's, where they stand
+        "evals": state["progress"]["evals"],
+        "env_steps": state["progress"]["env_steps"],
+        "buffer": state["buffer"],
     }
     if (out / GOAL_PAIRS_FILE).exists():  # policy training's; the RL baseline writes none
         parts["goal_pairs"] = checkpoint.read(out / GOAL_PAIRS_FILE)

@@ -3,9 +3,8 @@ preempted job dies) at a chosen moment, given as ``GOALMAP_TEST_KILL``:
 
 - ``update:N``: at the N-th optimiser step of this process (DDPG: in the middle of an update
   cycle; behaviour cloning: between two steps);
-- ``checkpoint:N``: halfway through writing the N-th checkpoint of this process (policy
-  training: its buffer file written, its state file not; behaviour cloning: its state written
-  to the temporary file, not yet switched in).
+- ``checkpoint:N``: halfway through writing the N-th checkpoint of this process (some of its
+  parts written to the staging directory, the rest not, nothing switched in).
 
 Without the variable it is the plain CLI.
 """
@@ -13,7 +12,6 @@ Without the variable it is the plain CLI.
 import os
 import signal
 import sys
-from pathlib import Path
 
 
 def _die():
@@ -22,10 +20,7 @@ def _die():
 
 def _arm(where: str, n: int) -> None:
     import torch
-
-    from torchrl_goalmap import checkpoint
-    from torchrl_goalmap.run_files import BC_STATE_FILE
-    from torchrl_goalmap.training import policy
+    from torchrl.checkpoint import StateDictCheckpointAdapter
 
     count = 0
     if where == "update":
@@ -40,26 +35,27 @@ def _arm(where: str, n: int) -> None:
 
         torch.optim.Adam.step = counted_step
     elif where == "checkpoint":
-        save_buffer, save = policy.save_buffer, checkpoint.save
+        from torchrl_goalmap.training.checkpointer import RunCheckpoint
 
-        def dies_midway(buffer, path):
-            nonlocal count
-            save_buffer(buffer, path)
+        save, save_part = RunCheckpoint.save, StateDictCheckpointAdapter.save
+        written = -1  # parts of the checkpoint being written (-1: none is)
+
+        def counted_save(self, *args, **kwargs):
+            nonlocal count, written
             count += 1
-            if count == n:
-                _die()
+            written = 0 if count == n else -1
+            return save(self, *args, **kwargs)
 
-        def bc_dies_midway(obj, path):
-            nonlocal count
-            if Path(path).name != BC_STATE_FILE:
-                return save(obj, path)
-            count += 1
-            if count == n:
-                torch.save(obj, Path(path).with_suffix(".pt.tmp"))
-                _die()
-            return save(obj, path)
+        def dies_midway(self, *args, **kwargs):
+            nonlocal written
+            out = save_part(self, *args, **kwargs)
+            if written >= 0:
+                written += 1
+                if written == 2:
+                    _die()
+            return out
 
-        policy.save_buffer, checkpoint.save = dies_midway, bc_dies_midway
+        RunCheckpoint.save, StateDictCheckpointAdapter.save = counted_save, dies_midway
     else:
         raise SystemExit(f"GOALMAP_TEST_KILL={where}:{n}; valid: update:N, checkpoint:N")
 

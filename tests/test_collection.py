@@ -10,7 +10,7 @@ from tensordict.nn import TensorDictSequential
 from torchrl_goalmap import keys
 from torchrl_goalmap.collectors.local import make_collector, ships_weights, shutdown_collector
 from torchrl_goalmap.config import load_recipe
-from torchrl_goalmap.envs import make_env
+from torchrl_goalmap.envs import EnvFactory, make_env
 from torchrl_goalmap.modules.agent import make_agent
 from torchrl_goalmap.modules.normalizer import NormalizerSnapshot
 
@@ -51,7 +51,7 @@ def test_workers_store_whole_contiguous_episodes_and_act_with_the_learners_weigh
     policy = TensorDictSequential(agent.actor.collection_copy(NormalizerSnapshot(agent.normalizer)))
     # async: a worker may hand in one batch collected before the change, so the last of five
     # batches is the first one certain to be collected after it
-    collector = make_collector(env, "FetchReach-v4", 0, policy, cfg, total_frames=1000)
+    collector = make_collector(EnvFactory("FetchReach-v4"), 0, policy, cfg, 1000, env=env)
     last = agent.actor.module.mlp[-1]
     batches = []
     try:

@@ -6,7 +6,6 @@ import signal
 
 import pytest
 from resume_chain import (
-    CHECKPOINT_DIR,
     assert_same,
     finish,
     reference,
@@ -15,6 +14,8 @@ from resume_chain import (
     start,
     wait_past,
 )
+
+from torchrl_goalmap.run_files import CHECKPOINT_DIR
 
 pytestmark = pytest.mark.slow
 
@@ -34,7 +35,7 @@ def test_sigkilled_three_times_and_resumed_is_the_run_never_stopped(
     code, err = finish(start(config, out, resume=True, kill="checkpoint:2"))
     assert code == -signal.SIGKILL, err
     assert "to the bit" in err and "not to the bit" not in err, err
-    assert any(p.name.startswith(f"{CHECKPOINT_DIR}.new") for p in out.iterdir())
+    assert any(".stage-" in p.name for p in (out / CHECKPOINT_DIR).iterdir())  # half written
     # 3: from outside, at whatever moment the learner is in once 1500 is saved
     proc = start(config, out, resume=True)
     wait_past(out, proc, 1200)

@@ -17,8 +17,8 @@ from test_exact_resume import (
     test_sigterm_then_sigint_and_resumed_is_the_run_never_stopped as signal_chain,
 )
 
-from torchrl_goalmap import checkpoint
-from torchrl_goalmap.run_files import BC_STATE_FILE, CHECKPOINT_DIR, SUMMARY_FILE
+from torchrl_goalmap.run_files import SUMMARY_FILE
+from torchrl_goalmap.training.checkpointer import RunCheckpoint
 
 pytestmark = pytest.mark.slow
 
@@ -37,16 +37,16 @@ def test_the_rl_baseline_stopped_by_sigterm_then_sigint_and_resumed_is_the_run_n
 
 def bc_step(out: Path) -> int:
     try:
-        return checkpoint.read(out / CHECKPOINT_DIR / BC_STATE_FILE)["step"]
+        return RunCheckpoint(out, "bc").progress()["step"]
     except Exception:  # noqa: BLE001 - not there yet
         return -1
 
 
 def bc_result(out: Path) -> dict:
     summary = json.loads((out / SUMMARY_FILE).read_text())
-    state = checkpoint.read(out / CHECKPOINT_DIR / BC_STATE_FILE)
-    kept = ("actor", "normalizer", "optim", "loss", "process_rng")
-    parts = {"summary": summary, **{k: state[k] for k in kept}}
+    state = RunCheckpoint(out, "bc").saved()
+    kept = ("actor", "normalizer", "optim", "sampler", "rng")
+    parts = {"summary": summary, "loss": state["progress"]["loss"], **{k: state[k] for k in kept}}
     return {"tensors": dict(flat(parts)), "metrics": {}}
 
 

@@ -11,7 +11,8 @@ from pathlib import Path
 import pytest
 import torch
 
-from torchrl_goalmap.run_files import CHECKPOINT_DIR, POLICY_FILE, TRAIN_STATE_FILE
+from torchrl_goalmap.run_files import CHECKPOINT_DIR, POLICY_FILE
+from torchrl_goalmap.training.checkpointer import RunCheckpoint
 
 pytestmark = pytest.mark.slow
 
@@ -46,9 +47,9 @@ def _task(*overrides) -> dict:
     return json.loads(run.stdout)
 
 
-def _finite(path: Path) -> bool:
-    """Every tensor of a checkpoint file is finite."""
-    state = torch.load(path, weights_only=True)
+def _finite(run_dir: Path) -> bool:
+    """Every tensor of the run's checkpoint is finite."""
+    state = RunCheckpoint(run_dir, "train").saved()
     tensors = []
 
     def walk(x):
@@ -199,11 +200,11 @@ def test_an_env_that_raises_stops_with_its_own_error_and_resumes_after_the_fix(
     assert "RuntimeError: sensor 3 returned no reading" in report
     for library in ("torchrl/", "tensordict/", "gymnasium/", "torchrl_goalmap/"):
         assert library not in report, report
-    assert _finite(out / CHECKPOINT_DIR / TRAIN_STATE_FILE)
+    assert _finite(out)
     flag.unlink()  # the user's fix
     resumed = goalmap(*args, "--resume", env=env)
     assert resumed.returncode == 0, resumed.stderr[-3000:]
-    state = torch.load(out / CHECKPOINT_DIR / TRAIN_STATE_FILE, weights_only=True)
+    state = RunCheckpoint(out, "train").progress()
     assert json.loads(resumed.stdout.splitlines()[-1])["train_policy"]["env_steps"] == 800
     assert state["env_steps"] <= 800
 
@@ -219,4 +220,4 @@ def test_an_actor_that_turns_nan_stops_the_run_and_saves_nothing_non_finite(tmp_
     (line,) = [ln for ln in run.stderr.strip().splitlines() if ln.startswith("goalmap:")][-1:]
     assert "non-finite" in line and "env steps" in line and "nothing non-finite was saved" in line
     assert not (out / POLICY_FILE).exists()
-    assert _finite(out / CHECKPOINT_DIR / TRAIN_STATE_FILE)
+    assert _finite(out)

@@ -5,12 +5,14 @@ hypothesis runs a fixed, seeded number of examples (``derandomize``) so CI stays
 
 import json
 import math
+import shutil
 
 import pytest
 import torch
 import yaml
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
+from torchrl.checkpoint import Checkpoint
 
 from torchrl_goalmap.config import Recipe, load_recipe
 from torchrl_goalmap.errors import ConfigError
@@ -322,13 +324,14 @@ def test_any_checkpoint_file_loads_or_is_one_line(tmp_path, body, kind):
     from torchrl_goalmap.errors import GoalmapError
     from torchrl_goalmap.modules.agent import load_policy
     from torchrl_goalmap.modules.distance_head import load_distance_head
+    from torchrl_goalmap.training.checkpointer import RunCheckpoint
 
     path = tmp_path / "file.pt"
     formats = {
         "policy": checkpoint.POLICY_FORMAT,
         "distance": checkpoint.DISTANCE_FORMAT,
         "pairs": "",
-        "train_state": checkpoint.TRAIN_STATE_FORMAT,
+        "train_state": "",
     }
     if isinstance(body, bytes):
         path.write_bytes(body)
@@ -344,8 +347,14 @@ def test_any_checkpoint_file_loads_or_is_one_line(tmp_path, body, kind):
             load_distance_head(path, 8)
         elif kind == "pairs":
             load_goal_pairs(path)
-        else:
-            checkpoint.load(path, checkpoint.TRAIN_STATE_FORMAT)
+        else:  # one part of a training checkpoint
+            run = tmp_path / "run"
+            shutil.rmtree(run, ignore_errors=True)
+            checkpoints = RunCheckpoint(run, "train")
+            found = checkpoints.save(0, {"updater": torch.nn.Linear(2, 1)}, {"env_steps": 0})
+            part = found / Checkpoint.manifest(found)["components"]["updater"]["path"]
+            shutil.copy(path, part / "state.pt")
+            checkpoints.restore({"updater": torch.nn.Linear(2, 1)})
     except GoalmapError as err:
         assert "\n" not in str(err)
 

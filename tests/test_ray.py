@@ -10,7 +10,7 @@ from torchrl_goalmap import keys
 from torchrl_goalmap.collectors.distributed import import_ray, ray_init_config
 from torchrl_goalmap.collectors.local import make_collector, shutdown_collector
 from torchrl_goalmap.config import load_recipe
-from torchrl_goalmap.envs import make_env
+from torchrl_goalmap.envs import EnvFactory, make_env
 from torchrl_goalmap.errors import ConfigError
 from torchrl_goalmap.modules.agent import make_agent
 from torchrl_goalmap.modules.exploration import GaussianEpsilonNoise
@@ -45,7 +45,7 @@ def test_remote_collectors_store_whole_episodes_and_receive_weights(cluster):
     cfg = load_recipe(None, [*RAY, "collector.frames_per_batch=200"]).collector
     env = make_env("FetchReach-v4", seed=0)
     agent, policy = _policy(env, noise=False)
-    collector = make_collector(env, "FetchReach-v4", 0, policy, cfg, total_frames=600)
+    collector = make_collector(EnvFactory("FetchReach-v4"), 0, policy, cfg, 600, env=env)
     last = agent.actor.module.mlp[-1]
     batches = []
     try:
@@ -87,9 +87,7 @@ def test_a_bad_env_raises_its_own_error_before_any_actor_starts(cluster):
     env = make_env("FetchReach-v4", seed=0)
     _, policy = _policy(env, noise=True)
     with pytest.raises(ValueError, match="action_frame"):
-        make_collector(
-            env, "FetchReach-v4", 0, policy, cfg, total_frames=100, action_frame="sideways"
-        )
+        make_collector(EnvFactory("FetchReach-v4", action_frame="sideways"), 0, policy, cfg, 100)
 
 
 def test_training_with_ray_collection_learns_reach(cluster):

@@ -4,7 +4,7 @@ import torch
 
 from torchrl_goalmap.config import load_recipe
 from torchrl_goalmap.record import cpu_model
-from torchrl_goalmap.run_files import CHECKPOINT_DIR, TRAIN_STATE_FILE
+from torchrl_goalmap.training.checkpointer import RunCheckpoint
 from torchrl_goalmap.workflows.train import train_policy
 
 TINY = [
@@ -23,7 +23,7 @@ def test_resume_continues_where_the_checkpoint_left(tmp_path):
     first = train_policy(
         load_recipe(None, [*TINY, "collector.total_frames=200"]), tmp_path, progress=False
     )
-    assert (tmp_path / CHECKPOINT_DIR / TRAIN_STATE_FILE).exists()
+    assert RunCheckpoint(tmp_path, "train").latest() is not None
     saved = {k: v.clone() for k, v in first.agent.actor.state_dict().items()}
     seen = []
     second = train_policy(

@@ -28,10 +28,14 @@ USER_TASK = [
 
 def _env(which: str, seed: int):
     if which == "maze":
-        return make_env(load_recipe(ROOT / "recipes" / "point_maze_umaze.yaml", []).env, seed=seed)
+        return make_env(
+            load_recipe(ROOT / "recipes" / "point_maze_umaze.yaml", []).env,
+            seed=seed,
+            resumable=True,
+        )
     if which == "user":
-        return make_env(load_recipe(None, USER_TASK).env, seed=seed)
-    return make_env(which, seed=seed)
+        return make_env(load_recipe(None, USER_TASK).env, seed=seed, resumable=True)
+    return make_env(which, seed=seed, resumable=True)
 
 
 @pytest.mark.parametrize("which", ["FetchPush-v4", "maze", "user"])
@@ -78,7 +82,9 @@ def test_an_observation_zeroed_in_place_leaves_the_instruction_table_whole():
     from torchrl_goalmap.workflows.train import load_instructions
 
     iset = load_instructions(load_recipe(ROOT / "recipes" / "fetch_reach.yaml", []))
-    env = make_env("FetchReach-v4", seed=0, instructions=iset, instruction_order="cycle")
+    env = make_env(
+        "FetchReach-v4", seed=0, instructions=iset, instruction_order="cycle", resumable=True
+    )
     codes = iset.codes.clone()
     for _ in range(2 * len(iset)):
         env.reset().zero_()  # what a collector's reset does to its carrier
@@ -88,18 +94,31 @@ def test_an_observation_zeroed_in_place_leaves_the_instruction_table_whole():
 def test_the_resume_message_names_what_keeps_a_resume_from_the_bit():
     from torchrl_goalmap.training.policy import resume_message
 
-    state = {"collector": {"frames": 1}, "inexact": None}
+    state = {"collector_saved": True, "inexact": None}
     exact = load_recipe(None, [])
     assert resume_message(Path("ck"), 100, state, exact.collector, "csv").endswith(
         "to the bit (as if never stopped)"
     )
     asynchronous = load_recipe(None, ["collector.workers=2", "collector.kind=async"])
     line = resume_message(
-        Path("ck"), 100, {"collector": None, "inexact": None}, asynchronous.collector, "csv"
+        Path("ck"), 100, {"collector_saved": False, "inexact": None}, asynchronous.collector, "csv"
     )
     assert "not to the bit: collector.kind=async" in line
-    mid = {"collector": None, "inexact": "an episode was in progress at the checkpoint"}
+    mid = {"collector_saved": False, "inexact": "an episode was in progress at the checkpoint"}
     assert "episode was in progress" in resume_message(Path("ck"), 100, mid, exact.collector, "csv")
     tb = load_recipe(None, ["logger.backend=tensorboard"])
     line = resume_message(Path("ck"), 100, state, tb.collector, tb.logger.backend)
     assert "logger.backend=tensorboard" in line
+
+
+def test_only_a_training_runs_envs_carry_the_resume_wrappers():
+    from torchrl_goalmap.envs import EnvFactory
+    from torchrl_goalmap.envs.snapshot import ResumeState
+
+    def wrapped(env) -> tuple[int, bool]:
+        return len(resumable_envs(env)), any(isinstance(t, ResumeState) for t in env.transform)
+
+    assert wrapped(make_env("FetchReach-v4", seed=0)) == (0, False)  # evaluate, follow, record
+    envs = EnvFactory("FetchReach-v4")
+    assert wrapped(envs(0)) == (1, True) and wrapped(envs(0, num_envs=2)) == (2, True)
+    assert wrapped(envs.evaluation(1)) == (1, True)

@@ -10,9 +10,11 @@ from pathlib import Path
 
 import pytest
 import torch
+from torchrl.checkpoint import Checkpoint
 
 from torchrl_goalmap import checkpoint
-from torchrl_goalmap.run_files import BUFFER_FILE, CHECKPOINT_DIR, POLICY_FILE, TRAIN_STATE_FILE
+from torchrl_goalmap.run_files import POLICY_FILE
+from torchrl_goalmap.training.checkpointer import RunCheckpoint
 
 ROOT = Path(__file__).parents[1]
 ARGS = [
@@ -46,14 +48,18 @@ def _start(out: Path, frames: int, *extra) -> subprocess.Popen:
 
 def _wait_for_checkpoint(out: Path, proc: subprocess.Popen, timeout: float = 120) -> None:
     deadline = time.monotonic() + timeout
-    while not (out / CHECKPOINT_DIR / TRAIN_STATE_FILE).exists():
+    while RunCheckpoint(out, "train").latest() is None:
         assert proc.poll() is None, proc.communicate()
         assert time.monotonic() < deadline, "no checkpoint in time"
         time.sleep(0.2)
 
 
 def _state(out: Path) -> dict:
-    return checkpoint.load(out / CHECKPOINT_DIR / TRAIN_STATE_FILE, checkpoint.TRAIN_STATE_FORMAT)
+    return RunCheckpoint(out, "train").progress()
+
+
+def _buffered(out: Path) -> int:
+    return RunCheckpoint(out, "train").saved()["buffer"]["len"]
 
 
 @pytest.mark.slow
@@ -64,7 +70,7 @@ def test_sigkill_after_a_checkpoint_resumes_to_the_exact_steps(tmp_path):
     proc.kill()
     proc.wait()
     saved = _state(out)["env_steps"]
-    buffered = checkpoint.read(out / CHECKPOINT_DIR / BUFFER_FILE)["len"]
+    buffered = _buffered(out)
     assert buffered == saved > 0, "every transition before the checkpoint is in its buffer"
     resumed = _start(out, 1000, "--resume")
     _, err = resumed.communicate(timeout=300)
@@ -85,43 +91,49 @@ def test_sigterm_and_sigint_checkpoint_and_say_how_to_resume(tmp_path, sig, stat
     assert proc.returncode == status, err
     assert "resume with: goalmap train-policy" in err and "--resume" in err
     state = _state(out)
-    assert checkpoint.read(out / CHECKPOINT_DIR / BUFFER_FILE)["len"] == state["env_steps"]
+    assert _buffered(out) == state["env_steps"]
 
 
 def test_a_kill_while_writing_a_checkpoint_leaves_the_previous_one_whole(tmp_path, monkeypatch):
     from torchrl_goalmap.config import load_recipe
-    from torchrl_goalmap.training import policy
+    from torchrl_goalmap.data.buffer_io import BufferPart
     from torchrl_goalmap.workflows.train import train_policy
 
     recipe = load_recipe(None, [*ARGS, "collector.total_frames=200", "evaluation.every_frames=0"])
     train_policy(recipe, tmp_path, progress=False)
-    before = _state(tmp_path)["env_steps"]
+    checkpoints = RunCheckpoint(tmp_path, "train")
+    before, path = _state(tmp_path)["env_steps"], checkpoints.latest()
 
-    def dies_midway(buffer, path):
-        Path(path).write_bytes(b"half a buff")
-        raise KeyboardInterrupt  # the process dies here
+    def dies_midway(self):
+        raise KeyboardInterrupt  # the process dies here, the buffer's part half written
 
-    monkeypatch.setattr(policy, "save_buffer", dies_midway)
+    monkeypatch.setattr(BufferPart, "state_dict", dies_midway)
     recipe = load_recipe(None, [*ARGS, "collector.total_frames=400", "evaluation.every_frames=0"])
     with pytest.raises(KeyboardInterrupt):
         train_policy(recipe, tmp_path, progress=False, resume=True)
-    assert policy.checkpoint_dir(tmp_path) == tmp_path / CHECKPOINT_DIR
+    assert checkpoints.latest() == path
     assert _state(tmp_path)["env_steps"] == before  # the previous checkpoint, whole
     monkeypatch.undo()
     result = train_policy(recipe, tmp_path, progress=False, resume=True)
     assert result.env_steps == 400
 
 
-def test_between_the_two_renames_the_old_checkpoint_is_found(tmp_path):
-    from torchrl_goalmap.training.policy import checkpoint_dir
+def test_what_a_killed_save_left_is_ignored_and_cleared_by_the_next(tmp_path):
+    from torchrl_goalmap.config import load_recipe
+    from torchrl_goalmap.workflows.train import train_policy
 
-    old = tmp_path / f"{CHECKPOINT_DIR}.old"
-    old.mkdir()
-    for name in (TRAIN_STATE_FILE, BUFFER_FILE):
-        torch.save({}, old / name)
-    assert checkpoint_dir(tmp_path) == old
-    (tmp_path / f"{CHECKPOINT_DIR}.new-{os.getpid()}").mkdir()  # a half-written one is ignored
-    assert checkpoint_dir(tmp_path) == old
+    recipe = load_recipe(None, [*ARGS, "collector.total_frames=200", "evaluation.every_frames=0"])
+    train_policy(recipe, tmp_path, progress=False)
+    checkpoints = RunCheckpoint(tmp_path, "train")
+    whole = checkpoints.latest()
+    stage = checkpoints.directory / f".{whole.name[:-3]}999.stage-0"
+    stage.mkdir()  # a later save, killed while staged
+    (stage / "manifest.json").write_text("{")
+    assert checkpoints.latest() == whole
+    recipe = load_recipe(None, [*ARGS, "collector.total_frames=400", "evaluation.every_frames=0"])
+    train_policy(recipe, tmp_path, progress=False, resume=True)
+    assert [p.name for p in checkpoints.directory.iterdir()] == [checkpoints.latest().name]
+    assert _state(tmp_path)["env_steps"] == 400
 
 
 class _Planted:
@@ -134,7 +146,7 @@ class _Planted:
         return (os.system, (f"touch {self.marker}",))
 
 
-@pytest.mark.parametrize("name", [TRAIN_STATE_FILE, BUFFER_FILE])
+@pytest.mark.parametrize("name", ["updater", "buffer", "rng"])
 def test_a_planted_pickle_in_a_checkpoint_is_refused_and_never_runs(tmp_path, name, capsys):
     from torchrl_goalmap.cli import main
     from torchrl_goalmap.config import load_recipe
@@ -144,7 +156,10 @@ def test_a_planted_pickle_in_a_checkpoint_is_refused_and_never_runs(tmp_path, na
     recipe = load_recipe(None, [*ARGS, "collector.total_frames=200", "evaluation.every_frames=0"])
     train_policy(recipe, out, progress=False)
     marker = tmp_path / "ran"
-    torch.save({"format": "x", "payload": _Planted(marker)}, out / CHECKPOINT_DIR / name)
+    found = RunCheckpoint(out, "train").latest()
+    part = found / Checkpoint.manifest(found)["components"][name]["path"] / "state.pt"
+    assert part.exists()
+    torch.save({"format": "x", "payload": _Planted(marker)}, part)
     code = main(
         [
             "train-policy",

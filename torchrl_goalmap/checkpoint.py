@@ -11,10 +11,7 @@ from torchrl_goalmap.errors import CheckpointError
 
 POLICY_FORMAT = "torchrl_goalmap.policy/1"
 DISTANCE_FORMAT = "torchrl_goalmap.distance/3"
-# /3: the collector's, the evaluation env's and the process's random state, the metrics
-# files' lengths (an exact resume); earlier train states are refused.
-TRAIN_STATE_FORMAT = "torchrl_goalmap.train_state/3"
-BC_STATE_FORMAT = "torchrl_goalmap.bc_state/1"
+# training checkpoints (policy, RL baseline, BC): training/checkpointer.py
 
 
 def save(obj: dict, path: str | Path) -> None:

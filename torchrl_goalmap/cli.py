@@ -246,15 +246,17 @@ def _cmd_evaluate_zoo(args, argv) -> int:
 def _cmd_baseline(args, argv) -> int:
     """goalmap baseline: an end-to-end baseline (DDPG on (c, o), or BC) trained and scored."""
     from torchrl_goalmap.config import load_recipe
+    from torchrl_goalmap.envs import as_task
     from torchrl_goalmap.workflows.baseline import run_baseline
     from torchrl_goalmap.workflows.run import opened_run_dir
     from torchrl_goalmap.workflows.train import load_instructions
 
     recipe = load_recipe(args.recipe, args.overrides)
-    load_instructions(recipe)  # the demonstrations are checked before any training
+    task = as_task(recipe.env)  # described once, handed down
+    load_instructions(recipe, task=task)  # the demonstrations are checked before any training
     out = args.out or _default_out(args.recipe + "-baseline")
     with opened_run_dir(recipe, out, resume=args.resume, trains=True) as run_dir:
-        s = run_baseline(recipe, run_dir, resume=args.resume)
+        s = run_baseline(recipe, run_dir, resume=args.resume, task=task)
     oracle = s["oracle_success_rate"]
     print(
         f"{s['task']}: {s['baseline']} baseline success {s['success_rate']:.3f}"
@@ -381,7 +383,7 @@ def _cmd_zoo_add(args, argv) -> int:
 def _cmd_run_stages(args, argv) -> int:
     """train-policy, train-distance, evaluate and run: stages of one run directory."""
     from torchrl_goalmap.config import load_recipe
-    from torchrl_goalmap.envs import check_task_id
+    from torchrl_goalmap.envs import as_task, check_task_id
     from torchrl_goalmap.run_files import SUMMARY_FILE
     from torchrl_goalmap.workflows import run
     from torchrl_goalmap.workflows.train import load_instructions
@@ -390,10 +392,11 @@ def _cmd_run_stages(args, argv) -> int:
     check_task_id(recipe.env.task, recipe.env.gym_packages)
     if getattr(args, "video", None):
         check_video_path(args.video)
+    task = as_task(recipe.env)  # described once, handed to every stage
     # Validate the demonstrations before any training time is spent (policy training alone
     # reads none: a task without any trains its policy all the same).
     if args.command != "train-policy" or demonstrations_given(recipe):
-        load_instructions(recipe)
+        load_instructions(recipe, task=task)
     if args.command in ("train-distance", "evaluate") and not (
         args.out and Path(args.out).is_dir()
     ):
@@ -409,24 +412,19 @@ def _cmd_run_stages(args, argv) -> int:
     out = args.out or _default_out(args.recipe)
     with run.opened_run_dir(recipe, out, resume, trains=trains) as run_dir:
         if args.command in ("train-policy", "run"):
-            print(
-                json.dumps(
-                    {"train_policy": run.stage_train_policy(recipe, run_dir, resume=args.resume)}
-                )
-            )
+            trained = run.stage_train_policy(recipe, run_dir, resume=args.resume, task=task)
+            print(json.dumps({"train_policy": trained}))
         if args.command in ("train-distance", "run"):
-            print(json.dumps({"train_distance": run.stage_train_distance(recipe, run_dir)}))
+            print(json.dumps({"train_distance": run.stage_train_distance(recipe, run_dir, task)}))
         if args.command in ("evaluate", "run"):
             head_dir = getattr(args, "distance_from", None)
             video = getattr(args, "video", None)
             if video:
                 os.environ.setdefault("MUJOCO_GL", "egl")
             summary = run.stage_evaluate(
-                recipe, run_dir, Path(head_dir) if head_dir else None, video=video
+                recipe, run_dir, Path(head_dir) if head_dir else None, video=video, task=task
             )
-            from torchrl_goalmap.envs import describe_task
-
-            _print_summary(summary, describe_task(recipe.env).goal_dim)
+            _print_summary(summary, task.goal_dim)
             if video:
                 print(f"video: {video}")
             print(f"summary: {run_dir / SUMMARY_FILE}")

@@ -121,25 +121,24 @@ def test_data_efficiency_point_stopped_by_sigterm_resumes_to_the_same_env_steps(
     import subprocess
     import time
 
-    from torchrl_goalmap import checkpoint
-    from torchrl_goalmap.run_files import CHECKPOINT_DIR, TRAIN_STATE_FILE
+    from torchrl_goalmap.training.checkpointer import RunCheckpoint
 
     out, runs = tmp_path / "de.json", tmp_path / "runs"
     cmd = [sys.executable, str(BENCH / "data_efficiency.py"), "--tasks", "FetchReach-v4"]
     cmd += ["--methods", "rl", "--seeds", "0", "--budget", "1500", "--rl-factor", "1"]
     cmd += ["--eval-every", "500", "--eval-episodes", "1", "--checkpoint-every", "200"]
     cmd += ["--runs-dir", str(runs), "--out", str(out), *TINY, "logger.backend=none"]
-    state = runs / "FetchReach-v4_rl_0" / CHECKPOINT_DIR / TRAIN_STATE_FILE
+    checkpoints = RunCheckpoint(runs / "FetchReach-v4_rl_0", "train")
     proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     deadline = time.monotonic() + 240
-    while not state.exists():
+    while checkpoints.latest() is None:
         assert proc.poll() is None, proc.communicate()
         assert time.monotonic() < deadline, "no checkpoint in time"
         time.sleep(0.2)
     proc.send_signal(signal.SIGTERM)
     stdout, stderr = proc.communicate(timeout=120)
     assert proc.returncode == 143, stderr
-    stopped_at = checkpoint.load(state, checkpoint.TRAIN_STATE_FORMAT)["env_steps"]
+    stopped_at = checkpoints.progress()["env_steps"]
     assert 0 < stopped_at < 1500 and "rerun to continue" in stdout
     assert not out.exists() or "FetchReach-v4/rl/0" not in json.loads(out.read_text())["runs"]
 

@@ -14,10 +14,9 @@ from __future__ import annotations
 
 import os
 import sys
-from functools import partial
+import weakref
 
 from torchrl_goalmap.config import CollectorConfig
-from torchrl_goalmap.envs import make_env, make_worker_env
 from torchrl_goalmap.errors import ConfigError
 
 # What a worker process needs from the learner's environment: rendering backend, thread counts,
@@ -67,17 +66,9 @@ def ray_init_config(cfg: CollectorConfig) -> dict:
     return config
 
 
-def make_ray_collector(
-    task: str,
-    seed: int,
-    policy,
-    cfg: CollectorConfig,
-    total_frames: int,
-    action_frame: str = "identity",
-    grasped_start: float = 0.0,
-    instructions=None,
-):
-    """A ``RayCollector`` of ``cfg.workers`` remote collectors, ``cfg.envs_per_worker`` envs each.
+def make_ray_collector(envs, seed: int, policy, cfg: CollectorConfig, total_frames: int):
+    """A ``RayCollector`` of ``cfg.workers`` remote collectors, ``cfg.envs_per_worker`` envs each,
+    made by ``envs`` (the run's :class:`~torchrl_goalmap.envs.EnvFactory`).
 
     Remote collector ``i`` steps envs seeded ``seed + 1 + i * k`` (as the local collectors do).
     Before any actor starts, one env is built and the policy run on its reset here, so that a
@@ -87,19 +78,8 @@ def make_ray_collector(
     from torchrl.collectors import Collector
     from torchrl.collectors.distributed import RayCollector
 
-    k = cfg.envs_per_worker
-    env_kwargs = dict(
-        action_frame=action_frame,
-        num_envs=k,
-        grasped_start=grasped_start,
-        share_model=cfg.share_model,
-        instructions=instructions,
-    )
-    factories = [
-        partial(make_worker_env, task, seed=seed + 1 + i * k, **env_kwargs)
-        for i in range(cfg.workers)
-    ]
-    probe = make_env(task, seed=seed + 1, **env_kwargs)
+    factories = envs.workers(seed + 1, cfg.workers, cfg.envs_per_worker)
+    probe = envs(seed + 1, num_envs=cfg.envs_per_worker)
     try:
         policy(probe.reset())
     finally:
@@ -124,11 +104,12 @@ def make_ray_collector(
     # Every remote collector starts from the learner's weights (and the first push, a Gloo
     # rendezvous, happens before the clock of the first batch).
     collector.update_policy_weights_(policy)
-    _STARTED_RAY[id(collector)] = started
+    _STARTED_RAY[collector] = started
     return collector
 
 
-_STARTED_RAY: dict[int, bool] = {}  # collector id -> whether making it started Ray here
+# each Ray collector -> whether making it started Ray here
+_STARTED_RAY: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
 
 
 def shutdown_ray_collector(collector) -> None:
@@ -136,7 +117,7 @@ def shutdown_ray_collector(collector) -> None:
     that was already running, a test's for example, stays up)."""
     collector.shutdown(shutdown_ray=False)
     ray = sys.modules.get("ray")
-    if _STARTED_RAY.pop(id(collector), False) and ray is not None and ray.is_initialized():
+    if _STARTED_RAY.pop(collector, False) and ray is not None and ray.is_initialized():
         ray.shutdown()
 
 

@@ -4,7 +4,7 @@ hands ``collector.backend=ray`` to :mod:`torchrl_goalmap.collectors.distributed`
 
 from __future__ import annotations
 
-from functools import partial
+import weakref
 
 import torch
 from torchrl.collectors import Collector, MultiAsyncCollector, MultiSyncCollector
@@ -16,21 +16,22 @@ from torchrl_goalmap.collectors.distributed import (
     shutdown_ray_collector,
 )
 from torchrl_goalmap.config import CollectorConfig
-from torchrl_goalmap.envs import make_env, make_worker_env
+from torchrl_goalmap.envs import EnvFactory
 
 
 def make_collector(
-    env,
-    task: str,
+    envs: EnvFactory,
     seed: int,
     policy,
     cfg: CollectorConfig,
     total_frames: int,
-    action_frame: str = "identity",
-    grasped_start: float = 0.0,
-    instructions=None,
+    *,
+    env=None,
 ):
-    """One env in this process (``workers=1``), or one env in each of ``workers`` processes.
+    """One env in this process (``workers=1``), or one env in each of ``workers`` processes,
+    each made by ``envs`` (the run's :class:`~torchrl_goalmap.envs.EnvFactory`, TorchRL's
+    ``create_env_fn``); ``env``: the env to collect from in this process (``workers=1``,
+    ``envs_per_worker=1``), made by ``envs`` when ``None``.
 
     Each worker steps its own env. ``collector="sync"``: a batch comes back stacked
     ``[workers, T]`` and is flattened worker by worker, so that every stored episode is
@@ -39,47 +40,18 @@ def make_collector(
     learner updates, and each batch is one worker's ``[T]``, contiguous as it is.
     ``envs_per_worker = k > 1``: each worker steps ``k`` envs as one batched env; batches gain
     an env dim before ``T`` (``[workers, k, T]``), and flattening keeps each env's episodes whole.
-    ``instructions``: every env in instruction mode (the end-to-end baselines).
+    Worker ``i``'s envs are seeded from ``seed + 1 + i * k``.
     """
     if cfg.backend == "ray":
-        return make_ray_collector(
-            task,
-            seed,
-            policy,
-            cfg,
-            total_frames,
-            action_frame=action_frame,
-            grasped_start=grasped_start,
-            instructions=instructions,
-        )
+        return make_ray_collector(envs, seed, policy, cfg, total_frames)
     k = cfg.envs_per_worker
     if cfg.workers == 1:
-        if k > 1:  # the training env is replaced by a vector of k copies
-            env = make_env(
-                task,
-                seed=seed + 1,
-                action_frame=action_frame,
-                num_envs=k,
-                grasped_start=grasped_start,
-                share_model=cfg.share_model,
-                instructions=instructions,
-            )
+        if k > 1 or env is None:  # the training env is replaced by a vector of k copies
+            env = envs(seed + 1, num_envs=k)
         return Collector(
             env, policy, frames_per_batch=cfg.frames_per_batch, total_frames=total_frames
         )
-    factories = [
-        partial(
-            make_worker_env,
-            task,
-            seed=seed + 1 + i * k,
-            action_frame=action_frame,
-            num_envs=k,
-            grasped_start=grasped_start,
-            share_model=cfg.share_model,
-            instructions=instructions,
-        )
-        for i in range(cfg.workers)
-    ]
+    factories = envs.workers(seed + 1, cfg.workers, k)
     # the scheme TorchRL would make itself, made here so that shutdown_collector can close it
     schemes = {"policy": SharedMemWeightSyncScheme()}
     common = dict(
@@ -92,8 +64,13 @@ def make_collector(
         collector = MultiAsyncCollector(factories, policy, **common)
     else:
         collector = MultiSyncCollector(factories, policy, cat_results="stack", **common)
-    collector.goalmap_weight_schemes = list(schemes.values())
+    _SCHEMES[collector] = list(schemes.values())
     return collector
+
+
+# the weight-sync schemes made for each collector, closed with it: held here, not written onto
+# TorchRL's object
+_SCHEMES: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
 
 
 def busy_cores(cfg: CollectorConfig) -> int:
@@ -119,5 +96,5 @@ def shutdown_collector(collector) -> None:
         shutdown_ray_collector(collector)
         return
     collector.shutdown()
-    for scheme in getattr(collector, "goalmap_weight_schemes", []):
+    for scheme in _SCHEMES.pop(collector, []):
         scheme.shutdown()

@@ -11,12 +11,9 @@ would have gone.
 
 from __future__ import annotations
 
-from pathlib import Path
-
 import torch
 from tensordict import TensorDict
 
-from torchrl_goalmap import checkpoint
 from torchrl_goalmap.errors import CheckpointError
 
 BUFFER_FORMAT = "torchrl_goalmap.replay_buffer/1"
@@ -37,16 +34,27 @@ def buffer_state(buffer) -> dict:
     }
 
 
-def save_buffer(buffer, path: str | Path) -> None:
-    checkpoint.save(buffer_state(buffer), path)
+class BufferPart:
+    """A replay buffer as a checkpoint part: its ``state_dict`` is :func:`buffer_state`'s,
+    ``load_state_dict`` refills an empty buffer of the same capacity from it."""
+
+    def __init__(self, buffer):
+        self.buffer = buffer
+
+    def state_dict(self) -> dict:
+        return buffer_state(self.buffer)
+
+    def load_state_dict(self, state: dict) -> None:
+        load_buffer_state(self.buffer, state)
 
 
-def load_buffer(buffer, path: str | Path) -> None:
-    """Refills an empty ``buffer`` of the same capacity from :func:`save_buffer`'s file."""
-    state = checkpoint.load(path, BUFFER_FORMAT)
+def load_buffer_state(buffer, state: dict) -> None:
+    """Refills an empty ``buffer`` of the same capacity from :func:`buffer_state`'s state."""
+    if not isinstance(state, dict) or state.get("format") != BUFFER_FORMAT:
+        raise CheckpointError(f"the saved replay buffer is not of format {BUFFER_FORMAT!r}")
     if state["capacity"] != buffer.storage.max_size:
         raise CheckpointError(
-            f"replay buffer {str(path)!r} holds a capacity of {state['capacity']}; this run's "
+            f"the saved replay buffer holds a capacity of {state['capacity']}; this run's "
             f"buffer has {buffer.storage.max_size} (buffer.size)"
         )
     n = int(state["len"])
@@ -55,7 +63,7 @@ def load_buffer(buffer, path: str | Path) -> None:
         if not isinstance(flat, dict) or not all(
             isinstance(v, torch.Tensor) for v in flat.values()
         ):
-            raise CheckpointError(f"replay buffer {str(path)!r} does not hold tensors")
+            raise CheckpointError("the saved replay buffer does not hold tensors")
         data = TensorDict(flat, batch_size=[n]).unflatten_keys("/")
         buffer.extend(data)  # indices 0..n-1, as stored
     # the next write where it would have gone: the writer's own state, its cursor set

@@ -11,6 +11,7 @@ from torchrl_goalmap.envs.fetch import (
     goal_box_of,
 )
 from torchrl_goalmap.envs.goal_env import (
+    EnvFactory,
     InstructedGoal,
     SuccessInfo,
     as_task,
@@ -22,6 +23,7 @@ from torchrl_goalmap.envs.goal_env import (
 from torchrl_goalmap.envs.task import GoalTask, check_task_id, describe_task
 
 __all__ = [
+    "EnvFactory",
     "EPISODE_STEPS",
     "FRAMES",
     "GRASPABLE_TASKS",

@@ -12,6 +12,7 @@ metrics. Nothing the policy reads carries g*: its ``goal`` must come from the pl
 from __future__ import annotations
 
 from collections.abc import Callable
+from dataclasses import dataclass
 from functools import partial
 
 import gymnasium as gym
@@ -78,11 +79,11 @@ def _make_gym(
     task: TaskLike,
     render_mode: str | None = None,
     grasped_start: float = 0.0,
-    resumable: bool = True,
+    resumable: bool = False,
 ) -> gym.Env:
     """gymnasium's env for ``task``, guarded (:class:`EnvGuard`); a Fetch env's robot joints
-    read by address (:class:`JointReadout`); outermost, the :class:`ResumableEnv` a checkpoint
-    reads."""
+    read by address (:class:`JointReadout`); outermost, with ``resumable``, the
+    :class:`ResumableEnv` a checkpoint reads."""
     task = as_task(task)
     env = task.make_gym(render_mode)
     JointReadout.install(env)  # a no-op for other envs
@@ -101,10 +102,11 @@ def _make_instructed_gym(
     codes: np.ndarray,
     goals: np.ndarray,
     order: str,
+    resumable: bool = False,
 ) -> gym.Env:
     """:func:`_make_gym` in instruction mode (:class:`InstructedGoal`); picklable as a partial."""
-    inner = _make_gym(task, render_mode, grasped_start, resumable=False)
-    return ResumableEnv(InstructedGoal(inner, codes, goals, order=order))
+    env = InstructedGoal(_make_gym(task, render_mode, grasped_start), codes, goals, order=order)
+    return ResumableEnv(env) if resumable else env
 
 
 def restart_cycle(env) -> None:
@@ -206,6 +208,7 @@ def make_env(
     grasped_start: float = 0.0,
     share_model: bool = True,
     own_process: bool = False,
+    resumable: bool = False,
 ) -> TransformedEnv:
     """A goal task as TorchRL sees it.
 
@@ -226,11 +229,16 @@ def make_env(
     ``grasped_start > 0``: that fraction of episodes starts with the object held
     (:class:`GraspedStart`, FetchPickAndPlace only): a training curriculum; evaluation starts
     episodes as the task does.
+
+    ``resumable``: the env's state goes into a checkpoint (:class:`~.snapshot.ResumableEnv`
+    takes it at each reset, :class:`~.snapshot.ResumeState` hands it to TorchRL's
+    ``state_dict``): the envs of a training run (:class:`EnvFactory`); ``own_process``: a
+    collector process's env, whose process generators it saves too.
     """
     task = as_task(task)
     info_spec = None
     if instructions is None:
-        make_one = partial(_make_gym, task, render_mode, grasped_start)
+        make_one = partial(_make_gym, task, render_mode, grasped_start, resumable)
         goal_out = keys.GOAL
     else:
         task.check_goals(instructions.goals, "instruction set")
@@ -242,6 +250,7 @@ def make_env(
             instructions.codes.numpy(),
             instructions.goals.numpy(),
             instruction_order,
+            resumable,
         )
         goal_out = keys.TARGET_GOAL
     if num_envs > 1:
@@ -260,7 +269,7 @@ def make_env(
     env = TransformedEnv(
         base,
         Compose(
-            ResumeState(process_rng=own_process),
+            *([ResumeState(process_rng=own_process)] if resumable else []),
             DoubleToFloat(),
             RenameTransform(in_keys=[DESIRED_GOAL], out_keys=[goal_out], create_copy=False),
             InitTracker(),
@@ -303,3 +312,55 @@ def make_worker_env(task: TaskLike, *, seed: int, **kwargs) -> TransformedEnv:
     seed_everything(seed)
     mark_worker_process()  # an env that raises here reports to the learner (guard.py)
     return make_env(task, seed=seed, own_process=True, **kwargs)
+
+
+@dataclass(frozen=True)
+class EnvFactory:
+    """Every env of one training run, bar its seed and how many step together: the one seam
+    between a method and the collectors, which take :meth:`worker` as TorchRL's
+    ``create_env_fn``.
+
+    ``task``, ``action_frame``: what every env is; ``grasped_start``: the training envs'
+    curriculum (the evaluation env starts episodes as the task does); ``instructions``: every
+    env in instruction mode (the end-to-end baselines); ``share_model``: the sub-envs of a
+    vector step one MuJoCo model. Picklable, for collector processes.
+    """
+
+    task: TaskLike
+    action_frame: str = "identity"
+    grasped_start: float = 0.0
+    instructions: object = None
+    share_model: bool = True
+
+    def __call__(self, seed: int | None, num_envs: int = 1) -> TransformedEnv:
+        """A training env in this process."""
+        return make_env(self.task, seed=seed, num_envs=num_envs, **self._kwargs())
+
+    def worker(self, seed: int, num_envs: int = 1) -> TransformedEnv:
+        """A training env for a collector process (:func:`make_worker_env`)."""
+        return make_worker_env(self.task, seed=seed, num_envs=num_envs, **self._kwargs())
+
+    def workers(self, seed: int, count: int, num_envs: int = 1) -> list:
+        """``count`` collector processes' ``create_env_fn``: ``num_envs`` envs each, worker
+        ``i``'s seeded from ``seed + i * num_envs``."""
+        return [partial(self.worker, seed + i * num_envs, num_envs) for i in range(count)]
+
+    def evaluation(self, seed: int | None) -> TransformedEnv:
+        """The deterministic evaluation env: no curriculum, instructions in turn."""
+        return make_env(
+            self.task,
+            seed=seed,
+            action_frame=self.action_frame,
+            instructions=self.instructions,
+            instruction_order="cycle",
+            resumable=True,
+        )
+
+    def _kwargs(self) -> dict:
+        return dict(
+            action_frame=self.action_frame,
+            grasped_start=self.grasped_start,
+            instructions=self.instructions,
+            share_model=self.share_model,
+            resumable=True,
+        )

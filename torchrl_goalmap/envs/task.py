@@ -14,7 +14,6 @@ from __future__ import annotations
 
 import difflib
 import importlib
-import json
 from collections.abc import Callable
 from dataclasses import dataclass, field
 
@@ -185,24 +184,12 @@ class GoalTask:
             )
 
 
-def _config_key(cfg: EnvConfig) -> str:
-    return json.dumps(
-        {k: getattr(cfg, k) for k in ("task", "gym_packages", "kwargs", "goal_low", "goal_high")}
-        | {
-            "steps": cfg.max_episode_steps,
-            "success": cfg.success_key,
-            "radius": cfg.success_radius,
-        },
-        sort_keys=True,
-        default=str,
-    )
-
-
 def describe_task(
     env: EnvConfig | str | GoalTask, *, factory: Callable[[], gym.Env] | None = None
 ) -> GoalTask:
     """The :class:`GoalTask` of a recipe's ``env`` section (or a task id with every key at its
-    default). Made once per section: later calls return the same description, no env made.
+    default). Describing makes the env once, to read its spaces: a command describes its task
+    once and hands the description down (everything that takes a task takes a ``GoalTask``).
 
     ``factory``: a user's callable returning their gymnasium env; the section's keys still set
     the box, length and success key where the env does not say them.
@@ -210,15 +197,7 @@ def describe_task(
     if isinstance(env, GoalTask):
         return env
     cfg = EnvConfig(task=env) if isinstance(env, str) else env
-    if factory is not None:
-        return _describe(cfg, factory)
-    key = _config_key(cfg)  # a section holds lists: keyed on its JSON
-    if key not in _DESCRIBED:
-        _DESCRIBED[key] = _describe(cfg, None)
-    return _DESCRIBED[key]
-
-
-_DESCRIBED: dict[str, GoalTask] = {}
+    return _describe(cfg, factory)
 
 
 def _describe(cfg: EnvConfig, factory) -> GoalTask:

@@ -22,18 +22,16 @@ from tensordict.nn import TensorDictSequential
 from torchrl.objectives import BCLoss
 from tqdm import tqdm
 
-from torchrl_goalmap import checkpoint, keys
+from torchrl_goalmap import keys
 from torchrl_goalmap.collectors.episodes import episode_metrics, run_episodes
 from torchrl_goalmap.config import BaselineConfig
 from torchrl_goalmap.data.expert import expert_pairs, make_pairs_buffer
-from torchrl_goalmap.envs.snapshot import load_process_rng_state, process_rng_state
-from torchrl_goalmap.errors import CheckpointError, TrainingStopped
+from torchrl_goalmap.errors import TrainingStopped
 from torchrl_goalmap.modules.agent import GoalAgent
 from torchrl_goalmap.modules.pipeline import oracle_pipeline
-from torchrl_goalmap.run_files import BC_STATE_FILE, CHECKPOINT_DIR
+from torchrl_goalmap.training.checkpointer import RNG, RunCheckpoint, check_same_seed, rng_part
 from torchrl_goalmap.training.optim import adam_implementation
 from torchrl_goalmap.training.policy import StopRequests
-from torchrl_goalmap.training.resume import check_same_seed
 
 
 @dataclass
@@ -77,7 +75,7 @@ def train_bc(
     :func:`~torchrl_goalmap.modules.agent.make_instruction_agent`) for ``cfg.bc_steps`` steps;
     ``encoder``: the instruction encoder, fixed, ahead of its actor.
 
-    With ``run_dir``, the training state goes to ``run_dir/checkpoint/bc_state.pt`` every
+    With ``run_dir``, the training state goes to ``run_dir/checkpoint/`` every
     ``cfg.bc_checkpoint_every`` steps and at a SIGTERM or SIGINT (then
     :class:`TrainingStopped`); ``resume=True`` goes on from it, to the bit: the same weights,
     normaliser, optimiser state, generators, and the pairs of the epoch still to draw.
@@ -92,34 +90,39 @@ def train_bc(
     buffer = make_pairs_buffer(
         data.select(keys.OBSERVATION, keys.INSTRUCTION_EMBEDDING, keys.ACTION), cfg.bc_batch_size
     )
-    path = Path(run_dir) / CHECKPOINT_DIR / BC_STATE_FILE if run_dir is not None else None
+    checkpoints = RunCheckpoint(run_dir, "bc") if run_dir is not None else None
+    # what the next step depends on: weights, normaliser, optimiser, the pairs of the epoch
+    # still to draw, and the generators
+    parts = {
+        "actor": agent.actor,
+        "normalizer": agent.normalizer,
+        "optim": optim,
+        "sampler": buffer.sampler,
+        RNG: rng_part(),
+    }
     step, value, before_s = 0, torch.zeros(()), 0.0
-    if resume and path is not None and path.exists():
-        step, value, before_s = _load_bc_state(path, agent, optim, buffer, seed)
+    progress = checkpoints.progress() if resume and checkpoints is not None else None
+    if progress is not None:
+        check_same_seed(progress.get("seed"), seed, checkpoints.latest())
+        found = checkpoints.restore(parts)
+        step, before_s = int(progress["step"]), float(progress["train_s"])
+        value = torch.tensor(progress["loss"])
         print(
-            f"goalmap: resuming behaviour cloning from {str(path)!r} at step {step}, to the bit "
+            f"goalmap: resuming behaviour cloning from {str(found)!r} at step {step}, to the bit "
             "(as if never stopped)",
             file=sys.stderr,
         )
 
     def save() -> None:
-        checkpoint.save(
-            {
-                "format": checkpoint.BC_STATE_FORMAT,
-                "step": step,
-                "seed": seed,
-                "train_s": before_s + time.perf_counter() - start,  # across resumes
-                "loss": value.detach(),
-                "actor": agent.actor.state_dict(),
-                "normalizer": agent.normalizer.state_dict(),
-                "optim": optim.state_dict(),
-                "sampler": dict(buffer.sampler.state_dict()),  # this epoch's pairs still to draw
-                "process_rng": process_rng_state(),
-            },
-            path,
-        )
+        progress = {
+            "step": step,
+            "seed": seed,
+            "train_s": before_s + time.perf_counter() - start,  # across resumes
+            "loss": value.item(),
+        }
+        checkpoints.save(step, parts, progress)
 
-    every = cfg.bc_checkpoint_every if path is not None else 0
+    every = cfg.bc_checkpoint_every if checkpoints is not None else 0
     bar = tqdm(
         total=cfg.bc_steps,
         initial=step,
@@ -138,27 +141,10 @@ def train_bc(
                 save()
     bar.close()
     if stop.signum is not None:
-        if path is not None:
+        if checkpoints is not None:
             save()
-        raise TrainingStopped(stop.signum, 0, path is not None, at=f"behaviour-cloning step {step}")
+        raise TrainingStopped(
+            stop.signum, 0, checkpoints is not None, at=f"behaviour-cloning step {step}"
+        )
     policy = TensorDictSequential(encoder, agent.actor)
     return BCResult(agent, policy, before_s + time.perf_counter() - start, value.item())
-
-
-def _load_bc_state(
-    path: Path, agent: GoalAgent, optim, buffer, seed: int
-) -> tuple[int, torch.Tensor, float]:
-    state = checkpoint.load(path, checkpoint.BC_STATE_FORMAT)
-    check_same_seed(state.get("seed"), seed, path)
-    try:
-        agent.actor.load_state_dict(state["actor"])
-        agent.normalizer.load_state_dict(state["normalizer"])
-        optim.load_state_dict(state["optim"])
-        buffer.sampler.load_state_dict(state["sampler"])
-        load_process_rng_state(state["process_rng"])
-        return int(state["step"]), state["loss"], float(state["train_s"])
-    except (KeyError, RuntimeError, ValueError) as err:
-        raise CheckpointError(
-            f"behaviour-cloning state {str(path)!r} does not fit this recipe's clone: "
-            f"{str(err).splitlines()[0]}"
-        ) from None

@@ -183,6 +183,16 @@ def _finished(head, tuples, held_out, cfg, gain_from, start, device) -> Distance
     )
 
 
+# the columns a training step reads, in the order _FoldLoss takes them
+_STEP_KEYS = (
+    keys.INSTRUCTION_EMBEDDING,
+    keys.GOAL,
+    "target_distance",
+    "reached_goal",
+    keys.TARGET_GOAL,
+)
+
+
 def train_distance_head(
     tuples: TensorDict,
     goal_low: torch.Tensor,
@@ -200,8 +210,12 @@ def train_distance_head(
     optim = _adamw(list(head.module.named_parameters()), _residual_names(head), cfg)
     anchored = cfg.output == "separable" and cfg.anchor_weight > 0
     n = tuples.shape[0]
+    # the columns a step reads, as plain tensors: indexing a TensorDict costs more than the
+    # head's forward pass at these sizes
+    columns = {k: tuples[k] for k in _STEP_KEYS}
     for step in tqdm(range(cfg.steps), desc="distance head", disable=None if progress else True):
-        batch = tuples[torch.randint(n, (min(cfg.batch_size, n),), device=tuples.device)]
+        index = torch.randint(n, (min(cfg.batch_size, n),), device=tuples.device)
+        batch = {k: v[index] for k, v in columns.items()}
         if anchored:
             loss = anchored_loss(head, batch, cfg.anchor_weight)
         else:
@@ -212,16 +226,6 @@ def train_distance_head(
         if logger is not None and step % 100 == 0:
             logger.log_scalar("loss/distance", loss.item(), step=step)
     return _finished(head, tuples, held_out, cfg, gain_from, start, device)
-
-
-# the columns a training step reads, in the order _FoldLoss takes them
-_STEP_KEYS = (
-    keys.INSTRUCTION_EMBEDDING,
-    keys.GOAL,
-    "target_distance",
-    "reached_goal",
-    keys.TARGET_GOAL,
-)
 
 
 def _padded(column: torch.Tensor, length: int) -> torch.Tensor:

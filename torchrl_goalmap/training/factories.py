@@ -11,6 +11,7 @@ network reads). They differ in what they are, not in flags through the loop.
 from __future__ import annotations
 
 import copy
+import sys
 from dataclasses import dataclass
 
 import torch
@@ -36,7 +37,7 @@ from torchrl_goalmap.data.her import (
     make_plain_buffer,
     stored_keys,
 )
-from torchrl_goalmap.envs import GoalTask, make_env
+from torchrl_goalmap.envs import EnvFactory, GoalTask
 from torchrl_goalmap.errors import CheckpointError, ConfigError
 from torchrl_goalmap.modules.agent import (
     GoalAgent,
@@ -79,26 +80,22 @@ def check_collection(cfg: CollectorConfig, task: GoalTask) -> None:
         )
 
 
-def make_training_envs(
-    task: GoalTask, env_cfg: EnvConfig, policy_cfg: PolicyConfig, seeds: Seeds, **mode
-):
+def say_last_batch(cfg: CollectorConfig) -> None:
+    """Where ``total_frames`` is not a whole number of batches, says where training ends:
+    TorchRL's collectors finish the last batch."""
+    if cfg.total_frames % cfg.frames_per_batch:
+        whole = -(-cfg.total_frames // cfg.frames_per_batch) * cfg.frames_per_batch
+        print(
+            f"goalmap: collector.total_frames={cfg.total_frames} is not a whole number of "
+            f"batches of {cfg.frames_per_batch} env steps; training runs to {whole}",
+            file=sys.stderr,
+        )
+
+
+def make_training_envs(envs: EnvFactory, seeds: Seeds):
     """The training env (the collector's, where it collects in this process) and the
-    deterministic evaluation env, seeded apart; ``mode``: ``instructions=`` for the baseline."""
-    env = make_env(
-        task,
-        seed=seeds.base,
-        action_frame=env_cfg.action_frame,
-        grasped_start=policy_cfg.grasped_start,
-        **mode,
-    )
-    eval_env = make_env(
-        task,
-        seed=seeds.eval_env,
-        action_frame=env_cfg.action_frame,
-        instruction_order="cycle",
-        **mode,
-    )
-    return env, eval_env
+    deterministic evaluation env, seeded apart."""
+    return envs(seeds.base), envs.evaluation(seeds.eval_env)
 
 
 @dataclass
@@ -254,9 +251,20 @@ class GoalMethod:
 
     def __init__(self, task: GoalTask):
         self.task = task
-        self.mode: dict = {}
+        self.instructions = None
         self.encoder: list = []
         self._keep = None
+
+    def env_factory(self, env_cfg: EnvConfig, policy_cfg: PolicyConfig, share_model: bool):
+        """Every env of the run (:class:`~torchrl_goalmap.envs.EnvFactory`): the task in the
+        recipe's action frame, the training curriculum, the method's instructions (if any)."""
+        return EnvFactory(
+            self.task,
+            action_frame=env_cfg.action_frame,
+            grasped_start=policy_cfg.grasped_start,
+            instructions=self.instructions,
+            share_model=share_model,
+        )
 
     def make_agent(
         self, env, cfg: PolicyConfig, actor=None, critic=None, shape=DETERMINISTIC
@@ -298,7 +306,6 @@ class InstructionMethod(GoalMethod):
     def __init__(self, task: GoalTask, instructions, buffer_cfg: BufferConfig):
         super().__init__(task)
         self.instructions = instructions
-        self.mode = {"instructions": instructions}
         self.encoder = [instructions.make_encoder()]
         self.reward_fn = goal_reward(buffer_cfg, task, goal_key=keys.TARGET_GOAL)
 

@@ -9,8 +9,6 @@ The parts come from the factory floor (:mod:`.factories`); the recipe-level comp
 from __future__ import annotations
 
 import copy
-import os
-import shutil
 import signal
 import sys
 import threading
@@ -25,11 +23,10 @@ from tensordict import TensorDict, TensorDictBase
 from torchrl.objectives import SoftUpdate
 from tqdm import tqdm
 
-from torchrl_goalmap import checkpoint, keys
+from torchrl_goalmap import keys
 from torchrl_goalmap.collectors.episodes import episode_metrics, run_episodes
 from torchrl_goalmap.collectors.local import ships_weights, shutdown_collector
 from torchrl_goalmap.config import CollectorConfig, EvaluationConfig, LossConfig, OptimConfig
-from torchrl_goalmap.data.buffer_io import load_buffer, save_buffer
 from torchrl_goalmap.data.goal_pairs import goal_pairs, save_goal_pairs
 from torchrl_goalmap.envs.guard import env_report
 from torchrl_goalmap.errors import CheckpointError, RunFailed, TrainingStopped
@@ -38,28 +35,16 @@ from torchrl_goalmap.modules.precision import hidden_dtype
 from torchrl_goalmap.objectives.ddpg import GoalDDPGLoss
 from torchrl_goalmap.objectives.off_policy import ACTOR_DELAY, critic_loss_key
 from torchrl_goalmap.record import cpu_model
-from torchrl_goalmap.run_files import (
-    BC_STATE_FILE,
-    BUFFER_FILE,
-    CHECKPOINT_DIR,
-    GOAL_PAIRS_FILE,
-    POLICY_FILE,
-    TRAIN_STATE_FILE,
-)
+from torchrl_goalmap.run_files import GOAL_PAIRS_FILE, POLICY_FILE
+from torchrl_goalmap.training.checkpointer import FORMATS, RunCheckpoint, check_same_seed
 from torchrl_goalmap.training.optim import adam_implementation
-from torchrl_goalmap.training.resume import (
-    check_same_seed,
-    limits,
-    take_resume_state,
-)
+from torchrl_goalmap.training.resume import limits, restore_run, save_run
 
 __all__ = [
     "Updater",
     "PolicyLoop",
     "PolicyResult",
     "UpdateInfo",
-    "resume_train_state",
-    "save_train_state",
 ]
 
 
@@ -267,58 +252,6 @@ class _TrainClock:
             self._paused_s += time.perf_counter() - t0
 
 
-def save_train_state(run_dir: Path, agent: GoalAgent, updater: Updater, buffer, **progress):
-    """The whole training state as one checkpoint directory, switched in by renames.
-
-    The new checkpoint is written to a directory of its own; then the current one is renamed
-    aside, the new one into its place, and the old one removed. A stop at any moment leaves a
-    whole checkpoint — ``checkpoint/`` or, between the two renames, ``checkpoint.old/`` — whose
-    state, buffer, normaliser and progress agree (:func:`checkpoint_dir` finds it).
-    ``progress``: the loop's counters and what the next step depends on (the collector's and
-    the evaluation env's state, this process's generators, the metrics files' lengths).
-    """
-    run_dir = Path(run_dir)
-    new = run_dir / f"{CHECKPOINT_DIR}.new-{os.getpid()}"
-    shutil.rmtree(new, ignore_errors=True)
-    new.mkdir(parents=True)
-    save_buffer(buffer, new / BUFFER_FILE)
-    checkpoint.save(
-        {
-            "format": checkpoint.TRAIN_STATE_FORMAT,
-            "updater": updater.state_dict(),
-            "normalizer": agent.normalizer.state_dict(),
-            **progress,
-        },
-        new / TRAIN_STATE_FILE,
-    )
-    current, old = run_dir / CHECKPOINT_DIR, run_dir / f"{CHECKPOINT_DIR}.old"
-    if current.exists():
-        shutil.rmtree(old, ignore_errors=True)
-        current.rename(old)
-    new.rename(current)
-    shutil.rmtree(old, ignore_errors=True)
-
-
-def checkpoint_dir(run_dir: Path) -> Path | None:
-    """The run's last whole checkpoint, or ``None``."""
-    for name in (CHECKPOINT_DIR, f"{CHECKPOINT_DIR}.old"):
-        path = Path(run_dir) / name
-        if (path / TRAIN_STATE_FILE).exists() and (path / BUFFER_FILE).exists():
-            return path
-    return None
-
-
-def load_train_state(path: Path, agent: GoalAgent, updater: Updater, buffer) -> dict:
-    """Restores updater, normaliser and buffer from a checkpoint directory of
-    :func:`save_train_state` and returns the rest of its state; every file is read with
-    ``weights_only=True``."""
-    state = checkpoint.load(path / TRAIN_STATE_FILE, checkpoint.TRAIN_STATE_FORMAT)
-    updater.load_state_dict(state["updater"])
-    agent.normalizer.load_state_dict(state["normalizer"])
-    load_buffer(buffer, path / BUFFER_FILE)
-    return {k: v for k, v in state.items() if k not in ("format", "updater", "normalizer")}
-
-
 @dataclass
 class UpdateInfo:
     """What a per-update callback sees: the env steps collected so far, the update's index in
@@ -331,40 +264,16 @@ class UpdateInfo:
     agent: GoalAgent
 
 
-def resume_train_state(
-    run_dir: str | Path | None,
-    agent: GoalAgent,
-    updater: Updater,
-    buffer,
-    seed: int,
-    first_eval: int,
-) -> tuple[dict, Path | None]:
-    """The loop's state at its start, and the checkpoint it came from: fresh (``run_dir`` None
-    or without a checkpoint yet), or ``run_dir``'s last checkpoint, whose updater, normaliser
-    and buffer are restored into the parts given (a checkpoint of another seed is refused)."""
-    state = {"env_steps": 0, "train_s": 0.0, "next_eval": first_eval, "evals": []}
-    found = checkpoint_dir(run_dir) if run_dir is not None else None
-    if found is None:
-        if run_dir is not None:
-            print(
-                f"goalmap: no checkpoint in {str(run_dir)!r} yet; training starts from 0 env steps",
-                file=sys.stderr,
-            )
-        return state, None
-    state = load_train_state(found, agent, updater, buffer)
-    check_same_seed(state.get("seed"), seed, found)
-    return state, found
-
-
 class PolicyLoop:
     """Stage 2's loop over built parts: each collected batch is stored, followed by
     ``updates_per_batch`` updates, a target update and the collection policy's sync; every
-    ``evaluation.every_frames`` env steps an evaluation, every ``checkpoint_every`` (with a
-    ``run_dir``) a checkpoint, on multiples however often the run was resumed. A SIGINT or
+    ``evaluation.every_frames`` env steps an evaluation, every ``checkpoint_every`` (with
+    ``checkpoints``) a checkpoint, on multiples however often the run was resumed. A SIGINT or
     SIGTERM ends it at the end of an update cycle, with a checkpoint, as
     :class:`TrainingStopped`.
 
-    ``state``: where it starts (:func:`resume_train_state`). ``callbacks``: called after every
+    ``state``: where it starts (:func:`~.resume.start_state`); ``checkpoints``: where its
+    checkpoints go (``None``: none are saved). ``callbacks``: called after every
     update with an :class:`UpdateInfo`; ``on_eval``: with each evaluation's record;
     ``evaluate_with(agent)``: extra figures per evaluation, whose time is not training time.
     """
@@ -383,7 +292,7 @@ class PolicyLoop:
         updates_per_batch: int,
         device: torch.device,
         state: dict,
-        run_dir: str | Path | None = None,
+        checkpoints: RunCheckpoint | None = None,
         checkpoint_every: int = 0,
         seed: int = 0,
         logger=None,
@@ -399,17 +308,19 @@ class PolicyLoop:
         self.updater, self.buffer, self.eval_env = updater, buffer, eval_env
         self.collector_cfg, self.evaluation = collector_cfg, evaluation
         self.updates_per_batch, self.device = updates_per_batch, device
-        self.run_dir, self.seed, self.logger = run_dir, seed, logger
+        self.seed, self.logger = seed, logger
         self.callbacks, self.on_eval, self.evaluate_with = tuple(callbacks), on_eval, evaluate_with
+        self.start = state
         self.evals: list[dict] = state["evals"]
         self.env_steps, self.next_eval = state["env_steps"], state["next_eval"]
         self.clock = _TrainClock(state["train_s"])
-        self.every = checkpoint_every if run_dir is not None else 0
+        self.checkpoints = checkpoints
+        self.every = checkpoint_every if checkpoints is not None else 0
         self.next_checkpoint = (self.env_steps // self.every + 1) * self.every if self.every else 0
         self.collector = None
         self.env_reports = env_reports
         # the env steps of the last checkpoint: the resumed one's, until this run saves one
-        self.saved_at = self.env_steps if run_dir is not None and self.env_steps else None
+        self.saved_at = self.env_steps if checkpoints is not None and self.env_steps else None
         self.bar = tqdm(
             total=collector_cfg.total_frames,
             initial=self.env_steps,
@@ -440,7 +351,7 @@ class PolicyLoop:
 
     def last_checkpoint(self) -> tuple[str, int] | None:
         """``(path, env steps)`` of the run's last whole checkpoint, if it has one."""
-        found = checkpoint_dir(self.run_dir) if self.run_dir is not None else None
+        found = self.checkpoints.latest() if self.checkpoints is not None else None
         return None if found is None or self.saved_at is None else (str(found), self.saved_at)
 
     def _check_finite(self, batch, out) -> None:
@@ -496,13 +407,13 @@ class PolicyLoop:
                     self.next_checkpoint += self.every
                 if stop.signum is not None:
                     break
-        if stop.signum is not None and self.run_dir is not None:
+        if stop.signum is not None and self.checkpoints is not None:
             self.save_checkpoint()  # before the collector shuts down: its workers' state too
         if collector is not None:
             shutdown_collector(collector)
         if stop.signum is not None:
             self.bar.close()
-            raise TrainingStopped(stop.signum, self.env_steps, self.run_dir is not None)
+            raise TrainingStopped(stop.signum, self.env_steps, self.checkpoints is not None)
         if not self.evals or self.evals[-1]["env_steps"] != self.env_steps:
             self.evaluate()
         self.bar.close()
@@ -535,36 +446,69 @@ class PolicyLoop:
         self.bar.set_postfix(success=f"{metrics['success_rate']:.2f}")
         return record
 
+    def restore(self, collector, logger_backend: str | None) -> None:
+        """Fills the parts from the checkpoint ``state`` came from (:func:`~.resume.restore_run`)
+        and says, in one line, where the run resumes and whether to the bit
+        (``logger_backend``: the recipe's, or ``None`` for a logger handed in)."""
+
+        def sync(env_steps: int):  # the collection policy acts with the restored statistics
+            self.parts.sync(self.agent, env_steps)
+            return self.parts.collect
+
+        state = self.start
+        restore_run(
+            self.checkpoints,
+            state,
+            updater=self.updater,
+            normalizer=self.agent.normalizer,
+            buffer=self.buffer,
+            eval_env=self.eval_env,
+            collector=collector,
+            collector_cfg=self.collector_cfg,
+            sync=sync,
+        )
+        threads = self.threads.threads if self.threads is not None else None
+        message = resume_message(
+            state["resumed_from"],
+            state["env_steps"],
+            state,
+            self.collector_cfg,
+            logger_backend,
+            threads,
+        )
+        print(message, file=sys.stderr)
+
     def save_checkpoint(self) -> None:
         self.saved_at = self.env_steps
         with self.clock.paused():
-            save_train_state(
-                self.run_dir,
-                self.agent,
-                self.updater,
-                self.buffer,
-                env_steps=self.env_steps,
-                train_s=self.clock.train_s(),
-                next_eval=self.next_eval,
-                evals=self.evals,
-                seed=self.seed,
-                threads=torch.get_num_threads(),
-                **take_resume_state(
-                    self.collector, self.collector_cfg, self.eval_env, self.run_dir
-                ),
+            save_run(
+                self.checkpoints,
+                {
+                    "env_steps": self.env_steps,
+                    "train_s": self.clock.train_s(),
+                    "next_eval": self.next_eval,
+                    "evals": self.evals,
+                    "seed": self.seed,
+                    "threads": torch.get_num_threads(),
+                },
+                updater=self.updater,
+                normalizer=self.agent.normalizer,
+                buffer=self.buffer,
+                eval_env=self.eval_env,
+                collector=self.collector,
+                collector_cfg=self.collector_cfg,
             )
 
 
 def check_resume_seed(run_dir: str | Path, seed: int) -> None:
-    """:func:`check_same_seed` against the checkpoints already in ``run_dir``, before anything
-    in it is written (the CLI calls it ahead of writing the run's recipe)."""
-    found = checkpoint_dir(run_dir)
-    paths = [found / TRAIN_STATE_FILE] if found is not None else []
-    if (Path(run_dir) / CHECKPOINT_DIR / BC_STATE_FILE).exists():
-        paths.append(Path(run_dir) / CHECKPOINT_DIR / BC_STATE_FILE)
-    for path in paths:
-        state = checkpoint.read(path)
-        check_same_seed(state.get("seed") if isinstance(state, dict) else None, seed, path.parent)
+    """:func:`check_same_seed` against the checkpoints already in ``run_dir`` (policy training's
+    and behaviour cloning's), before anything in it is written (the CLI calls it ahead of
+    writing the run's recipe)."""
+    for kind in FORMATS:
+        checkpoints = RunCheckpoint(run_dir, kind)
+        progress = checkpoints.progress()
+        if progress is not None:
+            check_same_seed(progress.get("seed"), seed, checkpoints.latest())
 
 
 def resume_message(
@@ -587,7 +531,7 @@ def resume_message(
             f"{saved} (the thread count changes the update's float sums; "
             f"collector.learner_threads={saved} keeps it)"
         )
-    if not state.get("collector") and not why:
+    if not state.get("collector_saved") and not why:
         why.append("the checkpoint holds no collector state")
     head = f"goalmap: resuming from {str(found)!r} at {env_steps} env steps"
     if why:

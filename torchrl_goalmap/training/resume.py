@@ -1,12 +1,14 @@
-"""What a checkpoint holds beyond weights, so that a resumed run is the run never stopped.
+"""Resume of a policy run as one part: what its checkpoint holds, so that a resumed run is the
+run never stopped, saved by :func:`save_run` and put back by :func:`restore_run` into the parts
+built afresh (:class:`~.checkpointer.RunCheckpoint` stores them).
 
 The training loop checkpoints between two update cycles, where the collector has handed over
 a batch of whole episodes and its workers wait. At that moment the next env step and the next
-update depend on: each collector env's state before its latest reset and each collector
-process's generators (``collector.state_dict()``, through :class:`~..envs.snapshot.ResumeState`),
-the evaluation env's state, this process's generators (exploration noise in a one-process
+update depend on: the updater (networks, targets, optimisers), the normaliser, the replay
+buffer, each collector env's state before its latest reset and each collector process's
+generators (``collector.state_dict()``, through :class:`~..envs.snapshot.ResumeState`), the
+evaluation env's state, this process's generators (exploration noise in a one-process
 collector, replay sampling, HER's goal draws), and how far each metrics file has been written.
-:func:`take_resume_state` gathers them; :func:`restore_resume_state` puts them back once the parts are rebuilt.
 
 What cannot be put back to the bit is named, once, in the resume message (:func:`limits`):
 asynchronous or Ray collection (what a worker collects depends on timing), an episode in
@@ -16,15 +18,20 @@ batches), and a logger other than CSV (its files cannot be rewound to the checkp
 
 from __future__ import annotations
 
+import sys
 from pathlib import Path
 
+from torchrl_goalmap.collectors.local import ships_weights
 from torchrl_goalmap.config import CollectorConfig
-from torchrl_goalmap.envs.snapshot import (
-    load_process_rng_state,
-    process_rng_state,
-    resumable_envs,
+from torchrl_goalmap.data.buffer_io import BufferPart
+from torchrl_goalmap.envs.snapshot import resumable_envs
+from torchrl_goalmap.training.checkpointer import (
+    RNG,
+    RunCheckpoint,
+    StatePart,
+    check_same_seed,
+    rng_part,
 )
-from torchrl_goalmap.errors import ConfigError
 
 METRICS_DIR = "metrics"
 
@@ -47,16 +54,6 @@ def limits(cfg: CollectorConfig, logger_backend: str | None) -> list[str]:
             "rewound: rows logged after the checkpoint are logged again)"
         )
     return reasons
-
-
-def check_same_seed(saved: int | None, seed: int, found: Path) -> None:
-    """A resumed run keeps the seed it was started with: its streams come from the checkpoint,
-    and a new ``seed`` would only make the run directory's recipe misstate how it was made."""
-    if saved is not None and saved != seed:
-        raise ConfigError(
-            f"recipe key 'seed': {seed} on --resume of {str(found)!r}, a run started with seed "
-            f"{saved}; valid: {saved} (or a new --out for another seed)"
-        )
 
 
 def collector_state(collector, cfg: CollectorConfig) -> tuple[dict | None, str | None]:
@@ -98,33 +95,92 @@ def rewind_metrics(run_dir: Path, lengths: dict[str, int]) -> None:
                 f.truncate(size)
 
 
-def take_resume_state(collector, cfg: CollectorConfig, eval_env, run_dir: Path) -> dict:
-    """Everything :func:`restore_resume_state` needs, as tensors and plain values."""
-    state, why = collector_state(collector, cfg)
+def start_state(checkpoints: RunCheckpoint | None, seed: int, first_eval: int) -> dict:
+    """Where the loop starts: fresh (no ``checkpoints``, or none saved yet), or the latest
+    checkpoint's progress, whose ``resumed_from`` names it (a checkpoint of another seed is
+    refused). The parts are filled later, once built (:func:`restore_run`)."""
+    state = {"env_steps": 0, "train_s": 0.0, "next_eval": first_eval, "evals": []}
+    progress = checkpoints.progress() if checkpoints is not None else None
+    if progress is None:
+        if checkpoints is not None:
+            print(
+                f"goalmap: no checkpoint in {str(checkpoints.directory.parent)!r} yet; training "
+                "starts from 0 env steps",
+                file=sys.stderr,
+            )
+        return state
+    found = checkpoints.latest()
+    check_same_seed(progress.get("seed"), seed, found)
+    return {**progress, "resumed_from": str(found)}
+
+
+def _parts(updater, normalizer, buffer, eval_env, collector: StatePart) -> dict:
+    """The run's parts by name, as its checkpoint holds them (the generators restored last)."""
+    evaluation = resumable_envs(eval_env)[0]
     return {
-        "collector": state,
-        "inexact": why,
-        "eval_env": resumable_envs(eval_env)[0].state_now(),
-        "process_rng": process_rng_state(),
-        "metrics": metrics_lengths(run_dir),
+        "updater": updater,
+        "normalizer": normalizer,
+        "buffer": BufferPart(buffer),
+        "collector": collector,
+        # applied at the evaluation env's next reset
+        "eval_env": StatePart(evaluation.state_now, lambda s: setattr(evaluation, "pending", s)),
+        RNG: rng_part(),
     }
 
 
-def restore_collector(collector, state: dict) -> bool:
-    """Puts a saved collector state back and replays its envs' pending resets; ``False`` when
-    the checkpoint holds none (the collector then starts fresh episodes)."""
-    saved = state.get("collector")
-    if collector is None or not saved:
-        return False
-    collector.load_state_dict(saved)
-    collector.reset()
-    return True
+def save_run(
+    checkpoints: RunCheckpoint,
+    progress: dict,
+    *,
+    updater,
+    normalizer,
+    buffer,
+    eval_env,
+    collector,
+    collector_cfg: CollectorConfig,
+) -> None:
+    """The run's checkpoint at ``progress["env_steps"]``: its parts, and ``progress`` with
+    whether the collector's state could be saved (an exact resume) and the metrics files'
+    lengths."""
+    state, why = collector_state(collector, collector_cfg)
+    parts = _parts(updater, normalizer, buffer, eval_env, StatePart(lambda: state or {}, None))
+    run_dir = checkpoints.directory.parent
+    progress = {
+        **progress,
+        "collector_saved": state is not None,
+        "inexact": why,
+        "metrics": metrics_lengths(run_dir),
+    }
+    checkpoints.save(int(progress["env_steps"]), parts, progress)
 
 
-def restore_resume_state(eval_env, state: dict) -> None:
-    """The evaluation env's state (applied at its next reset) and this process's generators:
-    the last step before the loop goes on, once every part is rebuilt."""
-    if state.get("eval_env"):
-        resumable_envs(eval_env)[0].pending = dict(state["eval_env"])
-    if state.get("process_rng"):
-        load_process_rng_state(state["process_rng"])
+def restore_run(
+    checkpoints: RunCheckpoint,
+    state: dict,
+    *,
+    updater,
+    normalizer,
+    buffer,
+    eval_env,
+    collector,
+    collector_cfg: CollectorConfig,
+    sync,
+) -> None:
+    """Fills the parts built for a resumed run (``state``: :func:`start_state`'s) from its
+    checkpoint: updater, normaliser, buffer, the collector's envs and generators, the
+    evaluation env's state, the metrics files cut back to the checkpoint, and this process's
+    generators last; then ``sync(env_steps)`` refreshes the collection policy, whose weights
+    reach the collector's workers before they collect again."""
+
+    def put_collector(saved: dict) -> None:
+        if collector is not None and saved:
+            collector.load_state_dict(saved)
+            collector.reset()  # replays its envs' pending resets
+
+    parts = _parts(updater, normalizer, buffer, eval_env, StatePart(dict, put_collector))
+    checkpoints.restore(parts)
+    if "metrics" in state:
+        rewind_metrics(checkpoints.directory.parent, state["metrics"])
+    policy = sync(state["env_steps"])
+    if collector is not None and ships_weights(collector_cfg):
+        collector.update_policy_weights_(policy)

@@ -17,7 +17,7 @@ import torch
 
 from torchrl_goalmap.config import Recipe
 from torchrl_goalmap.data.instructions import SYMBOLIC, InstructionSet, read_eval_lines
-from torchrl_goalmap.envs import describe_task
+from torchrl_goalmap.envs import GoalTask, as_task
 from torchrl_goalmap.modules.agent import check_action_frame
 from torchrl_goalmap.modules.distance_head import save_distance_head
 from torchrl_goalmap.record import write_result
@@ -31,6 +31,7 @@ from torchrl_goalmap.workflows.common import (
     plan_instructions,
     policy_files,
     recipe_planner,
+    task_of,
 )
 from torchrl_goalmap.workflows.train import load_instructions
 
@@ -48,7 +49,8 @@ def adapt(
     the leave-one-out estimate (:func:`leave_one_out`), which retrains the head once per
     demonstration. Writes the head (``distance_head.pt``) and ``summary.json`` to ``out_dir``."""
     seed_everything(recipe.seed)
-    task = recipe.env.task
+    described = as_task(recipe.env)  # once, handed down
+    task = described.id
     # the recipe as adapted: its summary records the demonstrations the head learned from
     recipe = dataclasses.replace(
         recipe, instructions=dataclasses.replace(recipe.instructions, demonstrations=str(demos))
@@ -57,15 +59,15 @@ def adapt(
     check_action_frame(policy_file, recipe.env.action_frame)
     # leave-one-out counts errors within the task's radius: a task that does not say it is one
     # line now, not after the head is trained
-    radius = describe_task(recipe.env).radius if leave_out else None
+    radius = described.radius if leave_out else None
     # --- stage 1 only: the head, from the new demonstrations and the stored (g, g′) pairs.
     # The clock includes reading and encoding the demonstrations (for English: loading the
     # sentence model and the prior).
     start = time.perf_counter()
-    train_set = load_instructions(recipe)
-    fitted = fit_distance_head(recipe, train_set, pairs_file)
+    train_set = load_instructions(recipe, task=described)
+    fitted = fit_distance_head(recipe, train_set, pairs_file, task=described)
     head = fitted.head
-    threshold = calibrated_threshold(recipe, head, train_set)
+    threshold = calibrated_threshold(recipe, head, train_set, described)
     adapt_s = time.perf_counter() - start
     summary = {
         "task": task,
@@ -80,17 +82,18 @@ def adapt(
     }
     if leave_out:
         start = time.perf_counter()
-        loo = leave_one_out(recipe, train_set, pairs_file, radius, head=head)
+        loo = leave_one_out(recipe, train_set, pairs_file, radius, head=head, task=described)
         summary["leave_one_out"] = {**loo, "wall_time_s": time.perf_counter() - start}
     if eval_path is not None:
         summary.update(
             evaluate_lines(
                 recipe,
                 train_set,
-                recipe_planner(recipe, head, threshold),
+                recipe_planner(recipe, head, threshold, described),
                 policy_file,
                 read_eval_lines(eval_path, train_set.goals.shape[-1]),
                 episodes_per_instruction,
+                task=described,
             )
         )
     out_dir.mkdir(parents=True, exist_ok=True)
@@ -106,6 +109,7 @@ def leave_one_out(
     pairs_file,
     success_radius: float | None = None,
     head=None,
+    task: GoalTask | None = None,
 ) -> dict:
     """What to expect of instructions the set does not hold: for each demonstration, a head
     trained on the others plans it, and the planned goal's distance from its demonstrated g* is
@@ -124,8 +128,9 @@ def leave_one_out(
     if train_set.kind == SYMBOLIC or n < 3:
         why = "symbolic codes" if train_set.kind == SYMBOLIC else "fewer than 3 demonstrations"
         return {"goal_error_m": None, "why_not": why}
+    task = task_of(recipe, task)
     if success_radius is None:
-        success_radius = describe_task(recipe.env).radius
+        success_radius = task.radius
     others = []
     for i in range(n):
         keep = [j for j in range(n) if j != i]
@@ -136,10 +141,10 @@ def leave_one_out(
         )
     errors = []
     for i, (subset, fold_head) in enumerate(
-        zip(others, fit_distance_heads(recipe, others, pairs_file, head), strict=True)
+        zip(others, fit_distance_heads(recipe, others, pairs_file, head, task), strict=True)
     ):
         (row,) = plan_instructions(
-            subset, recipe_planner(recipe, fold_head, None), [train_set.instructions[i]]
+            subset, recipe_planner(recipe, fold_head, None, task), [train_set.instructions[i]]
         )
         errors.append(
             float(torch.tensor(row["chosen_goal"]).sub(train_set.goals[i]).norm())

@@ -20,6 +20,7 @@ from pathlib import Path
 from tensordict.nn import TensorDictSequential
 
 from torchrl_goalmap.config import Recipe
+from torchrl_goalmap.envs import GoalTask, as_task
 from torchrl_goalmap.record import write_result
 from torchrl_goalmap.run_files import POLICY_FILE, SUMMARY_FILE
 from torchrl_goalmap.seeding import seed_everything
@@ -33,34 +34,53 @@ from torchrl_goalmap.workflows.train import (
 
 
 def run_baseline(
-    recipe: Recipe, run_dir: Path | None, *, progress: bool = True, resume: bool = False
+    recipe: Recipe,
+    run_dir: Path | None,
+    *,
+    progress: bool = True,
+    resume: bool = False,
+    task: GoalTask | None = None,
 ) -> dict:
     """Trains and evaluates ``recipe.baseline.kind``; ``resume``: training goes on from
     ``run_dir``'s last checkpoint (the expert's episodes of behaviour cloning are recorded
     again: seeded, they are the same)."""
     seed_everything(recipe.seed)
-    instructions = load_instructions(recipe)
+    task = task if task is not None else as_task(recipe.env)  # described once, handed down
+    instructions = load_instructions(recipe, task=task)
     kind = recipe.baseline.kind
     start = time.perf_counter()
     figures: dict = {}
     if kind == "rl":
         result = train_policy(
-            recipe, run_dir, instructions=instructions, progress=progress, resume=resume
+            recipe,
+            run_dir,
+            instructions=instructions,
+            task=task,
+            progress=progress,
+            resume=resume,
         )
         policy = TensorDictSequential(instructions.make_encoder(), result.agent.actor)
         env_steps, oracle, wall = result.env_steps, None, result.wall_time_s
         figures["curve"] = result.evals
     else:
-        data = record_expert(recipe, instructions, recipe.baseline.bc_pairs)
+        data = record_expert(recipe, instructions, recipe.baseline.bc_pairs, task=task)
         result = train_bc(
-            recipe, instructions, data.pairs, progress=progress, run_dir=run_dir, resume=resume
+            recipe,
+            instructions,
+            data.pairs,
+            progress=progress,
+            run_dir=run_dir,
+            resume=resume,
+            task=task,
         )
         policy = result.policy
         env_steps, oracle, wall = 0, data.expert_success_rate, result.wall_time_s
         figures.update(
             pairs=data.pairs.shape[0], expert_episodes=data.episodes, final_loss=result.final_loss
         )
-    metrics = evaluate_instruction_policy(recipe, instructions, policy, recipe.evaluation.episodes)
+    metrics = evaluate_instruction_policy(
+        recipe, instructions, policy, recipe.evaluation.episodes, task=task
+    )
     summary = {
         "task": recipe.env.task,
         "baseline": kind,

@@ -18,7 +18,7 @@ from torchrl_goalmap.config import Recipe
 from torchrl_goalmap.data.goal_pairs import load_goal_pairs
 from torchrl_goalmap.data.instructions import InstructionSet
 from torchrl_goalmap.device import resolve_device
-from torchrl_goalmap.envs import as_task, goal_box, make_env
+from torchrl_goalmap.envs import GoalTask, as_task, make_env
 from torchrl_goalmap.envs.action_spaces import hold_action
 from torchrl_goalmap.envs.goal_env import restart_cycle
 from torchrl_goalmap.errors import ConfigError
@@ -38,6 +38,12 @@ from torchrl_goalmap.training.distance import (
 from torchrl_goalmap.workflows.defaults import with_task_defaults
 
 
+def task_of(recipe: Recipe, task: GoalTask | None = None) -> GoalTask:
+    """``task``, else the recipe's own, described here: a command describes its task once and
+    hands it down to every helper below (describing makes an env)."""
+    return task if task is not None else as_task(recipe.env)
+
+
 def policy_files(source: str, task: str) -> tuple[Path, Path]:
     """(policy file, goal-pairs file) of ``"zoo"`` or of a run directory."""
     if source == "zoo":
@@ -52,9 +58,10 @@ def fit_distance_head(
     pairs_file: Path,
     logger=None,
     progress: bool = False,
+    task: GoalTask | None = None,
 ) -> DistanceResult:
     """Stage 1 from the demonstrations and the policy's stored (g, g′) pairs."""
-    low, high = goal_box(recipe.env)
+    low, high = task_of(recipe, task).box
     return train_distance_head(
         distance_tuples(instructions, load_goal_pairs(pairs_file)),
         low,
@@ -77,6 +84,7 @@ def fit_distance_heads(
     instruction_sets: list[InstructionSet],
     pairs_file: Path,
     head: DistanceHead | None = None,
+    task: GoalTask | None = None,
 ) -> list[DistanceHead]:
     """One head per instruction set on the same (g, g′) pairs. With a separable ``head``
     trained on the same pairs: copies of it, each with its instruction half retrained on its
@@ -85,7 +93,7 @@ def fit_distance_heads(
     or one after another where the sets' embeddings differ in width or number."""
     pairs = load_goal_pairs(pairs_file)
     sets = [distance_tuples(s, pairs) for s in instruction_sets]
-    low, high = goal_box(recipe.env)
+    low, high = task_of(recipe, task).box
     device = resolve_device(recipe.device)
     alike = len({t[keys.INSTRUCTION_EMBEDDING].shape[-1] for t in sets}) == 1
     if alike and head is not None and head.module.output == "separable":
@@ -106,20 +114,26 @@ def demonstration_embeddings(instructions: InstructionSet) -> torch.Tensor:
 
 
 def calibrated_threshold(
-    recipe: Recipe, head: DistanceHead, instructions: InstructionSet
+    recipe: Recipe,
+    head: DistanceHead,
+    instructions: InstructionSet,
+    task: GoalTask | None = None,
 ) -> float | None:
     """The refusal threshold the recipe's ``planner`` section asks for, calibrated on
     ``instructions`` where it says so."""
-    low, high = goal_box(recipe.env)
+    task = task_of(recipe, task)
+    low, high = task.box
     embeddings = demonstration_embeddings(instructions)
-    planner_cfg = with_task_defaults(recipe, as_task(recipe.env)).planner  # its refusal floor
+    planner_cfg = with_task_defaults(recipe, task).planner  # its refusal floor
     return refusal_threshold(head, planner_cfg, low, high, embeddings, Seeds(recipe.seed).planner)
 
 
-def recipe_planner(recipe: Recipe, head: DistanceHead, threshold: float | None) -> CEMGoalPlanner:
+def recipe_planner(
+    recipe: Recipe, head: DistanceHead, threshold: float | None, task: GoalTask | None = None
+) -> CEMGoalPlanner:
     """The recipe's planner over ``head``, both on the recipe's device, with the recipe's
     planner seed: a plan is the same in ``evaluate``, ``follow`` and ``adapt``."""
-    low, high = goal_box(recipe.env)
+    low, high = task_of(recipe, task).box
     head = head.to(resolve_device(recipe.device))
     return make_planner(head, recipe.planner, low, high, threshold, Seeds(recipe.seed).planner)
 
@@ -163,6 +177,7 @@ def evaluate_instructions(
     seed: int,
     oracle: bool = True,
     render_episodes: int = 0,
+    task: GoalTask | None = None,
 ) -> dict:
     """The pipeline follows ``instructions`` (each with its demonstrated g*, the env's real goal)
     for ``episodes`` deterministic episodes, instruction ``i`` in episodes ``i, i + n, …``;
@@ -174,7 +189,7 @@ def evaluate_instructions(
     ``render_episodes`` the first episodes' frames under ``"frames"``. ``evaluate``, ``adapt``
     and ``follow`` all follow instructions through this one loop.
     """
-    task = recipe.env.task
+    task = task_of(recipe, task)
     env_kwargs = dict(
         instructions=instructions,
         instruction_order="cycle",
@@ -182,9 +197,9 @@ def evaluate_instructions(
         render_mode="rgb_array" if render_episodes else None,
     )
     check_action_frame(policy_file, recipe.env.action_frame)  # evaluate, adapt, follow alike
-    env = make_env(recipe.env, seed=seed, **env_kwargs)
+    env = make_env(task, seed=seed, **env_kwargs)
     agent, _ = load_policy(
-        policy_file, env, task, actor=recipe.policy.actor, critic=recipe.policy.critic
+        policy_file, env, task.id, actor=recipe.policy.actor, critic=recipe.policy.critic
     )
     frames: list = []
     gym_env = env.base_env.gym_env
@@ -227,7 +242,7 @@ def evaluate_instructions(
         )
     result["per_instruction"] = rows
     if oracle:
-        oracle_env = make_env(recipe.env, seed=seed, **env_kwargs)  # the same env as the pipeline's
+        oracle_env = make_env(task, seed=seed, **env_kwargs)  # the same env as the pipeline's
         restart_cycle(oracle_env)
         given = run_episodes(oracle_env, oracle_pipeline(agent.actor), episodes)
         oracle_env.close()
@@ -249,12 +264,15 @@ def plan_and_follow(
     *,
     oracle: bool = True,
     render_episodes: int = 0,
+    task: GoalTask | None = None,
 ) -> tuple[CEMGoalPlanner, dict]:
     """The recipe's planner over ``head`` (its refusal threshold calibrated on
     ``instructions`` where the recipe says so) and :func:`evaluate_instructions` with it, on
     the recipe's instruction-evaluation seed, as ``goalmap evaluate`` follows a run's
     instructions. The planner draws from its own generator, seeded from the recipe's seed."""
-    planner = recipe_planner(recipe, head, calibrated_threshold(recipe, head, instructions))
+    task = task_of(recipe, task)
+    threshold = calibrated_threshold(recipe, head, instructions, task)
+    planner = recipe_planner(recipe, head, threshold, task)
     metrics = evaluate_instructions(
         recipe,
         instructions,
@@ -264,6 +282,7 @@ def plan_and_follow(
         seed=Seeds(recipe.seed).instruction_eval,
         oracle=oracle,
         render_episodes=render_episodes,
+        task=task,
     )
     return planner, metrics
 
@@ -275,6 +294,7 @@ def evaluate_lines(
     policy_file,
     lines: list,
     episodes_per_instruction: int,
+    task: GoalTask | None = None,
 ) -> dict:
     """An evaluation file's lines ``(instruction, g* or None)``, encoded like ``train_set``: each
     line is planned; the lines with a goal are followed (:func:`evaluate_instructions`); those
@@ -299,6 +319,7 @@ def evaluate_lines(
             policy_file,
             len(to_run) * episodes_per_instruction,
             seed=Seeds(recipe.seed).follow,
+            task=task,
         )
         oracle = run["oracle_success_rate"]
         for r, ran in zip(to_run, run["per_instruction"], strict=True):

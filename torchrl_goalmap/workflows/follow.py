@@ -9,7 +9,7 @@ from pathlib import Path
 import torch
 
 from torchrl_goalmap.config import Recipe
-from torchrl_goalmap.envs import describe_task, goal_box
+from torchrl_goalmap.envs import as_task
 from torchrl_goalmap.errors import DemonstrationsError
 from torchrl_goalmap.modules.agent import check_action_frame
 from torchrl_goalmap.modules.distance_head import load_distance_head
@@ -78,33 +78,31 @@ def follow(
     success is reaching the chosen goal within the task's success radius (``env.success_radius``).
     """
     seed_everything(recipe.seed)
-    task = recipe.env.task
-    demos = load_instructions(recipe)
+    task = as_task(recipe.env)  # described once, handed down
+    demos = load_instructions(recipe, task=task)
     if not demos.understands(instruction):
         demos.code_of(instruction)  # an unknown word is an error naming the known ones
     if run_dir is not None:
         policy_file, pairs_file = Path(run_dir) / POLICY_FILE, None
     else:
-        policy_file, pairs_file = policy_files(policy_source, task)
+        policy_file, pairs_file = policy_files(policy_source, task.id)
     if distance_from is not None or run_dir is not None:
         head_dir = Path(distance_from if distance_from is not None else run_dir)
         head = load_distance_head(head_dir / DISTANCE_FILE, demos.embedding_dim)
     else:
-        head = fit_distance_head(recipe, demos, pairs_file).head
+        head = fit_distance_head(recipe, demos, pairs_file, task=task).head
     check_action_frame(policy_file, recipe.env.action_frame)
-    planner = recipe_planner(recipe, head, calibrated_threshold(recipe, head, demos))
+    planner = recipe_planner(recipe, head, calibrated_threshold(recipe, head, demos, task), task)
     known = [i for i, c in enumerate(demos.instructions) if c == instruction]
     target = demos.goals[known[0]] if known else None
     # without a g*, success is reaching the chosen goal within the task's own radius
-    radius = describe_task(recipe.env).radius if target is None else None
+    radius = task.radius if target is None else None
     # an instruction without a demonstration has no g*: the env's goal is a placeholder, and
     # success is reaching the chosen goal
-    single = demos.subset(
-        [instruction], [(target if target is not None else goal_box(recipe.env)[0]).tolist()]
-    )
+    single = demos.subset([instruction], [(target if target is not None else task.box[0]).tolist()])
     run = evaluate_instructions(
         recipe, single, planner, policy_file, 1, seed=recipe.seed, oracle=False,
-        render_episodes=1 if video else 0,
+        render_episodes=1 if video else 0, task=task,
     )  # fmt: skip
     (row,) = run["per_instruction"]
     chosen, reached = torch.tensor(row["chosen_goal"]), torch.tensor(row["reached_goal"])

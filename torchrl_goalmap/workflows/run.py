@@ -16,6 +16,7 @@ import yaml
 
 from torchrl_goalmap.assets import zoo_entry, zoo_goal_pairs_path, zoo_path
 from torchrl_goalmap.config import Recipe, recipe_to_dict
+from torchrl_goalmap.envs import GoalTask
 from torchrl_goalmap.errors import CheckpointError, ConfigError, GoalmapError
 from torchrl_goalmap.modules.agent import check_action_frame, policy_info
 from torchrl_goalmap.modules.distance_head import load_distance_head, save_distance_head
@@ -33,7 +34,7 @@ from torchrl_goalmap.run_files import (
 )
 from torchrl_goalmap.seeding import seed_everything
 from torchrl_goalmap.training.policy import check_resume_seed
-from torchrl_goalmap.workflows.common import fit_distance_head, plan_and_follow
+from torchrl_goalmap.workflows.common import fit_distance_head, plan_and_follow, task_of
 from torchrl_goalmap.workflows.train import load_instructions, train_policy
 
 
@@ -153,7 +154,9 @@ def _stages(run_dir: Path) -> dict:
     return json.loads(path.read_text()) if path.exists() else {}
 
 
-def stage_train_policy(recipe: Recipe, run_dir: Path, resume: bool = False) -> dict:
+def stage_train_policy(
+    recipe: Recipe, run_dir: Path, resume: bool = False, task: GoalTask | None = None
+) -> dict:
     """Trains the policy, or with ``policy.source: zoo`` takes the zoo's (policy and goal pairs
     copied into the run directory, so that the later stages read them as if trained here)."""
     source = recipe.policy.source
@@ -173,7 +176,7 @@ def stage_train_policy(recipe: Recipe, run_dir: Path, resume: bool = False) -> d
         return figures
     if source != "train":
         raise ConfigError(f"policy.source={source!r}; valid: 'train', 'zoo'")
-    result = train_policy(recipe, run_dir, resume=resume)
+    result = train_policy(recipe, run_dir, resume=resume, task=task)
     figures = {
         "env_steps": result.env_steps,
         "wall_time_s": result.wall_time_s,
@@ -183,16 +186,19 @@ def stage_train_policy(recipe: Recipe, run_dir: Path, resume: bool = False) -> d
     return figures
 
 
-def stage_train_distance(recipe: Recipe, run_dir: Path) -> dict:
+def stage_train_distance(recipe: Recipe, run_dir: Path, task: GoalTask | None = None) -> dict:
     seed_everything(recipe.seed)
-    instructions = load_instructions(recipe)
+    task = task_of(recipe, task)
+    instructions = load_instructions(recipe, task=task)
     pairs_path = run_dir / GOAL_PAIRS_FILE
     if not pairs_path.exists():
         raise CheckpointError(
             f"{str(pairs_path)!r} not found: run 'goalmap train-policy' on this run directory first"
         )
     logger = make_logger(recipe.logger.backend, run_dir, "distance", recipe.logger.project)
-    result = fit_distance_head(recipe, instructions, pairs_path, logger=logger, progress=True)
+    result = fit_distance_head(
+        recipe, instructions, pairs_path, logger=logger, progress=True, task=task
+    )
     save_distance_head(result.head, run_dir / DISTANCE_FILE, task=recipe.env.task)
     figures = {
         "tuples": result.tuples,
@@ -206,7 +212,11 @@ def stage_train_distance(recipe: Recipe, run_dir: Path) -> dict:
 
 
 def stage_evaluate(
-    recipe: Recipe, run_dir: Path, distance_from: Path | None = None, video: str | None = None
+    recipe: Recipe,
+    run_dir: Path,
+    distance_from: Path | None = None,
+    video: str | None = None,
+    task: GoalTask | None = None,
 ) -> dict:
     """Pipeline and oracle on the recipe's instructions. ``distance_from``: take the distance
     head from another run directory, unchanged (a new action space retrains only the policy).
@@ -215,8 +225,9 @@ def stage_evaluate(
     selects one."""
     start = time.perf_counter()
     seed_everything(recipe.seed)
-    task, episodes = recipe.env.task, recipe.evaluation.episodes
-    instructions = load_instructions(recipe)
+    described, episodes = task_of(recipe, task), recipe.evaluation.episodes
+    task = described.id
+    instructions = load_instructions(recipe, task=described)
     policy_file = run_dir / POLICY_FILE
     head = load_distance_head(
         (distance_from or run_dir) / DISTANCE_FILE, instructions.embedding_dim
@@ -229,6 +240,7 @@ def stage_evaluate(
         policy_file,
         episodes,
         render_episodes=min(len(instructions), 8) if video else 0,
+        task=described,
     )
     if video:
         frames = metrics.pop("frames")

@@ -9,7 +9,6 @@ cloning's three steps (:func:`record_expert`, :func:`train_bc`,
 
 from __future__ import annotations
 
-import sys
 from collections.abc import Callable, Sequence
 from contextlib import ExitStack
 from pathlib import Path
@@ -33,6 +32,7 @@ from torchrl_goalmap.run_files import POLICY_FILE
 from torchrl_goalmap.seeding import Seeds, seed_everything
 from torchrl_goalmap.threads import ThreadShare
 from torchrl_goalmap.training import bc
+from torchrl_goalmap.training.checkpointer import RunCheckpoint
 from torchrl_goalmap.training.factories import (
     GoalMethod,
     InstructionMethod,
@@ -43,17 +43,10 @@ from torchrl_goalmap.training.factories import (
     make_loss,
     make_training_envs,
     reward_range,
+    say_last_batch,
 )
-from torchrl_goalmap.training.policy import (
-    PolicyLoop,
-    PolicyResult,
-    UpdateInfo,
-    Updater,
-    finish,
-    resume_message,
-    resume_train_state,
-)
-from torchrl_goalmap.training.resume import restore_collector, restore_resume_state, rewind_metrics
+from torchrl_goalmap.training.policy import PolicyLoop, PolicyResult, UpdateInfo, Updater, finish
+from torchrl_goalmap.training.resume import start_state
 from torchrl_goalmap.workflows.defaults import with_task_defaults
 
 __all__ = [
@@ -65,10 +58,12 @@ __all__ = [
 ]
 
 
-def load_instructions(recipe: Recipe, path: str | Path | None = None) -> InstructionSet:
+def load_instructions(
+    recipe: Recipe, path: str | Path | None = None, *, task: TaskLike | None = None
+) -> InstructionSet:
     """The recipe's demonstrations (or those of ``path``), encoded as its ``instructions``
-    section says and checked against its task's goals."""
-    return read_instructions(recipe.instructions, recipe.env, path)
+    section says and checked against its task's goals (``task``: the recipe's, described)."""
+    return read_instructions(recipe.instructions, task if task is not None else recipe.env, path)
 
 
 def train_policy(
@@ -115,54 +110,38 @@ def train_policy(
         else InstructionMethod(task, instructions, recipe.buffer)
     )
 
-    env, eval_env = make_training_envs(task, recipe.env, recipe.policy, seeds, **method.mode)
+    envs = method.env_factory(recipe.env, recipe.policy, ccfg.share_model)
+    env, eval_env = make_training_envs(envs, seeds)
     shape = agent_shape(recipe.loss, recipe.policy)
     agent = method.make_agent(env, recipe.policy, actor, critic, shape).to(device)
     parts = make_exploration(agent, env, recipe.exploration, device, method.encoder)
     loss = make_loss(agent, recipe.loss, recipe.optim, reward_range(recipe.buffer, task))
     updater = Updater.from_sections(loss, recipe.optim, recipe.loss)
     buffer = method.make_buffer(recipe.buffer, device)
-    state, found = resume_train_state(
-        run_dir if resume else None,
-        agent,
-        updater,
-        buffer,
-        recipe.seed,
-        recipe.evaluation.every_frames,
+    checkpoints = RunCheckpoint(run_dir, "train") if run_dir is not None else None
+    state = start_state(
+        checkpoints if resume else None, recipe.seed, recipe.evaluation.every_frames
     )
-    if found is not None:
-        # the collection policy acts with the restored statistics and exploration schedule
-        parts.sync(agent, state["env_steps"])
+    resumed = "resumed_from" in state
     # the learner's thread share, and where envs in any process report what they raise: both
     # set before the collector starts its workers, left in the finally below
     parts_of_run = ExitStack()
     threads = parts_of_run.enter_context(ThreadShare(ccfg.learner_threads, busy_cores(ccfg)))
     reports = parts_of_run.enter_context(env_reports())
     remaining = ccfg.total_frames - state["env_steps"]
-    exact = found is not None and bool(state.get("collector"))
+    exact = resumed and bool(state.get("collector_saved"))
     collector = (
         make_collector(
-            env,
-            task,
+            envs,
             seeds.collector(state["env_steps"]),
             parts.collect,
             ccfg,
             ccfg.total_frames if exact else remaining,  # an exact resume restores its count
-            action_frame=recipe.env.action_frame,
-            grasped_start=recipe.policy.grasped_start,
-            **method.mode,
+            env=env,
         )
         if remaining > 0
         else None
     )
-    if found is not None:
-        if collector is not None:
-            restore_collector(collector, state)
-        if run_dir is not None and "metrics" in state:
-            rewind_metrics(run_dir, state["metrics"])
-        backend = recipe.logger.backend if logger is None else None
-        message = resume_message(found, state["env_steps"], state, ccfg, backend, threads.threads)
-        print(message, file=sys.stderr)
     loop = PolicyLoop(
         method,
         agent,
@@ -175,7 +154,7 @@ def train_policy(
         updates_per_batch=recipe.optim.updates_per_batch,
         device=device,
         state=state,
-        run_dir=run_dir,
+        checkpoints=checkpoints,
         checkpoint_every=recipe.checkpoint.every_frames,
         seed=recipe.seed,
         logger=logger if logger is not None else make_logger(recipe.logger, run_dir),
@@ -186,15 +165,9 @@ def train_policy(
         threads=threads,
         env_reports=reports,
     )
-    if found is not None:
-        restore_resume_state(eval_env, state)  # last: nothing built after it may draw
-    if ccfg.total_frames % ccfg.frames_per_batch:  # TorchRL's collectors finish the last batch
-        whole = -(-ccfg.total_frames // ccfg.frames_per_batch) * ccfg.frames_per_batch
-        print(
-            f"goalmap: collector.total_frames={ccfg.total_frames} is not a whole number of "
-            f"batches of {ccfg.frames_per_batch} env steps; training runs to {whole}",
-            file=sys.stderr,
-        )
+    if resumed:  # last: every part is built, and nothing built after it may draw
+        loop.restore(collector, recipe.logger.backend if logger is None else None)
+    say_last_batch(ccfg)
     try:
         result = loop.run(collector)
         if run_dir is not None:
@@ -222,13 +195,18 @@ def expert_file(recipe: Recipe):
 
 
 def record_expert(
-    recipe: Recipe, instructions: InstructionSet, pairs: int, seed: int | None = None
+    recipe: Recipe,
+    instructions: InstructionSet,
+    pairs: int,
+    seed: int | None = None,
+    *,
+    task: TaskLike | None = None,
 ) -> bc.ExpertData:
     """:func:`torchrl_goalmap.training.bc.record_expert` with the recipe's expert following
-    ``instructions`` in its env and action space."""
-    task = as_task(recipe.env)
+    ``instructions`` in its env and action space (``task``: the recipe's, described)."""
+    task = as_task(task if task is not None else recipe.env)
     env = make_env(
-        recipe.env,
+        task,
         seed=Seeds(recipe.seed).expert if seed is None else seed,
         instructions=instructions,
         action_frame=recipe.env.action_frame,
@@ -254,11 +232,13 @@ def train_bc(
     progress: bool = False,
     run_dir: str | Path | None = None,
     resume: bool = False,
+    task: TaskLike | None = None,
 ) -> bc.BCResult:
     """Behaviour cloning of ``data`` by the recipe's ``baseline`` section, into stage 2's
     actor with the instruction embedding where the goal was (:func:`~torchrl_goalmap.training.
-    bc.train_bc`)."""
-    env = make_env(recipe.env, instructions=instructions, action_frame=recipe.env.action_frame)
+    bc.train_bc`; ``task``: the recipe's, described)."""
+    task = as_task(task if task is not None else recipe.env)
+    env = make_env(task, instructions=instructions, action_frame=recipe.env.action_frame)
     agent = make_instruction_agent(env, instructions.embedding_dim, recipe.policy.num_cells)
     env.close()
     result = bc.train_bc(
@@ -275,7 +255,7 @@ def train_bc(
         save_policy(
             agent,
             Path(run_dir) / POLICY_FILE,
-            task=as_task(recipe.env).id,
+            task=task.id,
             num_cells=agent.actor.num_cells,
             with_critic=False,
             action_frame=recipe.env.action_frame,
@@ -286,12 +266,17 @@ def train_bc(
 
 
 def evaluate_instruction_policy(
-    recipe: Recipe, instructions: InstructionSet, policy, episodes: int
+    recipe: Recipe,
+    instructions: InstructionSet,
+    policy,
+    episodes: int,
+    *,
+    task: TaskLike | None = None,
 ) -> dict:
     """Success of an end-to-end policy (encoder → actor) on ``instructions``, in turn, against
-    each one's g*: the env's own success."""
+    each one's g*: the env's own success (``task``: the recipe's, described)."""
     env = make_env(
-        recipe.env,
+        task if task is not None else recipe.env,
         seed=Seeds(recipe.seed).instruction_eval,
         instructions=instructions,
         instruction_order="cycle",
