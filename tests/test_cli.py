@@ -105,7 +105,7 @@ def test_overrides_may_follow_the_options(monkeypatch):
 
     seen = {}
 
-    def fake_stage(recipe, run_dir, resume=False):
+    def fake_stage(recipe, run_dir, resume=False, task=None):
         seen.update(frames=recipe.collector.total_frames, resume=resume)
         return {}
 

@@ -7,7 +7,7 @@ import torch
 from torchrl_goalmap import keys
 from torchrl_goalmap.config import load_recipe
 from torchrl_goalmap.data.instructions import load_demonstrations
-from torchrl_goalmap.envs import TASKS, env_goal_box, goal_box, make_env
+from torchrl_goalmap.envs import TASKS, describe_task, env_goal_box, goal_box, make_env
 from torchrl_goalmap.envs.fetch import JointReadout, _register_fetch, share_mujoco_model
 from torchrl_goalmap.envs.goal_env import _make_gym
 from torchrl_goalmap.errors import ConfigError, UnknownTaskError
@@ -231,15 +231,16 @@ def test_share_mujoco_model_refuses_different_models():
         share_mujoco_model(envs)
 
 
-def test_goal_box_makes_no_env_per_call(monkeypatch):
+def test_the_goal_box_of_a_description_makes_no_env(monkeypatch):
     import gymnasium
 
-    first = goal_box("FetchPush-v4")[0]  # described once per task
+    task = describe_task("FetchPush-v4")  # described once, handed down
+    first = goal_box(task)[0]
     made = []
     make = gymnasium.make
     monkeypatch.setattr(gymnasium, "make", lambda *a, **k: made.append(a) or make(*a, **k))
     for _ in range(3):
-        low, high = goal_box("FetchPush-v4")
+        low, high = goal_box(task)
         low += 1.0  # a copy: the description stays as it was
     assert made == []
-    assert torch.equal(goal_box("FetchPush-v4")[0], first)
+    assert torch.equal(goal_box(task)[0], first)

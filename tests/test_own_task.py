@@ -74,8 +74,7 @@ def test_the_task_is_read_from_the_env():
     reach = describe_task("FetchReach-v4")
     assert (reach.goal_dim, reach.episode_steps, reach.success_key) == (3, 50, "is_success")
     assert reach.reward_range == (-1.0, 0.0) and not reach.terminates_at_goal
-    # once per section: no env per call
-    assert describe_task(EnvConfig(task="UserPoint2d-v0", gym_packages=["user_goal_env"])) is two
+    assert describe_task(two) is two  # a description is handed down as it is
 
 
 def test_the_success_radius_is_the_envs_own_or_the_recipes():
@@ -449,7 +448,9 @@ def test_the_oracle_runs_in_the_recipes_env_and_evaluation_checks_the_action_fra
     )
     recipe = load_recipe(BASE, [*args, "evaluation.episodes=2"])
     assert main(["evaluate", str(BASE), *args, "evaluation.episodes=2", "--out", str(out)]) == 0
-    assert len(made) == 2 and all(env == recipe.env for env in made), made
+    # both in the recipe's env: its section described once, handed down
+    assert len(made) == 2 and made[0] is made[1], made
+    assert made[0].kwargs == recipe.env.kwargs and made[0].episode_steps == 10
     with pytest.raises(ConfigError, match="action frame"):
         from torchrl_goalmap.workflows.run import stage_evaluate
 
