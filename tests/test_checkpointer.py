@@ -87,3 +87,12 @@ def test_a_checkpoint_is_torchrls_own(tmp_path):
     assert set(Checkpoint.manifest(found)["components"]) == {"net", "optim", "progress"}
     net = torch.nn.Linear(3, 2)
     assert Checkpoint(net=net).load(found, components=["net"]).loaded == {"net"}
+
+
+def test_a_truncated_part_is_corrupt_not_a_misfit(tmp_path):
+    checkpoints = RunCheckpoint(tmp_path, "train")
+    found = checkpoints.save(100, _parts(0), {"env_steps": 100})
+    part = found / Checkpoint.manifest(found)["components"]["net"]["path"] / "state.pt"
+    part.write_bytes(part.read_bytes()[:100])
+    with pytest.raises(CheckpointError, match="'net' is corrupt or not a torch file"):
+        checkpoints.restore(_parts(1))

@@ -356,3 +356,24 @@ def test_a_refused_command_leaves_its_run_directory_as_it_found_it(tmp_path):
         (d / "policy.pt").write_bytes(b"trained")  # something was written: all of it stays
         raise ConfigError("refused late")
     assert (old / "policy.pt").exists() and "seed: 3" in (old / "recipe.yaml").read_text()
+
+
+def test_the_zoo_never_replaces_a_trained_policy_and_a_changed_key_is_said(tmp_path, capsys):
+    from torchrl_goalmap.cli import main
+
+    out, recipe = tmp_path / "run", str(ROOT / "recipes" / "fetch_reach.yaml")
+    assert (
+        main(["train-policy", recipe, *ARGS, "collector.total_frames=200", "--out", str(out)]) == 0
+    )
+    trained = (out / POLICY_FILE).read_bytes()
+    capsys.readouterr()
+    # the resume a user types without the run's overrides: the recipe's policy.source is zoo
+    assert main(["train-policy", recipe, "--out", str(out), "--resume"]) == 2
+    err = capsys.readouterr().err
+    assert "zoo would replace the policy trained in" in err and err.count("\n") == 1
+    assert (out / POLICY_FILE).read_bytes() == trained
+    again = [*ARGS, "collector.total_frames=400", "buffer.batch_size=32", "--resume"]
+    assert main(["train-policy", recipe, *again, "--out", str(out)]) == 0
+    notice = [ln for ln in capsys.readouterr().err.splitlines() if "differ from" in ln]
+    assert len(notice) == 1 and "buffer.batch_size (16 -> 32)" in notice[0], notice
+    assert "collector.total_frames" not in notice[0]  # going further is what a resume is for

@@ -410,7 +410,8 @@ def _cmd_run_stages(args, argv) -> int:
     resume = getattr(args, "resume", False)
     trains = args.command in ("train-policy", "run") and recipe.policy.source == "train"
     out = args.out or _default_out(args.recipe)
-    with run.opened_run_dir(recipe, out, resume, trains=trains) as run_dir:
+    copies_zoo = args.command in ("train-policy", "run") and recipe.policy.source == "zoo"
+    with run.opened_run_dir(recipe, out, resume, trains=trains, copies_zoo=copies_zoo) as run_dir:
         if args.command in ("train-policy", "run"):
             trained = run.stage_train_policy(recipe, run_dir, resume=args.resume, task=task)
             print(json.dumps({"train_policy": trained}))

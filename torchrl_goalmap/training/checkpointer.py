@@ -170,7 +170,9 @@ class RunCheckpoint:
             manifest = Checkpoint.manifest(found)
         except (TorchRLCheckpointError, OSError, ValueError) as err:
             raise CheckpointError(
-                f"checkpoint {str(found)!r} is unreadable ({type(err).__name__}: {first_line(err)})"
+                f"checkpoint {str(found)!r} is unreadable ({type(err).__name__}: "
+                f"{first_line(err)}); valid: a checkpoint goalmap wrote whole (a new --out "
+                f"trains afresh; nothing was changed)"
             ) from None
         fmt = (manifest.get("metadata") or {}).get(FORMAT_KEY)
         if fmt != self.format:
@@ -230,6 +232,12 @@ class _Holder:
 
 
 def _is_unpickling_error(err: BaseException) -> bool:
+    """Whether reading a part's payload failed (not fitting what was read into the part)."""
     import pickle
 
-    return isinstance(err, (pickle.UnpicklingError, EOFError)) or "weights_only" in str(err)
+    text = str(err)
+    return (
+        isinstance(err, (pickle.UnpicklingError, EOFError))
+        or "weights_only" in text
+        or "PytorchStreamReader" in text  # a truncated or damaged torch file
+    )

@@ -38,7 +38,7 @@ from torchrl_goalmap.record import cpu_model
 from torchrl_goalmap.run_files import GOAL_PAIRS_FILE, POLICY_FILE
 from torchrl_goalmap.training.checkpointer import FORMATS, RunCheckpoint, check_same_seed
 from torchrl_goalmap.training.optim import adam_implementation
-from torchrl_goalmap.training.resume import limits, restore_run, save_run
+from torchrl_goalmap.training.resume import RunParts, limits
 
 __all__ = [
     "Updater",
@@ -315,6 +315,7 @@ class PolicyLoop:
         self.env_steps, self.next_eval = state["env_steps"], state["next_eval"]
         self.clock = _TrainClock(state["train_s"])
         self.checkpoints = checkpoints
+        self.run_parts = RunParts(updater, agent.normalizer, buffer, eval_env, collector_cfg)
         self.every = checkpoint_every if checkpoints is not None else 0
         self.next_checkpoint = (self.env_steps // self.every + 1) * self.every if self.every else 0
         self.collector = None
@@ -447,26 +448,17 @@ class PolicyLoop:
         return record
 
     def restore(self, collector, logger_backend: str | None) -> None:
-        """Fills the parts from the checkpoint ``state`` came from (:func:`~.resume.restore_run`)
-        and says, in one line, where the run resumes and whether to the bit
-        (``logger_backend``: the recipe's, or ``None`` for a logger handed in)."""
+        """Fills the parts from the checkpoint ``state`` came from
+        (:meth:`~.resume.RunParts.restore`) and says, in one line, where the run resumes and
+        whether to the bit (``logger_backend``: the recipe's, or ``None`` for a logger handed
+        in)."""
 
         def sync(env_steps: int):  # the collection policy acts with the restored statistics
             self.parts.sync(self.agent, env_steps)
             return self.parts.collect
 
         state = self.start
-        restore_run(
-            self.checkpoints,
-            state,
-            updater=self.updater,
-            normalizer=self.agent.normalizer,
-            buffer=self.buffer,
-            eval_env=self.eval_env,
-            collector=collector,
-            collector_cfg=self.collector_cfg,
-            sync=sync,
-        )
+        self.run_parts.restore(self.checkpoints, state, collector, sync)
         threads = self.threads.threads if self.threads is not None else None
         message = resume_message(
             state["resumed_from"],
@@ -481,7 +473,7 @@ class PolicyLoop:
     def save_checkpoint(self) -> None:
         self.saved_at = self.env_steps
         with self.clock.paused():
-            save_run(
+            self.run_parts.save(
                 self.checkpoints,
                 {
                     "env_steps": self.env_steps,
@@ -491,12 +483,7 @@ class PolicyLoop:
                     "seed": self.seed,
                     "threads": torch.get_num_threads(),
                 },
-                updater=self.updater,
-                normalizer=self.agent.normalizer,
-                buffer=self.buffer,
-                eval_env=self.eval_env,
-                collector=self.collector,
-                collector_cfg=self.collector_cfg,
+                self.collector,
             )
 
 

@@ -1,5 +1,5 @@
 """Resume of a policy run as one part: what its checkpoint holds, so that a resumed run is the
-run never stopped, saved by :func:`save_run` and put back by :func:`restore_run` into the parts
+run never stopped, saved by :meth:`RunParts.save` and put back by :meth:`RunParts.restore` into the parts
 built afresh (:class:`~.checkpointer.RunCheckpoint` stores them).
 
 The training loop checkpoints between two update cycles, where the collector has handed over
@@ -19,6 +19,7 @@ batches), and a logger other than CSV (its files cannot be rewound to the checkp
 from __future__ import annotations
 
 import sys
+from dataclasses import dataclass
 from pathlib import Path
 
 from torchrl_goalmap.collectors.local import ships_weights
@@ -98,7 +99,7 @@ def rewind_metrics(run_dir: Path, lengths: dict[str, int]) -> None:
 def start_state(checkpoints: RunCheckpoint | None, seed: int, first_eval: int) -> dict:
     """Where the loop starts: fresh (no ``checkpoints``, or none saved yet), or the latest
     checkpoint's progress, whose ``resumed_from`` names it (a checkpoint of another seed is
-    refused). The parts are filled later, once built (:func:`restore_run`)."""
+    refused). The parts are filled later, once built (:meth:`RunParts.restore`)."""
     state = {"env_steps": 0, "train_s": 0.0, "next_eval": first_eval, "evals": []}
     progress = checkpoints.progress() if checkpoints is not None else None
     if progress is None:
@@ -114,73 +115,61 @@ def start_state(checkpoints: RunCheckpoint | None, seed: int, first_eval: int) -
     return {**progress, "resumed_from": str(found)}
 
 
-def _parts(updater, normalizer, buffer, eval_env, collector: StatePart) -> dict:
-    """The run's parts by name, as its checkpoint holds them (the generators restored last)."""
-    evaluation = resumable_envs(eval_env)[0]
-    return {
-        "updater": updater,
-        "normalizer": normalizer,
-        "buffer": BufferPart(buffer),
-        "collector": collector,
-        # applied at the evaluation env's next reset
-        "eval_env": StatePart(evaluation.state_now, lambda s: setattr(evaluation, "pending", s)),
-        RNG: rng_part(),
-    }
+@dataclass
+class RunParts:
+    """The parts of a policy run its checkpoint holds, beside the collector (built later, from
+    the checkpoint's progress): saved by :meth:`save`, filled by :meth:`restore`."""
 
+    updater: object
+    normalizer: object
+    buffer: object
+    eval_env: object
+    collector_cfg: CollectorConfig
 
-def save_run(
-    checkpoints: RunCheckpoint,
-    progress: dict,
-    *,
-    updater,
-    normalizer,
-    buffer,
-    eval_env,
-    collector,
-    collector_cfg: CollectorConfig,
-) -> None:
-    """The run's checkpoint at ``progress["env_steps"]``: its parts, and ``progress`` with
-    whether the collector's state could be saved (an exact resume) and the metrics files'
-    lengths."""
-    state, why = collector_state(collector, collector_cfg)
-    parts = _parts(updater, normalizer, buffer, eval_env, StatePart(lambda: state or {}, None))
-    run_dir = checkpoints.directory.parent
-    progress = {
-        **progress,
-        "collector_saved": state is not None,
-        "inexact": why,
-        "metrics": metrics_lengths(run_dir),
-    }
-    checkpoints.save(int(progress["env_steps"]), parts, progress)
+    def _named(self, collector: StatePart) -> dict:
+        """By name, as the checkpoint holds them (the generators restored last)."""
+        evaluation = resumable_envs(self.eval_env)[0]
+        return {
+            "updater": self.updater,
+            "normalizer": self.normalizer,
+            "buffer": BufferPart(self.buffer),
+            "collector": collector,
+            # applied at the evaluation env's next reset
+            "eval_env": StatePart(
+                evaluation.state_now, lambda s: setattr(evaluation, "pending", s)
+            ),
+            RNG: rng_part(),
+        }
 
+    def save(self, checkpoints: RunCheckpoint, progress: dict, collector) -> None:
+        """The run's checkpoint at ``progress["env_steps"]``: its parts, and ``progress`` with
+        whether the collector's state could be saved (an exact resume) and the metrics files'
+        lengths."""
+        state, why = collector_state(collector, self.collector_cfg)
+        parts = self._named(StatePart(lambda: state or {}, None))
+        progress = {
+            **progress,
+            "collector_saved": state is not None,
+            "inexact": why,
+            "metrics": metrics_lengths(checkpoints.directory.parent),
+        }
+        checkpoints.save(int(progress["env_steps"]), parts, progress)
 
-def restore_run(
-    checkpoints: RunCheckpoint,
-    state: dict,
-    *,
-    updater,
-    normalizer,
-    buffer,
-    eval_env,
-    collector,
-    collector_cfg: CollectorConfig,
-    sync,
-) -> None:
-    """Fills the parts built for a resumed run (``state``: :func:`start_state`'s) from its
-    checkpoint: updater, normaliser, buffer, the collector's envs and generators, the
-    evaluation env's state, the metrics files cut back to the checkpoint, and this process's
-    generators last; then ``sync(env_steps)`` refreshes the collection policy, whose weights
-    reach the collector's workers before they collect again."""
+    def restore(self, checkpoints: RunCheckpoint, state: dict, collector, sync) -> None:
+        """Fills the parts built for a resumed run (``state``: :func:`start_state`'s) from its
+        checkpoint: updater, normaliser, buffer, the collector's envs and generators, the
+        evaluation env's state, the metrics files cut back to the checkpoint, and this
+        process's generators last; then ``sync(env_steps)`` refreshes the collection policy,
+        whose weights reach the collector's workers before they collect again."""
 
-    def put_collector(saved: dict) -> None:
-        if collector is not None and saved:
-            collector.load_state_dict(saved)
-            collector.reset()  # replays its envs' pending resets
+        def put_collector(saved: dict) -> None:
+            if collector is not None and saved:
+                collector.load_state_dict(saved)
+                collector.reset()  # replays its envs' pending resets
 
-    parts = _parts(updater, normalizer, buffer, eval_env, StatePart(dict, put_collector))
-    checkpoints.restore(parts)
-    if "metrics" in state:
-        rewind_metrics(checkpoints.directory.parent, state["metrics"])
-    policy = sync(state["env_steps"])
-    if collector is not None and ships_weights(collector_cfg):
-        collector.update_policy_weights_(policy)
+        checkpoints.restore(self._named(StatePart(dict, put_collector)))
+        if "metrics" in state:
+            rewind_metrics(checkpoints.directory.parent, state["metrics"])
+        policy = sync(state["env_steps"])
+        if collector is not None and ships_weights(self.collector_cfg):
+            collector.update_policy_weights_(policy)

@@ -8,13 +8,14 @@ import dataclasses
 import json
 import os
 import shutil
+import sys
 import time
 from contextlib import contextmanager
 from pathlib import Path
 
 import yaml
 
-from torchrl_goalmap.assets import zoo_entry, zoo_goal_pairs_path, zoo_path
+from torchrl_goalmap.assets import zoo_entry, zoo_goal_pairs_path, zoo_index, zoo_path
 from torchrl_goalmap.config import Recipe, recipe_to_dict
 from torchrl_goalmap.envs import GoalTask
 from torchrl_goalmap.errors import CheckpointError, ConfigError, GoalmapError
@@ -56,16 +57,27 @@ TRAINING_OUTPUTS = (POLICY_FILE, GOAL_PAIRS_FILE, CHECKPOINT_DIR, METRICS_DIR)
 
 
 @contextmanager
-def opened_run_dir(recipe: Recipe, run_dir: str | Path, resume: bool = False, trains: bool = False):
+def opened_run_dir(
+    recipe: Recipe,
+    run_dir: str | Path,
+    resume: bool = False,
+    trains: bool = False,
+    copies_zoo: bool = False,
+):
     """:func:`prepare_run_dir` for one command; where the command then refuses its input (a
     ``GoalmapError``) before writing anything else, the directory is left as it was found: its
     previous ``recipe.yaml`` back, or a directory this call created removed. ``resume``: the
     seed is checked against the run's checkpoints first, before its recipe is rewritten.
     ``trains``: the command trains from scratch, and a directory holding an earlier training
-    run is refused (one line, nothing in it touched)."""
+    run is refused (one line, nothing in it touched). ``copies_zoo``: the command puts the zoo's
+    policy in the directory (``policy.source: zoo``), which is refused where it holds a policy
+    trained there."""
     run_dir = Path(run_dir)
+    if copies_zoo:
+        check_no_trained_policy(run_dir, recipe.env.task)
     if resume:
         check_resume_seed(run_dir, recipe.seed)
+        say_changed_keys(run_dir, recipe)
     elif trains:
         earlier = [name for name in TRAINING_OUTPUTS if (run_dir / name).exists()]
         if earlier:
@@ -95,6 +107,62 @@ def opened_run_dir(recipe: Recipe, run_dir: str | Path, resume: bool = False, tr
             if not existed:  # everything in it is this command's, and nothing was written
                 shutil.rmtree(run_dir, ignore_errors=True)
         raise
+
+
+# what a resume is for: going on further
+EXTENDING_KEYS = ("collector.total_frames",)
+
+
+def say_changed_keys(run_dir: Path, recipe: Recipe) -> None:
+    """On ``--resume``, one line naming the recipe keys that differ from the run's own
+    ``recipe.yaml`` (besides how far to train): the run goes on under the new values, which the
+    run never stopped would not have had. The CLI reads the recipe and overrides given now."""
+    saved = run_dir / RECIPE_FILE
+    if not saved.is_file():
+        return
+    try:
+        before = _flat(yaml.safe_load(saved.read_text()) or {})
+    except yaml.YAMLError:
+        return
+    now = _flat(recipe_to_dict(recipe))
+    changed = [
+        f"{k} ({before.get(k)!r} -> {now.get(k)!r})"
+        for k in sorted(set(before) | set(now))
+        if before.get(k) != now.get(k) and k not in EXTENDING_KEYS
+    ]
+    if changed:
+        print(
+            f"goalmap: --resume with recipe keys that differ from {str(saved)!r}: "
+            f"{', '.join(changed)}; the run goes on under the new values (repeat the run's "
+            f"overrides to continue it as it was)",
+            file=sys.stderr,
+        )
+
+
+def _flat(tree: dict, prefix: str = "") -> dict:
+    out = {}
+    for k, v in tree.items():
+        if isinstance(v, dict) and k != "kwargs":
+            out.update(_flat(v, f"{prefix}{k}."))
+        else:
+            out[f"{prefix}{k}"] = v
+    return out
+
+
+def check_no_trained_policy(run_dir: Path, task: str) -> None:
+    """A run directory whose policy was trained there (a checkpoint, or a ``policy.pt`` that is
+    not the zoo's) is not overwritten by the zoo's policy: one line that says how to go on."""
+    policy = run_dir / POLICY_FILE
+    zoo = zoo_path(task) if task in zoo_index() else None
+    trained = (run_dir / CHECKPOINT_DIR).exists() or (
+        policy.is_file() and (zoo is None or policy.read_bytes() != zoo.read_bytes())
+    )
+    if trained:
+        raise ConfigError(
+            f"recipe key 'policy.source': zoo would replace the policy trained in "
+            f"{str(run_dir)!r}; valid: policy.source=train with the run's own overrides to "
+            f"--resume it (its recipe.yaml holds them), or a new --out (nothing was changed)"
+        )
 
 
 def lock_run_dir(run_dir: Path) -> None:
