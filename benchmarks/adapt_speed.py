@@ -3,6 +3,8 @@ source trees of this library side by side in one run.
 
     python benchmarks/adapt_speed.py --tree before=/path/to/checkout --tree after=. \
         [--recipe recipes/fetch_push.yaml] [--demos fetch_push_codes_train.jsonl] [--rounds 3]
+    python benchmarks/adapt_speed.py --tree minibatch=. \
+        --tree full=.@distance.batch_size=0,distance.steps=1000   # one tree, two settings
 
 Each run is a fresh process that imports the package from its tree and calls its ``adapt`` on
 ``--demos`` (8 numeric instructions: a set whose leave-one-out is estimated) and the zoo's
@@ -39,7 +41,7 @@ from torchrl_goalmap.config import load_recipe
 from torchrl_goalmap.workflows.adapt import adapt
 if __name__ == "__main__":
     recipe_path, demos, loo = sys.argv[1], sys.argv[2], sys.argv[3] == "1"
-    recipe = load_recipe(recipe_path)
+    recipe = load_recipe(recipe_path, sys.argv[4:])
     with tempfile.TemporaryDirectory() as out:
         start = time.perf_counter()
         s = adapt(recipe, demos, None, Path(out), leave_out=loo)
@@ -54,11 +56,11 @@ if __name__ == "__main__":
 MODES = {"head_fit": "0", "with_leave_one_out": "1"}
 
 
-def run_once(tree: Path, recipe: str, demos: str, loo: str) -> dict:
+def run_once(tree: Path, recipe: str, demos: str, loo: str, overrides=()) -> dict:
     env = {**os.environ, "PYTHONPATH": str(tree), "TQDM_DISABLE": "1"}
     with tempfile.TemporaryDirectory() as cwd:
         out = subprocess.run(
-            [sys.executable, "-c", _RUN, str(tree / recipe), demos, loo],
+            [sys.executable, "-c", _RUN, str(tree / recipe), demos, loo, *overrides],
             cwd=cwd,
             env=env,
             capture_output=True,
@@ -93,20 +95,33 @@ def plot(result: dict, path) -> None:
 
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    parser.add_argument("--tree", action="append", required=True, metavar="NAME=PATH")
+    parser.add_argument(
+        "--tree",
+        action="append",
+        required=True,
+        metavar="NAME=PATH[@key=value,...]",
+        help="a source tree, and recipe overrides for its runs after an @",
+    )
     parser.add_argument("--recipe", default="recipes/fetch_push.yaml")
     parser.add_argument("--demos", default="fetch_push_codes_train.jsonl")
     parser.add_argument("--rounds", type=int, default=3)
     parser.add_argument("--out-name", default="adapt_speed")
     args = parser.parse_args(argv)
-    trees = dict(t.split("=", 1) for t in args.tree)
+    specs = dict(t.split("=", 1) for t in args.tree)
+    trees = {name: spec.split("@", 1)[0] for name, spec in specs.items()}
+    overrides = {
+        name: [o for o in spec.split("@", 1)[1].split(",") if o] if "@" in spec else []
+        for name, spec in specs.items()
+    }
     runs = {name: {mode: [] for mode in MODES} for name in trees}
     for r in range(args.rounds):
         order = list(trees) if r % 2 == 0 else list(trees)[::-1]
         for name in order:
             for mode, flag in MODES.items():
                 runs[name][mode].append(
-                    run_once(Path(trees[name]).resolve(), args.recipe, args.demos, flag)
+                    run_once(
+                        Path(trees[name]).resolve(), args.recipe, args.demos, flag, overrides[name]
+                    )
                 )
                 print(name, mode, runs[name][mode][-1], flush=True)
     first = next(iter(runs.values()))["head_fit"][0]
@@ -121,6 +136,7 @@ def main(argv=None) -> int:
         "trees": {
             name: {
                 "commit": commit(Path(trees[name])),
+                "overrides": overrides[name],
                 **{
                     mode: {
                         "wall_s": statistics.median(x["wall_s"] for x in rs),

@@ -70,14 +70,16 @@ def test_heads_trained_together_each_fit_their_own_set_as_one_fit_alone():
 
 
 @pytest.mark.slow
-def test_a_retrained_instruction_half_keeps_the_goal_half_and_learns_its_own_set():
+@pytest.mark.parametrize("batch_size", [512, 0])
+def test_a_retrained_instruction_half_keeps_the_goal_half_and_learns_its_own_set(batch_size):
     """Each fold keeps the head's r(g) to the bit and fits s(c) to its own demonstrations: a
-    set whose goals are moved 3 cm plans 3 cm away, the unmoved one where the head does."""
+    set whose goals are moved 3 cm plans 3 cm away, the unmoved one where the head does; by
+    minibatches, and over every tuple (batch_size 0)."""
     torch.manual_seed(0)
     iset = load_demonstrations("fetch_reach_places.jsonl")
     shift = torch.tensor([0.0, 0.03, 0.0])
     moved = iset.subset(list(iset.instructions), (iset.goals + shift).tolist())
-    cfg = DistanceConfig(steps=1000)
+    cfg = DistanceConfig(steps=1000, batch_size=batch_size)
     head = train_distance_head(_biased_tuples(iset, [0.02, 0, 0]), LOW, HIGH, cfg).head
     sets = [_biased_tuples(s, [0.02, 0, 0]) for s in (iset, moved)]
     same, shifted = retrain_instruction_halves(head, sets, cfg)
@@ -226,3 +228,28 @@ def test_a_head_of_the_earlier_format_is_a_clear_error(tmp_path):
 def test_an_unknown_instruction_path_names_the_valid_ones():
     with pytest.raises(ValueError, match="linear\\+mlp, mlp"):
         DistanceHead(5, LOW, HIGH, instruction_path="quadratic")
+
+
+def test_a_full_batch_step_is_the_anchored_loss_over_every_tuple():
+    """batch_size=0 on the separable head: its loss over the (pairs x demonstrations) grid is
+    the anchored loss over all the tuples, computed once per pair and per demonstration."""
+    from torchrl_goalmap.training import distance as D
+
+    torch.manual_seed(0)
+    iset = load_demonstrations("fetch_reach_places.jsonl")
+    asked = LOW + (HIGH - LOW) * torch.rand(30, 3)
+    pairs = TensorDict({"asked_goal": asked, "reached_goal": asked + 0.01}, [30])
+    tuples = build_tuples(iset, pairs, iset.make_encoder())
+    head, kept, _, _ = D._new_head(tuples, LOW, HIGH, DistanceConfig(calibration_pairs=0.0))
+    columns = {k: kept[k] for k in D._STEP_KEYS}
+    crossed = D._crossed(columns)
+    assert crossed["embedding"].shape[0] == len(iset) and crossed["asked"].shape[0] == 30
+    torch.testing.assert_close(
+        D._crossed_loss(head, crossed, 1.0), D.anchored_loss(head, columns, 1.0)
+    )
+    assert D._crossed({k: v[:-1] for k, v in columns.items()}) is None  # not a whole grid
+    fitted = train_distance_head(
+        tuples, LOW, HIGH, DistanceConfig(batch_size=0, steps=300), progress=False
+    )
+    goals = fitted.head.module._demonstrated(crossed["embedding"])
+    assert (goals - crossed["target"]).norm(dim=-1).max() < 0.02  # s(c) at each g*

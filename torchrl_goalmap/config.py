@@ -311,7 +311,11 @@ class DistanceConfig:
     )
     lr: float = doc(1e-3, "Adam learning rate.", gt=0.0)
     steps: int = doc(3000, "Gradient steps.", ge=1)
-    batch_size: int = doc(512, "Batch of 4-tuples per step.", ge=1)
+    batch_size: int = doc(
+        512,
+        "Batch of 4-tuples per step; 0: every tuple every step (the exact gradient), where the separable head computes r(g) once per (g, g') pair and s(c) once per demonstration (the tuples are their cross product): a step then costs about one batch of 512, and fewer steps serve (benchmarks/README.md).",
+        ge=0,
+    )
 
 
 @dataclass

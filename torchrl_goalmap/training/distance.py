@@ -213,19 +213,56 @@ def train_distance_head(
     # the columns a step reads, as plain tensors: indexing a TensorDict costs more than the
     # head's forward pass at these sizes
     columns = {k: tuples[k] for k in _STEP_KEYS}
+    crossed = _crossed(columns) if cfg.batch_size == 0 and anchored else None
     for step in tqdm(range(cfg.steps), desc="distance head", disable=None if progress else True):
-        index = torch.randint(n, (min(cfg.batch_size, n),), device=tuples.device)
-        batch = {k: v[index] for k, v in columns.items()}
-        if anchored:
-            loss = anchored_loss(head, batch, cfg.anchor_weight)
+        if crossed is not None:
+            loss = _crossed_loss(head, crossed, cfg.anchor_weight)
         else:
-            loss = distance_loss(head, batch)
+            batch = columns
+            if cfg.batch_size:
+                index = torch.randint(n, (min(cfg.batch_size, n),), device=tuples.device)
+                batch = {k: v[index] for k, v in columns.items()}
+            if anchored:
+                loss = anchored_loss(head, batch, cfg.anchor_weight)
+            else:
+                loss = distance_loss(head, batch)
         optim.zero_grad(set_to_none=True)
         loss.backward()
         optim.step()
         if logger is not None and step % 100 == 0:
             logger.log_scalar("loss/distance", loss.item(), step=step)
     return _finished(head, tuples, held_out, cfg, gain_from, start, device)
+
+
+def _crossed(columns: dict) -> dict | None:
+    """The tuples as the cross product they are (:func:`build_tuples`): the distinct
+    demonstrations (c, g*) and (g, g′) pairs, and d for each combination; ``None`` where the
+    tuples are not every pair with every demonstration."""
+    embedding, target = columns[keys.INSTRUCTION_EMBEDDING], columns[keys.TARGET_GOAL]
+    asked, reached = columns[keys.GOAL], columns["reached_goal"]
+    demos = torch.cat([embedding, target], -1).unique(dim=0)
+    pairs = torch.cat([asked, reached], -1).unique(dim=0)
+    if demos.shape[0] * pairs.shape[0] != embedding.shape[0]:
+        return None
+    e, g_star = demos.split([embedding.shape[-1], target.shape[-1]], -1)
+    g, g_reached = pairs.split([asked.shape[-1], reached.shape[-1]], -1)
+    d = torch.linalg.vector_norm(g_reached[:, None] - g_star[None], dim=-1, keepdim=True)
+    return {"embedding": e, "target": g_star, "asked": g, "reached": g_reached, "d": d}
+
+
+def _crossed_loss(head: DistanceHead, crossed: dict, anchor_weight: float) -> torch.Tensor:
+    """:func:`anchored_loss` over every tuple at once: r(g) per pair, s(c) per demonstration,
+    broadcast to the (pairs, demonstrations) grid (the anchors' mean over the grid is their
+    mean over the pairs plus over the demonstrations, as over the tuples)."""
+    net = head.module
+    return anchored_terms(
+        net._reached(crossed["asked"])[:, None],
+        net._demonstrated(crossed["embedding"])[None],
+        crossed["d"],
+        crossed["reached"][:, None],
+        crossed["target"][None],
+        anchor_weight,
+    )
 
 
 def _padded(column: torch.Tensor, length: int) -> torch.Tensor:
@@ -287,7 +324,8 @@ def train_distance_heads(
     columns = [
         torch.stack([_padded(t[k], width) for t in train_sets]).to(device) for k in _STEP_KEYS
     ]
-    batch = min(cfg.batch_size, int(sizes.min()))
+    # batch_size 0 (every tuple): each step draws as many rows as the smallest set holds
+    batch = min(cfg.batch_size, int(sizes.min())) or int(sizes.min())
     folds = torch.arange(len(nets), device=device)[:, None]
 
     def fold_loss(p, b, *cols):
@@ -395,17 +433,23 @@ def retrain_instruction_halves(
     k_sets, m = scaled.shape[:2]
     batch = min(cfg.batch_size, m * pairs.shape[0])
     sets = torch.arange(k_sets, device=device)[:, None]
+    if not batch:  # batch_size 0: every tuple, the (demonstrations, pairs) grid of each set
+        grid_d = torch.linalg.vector_norm(reached_goal - targets[:, :, None], dim=-1)
     for _ in range(cfg.steps):
         out = _run_stacked(scaled, layers, weights, "demonstrated")
         if linear:
             w, b = weights["demonstrated_linear.weight"], weights["demonstrated_linear.bias"]
             out = out + torch.baddbmm(b.unsqueeze(1), scaled, w.transpose(1, 2))
         s_all = center + half * out  # (K, m, G): s(c) of each set's demonstrations
-        j = torch.randint(m, (k_sets, batch), device=device)  # a demonstration of each set
-        p = torch.randint(pairs.shape[0], (k_sets, batch), device=device)  # a (g, g′) pair
-        s, g_star = s_all[sets, j], targets[sets, j]
-        d = torch.linalg.vector_norm(reached_goal[p] - g_star, dim=-1)
-        pred = torch.linalg.vector_norm(reached[p] - s, dim=-1)
+        if batch:
+            j = torch.randint(m, (k_sets, batch), device=device)  # a demonstration of each set
+            p = torch.randint(pairs.shape[0], (k_sets, batch), device=device)  # a (g, g′) pair
+            s, g_star = s_all[sets, j], targets[sets, j]
+            d = torch.linalg.vector_norm(reached_goal[p] - g_star, dim=-1)
+            pred = torch.linalg.vector_norm(reached[p] - s, dim=-1)
+        else:
+            s, g_star, d = s_all, targets, grid_d.flatten(1)
+            pred = torch.linalg.vector_norm(reached - s_all[:, :, None], dim=-1).flatten(1)
         loss = (pred - d).pow(2).mean(-1) + cfg.anchor_weight * (s - g_star).pow(2).sum(-1).mean(-1)
         optim.zero_grad(set_to_none=True)
         loss.sum().backward()
