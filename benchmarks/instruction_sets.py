@@ -70,6 +70,8 @@ VARIANTS = {
     "default": [],
     # the library's head with r(g)'s correction kept whole (no pairs held out to calibrate it)
     "uncalibrated": ["distance.calibration_pairs=0"],
+    # every tuple every step (the exact gradient over the pairs x demonstrations grid), fewer steps
+    "full_batch": ["distance.batch_size=0", "distance.steps=1000"],
     "paper": [
         "distance.instruction_path=mlp",
         "distance.anchor_weight=0",
