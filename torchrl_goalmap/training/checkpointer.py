@@ -24,6 +24,7 @@ Policy training, the RL baseline and behaviour cloning share the format; their p
 
 from __future__ import annotations
 
+import pickle
 import shutil
 from collections.abc import Callable, Mapping
 from pathlib import Path
@@ -120,7 +121,7 @@ class RunCheckpoint:
         if found is None:
             return None
         progress: dict = {}
-        self._load(found, Checkpoint(**{PROGRESS: progress}), [PROGRESS])
+        self._load(found, _checkpoint_of({}, progress), [PROGRESS])
         return progress
 
     def save(self, step: int, parts: Mapping[str, Any], progress: dict) -> Path:
@@ -128,9 +129,7 @@ class RunCheckpoint:
         ``step``; the previous one is removed once this one is whole."""
         for leftover in self.directory.glob(f".{self.kind}-*"):  # of a save that was killed
             shutil.rmtree(leftover, ignore_errors=True)
-        checkpoint = Checkpoint(**{PROGRESS: dict(progress)})
-        for name, part in parts.items():
-            checkpoint.register(name, part, adapter=_ADAPTER)
+        checkpoint = _checkpoint_of(parts, dict(progress))
         return self.rotation.save(checkpoint, step=step, metadata={FORMAT_KEY: self.format})
 
     def restore(self, parts: Mapping[str, Any]) -> Path:
@@ -138,9 +137,7 @@ class RunCheckpoint:
         found = self.latest()
         if found is None:
             raise CheckpointError(f"no checkpoint in {str(self.directory)!r} to resume from")
-        checkpoint = Checkpoint()
-        for name, part in parts.items():
-            checkpoint.register(name, part, adapter=_ADAPTER)
+        checkpoint = _checkpoint_of(parts)
         first = [n for n in parts if n != RNG]
         self._load(found, checkpoint, first)
         if RNG in parts:
@@ -154,16 +151,10 @@ class RunCheckpoint:
         if found is None:
             return None
         manifest = self._manifest(found)
-        out: dict = {}
         holders = {name: _Holder() for name in manifest["components"] if name != PROGRESS}
         progress: dict = {}
-        checkpoint = Checkpoint(**{PROGRESS: progress})
-        for name, holder in holders.items():
-            checkpoint.register(name, holder, adapter=_ADAPTER)
-        self._load(found, checkpoint, list(manifest["components"]))
-        out.update({name: holder.state for name, holder in holders.items()})
-        out[PROGRESS] = progress
-        return out
+        self._load(found, _checkpoint_of(holders, progress), list(manifest["components"]))
+        return {**{name: holder.state for name, holder in holders.items()}, PROGRESS: progress}
 
     def _manifest(self, found: Path) -> dict:
         try:
@@ -219,6 +210,14 @@ class RunCheckpoint:
             ) from None
 
 
+def _checkpoint_of(parts: Mapping[str, Any], progress: dict | None = None) -> Checkpoint:
+    """A TorchRL checkpoint over ``parts`` (torch payloads) and, given, the JSON progress."""
+    checkpoint = Checkpoint(**({} if progress is None else {PROGRESS: progress}))
+    for name, part in parts.items():
+        checkpoint.register(name, part, adapter=_ADAPTER)
+    return checkpoint
+
+
 class _Holder:
     """A part that only receives a saved state (:meth:`RunCheckpoint.saved`)."""
 
@@ -233,8 +232,6 @@ class _Holder:
 
 def _is_unpickling_error(err: BaseException) -> bool:
     """Whether reading a part's payload failed (not fitting what was read into the part)."""
-    import pickle
-
     text = str(err)
     return (
         isinstance(err, (pickle.UnpicklingError, EOFError))

@@ -17,7 +17,7 @@ import torch
 
 from torchrl_goalmap.config import Recipe
 from torchrl_goalmap.data.instructions import SYMBOLIC, InstructionSet, read_eval_lines
-from torchrl_goalmap.envs import GoalTask, as_task
+from torchrl_goalmap.envs import GoalTask
 from torchrl_goalmap.modules.agent import check_action_frame
 from torchrl_goalmap.modules.distance_head import save_distance_head
 from torchrl_goalmap.record import write_result
@@ -31,8 +31,8 @@ from torchrl_goalmap.workflows.common import (
     plan_instructions,
     policy_files,
     recipe_planner,
-    task_of,
 )
+from torchrl_goalmap.workflows.defaults import task_of
 from torchrl_goalmap.workflows.train import load_instructions
 
 
@@ -49,7 +49,7 @@ def adapt(
     the leave-one-out estimate (:func:`leave_one_out`), which retrains the head once per
     demonstration. Writes the head (``distance_head.pt``) and ``summary.json`` to ``out_dir``."""
     seed_everything(recipe.seed)
-    described = as_task(recipe.env)  # once, handed down
+    described = task_of(recipe)  # once, handed down
     task = described.id
     # the recipe as adapted: its summary records the demonstrations the head learned from
     recipe = dataclasses.replace(

@@ -20,10 +20,11 @@ from pathlib import Path
 from tensordict.nn import TensorDictSequential
 
 from torchrl_goalmap.config import Recipe
-from torchrl_goalmap.envs import GoalTask, as_task
+from torchrl_goalmap.envs import GoalTask
 from torchrl_goalmap.record import write_result
 from torchrl_goalmap.run_files import POLICY_FILE, SUMMARY_FILE
 from torchrl_goalmap.seeding import seed_everything
+from torchrl_goalmap.workflows.defaults import task_of
 from torchrl_goalmap.workflows.train import (
     evaluate_instruction_policy,
     load_instructions,
@@ -45,7 +46,7 @@ def run_baseline(
     ``run_dir``'s last checkpoint (the expert's episodes of behaviour cloning are recorded
     again: seeded, they are the same)."""
     seed_everything(recipe.seed)
-    task = task if task is not None else as_task(recipe.env)  # described once, handed down
+    task = task_of(recipe, task)  # described once, handed down
     instructions = load_instructions(recipe, task=task)
     kind = recipe.baseline.kind
     start = time.perf_counter()

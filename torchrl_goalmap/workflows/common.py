@@ -18,7 +18,7 @@ from torchrl_goalmap.config import Recipe
 from torchrl_goalmap.data.goal_pairs import load_goal_pairs
 from torchrl_goalmap.data.instructions import InstructionSet
 from torchrl_goalmap.device import resolve_device
-from torchrl_goalmap.envs import GoalTask, as_task, make_env
+from torchrl_goalmap.envs import GoalTask, make_env
 from torchrl_goalmap.envs.action_spaces import hold_action
 from torchrl_goalmap.envs.goal_env import restart_cycle
 from torchrl_goalmap.errors import ConfigError
@@ -35,13 +35,7 @@ from torchrl_goalmap.training.distance import (
     train_distance_head,
     train_distance_heads,
 )
-from torchrl_goalmap.workflows.defaults import with_task_defaults
-
-
-def task_of(recipe: Recipe, task: GoalTask | None = None) -> GoalTask:
-    """``task``, else the recipe's own, described here: a command describes its task once and
-    hands it down to every helper below (describing makes an env)."""
-    return task if task is not None else as_task(recipe.env)
+from torchrl_goalmap.workflows.defaults import task_of, with_task_defaults
 
 
 def policy_files(source: str, task: str) -> tuple[Path, Path]:

@@ -89,8 +89,15 @@ def with_task_defaults(recipe: Recipe, task: GoalTask) -> Recipe:
     )
 
 
+def task_of(recipe: Recipe, task=None) -> GoalTask:
+    """``task`` described (an id, a ``GoalTask``, a callable making the env), else the recipe's
+    own ``env`` section: a command describes its task once and hands the ``GoalTask`` down to
+    every helper (describing makes an env)."""
+    from torchrl_goalmap.envs import as_task
+
+    return as_task(task if task is not None else recipe.env)
+
+
 def resolved(recipe: Recipe) -> Recipe:
     """``recipe`` with its task's defaults set (:func:`with_task_defaults` of its ``env``)."""
-    from torchrl_goalmap.envs import describe_task
-
-    return with_task_defaults(recipe, describe_task(recipe.env))
+    return with_task_defaults(recipe, task_of(recipe))

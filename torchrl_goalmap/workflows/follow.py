@@ -9,7 +9,6 @@ from pathlib import Path
 import torch
 
 from torchrl_goalmap.config import Recipe
-from torchrl_goalmap.envs import as_task
 from torchrl_goalmap.errors import DemonstrationsError
 from torchrl_goalmap.modules.agent import check_action_frame
 from torchrl_goalmap.modules.distance_head import load_distance_head
@@ -23,6 +22,7 @@ from torchrl_goalmap.workflows.common import (
     policy_files,
     recipe_planner,
 )
+from torchrl_goalmap.workflows.defaults import task_of
 from torchrl_goalmap.workflows.train import load_instructions
 
 MAX_INSTRUCTION_CHARS = 10_000  # a sentence or a code, not a document
@@ -78,7 +78,7 @@ def follow(
     success is reaching the chosen goal within the task's success radius (``env.success_radius``).
     """
     seed_everything(recipe.seed)
-    task = as_task(recipe.env)  # described once, handed down
+    task = task_of(recipe)  # described once, handed down
     demos = load_instructions(recipe, task=task)
     if not demos.understands(instruction):
         demos.code_of(instruction)  # an unknown word is an error naming the known ones

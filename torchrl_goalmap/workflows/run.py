@@ -35,7 +35,8 @@ from torchrl_goalmap.run_files import (
 )
 from torchrl_goalmap.seeding import seed_everything
 from torchrl_goalmap.training.policy import check_resume_seed
-from torchrl_goalmap.workflows.common import fit_distance_head, plan_and_follow, task_of
+from torchrl_goalmap.workflows.common import fit_distance_head, plan_and_follow
+from torchrl_goalmap.workflows.defaults import task_of
 from torchrl_goalmap.workflows.train import load_instructions, train_policy
 
 

@@ -19,7 +19,7 @@ from torchrl_goalmap.collectors.local import busy_cores, make_collector
 from torchrl_goalmap.config import Recipe, check_recipe
 from torchrl_goalmap.data.instructions import InstructionSet, read_instructions
 from torchrl_goalmap.device import resolve_device
-from torchrl_goalmap.envs import as_task, make_env
+from torchrl_goalmap.envs import make_env
 from torchrl_goalmap.envs.goal_env import TaskLike
 from torchrl_goalmap.envs.guard import env_reports
 from torchrl_goalmap.modules.agent import (
@@ -47,7 +47,7 @@ from torchrl_goalmap.training.factories import (
 )
 from torchrl_goalmap.training.policy import PolicyLoop, PolicyResult, UpdateInfo, Updater, finish
 from torchrl_goalmap.training.resume import start_state
-from torchrl_goalmap.workflows.defaults import with_task_defaults
+from torchrl_goalmap.workflows.defaults import task_of, with_task_defaults
 
 __all__ = [
     "evaluate_instruction_policy",
@@ -63,7 +63,7 @@ def load_instructions(
 ) -> InstructionSet:
     """The recipe's demonstrations (or those of ``path``), encoded as its ``instructions``
     section says and checked against its task's goals (``task``: the recipe's, described)."""
-    return read_instructions(recipe.instructions, task if task is not None else recipe.env, path)
+    return read_instructions(recipe.instructions, task_of(recipe, task), path)
 
 
 def train_policy(
@@ -97,7 +97,7 @@ def train_policy(
     """
     check_recipe(recipe)  # a recipe built or changed in Python is checked as a file's would be
     seeds = Seeds(recipe.seed)
-    task = as_task(task if task is not None else recipe.env)
+    task = task_of(recipe, task)
     recipe = with_task_defaults(recipe, task)  # counts in its episodes, its success radius
     ccfg = recipe.collector
     check_collection(ccfg, task)
@@ -204,7 +204,7 @@ def record_expert(
 ) -> bc.ExpertData:
     """:func:`torchrl_goalmap.training.bc.record_expert` with the recipe's expert following
     ``instructions`` in its env and action space (``task``: the recipe's, described)."""
-    task = as_task(task if task is not None else recipe.env)
+    task = task_of(recipe, task)
     env = make_env(
         task,
         seed=Seeds(recipe.seed).expert if seed is None else seed,
@@ -237,7 +237,7 @@ def train_bc(
     """Behaviour cloning of ``data`` by the recipe's ``baseline`` section, into stage 2's
     actor with the instruction embedding where the goal was (:func:`~torchrl_goalmap.training.
     bc.train_bc`; ``task``: the recipe's, described)."""
-    task = as_task(task if task is not None else recipe.env)
+    task = task_of(recipe, task)
     env = make_env(task, instructions=instructions, action_frame=recipe.env.action_frame)
     agent = make_instruction_agent(env, instructions.embedding_dim, recipe.policy.num_cells)
     env.close()
@@ -276,7 +276,7 @@ def evaluate_instruction_policy(
     """Success of an end-to-end policy (encoder → actor) on ``instructions``, in turn, against
     each one's g*: the env's own success (``task``: the recipe's, described)."""
     env = make_env(
-        task if task is not None else recipe.env,
+        task_of(recipe, task),
         seed=Seeds(recipe.seed).instruction_eval,
         instructions=instructions,
         instruction_order="cycle",
