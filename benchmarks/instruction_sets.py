@@ -70,7 +70,10 @@ VARIANTS = {
     "default": [],
     # the library's head with r(g)'s correction kept whole (no pairs held out to calibrate it)
     "uncalibrated": ["distance.calibration_pairs=0"],
-    # every tuple every step (the exact gradient over the pairs x demonstrations grid), fewer steps
+    # the head fitted by minibatches of 512 tuples, which need more steps than the exact gradient
+    "minibatch": ["distance.batch_size=512", "distance.steps=3000"],
+    # the exact gradient as the defaults give it, named so that a comparison with minibatch
+    # written under this name reruns from its recorded command
     "full_batch": ["distance.batch_size=0", "distance.steps=1000"],
     "paper": [
         "distance.instruction_path=mlp",

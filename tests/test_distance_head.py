@@ -72,14 +72,14 @@ def test_heads_trained_together_each_fit_their_own_set_as_one_fit_alone():
 @pytest.mark.slow
 @pytest.mark.parametrize("batch_size", [512, 0])
 def test_a_retrained_instruction_half_keeps_the_goal_half_and_learns_its_own_set(batch_size):
-    """Each fold keeps the head's r(g) to the bit and fits s(c) to its own demonstrations: a
-    set whose goals are moved 3 cm plans 3 cm away, the unmoved one where the head does; by
-    minibatches, and over every tuple (batch_size 0)."""
+    """Each fold keeps the head's r(g) to the bit and fits s(c) to its own demonstrations in
+    its ``fold_steps``: a set whose goals are moved 3 cm plans 3 cm away, the unmoved one where
+    the head does; whether the head itself was fitted by minibatches or over every tuple."""
     torch.manual_seed(0)
     iset = load_demonstrations("fetch_reach_places.jsonl")
     shift = torch.tensor([0.0, 0.03, 0.0])
     moved = iset.subset(list(iset.instructions), (iset.goals + shift).tolist())
-    cfg = DistanceConfig(steps=1000, batch_size=batch_size)
+    cfg = DistanceConfig(steps=3000 if batch_size else 1000, batch_size=batch_size)
     head = train_distance_head(_biased_tuples(iset, [0.02, 0, 0]), LOW, HIGH, cfg).head
     sets = [_biased_tuples(s, [0.02, 0, 0]) for s in (iset, moved)]
     same, shifted = retrain_instruction_halves(head, sets, cfg)

@@ -310,11 +310,20 @@ class DistanceConfig:
         lt=1.0,
     )
     lr: float = doc(1e-3, "Adam learning rate.", gt=0.0)
-    steps: int = doc(3000, "Gradient steps.", ge=1)
+    steps: int = doc(
+        1000,
+        "Gradient steps (with batch_size 0 each is the exact gradient; minibatches want about 3000).",
+        ge=1,
+    )
     batch_size: int = doc(
-        512,
-        "Batch of 4-tuples per step; 0: every tuple every step (the exact gradient), where the separable head computes r(g) once per (g, g') pair and s(c) once per demonstration (the tuples are their cross product): a step then costs about one batch of 512, and fewer steps serve (benchmarks/README.md).",
+        0,
+        "Batch of 4-tuples per step; 0: every tuple every step (the exact gradient), where the separable head computes r(g) once per (g, g') pair and s(c) once per demonstration (the tuples are their cross product), so a step costs about as much as a minibatch of 512 and needs no sampling noise averaged away.",
         ge=0,
+    )
+    fold_steps: int = doc(
+        300,
+        "Leave-one-out (adapt): gradient steps of each fold's instruction half s(c), over every tuple of its set, the goal half r(g) kept: s(c) starts from its ridge fit and settles within a few hundred exact steps, so the folds cost less than the head's own fit.",
+        ge=1,
     )
 
 

@@ -381,15 +381,16 @@ def retrain_instruction_halves(
     device: torch.device | str = "cpu",
 ) -> list[DistanceHead]:
     """For each tuple set, a copy of the separable ``head`` whose instruction half s(c) is
-    trained afresh on that set (its own scaling, ridge start and ``cfg.steps`` AdamW steps of
+    trained afresh on that set (its own scaling, ridge start and ``cfg.fold_steps`` AdamW steps of
     the anchored Eq. 2 loss) while its goal half r(g), the policy's offsets, stays ``head``'s.
 
     This is the leave-one-out's fit: what an unseen instruction tests is how s(c) carries over
     from the others, and r(g) is learned from the (g, g′) pairs that every set shares. With r
     fixed, r(g) is computed once for every pair and s(c) once per distinct demonstration a
-    step, every set's s(c) as one batched matrix product over stacked weights, so all sets
-    train together for less than one full fit costs. Every set must hold the same number of
-    demonstrations, crossed with the same pairs.
+    step, every set's s(c) as one batched matrix product over stacked weights, and each step
+    is the exact gradient over the set's whole (demonstrations, pairs) grid: all sets train
+    together in ``cfg.fold_steps`` steps for less than one full fit costs. Every set must hold
+    the same number of demonstrations, crossed with the same pairs.
     """
     net = head.module
     if net.output != "separable":
@@ -430,27 +431,17 @@ def retrain_instruction_halves(
     linear = net.instruction_path == "linear+mlp"
     center, half = net.goal_center.to(device), net.goal_half_width.to(device)
 
-    k_sets, m = scaled.shape[:2]
-    batch = min(cfg.batch_size, m * pairs.shape[0])
-    sets = torch.arange(k_sets, device=device)[:, None]
-    if not batch:  # batch_size 0: every tuple, the (demonstrations, pairs) grid of each set
-        grid_d = torch.linalg.vector_norm(reached_goal - targets[:, :, None], dim=-1)
-    for _ in range(cfg.steps):
+    # d of every (demonstration, pair) of each set: (K, m * pairs)
+    d = torch.linalg.vector_norm(reached_goal - targets[:, :, None], dim=-1).flatten(1)
+    for _ in range(cfg.fold_steps):
         out = _run_stacked(scaled, layers, weights, "demonstrated")
         if linear:
             w, b = weights["demonstrated_linear.weight"], weights["demonstrated_linear.bias"]
             out = out + torch.baddbmm(b.unsqueeze(1), scaled, w.transpose(1, 2))
-        s_all = center + half * out  # (K, m, G): s(c) of each set's demonstrations
-        if batch:
-            j = torch.randint(m, (k_sets, batch), device=device)  # a demonstration of each set
-            p = torch.randint(pairs.shape[0], (k_sets, batch), device=device)  # a (g, g′) pair
-            s, g_star = s_all[sets, j], targets[sets, j]
-            d = torch.linalg.vector_norm(reached_goal[p] - g_star, dim=-1)
-            pred = torch.linalg.vector_norm(reached[p] - s, dim=-1)
-        else:
-            s, g_star, d = s_all, targets, grid_d.flatten(1)
-            pred = torch.linalg.vector_norm(reached - s_all[:, :, None], dim=-1).flatten(1)
-        loss = (pred - d).pow(2).mean(-1) + cfg.anchor_weight * (s - g_star).pow(2).sum(-1).mean(-1)
+        s = center + half * out  # (K, m, G): s(c) of each set's demonstrations
+        pred = torch.linalg.vector_norm(reached - s[:, :, None], dim=-1).flatten(1)
+        anchor = (s - targets).pow(2).sum(-1).mean(-1)
+        loss = (pred - d).pow(2).mean(-1) + cfg.anchor_weight * anchor
         optim.zero_grad(set_to_none=True)
         loss.sum().backward()
         optim.step()
