@@ -1,14 +1,18 @@
-"""The instruction pipeline on each task's recipe with the zoo's policy, under two planner
-settings side by side: does a planner default change what the pipeline achieves?
+"""The instruction pipeline on each task's recipe with the zoo's policy, under two stage-1
+settings side by side: does a planner or distance-head default change what the pipeline
+achieves?
 
     python benchmarks/zoo_pipeline.py [--tasks FetchReach-v4 ...] [--episodes 100]
+    python benchmarks/zoo_pipeline.py --previous distance.batch_size=512 distance.steps=3000 \
+        --out-name zoo_pipeline_head
 
-For each task its recipe (``recipes/``, ``policy.source: zoo``) fits the distance head once from
+For each task its recipe (``recipes/``, ``policy.source: zoo``) fits the distance head from
 the bundled demonstrations and the zoo's goal pairs, as ``goalmap run`` does; then the pipeline
-follows the recipe's instructions for ``--episodes`` episodes with the recipe's planner section
-(today's defaults) and with the settings of ``--previous`` (the defaults the planner had
-before), on the same env seeds and from the same torch seed. The oracle (the same policy given
-g*) runs once. Resumable per task; writes benchmarks/results/zoo_pipeline.json and .png.
+follows the recipe's instructions for ``--episodes`` episodes with the recipe as it is (today's
+defaults) and with the overrides of ``--previous`` (the defaults before), on the same env seeds
+and from the same torch seed. Where ``--previous`` changes the ``distance`` section its head is
+fitted anew from the same seed; else both follow one head. The oracle (the same policy given
+g*) runs once. Resumable per task; writes benchmarks/results/OUT_NAME.json and .png.
 """
 
 from __future__ import annotations
@@ -44,6 +48,7 @@ def follow(recipe, instructions, head, policy_file, episodes: int, oracle: bool)
     planner, run = plan_and_follow(recipe, instructions, head, policy_file, episodes, oracle=oracle)
     out = {
         "planner": dataclasses.asdict(recipe.planner),
+        "distance": dataclasses.asdict(recipe.distance),
         "success_rate": run["success_rate"],
         "goal_error_m": run["goal_error_m"],
         "refusal_threshold": planner.refusal_threshold,
@@ -86,7 +91,12 @@ def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--tasks", nargs="+", default=list(RECIPES), choices=list(RECIPES))
     p.add_argument("--episodes", type=int, default=100)
-    p.add_argument("--previous", nargs="*", default=PREVIOUS, help="the other planner settings")
+    p.add_argument(
+        "--previous",
+        nargs="*",
+        default=PREVIOUS,
+        help="the other settings (planner or distance keys)",
+    )
     p.add_argument("--out-name", default="zoo_pipeline")
     a = p.parse_args(argv)
     out = RESULTS / f"{a.out_name}.json"
@@ -102,7 +112,13 @@ def main(argv=None) -> int:
         head = fit_distance_head(recipe, instructions, pairs_file).head
         now = follow(recipe, instructions, head, policy_file, a.episodes, oracle=True)
         before_recipe = load_recipe(root / RECIPES[task], a.previous)
-        before = follow(before_recipe, instructions, head, policy_file, a.episodes, oracle=False)
+        before_head = head
+        if before_recipe.distance != recipe.distance:
+            seed_everything(recipe.seed)
+            before_head = fit_distance_head(before_recipe, instructions, pairs_file).head
+        before = follow(
+            before_recipe, instructions, before_head, policy_file, a.episodes, oracle=False
+        )
         by_task[task] = {"defaults": now, "previous": before, "episodes": a.episodes}
         print(task, now["success_rate"], before["success_rate"], flush=True)
         write_json(
