@@ -362,12 +362,15 @@ def test_updater_adam_matches_default_adam_and_resumes_its_own_states(reach_env)
 
 def test_updater_uses_a_group_per_network_when_learning_rates_differ(reach_env):
     """Different learning rates: one Adam, a group per network, each network at its own rate
-    (a first Adam step moves each parameter by about its learning rate)."""
+    (a first Adam step moves each parameter by about its learning rate); a state saved under
+    equal rates loads into it (a resume whose recipe changes a rate) and keeps the new rates."""
 
     from torchrl_goalmap.training.policy import Updater
 
     _, loss = _setup(reach_env)
+    saved = Updater(_setup(reach_env)[1], lr_actor=1e-3, lr_critic=1e-3, tau=0.05).state_dict()
     updater = Updater(loss, lr_actor=1e-4, lr_critic=1e-2, tau=0.05)
+    updater.load_state_dict(saved)
     assert [g["lr"] for g in updater.optim.param_groups] == [1e-4, 1e-2]
     actor_w = loss.actor_network.module.mlp[0].weight
     critic_w = loss.value_network.module.mlp[0].weight

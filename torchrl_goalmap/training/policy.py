@@ -84,14 +84,13 @@ class Updater:
         self.updates = 0
         actor, critic, other = self._trained_tensors()
         self._adam_impl = adam_implementation(actor + critic + other)
-        groups = (
-            [{"params": actor + critic + other, "lr": lr_actor}]
-            if lr_actor == lr_critic
-            else [
-                {"params": actor + other, "lr": lr_actor},
-                {"params": critic, "lr": lr_critic},
-            ]
-        )
+        # two groups whatever the rates, so that a resume whose recipe changes a rate loads
+        # the saved state into the same layout and then takes the recipe's rates
+        self._lrs = (lr_actor, lr_critic)
+        groups = [
+            {"params": actor + other, "lr": lr_actor},
+            {"params": critic, "lr": lr_critic},
+        ]
         self.optim = torch.optim.Adam(groups, **self._adam_impl)
         # CrossQ keeps no target networks: nothing to update
         self.target_update = (
@@ -185,6 +184,9 @@ class Updater:
             raise CheckpointError(
                 f"the saved updater state does not fit these networks: {str(err).splitlines()[0]}"
             ) from None
+        # the moments are the run's; the rates are the recipe's (torch restores the saved ones)
+        for group, lr in zip(self.optim.param_groups, self._lrs, strict=True):
+            group["lr"] = lr
         self.updates = state.get("updates", 0)
 
 
