@@ -228,3 +228,27 @@ def test_leave_one_out_says_why_not_for_symbolic_sets():
     recipe = load_recipe(Path(__file__).parents[1] / "recipes" / "fetch_reach.yaml")
     out = leave_one_out(recipe, load_instructions(recipe), None)
     assert out == {"goal_error_m": None, "why_not": "symbolic codes"}
+
+
+def test_a_head_from_another_set_names_the_overrides_that_read_its_instructions(tmp_path, capsys):
+    """--distance-from a directory whose head learned other instructions than the recipe reads:
+    one line naming the overrides, exit 2, before any fit or episode; the recipe that reads the
+    head's instructions (the same file by another path too) passes the check."""
+    from torchrl_goalmap.assets import DEMOS_DIR
+    from torchrl_goalmap.config import load_recipe
+    from torchrl_goalmap.workflows.common import check_head_instructions
+
+    recipe = str(Path(__file__).parents[1] / "recipes" / "fetch_reach.yaml")
+    head_dir = tmp_path / "adapted"
+    head_dir.mkdir()
+    section = {"demonstrations": "fetch_reach_codes_train.jsonl", "encoder": "auto"}
+    (head_dir / "summary.json").write_text(json.dumps({"instructions_section": section}))
+    args = ["follow", recipe, "--distance-from", str(head_dir), "--instruction", "centre"]
+    assert main(args) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and "Traceback" not in err
+    assert "add instructions.demonstrations=fetch_reach_codes_train.jsonl" in err
+    full_path = str(DEMOS_DIR / "fetch_reach_codes_train.jsonl")
+    check_head_instructions(
+        head_dir, load_recipe(recipe, [f"instructions.demonstrations={full_path}"])
+    )

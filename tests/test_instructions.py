@@ -56,11 +56,11 @@ def test_numeric_instructions_are_vectors(tmp_path):
         ([{"instruction": "", "goal": [1, 2, 3]}], "empty instruction"),
         (
             [{"instruction": "a", "goal": [1, 2, 3]}, {"instruction": [1], "goal": [1, 2, 3]}],
-            "mixes",
+            r":2: mixes string and numeric",
         ),
         (
             [{"instruction": [1], "goal": [1, 2, 3]}, {"instruction": [1, 2], "goal": [1, 2, 3]}],
-            "different lengths",
+            r":2: a numeric instruction of 2 numbers where line 1's has 1",
         ),
     ],
 )
@@ -79,7 +79,7 @@ def test_unknown_instruction_names_the_valid_ones():
 
 
 def test_missing_file_lists_bundled_sets():
-    with pytest.raises(DemonstrationsError, match="fetch_reach_places.jsonl"):
+    with pytest.raises(DemonstrationsError, match=r"fetch_reach_\{codes_test,.*places,"):
         load_demonstrations("no_such_file.jsonl")
 
 

@@ -97,7 +97,7 @@ def test_the_resume_message_names_what_keeps_a_resume_from_the_bit():
     state = {"collector_saved": True, "inexact": None}
     exact = load_recipe(None, [])
     assert resume_message(Path("ck"), 100, state, exact.collector, "csv").endswith(
-        "to the bit (as if never stopped)"
+        "to the bit (every part of its state as saved)"
     )
     asynchronous = load_recipe(None, ["collector.workers=2", "collector.kind=async"])
     line = resume_message(

@@ -24,6 +24,7 @@ import difflib
 import functools
 import json
 import math
+import re
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -250,10 +251,20 @@ def resolve_demos_path(path: str | Path) -> Path:
     bundled = DEMOS_DIR / p.name
     if bundled.exists():
         return bundled
-    available = sorted(f.name for f in DEMOS_DIR.glob("*.jsonl"))
     raise DemonstrationsError(
-        f"demonstrations file {str(path)!r} not found; bundled sets: {', '.join(available)}"
+        f"demonstrations file {str(path)!r} not found; bundled sets: {bundled_sets()}"
     )
+
+
+def bundled_sets() -> str:
+    """The bundled demonstration sets, one group per task (``fetch_push_{codes_test,...}.jsonl``),
+    short enough for one line."""
+    groups: dict[str, list[str]] = {}
+    for f in sorted(DEMOS_DIR.glob("*.jsonl")):
+        found = re.match(r"(.+?)_((?:places|codes|english).*)", f.stem)
+        if found:  # not the language prior's sentences
+            groups.setdefault(found[1], []).append(found[2])
+    return "; ".join(f"{task}_{{{','.join(kinds)}}}.jsonl" for task, kinds in groups.items())
 
 
 def read_eval_lines(path: str | Path, goal_dim: int = 3) -> list[tuple[object, list | None]]:
@@ -348,7 +359,7 @@ def load_demonstrations(
             f"instruction encoder {encoder!r}; valid: {', '.join(ENCODERS)} or 'module:callable'"
         )
     path = resolve_demos_path(path)
-    instructions, goals, first_line = [], [], {}
+    instructions, goals, first_line, linenos = [], [], {}, []
     for lineno, line in _read_lines(path, "demonstrations"):
         if not line.strip():
             continue
@@ -372,11 +383,20 @@ def load_demonstrations(
             first_line[key] = (lineno, goal)
         instructions.append(instruction)
         goals.append(goal)
+        linenos.append(lineno)
     if not instructions:
         raise DemonstrationsError(f"{path}: no demonstrations (the file is empty)")
     kinds = {SYMBOLIC if isinstance(i, str) else NUMERIC for i in instructions}
     if len(kinds) > 1:
-        raise DemonstrationsError(f"{path}: mixes string and numeric instructions; use one kind")
+        odd = next(
+            n
+            for n, i in zip(linenos, instructions, strict=True)
+            if isinstance(i, str) != isinstance(instructions[0], str)
+        )
+        raise DemonstrationsError(
+            f"{path}:{odd}: mixes string and numeric instructions (line {linenos[0]} is of the "
+            f"other kind); use one kind"
+        )
     goals_t = torch.tensor(goals, dtype=torch.float32)
     if user_encoder is not None:
         vocabulary = tuple(dict.fromkeys(_hashable(i) for i in instructions))
@@ -421,8 +441,14 @@ def load_demonstrations(
         return InstructionSet(LANGUAGE, instructions, codes, goals_t, vocabulary, features)
     lengths = {len(i) for i in instructions}
     if len(lengths) > 1:
+        n, odd = next(
+            (n, i)
+            for n, i in zip(linenos, instructions, strict=True)
+            if len(i) != len(instructions[0])
+        )
         raise DemonstrationsError(
-            f"{path}: numeric instructions have different lengths {sorted(lengths)}"
+            f"{path}:{n}: a numeric instruction of {len(odd)} numbers where line {linenos[0]}'s "
+            f"has {len(instructions[0])}; every instruction of a set has one length"
         )
     return InstructionSet(NUMERIC, instructions, torch.tensor(instructions), goals_t)
 

@@ -109,7 +109,7 @@ def train_bc(
         value = torch.tensor(progress["loss"])
         print(
             f"goalmap: resuming behaviour cloning from {str(found)!r} at step {step}, to the bit "
-            "(as if never stopped)",
+            "(every part of its state as saved)",
             file=sys.stderr,
         )
 

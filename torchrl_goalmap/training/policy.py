@@ -525,7 +525,7 @@ def resume_message(
     head = f"goalmap: resuming from {str(found)!r} at {env_steps} env steps"
     if why:
         return f"{head}; not to the bit: {'; '.join(dict.fromkeys(why))}"
-    return f"{head}, to the bit (as if never stopped)"
+    return f"{head}, to the bit (every part of its state as saved)"
 
 
 def log_cycle(logger, batch: TensorDictBase, out: dict, env_steps: int) -> None:

@@ -6,9 +6,11 @@ recipe, and following a list of instructions with the pipeline and the oracle.
 
 from __future__ import annotations
 
+import json
 from pathlib import Path
 
 import torch
+import yaml
 from tensordict import TensorDict
 
 from torchrl_goalmap import keys
@@ -16,17 +18,17 @@ from torchrl_goalmap.assets import zoo_goal_pairs_path, zoo_path
 from torchrl_goalmap.collectors.episodes import episode_metrics, run_episodes
 from torchrl_goalmap.config import Recipe
 from torchrl_goalmap.data.goal_pairs import load_goal_pairs
-from torchrl_goalmap.data.instructions import InstructionSet
+from torchrl_goalmap.data.instructions import InstructionSet, resolve_demos_path
 from torchrl_goalmap.device import resolve_device
 from torchrl_goalmap.envs import GoalTask, make_env
 from torchrl_goalmap.envs.action_spaces import hold_action
 from torchrl_goalmap.envs.goal_env import restart_cycle
-from torchrl_goalmap.errors import ConfigError
+from torchrl_goalmap.errors import ConfigError, GoalmapError
 from torchrl_goalmap.modules.agent import check_action_frame, load_policy
 from torchrl_goalmap.modules.distance_head import DistanceHead
 from torchrl_goalmap.modules.pipeline import instruction_pipeline, oracle_pipeline
 from torchrl_goalmap.modules.planner import CEMGoalPlanner, make_planner, refusal_threshold
-from torchrl_goalmap.run_files import GOAL_PAIRS_FILE, POLICY_FILE
+from torchrl_goalmap.run_files import GOAL_PAIRS_FILE, POLICY_FILE, RECIPE_FILE, SUMMARY_FILE
 from torchrl_goalmap.seeding import Seeds
 from torchrl_goalmap.training.distance import (
     DistanceResult,
@@ -99,6 +101,49 @@ def fit_distance_heads(
             for t in sets
         ]
     return [r.head for r in train_distance_heads(sets, low, high, recipe.distance, device=device)]
+
+
+def check_head_instructions(head_dir: Path, recipe: Recipe) -> None:
+    """A head taken from ``head_dir`` (``--distance-from``) reads the instructions it was fitted
+    on: where the directory says which (an ``adapt`` summary, a run's ``recipe.yaml``) and the
+    recipe reads others, one line naming the overrides that read the head's."""
+    head_dir = Path(head_dir)
+    section = None
+    try:
+        if (head_dir / SUMMARY_FILE).is_file():
+            section = json.loads((head_dir / SUMMARY_FILE).read_text()).get("instructions_section")
+        elif (head_dir / RECIPE_FILE).is_file():
+            section = (yaml.safe_load((head_dir / RECIPE_FILE).read_text()) or {}).get(
+                "instructions"
+            )
+    except (ValueError, yaml.YAMLError, AttributeError):
+        return  # a file of another kind says nothing of the head's instructions
+    if not isinstance(section, dict):
+        return
+    now = recipe.instructions
+
+    def same_file(a, b) -> bool:
+        try:
+            return resolve_demos_path(a).resolve() == resolve_demos_path(b).resolve()
+        except GoalmapError:
+            return a == b
+
+    differ = [
+        f"instructions.{key}={section[key]}"
+        for key in ("demonstrations", "encoder")
+        if key in section
+        and not (
+            same_file(section[key], getattr(now, key))
+            if key == "demonstrations"
+            else section[key] == getattr(now, key)
+        )
+    ]
+    if differ:
+        raise ConfigError(
+            f"the distance head in {str(head_dir)!r} was fitted on other instructions than this "
+            f"recipe reads ({now.demonstrations!r}, encoder {now.encoder!r}); add "
+            f"{' '.join(differ)} to read the head's"
+        )
 
 
 def demonstration_embeddings(instructions: InstructionSet) -> torch.Tensor:

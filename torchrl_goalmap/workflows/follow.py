@@ -17,6 +17,7 @@ from torchrl_goalmap.run_files import DISTANCE_FILE, POLICY_FILE
 from torchrl_goalmap.seeding import seed_everything
 from torchrl_goalmap.workflows.common import (
     calibrated_threshold,
+    check_head_instructions,
     evaluate_instructions,
     fit_distance_head,
     policy_files,
@@ -79,6 +80,8 @@ def follow(
     """
     seed_everything(recipe.seed)
     task = task_of(recipe)  # described once, handed down
+    if distance_from is not None or run_dir is not None:
+        check_head_instructions(distance_from if distance_from is not None else run_dir, recipe)
     demos = load_instructions(recipe, task=task)
     if not demos.understands(instruction):
         demos.code_of(instruction)  # an unknown word is an error naming the known ones

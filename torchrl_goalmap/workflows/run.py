@@ -35,7 +35,11 @@ from torchrl_goalmap.run_files import (
 )
 from torchrl_goalmap.seeding import seed_everything
 from torchrl_goalmap.training.policy import check_resume_seed
-from torchrl_goalmap.workflows.common import fit_distance_head, plan_and_follow
+from torchrl_goalmap.workflows.common import (
+    check_head_instructions,
+    fit_distance_head,
+    plan_and_follow,
+)
 from torchrl_goalmap.workflows.defaults import task_of
 from torchrl_goalmap.workflows.train import load_instructions, train_policy
 
@@ -134,8 +138,8 @@ def say_changed_keys(run_dir: Path, recipe: Recipe) -> None:
     if changed:
         print(
             f"goalmap: --resume with recipe keys that differ from {str(saved)!r}: "
-            f"{', '.join(changed)}; the run goes on under the new values (repeat the run's "
-            f"overrides to continue it as it was)",
+            f"{', '.join(changed)}; the run's state is put back as saved and goes on under "
+            f"the new values (repeat the run's overrides to continue it as it was)",
             file=sys.stderr,
         )
 
@@ -234,6 +238,12 @@ def stage_train_policy(
         shutil.copy(zoo_path(recipe.env.task), run_dir / POLICY_FILE)
         shutil.copy(zoo_goal_pairs_path(recipe.env.task), run_dir / GOAL_PAIRS_FILE)
         entry = zoo_entry(recipe.env.task)
+        print(
+            f"goalmap: policy.source is 'zoo': the zoo's {recipe.env.task} policy "
+            f"({entry['env_steps']} env steps) is copied into {str(run_dir)!r}, nothing is "
+            f"trained; policy.source=train trains one",
+            file=sys.stderr,
+        )
         figures = {
             "source": "zoo",
             "env_steps": entry["env_steps"],
@@ -296,6 +306,8 @@ def stage_evaluate(
     seed_everything(recipe.seed)
     described, episodes = task_of(recipe, task), recipe.evaluation.episodes
     task = described.id
+    if distance_from is not None:
+        check_head_instructions(distance_from, recipe)
     instructions = load_instructions(recipe, task=described)
     policy_file = run_dir / POLICY_FILE
     head = load_distance_head(
