@@ -386,17 +386,7 @@ def load_demonstrations(
         linenos.append(lineno)
     if not instructions:
         raise DemonstrationsError(f"{path}: no demonstrations (the file is empty)")
-    kinds = {SYMBOLIC if isinstance(i, str) else NUMERIC for i in instructions}
-    if len(kinds) > 1:
-        odd = next(
-            n
-            for n, i in zip(linenos, instructions, strict=True)
-            if isinstance(i, str) != isinstance(instructions[0], str)
-        )
-        raise DemonstrationsError(
-            f"{path}:{odd}: mixes string and numeric instructions (line {linenos[0]} is of the "
-            f"other kind); use one kind"
-        )
+    _check_alike(path, instructions, linenos, lengths=user_encoder is None)
     goals_t = torch.tensor(goals, dtype=torch.float32)
     if user_encoder is not None:
         vocabulary = tuple(dict.fromkeys(_hashable(i) for i in instructions))
@@ -404,7 +394,7 @@ def load_demonstrations(
         custom = InstructionSet(CUSTOM, instructions, codes, goals_t, vocabulary, user_encoder)
         custom.custom_table  # noqa: B018 - a wrong encoder is one line, here, before any training
         return custom
-    found = next(iter(kinds))
+    found = SYMBOLIC if isinstance(instructions[0], str) else NUMERIC
     wanted = {"auto": found, LANGUAGE: SYMBOLIC}.get(encoder, encoder)
     if wanted != found:
         raise DemonstrationsError(
@@ -439,18 +429,24 @@ def load_demonstrations(
         features = LanguageFeatures(net, known, familiarity_threshold, embedder)
         features.teach(vocabulary)
         return InstructionSet(LANGUAGE, instructions, codes, goals_t, vocabulary, features)
-    lengths = {len(i) for i in instructions}
-    if len(lengths) > 1:
-        n, odd = next(
-            (n, i)
-            for n, i in zip(linenos, instructions, strict=True)
-            if len(i) != len(instructions[0])
-        )
-        raise DemonstrationsError(
-            f"{path}:{n}: a numeric instruction of {len(odd)} numbers where line {linenos[0]}'s "
-            f"has {len(instructions[0])}; every instruction of a set has one length"
-        )
     return InstructionSet(NUMERIC, instructions, torch.tensor(instructions), goals_t)
+
+
+def _check_alike(path, instructions: list, linenos: list[int], lengths: bool) -> None:
+    """Every instruction of one kind (strings or lists of numbers) and, with ``lengths``, every
+    list of one length: else one line naming the first line unlike the first instruction's."""
+    first = instructions[0]
+    for n, i in zip(linenos, instructions, strict=True):
+        if isinstance(i, str) != isinstance(first, str):
+            raise DemonstrationsError(
+                f"{path}:{n}: mixes string and numeric instructions (line {linenos[0]} is of the "
+                f"other kind); use one kind"
+            )
+        if lengths and not isinstance(i, str) and len(i) != len(first):
+            raise DemonstrationsError(
+                f"{path}:{n}: a numeric instruction of {len(i)} numbers where line {linenos[0]}'s "
+                f"has {len(first)}; every instruction of a set has one length"
+            )
 
 
 def demonstrations_file(name: str, task: str) -> str:
