@@ -6,8 +6,8 @@
 Trains ``--tasks`` × ``--seeds`` here. Long runs are trained in the background with
 ``goalmap train-policy RECIPE --out DIR`` (checkpointed, resumable) and added with
 ``--add-run TASK:SEED:DIR``: their evaluations (env steps, training wall seconds, success) come
-from the run's ``train_state.pt``. ``--keep`` keeps the runs already in the results file (of
-tasks and seeds not given again). Writes benchmarks/results/policy_learning.json and .png.
+from the run's checkpoint (its ``progress``). ``--keep`` keeps the runs already in the results
+file (of tasks and seeds not given again). Writes benchmarks/results/policy_learning.json and .png.
 """
 
 from __future__ import annotations
@@ -212,7 +212,7 @@ def main(argv=None) -> int:
         action="append",
         default=[],
         metavar="TASK:SEED:DIR",
-        help="add a background run's evaluations (its train_state.pt)",
+        help="add a background run's evaluations (its checkpoint's progress)",
     )
     parser.add_argument(
         "--final-episodes",
