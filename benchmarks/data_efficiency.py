@@ -156,7 +156,9 @@ def run(a: argparse.Namespace) -> int:
     speed = {"raw_steps_per_s": res.data["raw_steps_per_s"]}
     for task in a.tasks:
         for seed in a.seeds:
-            key = f"{task}/ours/{seed}"
+            # the zoo's point and ours trained here are runs of their own: a task may hold both
+            method = "ours_zoo" if a.ours_from == "zoo" else "ours"
+            key = f"{task}/{method}/{seed}"
             if "ours" in a.methods and not res.has(key):
                 if a.ours_from == "zoo":
                     recipe = recipe_for(task, seed, common)
@@ -179,7 +181,7 @@ def run(a: argparse.Namespace) -> int:
                         a.eval_episodes,
                         point_dir(a.runs_dir, key),
                     )
-                res.put(key, {"task": task, "method": "ours", "seed": seed, **run, **speed})
+                res.put(key, {"task": task, "method": method, "seed": seed, **run, **speed})
                 print(key, res.data["runs"][key]["curve"][-1], flush=True)
             key = f"{task}/rl/{seed}"
             if "rl" in a.methods and not res.has(key):
@@ -229,8 +231,14 @@ def finish(res: Results, out: Path) -> int:
     return 0
 
 
+def ours_runs_of(res: Results, task: str) -> list[dict]:
+    """Ours' runs of ``task`` that the ratios read: stage 2 trained here where the file holds
+    such runs (a curve over episodes), else the zoo's policy at its recorded env steps."""
+    return res.runs(task=task, method="ours") or res.runs(task=task, method="ours_zoo")
+
+
 def ratios(res: Results, task: str) -> dict:
-    ours_runs = res.runs(task=task, method="ours")
+    ours_runs = ours_runs_of(res, task)
     ours = median_curve(ours_runs)
     rl = median_curve(res.runs(task=task, method="rl"))
     if not ours:
@@ -265,6 +273,9 @@ def ratios(res: Results, task: str) -> dict:
         "seeds": len(ours_runs),
         "bc_seeds": len({r["seed"] for r in res.runs(task=task, method="bc")}),
         "ours_policy": "zoo" if any(r.get("policy") == "zoo" for r in ours_runs) else "trained",
+        "ours_zoo_median_success": median_curve(res.runs(task=task, method="ours_zoo"))[-1][1]
+        if res.runs(task=task, method="ours_zoo")
+        else None,
     }
 
 
@@ -272,23 +283,25 @@ def plot(res: Results, tasks, path: Path) -> None:
     fig, axes = plt.subplots(2, len(tasks), figsize=(4.5 * len(tasks), 7), squeeze=False)
     for col, task in enumerate(tasks):
         ax = axes[0][col]
-        for method, color in (("ours", "C0"), ("rl", "C3")):
+        for method, color in (("ours", "C0"), ("ours_zoo", "C0"), ("rl", "C3")):
             curve = median_curve(res.runs(task=task, method=method))
             if curve:
                 x, m, lo, hi = zip(*curve, strict=True)
-                ax.plot(
-                    x,
-                    m,
-                    color=color,
-                    marker="o" if len(x) == 1 else None,
-                    label={"ours": "ours (pipeline)", "rl": "RL baseline"}[method],
-                )
+                label = {
+                    "ours": "ours (pipeline), stage 2 training",
+                    "ours_zoo": "ours, the zoo's policy",
+                    "rl": "RL baseline",
+                }[method]
+                if method == "ours_zoo":  # one point, trained past its level elsewhere
+                    ax.plot(x, m, color=color, marker="*", ms=10, ls="", label=label)
+                else:
+                    marker = "o" if len(x) == 1 else None
+                    ax.plot(x, m, color=color, marker=marker, label=label)
                 ax.fill_between(x, lo, hi, color=color, alpha=0.2)
         # the RL runs given a budget end there: their last point is that budget in episodes
         rl_runs = res.runs(task=task, method="rl")
         budgets = [r["curve"][-1]["episodes"] for r in rl_runs if r.get("budget")]
-        ours_runs = res.runs(task=task, method="ours")
-        if budgets and any(r.get("policy") == "zoo" for r in ours_runs):
+        if budgets and res.runs(task=task, method="ours_zoo"):
             # ours is the zoo's policy, trained past its level: the RL arm's budget is the env
             # steps ours' stage 2 took to reach that level (policy_learning.json), or a multiple
             ax.axvline(max(budgets), color="C3", ls=":", label="RL's budget")
@@ -312,9 +325,9 @@ def plot(res: Results, tasks, path: Path) -> None:
                 ns, [min(bc[n]) for n in ns], [max(bc[n]) for n in ns], color="C2", alpha=0.2
             )
             ax.axhline(median(expert), color="gray", ls=":", label="BC's expert")
-        ours = median_curve(res.runs(task=task, method="ours"))
+        ours = median_curve(ours_runs_of(res, task))
         if ours:
-            demos = max(r["demonstrations"] for r in res.runs(task=task, method="ours"))
+            demos = max(r["demonstrations"] for r in ours_runs_of(res, task))
             ax.axhline(ours[-1][1], color="C0", ls="--", label=f"ours, {demos} demonstrations")
         ax.set(
             xscale="log",

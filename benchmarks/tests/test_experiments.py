@@ -100,13 +100,20 @@ def test_data_efficiency_ours_from_the_zoo(tmp_path):
     args = ["--tasks", "FetchPush-v4", "--seeds", "0", "--eval-episodes", "1"]
     args += ["--pairs-episodes", "2", "--bc-pairs", "8", "--methods", "ours", "bc"]
     data = _run("data_efficiency", [*args, "--ours-from", "zoo", *TINY], out)
-    run = data["runs"]["FetchPush-v4/ours/0"]
-    assert run["policy"] == "zoo"
+    run = data["runs"]["FetchPush-v4/ours_zoo/0"]
+    assert run["policy"] == "zoo" and run["method"] == "ours_zoo"
     assert run["goal_pairs"] == len(load_goal_pairs(zoo_goal_pairs_path("FetchPush-v4")))
     assert [p["env_steps"] for p in run["curve"]] == [zoo_index()["FetchPush-v4"]["env_steps"]]
     ratios = data["ratios"]["FetchPush-v4"]
     assert ratios["ours_policy"] == "zoo" and ratios["rl_episodes_to_target"] == "not run"
     assert "FetchPush-v4/bc/0/8" in data["runs"]
+    # ours trained here joins the zoo's point in the same file, and the ratios read its curve
+    args += ["--budget", "100", "--eval-every", "100", "--runs-dir", str(tmp_path / "runs")]
+    data = _run("data_efficiency", [*args, *TINY], out)
+    assert {"FetchPush-v4/ours/0", "FetchPush-v4/ours_zoo/0"} <= set(data["runs"])
+    ratios = data["ratios"]["FetchPush-v4"]
+    assert ratios["ours_policy"] == "trained"
+    assert ratios["ours_zoo_median_success"] == run["curve"][-1]["success_rate"]
     with pytest.raises(SystemExit) as exit_:
         __import__("data_efficiency").main(["--ours-from", "zoo", "--out", str(out)])
     assert exit_.value.code == 2
