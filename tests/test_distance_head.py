@@ -253,3 +253,20 @@ def test_a_full_batch_step_is_the_anchored_loss_over_every_tuple():
     )
     goals = fitted.head.module._demonstrated(crossed["embedding"])
     assert (goals - crossed["target"]).norm(dim=-1).max() < 0.02  # s(c) at each g*
+
+
+def test_a_batch_of_at_least_every_tuple_is_the_full_batch_fit():
+    """batch_size at or past the number of tuples takes every tuple every step, as 0 does: the
+    same head to the bit, not a resample of the tuples with replacement."""
+    torch.manual_seed(0)
+    iset = load_demonstrations("fetch_reach_places.jsonl")
+    asked = LOW + (HIGH - LOW) * torch.rand(30, 3)
+    pairs = TensorDict({"asked_goal": asked, "reached_goal": asked + 0.01}, [30])
+    tuples = build_tuples(iset, pairs, iset.make_encoder())
+    heads = []
+    for batch_size in (0, 10 * tuples.shape[0]):
+        torch.manual_seed(1)
+        cfg = DistanceConfig(batch_size=batch_size, steps=20)
+        heads.append(train_distance_head(tuples, LOW, HIGH, cfg, progress=False).head)
+    for a, b in zip(heads[0].parameters(), heads[1].parameters(), strict=True):
+        assert torch.equal(a, b)

@@ -317,7 +317,7 @@ class DistanceConfig:
     )
     batch_size: int = doc(
         0,
-        "Batch of 4-tuples per step; 0: every tuple every step (the exact gradient), where the separable head computes r(g) once per (g, g') pair and s(c) once per demonstration (the tuples are their cross product), so a step costs about as much as a minibatch of 512 and needs no sampling noise averaged away.",
+        "Batch of 4-tuples per step; 0 (or at least as many as there are): every tuple every step (the exact gradient), where the separable head computes r(g) once per (g, g') pair and s(c) once per demonstration (the tuples are their cross product), so a step costs about as much as a minibatch of 512 and needs no sampling noise averaged away.",
         ge=0,
     )
     fold_steps: int = doc(

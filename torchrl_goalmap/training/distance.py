@@ -213,14 +213,16 @@ def train_distance_head(
     # the columns a step reads, as plain tensors: indexing a TensorDict costs more than the
     # head's forward pass at these sizes
     columns = {k: tuples[k] for k in _STEP_KEYS}
-    crossed = _crossed(columns) if cfg.batch_size == 0 and anchored else None
+    # a batch of every tuple (0, or at least as many as there are) is the exact gradient
+    every = cfg.batch_size == 0 or cfg.batch_size >= n
+    crossed = _crossed(columns) if every and anchored else None
     for step in tqdm(range(cfg.steps), desc="distance head", disable=None if progress else True):
         if crossed is not None:
             loss = _crossed_loss(head, crossed, cfg.anchor_weight)
         else:
             batch = columns
-            if cfg.batch_size:
-                index = torch.randint(n, (min(cfg.batch_size, n),), device=tuples.device)
+            if not every:
+                index = torch.randint(n, (cfg.batch_size,), device=tuples.device)
                 batch = {k: v[index] for k, v in columns.items()}
             if anchored:
                 loss = anchored_loss(head, batch, cfg.anchor_weight)
