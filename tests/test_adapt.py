@@ -252,3 +252,15 @@ def test_a_head_from_another_set_names_the_overrides_that_read_its_instructions(
     check_head_instructions(
         head_dir, load_recipe(recipe, [f"instructions.demonstrations={full_path}"])
     )
+    # a run directory's recipe that reads the task's bundled places ('') reads the same set
+    # as the bundled file named; another file is one line
+    from torchrl_goalmap.errors import ConfigError
+
+    run_dir = tmp_path / "run"
+    run_dir.mkdir()
+    (run_dir / "recipe.yaml").write_text("instructions:\n  demonstrations: ''\n  encoder: auto\n")
+    places = load_recipe(recipe, ["instructions.demonstrations=fetch_reach_places.jsonl"])
+    check_head_instructions(run_dir, places)
+    codes = load_recipe(recipe, ["instructions.demonstrations=fetch_reach_codes_train.jsonl"])
+    with pytest.raises(ConfigError, match="add instructions.demonstrations=fetch_reach_places"):
+        check_head_instructions(run_dir, codes)

@@ -18,7 +18,11 @@ from torchrl_goalmap.assets import zoo_goal_pairs_path, zoo_path
 from torchrl_goalmap.collectors.episodes import episode_metrics, run_episodes
 from torchrl_goalmap.config import Recipe
 from torchrl_goalmap.data.goal_pairs import load_goal_pairs
-from torchrl_goalmap.data.instructions import InstructionSet, resolve_demos_path
+from torchrl_goalmap.data.instructions import (
+    InstructionSet,
+    demonstrations_file,
+    resolve_demos_path,
+)
 from torchrl_goalmap.device import resolve_device
 from torchrl_goalmap.envs import GoalTask, make_env
 from torchrl_goalmap.envs.action_spaces import hold_action
@@ -110,9 +114,9 @@ def check_head_instructions(head_dir: Path, recipe: Recipe) -> None:
     head_dir = Path(head_dir)
     section = None
     try:
-        if (head_dir / SUMMARY_FILE).is_file():
+        if (head_dir / SUMMARY_FILE).is_file():  # an adapt directory's
             section = json.loads((head_dir / SUMMARY_FILE).read_text()).get("instructions_section")
-        elif (head_dir / RECIPE_FILE).is_file():
+        if section is None and (head_dir / RECIPE_FILE).is_file():  # a run directory's
             section = (yaml.safe_load((head_dir / RECIPE_FILE).read_text()) or {}).get(
                 "instructions"
             )
@@ -120,16 +124,25 @@ def check_head_instructions(head_dir: Path, recipe: Recipe) -> None:
         return  # a file of another kind says nothing of the head's instructions
     if not isinstance(section, dict):
         return
-    now = recipe.instructions
+    now, task = recipe.instructions, recipe.env.task
 
-    def same_file(a, b) -> bool:
+    def same_file(a, b) -> bool:  # '' is the task's bundled places
         try:
-            return resolve_demos_path(a).resolve() == resolve_demos_path(b).resolve()
-        except GoalmapError:
+            found = [resolve_demos_path(demonstrations_file(f, task)).resolve() for f in (a, b)]
+        except (GoalmapError, TypeError):
             return a == b
+        return found[0] == found[1]
+
+    def named(key):  # the value to type: the bundled places by their file's name
+        if key == "demonstrations" and not section[key]:
+            try:
+                return demonstrations_file("", task)
+            except GoalmapError:
+                return ""
+        return section[key]
 
     differ = [
-        f"instructions.{key}={section[key]}"
+        f"instructions.{key}={named(key)}"
         for key in ("demonstrations", "encoder")
         if key in section
         and not (
