@@ -125,38 +125,30 @@ def check_head_instructions(head_dir: Path, recipe: Recipe) -> None:
     if not isinstance(section, dict):
         return
     now, task = recipe.instructions, recipe.env.task
-
-    def same_file(a, b) -> bool:  # '' is the task's bundled places
-        try:
-            found = [resolve_demos_path(demonstrations_file(f, task)).resolve() for f in (a, b)]
-        except (GoalmapError, TypeError):
-            return a == b
-        return found[0] == found[1]
-
-    def named(key):  # the value to type: the bundled places by their file's name
-        if key == "demonstrations" and not section[key]:
-            try:
-                return demonstrations_file("", task)
-            except GoalmapError:
-                return ""
-        return section[key]
-
-    differ = [
-        f"instructions.{key}={named(key)}"
-        for key in ("demonstrations", "encoder")
-        if key in section
-        and not (
-            same_file(section[key], getattr(now, key))
-            if key == "demonstrations"
-            else section[key] == getattr(now, key)
-        )
-    ]
+    differ = []
+    if "demonstrations" in section:
+        typed, head_file = _demonstrations_named(section["demonstrations"], task)
+        if head_file != _demonstrations_named(now.demonstrations, task)[1]:
+            differ.append(f"instructions.demonstrations={typed}")
+    if "encoder" in section and section["encoder"] != now.encoder:
+        differ.append(f"instructions.encoder={section['encoder']}")
     if differ:
         raise ConfigError(
             f"the distance head in {str(head_dir)!r} was fitted on other instructions than this "
             f"recipe reads ({now.demonstrations!r}, encoder {now.encoder!r}); add "
             f"{' '.join(differ)} to read the head's"
         )
+
+
+def _demonstrations_named(value, task: str) -> tuple:
+    """A recipe's ``instructions.demonstrations`` as one would type it (``''``: the task's
+    bundled places, by their file's name) and the file it reads (the value itself where it
+    names none)."""
+    try:
+        typed = demonstrations_file(value, task)
+        return typed, resolve_demos_path(typed).resolve()
+    except (GoalmapError, TypeError):
+        return value, value
 
 
 def demonstration_embeddings(instructions: InstructionSet) -> torch.Tensor:
