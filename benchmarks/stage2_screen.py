@@ -41,6 +41,8 @@ VARIANTS: dict[str, list[str]] = {
     # the noise falls to a quarter over the first 100,000 env steps
     "noise_decay": ["exploration.decay_frames=100000", "exploration.final_scale=0.25"],
     "tau_0.1": ["loss.tau=0.1"],
+    "nstep2": ["loss.n_step=2"],
+    "nstep3": ["loss.n_step=3"],
     # a LayerNorm after each hidden layer of the critic
     "ddpg_layernorm": ["policy.critic_norm=layer"],
     # TorchRL's other losses, at their own defaults

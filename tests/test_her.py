@@ -158,3 +158,68 @@ def test_stored_keys_are_what_the_loss_and_her_read():
     assert set(sample.keys(True, True)) - {"index"} == set(keep)
     out = loss(sample)  # everything the loss reads is there
     assert torch.isfinite(out["loss_actor"]) and torch.isfinite(out["loss_value"])
+
+
+# -- n-step returns ---------------------------------------------------------------------------
+
+GAMMA = 0.5
+
+
+def test_n_step_sums_rewards_against_the_relabelled_goal_and_bootstraps_further_on():
+    rb = _filled(her_ratio=1.0, reward_threshold=None, n_step=3, gamma=GAMMA)
+    batch = rb.sample()
+    t, goal = batch["t"], batch[keys.GOAL]
+    steps = batch[keys.STEPS_TO_NEXT_OBS].squeeze(-1)
+    # up to 3 steps, cut at the episode's last transition (t = T - 1)
+    assert torch.equal(steps, torch.clamp(T - t, max=3))
+    # the step t + i reaches [ep, t + i + 1, 0]: reward 0 there iff that is the goal
+    expected = torch.zeros(len(t))
+    for i in range(3):
+        reached = (goal[:, 1] == t + i + 1).float()
+        expected += torch.where(i < steps, GAMMA**i * (reached - 1.0), 0.0)
+    assert torch.allclose(batch[keys.NEXT, keys.REWARD].squeeze(-1), expected)
+    # the next state is the bootstrap's: the post-step state of step t + steps - 1
+    assert torch.equal(batch[keys.NEXT, keys.ACHIEVED_GOAL][:, 1], t + steps)
+    assert torch.equal(batch[keys.NEXT, keys.GOAL], goal), "the relabelled goal is kept"
+    assert torch.equal(batch[keys.NEXT, keys.DONE].squeeze(-1), t + steps == T)
+
+
+def test_n_step_keeps_the_stored_rewards_it_does_not_recompute():
+    rb = _filled(her_ratio=0.0, reward_threshold=None, n_step=2, gamma=GAMMA)
+    batch = rb.sample()
+    steps = batch[keys.STEPS_TO_NEXT_OBS].squeeze(-1)
+    expected = torch.where(steps == 2, -7.0 * (1 + GAMMA), -7.0)
+    assert torch.allclose(batch[keys.NEXT, keys.REWARD].squeeze(-1), expected)
+
+
+def test_n_step_stops_at_a_terminal_step():
+    # a task whose episodes end at the goal: a recomputed reward of 0 there is terminal
+    rb = _filled(
+        her_ratio=1.0, reward_threshold=None, n_step=4, gamma=GAMMA, terminal_reward=0.0
+    )
+    batch = rb.sample()
+    t, goal = batch["t"], batch[keys.GOAL]
+    steps = batch[keys.STEPS_TO_NEXT_OBS].squeeze(-1)
+    # the goal [ep, g, 0] is reached by step g - 1: the look-ahead ends there, terminal
+    reached_at = goal[:, 1].long() - 1
+    assert torch.equal(steps, torch.minimum(reached_at - t + 1, torch.clamp(T - t, max=4)))
+    terminated = batch[keys.NEXT, "terminated"].squeeze(-1)
+    assert torch.equal(terminated, reached_at - t < 4)
+    assert torch.all(batch[keys.NEXT, keys.REWARD].squeeze(-1)[terminated] > -2.0)
+
+
+def test_one_step_is_the_td0_batch():
+    batches = []
+    for kw in ({}, {"n_step": 1, "gamma": GAMMA}):
+        torch.manual_seed(0)
+        batches.append(_filled(her_ratio=0.8, reward_threshold=0.02, **kw).sample())
+    a, b = batches
+    assert keys.STEPS_TO_NEXT_OBS not in b.keys()
+    assert sorted(map(str, a.keys(True, True))) == sorted(map(str, b.keys(True, True)))
+    for key in a.keys(True, True):
+        assert torch.equal(a[key], b[key]), key
+
+
+def test_n_step_without_a_discount_is_refused():
+    with pytest.raises(ValueError, match="n_step"):
+        make_her_buffer(100, 8, n_step=3)

@@ -10,7 +10,7 @@ from torchrl_goalmap.config import load_recipe
 from torchrl_goalmap.errors import CheckpointError, ConfigError
 from torchrl_goalmap.modules.actor import StochasticGoalActor
 from torchrl_goalmap.modules.agent import load_policy, make_agent, save_policy
-from torchrl_goalmap.objectives.off_policy import LOSS_KINDS, network_shape
+from torchrl_goalmap.objectives.off_policy import LOSS_KINDS, critic_loss_key, network_shape
 from torchrl_goalmap.training.factories import agent_shape, make_exploration, make_loss
 from torchrl_goalmap.training.policy import Updater
 
@@ -169,3 +169,68 @@ def test_an_exploration_schedule_scales_the_noise_and_a_constant_one_keeps_its_s
     constant, _, _, _ = _parts(reach_env, "ddpg")
     plain = make_exploration(agent, reach_env, constant.exploration, torch.device("cpu"))
     assert "scale" not in dict(plain.exploration[-1].named_buffers())
+
+
+@pytest.mark.parametrize("kind", [k for k in LOSS_KINDS if k != "redq"])
+def test_every_kind_discounts_its_bootstrap_by_the_steps_to_it(reach_env, kind):
+    """n-step transitions (``loss.n_step``) reach every loss through TorchRL's
+    ``steps_to_next_obs``: the bootstrap is discounted by γ^steps."""
+    norm = ["policy.critic_norm=batch"] if kind == "crossq" else []
+    _, _, loss, _ = _parts(reach_env, kind, *norm)
+    batch = _batch(reach_env)
+
+    def critic_loss(steps):
+        td = batch.clone()
+        if steps is not None:
+            td[keys.STEPS_TO_NEXT_OBS] = torch.full((td.shape[0], 1), steps)
+        torch.manual_seed(0)
+        out = loss(td)
+        return out, out[critic_loss_key(out)].detach()
+
+    (_, one), (_, explicit), (_, three) = critic_loss(None), critic_loss(1), critic_loss(3)
+    assert torch.equal(one, explicit)
+    assert not torch.equal(one, three)
+    if kind == "ddpg":  # y = r + γ^k Q′ exactly (the clip does not bind on these rewards)
+        out1, out3 = critic_loss(1)[0], critic_loss(3)[0]
+        reward = batch["next", keys.REWARD].squeeze(-1)
+        bootstrap = (out1["target_value"] - reward) / loss.gamma
+        torch.testing.assert_close(out3["target_value"], reward + loss.gamma**3 * bootstrap)
+
+
+def test_n_step_with_a_loss_that_drops_the_steps_is_one_line():
+    with pytest.raises(ConfigError, match="loss.n_step.*REDQLoss drops it"):
+        load_recipe("recipes/fetch_reach.yaml", ["loss.kind=redq", "loss.n_step=3"])
+
+
+@pytest.mark.parametrize("method", ["ours", "rl"])
+def test_stage_2_and_the_rl_baseline_train_on_n_step_returns(method, monkeypatch):
+    """``loss.n_step`` reaches both methods' buffers: HER's for stage 2, and for the baseline
+    one that relabels nothing and sums the rewards it stored against g*."""
+    from torchrl_goalmap.data.her import GoalHERReplayBuffer
+    from torchrl_goalmap.workflows.train import load_instructions, train_policy
+
+    recipe = load_recipe(
+        None,
+        [
+            "loss.n_step=3",
+            "collector.total_frames=100",
+            "optim.updates_per_batch=2",
+            "buffer.batch_size=8",
+            "policy.num_cells=[8]",
+            "evaluation.every_frames=0",
+            "evaluation.train_episodes=1",
+        ],
+    )
+    steps = []
+    sample = GoalHERReplayBuffer.sample
+
+    def spy(self, *args, **kwargs):
+        batch = sample(self, *args, **kwargs)
+        steps.append(batch[keys.STEPS_TO_NEXT_OBS])
+        return batch
+
+    monkeypatch.setattr(GoalHERReplayBuffer, "sample", spy)
+    instructions = load_instructions(recipe) if method == "rl" else None
+    result = train_policy(recipe, instructions=instructions, progress=False)
+    assert result.env_steps == 100
+    assert steps and int(torch.cat(steps).max()) == 3

@@ -255,6 +255,11 @@ class LossConfig:
         1.0, "ddpg: coefficient of the L2 penalty on actions in the actor loss.", ge=0.0
     )
     quantiles: int = doc(25, "tqc: return quantiles of each critic.", ge=2)
+    n_step: int = doc(
+        1,
+        "Steps of reward in each TD target: the replayed transition's reward and up to n_step - 1 more of its episode, each against its (relabelled) goal, then the bootstrap discounted by gamma^steps (TorchRL's steps_to_next_obs, which every loss.kind reads). 1: TD(0), the HER paper's. Larger propagates a reached goal back faster, at a bias towards the exploring policy's returns.",
+        ge=1,
+    )
 
 
 @dataclass
@@ -614,6 +619,13 @@ def check_recipe(recipe: Recipe) -> Recipe:
         raise ConfigError(
             f"recipe key 'collector.ray_env_vars': {c.ray_env_vars!r} must be comma-separated "
             f"environment variable names"
+        )
+    if recipe.loss.n_step > 1 and recipe.loss.kind == "redq":
+        # TorchRL's REDQLoss keeps only "next", the observations and the action of a batch
+        raise ConfigError(
+            f"recipe keys 'loss.n_step', 'loss.kind': n_step={recipe.loss.n_step} needs a loss "
+            f"that reads steps_to_next_obs, and TorchRL's REDQLoss drops it; valid: n_step=1 with "
+            f"redq, or loss.kind ddpg, td3, sac, tqc or crossq"
         )
     enc = recipe.instructions.encoder
     if enc not in ("auto", "language", "symbolic", "numeric") and not is_import_path(enc):

@@ -15,6 +15,7 @@
 | ``is_init``              | first step of an episode (the planner replans there)       | ``InitTracker``       |
 | ``action``               | as in TorchRL                                              | actor                 |
 | ``state_action_value``   | as in TorchRL                                              | critic                |
+| ``steps_to_next_obs``    | as in TorchRL: steps from a transition to its bootstrap state (n-step returns) | HER buffer |
 """
 
 OBSERVATION = "observation"
@@ -30,6 +31,7 @@ SUCCESS = "is_success"
 IS_INIT = "is_init"
 ACTION = "action"
 STATE_ACTION_VALUE = "state_action_value"
+STEPS_TO_NEXT_OBS = "steps_to_next_obs"
 REWARD = "reward"
 DONE = "done"
 NEXT = "next"

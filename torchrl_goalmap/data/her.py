@@ -20,12 +20,21 @@ read alone, not their whole transitions.
 
 Episodes must be stored contiguously and end in ``("next", "done")``: one env per collector
 batch, or batches flattened env by env.
+
+**n-step returns.** With ``n_step > 1`` a sampled transition looks up to n − 1 steps further
+into its episode: its reward becomes ``Σ γ^i r_{t+i}``, each ``r_{t+i}`` rewarded against the
+transition's (relabelled) goal, its next state the one it bootstraps from, and
+``steps_to_next_obs`` says how many steps that is (TorchRL's key: its value estimators, and
+:class:`~torchrl_goalmap.objectives.ddpg.GoalDDPGLoss`, discount the bootstrap by ``γ^steps``).
+The look-ahead stops at the episode's end and at a terminal step. The rewards must be computed
+here, after relabelling: a stored n-step sum (TorchRL's ``MultiStepTransform``) would reward
+the env's goal, not the relabelled one.
 """
 
 from __future__ import annotations
 
 import torch
-from tensordict import TensorDictBase
+from tensordict import TensorDict, TensorDictBase
 from torchrl.data import (
     HindsightStrategy,
     LazyTensorStorage,
@@ -56,6 +65,9 @@ class GoalHERReplayBuffer(TensorDictReplayBuffer):
     ``continuing_task=False``), the reward that means "at the goal": a transition whose reward is
     recomputed is terminal exactly when it earns it, so that a relabelled goal reached ends the
     return there and the env's own goal, no longer the one asked, does not.
+
+    ``n_step``, ``gamma``: n-step returns over the sampled transitions' episodes, discounted by
+    ``gamma`` (the loss's): see the module's docstring. ``n_step=1`` samples TD(0) transitions.
     """
 
     def __init__(
@@ -70,10 +82,14 @@ class GoalHERReplayBuffer(TensorDictReplayBuffer):
         end_key=("next", "done"),
         relabel_all_rewards: bool = False,
         terminal_reward: float | None = None,
+        n_step: int = 1,
+        gamma: float | None = None,
         **kwargs,
     ):
         if not 0.0 <= her_ratio <= 1.0:
             raise ValueError(f"her_ratio must be in [0, 1], got {her_ratio}")
+        if n_step < 1 or (n_step > 1 and gamma is None):
+            raise ValueError(f"n_step must be at least 1 (and > 1 needs gamma), got {n_step}")
         kwargs.setdefault("sampler", RandomSampler())
         super().__init__(**kwargs)
         self.reward_fn = reward_fn
@@ -87,6 +103,7 @@ class GoalHERReplayBuffer(TensorDictReplayBuffer):
         self.terminated_key = (*_as_tuple(end_key)[:-1], "terminated")
         self.relabel_all_rewards = relabel_all_rewards
         self.terminal_reward = terminal_reward
+        self.n_step, self.gamma = n_step, gamma
         self._writes = 0
         self._ends_key: tuple | None = None
         self._ends = torch.zeros(0, dtype=torch.long)
@@ -110,10 +127,16 @@ class GoalHERReplayBuffer(TensorDictReplayBuffer):
 
     def sample(self, batch_size: int | None = None, return_info: bool = False):
         data, info = super().sample(batch_size, return_info=True)
-        self._relabel(data, info["index"])
+        index = info["index"]
+        index = torch.as_tensor(index[0] if isinstance(index, tuple) else index)
+        relabelled = self._relabel(data, index)
         if self.relabel_all_rewards:
             with data.unlock_():
                 self._set_reward(data)
+        if self.n_step > 1:
+            rewarded = data.shape[0] if self.relabel_all_rewards else relabelled
+            with data.unlock_():
+                self._look_ahead(data, index, rewarded)
         return (data, info) if return_info else data
 
     def episode_ends(self) -> torch.Tensor:
@@ -151,19 +174,21 @@ class GoalHERReplayBuffer(TensorDictReplayBuffer):
             ends = torch.sort(torch.cat([ends, ends.new_tensor([newest])])).values
         return ends
 
-    def _relabel(self, data: TensorDictBase, index) -> None:
-        """Gives the first ``her_ratio`` of a sampled batch HER goals and their rewards, in place."""
+    def _relabel(self, data: TensorDictBase, index: torch.Tensor) -> int:
+        """Gives the first ``her_ratio`` of a sampled batch HER goals and their rewards, in
+        place; returns how many."""
+        n_her = int(index.shape[0] * self.her_ratio)
+        if n_her == 0:
+            return 0
         for key, name in (
             (self.goal_key, "goal_key"),
             (self.achieved_goal_key, "achieved_goal_key"),
         ):
             if data.get(key, None) is None:
                 raise KeyError(f"the replay buffer holds no {key!r} ({name}); HER relabels with it")
-        index = torch.as_tensor(index[0] if isinstance(index, tuple) else index)
-        n_her = int(index.shape[0] * self.her_ratio)
         ends = self.episode_ends()
-        if n_her == 0 or len(ends) == 0:
-            return
+        if len(ends) == 0:
+            return 0
         steps = index[:n_her].to(ends.device)
         goals = self.storage[:].get(self.achieved_goal_key)[self._goal_sources(steps, ends)]
         relabelled = data[:n_her]
@@ -173,6 +198,78 @@ class GoalHERReplayBuffer(TensorDictReplayBuffer):
                 relabelled.set_(self.next_goal_key, goals)
             if not self.relabel_all_rewards:  # else sample() recomputes the whole batch's
                 self._set_reward(relabelled)
+        return n_her
+
+    def _look_ahead(self, data: TensorDictBase, steps: torch.Tensor, rewarded: int) -> None:
+        """Turns a sampled batch's transitions into n-step ones, in place: the reward summed
+        over up to ``n_step`` steps of the episode, the next state the last one reached, and
+        ``steps_to_next_obs``. The first ``rewarded`` transitions' later rewards are computed
+        against their goal (relabelled, or a reward stricter than the env's), the others' are
+        the stored ones."""
+        reward = data.get(self.reward_key)
+        n, dev = reward.shape[0], reward.device
+        ends = self.episode_ends().to(dev)
+        steps = steps.to(dev)
+        last = ends[torch.searchsorted(ends, steps).clamp(max=len(ends) - 1)]
+        stored = self.storage[:]
+        terminated = data.get(self.terminated_key, None)
+        alive = (
+            torch.ones(n, dtype=torch.bool, device=dev)
+            if terminated is None
+            else ~terminated.reshape(n).bool()
+        )
+        total = reward.reshape(n).float().clone()
+        recompute = torch.arange(n, device=dev) < rewarded
+        discount = torch.full((n,), float(self.gamma), device=dev)  # γ^i of the next reward
+        at, taken = steps.clone(), torch.ones(n, dtype=torch.long, device=dev)
+        for _ in range(self.n_step - 1):
+            more = alive & (at < last)
+            if not bool(more.any()):
+                break
+            at = torch.where(more, at + 1, at)
+            r, term = self._reward_at(stored, at, data, recompute)
+            total += torch.where(more, discount * r, 0.0)
+            discount = torch.where(more, discount * self.gamma, discount)
+            taken += more.long()
+            alive &= ~(more & term)
+        following = stored.get("next")[at]
+        own = {_as_tuple(k)[-1] for k in (self.reward_key, self.end_key, self.terminated_key)}
+        for key in data.get("next").keys(True, True):
+            name = _as_tuple(key)
+            if ("next", *name) != self.next_goal_key and name[-1] not in own | {"truncated"}:
+                data.set_(("next", *name), following.get(name))
+        data.set_(self.reward_key, total.reshape(reward.shape).to(reward.dtype))
+        if terminated is not None:
+            data.set_(self.terminated_key, (~alive).reshape(terminated.shape))
+        if data.get(self.end_key, None) is not None:
+            done = stored.get(self.end_key)[at].reshape(n) | ~alive
+            data.set_(self.end_key, done.reshape(data.get(self.end_key).shape))
+        data.set(keys.STEPS_TO_NEXT_OBS, taken.reshape(reward.shape))
+
+    def _reward_at(self, stored, at, data, recompute):
+        """The reward and terminated flag of the transitions at storage indices ``at``: computed
+        against ``data``'s goals where ``recompute``, else as stored; each of shape ``(n,)``."""
+        n = at.shape[0]
+        reward = stored.get(self.reward_key)[at].reshape(n).float()
+        flags = stored.get(self.terminated_key, None)
+        term = (
+            torch.zeros(n, dtype=torch.bool, device=at.device)
+            if flags is None
+            else flags[at].reshape(n).bool()
+        )
+        if bool(recompute.any()):
+            ahead = TensorDict(
+                {
+                    self.goal_key: data.get(self.goal_key),
+                    self.achieved_goal_key: stored.get(self.achieved_goal_key)[at],
+                },
+                batch_size=[n],
+            )
+            computed = self.reward_fn(ahead).reshape(n).float()
+            reward = torch.where(recompute, computed, reward)
+            if self.terminal_reward is not None:
+                term = torch.where(recompute, computed == self.terminal_reward, term)
+        return reward, term
 
     def _goal_sources(self, steps: torch.Tensor, ends: torch.Tensor) -> torch.Tensor:
         """For each sampled step, the storage index whose achieved goal becomes its goal."""
@@ -277,6 +374,8 @@ def make_her_buffer(
     reward_threshold: float | None = None,
     reward_fn=None,
     terminal_reward: float | None = None,
+    n_step: int = 1,
+    gamma: float | None = None,
     device: torch.device | str = "cpu",
 ) -> GoalHERReplayBuffer:
     """A HER buffer over the glossary's keys. ``her_ratio=0`` turns relabelling off.
@@ -285,7 +384,8 @@ def make_her_buffer(
     own); the transitions HER leaves alone keep the env's. Else ``reward_threshold``: the
     success radius of a sparse reward ``−[d > radius]`` given to every sampled transition
     (a radius tighter than the env's trains a more precise policy); ``None``: radius 0.05 m on
-    the relabelled ones only (Fetch's own). ``terminal_reward``: see :class:`GoalHERReplayBuffer`.
+    the relabelled ones only (Fetch's own). ``terminal_reward``, ``n_step``, ``gamma``: see
+    :class:`GoalHERReplayBuffer`.
     """
     strict = reward_fn is None and reward_threshold is not None
     if reward_fn is None:
@@ -294,6 +394,8 @@ def make_her_buffer(
         reward_fn=reward_fn,
         relabel_all_rewards=strict,
         terminal_reward=terminal_reward,
+        n_step=n_step,
+        gamma=gamma,
         her_ratio=her_ratio,
         strategy=strategy,
         goal_key=keys.GOAL,

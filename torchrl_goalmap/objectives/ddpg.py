@@ -30,6 +30,7 @@ from tensordict import TensorDict, TensorDictBase
 from torchrl.objectives import DDPGLoss
 from torchrl.objectives.value import TD0Estimator
 
+from torchrl_goalmap import keys
 from torchrl_goalmap.modules.actor import _ActorNet
 from torchrl_goalmap.modules.critic import _CriticNet
 
@@ -64,24 +65,28 @@ class Networks(NamedTuple):
 
 class Transitions(NamedTuple):
     """A batch as :func:`ddpg_loss` reads it: normalised states ``x`` and ``next_x``, the action
-    taken, and the next step's reward and terminated flag."""
+    taken, and the next step's reward and terminated flag. ``steps``: for n-step transitions, the
+    steps from ``x`` to ``next_x`` (the bootstrap is discounted by ``γ^steps``); ``None``: one."""
 
     x: Tensor
     action: Tensor
     next_x: Tensor
     reward: Tensor
     terminated: Tensor
+    steps: Tensor | None = None
 
 
 def critic_loss(
     nets: Networks, batch: Transitions, *, gamma: float, clip: tuple[float, float]
 ) -> tuple[Tensor, Tensor, Tensor]:
-    """``mean((Q(x, a) − y)²)`` with ``y = clip(r + γ (1 − terminated) Q′(x′, π′(x′)))``;
-    also the prediction and the target, shaped ``(..., 1)``."""
+    """``mean((Q(x, a) − y)²)`` with ``y = clip(r + γ^k (1 − terminated) Q′(x′, π′(x′)))``
+    (k = ``batch.steps``, else 1); also the prediction and the target, shaped ``(..., 1)``."""
     with torch.no_grad():
         next_q = nets.target_critic(batch.next_x, nets.target_actor(batch.next_x))
         reward = batch.reward.reshape(next_q.shape)
         terminated = batch.terminated.reshape(next_q.shape)
+        if batch.steps is not None:
+            gamma = gamma ** batch.steps.reshape(next_q.shape).to(next_q.dtype)
         target = (reward + gamma * next_q.masked_fill(terminated, 0.0)).clamp(*clip)
     pred = nets.critic(batch.x, batch.action)
     return (pred - target).pow(2).mean(), pred, target
@@ -196,6 +201,7 @@ class GoalDDPGLoss(DDPGLoss):
             next_x,
             tensordict.get(("next", k.reward)),
             tensordict.get(("next", k.terminated)),
+            tensordict.get(keys.STEPS_TO_NEXT_OBS, None),
         )
         terms = ddpg_loss(
             nets,

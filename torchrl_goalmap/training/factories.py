@@ -218,9 +218,13 @@ def check_reward_threshold(cfg: BufferConfig, task: GoalTask) -> None:
         )
 
 
-def make_buffer(cfg: BufferConfig, task: GoalTask, device: torch.device):
+def make_buffer(
+    cfg: BufferConfig, task: GoalTask, device: torch.device, returns: LossConfig | None = None
+):
     """The HER buffer of stage 2: relabelled with future achieved goals, rewarded as
-    :func:`goal_reward` says, terminal at the goal where the task's episodes end there."""
+    :func:`goal_reward` says, terminal at the goal where the task's episodes end there;
+    ``returns``: the loss section whose ``n_step`` and ``gamma`` its transitions follow."""
+    n_step, gamma = (returns.n_step, returns.gamma) if returns is not None else (1, None)
     env_reward = cfg.reward == "env"
     check_reward_threshold(cfg, task)
     return make_her_buffer(
@@ -234,6 +238,8 @@ def make_buffer(cfg: BufferConfig, task: GoalTask, device: torch.device):
         terminal_reward=(task.reward_at_goal if env_reward else 0.0)
         if task.terminates_at_goal
         else None,
+        n_step=n_step,
+        gamma=gamma,
         device=device,
     )
 
@@ -279,8 +285,8 @@ class GoalMethod:
         path = zoo_path(self.task.id) if cfg.init_from == "zoo" else cfg.init_from
         return load_policy(path, env, self.task.id, actor=actor, critic=critic, shape=shape)[0]
 
-    def make_buffer(self, cfg: BufferConfig, device):
-        return make_buffer(cfg, self.task, device)
+    def make_buffer(self, cfg: BufferConfig, device, returns: LossConfig | None = None):
+        return make_buffer(cfg, self.task, device, returns)
 
     def store(self, batch: TensorDictBase, agent: GoalAgent, buffer, loss_keys) -> None:
         """A collected batch into the normaliser's statistics and the buffer."""
@@ -324,8 +330,18 @@ class InstructionMethod(GoalMethod):
             load_instruction_agent(agent, cfg.init_from, self.task.id)
         return agent
 
-    def make_buffer(self, cfg: BufferConfig, device):
-        return make_plain_buffer(buffer_capacity(cfg, self.task), cfg.batch_size, device=device)
+    def make_buffer(self, cfg: BufferConfig, device, returns: LossConfig | None = None):
+        if returns is None or returns.n_step == 1:
+            return make_plain_buffer(buffer_capacity(cfg, self.task), cfg.batch_size, device=device)
+        # n-step transitions as stage 2 takes them, from the rewards stored against g*
+        return make_her_buffer(
+            buffer_capacity(cfg, self.task),
+            cfg.batch_size,
+            her_ratio=0.0,
+            n_step=returns.n_step,
+            gamma=returns.gamma,
+            device=device,
+        )
 
     def store(self, batch: TensorDictBase, agent: GoalAgent, buffer, loss_keys) -> None:
         batch["next", keys.REWARD] = self.reward_fn(batch)

@@ -117,7 +117,7 @@ def train_policy(
     parts = make_exploration(agent, env, recipe.exploration, device, method.encoder)
     loss = make_loss(agent, recipe.loss, recipe.optim, reward_range(recipe.buffer, task))
     updater = Updater.from_sections(loss, recipe.optim, recipe.loss)
-    buffer = method.make_buffer(recipe.buffer, device)
+    buffer = method.make_buffer(recipe.buffer, device, recipe.loss)
     checkpoints = RunCheckpoint(run_dir, "train") if run_dir is not None else None
     state = start_state(
         checkpoints if resume else None, recipe.seed, recipe.evaluation.every_frames
