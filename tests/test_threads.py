@@ -1,5 +1,12 @@
 """The learner's torch threads: an equal share of the usable cores among the live runs."""
 
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
 import torch
 
 from torchrl_goalmap import threads as threads_mod
@@ -42,6 +49,38 @@ def test_an_entry_whose_process_ended_is_removed_and_not_counted(tmp_path, monke
         assert not (tmp_path / "999999").exists()
     finally:
         torch.set_num_threads(before)
+
+
+@pytest.mark.skipif(not Path("/proc/self/stat").exists(), reason="reads /proc")
+def test_a_paused_run_is_not_counted_until_it_goes_on(tmp_path, monkeypatch):
+    code = (
+        "import sys, time; from pathlib import Path; "
+        "from torchrl_goalmap.threads import RunRegistry; "
+        "r = RunRegistry(Path(sys.argv[1])).__enter__(); print('in', flush=True); time.sleep(60)"
+    )
+    other = subprocess.Popen([sys.executable, "-c", code, str(tmp_path)], stdout=subprocess.PIPE)
+    before = torch.get_num_threads()
+    try:
+        assert other.stdout.readline().strip() == b"in"
+        with _share(tmp_path, monkeypatch, cores=2) as share:
+            assert share.refresh() == 1
+            other.send_signal(signal.SIGSTOP)
+            assert _eventually(lambda: share.refresh() == 2), "a paused run holds no core"
+            other.send_signal(signal.SIGCONT)
+            assert _eventually(lambda: share.refresh() == 1)
+    finally:
+        other.kill()
+        other.wait()
+        torch.set_num_threads(before)
+
+
+def _eventually(check, seconds=5.0):
+    end = time.monotonic() + seconds
+    while not check():
+        if time.monotonic() > end:
+            return False
+        time.sleep(0.05)
+    return True
 
 
 def test_async_workers_keep_their_cores(tmp_path, monkeypatch):

@@ -7,7 +7,8 @@ descheduled partner spin: each run goes an order of magnitude slower than alone
 directory (a file it holds a lock on while it lives) and takes an equal share of the cores it
 may use (its CPU affinity): ``max(1, cores // live runs)``, less the cores its asynchronous
 collector workers keep busy. The share is checked again at every update cycle, so a run that
-started alone gives cores up when a second starts, and takes them back when that one ends.
+started alone gives cores up when a second starts, and takes them back when that one ends. A
+run paused by a signal (SIGSTOP, ^Z) holds no core and is not counted until it goes on.
 
 What overrides the share: the recipe's ``collector.learner_threads``, or ``OMP_NUM_THREADS`` set
 in the environment (the user's own choice for the whole process); either is kept as it is.
@@ -65,7 +66,7 @@ class RunRegistry:
             self._file = None
 
     def live(self) -> int:
-        """How many registered runs are alive, this one included (at least 1)."""
+        """How many registered runs are alive and not paused, this one included (at least 1)."""
         count = 0
         for path in self.directory.iterdir():
             try:
@@ -73,12 +74,22 @@ class RunRegistry:
                     try:
                         fcntl.flock(f, fcntl.LOCK_EX | fcntl.LOCK_NB)
                     except BlockingIOError:
-                        count += 1
+                        count += not _paused(path.name.split("-")[0])
                         continue
                 path.unlink(missing_ok=True)  # its process is gone
             except OSError:
                 continue
         return max(count, 1)
+
+
+def _paused(pid: str) -> bool:
+    """The process is stopped by a signal (its state in ``/proc``: ``T``); ``False`` where that
+    cannot be read (another OS, another pid namespace)."""
+    try:
+        stat = Path(f"/proc/{int(pid)}/stat").read_text()
+    except (OSError, ValueError):
+        return False
+    return stat.rpartition(")")[2].split()[:1] in (["T"], ["t"])
 
 
 class ThreadShare:
