@@ -221,3 +221,25 @@ def test_an_actor_that_turns_nan_stops_the_run_and_saves_nothing_non_finite(tmp_
     assert "non-finite" in line and "env steps" in line and "nothing non-finite was saved" in line
     assert not (out / POLICY_FILE).exists()
     assert _finite(out)
+
+
+def test_a_killed_runs_report_directory_is_removed_by_the_next_run(tmp_path, monkeypatch):
+    """SIGKILL leaves no exit to remove a run's env-report directory: the next run removes
+    the ones whose process has ended, and keeps those of live runs."""
+    import tempfile
+
+    from torchrl_goalmap.envs.guard import REPORTS_PREFIX, env_reports
+
+    monkeypatch.setattr(tempfile, "tempdir", str(tmp_path))
+    ended = subprocess.run(
+        [sys.executable, "-c", "import os; print(os.getpid())"], capture_output=True, text=True
+    )
+    dead = tmp_path / f"{REPORTS_PREFIX}{int(ended.stdout)}-x1"
+    live = tmp_path / f"{REPORTS_PREFIX}{os.getppid()}-x2"
+    for path in (dead, live):
+        path.mkdir()
+        (path / "r.txt").write_text("summary\n")
+    with env_reports() as reports:
+        assert reports.parent == tmp_path and reports.exists()
+        assert not dead.exists() and live.exists()
+    assert not reports.exists()

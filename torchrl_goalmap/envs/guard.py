@@ -127,15 +127,22 @@ def env_report(err: BaseException, directory: str | Path | None) -> tuple[str, s
     return None
 
 
+REPORTS_PREFIX = "goalmap-env-reports-"
+
+
 class env_reports:
     """A report directory for the run's envs: named in the environment (so that collector
-    processes started inside inherit it, and Ray actors are passed it), removed on exit."""
+    processes started inside inherit it, and Ray actors are passed it), removed on exit. Its
+    name holds the run's pid, so that the directory of a run killed before it could remove its
+    own (SIGKILL) is removed by the next run that starts."""
 
     def __enter__(self) -> Path:
         import tempfile
 
         self._previous = os.environ.get(REPORT_DIR)
-        self.path = Path(tempfile.mkdtemp(prefix="goalmap-env-reports-"))
+        root = Path(tempfile.gettempdir())
+        _remove_orphaned_reports(root)
+        self.path = Path(tempfile.mkdtemp(prefix=f"{REPORTS_PREFIX}{os.getpid()}-", dir=root))
         os.environ[REPORT_DIR] = str(self.path)
         return self.path
 
@@ -147,3 +154,23 @@ class env_reports:
         else:
             os.environ[REPORT_DIR] = self._previous
         shutil.rmtree(self.path, ignore_errors=True)
+
+
+def _remove_orphaned_reports(root: Path) -> None:
+    """Removes the report directories under ``root`` whose run's process has ended."""
+    import shutil
+
+    for path in root.glob(f"{REPORTS_PREFIX}*-*"):
+        pid = path.name[len(REPORTS_PREFIX) :].split("-")[0]
+        if pid.isdigit() and not _alive(int(pid)):
+            shutil.rmtree(path, ignore_errors=True)
+
+
+def _alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except OSError:  # another user's process: alive
+        return True
+    return True
