@@ -72,6 +72,7 @@ def settings_of(recipe) -> dict:
         "update_precision": r.optim.precision,
         "grasped_start": r.policy.grasped_start,
         "loss": r.loss.kind,
+        "n_step": r.loss.n_step,
         "critic_norm": r.policy.critic_norm,
     }
     if out["update_precision"] == AUTO:
@@ -93,6 +94,7 @@ def variant_of(run: dict) -> str:
         # runs recorded before they were keys trained DDPG with the plain critic
         + ("" if st.get("loss", "ddpg") == "ddpg" else f", {st['loss']} loss")
         + ("" if st.get("critic_norm", "none") == "none" else f", {st['critic_norm']}-norm critic")
+        + ("" if st.get("n_step", 1) == 1 else f", {st['n_step']}-step returns")
         # runs recorded before it was a key started as the task does
         + (
             f", {st['grasped_start']:g} of episodes start grasped"
