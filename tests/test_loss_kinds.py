@@ -126,17 +126,12 @@ def test_other_kinds_run_under_bfloat16_autocast(reach_env):
     assert isinstance(TensorDict.from_module(loss), TensorDict)
 
 
-@pytest.mark.slow
-@pytest.mark.parametrize("kind", ["td3", "sac"])
-def test_the_rl_baseline_trains_with_other_kinds_on_instruction_embeddings(kind):
-    """The end-to-end RL baseline takes loss.kind as stage 2 does: the same networks (a
-    stochastic actor for SAC) on (observation, instruction embedding)."""
-    from torchrl_goalmap.workflows.train import load_instructions, train_policy
-
-    recipe = load_recipe(
+def _tiny_recipe(*overrides):
+    """The base recipe on FetchReach at a size that runs end to end in seconds."""
+    return load_recipe(
         None,
         [
-            f"loss.kind={kind}",
+            *overrides,
             "collector.total_frames=100",
             "optim.updates_per_batch=2",
             "buffer.batch_size=8",
@@ -145,6 +140,16 @@ def test_the_rl_baseline_trains_with_other_kinds_on_instruction_embeddings(kind)
             "evaluation.train_episodes=1",
         ],
     )
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("kind", ["td3", "sac"])
+def test_the_rl_baseline_trains_with_other_kinds_on_instruction_embeddings(kind):
+    """The end-to-end RL baseline takes loss.kind as stage 2 does: the same networks (a
+    stochastic actor for SAC) on (observation, instruction embedding)."""
+    from torchrl_goalmap.workflows.train import load_instructions, train_policy
+
+    recipe = _tiny_recipe(f"loss.kind={kind}")
     result = train_policy(recipe, instructions=load_instructions(recipe), progress=False)
     assert result.env_steps == 100
     assert isinstance(result.agent.actor, StochasticGoalActor) == (kind == "sac")
@@ -209,18 +214,7 @@ def test_stage_2_and_the_rl_baseline_train_on_n_step_returns(method, monkeypatch
     from torchrl_goalmap.data.her import GoalHERReplayBuffer
     from torchrl_goalmap.workflows.train import load_instructions, train_policy
 
-    recipe = load_recipe(
-        None,
-        [
-            "loss.n_step=3",
-            "collector.total_frames=100",
-            "optim.updates_per_batch=2",
-            "buffer.batch_size=8",
-            "policy.num_cells=[8]",
-            "evaluation.every_frames=0",
-            "evaluation.train_episodes=1",
-        ],
-    )
+    recipe = _tiny_recipe("loss.n_step=3")
     steps = []
     sample = GoalHERReplayBuffer.sample
 
