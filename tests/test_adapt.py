@@ -182,6 +182,19 @@ def test_adapt_refuses_a_policy_trained_in_another_action_frame(tmp_path, capsys
     assert "acts in action frame 'identity'" in capsys.readouterr().err
 
 
+def test_adapt_says_an_instructions_override_goes_unread(tmp_path, capsys):
+    recipe = str(Path(__file__).parents[1] / "recipes" / "fetch_reach.yaml")
+    train = _write(
+        tmp_path / "train.jsonl", [{"instruction": k, "goal": v} for k, v in PLACES.items()]
+    )
+    out = tmp_path / "adapt"
+    argv = ["adapt", recipe, "instructions.demonstrations=/nonexistent", "--demos", train]
+    assert main([*argv, "--out", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert "'instructions.demonstrations=/nonexistent' is not read" in err, err
+    assert "--demos" in err and not out.exists()
+
+
 def _coded(path, goals, codes):
     return _write(path, [{"instruction": c, "goal": g} for c, g in zip(codes, goals, strict=True)])
 

@@ -28,7 +28,7 @@ import sys
 import time
 from pathlib import Path
 
-from torchrl_goalmap.errors import GoalmapError, RunFailed, TrainingStopped
+from torchrl_goalmap.errors import ConfigError, GoalmapError, RunFailed, TrainingStopped
 from torchrl_goalmap.record import check_video_path, write_result
 
 RUN_COMMANDS = ("train-policy", "train-distance", "evaluate", "run")
@@ -276,6 +276,14 @@ def _cmd_adapt(args, argv) -> int:
     from torchrl_goalmap.workflows.adapt import adapt
 
     recipe = load_recipe(args.recipe, args.overrides)
+    given = [
+        o for o in args.overrides if o.split("=", 1)[0].strip() == "instructions.demonstrations"
+    ]
+    if given:  # adapt trains on --demos: an override naming another set would go unread
+        raise ConfigError(
+            f"goalmap adapt: {given[-1]!r} is not read: the head is retrained on --demos "
+            f"({args.demos!r}); drop the override, or pass its file as --demos"
+        )
     check_task_id(recipe.env.task, recipe.env.gym_packages)
     out = Path(args.out) if args.out else _default_out(args.recipe + "-adapt")
     s = adapt(
@@ -400,8 +408,6 @@ def _cmd_run_stages(args, argv) -> int:
     if args.command in ("train-distance", "evaluate") and not (
         args.out and Path(args.out).is_dir()
     ):
-        from torchrl_goalmap.errors import ConfigError
-
         given = f"--out {args.out!r} is no directory" if args.out else "no --out given"
         raise ConfigError(
             f"goalmap {args.command} reads a run directory: {given}; train one with "
