@@ -2,10 +2,11 @@
 
     python benchmarks/zoo_reproduce.py --tasks FetchReach-v4 [--runs-dir runs/zoo_reproduce]
 
-Each entry's training is its task recipe, ``policy.source=train``, one command
-(``goalmap train-policy RECIPE policy.source=train --out DIR``, resumable with ``--resume``:
-a long run stopped here picks up where its last checkpoint left it). The trained policy is then
-evaluated as the entry was recorded (its evaluation seed and episode count) and written beside the
+Each entry's training is the command the zoo index records for it (``train_command``: its
+task recipe, ``policy.source=train``, and the overrides that made it where the recipe has
+moved on since), with ``--out`` set to ``--runs-dir``; resumable with ``--resume``: a long run
+stopped here picks up where its last checkpoint left it. The trained policy is then evaluated
+as the entry was recorded (its evaluation seed and episode count) and written beside the
 recorded figure, with env steps, training seconds, machine and library version. Writes
 benchmarks/results/zoo_reproduce.json (entries of other tasks already there are kept).
 """
@@ -14,6 +15,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import shlex
 import subprocess
 import sys
 from importlib.metadata import version
@@ -26,16 +28,13 @@ from torchrl_goalmap.run_files import CHECKPOINT_DIR, POLICY_FILE, STAGES_FILE
 from torchrl_goalmap.workflows.zoo import evaluate_policy_file
 
 ROOT = Path(__file__).parents[1]
-RECIPES = {
-    "FetchReach-v4": "recipes/fetch_reach.yaml",
-    "FetchPush-v4": "recipes/fetch_push.yaml",
-    "FetchPickAndPlace-v4": "recipes/fetch_pick_and_place.yaml",
-    "FetchSlide-v4": "recipes/fetch_slide.yaml",
-}
-
-
-def train_command(task: str, out: Path) -> list[str]:
-    return ["goalmap", "train-policy", RECIPES[task], "policy.source=train", "--out", str(out)]
+def train_command(entry: dict, out: Path) -> list[str]:
+    """The entry's recorded ``goalmap train-policy …`` command, writing to ``out``."""
+    words = shlex.split(entry["train_command"])
+    if "--out" in words:
+        at = words.index("--out")
+        del words[at : at + 2]
+    return [*words, "--out", str(out)]
 
 
 def main(argv=None) -> int:
@@ -48,7 +47,7 @@ def main(argv=None) -> int:
     index = zoo_index()
     for task in a.tasks:
         out = a.runs_dir / task
-        cmd = train_command(task, out)
+        cmd = train_command(index[task], out)
         resume = ["--resume"] if (out / CHECKPOINT_DIR).exists() else []
         subprocess.run(
             [sys.executable, "-m", "torchrl_goalmap", *cmd[1:], *resume], check=True, cwd=ROOT

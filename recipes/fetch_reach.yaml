@@ -13,6 +13,11 @@ buffer:
   # goal, which the instruction stage needs (benchmarks/README.md, policy precision).
   reward: threshold
   reward_threshold: 0.03
+loss:
+  # 5 steps of reward in each TD target: a reached goal's value travels back five steps per
+  # update, and the median of 3 seeds first reaches 0.95 at half the env steps of TD(0)
+  # (benchmarks/README.md, stage 2).
+  n_step: 5
 evaluation:
   goal_pairs_episodes: 400
 instructions:

@@ -28,6 +28,10 @@ buffer:
 loss:
   # the action is a force: a penalty on it holds the point mass still
   action_l2: 0.0
+  # 5 steps of reward in each TD target: over 300-step episodes a reached goal's value
+  # travels back five steps per update (0.9 success in half the env steps of TD(0),
+  # benchmarks/README.md, stage 2); a goal reached within them ends the sum there
+  n_step: 5
 evaluation:
   every_frames: 6000
   train_episodes: 20
