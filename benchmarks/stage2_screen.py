@@ -26,6 +26,7 @@ from _common import RESULTS, speed_at_start, write_result
 from policy_learning import TARGETS, TASK_RECIPES, evals_of, settings_of
 
 from torchrl_goalmap.config import load_recipe
+from torchrl_goalmap.errors import CheckpointError
 from torchrl_goalmap.run_files import CHECKPOINT_DIR, POLICY_FILE
 from torchrl_goalmap.training.checkpointer import RunCheckpoint
 
@@ -114,6 +115,15 @@ def read_run(run_dir: Path) -> dict | None:
     }
 
 
+def read_or_keep(run_dir: Path, recorded: list[dict]) -> dict | None:
+    """:func:`read_run`, or, for a run whose checkpoint an earlier library version wrote, its
+    entry as the results file last recorded it."""
+    try:
+        return read_run(run_dir)
+    except CheckpointError:
+        return next((r for r in recorded if Path(r["source"]).resolve() == run_dir.resolve()), None)
+
+
 def first_at(evals: list[dict], target: float) -> dict | None:
     """The first evaluation at ``target`` or above (success rates are float32: a tolerance)."""
     return next((e for e in evals if e["success_rate"] >= target - 1e-6), None)
@@ -187,11 +197,14 @@ def main(argv=None) -> int:
 
     def write() -> Path:
         task_dir = Path(args.runs_dir) / args.task
-        runs = [r for d in sorted(task_dir.glob("*-s*")) if (r := read_run(d)) is not None]
         path = Path(args.out)
         path = path if path.is_absolute() or path.parent != Path(".") else RESULTS / path
         old = json.loads(path.read_text()) if path.exists() else {}
         tasks = old.get("tasks", {})
+        recorded = tasks.get(args.task, {}).get("runs", [])
+        runs = [
+            r for d in sorted(task_dir.glob("*-s*")) if (r := read_or_keep(d, recorded)) is not None
+        ]
         tasks[args.task] = {
             "target": target,
             "frames": args.frames,
