@@ -28,6 +28,8 @@ from torchrl_goalmap.run_files import CHECKPOINT_DIR, POLICY_FILE, STAGES_FILE
 from torchrl_goalmap.workflows.zoo import evaluate_policy_file
 
 ROOT = Path(__file__).parents[1]
+
+
 def train_command(entry: dict, out: Path) -> list[str]:
     """The entry's recorded ``goalmap train-policy …`` command, writing to ``out``."""
     words = shlex.split(entry["train_command"])

@@ -194,9 +194,7 @@ def test_n_step_keeps_the_stored_rewards_it_does_not_recompute():
 
 def test_n_step_stops_at_a_terminal_step():
     # a task whose episodes end at the goal: a recomputed reward of 0 there is terminal
-    rb = _filled(
-        her_ratio=1.0, reward_threshold=None, n_step=4, gamma=GAMMA, terminal_reward=0.0
-    )
+    rb = _filled(her_ratio=1.0, reward_threshold=None, n_step=4, gamma=GAMMA, terminal_reward=0.0)
     batch = rb.sample()
     t, goal = batch["t"], batch[keys.GOAL]
     steps = batch[keys.STEPS_TO_NEXT_OBS].squeeze(-1)
