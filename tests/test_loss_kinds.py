@@ -22,8 +22,11 @@ def _batch(env, n=40):
 
 
 def _parts(env, kind, *overrides):
+    # REDQLoss drops steps_to_next_obs: it trains on TD(0) where the recipe takes n steps
+    steps = ["loss.n_step=1"] if kind == "redq" else []
     recipe = load_recipe(
-        "recipes/fetch_reach.yaml", [f"loss.kind={kind}", "policy.num_cells=[32,32]", *overrides]
+        "recipes/fetch_reach.yaml",
+        [f"loss.kind={kind}", "policy.num_cells=[32,32]", *steps, *overrides],
     )
     agent = make_agent(env, recipe.policy.num_cells, shape=agent_shape(recipe.loss, recipe.policy))
     agent.normalizer.update(torch.randn(100, 10), torch.randn(100, 3))
