@@ -51,7 +51,7 @@ VARIANTS: dict[str, list[str]] = {
     "sac": ["loss.kind=sac"],
     "tqc": ["loss.kind=tqc"],
     "crossq": ["loss.kind=crossq", "policy.critic_norm=batch"],
-    "redq": ["loss.kind=redq", "loss.n_step=1"],  # REDQLoss reads no n-step transitions
+    "redq": ["loss.kind=redq"],
 }
 
 # What a screen run does not need: the end-of-run goal pairs, frequent checkpoints.

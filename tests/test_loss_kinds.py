@@ -22,11 +22,8 @@ def _batch(env, n=40):
 
 
 def _parts(env, kind, *overrides):
-    # REDQLoss drops steps_to_next_obs: it trains on TD(0) where the recipe takes n steps
-    steps = ["loss.n_step=1"] if kind == "redq" else []
     recipe = load_recipe(
-        "recipes/fetch_reach.yaml",
-        [f"loss.kind={kind}", "policy.num_cells=[32,32]", *steps, *overrides],
+        "recipes/fetch_reach.yaml", [f"loss.kind={kind}", "policy.num_cells=[32,32]", *overrides]
     )
     agent = make_agent(env, recipe.policy.num_cells, shape=agent_shape(recipe.loss, recipe.policy))
     agent.normalizer.update(torch.randn(100, 10), torch.randn(100, 3))
@@ -179,7 +176,7 @@ def test_an_exploration_schedule_scales_the_noise_and_a_constant_one_keeps_its_s
     assert "scale" not in dict(plain.exploration[-1].named_buffers())
 
 
-@pytest.mark.parametrize("kind", [k for k in LOSS_KINDS if k != "redq"])
+@pytest.mark.parametrize("kind", LOSS_KINDS)
 def test_every_kind_discounts_its_bootstrap_by_the_steps_to_it(reach_env, kind):
     """n-step transitions (``loss.n_step``) reach every loss through TorchRL's
     ``steps_to_next_obs``: the bootstrap is discounted by γ^steps."""
@@ -205,19 +202,26 @@ def test_every_kind_discounts_its_bootstrap_by_the_steps_to_it(reach_env, kind):
         torch.testing.assert_close(out3["target_value"], reward + loss.gamma**3 * bootstrap)
 
 
-def test_n_step_with_a_loss_that_drops_the_steps_is_one_line():
-    with pytest.raises(ConfigError, match="loss.n_step.*REDQLoss drops it"):
-        load_recipe("recipes/fetch_reach.yaml", ["loss.kind=redq", "loss.n_step=3"])
+def test_redq_reads_the_steps_and_leaves_the_batch_as_it_was(reach_env):
+    """REDQLoss keeps only "next", the observations and the action: the steps travel inside
+    "next" to its estimator, on a copy, so the replayed batch is not changed."""
+    _, _, loss, _ = _parts(reach_env, "redq")
+    batch = _batch(reach_env)
+    batch[keys.STEPS_TO_NEXT_OBS] = torch.full((batch.shape[0], 1), 3)
+    before = set(batch.keys(True))
+    loss(batch)
+    assert set(batch.keys(True)) == before
 
 
+@pytest.mark.parametrize("kind", ["ddpg", "redq"])
 @pytest.mark.parametrize("method", ["ours", "rl"])
-def test_stage_2_and_the_rl_baseline_train_on_n_step_returns(method, monkeypatch):
+def test_stage_2_and_the_rl_baseline_train_on_n_step_returns(method, kind, monkeypatch):
     """``loss.n_step`` reaches both methods' buffers: HER's for stage 2, and for the baseline
     one that relabels nothing and sums the rewards it stored against g*."""
     from torchrl_goalmap.data.her import GoalHERReplayBuffer
     from torchrl_goalmap.workflows.train import load_instructions, train_policy
 
-    recipe = _tiny_recipe("loss.n_step=3")
+    recipe = _tiny_recipe("loss.n_step=3", f"loss.kind={kind}")
     steps = []
     sample = GoalHERReplayBuffer.sample
 

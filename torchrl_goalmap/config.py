@@ -620,13 +620,6 @@ def check_recipe(recipe: Recipe) -> Recipe:
             f"recipe key 'collector.ray_env_vars': {c.ray_env_vars!r} must be comma-separated "
             f"environment variable names"
         )
-    if recipe.loss.n_step > 1 and recipe.loss.kind == "redq":
-        # TorchRL's REDQLoss keeps only "next", the observations and the action of a batch
-        raise ConfigError(
-            f"recipe keys 'loss.n_step', 'loss.kind': n_step={recipe.loss.n_step} needs a loss "
-            f"that reads steps_to_next_obs, and TorchRL's REDQLoss drops it; valid: n_step=1 with "
-            f"redq, or loss.kind ddpg, td3, sac, tqc or crossq"
-        )
     enc = recipe.instructions.encoder
     if enc not in ("auto", "language", "symbolic", "numeric") and not is_import_path(enc):
         raise ConfigError(

@@ -9,7 +9,8 @@ and critic, each trained with HER by the same loop.
   dropped from the pooled target (Kuznetsov et al.'s settings for the robotics tasks).
 * ``crossq`` — ``CrossQLoss``: no target networks; the critic sees current and next states in
   one batch, which a batch-normalised critic (``policy.critic_norm=batch``) is built for.
-* ``redq`` — ``REDQLoss``: 10 critics, the target a minimum over 2 drawn at random.
+* ``redq`` — ``REDQLoss``: 10 critics, the target a minimum over 2 drawn at random
+  (:class:`GoalREDQLoss`, which carries n-step transitions' ``steps_to_next_obs`` through it).
 
 The last four act with a stochastic actor (:class:`~torchrl_goalmap.modules.actor.
 StochasticGoalActor`). The entropy-regularised soft values can leave the range of the task's
@@ -23,6 +24,7 @@ from dataclasses import dataclass
 import torch
 from torchrl.objectives import CrossQLoss, REDQLoss, SACLoss, TD3Loss, TQCLoss
 
+from torchrl_goalmap import keys
 from torchrl_goalmap.objectives.ddpg import (
     ClippedTD0Estimator,
     GoalDDPGLoss,
@@ -61,6 +63,26 @@ def network_shape(kind: str, *, quantiles: int = 25, critic_norm: str = "none") 
         critic_outputs=quantiles if kind == "tqc" else 1,
         critic_norm=critic_norm,
     )
+
+
+class GoalREDQLoss(REDQLoss):
+    """TorchRL's ``REDQLoss`` on n-step transitions. Its ``forward`` keeps only ``"next"``, the
+    observations and the action of a batch, so a root ``steps_to_next_obs`` (``loss.n_step``)
+    would not reach the value estimator; it travels inside ``"next"`` instead, where the
+    estimator is told to read it. On TD(0) batches, which carry no such key, it is REDQLoss."""
+
+    STEPS = ("next", keys.STEPS_TO_NEXT_OBS)
+
+    def make_value_estimator(self, *args, **kwargs):
+        super().make_value_estimator(*args, **kwargs)
+        self.value_estimator.set_keys(steps_to_next_obs=self.STEPS)
+
+    def forward(self, tensordict):
+        steps = tensordict.get(keys.STEPS_TO_NEXT_OBS, None)
+        if steps is not None:
+            tensordict = tensordict.copy()  # the caller's batch keeps its own layout
+            tensordict.set(self.STEPS, steps)
+        return super().forward(tensordict)
 
 
 def make_goal_loss(
@@ -104,7 +126,7 @@ def make_goal_loss(
     elif kind == "crossq":
         loss = CrossQLoss(actor, critic, loss_function="l2")
     elif kind == "redq":
-        loss = REDQLoss(actor, critic, loss_function="l2")
+        loss = GoalREDQLoss(actor, critic, loss_function="l2")
     else:
         raise ValueError(f"loss kind {kind!r}; valid: {', '.join(LOSS_KINDS)}")
     loss.make_value_estimator(gamma=gamma)
