@@ -9,7 +9,10 @@ distance head on k of B's demonstrations, k in ``--ks``; the RL baseline trains 
 set-A weights and from scratch, against episodes; BC clones N expert pairs on B. Every method is
 evaluated on the same ``--test`` unseen B codes, by one function. Ratios under ``"ratios"``: the
 BC pairs and the RL episodes (each start) needed to reach 0.95 x ours' median at k = 8.
-Resumable; writes benchmarks/results/adapt_instructions.json and .png.
+Resumable: a finished point is kept in the results file, and each RL point checkpoints into
+``--runs-dir`` every ``--checkpoint-every`` env steps, so that a point stopped by SIGTERM (exit
+143) continues there when the command is rerun. Writes
+benchmarks/results/adapt_instructions.json and .png.
 """
 
 from __future__ import annotations
@@ -33,6 +36,7 @@ from _experiments import (
     not_reached,
     recipe_for,
     run_rl,
+    stoppable,
 )
 from _instruction_sets import CodeMap
 
@@ -84,6 +88,12 @@ def main(argv=None) -> int:
     p.add_argument("--rl-pretrain-frames", type=int, default=12000, help="RL env steps on A")
     p.add_argument("--eval-every", type=int, default=2000)
     p.add_argument(
+        "--checkpoint-every",
+        type=int,
+        default=20_000,
+        help="env steps between an RL point's checkpoints; a rerun resumes the point",
+    )
+    p.add_argument(
         "--pool", type=int, default=512, help="instructions the RL and BC envs draw from"
     )
     p.add_argument("--test", type=int, default=24, help="unseen B codes every method is tested on")
@@ -128,7 +138,11 @@ def main(argv=None) -> int:
                         },
                     )
                     print(key, res.data["runs"][key], flush=True)
-            evals = [f"evaluation.every_frames={a.eval_every}", "evaluation.train_episodes=1"]
+            evals = [
+                f"evaluation.every_frames={a.eval_every}",
+                "evaluation.train_episodes=1",
+                f"checkpoint.every_frames={a.checkpoint_every}",
+            ]
             run_a = a.runs_dir / f"adapt_instructions_{task}_{seed}_A"  # set A's weights
             key = f"{task}/rl_A/{seed}"
             if "rl" in methods and (not res.has(key) or not (run_a / "policy.pt").exists()):
@@ -160,7 +174,8 @@ def main(argv=None) -> int:
                             *a.override,
                         ],
                     )
-                    run = run_rl(r, pool_b, a.test, None, eval_set=test)
+                    run_dir = a.runs_dir / f"adapt_instructions_{task}_{seed}_{start}"
+                    run = run_rl(r, pool_b, a.test, run_dir, eval_set=test)
                     res.put(key, {"task": task, "method": start, "seed": seed, **run})
                     print(key, run["curve"][-1], flush=True)
             for n in [int(n) for n in a.bc_pairs.split(",") if n] if "bc" in methods else ():
@@ -280,4 +295,4 @@ def plot(res: Results, tasks, path: Path) -> None:
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    sys.exit(stoppable(main))

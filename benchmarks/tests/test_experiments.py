@@ -186,6 +186,11 @@ def test_adapt_instructions_smoke(tmp_path):
         "rl_scratch_episodes_to_target",
         "bc_pairs_to_target",
     } <= set(data["ratios"]["FetchReach-v4"])
+    # each RL start trains into its own run directory: a stopped point resumes there
+    for start in ("A", "rl_from_A", "rl_scratch"):
+        assert (
+            tmp_path / "runs" / f"adapt_instructions_FetchReach-v4_0_{start}/policy.pt"
+        ).exists()
 
 
 def test_adapt_action_space_smoke(tmp_path):
