@@ -169,21 +169,35 @@ def summarise(task_runs: list[dict], target: float) -> dict:
 
 
 def plot(result: dict, path) -> None:
-    """policy_learning.png from a policy_learning.json result: every run's curve against env
-    steps and against training wall seconds, a row per task."""
+    """policy_learning.png from a policy_learning.json result: a row per task, each variant's
+    median over its seeds (bold; at the env steps every seed reached) against env steps and
+    against training wall seconds, and its seeds' own curves thin in the same colour."""
     runs, summary = result["runs"], result["summary"]
     tasks = list(summary)
     fig, axes = plt.subplots(len(tasks), 2, figsize=(13, 4 * len(tasks)), squeeze=False)
     legends = []
     for row, task in zip(axes, tasks, strict=True):
+        by_variant: dict[str, list[dict]] = {}
         for r in (r for r in runs if r["task"] == task):
-            xs = [e["env_steps"] for e in r["evals"]]
-            ws = [e["wall_s"] for e in r["evals"]]
-            ys = [e["success_rate"] for e in r["evals"]]
-            on = f", on {' + '.join(r['cpus'])}" if r.get("cpus") else ""
-            label = f"{r['variant']}, seed {r['seed']} ({r.get('eval_episodes')} episodes per point{on})"
-            row[0].plot(xs, ys, marker=".", label=label)
-            row[1].plot(ws, ys, marker=".", label=label)
+            by_variant.setdefault(r["variant"], []).append(r)
+        for i, (variant, seeds) in enumerate(by_variant.items()):
+            color = f"C{i % 10}"
+            for r in seeds:
+                ys = [e["success_rate"] for e in r["evals"]]
+                row[0].plot(
+                    [e["env_steps"] for e in r["evals"]], ys, color=color, lw=0.6, alpha=0.35
+                )
+                row[1].plot([e["wall_s"] for e in r["evals"]], ys, color=color, lw=0.6, alpha=0.35)
+            at = [{e["env_steps"]: e for e in r["evals"]} for r in seeds]
+            common = sorted(set.intersection(*(set(a) for a in at)))
+            med = [statistics.median(a[s]["success_rate"] for a in at) for s in common]
+            wall = [statistics.median(a[s]["wall_s"] for a in at) for s in common]
+            cpus = sorted({c for r in seeds for c in r.get("cpus", [])})
+            on = f", on {' + '.join(cpus)}" if cpus else ""
+            episodes = "/".join(str(e) for e in sorted({r.get("eval_episodes") for r in seeds}))
+            label = f"{variant} (median of {len(seeds)}, {episodes} episodes per point{on})"
+            row[0].plot(common, med, color=color, marker=".", lw=1.8, label=label)
+            row[1].plot(wall, med, color=color, marker=".", lw=1.8, label=label)
         for ax, xlabel in zip(row, ("env steps", "training wall seconds"), strict=True):
             ax.axhline(summary[task]["target"], color="grey", lw=0.8, ls="--")
             ax.set_xlabel(xlabel)

@@ -126,6 +126,35 @@ def test_policy_learning_tells_grasped_start_runs_apart():
     )
 
 
+def test_policy_learning_plot_draws_a_median_per_variant(tmp_path, monkeypatch):
+    policy_learning = pytest.importorskip("policy_learning")
+
+    def run(variant, seed, ys):
+        evals = [
+            {"env_steps": 500 * (i + 1), "wall_s": 5.0 * (i + 1), "success_rate": y}
+            for i, y in enumerate(ys)
+        ]
+        return {"task": "T", "variant": variant, "seed": seed, "evals": evals, "eval_episodes": 10}
+
+    runs = [run("a", 0, [0.1, 0.5]), run("a", 1, [0.3, 0.9, 1.0]), run("b", 0, [0.0, 0.2])]
+    drawn = []
+    real = policy_learning.plt.Axes.plot
+
+    def spy(ax, xs, ys, *args, **kwargs):
+        drawn.append((list(xs), list(ys), kwargs.get("label")))
+        return real(ax, xs, ys, *args, **kwargs)
+
+    monkeypatch.setattr(policy_learning.plt.Axes, "plot", spy)
+    out = tmp_path / "pl.png"
+    policy_learning.plot({"runs": runs, "summary": {"T": {"target": 0.9}}}, out)
+    assert out.stat().st_size > 0
+    labelled = [(xs, ys, label) for xs, ys, label in drawn if label]
+    # per variant, against env steps and against wall seconds: the median where all seeds are
+    assert [label.split(" (")[0] for _, _, label in labelled] == ["a", "a", "b", "b"]
+    assert labelled[0][:2] == ([500, 1000], [pytest.approx(0.2), pytest.approx(0.7)])
+    assert "median of 2, 10 episodes per point" in labelled[0][2]
+
+
 def test_update_ratios_are_taken_within_rounds():
     # the machine slows down 2x in the last round: the in-round ratios stay 1.1, the ratio of
     # medians would not
