@@ -11,8 +11,8 @@ evaluated on the same ``--test`` unseen B codes, by one function. Ratios under `
 BC pairs and the RL episodes (each start) needed to reach 0.95 x ours' median at k = 8.
 Resumable: a finished point is kept in the results file, and each RL point checkpoints into
 ``--runs-dir`` every ``--checkpoint-every`` env steps, so that a point stopped by SIGTERM (exit
-143) continues there when the command is rerun. Writes
-benchmarks/results/adapt_instructions.json and .png.
+143) continues there when the command is rerun. Writes benchmarks/results/adapt_instructions.json
+and .png (``--out``: another file, its PNG beside it).
 """
 
 from __future__ import annotations
@@ -81,12 +81,16 @@ def ours(recipe, demos, test) -> dict:
 
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    p.add_argument("--tasks", nargs="+", default=["FetchReach-v4"])
+    p.add_argument("--tasks", nargs="+", default=["FetchReach-v4"], help="shipped task ids")
     p.add_argument("--seeds", nargs="+", type=int, default=[0, 1, 2])
-    p.add_argument("--ks", default="1,2,4,8,16,32")
+    p.add_argument(
+        "--ks", default="1,2,4,8,16,32", help="ours' demonstrations of B (comma-separated)"
+    )
     p.add_argument("--rl-frames", type=int, default=24000, help="RL env steps on B (each start)")
     p.add_argument("--rl-pretrain-frames", type=int, default=12000, help="RL env steps on A")
-    p.add_argument("--eval-every", type=int, default=2000)
+    p.add_argument(
+        "--eval-every", type=int, default=2000, help="env steps between an RL point's evaluations"
+    )
     p.add_argument(
         "--checkpoint-every",
         type=int,
@@ -97,13 +101,22 @@ def main(argv=None) -> int:
         "--pool", type=int, default=512, help="instructions the RL and BC envs draw from"
     )
     p.add_argument("--test", type=int, default=24, help="unseen B codes every method is tested on")
-    p.add_argument("--bc-pairs", default=",".join(str(2**k) for k in range(3, 15)))
-    p.add_argument("--override", nargs="*", default=[])
+    p.add_argument(
+        "--bc-pairs",
+        default=",".join(str(2**k) for k in range(3, 15)),
+        help="BC's expert pairs (comma-separated)",
+    )
+    p.add_argument("--override", nargs="*", default=[], help="recipe overrides, key=value")
     p.add_argument("--methods", default="ours,rl,bc", help="which methods to run (comma-separated)")
     p.add_argument(
         "--runs-dir", type=Path, default=ROOT / "runs", help="where trained policies are kept"
     )
-    p.add_argument("--out", type=Path, default=RESULTS / "adapt_instructions.json")
+    p.add_argument(
+        "--out",
+        type=Path,
+        default=RESULTS / "adapt_instructions.json",
+        help="the results file (its PNG beside it)",
+    )
     a = p.parse_args(argv)
     ks = [int(k) for k in a.ks.split(",") if k]
     res = Results(

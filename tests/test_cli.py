@@ -143,3 +143,19 @@ def test_a_fresh_run_into_an_earlier_runs_directory_is_refused(tmp_path, capsys)
     assert "holds an earlier run (goal_pairs.pt, metrics)" in line and "--resume" in line
     assert {p.name: p.stat().st_mtime_ns for p in out.rglob("*")} == before
     assert (out / "recipe.yaml").read_text() == "earlier: recipe\n"
+
+
+@pytest.mark.parametrize(
+    "override", ["loss.kind=redq", "optim.lr_actor=0.01", "buffer.her_ratio=0"]
+)
+def test_a_training_override_with_the_zoo_policy_is_one_line(tmp_path, capsys, override):
+    """policy.source=zoo copies the zoo's policy as it was trained: an override only training
+    reads would go unread, so it is refused before the run directory is touched."""
+    from torchrl_goalmap.cli import main
+
+    out = tmp_path / "run"
+    assert main(["train-policy", RECIPE, "policy.source=zoo", override, "--out", str(out)]) == 2
+    (line,) = capsys.readouterr().err.strip().splitlines()
+    assert f"recipe override '{override}' is read only when stage 2 trains" in line
+    assert "policy.source=train" in line
+    assert not out.exists()

@@ -7,7 +7,7 @@ import pytest
 import torch
 
 from torchrl_goalmap.assets import zoo_index
-from torchrl_goalmap.cli import main
+from torchrl_goalmap.cli import TRAINING_ONLY_KEYS, main
 from torchrl_goalmap.config import load_recipe
 from torchrl_goalmap.envs import TASKS
 
@@ -29,6 +29,8 @@ TINY = [
     "distance.steps=5",
     "evaluation.episodes=2",
 ]
+# TINY for the zoo's policy: none of the keys only training reads (the CLI refuses them there)
+ZOO_TINY = [o for o in TINY[1:] if not o.startswith(TRAINING_ONLY_KEYS)]
 SUMMARY_KEYS = {
     # where the figures come from (record.write_result, every result file's writer)
     "commit",
@@ -167,16 +169,16 @@ def test_tensorboard_backend_writes_the_same_metric_names(tmp_path):
 def test_evaluate_video_writes_the_pipelines_episodes(tmp_path):
     out = tmp_path / "run"
     reach = next(p for p in RECIPES if p.name == "fetch_reach.yaml")
-    assert main(["run", str(reach), *TINY[1:], "distance.steps=5", "--out", str(out)]) == 0
+    assert main(["run", str(reach), *ZOO_TINY, "distance.steps=5", "--out", str(out)]) == 0
     video = tmp_path / "eval.mp4"
-    assert main(["evaluate", str(reach), *TINY[1:], "--out", str(out), "--video", str(video)]) == 0
+    assert main(["evaluate", str(reach), *ZOO_TINY, "--out", str(out), "--video", str(video)]) == 0
     assert video.exists() and video.stat().st_size > 1000
     import imageio.v2 as imageio
 
     from torchrl_goalmap.envs import describe_task
     from torchrl_goalmap.workflows import load_instructions
 
-    recipe = load_recipe(reach, TINY[1:])
+    recipe = load_recipe(reach, ZOO_TINY)
     rendered = min(len(load_instructions(recipe)), 8, recipe.evaluation.episodes)
     steps = describe_task(recipe.env).episode_steps
     # each episode's start and the state after every one of its steps
@@ -190,9 +192,9 @@ def test_follow_plans_an_instruction_as_evaluate_does(tmp_path):
 
     out = tmp_path / "run"
     reach = next(p for p in RECIPES if p.name == "fetch_reach.yaml")
-    assert main(["run", str(reach), *TINY[1:], "distance.steps=50", "--out", str(out)]) == 0
+    assert main(["run", str(reach), *ZOO_TINY, "distance.steps=50", "--out", str(out)]) == 0
     rows = json.loads((out / "summary.json").read_text())["per_instruction"]
-    recipe = load_recipe(reach, TINY[1:])
+    recipe = load_recipe(reach, ZOO_TINY)
     for row in rows:
         alone = follow(recipe, row["instruction"], run_dir=str(out))
         torch.testing.assert_close(

@@ -276,9 +276,7 @@ def _cmd_adapt(args, argv) -> int:
     from torchrl_goalmap.workflows.adapt import adapt
 
     recipe = load_recipe(args.recipe, args.overrides)
-    given = [
-        o for o in args.overrides if o.split("=", 1)[0].strip() == "instructions.demonstrations"
-    ]
+    given = [o for o in args.overrides if _key_of(o) == "instructions.demonstrations"]
     if given:  # adapt trains on --demos: an override naming another set would go unread
         raise ConfigError(
             f"goalmap adapt: {given[-1]!r} is not read: the head is retrained on --demos "
@@ -388,6 +386,25 @@ def _cmd_zoo_add(args, argv) -> int:
     return 0
 
 
+# recipe keys that only stage 2's training reads: with policy.source=zoo nothing trains
+TRAINING_ONLY_KEYS = (
+    "loss.",
+    "optim.",
+    "buffer.",
+    "exploration.",
+    "policy.num_cells",
+    "policy.critic_norm",
+    "policy.grasped_start",
+    "policy.actor",
+    "policy.critic",
+    "policy.init_from",
+)
+
+
+def _key_of(override: str) -> str:
+    return override.split("=", 1)[0].strip()
+
+
 def _cmd_run_stages(args, argv) -> int:
     """train-policy, train-distance, evaluate and run: stages of one run directory."""
     from torchrl_goalmap.config import load_recipe
@@ -417,6 +434,13 @@ def _cmd_run_stages(args, argv) -> int:
     trains = args.command in ("train-policy", "run") and recipe.policy.source == "train"
     out = args.out or _default_out(args.recipe)
     copies_zoo = args.command in ("train-policy", "run") and recipe.policy.source == "zoo"
+    unread = [o for o in args.overrides if copies_zoo and _key_of(o).startswith(TRAINING_ONLY_KEYS)]
+    if unread:  # the zoo's policy is copied as it was trained: a training override goes unread
+        raise ConfigError(
+            f"recipe override {unread[0]!r} is read only when stage 2 trains, and "
+            f"policy.source is 'zoo': the zoo's {recipe.env.task} policy is copied and nothing "
+            f"trains; valid: add policy.source=train to train with it, or leave it out"
+        )
     with run.opened_run_dir(recipe, out, resume, trains=trains, copies_zoo=copies_zoo) as run_dir:
         if args.command in ("train-policy", "run"):
             trained = run.stage_train_policy(recipe, run_dir, resume=args.resume, task=task)

@@ -44,6 +44,7 @@ from torchrl_goalmap.training.factories import (
     make_training_envs,
     reward_range,
     say_last_batch,
+    say_what_trains,
 )
 from torchrl_goalmap.training.policy import PolicyLoop, PolicyResult, UpdateInfo, Updater, finish
 from torchrl_goalmap.training.resume import start_state
@@ -168,6 +169,8 @@ def train_policy(
     if resumed:  # last: every part is built, and nothing built after it may draw
         loop.restore(collector, recipe.logger.backend if logger is None else None)
     say_last_batch(ccfg)
+    if progress:
+        say_what_trains(recipe, state["env_steps"])
     try:
         result = loop.run(collector)
         if run_dir is not None:
