@@ -92,19 +92,6 @@ def say_last_batch(cfg: CollectorConfig) -> None:
         )
 
 
-def say_what_trains(recipe, env_steps_done: int) -> None:
-    """One line, as training starts, of what a run trains: its loss, its returns and its budget
-    (the overrides that made them are in the run's ``recipe.yaml``)."""
-    loss, every = recipe.loss, recipe.evaluation.every_frames
-    returns = "TD(0)" if loss.n_step == 1 else f"{loss.n_step}-step returns"
-    evals = f"an evaluation every {every} env steps" if every > 0 else "an evaluation at the end"
-    print(
-        f"goalmap: training {recipe.env.task}'s policy with loss.kind={loss.kind}, {returns}, "
-        f"from {env_steps_done} to {recipe.collector.total_frames} env steps, {evals}",
-        file=sys.stderr,
-    )
-
-
 def make_training_envs(envs: EnvFactory, seeds: Seeds):
     """The training env (the collector's, where it collects in this process) and the
     deterministic evaluation env, seeded apart."""

@@ -9,6 +9,7 @@ cloning's three steps (:func:`record_expert`, :func:`train_bc`,
 
 from __future__ import annotations
 
+import sys
 from collections.abc import Callable, Sequence
 from contextlib import ExitStack
 from pathlib import Path
@@ -44,7 +45,6 @@ from torchrl_goalmap.training.factories import (
     make_training_envs,
     reward_range,
     say_last_batch,
-    say_what_trains,
 )
 from torchrl_goalmap.training.policy import PolicyLoop, PolicyResult, UpdateInfo, Updater, finish
 from torchrl_goalmap.training.resume import start_state
@@ -65,6 +65,19 @@ def load_instructions(
     """The recipe's demonstrations (or those of ``path``), encoded as its ``instructions``
     section says and checked against its task's goals (``task``: the recipe's, described)."""
     return read_instructions(recipe.instructions, task_of(recipe, task), path)
+
+
+def _say_what_trains(recipe: Recipe, env_steps_done: int) -> None:
+    """One line, as training starts, of what a run trains: its loss, its returns and its budget
+    (the overrides that made them are in the run's ``recipe.yaml``)."""
+    loss, every = recipe.loss, recipe.evaluation.every_frames
+    returns = "TD(0)" if loss.n_step == 1 else f"{loss.n_step}-step returns"
+    evals = f"an evaluation every {every} env steps" if every > 0 else "an evaluation at the end"
+    print(
+        f"goalmap: training {recipe.env.task}'s policy with loss.kind={loss.kind}, {returns}, "
+        f"from {env_steps_done} to {recipe.collector.total_frames} env steps, {evals}",
+        file=sys.stderr,
+    )
 
 
 def train_policy(
@@ -170,7 +183,7 @@ def train_policy(
         loop.restore(collector, recipe.logger.backend if logger is None else None)
     say_last_batch(ccfg)
     if progress:
-        say_what_trains(recipe, state["env_steps"])
+        _say_what_trains(recipe, state["env_steps"])
     try:
         result = loop.run(collector)
         if run_dir is not None:
