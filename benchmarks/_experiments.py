@@ -113,7 +113,11 @@ def train_point(recipe: Recipe, run_dir: Path | None, **kwargs) -> PolicyResult:
     is one (``recipe.checkpoint.every_frames`` says how often it is written), else from 0."""
     if run_dir is not None:
         Path(run_dir).mkdir(parents=True, exist_ok=True)
-    return train_policy(recipe, run_dir, progress=False, resume=run_dir is not None, **kwargs)
+    try:
+        return train_policy(recipe, run_dir, progress=False, resume=run_dir is not None, **kwargs)
+    except TrainingStopped as stop:
+        stop.run_dir = run_dir  # the stop line names the point that stopped
+        raise
 
 
 def stoppable(main: Callable[[], int]) -> int:
@@ -124,7 +128,11 @@ def stoppable(main: Callable[[], int]) -> int:
         return main()
     except TrainingStopped as stop:
         where = "its checkpoint written" if stop.checkpointed else "no run directory to resume"
-        print(f"stopped at {stop.env_steps} env steps ({where}); rerun to continue", flush=True)
+        run_dir = getattr(stop, "run_dir", None)
+        point = f" in {str(run_dir)!r}" if run_dir is not None else ""
+        print(
+            f"stopped at {stop.env_steps} env steps{point} ({where}); rerun to continue", flush=True
+        )
         return 128 + stop.signum
 
 

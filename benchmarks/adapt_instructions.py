@@ -173,6 +173,7 @@ def main(argv=None) -> int:
                         **run_rl(r, pool_a, a.test, run_a, eval_set=test_a),
                     },
                 )
+                print(key, res.data["runs"][key]["curve"][-1], flush=True)
             starts = (("rl_from_A", str(run_a / "policy.pt")), ("rl_scratch", ""))
             for start, init in starts if "rl" in methods else ():
                 key = f"{task}/{start}/{seed}"

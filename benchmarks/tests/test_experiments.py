@@ -147,6 +147,7 @@ def test_data_efficiency_point_stopped_by_sigterm_resumes_to_the_same_env_steps(
     assert proc.returncode == 143, stderr
     stopped_at = checkpoints.progress()["env_steps"]
     assert 0 < stopped_at < 1500 and "rerun to continue" in stdout
+    assert f"in {str(runs / 'FetchReach-v4_rl_0')!r}" in stdout  # the line names the point
     assert not out.exists() or "FetchReach-v4/rl/0" not in json.loads(out.read_text())["runs"]
 
     rerun = subprocess.run(cmd, capture_output=True, text=True, timeout=600)
