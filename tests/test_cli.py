@@ -112,7 +112,17 @@ def test_overrides_may_follow_the_options(monkeypatch):
     monkeypatch.setattr("torchrl_goalmap.workflows.run.stage_train_policy", fake_stage)
     monkeypatch.setattr("torchrl_goalmap.workflows.run.prepare_run_dir", lambda recipe, out: out)
     assert (
-        cli.main(["train-policy", RECIPE, "--out", "x", "--resume", "collector.total_frames=123"])
+        cli.main(
+            [
+                "train-policy",
+                RECIPE,
+                "--out",
+                "x",
+                "--resume",
+                "policy.source=train",
+                "collector.total_frames=123",
+            ]
+        )
         == 0
     )
     assert seen == {"frames": 123, "resume": True}
@@ -146,7 +156,14 @@ def test_a_fresh_run_into_an_earlier_runs_directory_is_refused(tmp_path, capsys)
 
 
 @pytest.mark.parametrize(
-    "override", ["loss.kind=redq", "optim.lr_actor=0.01", "buffer.her_ratio=0"]
+    "override",
+    [
+        "loss.kind=redq",
+        "optim.lr_actor=0.01",
+        "buffer.her_ratio=0",
+        "collector.total_frames=500",
+        "evaluation.every_frames=100",
+    ],
 )
 def test_a_training_override_with_the_zoo_policy_is_one_line(tmp_path, capsys, override):
     """policy.source=zoo copies the zoo's policy as it was trained: an override only training
@@ -159,3 +176,6 @@ def test_a_training_override_with_the_zoo_policy_is_one_line(tmp_path, capsys, o
     assert f"recipe override '{override}' is read only when stage 2 trains" in line
     assert "policy.source=train" in line
     assert not out.exists()
+    # what the zoo's policy is evaluated with stays a key one sets
+    args = ["train-policy", RECIPE, "policy.source=zoo", "evaluation.episodes=3", "--out", str(out)]
+    assert main(args) == 0
