@@ -44,6 +44,7 @@ VARIANTS: dict[str, list[str]] = {
     "tau_0.1": ["loss.tau=0.1"],
     "nstep2": ["loss.n_step=2"],
     "nstep3": ["loss.n_step=3"],
+    "nstep5": ["loss.n_step=5"],  # the Reach and PointMaze recipes' returns
     # a LayerNorm after each hidden layer of the critic
     "ddpg_layernorm": ["policy.critic_norm=layer"],
     # TorchRL's other losses, at their own defaults

@@ -362,3 +362,25 @@ def test_own_task_instructions_smoke(tmp_path):
     places = torch.tensor(draw["places"])
     assert (places[0] - places[1]).norm() >= data["separation"]  # the places stay apart
     assert 0 <= draw["success_rate"] <= 1 and 0 <= draw["oracle_success_rate"] <= 1
+
+
+@pytest.mark.slow
+def test_stage2_screen_smoke(tmp_path):
+    """Two variants trained as checkpointed runs, their curves and settings in the results;
+    a rerun keeps the done runs as they are."""
+    small = "optim.updates_per_batch=1,buffer.batch_size=8,policy.num_cells=[8]"
+    small += ",evaluation.train_episodes=1"
+    args = ["--task", "FetchReach-v4", "--frames", "200", "--eval-every", "100"]
+    args += ["--runs-dir", str(tmp_path / "runs"), "--variants", f"a={small}"]
+    args += [f"b={small},loss.n_step=3"]
+    data = _run("stage2_screen", args, tmp_path / "s2.json")
+    runs = {r["variant"]: r for r in data["tasks"]["FetchReach-v4"]["runs"]}
+    assert set(runs) == {"a", "b"} and all(r["done"] for r in runs.values())
+    assert [e["env_steps"] for e in runs["a"]["evals"]] == [100, 200]
+    # the recipe's own returns, and the variant's override of them
+    assert runs["a"]["settings"]["n_step"] == 5 and runs["b"]["settings"]["n_step"] == 3
+    assert set(data["tasks"]["FetchReach-v4"]["summary"]) == {"a-s0", "b-s0"}
+    policy = tmp_path / "runs" / "FetchReach-v4" / "a-s0" / "policy.pt"
+    mtime = policy.stat().st_mtime_ns
+    _run("stage2_screen", args, tmp_path / "s2.json")
+    assert policy.stat().st_mtime_ns == mtime
