@@ -151,7 +151,7 @@ def main(argv=None) -> int:
                         },
                     )
                     print(key, res.data["runs"][key], flush=True)
-            evals = [
+            rl_keys = [  # every RL point's: its evaluations and checkpoints
                 f"evaluation.every_frames={a.eval_every}",
                 "evaluation.train_episodes=1",
                 f"checkpoint.every_frames={a.checkpoint_every}",
@@ -162,7 +162,7 @@ def main(argv=None) -> int:
                 r = recipe_for(
                     task,
                     seed,
-                    [f"collector.total_frames={a.rl_pretrain_frames}", *evals, *a.override],
+                    [f"collector.total_frames={a.rl_pretrain_frames}", *rl_keys, *a.override],
                 )
                 res.put(
                     key,
@@ -183,7 +183,7 @@ def main(argv=None) -> int:
                         seed,
                         [
                             f"collector.total_frames={a.rl_frames}",
-                            *evals,
+                            *rl_keys,
                             *([f"policy.init_from={init}"] if init else []),
                             *a.override,
                         ],

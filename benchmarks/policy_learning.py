@@ -141,15 +141,23 @@ def final_success(recipe, run_dir: Path, episodes: int, seed: int = 777) -> dict
     }
 
 
+def median_curve(runs: list[dict]) -> tuple[list[int], list[float], list[float], list[dict]]:
+    """The env steps every run evaluated at; there, the median over runs of success and of
+    training wall seconds; and each run's evaluations by env steps."""
+    at = [{e["env_steps"]: e for e in r["evals"]} for r in runs]
+    common = sorted(set.intersection(*(set(a) for a in at)))
+    success = [statistics.median(a[s]["success_rate"] for a in at) for s in common]
+    wall = [statistics.median(a[s]["wall_s"] for a in at) for s in common]
+    return common, success, wall, at
+
+
 def summarise(task_runs: list[dict], target: float) -> dict:
     """The median over seeds at the env steps every run evaluated at; when it first reaches
     ``target``, and the training wall seconds there (median over seeds, and each seed's)."""
-    common = sorted(set.intersection(*({e["env_steps"] for e in r["evals"]} for r in task_runs)))
-    at = [{e["env_steps"]: e for e in r["evals"]} for r in task_runs]
-    median = [statistics.median(a[s]["success_rate"] for a in at) for s in common]
+    common, median, walls, at = median_curve(task_runs)
     # success rates are float32 (45/50 is stored as 0.89999998): compare with a tolerance
     reached = next((s for s, m in zip(common, median, strict=True) if m >= target - 1e-6), None)
-    wall = {s: statistics.median(a[s]["wall_s"] for a in at) for s in common}
+    wall = dict(zip(common, walls, strict=True))
     last = common[-1] if common else None
     return {
         "seeds": len(task_runs),
@@ -188,10 +196,7 @@ def plot(result: dict, path) -> None:
                     [e["env_steps"] for e in r["evals"]], ys, color=color, lw=0.6, alpha=0.35
                 )
                 row[1].plot([e["wall_s"] for e in r["evals"]], ys, color=color, lw=0.6, alpha=0.35)
-            at = [{e["env_steps"]: e for e in r["evals"]} for r in seeds]
-            common = sorted(set.intersection(*(set(a) for a in at)))
-            med = [statistics.median(a[s]["success_rate"] for a in at) for s in common]
-            wall = [statistics.median(a[s]["wall_s"] for a in at) for s in common]
+            common, med, wall, _ = median_curve(seeds)
             cpus = sorted({c for r in seeds for c in r.get("cpus", [])})
             on = f", on {' + '.join(cpus)}" if cpus else ""
             episodes = "/".join(str(e) for e in sorted({r.get("eval_episodes") for r in seeds}))

@@ -439,8 +439,10 @@ def _cmd_run_stages(args, argv) -> int:
     trains = args.command in ("train-policy", "run") and recipe.policy.source == "train"
     out = args.out or _default_out(args.recipe)
     copies_zoo = args.command in ("train-policy", "run") and recipe.policy.source == "zoo"
-    unread = [o for o in args.overrides if copies_zoo and _key_of(o).startswith(TRAINING_ONLY_KEYS)]
-    if unread:  # the zoo's policy is copied as it was trained: a training override goes unread
+    unread = [o for o in args.overrides if _key_of(o).startswith(TRAINING_ONLY_KEYS)]
+    if (
+        copies_zoo and unread
+    ):  # the zoo's policy is copied as it was trained: a training override goes unread
         raise ConfigError(
             f"recipe override {unread[0]!r} is read only when stage 2 trains, and "
             f"policy.source is 'zoo': the zoo's {recipe.env.task} policy is copied and nothing "
