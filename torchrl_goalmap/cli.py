@@ -440,9 +440,8 @@ def _cmd_run_stages(args, argv) -> int:
     out = args.out or _default_out(args.recipe)
     copies_zoo = args.command in ("train-policy", "run") and recipe.policy.source == "zoo"
     unread = [o for o in args.overrides if _key_of(o).startswith(TRAINING_ONLY_KEYS)]
-    if (
-        copies_zoo and unread
-    ):  # the zoo's policy is copied as it was trained: a training override goes unread
+    # the zoo's policy is copied as it was trained: a training override would go unread
+    if copies_zoo and unread:
         raise ConfigError(
             f"recipe override {unread[0]!r} is read only when stage 2 trains, and "
             f"policy.source is 'zoo': the zoo's {recipe.env.task} policy is copied and nothing "
