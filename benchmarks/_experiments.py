@@ -353,7 +353,15 @@ def not_reached(within, unit: str) -> str:
 
 def rl_reading(ours, rl, target: float, ours_seeds: int, rl_seeds: int) -> str:
     """The RL comparison in one line, from the median curves: the episodes at which the RL
-    baseline reached ours' level (``target``), or what it reached at its budget beside ours."""
+    baseline reached ours' level (``target``), or what it reached at its budget beside ours.
+    Ours never succeeding leaves no level to reach: every curve starts at it."""
+    if ours and target <= 0:
+        return (
+            f"ours never succeeds by {ours[-1][0]} episodes: no level for the RL baseline to "
+            f"reach ({rl[-1][1]:.2f} at {rl[-1][0]})"
+            if rl
+            else f"ours never succeeds by {ours[-1][0]} episodes; RL baseline not run"
+        )
     rl_ep = first_reaching(rl, target)
     if rl_ep is not None:
         return (

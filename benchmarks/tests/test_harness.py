@@ -304,3 +304,68 @@ def test_every_result_with_a_figure_is_redrawn_from_its_json(tmp_path):
     figures.drawer("resume_cost")(copy)
     assert (tmp_path / "resume_cost.png").stat().st_size > 0
     assert figures.drawer("training_speed_task_floor") is figures.DRAW["training_speed"]
+
+
+def _results_file(path: Path, runs: dict, command: str) -> Path:
+    path.write_text(json.dumps({"commit": "aaaaaaa", "command": command, "runs": runs}))
+    return path
+
+
+def test_merge_results_moves_runs_with_their_commands_and_refuses_a_conflict(tmp_path):
+    merge_results = pytest.importorskip("merge_results")
+    into = _results_file(
+        tmp_path / "main.json", {"T/rl/0": {"method": "rl", "seed": 0}}, "python x.py --rl"
+    )
+    src = _results_file(
+        tmp_path / "tree.json",
+        {"T/ours/0": {"method": "ours", "seed": 0}, "T/bc/0": {"method": "bc", "seed": 0}},
+        "python x.py --ours",
+    )
+    assert merge_results.main([str(src), "--into", str(into), "--only", "method=ours"]) == 0
+    merged = json.loads(into.read_text())
+    assert set(merged["runs"]) == {"T/rl/0", "T/ours/0"}  # bc left out by --only
+    assert merged["earlier_commands"] == ["python x.py --ours"]
+    assert merged["commit"] == "aaaaaaa"  # a merge measures nothing: the target's own commit
+
+    clash = _results_file(
+        tmp_path / "clash.json", {"T/ours/0": {"method": "ours", "seed": 1}}, "python x.py"
+    )
+    before = into.read_bytes()
+    assert merge_results.main([str(clash), "--into", str(into)]) == 2
+    assert into.read_bytes() == before  # nothing lost, nothing half-written
+    assert merge_results.main([str(clash), "--into", str(into), "--replace"]) == 0
+    assert json.loads(into.read_text())["runs"]["T/ours/0"]["seed"] == 1
+    # merging the same file again changes no run
+    assert merge_results.main([str(clash), "--into", str(into)]) == 0
+
+
+@pytest.mark.parametrize(
+    "args",
+    [
+        ["missing.json", "--into", "main.json"],
+        ["bad.json", "--into", "main.json"],
+        ["main.json", "--into", "missing.json"],
+        ["main.json", "--into", "main.json", "--only", "method"],
+    ],
+)
+def test_merge_results_bad_input_is_one_line(tmp_path, monkeypatch, capsys, args):
+    merge_results = pytest.importorskip("merge_results")
+    monkeypatch.chdir(tmp_path)
+    _results_file(tmp_path / "main.json", {"T/rl/0": {"method": "rl"}}, "python x.py")
+    (tmp_path / "bad.json").write_text("{not json")
+    before = (tmp_path / "main.json").read_bytes()
+    assert merge_results.main(args) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and err.startswith("merge_results: ")
+    assert (tmp_path / "main.json").read_bytes() == before
+
+
+def test_rl_reading_when_ours_never_succeeds():
+    from _experiments import rl_reading
+
+    ours, rl = [(4, 0.0, 0.0, 0.0)], [(4, 0.0, 0.0, 0.0)]
+    assert "ours never succeeds by 4 episodes" in rl_reading(ours, rl, 0.0, 1, 1)
+    assert "RL baseline not run" in rl_reading(ours, [], 0.0, 1, 0)
+    assert rl_reading(ours, [(4, 0.5, 0.5, 0.5)], 0.4, 1, 1).startswith(
+        "the RL baseline reaches ours' level at 4"
+    )
