@@ -1,6 +1,8 @@
 """The end-to-end baselines: no goal reaches their networks or their buffers; BC's dataset holds
 exactly N pairs of the expert's."""
 
+import warnings
+
 import pytest
 import torch
 from tensordict import TensorDict
@@ -133,7 +135,11 @@ def test_bc_reproduces_most_of_the_experts_success_on_reach():
     iset = load_instructions(recipe)
     data = record_expert(recipe, iset, 1600)
     assert data.pairs.shape == (1600,) and data.expert_success_rate >= 0.9
-    result = train_bc(recipe, iset, data.pairs)
+    with warnings.catch_warnings(record=True) as said:
+        warnings.simplefilter("always")
+        result = train_bc(recipe, iset, data.pairs)
+    # TorchRL's complaint that BCLoss annotates no target network is not the user's to read
+    assert not [w for w in said if "annotations" in str(w.message)]
     success = evaluate_instruction_policy(recipe, iset, result.policy, 16)["success_rate"]
     assert success >= 0.75 * data.expert_success_rate, success
 

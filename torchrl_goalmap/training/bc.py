@@ -13,6 +13,7 @@ from __future__ import annotations
 import math
 import sys
 import time
+import warnings
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -84,7 +85,11 @@ def train_bc(
     with torch.no_grad():  # the encoders are fixed: embed the dataset once
         data = encoder(data.clone())
     agent.normalizer.update(data[keys.OBSERVATION], data[keys.INSTRUCTION_EMBEDDING])
-    loss = BCLoss(agent.actor, loss_function="l2")
+    with warnings.catch_warnings():
+        # BCLoss keeps no target network, yet its base class asks every loss to annotate one
+        # ("target_actor_network_params wasn't part of the annotations"): noise, not a fault
+        warnings.filterwarnings("ignore", message="The name target_", category=UserWarning)
+        loss = BCLoss(agent.actor, loss_function="l2")
     params = list(loss.parameters())
     optim = torch.optim.Adam(params, lr=cfg.bc_lr, **adam_implementation(params))
     buffer = make_pairs_buffer(
