@@ -80,6 +80,20 @@ def settings_of(recipe) -> dict:
     return out
 
 
+def recipe_variants(path: Path) -> list[str]:
+    """The labels a recipe's runs carry: as this machine resolves it first, then, for
+    ``optim.precision: auto``, as the other CPU kind does (bfloat16 with amx_bf16, else float32)."""
+    recipe = load_recipe(path)
+    here = variant_of({"settings": settings_of(recipe)})
+    if recipe.optim.precision != AUTO:
+        return [here]
+    both = [
+        variant_of({"settings": settings_of(load_recipe(path, [f"optim.precision={p}"]))})
+        for p in ("float32", "bfloat16")
+    ]
+    return [here, *(v for v in both if v != here)]
+
+
 def variant_of(run: dict) -> str:
     """A run's settings as a short label; runs with one label are seeds of one variant."""
     st = run.get("settings")
@@ -333,18 +347,24 @@ def main(argv=None) -> int:
         for r in (r for r in runs if r["task"] == task):
             by_variant.setdefault(r["variant"], []).append(r)
         variants[task] = {v: summarise(rs, target) for v, rs in by_variant.items()}
-        # the task's headline: the variant of the task's recipe as it is now, else the one with
-        # the most seeds
+        # the task's headline: the variant of the task's recipe as it is now (as this machine
+        # resolves it, else as another CPU kind does), else the one with the most seeds
         recipe_path = TASK_RECIPES.get(task)
-        current = (
-            variant_of({"settings": settings_of(load_recipe(recipe_path))})
-            if recipe_path is not None and recipe_path.exists()
-            else None
-        )
+        of_recipe = [
+            v
+            for v in (recipe_variants(recipe_path) if recipe_path and recipe_path.exists() else [])
+            if v in by_variant
+        ]
         main_variant = (
-            current if current in by_variant else max(by_variant, key=lambda v: len(by_variant[v]))
+            of_recipe[0] if of_recipe else max(by_variant, key=lambda v: len(by_variant[v]))
         )
-        summary[task] = {"variant": main_variant, **variants[task][main_variant]}
+        summary[task] = {
+            "variant": main_variant,
+            "is_the_recipe": bool(of_recipe),
+            **variants[task][main_variant],
+            # the recipe's rows on the other CPU kind (``precision: auto``), beside the headline
+            "recipe_elsewhere": {v: variants[task][v] for v in of_recipe[1:]},
+        }
 
     path = write_json(
         "policy_learning.json",

@@ -369,3 +369,17 @@ def test_rl_reading_when_ours_never_succeeds():
     assert rl_reading(ours, [(4, 0.5, 0.5, 0.5)], 0.4, 1, 1).startswith(
         "the RL baseline reaches ours' level at 4"
     )
+
+
+def test_policy_learning_knows_the_recipe_on_either_cpu_kind():
+    policy_learning = pytest.importorskip("policy_learning")
+    push = policy_learning.TASK_RECIPES["FetchPush-v4"]  # optim.precision: auto
+    here, elsewhere = policy_learning.recipe_variants(push)
+    assert {here.endswith(", bfloat16 updates"), elsewhere.endswith(", bfloat16 updates")} == {
+        True,
+        False,
+    }
+    assert here.removesuffix(", bfloat16 updates") == elsewhere.removesuffix(", bfloat16 updates")
+    # a recipe that names its precision has one label, wherever it is read
+    reach = policy_learning.TASK_RECIPES["FetchReach-v4"]
+    assert len(policy_learning.recipe_variants(reach)) == 1
