@@ -237,6 +237,18 @@ def ours_runs_of(res: Results, task: str) -> list[dict]:
     return res.runs(task=task, method="ours") or res.runs(task=task, method="ours_zoo")
 
 
+def ours_level(res: Results, task: str) -> tuple[float, str] | None:
+    """The pipeline success BC is asked to match (Fig. 3), and whose it is: the better of the
+    zoo's policy and the end of the curve trained here. A user gets the zoo's policy; a curve
+    that stops at the RL arm's budget is Fig. 2's, not a lower bar for BC."""
+    levels = [
+        (curve[-1][1], name)
+        for name, method in (("trained", "ours"), ("zoo", "ours_zoo"))
+        if (curve := median_curve(res.runs(task=task, method=method)))
+    ]
+    return max(levels, default=None)
+
+
 def ratios(res: Results, task: str) -> dict:
     ours_runs = ours_runs_of(res, task)
     ours = median_curve(ours_runs)
@@ -248,7 +260,9 @@ def ratios(res: Results, task: str) -> dict:
     ours_ep = first_reaching(ours, target)
     rl_ep = first_reaching(rl, target)
     bc = bc_by_pairs(res.runs(task=task, method="bc"))
-    bc_n = next((n for n in sorted(bc) if median(bc[n]) >= target), None)
+    level, level_of = ours_level(res, task)
+    bc_target = MATCH * level
+    bc_n = next((n for n in sorted(bc) if median(bc[n]) >= bc_target), None)
     rl_max = rl[-1][0] if rl else None
     rl_runs = res.runs(task=task, method="rl")
     return {
@@ -264,6 +278,8 @@ def ratios(res: Results, task: str) -> dict:
         "rl_final_worst_success": rl[-1][2] if rl else None,
         "rl_budget_episodes": rl_max,
         "rl_seeds": len(rl_runs),
+        "bc_target_success": bc_target,
+        "bc_target_is_ours": level_of,
         "bc_pairs_to_target": bc_n
         if bc_n is not None
         else not_reached(max(bc, default=None), "pairs"),
@@ -325,10 +341,12 @@ def plot(res: Results, tasks, path: Path) -> None:
                 ns, [min(bc[n]) for n in ns], [max(bc[n]) for n in ns], color="C2", alpha=0.2
             )
             ax.axhline(median(expert), color="gray", ls=":", label="BC's expert")
-        ours = median_curve(ours_runs_of(res, task))
-        if ours:
+        level = ours_level(res, task)
+        if level:
             demos = max(r["demonstrations"] for r in ours_runs_of(res, task))
-            ax.axhline(ours[-1][1], color="C0", ls="--", label=f"ours, {demos} demonstrations")
+            ax.axhline(
+                level[0], color="C0", ls="--", label=f"ours ({level[1]}), {demos} demonstrations"
+            )
         ax.set(
             xscale="log",
             title=f"{task}: Fig. 3",

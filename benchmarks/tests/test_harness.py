@@ -383,3 +383,25 @@ def test_policy_learning_knows_the_recipe_on_either_cpu_kind():
     # a recipe that names its precision has one label, wherever it is read
     reach = policy_learning.TASK_RECIPES["FetchReach-v4"]
     assert len(policy_learning.recipe_variants(reach)) == 1
+
+
+def test_bc_is_asked_to_match_the_zoo_policy_not_a_curve_stopped_at_rls_budget(tmp_path):
+    data_efficiency = pytest.importorskip("data_efficiency")
+    from _experiments import Results
+
+    def curve(*points):
+        return [{"episodes": e, "success_rate": y} for e, y in points]
+
+    res = Results(tmp_path / "de.json", {}, measured=False)
+    res.data["runs"] = {
+        "T/ours/0": {"task": "T", "method": "ours", "seed": 0, "demonstrations": 5,
+                     "curve": curve((100, 0.1), (200, 0.5))},
+        "T/ours_zoo/0": {"task": "T", "method": "ours_zoo", "seed": 0, "demonstrations": 5,
+                         "policy": "zoo", "curve": curve((900, 0.9))},
+        "T/bc/0/8": {"task": "T", "method": "bc", "seed": 0, "pairs": 8, "success_rate": 0.6},
+        "T/bc/0/64": {"task": "T", "method": "bc", "seed": 0, "pairs": 64, "success_rate": 0.9},
+    }  # fmt: skip
+    r = data_efficiency.ratios(res, "T")
+    assert r["target_success"] == pytest.approx(0.95 * 0.5)  # Fig. 2: the curve's own end
+    assert r["bc_target_is_ours"] == "zoo" and r["bc_target_success"] == pytest.approx(0.855)
+    assert r["bc_pairs_to_target"] == 64  # 8 pairs pass the curve's end, not the zoo's level
