@@ -107,7 +107,13 @@ def main(argv=None) -> int:
         help="BC's expert pairs (comma-separated)",
     )
     p.add_argument("--override", nargs="*", default=[], help="recipe overrides, key=value")
-    p.add_argument("--methods", default="ours,rl,bc", help="which methods to run (comma-separated)")
+    p.add_argument(
+        "--methods",
+        nargs="+",
+        default=["ours", "rl", "bc"],
+        help="which methods to run: ours, rl, bc (as the other experiment scripts take them; "
+        "ours,bc also reads)",
+    )
     p.add_argument(
         "--runs-dir", type=Path, default=ROOT / "runs", help="where trained policies are kept"
     )
@@ -118,6 +124,9 @@ def main(argv=None) -> int:
         help="the results file (its PNG beside it)",
     )
     a = p.parse_args(argv)
+    a.methods = {m for given in a.methods for m in given.split(",") if m}
+    if not a.methods <= {"ours", "rl", "bc"}:
+        p.error(f"--methods {' '.join(sorted(a.methods))}: each of ours, rl, bc")
     ks = [int(k) for k in a.ks.split(",") if k]
     res = Results(
         a.out,
@@ -133,7 +142,7 @@ def main(argv=None) -> int:
         for seed in a.seeds:
             pool_a, test_a, pool_b, test = sets_for(task, seed, a.pool, a.test)
             recipe = recipe_for(task, seed, a.override)
-            methods = set(a.methods.split(","))
+            methods = a.methods
             for k in ks if "ours" in methods else ():
                 key = f"{task}/ours/{seed}/{k}"
                 if not res.has(key):

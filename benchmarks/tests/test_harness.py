@@ -405,3 +405,12 @@ def test_bc_is_asked_to_match_the_zoo_policy_not_a_curve_stopped_at_rls_budget(t
     assert r["target_success"] == pytest.approx(0.95 * 0.5)  # Fig. 2: the curve's own end
     assert r["bc_target_is_ours"] == "zoo" and r["bc_target_success"] == pytest.approx(0.855)
     assert r["bc_pairs_to_target"] == 64  # 8 pairs pass the curve's end, not the zoo's level
+
+
+@pytest.mark.parametrize("methods", [["ours", "bx"], ["ours,bx"]])
+def test_adapt_instructions_names_an_unknown_method(methods, capsys):
+    adapt_instructions = pytest.importorskip("adapt_instructions")
+    with pytest.raises(SystemExit) as stop:
+        adapt_instructions.main(["--methods", *methods])
+    assert stop.value.code == 2
+    assert "--methods bx ours: each of ours, rl, bc" in capsys.readouterr().err
