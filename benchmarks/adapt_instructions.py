@@ -40,9 +40,10 @@ from _experiments import (
 )
 from _instruction_sets import CodeMap
 
-from torchrl_goalmap.assets import zoo_goal_pairs_path, zoo_path
+from torchrl_goalmap.assets import zoo_entry, zoo_goal_pairs_path, zoo_path
 from torchrl_goalmap.data.goal_pairs import load_goal_pairs
 from torchrl_goalmap.envs import goal_box, make_env
+from torchrl_goalmap.errors import CheckpointError
 from torchrl_goalmap.modules.agent import load_policy
 from torchrl_goalmap.modules.pipeline import instruction_pipeline
 from torchrl_goalmap.seeding import seed_everything
@@ -123,7 +124,14 @@ def main(argv=None) -> int:
         default=RESULTS / "adapt_instructions.json",
         help="the results file (its PNG beside it)",
     )
+    p.add_argument(
+        "--replot",
+        action="store_true",
+        help="only recompute the ratios and the figure from the runs the results file holds",
+    )
     a = p.parse_args(argv)
+    if a.replot:
+        return finish(Results(a.out, {}, measured=False), a.out)
     a.methods = {m for given in a.methods for m in given.split(",") if m}
     if not a.methods <= {"ours", "rl", "bc"}:
         p.error(f"--methods {' '.join(sorted(a.methods))}: each of ours, rl, bc")
@@ -222,10 +230,15 @@ def main(argv=None) -> int:
                         },
                     )
                     print(key, m["success_rate"], flush=True)
+    return finish(res, a.out)
+
+
+def finish(res: Results, out: Path) -> int:
+    """The ratios of every task the results file holds, saved, and the figure."""
     tasks = res.distinct("task")
     res.data["ratios"] = {task: ratios(res, task) for task in tasks}
     res.save()
-    plot(res, tasks, a.out.with_suffix(".png"))
+    plot(res, tasks, out.with_suffix(".png"))
     print(res.data["ratios"])
     return 0
 
@@ -254,7 +267,46 @@ def ratios(res: Results, task: str) -> dict:
     n = next((n for n in sorted(bc) if median(bc[n]) >= target), None)
     out["bc_pairs_to_target"] = n if n is not None else not_reached(max(bc, default=None), "pairs")
     out["bc_median_success_by_pairs"] = {n: median(v) for n, v in sorted(bc.items())}
+    out["reading"] = reading(res, task, out, by_k)
     return out
+
+
+def ours_budget(task: str) -> int | None:
+    """The env steps ours' stage 2 trained for (the zoo entry's), or None for a task the zoo
+    has no entry of (a user's own)."""
+    try:
+        return zoo_entry(task)["env_steps"]
+    except CheckpointError:
+        return None
+
+
+def reading(res: Results, task: str, out: dict, by_k: dict[int, list[float]]) -> str:
+    """ "ours k / BC N / RL at its budget", in one line: the figures the three arms reach on
+    set B, and what the RL arm's budget is beside the env steps ours' policy trained for."""
+    k_first = next((k for k in sorted(by_k) if median(by_k[k]) >= out["target_success"]), None)
+    ours = f"ours {median(by_k[8]):.2f} with k = 8 demonstrations" + (
+        f" (0.95 of it from k = {k_first})" if k_first is not None else ""
+    )
+    bc = out["bc_median_success_by_pairs"]
+    n = out["bc_pairs_to_target"]
+    bc_text = (
+        f"BC {n} pairs"
+        if isinstance(n, int)
+        else f"BC {n}" + (f" ({bc[max(bc)]:.2f} there)" if bc else "")
+    )
+    rl = {s: median_curve(res.runs(task=task, method=s)) for s in ("rl_from_A", "rl_scratch")}
+    ends = {s: c[-1] for s, c in rl.items() if c}
+    if not ends:
+        return f"{ours} / {bc_text} / RL not run"
+    runs = res.runs(task=task, method=next(iter(ends)))
+    steps = max(r["env_steps"] for r in runs)
+    budget = ours_budget(task)
+    of_ours = f", {steps / budget:.2g}× ours' {budget:,}" if budget else ""
+    starts = ", ".join(
+        f"{'from A' if s == 'rl_from_A' else 'from scratch'} {end[1]:.2f}"
+        for s, end in ends.items()
+    )
+    return f"{ours} / {bc_text} / RL at {steps:,} env steps on B{of_ours}: {starts}"
 
 
 def plot(res: Results, tasks, path: Path) -> None:

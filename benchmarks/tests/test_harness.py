@@ -414,3 +414,28 @@ def test_adapt_instructions_names_an_unknown_method(methods, capsys):
         adapt_instructions.main(["--methods", *methods])
     assert stop.value.code == 2
     assert "--methods bx ours: each of ours, rl, bc" in capsys.readouterr().err
+
+
+def test_adapt_instructions_reads_ours_k_bc_n_and_rl_at_its_budget(tmp_path):
+    adapt_instructions = pytest.importorskip("adapt_instructions")
+    from _experiments import Results
+
+    res = Results(tmp_path / "ai.json", {}, measured=False)
+    task = "FetchPush-v4"  # the zoo trained its policy for 700,000 env steps
+    res.data["runs"] = {
+        **{
+            f"{task}/ours/0/{k}": {"task": task, "method": "ours", "seed": 0, "k": k,
+                                   "success_rate": y}
+            for k, y in ((2, 0.4), (4, 0.95), (8, 0.96))
+        },
+        f"{task}/bc/0/64": {"task": task, "method": "bc", "seed": 0, "pairs": 64,
+                            "success_rate": 0.1},
+        f"{task}/rl_scratch/0": {"task": task, "method": "rl_scratch", "seed": 0,
+                                 "env_steps": 70000,
+                                 "curve": [{"episodes": 1400, "success_rate": 0.05}]},
+    }  # fmt: skip
+    reading = adapt_instructions.ratios(res, task)["reading"]
+    assert reading == (
+        "ours 0.96 with k = 8 demonstrations (0.95 of it from k = 4) / BC not reached within "
+        "64 pairs (0.10 there) / RL at 70,000 env steps on B, 0.1× ours' 700,000: from scratch 0.05"
+    )
