@@ -11,7 +11,9 @@ head, the baselines act on the instruction directly.
 from __future__ import annotations
 
 import json
+import re
 import statistics
+import sys
 import time
 from collections.abc import Callable
 from pathlib import Path
@@ -48,6 +50,41 @@ TASK_RECIPES = {
     "FetchPickAndPlace-v4": RECIPES / "fetch_pick_and_place.yaml",
     "FetchSlide-v4": RECIPES / "fetch_slide.yaml",
 }
+
+
+def script_of(data: dict) -> str | None:
+    """The experiment script whose command made a results file (``data_efficiency``), or None
+    for a file that does not say."""
+    found = re.search(r"benchmarks/(\w+)\.py", str(data.get("command", "")))
+    return found.group(1) if found else None
+
+
+def read_results(path: Path, script: str | None = None) -> dict:
+    """A results file's contents. ValueError, one line naming the file and what was expected,
+    for a missing or unreadable file, one without runs, or (``script``) another script's."""
+    try:
+        data = json.loads(Path(path).read_text())
+    except FileNotFoundError:
+        raise ValueError(f"{path}: no such results file") from None
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as err:
+        raise ValueError(f"{path}: not a JSON results file ({err})") from None
+    if not isinstance(data, dict) or not isinstance(data.get("runs"), dict):
+        raise ValueError(f"{path}: a results file holds a 'runs' mapping; this one has none")
+    made_by = script_of(data)
+    if script is not None and made_by not in (None, script):
+        raise ValueError(f"{path}: made by {made_by}.py, not {script}.py")
+    return data
+
+
+def replot(path: Path, script: str, finish: Callable[[Results, Path], int]) -> int:
+    """An experiment script's ``--replot``: its ratios and figure recomputed from the runs an
+    existing results file of its own holds (exit 2, one line, for any other file)."""
+    try:
+        read_results(path, script)
+    except ValueError as err:
+        print(f"{script}: {err}", file=sys.stderr)
+        return 2
+    return finish(Results(path, {}, measured=False), path)
 
 
 class Results:
@@ -348,30 +385,33 @@ def first_reaching(curve, target: float):
 def not_reached(within, unit: str) -> str:
     """A ratio that has no number: the method ran to ``within`` (episodes, pairs) and never
     matched ours, or it was not run (``within`` empty)."""
-    return f"not reached within {within} {unit}" if within else "not run"
+    return f"not reached within {within:,} {unit}" if within else "not run"
 
 
-def rl_reading(ours, rl, target: float, ours_seeds: int, rl_seeds: int) -> str:
+def rl_reading(
+    ours, rl, target: float, ours_seeds: int, rl_seeds: int, ours_name: str = "ours"
+) -> str:
     """The RL comparison in one line, from the median curves: the episodes at which the RL
     baseline reached ours' level (``target``), or what it reached at its budget beside ours.
-    Ours never succeeding leaves no level to reach: every curve starts at it."""
+    Ours never succeeding leaves no level to reach: every curve starts at it. ``ours_name``
+    says which of ours the curve is (a policy trained here, the zoo's)."""
     if ours and target <= 0:
         return (
-            f"ours never succeeds by {ours[-1][0]} episodes: no level for the RL baseline to "
-            f"reach ({rl[-1][1]:.2f} at {rl[-1][0]})"
+            f"{ours_name} never succeeds by {ours[-1][0]:,} episodes: no level for the RL "
+            f"baseline to reach ({rl[-1][1]:.2f} at {rl[-1][0]:,})"
             if rl
-            else f"ours never succeeds by {ours[-1][0]} episodes; RL baseline not run"
+            else f"{ours_name} never succeeds by {ours[-1][0]:,} episodes; RL baseline not run"
         )
     rl_ep = first_reaching(rl, target)
     if rl_ep is not None:
-        return (
-            f"the RL baseline reaches ours' level at {rl_ep} episodes "
-            f"(ours {first_reaching(ours, target)})"
+        ours_ep = first_reaching(ours, target)
+        return f"the RL baseline reaches {target:.2f} at {rl_ep:,} episodes ({ours_name} " + (
+            f"at {ours_ep:,})" if ours_ep is not None else "never)"
         )
     if rl:
         return (
-            f"at {rl[-1][0]} episodes the RL baseline reaches {rl[-1][1]:.2f} "
-            f"(ours {ours[-1][1]:.2f}, median of {rl_seeds} and {ours_seeds} seeds)"
+            f"at {rl[-1][0]:,} episodes the RL baseline reaches {rl[-1][1]:.2f} "
+            f"({ours_name} {ours[-1][1]:.2f}; medians of seeds: RL {rl_seeds}, ours {ours_seeds})"
         )
     return "RL baseline not run"
 

@@ -37,6 +37,7 @@ from _experiments import (
     median_curve,
     not_reached,
     recipe_for,
+    replot,
     resolve_tasks,
     rl_reading,
     run_bc,
@@ -140,7 +141,7 @@ def main(argv=None) -> int:
     except ValueError as err:
         p.error(str(err))
     if a.replot:
-        return finish(Results(a.out, {}, measured=False), a.out)
+        return replot(a.out, "adapt_action_space", finish)
     return stoppable(lambda: run(a, sys.argv[1:] if argv is None else argv))
 
 

@@ -35,6 +35,7 @@ from _experiments import (
     median_curve,
     not_reached,
     recipe_for,
+    replot,
     run_rl,
     stoppable,
 )
@@ -130,11 +131,12 @@ def main(argv=None) -> int:
         help="only recompute the ratios and the figure from the runs the results file holds",
     )
     a = p.parse_args(argv)
+    a.methods = {m.strip() for given in a.methods for m in given.split(",") if m.strip()}
+    unknown = a.methods - {"ours", "rl", "bc"}
+    if unknown or not a.methods:
+        p.error(f"--methods {' '.join(sorted(unknown)) or '(none)'}: one or more of ours, rl, bc")
     if a.replot:
-        return finish(Results(a.out, {}, measured=False), a.out)
-    a.methods = {m for given in a.methods for m in given.split(",") if m}
-    if not a.methods <= {"ours", "rl", "bc"}:
-        p.error(f"--methods {' '.join(sorted(a.methods))}: each of ours, rl, bc")
+        return replot(a.out, "adapt_instructions", finish)
     ks = [int(k) for k in a.ks.split(",") if k]
     res = Results(
         a.out,
@@ -285,7 +287,7 @@ def reading(res: Results, task: str, out: dict, by_k: dict[int, list[float]]) ->
     set B, and what the RL arm's budget is beside the env steps ours' policy trained for."""
     k_first = next((k for k in sorted(by_k) if median(by_k[k]) >= out["target_success"]), None)
     ours = f"ours {median(by_k[8]):.2f} with k = 8 demonstrations" + (
-        f" (0.95 of it from k = {k_first})" if k_first is not None else ""
+        f" (95 % of that from k = {k_first})" if k_first is not None else ""
     )
     bc = out["bc_median_success_by_pairs"]
     n = out["bc_pairs_to_target"]
@@ -301,7 +303,7 @@ def reading(res: Results, task: str, out: dict, by_k: dict[int, list[float]]) ->
     runs = res.runs(task=task, method=next(iter(ends)))
     steps = max(r["env_steps"] for r in runs)
     budget = ours_budget(task)
-    of_ours = f", {steps / budget:.2g}× ours' {budget:,}" if budget else ""
+    of_ours = f", {steps / budget:.2g}× the {budget:,} ours' policy trained for" if budget else ""
     starts = ", ".join(
         f"{'from A' if s == 'rl_from_A' else 'from scratch'} {end[1]:.2f}"
         for s, end in ends.items()

@@ -44,6 +44,7 @@ from _experiments import (
     not_reached,
     point_dir,
     recipe_for,
+    replot,
     resolve_tasks,
     rl_reading,
     run_bc,
@@ -124,8 +125,7 @@ def main(argv=None) -> int:
     except ValueError as err:
         p.error(str(err))
     if a.replot:
-        res = Results(a.out, {}, measured=False)
-        return finish(res, a.out)
+        return replot(a.out, "data_efficiency", finish)
     a.argv = sys.argv[1:] if argv is None else argv
     if a.ours_from == "zoo" and "rl" in a.methods and a.rl_frames is None:
         p.error("--ours-from zoo and the RL arm need --rl-frames: ours' budget is the zoo's")
@@ -266,7 +266,14 @@ def ratios(res: Results, task: str) -> dict:
     rl_max = rl[-1][0] if rl else None
     rl_runs = res.runs(task=task, method="rl")
     return {
-        "reading": rl_reading(ours, rl, target, len(ours_runs), len(rl_runs)),
+        "reading": rl_reading(
+            ours,
+            rl,
+            target,
+            len(ours_runs),
+            len(rl_runs),
+            "ours (the zoo's policy)" if ours_runs[0]["method"] == "ours_zoo" else "ours' curve",
+        ),
         "ours_final_median_success": final,
         "target_success": target,
         "ours_episodes_to_target": ours_ep,

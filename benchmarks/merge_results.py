@@ -6,75 +6,89 @@
 
 Long experiment points run from worktrees pinned at one commit, or on other machines, each
 writing its own results file; the figures and ratios are drawn from one. Each run moves with its
-own commit and processor (a results file gathers runs of several commits and machines), and
-each source's command joins the target's ``earlier_commands``, so that every run still says
-what made it. The target keeps its own commit and machine: a merge measures nothing, and the
-figure is redrawn from the merged file by the script's ``--replot``.
+own commit and processor (a results file gathers runs of several commits and machines; a run
+recorded before runs carried them takes its file's), and each source that brings a run joins
+its command to the target's ``earlier_commands``, so that every run still says what made it. The
+target, an existing results file of the same script, keeps its own commit and machine: a merge
+measures nothing, and its ratios and figure stay as they were until the script's ``--replot``.
 
-A run key both files hold with different contents is refused (one line, exit 2) unless
-``--replace`` is given; the target is written only once every source has been read.
+``--only FIELD=VALUE ...`` moves the runs whose fields all match; a field given twice takes
+either value. A run key both files hold with different contents, a source of another script, or
+a filter that selects none of a source's runs is refused (one line, exit 2), and the target is
+written only once every source has been read.
 """
 
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 from pathlib import Path
 
-from _experiments import Results
+from _experiments import Results, read_results, script_of
 
 
-def read_runs(path: Path) -> dict:
-    """A results file's contents, or ValueError naming the file and what was expected."""
-    try:
-        data = json.loads(path.read_text())
-    except FileNotFoundError:
-        raise ValueError(f"{path}: no such results file") from None
-    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as err:
-        raise ValueError(f"{path}: not a JSON results file ({err})") from None
-    if not isinstance(data, dict) or not isinstance(data.get("runs"), dict):
-        raise ValueError(f"{path}: a results file holds a 'runs' mapping; this one has none")
-    return data
-
-
-def parse_only(pairs: list[str]) -> dict[str, str]:
-    """``--only field=value`` pairs; ValueError for one without '='."""
-    out = {}
+def parse_only(pairs: list[str]) -> dict[str, set[str]]:
+    """``--only field=value`` pairs: the values one field may take (a field given twice takes
+    either value; different fields must all match); ValueError for a pair without '='."""
+    out: dict[str, set[str]] = {}
     for pair in pairs:
         field, sep, value = pair.partition("=")
         if not sep or not field:
             raise ValueError(f"--only {pair!r}: expected FIELD=VALUE, e.g. method=ours")
-        out[field] = value
+        out.setdefault(field, set()).add(value)
     return out
 
 
-def merge(sources: list[Path], into: Path, only: dict[str, str], replace: bool) -> list[str]:
-    """Moves the runs of ``sources`` that match ``only`` into ``into``; the keys moved.
-    ValueError, with ``into`` untouched, for an unreadable file or a conflicting key."""
-    read_runs(into)  # the target must be a results file already
+def matches(run: dict, only: dict[str, set[str]]) -> bool:
+    return all(str(run.get(field)) in values for field, values in only.items())
+
+
+def merge(
+    sources: list[Path], into: Path, only: dict[str, set[str]], replace: bool
+) -> tuple[list[str], int]:
+    """Moves the runs of ``sources`` that match ``only`` into ``into``: the keys that changed
+    there (new or replaced) and how many were already there as they are. ValueError, with
+    ``into`` untouched, for an unreadable file, another script's, a filter that selects
+    nothing, or a conflicting key."""
+    script = script_of(read_results(into))
     res = Results(into, {}, measured=False)
     earlier = list(res.data.get("earlier_commands", []))
     moved: dict[str, dict] = {}
+    selected = 0
     for src in sources:
-        data = read_runs(src)
-        for key, run in data["runs"].items():
-            if any(str(run.get(f)) != v for f, v in only.items()):
-                continue
+        data = read_results(src, script)
+        chosen = {k: r for k, r in data["runs"].items() if matches(r, only)}
+        if not chosen:
+            fields = sorted({f for r in data["runs"].values() for f in r})
+            raise ValueError(
+                f"{src}: no run matches --only "
+                + " ".join(f"{f}={v}" for f, vs in sorted(only.items()) for v in sorted(vs))
+                + (f" (its runs' fields: {', '.join(fields)})" if fields else " (it has no runs)")
+            )
+        # a run recorded before runs carried their own commit and processor keeps its file's
+        made = {"commit": data.get("commit"), "cpu": (data.get("machine") or {}).get("cpu_model")}
+        for key, as_stored in chosen.items():
+            run = {**{k: v for k, v in made.items() if v is not None}, **as_stored}
             held = res.data["runs"].get(key, moved.get(key))
+            if held == as_stored:  # the same run: it keeps what the target says of it
+                continue
             if held is not None and held != run and not replace:
                 raise ValueError(
-                    f"{src}: run {key!r} differs from the one {into} holds; "
-                    "pass --replace to take the source's, or --only to leave it out"
+                    f"{src}: run {key!r} differs from the one {into} holds; pass --replace to "
+                    "take the source's, or an --only that selects the other runs"
                 )
             moved[key] = run
+        if not any(k in moved for k in chosen):  # a source that brings nothing new says nothing
+            continue
         for command in [*data.get("earlier_commands", []), data.get("command")]:
             if command and command != res.data.get("command") and command not in earlier:
                 earlier.append(command)
+        selected += len(chosen)
+    changed = [k for k, r in moved.items() if res.data["runs"].get(k) != r]
     res.data["runs"].update(moved)
     res.data["earlier_commands"] = earlier
     res.save()
-    return list(moved)
+    return changed, selected - len(changed)
 
 
 def main(argv=None) -> int:
@@ -86,18 +100,24 @@ def main(argv=None) -> int:
         nargs="*",
         default=[],
         metavar="FIELD=VALUE",
-        help="move only the runs whose field has this value (method=ours, task=FetchPush-v4)",
+        help="move only the runs whose fields have these values (method=ours task=FetchPush-v4: "
+        "both; method=rl_A method=rl_scratch: either)",
     )
     p.add_argument(
         "--replace", action="store_true", help="a key both files hold takes the source's run"
     )
     a = p.parse_args(argv)
     try:
-        moved = merge(a.sources, a.into, parse_only(a.only), a.replace)
+        changed, kept = merge(a.sources, a.into, parse_only(a.only), a.replace)
     except ValueError as err:
         print(f"merge_results: {err}", file=sys.stderr)
         return 2
-    print(f"merge_results: {len(moved)} run(s) into {a.into}: {', '.join(moved) or 'none'}")
+    print(
+        f"merge_results: {len(changed)} run(s) new or replaced in {a.into}"
+        + (f": {', '.join(changed)}" if changed else "")
+        + (f"; {kept} already there as they are" if kept else "")
+        + ". Its ratios and figure are redrawn by the script's --replot."
+    )
     return 0
 
 

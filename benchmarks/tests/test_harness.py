@@ -367,7 +367,11 @@ def test_rl_reading_when_ours_never_succeeds():
     assert "ours never succeeds by 4 episodes" in rl_reading(ours, rl, 0.0, 1, 1)
     assert "RL baseline not run" in rl_reading(ours, [], 0.0, 1, 0)
     assert rl_reading(ours, [(4, 0.5, 0.5, 0.5)], 0.4, 1, 1).startswith(
-        "the RL baseline reaches ours' level at 4"
+        "the RL baseline reaches 0.40 at 4 episodes (ours never)"
+    )
+    assert rl_reading([(9000, 0.9, 0, 1)], [(9000, 0.1, 0, 1)], 0.85, 3, 1, "ours' curve") == (
+        "at 9,000 episodes the RL baseline reaches 0.10 (ours' curve 0.90; medians of seeds: "
+        "RL 1, ours 3)"
     )
 
 
@@ -413,7 +417,29 @@ def test_adapt_instructions_names_an_unknown_method(methods, capsys):
     with pytest.raises(SystemExit) as stop:
         adapt_instructions.main(["--methods", *methods])
     assert stop.value.code == 2
-    assert "--methods bx ours: each of ours, rl, bc" in capsys.readouterr().err
+    assert "--methods bx: one or more of ours, rl, bc" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("methods", [[""], [","]])
+def test_adapt_instructions_refuses_no_method(methods, tmp_path, capsys):
+    adapt_instructions = pytest.importorskip("adapt_instructions")
+    out = tmp_path / "ai.json"
+    with pytest.raises(SystemExit) as stop:
+        adapt_instructions.main(["--methods", *methods, "--out", str(out)])
+    assert stop.value.code == 2 and not out.exists()  # nothing measured, nothing written
+    assert "--methods (none): one or more of ours, rl, bc" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("script", ["data_efficiency", "adapt_instructions", "adapt_action_space"])
+def test_replot_of_a_file_it_cannot_redraw_is_one_line(script, tmp_path, capsys):
+    module = pytest.importorskip(script)
+    missing, other = tmp_path / "missing.json", tmp_path / "other.json"
+    other.write_text(json.dumps({"command": "python benchmarks/elsewhere.py", "runs": {}}))
+    for path, says in ((missing, "no such results file"), (other, "made by elsewhere.py")):
+        assert module.main(["--replot", "--out", str(path)]) == 2
+        err = capsys.readouterr().err.strip()
+        assert len(err.splitlines()) == 1 and says in err
+    assert not missing.exists()  # no stub left behind
 
 
 def test_adapt_instructions_reads_ours_k_bc_n_and_rl_at_its_budget(tmp_path):
@@ -436,6 +462,33 @@ def test_adapt_instructions_reads_ours_k_bc_n_and_rl_at_its_budget(tmp_path):
     }  # fmt: skip
     reading = adapt_instructions.ratios(res, task)["reading"]
     assert reading == (
-        "ours 0.96 with k = 8 demonstrations (0.95 of it from k = 4) / BC not reached within "
-        "64 pairs (0.10 there) / RL at 70,000 env steps on B, 0.1× ours' 700,000: from scratch 0.05"
+        "ours 0.96 with k = 8 demonstrations (95 % of that from k = 4) / BC not reached within "
+        "64 pairs (0.10 there) / RL at 70,000 env steps on B, 0.1× the 700,000 ours' policy "
+        "trained for: from scratch 0.05"
     )
+
+
+def test_merge_results_filters_and_provenance(tmp_path, capsys):
+    merge_results = pytest.importorskip("merge_results")
+    into = _results_file(tmp_path / "main.json", {}, "python benchmarks/x.py --a")
+    runs = {f"T/{m}/0": {"method": m, "seed": 0} for m in ("rl_A", "rl_scratch", "bc")}
+    src = _results_file(tmp_path / "tree.json", runs, "python benchmarks/x.py --b")
+    data = json.loads(src.read_text())
+    data.update(commit="bbbbbbb", machine={"cpu_model": "Some CPU"})
+    src.write_text(json.dumps(data))
+    before = into.read_bytes()
+    # a filter that selects nothing is refused, naming the fields there are
+    assert merge_results.main([str(src), "--into", str(into), "--only", "method=nosuch"]) == 2
+    assert "its runs' fields: method, seed" in capsys.readouterr().err
+    assert into.read_bytes() == before
+    # a field given twice takes either value
+    only = ["--only", "method=rl_A", "method=rl_scratch"]
+    assert merge_results.main([str(src), "--into", str(into), *only]) == 0
+    merged = json.loads(into.read_text())["runs"]
+    assert set(merged) == {"T/rl_A/0", "T/rl_scratch/0"}
+    # runs that did not record their commit and processor take their file's, not the target's
+    assert merged["T/rl_A/0"]["commit"] == "bbbbbbb" and merged["T/rl_A/0"]["cpu"] == "Some CPU"
+    # another script's results file is refused
+    other = _results_file(tmp_path / "o.json", runs, "python benchmarks/y.py")
+    assert merge_results.main([str(other), "--into", str(into)]) == 2
+    assert "made by y.py, not x.py" in capsys.readouterr().err
