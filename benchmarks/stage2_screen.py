@@ -41,7 +41,10 @@ VARIANTS: dict[str, list[str]] = {
     "her_ratio_0.5": ["buffer.her_ratio=0.5"],
     # the noise falls to a quarter over the first 100,000 env steps
     "noise_decay": ["exploration.decay_frames=100000", "exploration.final_scale=0.25"],
+    # the targets' pace per env step: one soft update per cycle, and Push's cycle is 200 env
+    # steps (the HER paper's one-CPU runs: 100), so 0.1 a cycle moves them as 0.05 per 100 do
     "tau_0.1": ["loss.tau=0.1"],
+    "nstep3_tau_0.1": ["loss.n_step=3", "loss.tau=0.1"],
     "nstep2": ["loss.n_step=2"],
     "nstep3": ["loss.n_step=3"],
     "nstep5": ["loss.n_step=5"],  # the Reach and PointMaze recipes' returns
