@@ -10,6 +10,7 @@ head, the baselines act on the instruction directly.
 
 from __future__ import annotations
 
+import argparse
 import json
 import re
 import statistics
@@ -18,7 +19,7 @@ import time
 from collections.abc import Callable
 from pathlib import Path
 
-from _common import speed_at_start
+from _common import RESULTS, speed_at_start
 from tensordict import TensorDict
 from tensordict.nn import TensorDictSequential
 
@@ -176,14 +177,18 @@ def stoppable(main: Callable[[], int]) -> int:
 OWN_RECIPES: dict[str, Path] = {}  # task id -> a recipe file given in --tasks
 
 
-def resolve_tasks(entries: list[str]) -> list[str]:
+def resolve_tasks(entries: list[str], own: bool = True) -> list[str]:
     """The task ids of ``--tasks`` entries: a shipped task's id (its recipe under ``recipes/``)
-    or a recipe file of one's own, any goal task (its ``env.task`` is the id the results are
-    keyed by). Raises ``ValueError`` with one line for anything else."""
+    or (``own``) a recipe file of one's own, any goal task (its ``env.task`` is the id the
+    results are keyed by). Raises ``ValueError`` with one line for anything else."""
     tasks = []
     for entry in entries:
         if entry in TASK_RECIPES:
             tasks.append(entry)
+        elif not own:
+            raise ValueError(
+                f"--tasks {entry!r}: one of the shipped tasks, {', '.join(TASK_RECIPES)}"
+            )
         elif entry.endswith((".yaml", ".yml")) and Path(entry).is_file():
             task = load_recipe(entry).env.task
             OWN_RECIPES[task] = Path(entry).resolve()
@@ -194,6 +199,89 @@ def resolve_tasks(entries: list[str]) -> list[str]:
                 "recipe file (.yaml)"
             )
     return tasks
+
+
+METHODS = ("ours", "rl", "bc")
+
+
+def experiment_parser(
+    doc: str,
+    script: str,
+    *,
+    own_tasks: bool = True,
+    eval_every: int,
+    bc_pairs: list[int],
+    runs_dir: Path,
+    checkpoint_help: str = "env steps between a training point's checkpoints; a rerun "
+    "resumes the point",
+) -> argparse.ArgumentParser:
+    """The options every experiment script takes, with one meaning in each: the tasks, seeds,
+    methods, overrides, BC's dataset sizes, the evaluation and checkpoint periods, where the
+    points train, the results file and ``--replot``. A script adds its own and reads them with
+    :func:`parse_experiment`."""
+    p = argparse.ArgumentParser(description=doc.split("\n\n")[0])
+    p.add_argument(
+        "--tasks",
+        nargs="+",
+        default=["FetchReach-v4"],
+        help="shipped task ids"
+        + (
+            ", or recipe files of one's own goal tasks (any gymnasium GoalEnv)" if own_tasks else ""
+        ),
+    )
+    p.add_argument("--seeds", nargs="+", type=int, default=[0, 1, 2])
+    p.add_argument(
+        "--methods",
+        nargs="+",
+        default=list(METHODS),
+        help="which methods to run, of ours, rl, bc (space- or comma-separated); the results "
+        "file keeps the others' runs",
+    )
+    p.add_argument("--override", nargs="*", default=[], help="recipe overrides, key=value")
+    p.add_argument(
+        "--bc-pairs",
+        default=",".join(str(n) for n in bc_pairs),
+        help="BC's expert pairs (comma-separated)",
+    )
+    p.add_argument(
+        "--eval-every", type=int, default=eval_every, help="env steps between evaluations"
+    )
+    p.add_argument("--checkpoint-every", type=int, default=20_000, help=checkpoint_help)
+    p.add_argument(
+        "--runs-dir",
+        type=Path,
+        default=runs_dir,
+        help="where the points that train keep their checkpoints, one directory each",
+    )
+    p.add_argument(
+        "--out",
+        type=Path,
+        default=RESULTS / f"{script}.json",
+        help="the results file (its PNG beside it)",
+    )
+    p.add_argument(
+        "--replot",
+        action="store_true",
+        help="only recompute the ratios and the figure from the runs the results file holds",
+    )
+    p.set_defaults(script=script, own_tasks=own_tasks)
+    return p
+
+
+def parse_experiment(p: argparse.ArgumentParser, argv) -> argparse.Namespace:
+    """``p``'s options, checked: the tasks resolved (a typo is one line, exit 2), the methods a
+    set, ``argv`` the command line as given (for the results file's ``command``)."""
+    a = p.parse_args(argv)
+    a.argv = sys.argv[1:] if argv is None else list(argv)
+    a.methods = {m.strip() for given in a.methods for m in given.split(",") if m.strip()}
+    unknown = a.methods - set(METHODS)
+    if unknown or not a.methods:
+        p.error(f"--methods {' '.join(sorted(unknown)) or '(none)'}: one or more of ours, rl, bc")
+    try:
+        a.tasks = resolve_tasks(a.tasks, own=a.own_tasks)
+    except ValueError as err:
+        p.error(str(err))
+    return a
 
 
 def recipe_for(task: str, seed: int, overrides=()) -> Recipe:

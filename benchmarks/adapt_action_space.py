@@ -26,19 +26,19 @@ import matplotlib
 
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt
-from _common import RESULTS
 from _experiments import (
     Results,
     bc_by_pairs,
     curve_point,
     episode_steps,
+    experiment_parser,
     first_reaching,
     median,
     median_curve,
     not_reached,
+    parse_experiment,
     recipe_for,
     replot,
-    resolve_tasks,
     rl_reading,
     run_bc,
     run_rl,
@@ -92,15 +92,14 @@ def run_ours(recipe, instructions, episodes: int, run_dir: Path) -> dict:
 
 
 def main(argv=None) -> int:
-    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    p.add_argument(
-        "--tasks",
-        nargs="+",
-        default=["FetchReach-v4"],
-        help="shipped task ids, or recipe files of one's own goal tasks (any gymnasium GoalEnv)",
+    p = experiment_parser(
+        __doc__,
+        "adapt_action_space",
+        eval_every=500,
+        bc_pairs=[2**k for k in range(3, 14)],
+        runs_dir=ROOT / "runs",
     )
     p.add_argument("--frames", nargs="+", default=["xyz_only", "mirror_y"])
-    p.add_argument("--seeds", nargs="+", type=int, default=[0, 1, 2])
     p.add_argument("--budget", type=int, default=4000, help="ours: env steps of retraining")
     p.add_argument("--rl-factor", type=float, default=3.0, help="RL budget = this x --budget")
     p.add_argument(
@@ -108,41 +107,11 @@ def main(argv=None) -> int:
         type=int,
         help="RL budget in env steps instead of --rl-factor x --budget (ours' own budget)",
     )
-    p.add_argument(
-        "--methods",
-        nargs="+",
-        choices=("ours", "rl", "bc"),
-        default=["ours", "rl", "bc"],
-        help="which methods to run (the results file keeps the others' runs; bc needs ours' "
-        "policy in its run directory: the expert acting in the new space)",
-    )
-    p.add_argument(
-        "--checkpoint-every",
-        type=int,
-        default=20_000,
-        help="env steps between a training point's checkpoints; a rerun resumes the point",
-    )
-    p.add_argument("--eval-every", type=int, default=500)
     p.add_argument("--eval-episodes", type=int, default=24)
-    p.add_argument("--bc-pairs", default=",".join(str(2**k) for k in range(3, 14)))
-    p.add_argument("--override", nargs="*", default=[])
-    p.add_argument(
-        "--runs-dir", type=Path, default=ROOT / "runs", help="where trained policies are kept"
-    )
-    p.add_argument("--out", type=Path, default=RESULTS / "adapt_action_space.json")
-    p.add_argument(
-        "--replot",
-        action="store_true",
-        help="only recompute the ratios and the figure from the runs the results file holds",
-    )
-    a = p.parse_args(argv)
-    try:
-        a.tasks = resolve_tasks(a.tasks)
-    except ValueError as err:
-        p.error(str(err))
+    a = parse_experiment(p, argv)
     if a.replot:
         return replot(a.out, "adapt_action_space", finish)
-    return stoppable(lambda: run(a, sys.argv[1:] if argv is None else argv))
+    return stoppable(lambda: run(a, a.argv))
 
 
 def run(a: argparse.Namespace, argv) -> int:

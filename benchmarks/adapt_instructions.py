@@ -17,7 +17,6 @@ and .png (``--out``: another file, its PNG beside it).
 
 from __future__ import annotations
 
-import argparse
 import sys
 import time
 from pathlib import Path
@@ -26,14 +25,15 @@ import matplotlib
 
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt
-from _common import RESULTS
 from _experiments import (
     Results,
     bc_by_pairs,
+    experiment_parser,
     first_reaching,
     median,
     median_curve,
     not_reached,
+    parse_experiment,
     recipe_for,
     replot,
     run_rl,
@@ -82,67 +82,32 @@ def ours(recipe, demos, test) -> dict:
 
 
 def main(argv=None) -> int:
-    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    p.add_argument("--tasks", nargs="+", default=["FetchReach-v4"], help="shipped task ids")
-    p.add_argument("--seeds", nargs="+", type=int, default=[0, 1, 2])
+    p = experiment_parser(
+        __doc__,
+        "adapt_instructions",
+        own_tasks=False,  # ours keeps the zoo's policy of the task
+        eval_every=2000,
+        bc_pairs=[2**k for k in range(3, 15)],
+        runs_dir=ROOT / "runs",
+        checkpoint_help="env steps between an RL point's checkpoints; a rerun resumes the point",
+    )
     p.add_argument(
         "--ks", default="1,2,4,8,16,32", help="ours' demonstrations of B (comma-separated)"
     )
     p.add_argument("--rl-frames", type=int, default=24000, help="RL env steps on B (each start)")
     p.add_argument("--rl-pretrain-frames", type=int, default=12000, help="RL env steps on A")
     p.add_argument(
-        "--eval-every", type=int, default=2000, help="env steps between an RL point's evaluations"
-    )
-    p.add_argument(
-        "--checkpoint-every",
-        type=int,
-        default=20_000,
-        help="env steps between an RL point's checkpoints; a rerun resumes the point",
-    )
-    p.add_argument(
         "--pool", type=int, default=512, help="instructions the RL and BC envs draw from"
     )
     p.add_argument("--test", type=int, default=24, help="unseen B codes every method is tested on")
-    p.add_argument(
-        "--bc-pairs",
-        default=",".join(str(2**k) for k in range(3, 15)),
-        help="BC's expert pairs (comma-separated)",
-    )
-    p.add_argument("--override", nargs="*", default=[], help="recipe overrides, key=value")
-    p.add_argument(
-        "--methods",
-        nargs="+",
-        default=["ours", "rl", "bc"],
-        help="which methods to run: ours, rl, bc (as the other experiment scripts take them; "
-        "ours,bc also reads)",
-    )
-    p.add_argument(
-        "--runs-dir", type=Path, default=ROOT / "runs", help="where trained policies are kept"
-    )
-    p.add_argument(
-        "--out",
-        type=Path,
-        default=RESULTS / "adapt_instructions.json",
-        help="the results file (its PNG beside it)",
-    )
-    p.add_argument(
-        "--replot",
-        action="store_true",
-        help="only recompute the ratios and the figure from the runs the results file holds",
-    )
-    a = p.parse_args(argv)
-    a.methods = {m.strip() for given in a.methods for m in given.split(",") if m.strip()}
-    unknown = a.methods - {"ours", "rl", "bc"}
-    if unknown or not a.methods:
-        p.error(f"--methods {' '.join(sorted(unknown)) or '(none)'}: one or more of ours, rl, bc")
+    a = parse_experiment(p, argv)
     if a.replot:
         return replot(a.out, "adapt_instructions", finish)
     ks = [int(k) for k in a.ks.split(",") if k]
     res = Results(
         a.out,
         {
-            "command": "python benchmarks/adapt_instructions.py "
-            + " ".join(sys.argv[1:] if argv is None else argv),
+            "command": "python benchmarks/adapt_instructions.py " + " ".join(a.argv),
             "match": MATCH,
             "family": "affine",
             "code_dim": 4,

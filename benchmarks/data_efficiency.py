@@ -33,19 +33,20 @@ import matplotlib
 
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt
-from _common import RESULTS, speed_at_start
+from _common import speed_at_start
 from _experiments import (
     Results,
     bc_by_pairs,
     episode_steps,
+    experiment_parser,
     first_reaching,
     median,
     median_curve,
     not_reached,
+    parse_experiment,
     point_dir,
     recipe_for,
     replot,
-    resolve_tasks,
     rl_reading,
     run_bc,
     run_ours,
@@ -60,14 +61,13 @@ MATCH = 0.95  # "matches ours": a median success at least this fraction of ours'
 
 
 def main(argv=None) -> int:
-    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    p.add_argument(
-        "--tasks",
-        nargs="+",
-        default=["FetchReach-v4"],
-        help="shipped task ids, or recipe files of one's own goal tasks (any gymnasium GoalEnv)",
+    p = experiment_parser(
+        __doc__,
+        "data_efficiency",
+        eval_every=500,
+        bc_pairs=[2**k for k in range(3, 15)],
+        runs_dir=Path("runs/data_efficiency"),
     )
-    p.add_argument("--seeds", nargs="+", type=int, default=[0, 1, 2])
     p.add_argument("--budget", type=int, default=4000, help="ours: env steps of stage 2 training")
     p.add_argument("--rl-factor", type=float, default=3.0, help="RL budget = this x --budget")
     p.add_argument(
@@ -76,19 +76,6 @@ def main(argv=None) -> int:
         help="RL budget in env steps (instead of --rl-factor x --budget): ours' own budget, the "
         "env steps ours' stage 2 took to reach its level; allowed with --ours-from zoo",
     )
-    p.add_argument(
-        "--runs-dir",
-        type=Path,
-        default=Path("runs/data_efficiency"),
-        help="checkpoints of the points that train, one directory each; a rerun resumes them",
-    )
-    p.add_argument(
-        "--checkpoint-every",
-        type=int,
-        default=20_000,
-        help="env steps between a training point's checkpoints",
-    )
-    p.add_argument("--eval-every", type=int, default=500, help="env steps between evaluations")
     p.add_argument("--eval-episodes", type=int, default=24)
     p.add_argument(
         "--pairs-episodes",
@@ -104,29 +91,9 @@ def main(argv=None) -> int:
         "steps its index records, with its recorded goal pairs (tasks whose training is beyond "
         "the machine; no RL arm then, whose budget is a multiple of ours')",
     )
-    p.add_argument("--bc-pairs", default=",".join(str(2**k) for k in range(3, 15)))
-    p.add_argument("--override", nargs="*", default=[], help="recipe overrides for every run")
-    p.add_argument(
-        "--methods",
-        nargs="+",
-        choices=("ours", "rl", "bc"),
-        default=["ours", "rl", "bc"],
-        help="which methods to run (the results file keeps the others' runs)",
-    )
-    p.add_argument("--out", type=Path, default=RESULTS / "data_efficiency.json")
-    p.add_argument(
-        "--replot",
-        action="store_true",
-        help="only recompute the ratios and the figure from the runs the results file holds",
-    )
-    a = p.parse_args(argv)
-    try:
-        a.tasks = resolve_tasks(a.tasks)
-    except ValueError as err:
-        p.error(str(err))
+    a = parse_experiment(p, argv)
     if a.replot:
         return replot(a.out, "data_efficiency", finish)
-    a.argv = sys.argv[1:] if argv is None else argv
     if a.ours_from == "zoo" and "rl" in a.methods and a.rl_frames is None:
         p.error("--ours-from zoo and the RL arm need --rl-frames: ours' budget is the zoo's")
     return stoppable(lambda: run(a))

@@ -209,7 +209,9 @@ def test_adapt_action_space_smoke(tmp_path):
     ratios = data["ratios"]["FetchReach-v4/xyz_only"]
     assert ratios["ours_new_demonstrations"] == 0
     assert ratios["rl_seeds"] == 1 and ratios["rl_budget_episodes"] == 2
-    assert ratios["reading"].startswith(("at 2 episodes the RL", "the RL baseline reaches"))
+    assert ratios["reading"].startswith(
+        ("at 2 episodes the RL", "the RL baseline reaches", "ours never succeeds by 2 episodes")
+    )
     # --replot recomputes the ratios from the runs alone: a file copied from a pinned tree
     (tmp_path / "aas.png").unlink()
     data["ratios"] = {}
