@@ -504,6 +504,22 @@ def rl_reading(
     return "RL baseline not run"
 
 
+def draw_bc(ax, runs: list[dict], label: str, ours: tuple[float, str] | None, **axes) -> None:
+    """A BC panel: the median success over seeds against the expert pairs N (log scale; the
+    seeds' range shaded), ``ours`` = (success, label) as a dashed line, ``axes`` its title
+    and x label."""
+    bc = bc_by_pairs(runs)
+    if bc:
+        ns = sorted(bc)
+        ax.plot(ns, [median(bc[n]) for n in ns], "o-", color="C2", label=label)
+        ax.fill_between(
+            ns, [min(bc[n]) for n in ns], [max(bc[n]) for n in ns], color="C2", alpha=0.2
+        )
+    if ours is not None:
+        ax.axhline(ours[0], color="C0", ls="--", label=ours[1])
+    ax.set(xscale="log", ylabel="success", ylim=(-0.02, 1.02), **axes)
+
+
 def bc_by_pairs(runs: list[dict]) -> dict[int, list[float]]:
     """BC's success per dataset size N, one value per seed."""
     out: dict[int, list[float]] = {}

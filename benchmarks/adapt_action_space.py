@@ -30,6 +30,7 @@ from _experiments import (
     Results,
     bc_by_pairs,
     curve_point,
+    draw_bc,
     episode_steps,
     experiment_parser,
     first_reaching,
@@ -273,22 +274,14 @@ def plot(res: Results, cols: list[tuple[str, str]], path: Path) -> None:
         )
         ax.legend(loc="center right", fontsize=7)
         ax = axes[1][col]
-        bc = bc_by_pairs(res.runs(task=task, frame=frame, method="bc"))
-        if bc:
-            ns = sorted(bc)
-            ax.plot(ns, [median(bc[n]) for n in ns], "o-", color="C2", label="BC, new expert pairs")
-            ax.fill_between(
-                ns, [min(bc[n]) for n in ns], [max(bc[n]) for n in ns], color="C2", alpha=0.2
-            )
         ours = median_curve(res.runs(task=task, frame=frame, method="ours"))
-        if ours:
-            ax.axhline(ours[-1][1], color="C0", ls="--", label="ours, 0 new demonstrations")
-        ax.set(
-            xscale="log",
+        draw_bc(
+            ax,
+            res.runs(task=task, frame=frame, method="bc"),
+            "BC, new expert pairs",
+            (ours[-1][1], "ours, 0 new demonstrations") if ours else None,
             title=f"{task}, {frame}: Fig. 7",
             xlabel="expert pairs in the new space (N)",
-            ylabel="success",
-            ylim=(-0.02, 1.02),
         )
         ax.legend(loc="center left", fontsize=7)
     fig.suptitle(res.made_by(), fontsize=8)

@@ -28,6 +28,7 @@ import matplotlib.pyplot as plt
 from _experiments import (
     Results,
     bc_by_pairs,
+    draw_bc,
     experiment_parser,
     first_reaching,
     median,
@@ -314,21 +315,13 @@ def plot(res: Results, tasks, path: Path) -> None:
         )
         ax.legend(loc="lower right", fontsize=7)
         ax = axes[2][col]
-        bc = bc_by_pairs(res.runs(task=task, method="bc"))
-        if bc:
-            ns = sorted(bc)
-            ax.plot(ns, [median(bc[n]) for n in ns], "o-", color="C2", label="BC on set B")
-            ax.fill_between(
-                ns, [min(bc[n]) for n in ns], [max(bc[n]) for n in ns], color="C2", alpha=0.2
-            )
-        if 8 in by_k:
-            ax.axhline(median(by_k[8]), color="C0", ls="--", label="ours, k = 8")
-        ax.set(
-            xscale="log",
+        draw_bc(
+            ax,
+            res.runs(task=task, method="bc"),
+            "BC on set B",
+            (median(by_k[8]), "ours, k = 8") if 8 in by_k else None,
             title=f"{task}: Fig. 5, BC on set B",
             xlabel="expert pairs (N)",
-            ylabel="success",
-            ylim=(-0.02, 1.02),
         )
         ax.legend(loc="lower right")
     fig.suptitle(res.made_by(), fontsize=8)

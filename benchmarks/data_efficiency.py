@@ -37,6 +37,7 @@ from _common import speed_at_start
 from _experiments import (
     Results,
     bc_by_pairs,
+    draw_bc,
     episode_steps,
     experiment_parser,
     first_reaching,
@@ -303,31 +304,20 @@ def plot(res: Results, tasks, path: Path) -> None:
         )
         ax.legend(loc="center right")
         ax = axes[1][col]
-        bc: dict[int, list[float]] = {}
-        expert = []
-        for r in res.runs(task=task, method="bc"):
-            bc.setdefault(r["pairs"], []).append(r["success_rate"])
-            expert.append(r["expert_success_rate"])
-        if bc:
-            ns = sorted(bc)
-            ax.plot(ns, [median(bc[n]) for n in ns], "o-", color="C2", label="BC (median)")
-            ax.fill_between(
-                ns, [min(bc[n]) for n in ns], [max(bc[n]) for n in ns], color="C2", alpha=0.2
-            )
-            ax.axhline(median(expert), color="gray", ls=":", label="BC's expert")
+        runs = res.runs(task=task, method="bc")
         level = ours_level(res, task)
-        if level:
-            demos = max(r["demonstrations"] for r in ours_runs_of(res, task))
-            ax.axhline(
-                level[0], color="C0", ls="--", label=f"ours ({level[1]}), {demos} demonstrations"
-            )
-        ax.set(
-            xscale="log",
+        demos = max((r["demonstrations"] for r in ours_runs_of(res, task)), default=0)
+        draw_bc(
+            ax,
+            runs,
+            "BC (median)",
+            (level[0], f"ours ({level[1]}), {demos} demonstrations") if level else None,
             title=f"{task}: Fig. 3",
             xlabel="expert state-action pairs (N)",
-            ylabel="success",
-            ylim=(-0.02, 1.02),
         )
+        if runs:
+            expert = median([r["expert_success_rate"] for r in runs])
+            ax.axhline(expert, color="gray", ls=":", label="BC's expert")
         ax.legend(loc="center left")
     fig.suptitle(res.made_by(), fontsize=8)
     fig.tight_layout()
