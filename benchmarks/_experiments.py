@@ -38,6 +38,7 @@ from torchrl_goalmap.training.policy import PolicyResult
 from torchrl_goalmap.workflows.common import calibrated_threshold, recipe_planner
 from torchrl_goalmap.workflows.train import (
     evaluate_instruction_policy,
+    load_instructions,
     record_expert,
     train_bc,
     train_policy,
@@ -502,6 +503,27 @@ def rl_reading(
             f"({ours_name} {ours[-1][1]:.2f}; medians of seeds: RL {rl_seeds}, ours {ours_seeds})"
         )
     return "RL baseline not run"
+
+
+def rl_point(
+    task: str, seed: int, a: argparse.Namespace, overrides: list[str], run_dir, train_episodes: int
+) -> dict:
+    """The RL arm's point at its budget: ``--rl-frames`` env steps, else ``--rl-factor`` x
+    ``--budget`` in whole episodes; trained resumably in ``run_dir`` (a checkpoint every
+    ``--checkpoint-every``) with ``train_episodes`` goal evaluations, scored as ours is."""
+    steps = episode_steps(recipe_for(task, seed, overrides))
+    frames = a.rl_frames or int(a.rl_factor * a.budget) // steps * steps
+    recipe = recipe_for(
+        task,
+        seed,
+        [
+            f"collector.total_frames={frames}",
+            f"evaluation.train_episodes={train_episodes}",
+            f"checkpoint.every_frames={a.checkpoint_every}",
+            *overrides,
+        ],
+    )
+    return {"budget": frames, **run_rl(recipe, load_instructions(recipe), a.eval_episodes, run_dir)}
 
 
 def draw_bc(ax, runs: list[dict], label: str, ours: tuple[float, str] | None, **axes) -> None:

@@ -40,9 +40,9 @@ from _experiments import (
     parse_experiment,
     recipe_for,
     replot,
+    rl_point,
     rl_reading,
     run_bc,
-    run_rl,
     stoppable,
     train_point,
 )
@@ -163,29 +163,10 @@ def run(a: argparse.Namespace, argv) -> int:
                     print(key, res.data["runs"][key]["curve"][-1], flush=True)
                 key = f"{task}/{frame}/rl/{seed}"
                 if "rl" in a.methods and not res.has(key):
-                    steps = episode_steps(recipe_for(task, seed, common))  # whole episodes
-                    frames = a.rl_frames or int(a.rl_factor * a.budget) // steps * steps
-                    r = recipe_for(
-                        task,
-                        seed,
-                        [
-                            f"collector.total_frames={frames}",
-                            "evaluation.train_episodes=1",
-                            *trains,
-                            *common,
-                        ],
-                    )
                     rl_dir = a.runs_dir / f"adapt_action_space_{task}_{frame}_rl_{seed}"
+                    run = rl_point(task, seed, a, common, rl_dir, 1)
                     res.put(
-                        key,
-                        {
-                            "task": task,
-                            "frame": frame,
-                            "method": "rl",
-                            "seed": seed,
-                            "budget": frames,
-                            **run_rl(r, load_instructions(r), a.eval_episodes, rl_dir),
-                        },
+                        key, {"task": task, "frame": frame, "method": "rl", "seed": seed, **run}
                     )
                     print(key, res.data["runs"][key]["curve"][-1], flush=True)
                 for n in [int(n) for n in a.bc_pairs.split(",") if n]:

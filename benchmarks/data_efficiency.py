@@ -38,7 +38,6 @@ from _experiments import (
     Results,
     bc_by_pairs,
     draw_bc,
-    episode_steps,
     experiment_parser,
     first_reaching,
     median,
@@ -48,11 +47,11 @@ from _experiments import (
     point_dir,
     recipe_for,
     replot,
+    rl_point,
     rl_reading,
     run_bc,
     run_ours,
     run_ours_zoo,
-    run_rl,
     stoppable,
 )
 
@@ -153,24 +152,8 @@ def run(a: argparse.Namespace) -> int:
                 print(key, res.data["runs"][key]["curve"][-1], flush=True)
             key = f"{task}/rl/{seed}"
             if "rl" in a.methods and not res.has(key):
-                steps = episode_steps(recipe_for(task, seed, common))  # whole episodes
-                frames = a.rl_frames or int(a.rl_factor * a.budget) // steps * steps
-                recipe = recipe_for(
-                    task,
-                    seed,
-                    [
-                        f"collector.total_frames={frames}",
-                        "evaluation.train_episodes=8",
-                        *trains,
-                        *common,
-                    ],
-                )
-                instructions = load_instructions(recipe)
-                run = run_rl(recipe, instructions, a.eval_episodes, point_dir(a.runs_dir, key))
-                res.put(
-                    key,
-                    {"task": task, "method": "rl", "seed": seed, "budget": frames, **run, **speed},
-                )
+                run = rl_point(task, seed, a, common, point_dir(a.runs_dir, key), 8)
+                res.put(key, {"task": task, "method": "rl", "seed": seed, **run, **speed})
                 print(key, res.data["runs"][key]["curve"][-1], flush=True)
             for n in bc_pairs:
                 key = f"{task}/bc/{seed}/{n}"
