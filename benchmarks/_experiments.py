@@ -505,6 +505,13 @@ def rl_reading(
     return "RL baseline not run"
 
 
+def say_readings(res: Results) -> None:
+    """Each ratio's one-line reading, and where the rest is: the results file's ``ratios``."""
+    for key, ratio in res.data.get("ratios", {}).items():
+        print(f"{key}: {ratio.get('reading', 'nothing to compare yet')}")
+    print(f"(every ratio: 'ratios' in {res.path}; the figure: {res.path.with_suffix('.png')})")
+
+
 def rl_point(
     task: str, seed: int, a: argparse.Namespace, overrides: list[str], run_dir, train_episodes: int
 ) -> dict:

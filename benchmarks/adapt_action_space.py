@@ -43,6 +43,7 @@ from _experiments import (
     rl_point,
     rl_reading,
     run_bc,
+    say_readings,
     stoppable,
     train_point,
 )
@@ -199,7 +200,7 @@ def finish(res: Results, out: Path) -> int:
     res.data["ratios"] = {f"{t}/{f}": ratios(res, t, f) for t, f in cols}
     res.save()
     plot(res, cols, out.with_suffix(".png"))
-    print(res.data["ratios"])
+    say_readings(res)
     return 0
 
 

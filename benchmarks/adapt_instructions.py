@@ -38,6 +38,7 @@ from _experiments import (
     recipe_for,
     replot,
     run_rl,
+    say_readings,
     stoppable,
 )
 from _instruction_sets import CodeMap
@@ -207,7 +208,7 @@ def finish(res: Results, out: Path) -> int:
     res.data["ratios"] = {task: ratios(res, task) for task in tasks}
     res.save()
     plot(res, tasks, out.with_suffix(".png"))
-    print(res.data["ratios"])
+    say_readings(res)
     return 0
 
 

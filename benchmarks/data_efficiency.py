@@ -52,6 +52,7 @@ from _experiments import (
     run_bc,
     run_ours,
     run_ours_zoo,
+    say_readings,
     stoppable,
 )
 
@@ -178,7 +179,7 @@ def finish(res: Results, out: Path) -> int:
     res.data["ratios"] = {task: ratios(res, task) for task in tasks}
     res.save()
     plot(res, tasks, out.with_suffix(".png"))
-    print(res.data["ratios"])
+    say_readings(res)
     return 0
 
 
