@@ -82,7 +82,8 @@ def replot(path: Path, script: str, finish: Callable[[Results, Path], int]) -> i
     """An experiment script's ``--replot``: its ratios and figure recomputed from the runs an
     existing results file of its own holds (exit 2, one line, for any other file)."""
     try:
-        read_results(path, script)
+        if not read_results(path, script)["runs"]:
+            raise ValueError(f"{path}: holds no runs yet; run the script without --replot first")
     except ValueError as err:
         print(f"{script}: {err}", file=sys.stderr)
         return 2
@@ -97,6 +98,11 @@ class Results:
         (the machine's speed the file records stays that of the runs' own invocation)."""
         self.path, self.measured = path, measured
         self.data = json.loads(path.read_text()) if path.exists() else {"runs": {}}
+        # a new invocation's command: the one it replaces joins the earlier ones, so that every
+        # run the file keeps still has the command that made it
+        old, new = self.data.get("command"), meta.get("command")
+        if old and new and old != new and old not in self.data.get("earlier_commands", []):
+            self.data.setdefault("earlier_commands", []).append(old)
         self.data.update(meta)
 
     def has(self, key: str) -> bool:
@@ -215,6 +221,8 @@ def experiment_parser(
     runs_dir: Path,
     checkpoint_help: str = "env steps between a training point's checkpoints; a rerun "
     "resumes the point",
+    eval_help: str = "env steps between a training point's evaluations",
+    methods_help: str = "",
 ) -> argparse.ArgumentParser:
     """The options every experiment script takes, with one meaning in each: the tasks, seeds,
     methods, overrides, BC's dataset sizes, the evaluation and checkpoint periods, where the
@@ -236,7 +244,7 @@ def experiment_parser(
         nargs="+",
         default=list(METHODS),
         help="which methods to run, of ours, rl, bc (space- or comma-separated); the results "
-        "file keeps the others' runs",
+        "file keeps the others' runs" + (f"; {methods_help}" if methods_help else ""),
     )
     p.add_argument("--override", nargs="*", default=[], help="recipe overrides, key=value")
     p.add_argument(
@@ -244,15 +252,14 @@ def experiment_parser(
         default=",".join(str(n) for n in bc_pairs),
         help="BC's expert pairs (comma-separated)",
     )
-    p.add_argument(
-        "--eval-every", type=int, default=eval_every, help="env steps between evaluations"
-    )
+    p.add_argument("--eval-every", type=int, default=eval_every, help=eval_help)
     p.add_argument("--checkpoint-every", type=int, default=20_000, help=checkpoint_help)
     p.add_argument(
         "--runs-dir",
         type=Path,
         default=runs_dir,
-        help="where the points that train keep their checkpoints, one directory each",
+        help="where the points that train keep their checkpoints and trained policies, one "
+        "directory each",
     )
     p.add_argument(
         "--out",
@@ -475,6 +482,32 @@ def not_reached(within, unit: str) -> str:
     """A ratio that has no number: the method ran to ``within`` (episodes, pairs) and never
     matched ours, or it was not run (``within`` empty)."""
     return f"not reached within {within:,} {unit}" if within else "not run"
+
+
+NEVER = "ours never succeeds: no level to reach"
+
+
+def reached(curve, target: float):
+    """A ratio's episodes to ``target`` on a median curve: the count, else why there is none
+    (not reached within the curve's last episodes, not run, or :data:`NEVER`: ours never
+    succeeded, and every curve starts at a level of 0)."""
+    if target <= 0:
+        return NEVER
+    x = first_reaching(curve, target)
+    return x if x is not None else not_reached(curve[-1][0] if curve else None, "episodes")
+
+
+def pairs_reaching(bc: dict[int, list[float]], target: float):
+    """BC's pairs to ``target`` (the smallest N whose median reaches it), else why none."""
+    if target <= 0:
+        return NEVER
+    n = next((n for n in sorted(bc) if median(bc[n]) >= target), None)
+    return n if n is not None else not_reached(max(bc, default=None), "pairs")
+
+
+def ratio(a, b):
+    """``a / b`` where both are counts, else None (one of them has no number)."""
+    return a / b if isinstance(a, int) and isinstance(b, int) and b else None
 
 
 def rl_reading(

@@ -33,11 +33,12 @@ from _experiments import (
     draw_bc,
     episode_steps,
     experiment_parser,
-    first_reaching,
     median,
     median_curve,
-    not_reached,
+    pairs_reaching,
     parse_experiment,
+    ratio,
+    reached,
     recipe_for,
     replot,
     rl_point,
@@ -100,6 +101,8 @@ def main(argv=None) -> int:
         eval_every=500,
         bc_pairs=[2**k for k in range(3, 14)],
         runs_dir=ROOT / "runs",
+        methods_help="bc needs ours' policy in its run directory: the expert acting in the new "
+        "space",
     )
     p.add_argument("--frames", nargs="+", default=["xyz_only", "mirror_y"])
     p.add_argument("--budget", type=int, default=4000, help="ours: env steps of retraining")
@@ -211,23 +214,20 @@ def ratios(res: Results, task: str, frame: str) -> dict:
     if not ours:
         return {}
     target = MATCH * ours[-1][1]
-    ours_ep, rl_ep = first_reaching(ours, target), first_reaching(rl, target)
+    ours_ep, rl_ep = reached(ours, target), reached(rl, target)
     bc_runs = res.runs(task=task, frame=frame, method="bc")
     bc = bc_by_pairs(bc_runs)
-    n = next((n for n in sorted(bc) if median(bc[n]) >= target), None)
     return {
         "reading": rl_reading(ours, rl, target, len(ours_runs), len(rl_runs)),
         "ours_final_median_success": ours[-1][1],
         "target_success": target,
         "ours_new_demonstrations": 0,
         "ours_episodes_to_target": ours_ep,
-        "rl_episodes_to_target": rl_ep
-        if rl_ep is not None
-        else not_reached(rl[-1][0] if rl else None, "episodes"),
-        "rl_over_ours_episodes": (rl_ep / ours_ep) if rl_ep and ours_ep else None,
+        "rl_episodes_to_target": rl_ep,
+        "rl_over_ours_episodes": ratio(rl_ep, ours_ep),
         "rl_final_median_success": rl[-1][1] if rl else None,
         "rl_budget_episodes": rl[-1][0] if rl else None,
-        "bc_pairs_to_target": n if n is not None else not_reached(max(bc, default=None), "pairs"),
+        "bc_pairs_to_target": pairs_reaching(bc, target),
         "bc_median_success_by_pairs": {k: median(v) for k, v in sorted(bc.items())},
         "seeds": len(ours_runs),
         "rl_seeds": len(rl_runs),

@@ -26,15 +26,16 @@ import matplotlib
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt
 from _experiments import (
+    NEVER,
     Results,
     bc_by_pairs,
     draw_bc,
     experiment_parser,
-    first_reaching,
     median,
     median_curve,
-    not_reached,
+    pairs_reaching,
     parse_experiment,
+    reached,
     recipe_for,
     replot,
     run_rl,
@@ -92,6 +93,7 @@ def main(argv=None) -> int:
         bc_pairs=[2**k for k in range(3, 15)],
         runs_dir=ROOT / "runs",
         checkpoint_help="env steps between an RL point's checkpoints; a rerun resumes the point",
+        eval_help="env steps between an RL point's evaluations",
     )
     p.add_argument(
         "--ks", default="1,2,4,8,16,32", help="ours' demonstrations of B (comma-separated)"
@@ -227,14 +229,10 @@ def ratios(res: Results, task: str) -> dict:
     }
     for start in ("rl_from_A", "rl_scratch"):
         curve = median_curve(res.runs(task=task, method=start))
-        ep = first_reaching(curve, target)
-        out[f"{start}_episodes_to_target"] = (
-            ep if ep is not None else not_reached(curve[-1][0] if curve else None, "episodes")
-        )
+        out[f"{start}_episodes_to_target"] = reached(curve, target)
         out[f"{start}_final_median_success"] = curve[-1][1] if curve else None
     bc = bc_by_pairs(res.runs(task=task, method="bc"))
-    n = next((n for n in sorted(bc) if median(bc[n]) >= target), None)
-    out["bc_pairs_to_target"] = n if n is not None else not_reached(max(bc, default=None), "pairs")
+    out["bc_pairs_to_target"] = pairs_reaching(bc, target)
     out["bc_median_success_by_pairs"] = {n: median(v) for n, v in sorted(bc.items())}
     out["reading"] = reading(res, task, out, by_k)
     return out
@@ -252,15 +250,18 @@ def ours_budget(task: str) -> int | None:
 def reading(res: Results, task: str, out: dict, by_k: dict[int, list[float]]) -> str:
     """ "ours k / BC N / RL at its budget", in one line: the figures the three arms reach on
     set B, and what the RL arm's budget is beside the env steps ours' policy trained for."""
-    k_first = next((k for k in sorted(by_k) if median(by_k[k]) >= out["target_success"]), None)
+    target = out["target_success"]
+    k_first = next((k for k in sorted(by_k) if median(by_k[k]) >= target), None) if target else None
     ours = f"ours {median(by_k[8]):.2f} with k = 8 demonstrations" + (
         f" (95 % of that from k = {k_first})" if k_first is not None else ""
     )
     bc = out["bc_median_success_by_pairs"]
     n = out["bc_pairs_to_target"]
     bc_text = (
-        f"BC {n} pairs"
+        f"BC {n:,} pairs"
         if isinstance(n, int)
+        else "BC: no level to match"
+        if n == NEVER
         else f"BC {n}" + (f" ({bc[max(bc)]:.2f} there)" if bc else "")
     )
     rl = {s: median_curve(res.runs(task=task, method=s)) for s in ("rl_from_A", "rl_scratch")}

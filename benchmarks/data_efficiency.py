@@ -6,13 +6,16 @@ Fig. 2: success of the whole pipeline (not the oracle) against training episodes
 (stage 2 trained for ``--budget`` env steps; at each evaluation a distance head on the recipe's
 demonstrations and the CEM planner) and for the RL baseline (DDPG on observation and instruction,
 no goals, no HER) trained for ``--rl-factor`` times the budget. Fig. 3: the BC baseline against
-the N expert state-action pairs it clones, with ours at its budget as a reference line.
+the N expert state-action pairs it clones, with ours' level as a reference line: the better of
+the zoo's policy and the curve trained here (a curve that stops at the RL arm's budget is
+Fig. 2's, not a lower bar for BC).
 
 Every method is evaluated by one function on the same instructions and episode count; networks,
 exploration, collectors and updates are the recipe's for both RL methods. Ratios (written under
 ``"ratios"``): the episodes the RL baseline needs to reach 0.95 x ours' final median success,
 over ours' episodes to reach it, or where it never does, its median success at its budget beside
-ours'; the smallest N at which BC's median reaches it.
+ours'; the smallest N at which BC's median reaches 0.95 x ours' level (``bc_target_success``).
+Where ours never succeeds there is no level to reach, and the ratios say so.
 
 Resumable at two grains: a rerun skips every run already in the results file, and a point that
 trains (ours, the RL baseline) checkpoints under ``--runs-dir`` every ``--checkpoint-every`` env
@@ -39,12 +42,13 @@ from _experiments import (
     bc_by_pairs,
     draw_bc,
     experiment_parser,
-    first_reaching,
     median,
     median_curve,
-    not_reached,
+    pairs_reaching,
     parse_experiment,
     point_dir,
+    ratio,
+    reached,
     recipe_for,
     replot,
     rl_point,
@@ -209,12 +213,10 @@ def ratios(res: Results, task: str) -> dict:
         return {}
     final = ours[-1][1]
     target = MATCH * final
-    ours_ep = first_reaching(ours, target)
-    rl_ep = first_reaching(rl, target)
+    ours_ep, rl_ep = reached(ours, target), reached(rl, target)
     bc = bc_by_pairs(res.runs(task=task, method="bc"))
     level, level_of = ours_level(res, task)
     bc_target = MATCH * level
-    bc_n = next((n for n in sorted(bc) if median(bc[n]) >= bc_target), None)
     rl_max = rl[-1][0] if rl else None
     rl_runs = res.runs(task=task, method="rl")
     return {
@@ -229,19 +231,15 @@ def ratios(res: Results, task: str) -> dict:
         "ours_final_median_success": final,
         "target_success": target,
         "ours_episodes_to_target": ours_ep,
-        "rl_episodes_to_target": rl_ep
-        if rl_ep is not None
-        else not_reached(rl_max if rl else None, "episodes"),
-        "rl_over_ours_episodes": (rl_ep / ours_ep) if rl_ep and ours_ep else None,
+        "rl_episodes_to_target": rl_ep,
+        "rl_over_ours_episodes": ratio(rl_ep, ours_ep),
         "rl_final_median_success": rl[-1][1] if rl else None,
         "rl_final_worst_success": rl[-1][2] if rl else None,
         "rl_budget_episodes": rl_max,
         "rl_seeds": len(rl_runs),
         "bc_target_success": bc_target,
         "bc_target_is_ours": level_of,
-        "bc_pairs_to_target": bc_n
-        if bc_n is not None
-        else not_reached(max(bc, default=None), "pairs"),
+        "bc_pairs_to_target": pairs_reaching(bc, bc_target),
         # the recipe's demonstrations, as the runs recorded them (tasks' sets differ in size)
         "ours_demonstrations": max(r["demonstrations"] for r in ours_runs),
         "bc_median_success_by_pairs": {n: median(v) for n, v in sorted(bc.items())},

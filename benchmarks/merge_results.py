@@ -12,8 +12,8 @@ its command to the target's ``earlier_commands``, so that every run still says w
 target, an existing results file of the same script, keeps its own commit and machine: a merge
 measures nothing, and its ratios and figure stay as they were until the script's ``--replot``.
 
-``--only FIELD=VALUE ...`` moves the runs whose fields all match; a field given twice takes
-either value. A run key both files hold with different contents, a source of another script, or
+``--only FIELD=VALUE``, repeated for more, moves the runs whose fields all match; a field given
+twice takes either value. A run key both files hold with different contents, a source of another script, or
 a filter that selects none of a source's runs is refused (one line, exit 2), and the target is
 written only once every source has been read.
 """
@@ -54,6 +54,7 @@ def merge(
     res = Results(into, {}, measured=False)
     earlier = list(res.data.get("earlier_commands", []))
     moved: dict[str, dict] = {}
+    by_task: dict[str, dict] = {}
     selected = 0
     for src in sources:
         data = read_results(src, script)
@@ -67,6 +68,7 @@ def merge(
             )
         # a run recorded before runs carried their own commit and processor keeps its file's
         made = {"commit": data.get("commit"), "cpu": (data.get("machine") or {}).get("cpu_model")}
+        selected += len(chosen)
         for key, as_stored in chosen.items():
             run = {**{k: v for k, v in made.items() if v is not None}, **as_stored}
             held = res.data["runs"].get(key, moved.get(key))
@@ -78,16 +80,22 @@ def merge(
                     "take the source's, or an --only that selects the other runs"
                 )
             moved[key] = run
-        if not any(k in moved for k in chosen):  # a source that brings nothing new says nothing
+        brought = [k for k in chosen if k in moved]
+        if not brought:  # a source that brings nothing new says nothing
             continue
         for command in [*data.get("earlier_commands", []), data.get("command")]:
             if command and command != res.data.get("command") and command not in earlier:
                 earlier.append(command)
-        selected += len(chosen)
+        # what a script records of each task's last invocation (its command, its budget)
+        for task in {chosen[k].get("task") for k in brought} & set(data.get("by_task", {})):
+            by_task[task] = data["by_task"][task]
     changed = [k for k, r in moved.items() if res.data["runs"].get(k) != r]
-    res.data["runs"].update(moved)
-    res.data["earlier_commands"] = earlier
-    res.save()
+    if changed:  # nothing new leaves the target as it was, byte for byte
+        res.data["runs"].update(moved)
+        res.data["earlier_commands"] = earlier
+        if by_task:
+            res.data.setdefault("by_task", {}).update(by_task)
+        res.save()
     return changed, selected - len(changed)
 
 
@@ -97,11 +105,12 @@ def main(argv=None) -> int:
     p.add_argument("--into", type=Path, required=True, help="the results file that gathers them")
     p.add_argument(
         "--only",
-        nargs="*",
+        action="append",
         default=[],
         metavar="FIELD=VALUE",
-        help="move only the runs whose fields have these values (method=ours task=FetchPush-v4: "
-        "both; method=rl_A method=rl_scratch: either)",
+        help="move only the runs whose field has this value; repeat it for more "
+        "(--only method=ours --only task=FetchPush-v4: both; --only method=rl_A --only "
+        "method=rl_scratch: either)",
     )
     p.add_argument(
         "--replace", action="store_true", help="a key both files hold takes the source's run"

@@ -42,8 +42,8 @@ VARIANTS: dict[str, list[str]] = {
     # the noise falls to a quarter over the first 100,000 env steps
     "noise_decay": ["exploration.decay_frames=100000", "exploration.final_scale=0.25"],
     # the targets' pace per env step: one soft update per cycle, and Push's cycle is 200 env
-    # steps (OpenAI baselines' HER on one CPU: 2 rollouts of 50), so 0.1 a cycle moves them as 0.05
-    # per 100 do
+    # steps, twice OpenAI baselines' HER on one CPU (2 rollouts of 50 a cycle), so 0.1 a cycle
+    # moves them as 0.05 per 100 steps does
     "tau_0.1": ["loss.tau=0.1"],
     "nstep3_tau_0.1": ["loss.n_step=3", "loss.tau=0.1"],
     "nstep2": ["loss.n_step=2"],

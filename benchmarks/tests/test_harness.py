@@ -335,8 +335,12 @@ def test_merge_results_moves_runs_with_their_commands_and_refuses_a_conflict(tmp
     assert into.read_bytes() == before  # nothing lost, nothing half-written
     assert merge_results.main([str(clash), "--into", str(into), "--replace"]) == 0
     assert json.loads(into.read_text())["runs"]["T/ours/0"]["seed"] == 1
-    # merging the same file again changes no run
+    # merging the same file again changes nothing, byte for byte
+    before = into.read_bytes()
     assert merge_results.main([str(clash), "--into", str(into)]) == 0
+    assert into.read_bytes() == before
+    # the options may come before the files
+    assert merge_results.main(["--only", "method=ours", str(clash), "--into", str(into)]) == 0
 
 
 @pytest.mark.parametrize(
@@ -440,6 +444,10 @@ def test_replot_of_a_file_it_cannot_redraw_is_one_line(script, tmp_path, capsys)
         err = capsys.readouterr().err.strip()
         assert len(err.splitlines()) == 1 and says in err
     assert not missing.exists()  # no stub left behind
+    empty = tmp_path / "empty.json"
+    empty.write_text(json.dumps({"command": f"python benchmarks/{script}.py", "runs": {}}))
+    assert module.main(["--replot", "--out", str(empty)]) == 2
+    assert "holds no runs yet" in capsys.readouterr().err
 
 
 def test_adapt_instructions_reads_ours_k_bc_n_and_rl_at_its_budget(tmp_path):
@@ -482,7 +490,7 @@ def test_merge_results_filters_and_provenance(tmp_path, capsys):
     assert "its runs' fields: method, seed" in capsys.readouterr().err
     assert into.read_bytes() == before
     # a field given twice takes either value
-    only = ["--only", "method=rl_A", "method=rl_scratch"]
+    only = ["--only", "method=rl_A", "--only", "method=rl_scratch"]
     assert merge_results.main([str(src), "--into", str(into), *only]) == 0
     merged = json.loads(into.read_text())["runs"]
     assert set(merged) == {"T/rl_A/0", "T/rl_scratch/0"}
@@ -492,3 +500,33 @@ def test_merge_results_filters_and_provenance(tmp_path, capsys):
     other = _results_file(tmp_path / "o.json", runs, "python benchmarks/y.py")
     assert merge_results.main([str(other), "--into", str(into)]) == 2
     assert "made by y.py, not x.py" in capsys.readouterr().err
+
+
+def test_ratios_when_ours_never_succeeds_have_no_level_to_reach(tmp_path):
+    adapt_action_space = pytest.importorskip("adapt_action_space")
+    from _experiments import NEVER, Results
+
+    res = Results(tmp_path / "aas.json", {}, measured=False)
+    flat = [{"episodes": 2, "success_rate": 0.0}]
+    res.data["runs"] = {
+        "T/f/ours/0": {"task": "T", "frame": "f", "method": "ours", "seed": 0, "curve": flat},
+        "T/f/rl/0": {"task": "T", "frame": "f", "method": "rl", "seed": 0, "curve": flat},
+        "T/f/bc/0/8": {"task": "T", "frame": "f", "method": "bc", "seed": 0, "pairs": 8,
+                       "success_rate": 0.0},
+    }  # fmt: skip
+    r = adapt_action_space.ratios(res, "T", "f")
+    assert r["rl_episodes_to_target"] == r["bc_pairs_to_target"] == NEVER
+    assert r["ours_episodes_to_target"] == NEVER and r["rl_over_ours_episodes"] is None
+    assert r["reading"].startswith("ours never succeeds by 2 episodes")
+
+
+def test_a_new_command_keeps_the_one_it_replaces(tmp_path):
+    from _experiments import Results
+
+    path = tmp_path / "r.json"
+    Results(path, {"command": "python benchmarks/x.py --a"}).save()
+    Results(path, {"command": "python benchmarks/x.py --b"}).save()
+    Results(path, {"command": "python benchmarks/x.py --b"}).save()  # the same again
+    data = json.loads(path.read_text())
+    assert data["command"] == "python benchmarks/x.py --b"
+    assert data["earlier_commands"] == ["python benchmarks/x.py --a"]
