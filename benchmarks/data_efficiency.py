@@ -284,7 +284,7 @@ def plot(res: Results, tasks, path: Path) -> None:
             ylabel="success",
             ylim=(-0.02, 1.02),
         )
-        ax.legend(loc="center right")
+        ax.legend(loc="best", fontsize=8)  # the curves rise at either end of the axis
         ax = axes[1][col]
         runs = res.runs(task=task, method="bc")
         level = ours_level(res, task)
