@@ -1,6 +1,7 @@
 """The paper's Figs. 6-7: adapting to a new action space.
 
     python benchmarks/adapt_action_space.py --tasks FetchReach-v4 --frames xyz_only mirror_y
+    python benchmarks/adapt_action_space.py --tasks FetchPickAndPlace-v4  # its own: rotate_z_90
 
 Ours retrains only the policy, in the new space (``env.action_frame``; ``xyz_only`` gives the
 actor another output size, ``mirror_y`` is a linear frame), and reuses the distance head it had
@@ -50,6 +51,7 @@ from _experiments import (
 )
 
 from torchrl_goalmap.assets import zoo_goal_pairs_path
+from torchrl_goalmap.config import ACTION_FRAMES
 from torchrl_goalmap.data.goal_pairs import load_goal_pairs
 from torchrl_goalmap.envs import goal_box
 from torchrl_goalmap.modules.pipeline import instruction_pipeline
@@ -64,6 +66,29 @@ from torchrl_goalmap.workflows.train import (
 
 MATCH = 0.95
 ROOT = Path(__file__).resolve().parents[1]
+# Each shipped task's new action space when --frames names none: one that keeps the task
+# solvable, so that the figure measures adapting to it, not a task made impossible.
+TASK_FRAMES = {
+    "FetchReach-v4": "xyz_only",  # reaching needs no gripper: another actor, 3 outputs
+    "FetchPush-v4": "planar",  # the block slides on the table: dx, dy suffice
+    # lifting needs z and the grip, so fewer dimensions would make it unsolvable: a rotated
+    # frame keeps all four and moves every learned displacement
+    "FetchPickAndPlace-v4": "rotate_z_90",
+    "FetchSlide-v4": "planar",  # the puck slides on the table: dx, dy suffice, as on Push
+}
+
+
+def frames_for(task: str, given: list[str] | None) -> list[str]:
+    """The action frames a task's points run in: ``--frames`` if given, else the task's own
+    (:data:`TASK_FRAMES`); ValueError for a task of one's own without ``--frames``."""
+    if given:
+        return given
+    if task not in TASK_FRAMES:
+        raise ValueError(
+            f"--frames: {task} has no shipped frame; name one or more of {', '.join(ACTION_FRAMES)}"
+            " (or env.action_transform in --override)"
+        )
+    return [TASK_FRAMES[task]]
 
 
 def original_head(recipe, instructions):
@@ -104,7 +129,12 @@ def main(argv=None) -> int:
         methods_help="bc needs ours' policy in its run directory: the expert acting in the new "
         "space",
     )
-    p.add_argument("--frames", nargs="+", default=["xyz_only", "mirror_y"])
+    p.add_argument(
+        "--frames",
+        nargs="+",
+        help="the new action spaces (env.action_frame), for every task; default: each shipped "
+        "task's own, " + ", ".join(f"{t} {f}" for t, f in TASK_FRAMES.items()),
+    )
     p.add_argument("--budget", type=int, default=4000, help="ours: env steps of retraining")
     p.add_argument("--rl-factor", type=float, default=3.0, help="RL budget = this x --budget")
     p.add_argument(
@@ -116,6 +146,10 @@ def main(argv=None) -> int:
     a = parse_experiment(p, argv)
     if a.replot:
         return replot(a.out, "adapt_action_space", finish)
+    try:
+        a.frames_of = {task: frames_for(task, a.frames) for task in a.tasks}
+    except ValueError as err:
+        p.error(str(err))
     return stoppable(lambda: run(a, a.argv))
 
 
@@ -130,7 +164,7 @@ def run(a: argparse.Namespace, argv) -> int:
         },
     )
     for task in a.tasks:
-        for frame in a.frames:
+        for frame in a.frames_of[task]:
             common = [
                 f"env.action_frame={frame}",
                 f"evaluation.every_frames={a.eval_every}",

@@ -530,3 +530,19 @@ def test_a_new_command_keeps_the_one_it_replaces(tmp_path):
     data = json.loads(path.read_text())
     assert data["command"] == "python benchmarks/x.py --b"
     assert data["earlier_commands"] == ["python benchmarks/x.py --a"]
+
+
+def test_each_shipped_task_has_a_solvable_new_action_space():
+    adapt_action_space = pytest.importorskip("adapt_action_space")
+    from _experiments import TASK_RECIPES
+
+    from torchrl_goalmap.config import ACTION_FRAMES
+
+    frames = adapt_action_space.TASK_FRAMES
+    assert set(frames) == set(TASK_RECIPES) and set(frames.values()) <= set(ACTION_FRAMES)
+    # lifting a block needs z and the gripper: no frame that drops a dimension
+    assert frames["FetchPickAndPlace-v4"] not in ("xyz_only", "planar")
+    assert adapt_action_space.frames_for("FetchSlide-v4", None) == ["planar"]
+    assert adapt_action_space.frames_for("FetchSlide-v4", ["mirror_y"]) == ["mirror_y"]
+    with pytest.raises(ValueError, match="has no shipped frame; name one or more of identity"):
+        adapt_action_space.frames_for("PointMaze_UMaze-v3", None)
