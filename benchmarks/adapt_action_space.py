@@ -145,7 +145,7 @@ def main(argv=None) -> int:
     p.add_argument("--eval-episodes", type=int, default=24)
     a = parse_experiment(p, argv)
     if a.replot:
-        return replot(a.out, "adapt_action_space", finish)
+        return replot(a.out, a.script, finish)
     try:
         a.frames_of = {task: frames_for(task, a.frames) for task in a.tasks}
     except ValueError as err:

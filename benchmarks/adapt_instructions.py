@@ -106,7 +106,7 @@ def main(argv=None) -> int:
     p.add_argument("--test", type=int, default=24, help="unseen B codes every method is tested on")
     a = parse_experiment(p, argv)
     if a.replot:
-        return replot(a.out, "adapt_instructions", finish)
+        return replot(a.out, a.script, finish)
     ks = [int(k) for k in a.ks.split(",") if k]
     res = Results(
         a.out,

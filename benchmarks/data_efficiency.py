@@ -98,7 +98,7 @@ def main(argv=None) -> int:
     )
     a = parse_experiment(p, argv)
     if a.replot:
-        return replot(a.out, "data_efficiency", finish)
+        return replot(a.out, a.script, finish)
     if a.ours_from == "zoo" and "rl" in a.methods and a.rl_frames is None:
         p.error("--ours-from zoo and the RL arm need --rl-frames: ours' budget is the zoo's")
     return stoppable(lambda: run(a))
