@@ -238,13 +238,14 @@ def experiment_parser(
             ", or recipe files of one's own goal tasks (any gymnasium GoalEnv)" if own_tasks else ""
         ),
     )
-    p.add_argument("--seeds", nargs="+", type=int, default=[0, 1, 2])
+    p.add_argument("--seeds", nargs="+", type=int, default=[0, 1, 2], help="one point per seed")
     p.add_argument(
         "--methods",
         nargs="+",
         default=list(METHODS),
-        help="which methods to run, of ours, rl, bc (space- or comma-separated); the results "
-        "file keeps the others' runs" + (f"; {methods_help}" if methods_help else ""),
+        help="which methods to run, of ours, rl, bc (space- or comma-separated; default all "
+        "three); the results file keeps the others' runs"
+        + (f"; {methods_help}" if methods_help else ""),
     )
     p.add_argument("--override", nargs="*", default=[], help="recipe overrides, key=value")
     p.add_argument(
@@ -449,6 +450,12 @@ def run_rl(
 def run_bc(recipe: Recipe, instructions: InstructionSet, pairs: int, episodes: int) -> dict:
     seed_everything(recipe.seed)
     data = record_expert(recipe, instructions, pairs)
+    if data.expert_success_rate == 0:
+        print(
+            f"{recipe.env.task}: BC's expert succeeded in none of the episodes its {pairs:,} pairs "
+            f"come from, so BC has no success to clone (a point measured before the expert learned)",
+            file=sys.stderr,
+        )
     result = train_bc(recipe, instructions, data.pairs)
     m = evaluate_instruction_policy(recipe, instructions, result.policy, episodes)
     return {
@@ -505,6 +512,25 @@ def pairs_reaching(bc: dict[int, list[float]], target: float):
     return n if n is not None else not_reached(max(bc, default=None), "pairs")
 
 
+def bc_reading(by_pairs: dict, n) -> str:
+    """BC's part of a reading: the pairs it took to ours' level (``n``, as
+    :func:`pairs_reaching` gives it), else what its largest set reached (``by_pairs``: the
+    median success by pairs)."""
+    if isinstance(n, int):
+        return f"BC {n:,} pairs"
+    if n == NEVER:
+        return "BC: no level to match"
+    return f"BC {n}" + (f" ({by_pairs[max(by_pairs)]:.2f} there)" if by_pairs else "")
+
+
+def seeds_text(**counts: int) -> str:
+    """``RL 3 seeds, ours 1``; ``3 seeds each`` where the counts agree."""
+    plural = {n: f"{n} seed{'s' if n != 1 else ''}" for n in counts.values()}
+    if len(set(counts.values())) == 1:
+        return f"{plural[next(iter(counts.values()))]} each"
+    return ", ".join(f"{name} {plural[n]}" for name, n in counts.items())
+
+
 def ratio(a, b):
     """``a / b`` where both are counts, else None (one of them has no number)."""
     return a / b if isinstance(a, int) and isinstance(b, int) and b else None
@@ -533,7 +559,7 @@ def rl_reading(
     if rl:
         return (
             f"at {rl[-1][0]:,} episodes the RL baseline reaches {rl[-1][1]:.2f} "
-            f"({ours_name} {ours[-1][1]:.2f}; medians of seeds: RL {rl_seeds}, ours {ours_seeds})"
+            f"({ours_name} {ours[-1][1]:.2f}; {seeds_text(RL=rl_seeds, ours=ours_seeds)})"
         )
     return "RL baseline not run"
 
@@ -566,6 +592,12 @@ def rl_point(
     return {"budget": frames, **run_rl(recipe, load_instructions(recipe), a.eval_episodes, run_dir)}
 
 
+def legend_below(ax) -> None:
+    """The panel's legend under its axes, where no curve can hide behind it (curves rise at
+    either end of an episode axis, and BC's at the right of a pairs axis)."""
+    ax.legend(loc="upper center", bbox_to_anchor=(0.5, -0.2), fontsize=7, frameon=False)
+
+
 def draw_bc(ax, runs: list[dict], label: str, ours: tuple[float, str] | None, **axes) -> None:
     """A BC panel: the median success over seeds against the expert pairs N (log scale; the
     seeds' range shaded), ``ours`` = (success, label) as a dashed line, ``axes`` its title
@@ -577,6 +609,8 @@ def draw_bc(ax, runs: list[dict], label: str, ours: tuple[float, str] | None, **
         ax.fill_between(
             ns, [min(bc[n]) for n in ns], [max(bc[n]) for n in ns], color="C2", alpha=0.2
         )
+    else:
+        ax.text(0.5, 0.5, "BC not run", transform=ax.transAxes, ha="center", color="0.4")
     if ours is not None:
         ax.axhline(ours[0], color="C0", ls="--", label=ours[1])
     ax.set(xscale="log", ylabel="success", ylim=(-0.02, 1.02), **axes)

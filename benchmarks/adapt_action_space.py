@@ -30,10 +30,12 @@ import matplotlib.pyplot as plt
 from _experiments import (
     Results,
     bc_by_pairs,
+    bc_reading,
     curve_point,
     draw_bc,
     episode_steps,
     experiment_parser,
+    legend_below,
     median,
     median_curve,
     pairs_reaching,
@@ -46,6 +48,7 @@ from _experiments import (
     rl_reading,
     run_bc,
     say_readings,
+    seeds_text,
     stoppable,
     train_point,
 )
@@ -142,7 +145,9 @@ def main(argv=None) -> int:
         type=int,
         help="RL budget in env steps instead of --rl-factor x --budget (ours' own budget)",
     )
-    p.add_argument("--eval-episodes", type=int, default=24)
+    p.add_argument(
+        "--eval-episodes", type=int, default=24, help="episodes per evaluation, every arm alike"
+    )
     a = parse_experiment(p, argv)
     if a.replot:
         return replot(a.out, a.script, finish)
@@ -251,8 +256,12 @@ def ratios(res: Results, task: str, frame: str) -> dict:
     ours_ep, rl_ep = reached(ours, target), reached(rl, target)
     bc_runs = res.runs(task=task, frame=frame, method="bc")
     bc = bc_by_pairs(bc_runs)
+    bc_to_target = pairs_reaching(bc, target)
+    bc_medians = {k: median(v) for k, v in sorted(bc.items())}
+    bc_seeds = len({r["seed"] for r in bc_runs})
     return {
-        "reading": rl_reading(ours, rl, target, len(ours_runs), len(rl_runs)),
+        "reading": reading(ours, ours_ep, rl, rl_ep, target, bc_medians, bc_to_target)
+        + f" ({seeds_text(ours=len(ours_runs), RL=len(rl_runs), BC=bc_seeds)})",
         "ours_final_median_success": ours[-1][1],
         "target_success": target,
         "ours_new_demonstrations": 0,
@@ -261,12 +270,32 @@ def ratios(res: Results, task: str, frame: str) -> dict:
         "rl_over_ours_episodes": ratio(rl_ep, ours_ep),
         "rl_final_median_success": rl[-1][1] if rl else None,
         "rl_budget_episodes": rl[-1][0] if rl else None,
-        "bc_pairs_to_target": pairs_reaching(bc, target),
-        "bc_median_success_by_pairs": {k: median(v) for k, v in sorted(bc.items())},
+        "bc_pairs_to_target": bc_to_target,
+        "bc_median_success_by_pairs": bc_medians,
         "seeds": len(ours_runs),
         "rl_seeds": len(rl_runs),
-        "bc_seeds": len({r["seed"] for r in bc_runs}),
+        "bc_seeds": bc_seeds,
     }
+
+
+def reading(ours, ours_ep, rl, rl_ep, target: float, bc: dict, bc_to_target) -> str:
+    """ "ours / BC N / RL at ours' budget", in one line, from the median curves: where ours'
+    policy, retrained in the new space with the old head, reaches its level; the new expert
+    pairs BC needs for it; where the RL baseline stands at ours' budget."""
+    if target <= 0:
+        return rl_reading(ours, rl, target, 0, 0)
+    ours_text = f"ours {ours[-1][1]:.2f} at {ours[-1][0]:,} episodes, 0 new demonstrations" + (
+        f" ({target:.2f} first at {ours_ep:,})" if isinstance(ours_ep, int) else ""
+    )
+    if not rl:
+        rl_text = "RL not run"
+    elif isinstance(rl_ep, int):
+        rl_text = f"RL reaches {target:.2f} at {rl_ep:,} episodes"
+    else:
+        times = rl[-1][0] / ours[-1][0]
+        budget = "ours' budget" if times == 1 else f"{times:.3g}× ours' budget"
+        rl_text = f"RL at {budget}, {rl[-1][0]:,} episodes: {rl[-1][1]:.2f}"
+    return f"{ours_text} / {bc_reading(bc, bc_to_target)} / {rl_text}"
 
 
 def plot(res: Results, cols: list[tuple[str, str]], path: Path) -> None:
@@ -288,18 +317,18 @@ def plot(res: Results, cols: list[tuple[str, str]], path: Path) -> None:
             ylabel="success",
             ylim=(-0.02, 1.02),
         )
-        ax.legend(loc="center right", fontsize=7)
+        legend_below(ax)
         ax = axes[1][col]
         ours = median_curve(res.runs(task=task, frame=frame, method="ours"))
         draw_bc(
             ax,
             res.runs(task=task, frame=frame, method="bc"),
             "BC, new expert pairs",
-            (ours[-1][1], "ours, 0 new demonstrations") if ours else None,
+            (ours[-1][1], "ours at its last evaluation, 0 new demonstrations") if ours else None,
             title=f"{task}, {frame}: Fig. 7",
             xlabel="expert pairs in the new space (N)",
         )
-        ax.legend(loc="center left", fontsize=7)
+        legend_below(ax)
     fig.suptitle(res.made_by(), fontsize=8)
     fig.tight_layout()
     fig.savefig(path, dpi=110)

@@ -26,11 +26,12 @@ import matplotlib
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt
 from _experiments import (
-    NEVER,
     Results,
     bc_by_pairs,
+    bc_reading,
     draw_bc,
     experiment_parser,
+    legend_below,
     median,
     median_curve,
     pairs_reaching,
@@ -255,15 +256,7 @@ def reading(res: Results, task: str, out: dict, by_k: dict[int, list[float]]) ->
     ours = f"ours {median(by_k[8]):.2f} with k = 8 demonstrations" + (
         f" (95 % of that from k = {k_first})" if k_first is not None else ""
     )
-    bc = out["bc_median_success_by_pairs"]
-    n = out["bc_pairs_to_target"]
-    bc_text = (
-        f"BC {n:,} pairs"
-        if isinstance(n, int)
-        else "BC: no level to match"
-        if n == NEVER
-        else f"BC {n}" + (f" ({bc[max(bc)]:.2f} there)" if bc else "")
-    )
+    bc_text = bc_reading(out["bc_median_success_by_pairs"], out["bc_pairs_to_target"])
     rl = {s: median_curve(res.runs(task=task, method=s)) for s in ("rl_from_A", "rl_scratch")}
     ends = {s: c[-1] for s, c in rl.items() if c}
     if not ends:
@@ -299,13 +292,15 @@ def plot(res: Results, tasks, path: Path) -> None:
             ylabel="success on unseen B codes",
             ylim=(-0.02, 1.02),
         )
-        ax.legend(loc="lower right")
+        legend_below(ax)
         ax = axes[1][col]
-        for start, color in (("rl_from_A", "C3"), ("rl_scratch", "C1")):
+        # the two starts often sit on the same few episodes: markers tell them apart
+        for start, color, style in (("rl_from_A", "C3", "o-"), ("rl_scratch", "C1", "x--")):
             curve = median_curve(res.runs(task=task, method=start))
             if curve:
                 x, m, lo, hi = zip(*curve, strict=True)
-                ax.plot(x, m, color=color, label=f"RL baseline, {start[3:].replace('_', ' ')}")
+                label = f"RL baseline, {start[3:].replace('_', ' ')}"
+                ax.plot(x, m, style, color=color, ms=4, label=label)
                 ax.fill_between(x, lo, hi, color=color, alpha=0.2)
         if 8 in by_k:
             ax.axhline(median(by_k[8]), color="C0", ls="--", label="ours, k = 8 (no new episodes)")
@@ -315,7 +310,7 @@ def plot(res: Results, tasks, path: Path) -> None:
             ylabel="success",
             ylim=(-0.02, 1.02),
         )
-        ax.legend(loc="lower right", fontsize=7)
+        legend_below(ax)
         ax = axes[2][col]
         draw_bc(
             ax,
@@ -325,7 +320,7 @@ def plot(res: Results, tasks, path: Path) -> None:
             title=f"{task}: Fig. 5, BC on set B",
             xlabel="expert pairs (N)",
         )
-        ax.legend(loc="lower right")
+        legend_below(ax)
     fig.suptitle(res.made_by(), fontsize=8)
     fig.tight_layout()
     fig.savefig(path, dpi=110)

@@ -42,6 +42,7 @@ from _experiments import (
     bc_by_pairs,
     draw_bc,
     experiment_parser,
+    legend_below,
     median,
     median_curve,
     pairs_reaching,
@@ -79,9 +80,11 @@ def main(argv=None) -> int:
         "--rl-frames",
         type=int,
         help="RL budget in env steps (instead of --rl-factor x --budget): ours' own budget, the "
-        "env steps ours' stage 2 took to reach its level; allowed with --ours-from zoo",
+        "env steps ours' stage 2 took to reach its level; what --ours-from zoo needs for an RL arm",
     )
-    p.add_argument("--eval-episodes", type=int, default=24)
+    p.add_argument(
+        "--eval-episodes", type=int, default=24, help="episodes per evaluation, every arm alike"
+    )
     p.add_argument(
         "--pairs-episodes",
         type=int,
@@ -94,7 +97,8 @@ def main(argv=None) -> int:
         default="train",
         help="ours' stage 2: trained here for --budget env steps, or the zoo's policy at the env "
         "steps its index records, with its recorded goal pairs (tasks whose training is beyond "
-        "the machine; no RL arm then, whose budget is a multiple of ours')",
+        "the machine; the RL arm then needs --rl-frames, since a multiple of the zoo's budget is "
+        "not ours' env steps to its level)",
     )
     a = parse_experiment(p, argv)
     if a.replot:
@@ -284,7 +288,7 @@ def plot(res: Results, tasks, path: Path) -> None:
             ylabel="success",
             ylim=(-0.02, 1.02),
         )
-        ax.legend(loc="best", fontsize=8)  # the curves rise at either end of the axis
+        legend_below(ax)
         ax = axes[1][col]
         runs = res.runs(task=task, method="bc")
         level = ours_level(res, task)
@@ -300,7 +304,7 @@ def plot(res: Results, tasks, path: Path) -> None:
         if runs:
             expert = median([r["expert_success_rate"] for r in runs])
             ax.axhline(expert, color="gray", ls=":", label="BC's expert")
-        ax.legend(loc="center left")
+        legend_below(ax)
     fig.suptitle(res.made_by(), fontsize=8)
     fig.tight_layout()
     fig.savefig(path, dpi=110)

@@ -374,8 +374,11 @@ def test_rl_reading_when_ours_never_succeeds():
         "the RL baseline reaches 0.40 at 4 episodes (ours never)"
     )
     assert rl_reading([(9000, 0.9, 0, 1)], [(9000, 0.1, 0, 1)], 0.85, 3, 1, "ours' curve") == (
-        "at 9,000 episodes the RL baseline reaches 0.10 (ours' curve 0.90; medians of seeds: "
-        "RL 1, ours 3)"
+        "at 9,000 episodes the RL baseline reaches 0.10 (ours' curve 0.90; RL 1 seed, ours 3 "
+        "seeds)"
+    )
+    assert rl_reading([(9000, 0.9, 0, 1)], [(9000, 0.1, 0, 1)], 0.85, 3, 3).endswith(
+        "(ours 0.90; 3 seeds each)"
     )
 
 
@@ -546,3 +549,32 @@ def test_each_shipped_task_has_a_solvable_new_action_space():
     assert adapt_action_space.frames_for("FetchSlide-v4", ["mirror_y"]) == ["mirror_y"]
     with pytest.raises(ValueError, match="has no shipped frame; name one or more of identity"):
         adapt_action_space.frames_for("PointMaze_UMaze-v3", None)
+
+
+def test_action_space_reading_names_every_arm():
+    adapt_action_space = pytest.importorskip("adapt_action_space")
+
+    def run(method, curve=(), **more):
+        points = [{"episodes": e, "success_rate": v} for e, v in curve]
+        return {"task": "T", "frame": "f", "method": method, "seed": 0, "curve": points, **more}
+
+    ours = run("ours", [(400, 0.2), (800, 1.0), (1200, 1.0)])
+    res = type("R", (), {})()
+    res.runs = lambda **m: [r for r in runs if all(r.get(k) == v for k, v in m.items())]
+    runs = [ours]
+    assert adapt_action_space.ratios(res, "T", "f")["reading"] == (
+        "ours 1.00 at 1,200 episodes, 0 new demonstrations (0.95 first at 800) / BC not run / "
+        "RL not run (ours 1 seed, RL 0 seeds, BC 0 seeds)"
+    )
+    runs += [
+        run("rl", [(400, 0.0), (800, 0.1), (1200, 0.1)]),
+        {"task": "T", "frame": "f", "method": "bc", "seed": 0, "pairs": 64, "success_rate": 0.5},
+    ]
+    assert adapt_action_space.ratios(res, "T", "f")["reading"] == (
+        "ours 1.00 at 1,200 episodes, 0 new demonstrations (0.95 first at 800) / BC not reached "
+        "within 64 pairs (0.50 there) / RL at ours' budget, 1,200 episodes: 0.10 (1 seed each)"
+    )
+    runs[1] = run("rl", [(400, 0.0), (800, 0.1), (1200, 0.96), (2400, 0.96)])
+    assert adapt_action_space.ratios(res, "T", "f")["reading"].split(" / ")[2] == (
+        "RL reaches 0.95 at 1,200 episodes (1 seed each)"
+    )
