@@ -13,9 +13,11 @@ target, an existing results file of the same script, keeps its own commit and ma
 measures nothing, and its ratios and figure stay as they were until the script's ``--replot``.
 
 ``--only FIELD=VALUE``, repeated for more, moves the runs whose fields all match; a field given
-twice takes either value. A run key both files hold with different contents, a source of another script, or
-a filter that selects none of a source's runs is refused (one line, exit 2), and the target is
-written only once every source has been read.
+twice takes either value. A run key both files hold with different contents, a source of
+another script, a filter that selects none of a source's runs, or a learning curve evaluated at
+other env steps than the target's seeds of it (another budget or period: their median curve
+would keep only the points both have) is refused (one line, exit 2), and the target is written
+only once every source has been read.
 """
 
 from __future__ import annotations
@@ -41,6 +43,33 @@ def parse_only(pairs: list[str]) -> dict[str, set[str]]:
 
 def matches(run: dict, only: dict[str, set[str]]) -> bool:
     return all(str(run.get(field)) in values for field, values in only.items())
+
+
+def evaluated_at(run: dict) -> tuple | None:
+    """The env steps a run with a learning curve was evaluated at (None for one without)."""
+    return tuple(p.get("env_steps") for p in run["curve"]) if run.get("curve") else None
+
+
+def curve_group(run: dict) -> tuple:
+    """The runs one median curve is drawn from: a task's method (in its frame, if any)."""
+    return run.get("task"), run.get("method"), run.get("frame")
+
+
+def check_grid(key: str, run: dict, held: dict[str, dict], src: Path, into: Path) -> None:
+    """ValueError where ``run``'s curve was evaluated at other env steps than the target's
+    runs of its curve: a median curve keeps only the points every seed has, so a point of
+    another budget or evaluation period would silently empty or cut the figure."""
+    mine = evaluated_at(run)
+    for other_key, other in held.items():
+        theirs = evaluated_at(other)
+        if mine and theirs and other_key != key and curve_group(other) == curve_group(run):
+            if theirs != mine:
+                raise ValueError(
+                    f"{src}: run {key!r} was evaluated at {len(mine)} points to {mine[-1]:,} env "
+                    f"steps, {into}'s {other_key!r} at {len(theirs)} to {theirs[-1]:,}: one "
+                    "median curve cannot hold both; merge it into a results file of its own"
+                )
+            return
 
 
 def merge(
@@ -79,6 +108,7 @@ def merge(
                     f"{src}: run {key!r} differs from the one {into} holds; pass --replace to "
                     "take the source's, or an --only that selects the other runs"
                 )
+            check_grid(key, run, {**res.data["runs"], **moved}, src, into)
             moved[key] = run
         brought = [k for k in chosen if k in moved]
         if not brought:  # a source that brings nothing new says nothing

@@ -343,6 +343,26 @@ def test_merge_results_moves_runs_with_their_commands_and_refuses_a_conflict(tmp
     assert merge_results.main(["--only", "method=ours", str(clash), "--into", str(into)]) == 0
 
 
+def test_merge_results_refuses_a_curve_of_another_grid(tmp_path, capsys):
+    merge_results = pytest.importorskip("merge_results")
+
+    def ours(seed, *steps):
+        curve = [{"env_steps": n, "episodes": n // 50, "success_rate": 0.5} for n in steps]
+        return {"task": "T", "method": "ours", "frame": "f", "seed": seed, "curve": curve}
+
+    into = _results_file(tmp_path / "main.json", {"T/ours/0": ours(0, 20_000, 40_000)}, "x")
+    small = _results_file(tmp_path / "small.json", {"T/ours/1": ours(1, 1000, 2000)}, "y")
+    before = into.read_bytes()
+    assert merge_results.main([str(small), "--into", str(into)]) == 2
+    assert "evaluated at 2 points to 2,000 env steps" in capsys.readouterr().err
+    assert into.read_bytes() == before
+    # the same grid joins; another frame's curve is another figure's
+    same = _results_file(tmp_path / "same.json", {"T/ours/1": ours(1, 20_000, 40_000)}, "y")
+    other = {**ours(2, 1000), "frame": "g"}
+    elsewhere = _results_file(tmp_path / "g.json", {"T/ours/g": other}, "z")
+    assert merge_results.main([str(same), str(elsewhere), "--into", str(into)]) == 0
+
+
 @pytest.mark.parametrize(
     "args",
     [
@@ -374,8 +394,7 @@ def test_rl_reading_when_ours_never_succeeds():
         "the RL baseline reaches 0.40 at 4 episodes (ours never)"
     )
     assert rl_reading([(9000, 0.9, 0, 1)], [(9000, 0.1, 0, 1)], 0.85, 3, 1, "ours' curve") == (
-        "at 9,000 episodes the RL baseline reaches 0.10 (ours' curve 0.90; RL 1 seed, ours 3 "
-        "seeds)"
+        "at 9,000 episodes the RL baseline reaches 0.10 (ours' curve 0.90; RL 1 seed, ours 3 seeds)"
     )
     assert rl_reading([(9000, 0.9, 0, 1)], [(9000, 0.1, 0, 1)], 0.85, 3, 3).endswith(
         "(ours 0.90; 3 seeds each)"
