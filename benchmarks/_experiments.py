@@ -598,6 +598,14 @@ def legend_below(ax) -> None:
     ax.legend(loc="upper center", bbox_to_anchor=(0.5, -0.2), fontsize=7, frameon=False)
 
 
+def say_not_run(ax, arm: str, color: str) -> None:
+    """An arm a panel lacks, said in its legend (an empty axis reads as an arm that never
+    succeeded; a note on the axes would sit on a curve)."""
+    from matplotlib.lines import Line2D
+
+    ax.add_line(Line2D([], [], color=color, ls=":", label=f"{arm}: not run"))
+
+
 def draw_bc(ax, runs: list[dict], label: str, ours: tuple[float, str] | None, **axes) -> None:
     """A BC panel: the median success over seeds against the expert pairs N (log scale; the
     seeds' range shaded), ``ours`` = (success, label) as a dashed line, ``axes`` its title
@@ -610,7 +618,7 @@ def draw_bc(ax, runs: list[dict], label: str, ours: tuple[float, str] | None, **
             ns, [min(bc[n]) for n in ns], [max(bc[n]) for n in ns], color="C2", alpha=0.2
         )
     else:
-        ax.text(0.5, 0.5, "BC not run", transform=ax.transAxes, ha="center", color="0.4")
+        say_not_run(ax, "BC", "C2")
     if ours is not None:
         ax.axhline(ours[0], color="C0", ls="--", label=ours[1])
     ax.set(xscale="log", ylabel="success", ylim=(-0.02, 1.02), **axes)

@@ -47,6 +47,7 @@ from _experiments import (
     rl_point,
     rl_reading,
     run_bc,
+    say_not_run,
     say_readings,
     seeds_text,
     stoppable,
@@ -311,6 +312,8 @@ def plot(res: Results, cols: list[tuple[str, str]], path: Path) -> None:
                 x, m, lo, hi = zip(*curve, strict=True)
                 ax.plot(x, m, color=color, label=label)
                 ax.fill_between(x, lo, hi, color=color, alpha=0.2)
+            elif method == "rl":
+                say_not_run(ax, "RL baseline", color)
         ax.set(
             title=f"{task}, {frame}: Fig. 6",
             xlabel="training episodes in the new space",
