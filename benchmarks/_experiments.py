@@ -544,11 +544,13 @@ def rl_reading(
     Ours never succeeding leaves no level to reach: every curve starts at it. ``ours_name``
     says which of ours the curve is (a policy trained here, the zoo's)."""
     if ours and target <= 0:
+        # a curve that rose and fell back ends at 0 too: it did succeed, at no level kept
+        ends = "never succeeds by" if all(m <= 0 for _, m, _, _ in ours) else "ends at 0.00 at"
         return (
-            f"{ours_name} never succeeds by {ours[-1][0]:,} episodes: no level for the RL "
+            f"{ours_name} {ends} {ours[-1][0]:,} episodes: no level for the RL "
             f"baseline to reach ({rl[-1][1]:.2f} at {rl[-1][0]:,})"
             if rl
-            else f"{ours_name} never succeeds by {ours[-1][0]:,} episodes; RL baseline not run"
+            else f"{ours_name} {ends} {ours[-1][0]:,} episodes; RL baseline not run"
         )
     rl_ep = first_reaching(rl, target)
     if rl_ep is not None:
@@ -598,12 +600,12 @@ def legend_below(ax) -> None:
     ax.legend(loc="upper center", bbox_to_anchor=(0.5, -0.2), fontsize=7, frameon=False)
 
 
-def say_not_run(ax, arm: str, color: str) -> None:
+def say_not_run(ax, arm: str, color: str, why: str = "not run") -> None:
     """An arm a panel lacks, said in its legend (an empty axis reads as an arm that never
     succeeded; a note on the axes would sit on a curve)."""
     from matplotlib.lines import Line2D
 
-    ax.add_line(Line2D([], [], color=color, ls=":", label=f"{arm}: not run"))
+    ax.add_line(Line2D([], [], color=color, ls=":", label=f"{arm}: {why}"))
 
 
 def draw_bc(ax, runs: list[dict], label: str, ours: tuple[float, str] | None, **axes) -> None:

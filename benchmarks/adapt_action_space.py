@@ -261,7 +261,7 @@ def ratios(res: Results, task: str, frame: str) -> dict:
     bc_medians = {k: median(v) for k, v in sorted(bc.items())}
     bc_seeds = len({r["seed"] for r in bc_runs})
     return {
-        "reading": reading(ours, ours_ep, rl, rl_ep, target, bc_medians, bc_to_target)
+        "reading": reading(ours, ours_ep, rl, rl_ep, target, bc_medians, bc_to_target, rl_runs)
         + f" ({seeds_text(ours=len(ours_runs), RL=len(rl_runs), BC=bc_seeds)})",
         "ours_final_median_success": ours[-1][1],
         "target_success": target,
@@ -279,17 +279,21 @@ def ratios(res: Results, task: str, frame: str) -> dict:
     }
 
 
-def reading(ours, ours_ep, rl, rl_ep, target: float, bc: dict, bc_to_target) -> str:
+SHARE_NO_POINT = "its seeds share no evaluation point"
+
+
+def reading(ours, ours_ep, rl, rl_ep, target: float, bc: dict, bc_to_target, rl_runs) -> str:
     """ "ours / BC N / RL at ours' budget", in one line, from the median curves: where ours'
     policy, retrained in the new space with the old head, reaches its level; the new expert
-    pairs BC needs for it; where the RL baseline stands at ours' budget."""
+    pairs BC needs for it; where the RL baseline reaches that level, else where it stands at
+    its last evaluation (ours' budget, or a multiple of it)."""
     if target <= 0:
         return rl_reading(ours, rl, target, 0, 0)
     ours_text = f"ours {ours[-1][1]:.2f} at {ours[-1][0]:,} episodes, 0 new demonstrations" + (
         f" ({target:.2f} first at {ours_ep:,})" if isinstance(ours_ep, int) else ""
     )
     if not rl:
-        rl_text = "RL not run"
+        rl_text = f"RL: {SHARE_NO_POINT}" if rl_runs else "RL not run"
     elif isinstance(rl_ep, int):
         rl_text = f"RL reaches {target:.2f} at {rl_ep:,} episodes"
     else:
@@ -313,7 +317,8 @@ def plot(res: Results, cols: list[tuple[str, str]], path: Path) -> None:
                 ax.plot(x, m, color=color, label=label)
                 ax.fill_between(x, lo, hi, color=color, alpha=0.2)
             elif method == "rl":
-                say_not_run(ax, "RL baseline", color)
+                why = SHARE_NO_POINT if res.runs(task=task, frame=frame, method="rl") else "not run"
+                say_not_run(ax, "RL baseline", color, why)
         ax.set(
             title=f"{task}, {frame}: Fig. 6",
             xlabel="training episodes in the new space",

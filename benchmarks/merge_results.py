@@ -15,7 +15,7 @@ measures nothing, and its ratios and figure stay as they were until the script's
 ``--only FIELD=VALUE``, repeated for more, moves the runs whose fields all match; a field given
 twice takes either value. A run key both files hold with different contents, a source of
 another script, a filter that selects none of a source's runs, or a learning curve evaluated at
-other env steps than the target's seeds of it (another budget or period: their median curve
+other points than the target's seeds of it (another budget or period: their median curve
 would keep only the points both have) is refused (one line, exit 2), and the target is written
 only once every source has been read.
 """
@@ -46,30 +46,35 @@ def matches(run: dict, only: dict[str, set[str]]) -> bool:
 
 
 def evaluated_at(run: dict) -> tuple | None:
-    """The env steps a run with a learning curve was evaluated at (None for one without)."""
-    return tuple(p.get("env_steps") for p in run["curve"]) if run.get("curve") else None
+    """The episodes a run with a learning curve was evaluated at, the points a median curve
+    pairs across seeds (None for a run without a curve)."""
+    return tuple(p.get("episodes") for p in run["curve"]) if run.get("curve") else None
 
 
-def curve_group(run: dict) -> tuple:
-    """The runs one median curve is drawn from: a task's method (in its frame, if any)."""
+def curve_of(run: dict) -> tuple:
+    """The median curve a run is drawn into: its task's method, in its frame if any."""
     return run.get("task"), run.get("method"), run.get("frame")
 
 
-def check_grid(key: str, run: dict, held: dict[str, dict], src: Path, into: Path) -> None:
-    """ValueError where ``run``'s curve was evaluated at other env steps than the target's
-    runs of its curve: a median curve keeps only the points every seed has, so a point of
-    another budget or evaluation period would silently empty or cut the figure."""
-    mine = evaluated_at(run)
-    for other_key, other in held.items():
-        theirs = evaluated_at(other)
-        if mine and theirs and other_key != key and curve_group(other) == curve_group(run):
-            if theirs != mine:
-                raise ValueError(
-                    f"{src}: run {key!r} was evaluated at {len(mine)} points to {mine[-1]:,} env "
-                    f"steps, {into}'s {other_key!r} at {len(theirs)} to {theirs[-1]:,}: one "
-                    "median curve cannot hold both; merge it into a results file of its own"
-                )
-            return
+def check_grids(merged: dict[str, dict], moved: dict[str, dict], into: Path) -> None:
+    """ValueError where a curve the merge touches would hold seeds evaluated at other points
+    than each other: a median curve keeps only the points every seed has, so a run of
+    another budget or evaluation period would silently cut the figure short or empty it."""
+    groups: dict[tuple, dict[tuple, str]] = {}
+    for key, run in merged.items():
+        if (grid := evaluated_at(run)) is not None:
+            groups.setdefault(curve_of(run), {}).setdefault(grid, key)
+    for key in moved:
+        grid = evaluated_at(merged[key])
+        other = next(
+            (g for g in groups.get(curve_of(merged[key]), {}).items() if g[0] != grid), None
+        )
+        if grid is not None and other is not None:
+            raise ValueError(
+                f"run {key!r} was evaluated at {len(grid)} points to {grid[-1]:,} episodes, "
+                f"{other[1]!r} at {len(other[0])} to {other[0][-1]:,}: one median curve cannot "
+                f"hold both; merge it into a results file of its own ({into} is untouched)"
+            )
 
 
 def merge(
@@ -108,7 +113,6 @@ def merge(
                     f"{src}: run {key!r} differs from the one {into} holds; pass --replace to "
                     "take the source's, or an --only that selects the other runs"
                 )
-            check_grid(key, run, {**res.data["runs"], **moved}, src, into)
             moved[key] = run
         brought = [k for k in chosen if k in moved]
         if not brought:  # a source that brings nothing new says nothing
@@ -119,6 +123,7 @@ def merge(
         # what a script records of each task's last invocation (its command, its budget)
         for task in {chosen[k].get("task") for k in brought} & set(data.get("by_task", {})):
             by_task[task] = data["by_task"][task]
+    check_grids({**res.data["runs"], **moved}, moved, into)
     changed = [k for k, r in moved.items() if res.data["runs"].get(k) != r]
     if changed:  # nothing new leaves the target as it was, byte for byte
         res.data["runs"].update(moved)

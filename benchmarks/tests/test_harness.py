@@ -354,13 +354,21 @@ def test_merge_results_refuses_a_curve_of_another_grid(tmp_path, capsys):
     small = _results_file(tmp_path / "small.json", {"T/ours/1": ours(1, 1000, 2000)}, "y")
     before = into.read_bytes()
     assert merge_results.main([str(small), "--into", str(into)]) == 2
-    assert "evaluated at 2 points to 2,000 env steps" in capsys.readouterr().err
+    assert "'T/ours/1' was evaluated at 2 points to 40 episodes" in capsys.readouterr().err
     assert into.read_bytes() == before
     # the same grid joins; another frame's curve is another figure's
     same = _results_file(tmp_path / "same.json", {"T/ours/1": ours(1, 20_000, 40_000)}, "y")
     other = {**ours(2, 1000), "frame": "g"}
     elsewhere = _results_file(tmp_path / "g.json", {"T/ours/g": other}, "z")
     assert merge_results.main([str(same), str(elsewhere), "--into", str(into)]) == 0
+    # every seed of a curve replaced at a new budget, from one source or from one each
+    longer = {f"T/ours/{s}": ours(s, 20_000, 40_000, 60_000) for s in (0, 1)}
+    both = _results_file(tmp_path / "both.json", longer, "w")
+    assert merge_results.main([str(both), "--into", str(into), "--replace"]) == 0
+    onwards = {s: {f"T/ours/{s}": ours(s, 20_000, 40_000, 60_000, 80_000)} for s in (0, 1)}
+    files = [str(_results_file(tmp_path / f"s{s}.json", runs, "v")) for s, runs in onwards.items()]
+    assert merge_results.main([*files[:1], "--into", str(into), "--replace"]) == 2
+    assert merge_results.main([*files, "--into", str(into), "--replace"]) == 0
 
 
 @pytest.mark.parametrize(
@@ -389,6 +397,8 @@ def test_rl_reading_when_ours_never_succeeds():
 
     ours, rl = [(4, 0.0, 0.0, 0.0)], [(4, 0.0, 0.0, 0.0)]
     assert "ours never succeeds by 4 episodes" in rl_reading(ours, rl, 0.0, 1, 1)
+    risen_and_fallen = [(4, 0.5, 0.5, 0.5), (8, 0.0, 0.0, 0.0)]
+    assert "ours ends at 0.00 at 8 episodes" in rl_reading(risen_and_fallen, rl, 0.0, 1, 1)
     assert "RL baseline not run" in rl_reading(ours, [], 0.0, 1, 0)
     assert rl_reading(ours, [(4, 0.5, 0.5, 0.5)], 0.4, 1, 1).startswith(
         "the RL baseline reaches 0.40 at 4 episodes (ours never)"
@@ -596,4 +606,9 @@ def test_action_space_reading_names_every_arm():
     runs[1] = run("rl", [(400, 0.0), (800, 0.1), (1200, 0.96), (2400, 0.96)])
     assert adapt_action_space.ratios(res, "T", "f")["reading"].split(" / ")[2] == (
         "RL reaches 0.95 at 1,200 episodes (1 seed each)"
+    )
+    # two RL seeds evaluated at no common point: runs there are, a curve there is not
+    runs.append({**run("rl", [(500, 0.0)]), "seed": 1})
+    assert adapt_action_space.ratios(res, "T", "f")["reading"].split(" / ")[2] == (
+        "RL: its seeds share no evaluation point (ours 1 seed, RL 2 seeds, BC 1 seed)"
     )
