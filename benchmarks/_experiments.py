@@ -211,6 +211,16 @@ def resolve_tasks(entries: list[str], own: bool = True) -> list[str]:
 METHODS = ("ours", "rl", "bc")
 
 
+class _WithDefaults(argparse.ArgumentDefaultsHelpFormatter):
+    """--help gives each option's default (the index's commands leave default flags out), but
+    not a flag's False nor a None whose help says what it falls back to."""
+
+    def _get_help_string(self, action):
+        if action.default in (None, False):
+            return action.help
+        return super()._get_help_string(action)
+
+
 def experiment_parser(
     doc: str,
     script: str,
@@ -228,7 +238,7 @@ def experiment_parser(
     methods, overrides, BC's dataset sizes, the evaluation and checkpoint periods, where the
     points train, the results file and ``--replot``. A script adds its own and reads them with
     :func:`parse_experiment`."""
-    p = argparse.ArgumentParser(description=doc.split("\n\n")[0])
+    p = argparse.ArgumentParser(description=doc.split("\n\n")[0], formatter_class=_WithDefaults)
     p.add_argument(
         "--tasks",
         nargs="+",
@@ -243,9 +253,8 @@ def experiment_parser(
         "--methods",
         nargs="+",
         default=list(METHODS),
-        help="which methods to run, of ours, rl, bc (space- or comma-separated; default all "
-        "three); the results file keeps the others' runs"
-        + (f"; {methods_help}" if methods_help else ""),
+        help="which methods to run, of ours, rl, bc (space- or comma-separated); the results "
+        "file keeps the others' runs" + (f"; {methods_help}" if methods_help else ""),
     )
     p.add_argument("--override", nargs="*", default=[], help="recipe overrides, key=value")
     p.add_argument(

@@ -265,8 +265,11 @@ def reading(res: Results, task: str, out: dict, by_k: dict[int, list[float]]) ->
     steps = max(r["env_steps"] for r in runs)
     budget = ours_budget(task)
     of_ours = f", {steps / budget:.2g}× the {budget:,} ours' policy trained for" if budget else ""
+    # what "from A" transfers: the A policy's own success on A at its last evaluation
+    on_a = median_curve(res.runs(task=task, method="rl_A"))
+    of_a = f" (its start {on_a[-1][1]:.2f} on A)" if on_a else ""
     starts = ", ".join(
-        f"{'from A' if s == 'rl_from_A' else 'from scratch'} {end[1]:.2f}"
+        f"from A {end[1]:.2f}{of_a}" if s == "rl_from_A" else f"from scratch {end[1]:.2f}"
         for s, end in ends.items()
     )
     return f"{ours} / {bc_text} / RL at {steps:,} env steps on B{of_ours}: {starts}"

@@ -506,6 +506,16 @@ def test_adapt_instructions_reads_ours_k_bc_n_and_rl_at_its_budget(tmp_path):
         "64 pairs (0.10 there) / RL at 70,000 env steps on B, 0.1× the 700,000 ours' policy "
         "trained for: from scratch 0.05"
     )
+    # from A: the reading says what A's policy reached on A, the start it transfers
+    res.data["runs"][f"{task}/rl_A/0"] = {
+        "task": task, "method": "rl_A", "seed": 0, "env_steps": 70000,
+        "curve": [{"episodes": 1400, "success_rate": 0.0}]}  # fmt: skip
+    res.data["runs"][f"{task}/rl_from_A/0"] = {
+        "task": task, "method": "rl_from_A", "seed": 0, "env_steps": 70000,
+        "curve": [{"episodes": 1400, "success_rate": 0.08}]}  # fmt: skip
+    assert adapt_instructions.ratios(res, task)["reading"].endswith(
+        "trained for: from A 0.08 (its start 0.00 on A), from scratch 0.05"
+    )
 
 
 def test_merge_results_filters_and_provenance(tmp_path, capsys):
