@@ -609,6 +609,13 @@ def legend_below(ax) -> None:
     ax.legend(loc="upper center", bbox_to_anchor=(0.5, -0.2), fontsize=7, frameon=False)
 
 
+def with_seeds(label: str, runs: list[dict]) -> str:
+    """A legend label with the seeds its curve is the median of: a one-seed curve looks as sure
+    as a three-seed one."""
+    n = len({r["seed"] for r in runs})
+    return f"{label}, {n} seed{'s' if n != 1 else ''}"
+
+
 def say_not_run(ax, arm: str, color: str, why: str = "not run") -> None:
     """An arm a panel lacks, said in its legend (an empty axis reads as an arm that never
     succeeded; a note on the axes would sit on a curve)."""
@@ -624,7 +631,7 @@ def draw_bc(ax, runs: list[dict], label: str, ours: tuple[float, str] | None, **
     bc = bc_by_pairs(runs)
     if bc:
         ns = sorted(bc)
-        ax.plot(ns, [median(bc[n]) for n in ns], "o-", color="C2", label=label)
+        ax.plot(ns, [median(bc[n]) for n in ns], "o-", color="C2", label=with_seeds(label, runs))
         ax.fill_between(
             ns, [min(bc[n]) for n in ns], [max(bc[n]) for n in ns], color="C2", alpha=0.2
         )

@@ -52,6 +52,7 @@ from _experiments import (
     seeds_text,
     stoppable,
     train_point,
+    with_seeds,
 )
 
 from torchrl_goalmap.assets import zoo_goal_pairs_path
@@ -311,10 +312,11 @@ def plot(res: Results, cols: list[tuple[str, str]], path: Path) -> None:
             ("ours", "C0", "ours (policy only, old head)"),
             ("rl", "C3", "RL baseline"),
         ):
-            curve = median_curve(res.runs(task=task, frame=frame, method=method))
+            runs = res.runs(task=task, frame=frame, method=method)
+            curve = median_curve(runs)
             if curve:
                 x, m, lo, hi = zip(*curve, strict=True)
-                ax.plot(x, m, color=color, label=label)
+                ax.plot(x, m, color=color, label=with_seeds(label, runs))
                 ax.fill_between(x, lo, hi, color=color, alpha=0.2)
             elif method == "rl":
                 why = SHARE_NO_POINT if res.runs(task=task, frame=frame, method="rl") else "not run"

@@ -42,6 +42,7 @@ from _experiments import (
     run_rl,
     say_readings,
     stoppable,
+    with_seeds,
 )
 from _instruction_sets import CodeMap
 
@@ -284,7 +285,8 @@ def plot(res: Results, tasks, path: Path) -> None:
         ks = sorted(by_k)
         ax = axes[0][col]
         if ks:
-            ax.plot(ks, [median(by_k[k]) for k in ks], "o-", color="C0", label="ours (head only)")
+            ours = with_seeds("ours (head only)", res.runs(task=task, method="ours"))
+            ax.plot(ks, [median(by_k[k]) for k in ks], "o-", color="C0", label=ours)
             ax.fill_between(
                 ks, [min(by_k[k]) for k in ks], [max(by_k[k]) for k in ks], color="C0", alpha=0.2
             )
@@ -299,10 +301,11 @@ def plot(res: Results, tasks, path: Path) -> None:
         ax = axes[1][col]
         # the two starts often sit on the same few episodes: markers tell them apart
         for start, color, style in (("rl_from_A", "C3", "o-"), ("rl_scratch", "C1", "x--")):
-            curve = median_curve(res.runs(task=task, method=start))
+            runs = res.runs(task=task, method=start)
+            curve = median_curve(runs)
             if curve:
                 x, m, lo, hi = zip(*curve, strict=True)
-                label = f"RL baseline, {start[3:].replace('_', ' ')}"
+                label = with_seeds(f"RL baseline, {start[3:].replace('_', ' ')}", runs)
                 ax.plot(x, m, style, color=color, ms=4, label=label)
                 ax.fill_between(x, lo, hi, color=color, alpha=0.2)
         if 8 in by_k:

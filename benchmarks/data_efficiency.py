@@ -59,6 +59,7 @@ from _experiments import (
     run_ours_zoo,
     say_readings,
     stoppable,
+    with_seeds,
 )
 
 from torchrl_goalmap.workflows.train import load_instructions
@@ -261,7 +262,8 @@ def plot(res: Results, tasks, path: Path) -> None:
     for col, task in enumerate(tasks):
         ax = axes[0][col]
         for method, color in (("ours", "C0"), ("ours_zoo", "C0"), ("rl", "C3")):
-            curve = median_curve(res.runs(task=task, method=method))
+            runs = res.runs(task=task, method=method)
+            curve = median_curve(runs)
             if curve:
                 x, m, lo, hi = zip(*curve, strict=True)
                 label = {
@@ -269,6 +271,7 @@ def plot(res: Results, tasks, path: Path) -> None:
                     "ours_zoo": "ours, the zoo's policy",
                     "rl": "RL baseline",
                 }[method]
+                label = with_seeds(label, runs)
                 if method == "ours_zoo":  # one point, trained past its level elsewhere
                     ax.plot(x, m, color=color, marker="*", ms=10, ls="", label=label)
                 else:
