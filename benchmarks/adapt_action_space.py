@@ -319,7 +319,7 @@ def plot(res: Results, cols: list[tuple[str, str]], path: Path) -> None:
                 ax.plot(x, m, color=color, label=with_seeds(label, runs))
                 ax.fill_between(x, lo, hi, color=color, alpha=0.2)
             elif method == "rl":
-                why = SHARE_NO_POINT if res.runs(task=task, frame=frame, method="rl") else "not run"
+                why = SHARE_NO_POINT if runs else "not run"
                 say_not_run(ax, "RL baseline", color, why)
         ax.set(
             title=f"{task}, {frame}: Fig. 6",

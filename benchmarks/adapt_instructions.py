@@ -280,12 +280,13 @@ def plot(res: Results, tasks, path: Path) -> None:
     fig, axes = plt.subplots(3, len(tasks), figsize=(4.5 * len(tasks), 10), squeeze=False)
     for col, task in enumerate(tasks):
         by_k: dict[int, list[float]] = {}
-        for r in res.runs(task=task, method="ours"):
+        ours_runs = res.runs(task=task, method="ours")
+        for r in ours_runs:
             by_k.setdefault(r["k"], []).append(r["success_rate"])
         ks = sorted(by_k)
         ax = axes[0][col]
         if ks:
-            ours = with_seeds("ours (head only)", res.runs(task=task, method="ours"))
+            ours = with_seeds("ours (head only)", ours_runs)
             ax.plot(ks, [median(by_k[k]) for k in ks], "o-", color="C0", label=ours)
             ax.fill_between(
                 ks, [min(by_k[k]) for k in ks], [max(by_k[k]) for k in ks], color="C0", alpha=0.2

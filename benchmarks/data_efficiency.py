@@ -266,12 +266,14 @@ def plot(res: Results, tasks, path: Path) -> None:
             curve = median_curve(runs)
             if curve:
                 x, m, lo, hi = zip(*curve, strict=True)
-                label = {
-                    "ours": "ours (pipeline), stage 2 training",
-                    "ours_zoo": "ours, the zoo's policy",
-                    "rl": "RL baseline",
-                }[method]
-                label = with_seeds(label, runs)
+                label = with_seeds(
+                    {
+                        "ours": "ours (pipeline), stage 2 training",
+                        "ours_zoo": "ours, the zoo's policy",
+                        "rl": "RL baseline",
+                    }[method],
+                    runs,
+                )
                 if method == "ours_zoo":  # one point, trained past its level elsewhere
                     ax.plot(x, m, color=color, marker="*", ms=10, ls="", label=label)
                 else:
