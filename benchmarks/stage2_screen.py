@@ -11,6 +11,12 @@ results file (``--out``, default ``stage2_screen.json``) is rewritten from every
 of the task: each variant's curve (env steps, training wall seconds, success), the env steps and
 wall seconds at which it first reaches ``--target``, and its best success. Wall seconds are
 those of a run that may have shared the machine: compare them only between runs of one campaign.
+
+A run the file recorded whose directory is gone (another machine's, or a lost one) stays as
+recorded, so the seeds of one variant may come from several campaigns; each run says its commit
+and processor. ``variants`` gives each variant's median over its seeds at the env steps every
+seed reached, and where that median first reaches the target: a lever changes a recipe on
+three seeds' median, not on one seed's curve.
 """
 
 from __future__ import annotations
@@ -24,9 +30,11 @@ from pathlib import Path
 
 from _common import RESULTS, speed_at_start, write_result
 from policy_learning import TARGETS, TASK_RECIPES, evals_of, settings_of
+from policy_learning import summarise as summarise_seeds
 
 from torchrl_goalmap.config import load_recipe
 from torchrl_goalmap.errors import CheckpointError
+from torchrl_goalmap.record import commit, cpu_model
 from torchrl_goalmap.run_files import CHECKPOINT_DIR, POLICY_FILE
 from torchrl_goalmap.training.checkpointer import RunCheckpoint
 
@@ -58,6 +66,10 @@ VARIANTS: dict[str, list[str]] = {
     "crossq": ["loss.kind=crossq", "policy.critic_norm=batch"],
     "redq": ["loss.kind=redq"],
 }
+
+# Each training segment's commit and processor, in the run directory (a run may resume on
+# another tree or machine than the one that started it).
+MADE_BY = "made_by.json"
 
 # What a screen run does not need: the end-of-run goal pairs, frequent checkpoints.
 RUN_OVERRIDES = ["policy.source=train", "evaluation.goal_pairs_episodes=0"]
@@ -98,12 +110,18 @@ def run_one(task: str, name: str, overrides: list[str], seed: int, args) -> Path
         *overrides,
     ]
     print(" ".join(cmd), flush=True)
+    record = run_dir / MADE_BY
+    segments = json.loads(record.read_text()) if record.exists() else []
+    run_dir.mkdir(parents=True, exist_ok=True)
+    record.write_text(json.dumps([*segments, {"commit": commit(), "cpu": cpu_model()}]))
     subprocess.run(cmd, check=True, env={**os.environ, "TQDM_DISABLE": "1"})
     return run_dir
 
 
 def read_run(run_dir: Path) -> dict | None:
-    """A run directory's evaluations and settings (``None`` before its first checkpoint)."""
+    """A run directory's evaluations and settings (``None`` before its first checkpoint), with
+    the commits and processors that trained it (those of the tree reading it for a run that
+    did not record them)."""
     state = RunCheckpoint(run_dir, "train").progress()
     if state is None:
         return None
@@ -116,7 +134,17 @@ def read_run(run_dir: Path) -> dict | None:
         "done": (run_dir / POLICY_FILE).exists(),
         "eval_episodes": recipe.evaluation.train_episodes,
         "settings": settings_of(recipe),
+        **made_by(run_dir),
         **evals_of(state["evals"]),
+    }
+
+
+def made_by(run_dir: Path) -> dict:
+    made = run_dir / MADE_BY
+    segments = json.loads(made.read_text()) if made.exists() else []
+    segments = segments or [{"commit": commit(), "cpu": cpu_model()}]
+    return {
+        key: " + ".join(dict.fromkeys(str(s[key]) for s in segments)) for key in ("commit", "cpu")
     }
 
 
@@ -127,6 +155,25 @@ def read_or_keep(run_dir: Path, recorded: list[dict]) -> dict | None:
         return read_run(run_dir)
     except CheckpointError:
         return next((r for r in recorded if Path(r["source"]).resolve() == run_dir.resolve()), None)
+
+
+def gathered_runs(task_dir: Path, recorded: list[dict], file_provenance: dict) -> list[dict]:
+    """The runs of ``task_dir``, then every recorded run whose directory is gone (those
+    recorded before runs carried a commit and processor take the file's)."""
+    runs = [
+        r for d in sorted(task_dir.glob("*-s*")) if (r := read_or_keep(d, recorded)) is not None
+    ]
+    read = {(r["variant"], r["seed"]) for r in runs}
+    for r in recorded:
+        if Path(r["source"]).exists():
+            continue
+        if (r["variant"], r["seed"]) in read:
+            raise SystemExit(
+                f"stage2_screen: {r['variant']}-s{r['seed']} is both in {task_dir} and recorded "
+                f"from {r['source']}, which is gone; rename one run directory or use another --out"
+            )
+        runs.append({**file_provenance, **r})
+    return sorted(runs, key=lambda r: (r["variant"], r["seed"]))
 
 
 def first_at(evals: list[dict], target: float) -> dict | None:
@@ -153,8 +200,19 @@ def summarise(runs: list[dict], target: float) -> dict:
     return out
 
 
+def summarise_variants(runs: list[dict], target: float) -> dict:
+    """Each variant's median over its seeds (:func:`policy_learning.summarise`), at the env
+    steps every seed reached."""
+    by_variant: dict[str, list[dict]] = {}
+    for r in runs:
+        if r["evals"]:
+            by_variant.setdefault(r["variant"], []).append(r)
+    return {name: summarise_seeds(seeds, target) for name, seeds in sorted(by_variant.items())}
+
+
 def plot(result: dict, path) -> None:
-    """Each variant's success against env steps, a panel per task, the target dashed."""
+    """Each variant's success against env steps, a panel per task, the target dashed: one
+    seed's curve as it is; several seeds' median bold, the seeds thin in its colour."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -163,14 +221,32 @@ def plot(result: dict, path) -> None:
     tasks = result["tasks"]
     fig, axes = plt.subplots(1, len(tasks), figsize=(7 * len(tasks), 4.2), squeeze=False)
     for ax, (task, t) in zip(axes[0], tasks.items(), strict=True):
+        by_variant: dict[str, list[dict]] = {}
         for r in t["runs"]:
-            xs = [e["env_steps"] for e in r["evals"]]
-            ys = [e["success_rate"] for e in r["evals"]]
-            ax.plot(xs, ys, marker=".", label=f"{r['variant']} (seed {r['seed']})")
+            by_variant.setdefault(r["variant"], []).append(r)
+        for i, (name, seeds) in enumerate(by_variant.items()):
+            color = f"C{i % 10}"
+            for r in seeds:
+                xs = [e["env_steps"] for e in r["evals"]]
+                ys = [e["success_rate"] for e in r["evals"]]
+                if len(seeds) == 1:
+                    ax.plot(xs, ys, marker=".", color=color, label=f"{name} (seed {r['seed']})")
+                else:
+                    ax.plot(xs, ys, color=color, lw=0.6, alpha=0.35)
+            if len(seeds) > 1:
+                median = t["variants"][name]["median_success"]
+                ax.plot(
+                    [int(x) for x in median],
+                    list(median.values()),
+                    color=color,
+                    lw=2,
+                    label=f"{name} (median of {len(seeds)} seeds)",
+                )
         ax.axhline(t["target"], color="grey", lw=0.8, ls="--")
         ax.set_xlabel("env steps")
-        ax.set_ylabel(f"deterministic success ({t['runs'][0]['eval_episodes']} episodes)")
-        ax.set_title(f"{task}: stage-2 levers, one seed each", fontsize=9)
+        episodes = sorted({r["eval_episodes"] for r in t["runs"]})
+        ax.set_ylabel(f"deterministic success ({'/'.join(map(str, episodes))} episodes)")
+        ax.set_title(f"{task}: stage-2 levers", fontsize=9)
         ax.set_ylim(-0.02, 1.02)
         ax.grid(alpha=0.3)
         ax.legend(fontsize=7, loc="upper left")
@@ -207,14 +283,17 @@ def main(argv=None) -> int:
         old = json.loads(path.read_text()) if path.exists() else {}
         tasks = old.get("tasks", {})
         recorded = tasks.get(args.task, {}).get("runs", [])
-        runs = [
-            r for d in sorted(task_dir.glob("*-s*")) if (r := read_or_keep(d, recorded)) is not None
-        ]
+        file_provenance = {
+            "commit": old.get("commit"),
+            "cpu": old.get("machine", {}).get("cpu_model"),
+        }
+        runs = gathered_runs(task_dir, recorded, file_provenance)
         tasks[args.task] = {
             "target": target,
             "frames": args.frames,
             "runs": runs,
             "summary": summarise(runs, target),
+            "variants": summarise_variants(runs, target),
         }
         commands = [c for c in old.get("commands", []) if c != command] + [command]
         return write_result(

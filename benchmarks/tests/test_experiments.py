@@ -382,6 +382,11 @@ def test_stage2_screen_smoke(tmp_path):
     # the recipe's own returns, and the variant's override of them
     assert runs["a"]["settings"]["n_step"] == 5 and runs["b"]["settings"]["n_step"] == 3
     assert set(data["tasks"]["FetchReach-v4"]["summary"]) == {"a-s0", "b-s0"}
+    assert set(data["tasks"]["FetchReach-v4"]["variants"]) == {"a", "b"}
+    # the tree that trained each run, as the run directory recorded it
+    assert (
+        runs["a"]["commit"] == data["commit"] and runs["a"]["cpu"] == data["machine"]["cpu_model"]
+    )
     policy = tmp_path / "runs" / "FetchReach-v4" / "a-s0" / "policy.pt"
     mtime = policy.stat().st_mtime_ns
     _run("stage2_screen", args, tmp_path / "s2.json")

@@ -622,3 +622,35 @@ def test_action_space_reading_names_every_arm():
     assert adapt_action_space.ratios(res, "T", "f")["reading"].split(" / ")[2] == (
         "RL: its seeds share no evaluation point (ours 1 seed, RL 2 seeds, BC 1 seed)"
     )
+
+
+def _screen_run(source, variant, seed, successes):
+    evals = [
+        {"env_steps": 10 * (i + 1), "wall_s": float(i + 1), "success_rate": s}
+        for i, s in enumerate(successes)
+    ]
+    return {"variant": variant, "seed": seed, "source": str(source), "done": True, "evals": evals}
+
+
+def test_screen_keeps_runs_whose_directory_is_gone_and_takes_a_median_per_variant(
+    tmp_path, monkeypatch
+):
+    """A run lost with its machine stays in the results with the file's commit and processor;
+    the run directories there are read; a variant's seeds give one median curve."""
+    stage2_screen = pytest.importorskip("stage2_screen")
+    task_dir = tmp_path / "runs" / "FetchPush-v4"
+    (task_dir / "nstep3-s1").mkdir(parents=True)
+    lost = _screen_run(task_dir / "nstep3-s0", "nstep3", 0, [0.0, 0.9, 0.8])
+    here = _screen_run(task_dir / "nstep3-s1", "nstep3", 1, [0.2, 0.5, 1.0])
+    monkeypatch.setattr(stage2_screen, "read_run", lambda d: {**here, "commit": "new"})
+    provenance = {"commit": "old", "cpu": "AMD EPYC"}
+    runs = stage2_screen.gathered_runs(task_dir, [lost], provenance)
+    assert [(r["seed"], r["commit"]) for r in runs] == [(0, "old"), (1, "new")]
+    assert runs[0]["cpu"] == "AMD EPYC" and runs[0]["evals"] == lost["evals"]
+    (variant,) = stage2_screen.summarise_variants(runs, 0.9).values()
+    assert variant["seeds"] == 2 and variant["env_steps_to_median_0.9"] == 30
+    assert list(variant["median_success"].values()) == pytest.approx([0.1, 0.7, 0.9])
+    # the same variant and seed both read here and recorded from a gone directory: refused
+    twin = {**lost, "seed": 1, "source": str(tmp_path / "elsewhere" / "nstep3-s1")}
+    with pytest.raises(SystemExit, match="nstep3-s1 is both in"):
+        stage2_screen.gathered_runs(task_dir, [twin], provenance)
