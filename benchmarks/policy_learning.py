@@ -43,6 +43,8 @@ TASK_RECIPES = {
     "FetchSlide-v4": RECIPES / "fetch_slide.yaml",
     "PointMaze_UMaze-v3": RECIPES / "point_maze_umaze.yaml",
 }
+# every variant's median is also read at these levels (the stage-2 targets lie among them)
+LEVELS = (0.5, 0.7, 0.8, 0.9, 0.95)
 # the success each task is asked to reach
 TARGETS = {
     "PointMaze_UMaze-v3": 0.9,
@@ -169,8 +171,12 @@ def summarise(task_runs: list[dict], target: float) -> dict:
     """The median over seeds at the env steps every run evaluated at; when it first reaches
     ``target``, and the training wall seconds there (median over seeds, and each seed's)."""
     common, median, walls, at = median_curve(task_runs)
-    # success rates are float32 (45/50 is stored as 0.89999998): compare with a tolerance
-    reached = next((s for s, m in zip(common, median, strict=True) if m >= target - 1e-6), None)
+
+    def first(level):
+        # success rates are float32 (45/50 is stored as 0.89999998): compare with a tolerance
+        return next((s for s, m in zip(common, median, strict=True) if m >= level - 1e-6), None)
+
+    reached = first(target)
     wall = dict(zip(common, walls, strict=True))
     last = common[-1] if common else None
     return {
@@ -187,6 +193,11 @@ def summarise(task_runs: list[dict], target: float) -> dict:
         "last_common_env_steps": last,
         "median_wall_s_at_last": wall.get(last),
         "best_median_success": max(median) if median else None,
+        # each level's first env steps and median training seconds there (None: not reached)
+        "at_levels": {
+            str(level): {"env_steps": first(level), "median_wall_s": wall.get(first(level))}
+            for level in LEVELS
+        },
     }
 
 

@@ -650,6 +650,8 @@ def test_screen_keeps_runs_whose_directory_is_gone_and_takes_a_median_per_varian
     (variant,) = stage2_screen.summarise_variants(runs, 0.9).values()
     assert variant["seeds"] == 2 and variant["env_steps_to_median_0.9"] == 30
     assert list(variant["median_success"].values()) == pytest.approx([0.1, 0.7, 0.9])
+    assert variant["at_levels"]["0.7"] == {"env_steps": 20, "median_wall_s": 2.0}
+    assert variant["at_levels"]["0.95"] == {"env_steps": None, "median_wall_s": None}
     # the same variant and seed both read here and recorded from a gone directory: refused
     twin = {**lost, "seed": 1, "source": str(tmp_path / "elsewhere" / "nstep3-s1")}
     with pytest.raises(SystemExit, match="nstep3-s1 is both in"):
