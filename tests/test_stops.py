@@ -1,6 +1,7 @@
 """Runs that stop: SIGKILL after a checkpoint, SIGTERM and SIGINT, a kill while a checkpoint is
 being written. Each resumes to exactly the requested env steps, from a whole checkpoint."""
 
+import contextlib
 import os
 import signal
 import subprocess
@@ -30,7 +31,7 @@ ARGS = [
 ]
 
 
-def _start(out: Path, frames: int, *extra) -> subprocess.Popen:
+def _start(out: Path, frames: int, *extra, own_group: bool = False) -> subprocess.Popen:
     cmd = [
         sys.executable,
         "-m",
@@ -43,7 +44,9 @@ def _start(out: Path, frames: int, *extra) -> subprocess.Popen:
         str(out),
         *extra,
     ]
-    return subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    return subprocess.Popen(
+        cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=own_group
+    )
 
 
 def _wait_for_checkpoint(out: Path, proc: subprocess.Popen, timeout: float = 120) -> None:
@@ -92,6 +95,29 @@ def test_sigterm_and_sigint_checkpoint_and_say_how_to_resume(tmp_path, sig, stat
     assert "resume with: goalmap train-policy" in err and "--resume" in err
     state = _state(out)
     assert _buffered(out) == state["env_steps"]
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize(
+    "kind, sig, status", [("sync", signal.SIGINT, 130), ("async", signal.SIGTERM, 143)]
+)
+def test_a_signal_to_the_whole_group_stops_the_learner_not_its_workers(tmp_path, kind, sig, status):
+    """Ctrl-C (and ``kill -- -PGID``) signal the collector's worker processes too: they ignore
+    it, and the learner stops at the end of a cycle, checkpoints and shuts them down, as when
+    it alone is signalled (a worker that died of it left the learner failing on its pipe)."""
+    out = tmp_path / "run"
+    workers = ["collector.workers=2", "collector.envs_per_worker=2", f"collector.kind={kind}"]
+    proc = _start(out, 100_000, *workers, own_group=True)
+    _wait_for_checkpoint(out, proc)
+    os.killpg(proc.pid, sig)
+    try:
+        _, err = proc.communicate(timeout=120)
+    finally:
+        with contextlib.suppress(ProcessLookupError):
+            os.killpg(proc.pid, signal.SIGKILL)  # nothing of the group outlives the test
+    assert proc.returncode == status, err
+    assert "resume with: goalmap train-policy" in err
+    assert _buffered(out) == _state(out)["env_steps"] > 0
 
 
 def test_a_kill_while_writing_a_checkpoint_leaves_the_previous_one_whole(tmp_path, monkeypatch):

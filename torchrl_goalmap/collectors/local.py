@@ -4,6 +4,9 @@ hands ``collector.backend=ray`` to :mod:`torchrl_goalmap.collectors.distributed`
 
 from __future__ import annotations
 
+import contextlib
+import signal
+import threading
 import weakref
 
 import torch
@@ -60,12 +63,40 @@ def make_collector(
         num_threads=torch.get_num_threads(),  # the learner's share (threads.py)
         weight_sync_schemes=schemes,
     )
-    if cfg.kind == "async":
-        collector = MultiAsyncCollector(factories, policy, **common)
-    else:
-        collector = MultiSyncCollector(factories, policy, cat_results="stack", **common)
+    with stops_held_from_workers():
+        if cfg.kind == "async":
+            collector = MultiAsyncCollector(factories, policy, **common)
+        else:
+            collector = MultiSyncCollector(factories, policy, cat_results="stack", **common)
     _SCHEMES[collector] = list(schemes.values())
     return collector
+
+
+# a stop is the learner's to honour (training.policy.StopRequests), not its workers'
+STOP_SIGNALS = {signal.SIGINT, signal.SIGTERM}
+
+
+@contextlib.contextmanager
+def stops_held_from_workers():
+    """Processes started inside block SIGINT and SIGTERM for their whole life (a signal mask
+    survives fork and exec); the process starting them holds the two pending until the block
+    ends, then handles them as it would have.
+
+    Ctrl-C, and ``kill -- -PGID``, signal every process of the group: a worker that died of it
+    left the learner to fail on a dead pipe (a traceback and no last checkpoint), or to wait on
+    one for ever. With the workers deaf to both, the learner alone stops, at the end of an
+    update cycle, and shuts them down with its collector (TorchRL's shutdown closes them over
+    their pipes, then kills any that linger)."""
+    if not hasattr(signal, "pthread_sigmask") or threading.current_thread() is not (
+        threading.main_thread()
+    ):
+        yield
+        return
+    before = signal.pthread_sigmask(signal.SIG_BLOCK, STOP_SIGNALS)
+    try:
+        yield
+    finally:
+        signal.pthread_sigmask(signal.SIG_SETMASK, before)
 
 
 # the weight-sync schemes made for each collector, closed with it: held here, not written onto
