@@ -195,8 +195,8 @@ def summarise(task_runs: list[dict], target: float) -> dict:
         "best_median_success": max(median) if median else None,
         # each level's first env steps and median training seconds there (None: not reached)
         "at_levels": {
-            str(level): {"env_steps": first(level), "median_wall_s": wall.get(first(level))}
-            for level in LEVELS
+            str(level): {"env_steps": steps, "median_wall_s": wall.get(steps)}
+            for level, steps in ((level, first(level)) for level in LEVELS)
         },
     }
 

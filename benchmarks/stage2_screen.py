@@ -110,10 +110,8 @@ def run_one(task: str, name: str, overrides: list[str], seed: int, args) -> Path
         *overrides,
     ]
     print(" ".join(cmd), flush=True)
-    record = run_dir / MADE_BY
-    segments = json.loads(record.read_text()) if record.exists() else []
     run_dir.mkdir(parents=True, exist_ok=True)
-    record.write_text(json.dumps([*segments, {"commit": commit(), "cpu": cpu_model()}]))
+    (run_dir / MADE_BY).write_text(json.dumps([*segments_of(run_dir), this_tree()]))
     subprocess.run(cmd, check=True, env={**os.environ, "TQDM_DISABLE": "1"})
     return run_dir
 
@@ -139,10 +137,18 @@ def read_run(run_dir: Path) -> dict | None:
     }
 
 
+def this_tree() -> dict:
+    return {"commit": commit(), "cpu": cpu_model()}
+
+
+def segments_of(run_dir: Path) -> list[dict]:
+    """The training segments a run directory recorded ([] for one that recorded none)."""
+    record = run_dir / MADE_BY
+    return json.loads(record.read_text()) if record.exists() else []
+
+
 def made_by(run_dir: Path) -> dict:
-    made = run_dir / MADE_BY
-    segments = json.loads(made.read_text()) if made.exists() else []
-    segments = segments or [{"commit": commit(), "cpu": cpu_model()}]
+    segments = segments_of(run_dir) or [this_tree()]
     return {
         key: " + ".join(dict.fromkeys(str(s[key]) for s in segments)) for key in ("commit", "cpu")
     }

@@ -87,9 +87,8 @@ def stops_held_from_workers():
     one for ever. With the workers deaf to both, the learner alone stops, at the end of an
     update cycle, and shuts them down with its collector (TorchRL's shutdown closes them over
     their pipes, then kills any that linger)."""
-    if not hasattr(signal, "pthread_sigmask") or threading.current_thread() is not (
-        threading.main_thread()
-    ):
+    in_main = threading.current_thread() is threading.main_thread()
+    if not (in_main and hasattr(signal, "pthread_sigmask")):
         yield
         return
     before = signal.pthread_sigmask(signal.SIG_BLOCK, STOP_SIGNALS)
