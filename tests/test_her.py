@@ -221,3 +221,74 @@ def test_one_step_is_the_td0_batch():
 def test_n_step_without_a_discount_is_refused():
     with pytest.raises(ValueError, match="n_step"):
         make_her_buffer(100, 8, n_step=3)
+
+
+# -- episodes that moved their goal -----------------------------------------------------------
+
+
+def _moving(ep: int, speed: float) -> TensorDict:
+    """Episode ``ep`` of ``_episode`` whose achieved goal travels ``speed`` per step."""
+    td = _episode(ep)
+    for key in (keys.ACHIEVED_GOAL, (keys.NEXT, keys.ACHIEVED_GOAL)):
+        td[key][:, 1] *= speed
+    return td
+
+
+def _motion_buffer(speeds, capacity=100, **kw):
+    rb = make_her_buffer(capacity, 4000, her_ratio=0.0, reward_threshold=None, **kw)
+    for ep, speed in enumerate(speeds):
+        rb.extend(_moving(ep, speed))
+    return rb
+
+
+def test_motion_share_draws_episodes_in_proportion_to_how_far_their_goal_travelled():
+    torch.manual_seed(0)
+    # episodes 0 and 1 never move their goal; 3 travels three times as far as 2
+    ep = _motion_buffer([0.0, 0.0, 1.0, 3.0], motion_share=1.0).sample()["ep"]
+    assert set(ep.tolist()) == {2, 3}
+    share_of_3 = (ep == 3).float().mean().item()
+    assert abs(share_of_3 - 0.75) < 0.03, share_of_3
+    assert torch.unique(_motion_buffer([0.0, 1.0], motion_share=1.0).sample()["t"]).numel() == T
+
+
+def test_motion_share_mixes_with_uniform_draws_and_is_uniform_until_something_moves():
+    torch.manual_seed(0)
+    ep = _motion_buffer([0.0, 0.0, 0.0, 1.0], motion_share=0.5).sample()["ep"]
+    # half the batch from episode 3, the other half uniform over all four
+    assert abs((ep == 3).float().mean().item() - (0.5 + 0.5 / 4)) < 0.03
+    still = _motion_buffer([0.0, 0.0], motion_share=1.0).sample()["ep"]
+    assert set(still.tolist()) == {0, 1}
+
+
+def test_episode_motion_is_each_episodes_own_path_after_the_storage_wraps_around():
+    rb = _motion_buffer([1.0, 2.0, 3.0, 4.0, 5.0], capacity=3 * T, motion_share=0.5)
+    rb.extend(_moving(5, 6.0)[:2])  # an unfinished episode overwrites part of the oldest kept
+    ends = rb.episode_ends()
+    stored = rb.storage[:]
+    firsts = rb.episode_firsts(ends)
+    for first, last, travelled in zip(firsts.tolist(), ends.tolist(), rb.episode_motion().tolist()):
+        goal = stored[keys.NEXT, keys.ACHIEVED_GOAL][first : last + 1].double()
+        assert stored["ep"][first] == stored["ep"][last], "an episode crossed another"
+        assert travelled == pytest.approx((goal[1:] - goal[:-1]).norm(dim=-1).sum().item())
+    assert sorted(rb.sample()["ep"].unique().tolist()) == [2, 3, 4, 5]
+
+
+def test_a_reloaded_motion_buffer_draws_as_the_original():
+    from torchrl_goalmap.data.buffer_io import buffer_state, load_buffer_state
+
+    rb = _motion_buffer([0.0, 1.0, 2.0], motion_share=0.7, n_step=2, gamma=GAMMA)
+    again = make_her_buffer(
+        100, 4000, her_ratio=0.0, reward_threshold=None, motion_share=0.7, n_step=2, gamma=GAMMA
+    )
+    load_buffer_state(again, buffer_state(rb))
+    batches = []
+    for buffer in (rb, again):
+        torch.manual_seed(3)
+        batches.append(buffer.sample())
+    for key in batches[0].keys(True, True):
+        assert torch.equal(batches[0][key], batches[1][key]), key
+
+
+def test_motion_share_outside_zero_to_one_is_refused():
+    with pytest.raises(ValueError, match="motion_share"):
+        make_her_buffer(100, 8, motion_share=1.5)

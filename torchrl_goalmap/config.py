@@ -214,6 +214,12 @@ class BufferConfig:
     her_strategy: Literal["future", "final", "episode", "random"] = doc(
         "future", "HER goal selection."
     )
+    motion_share: float = doc(
+        0.0,
+        "Share of each replayed batch drawn from episodes in proportion to how far their achieved goal travelled (a uniform step within each), the rest uniformly: where the exploring policy seldom moves the goal object, the episodes that did are the ones HER learns from. 0: uniform (the HER paper's).",
+        ge=0.0,
+        le=1.0,
+    )
     reward: Literal["env", "threshold"] = doc(
         "env",
         "The training reward of a relabelled transition — env: the env's own compute_reward (its success radius and reward values); threshold: -[d > buffer.reward_threshold] on every sampled transition, for a radius tighter than the env's (the Fetch recipes train so; at the env's radius the two are equal).",

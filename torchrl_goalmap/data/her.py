@@ -29,6 +29,15 @@ transition's (relabelled) goal, its next state the one it bootstraps from, and
 The look-ahead stops at the episode's end and at a terminal step. The rewards must be computed
 here, after relabelling: a stored n-step sum (TorchRL's ``MultiStepTransform``) would reward
 the env's goal, not the relabelled one.
+
+**Episodes that moved their goal.** With ``motion_share > 0`` that share of each batch is drawn
+from episodes in proportion to how far their achieved goal travelled (the path length of
+``("next", achieved_goal)`` over the episode), a uniform step within each, and the rest
+uniformly, as without it. On a task whose goal is an object (Fetch's block) the exploring policy
+moves it in few episodes for a long time, and an episode in which it never moved teaches only
+that every goal is where the object already stands; where the achieved goal is the agent itself
+(Reach, a maze) every episode moves and the draw is close to uniform. The weights are a pure
+function of the stored transitions, so a resumed run draws as the uninterrupted one.
 """
 
 from __future__ import annotations
@@ -41,6 +50,7 @@ from torchrl.data import (
     RandomSampler,
     TensorDictReplayBuffer,
 )
+from torchrl.data.replay_buffers.samplers import Sampler
 
 from torchrl_goalmap import keys
 
@@ -68,6 +78,9 @@ class GoalHERReplayBuffer(TensorDictReplayBuffer):
 
     ``n_step``, ``gamma``: n-step returns over the sampled transitions' episodes, discounted by
     ``gamma`` (the loss's): see the module's docstring. ``n_step=1`` samples TD(0) transitions.
+
+    ``motion_share``: the share of each batch drawn by :class:`MotionSampler` from the episodes
+    whose achieved goal moved (module docstring); 0 keeps TorchRL's uniform ``RandomSampler``.
     """
 
     def __init__(
@@ -84,13 +97,20 @@ class GoalHERReplayBuffer(TensorDictReplayBuffer):
         terminal_reward: float | None = None,
         n_step: int = 1,
         gamma: float | None = None,
+        motion_share: float = 0.0,
         **kwargs,
     ):
         if not 0.0 <= her_ratio <= 1.0:
             raise ValueError(f"her_ratio must be in [0, 1], got {her_ratio}")
         if n_step < 1 or (n_step > 1 and gamma is None):
             raise ValueError(f"n_step must be at least 1 (and > 1 needs gamma), got {n_step}")
-        kwargs.setdefault("sampler", RandomSampler())
+        if not 0.0 <= motion_share <= 1.0:
+            raise ValueError(f"motion_share must be in [0, 1], got {motion_share}")
+        if motion_share > 0 and "sampler" in kwargs:
+            raise ValueError("motion_share draws with its own sampler; pass one or the other")
+        kwargs.setdefault(
+            "sampler", MotionSampler(self, motion_share) if motion_share > 0 else RandomSampler()
+        )
         super().__init__(**kwargs)
         self.reward_fn = reward_fn
         self.her_ratio = her_ratio
@@ -107,6 +127,8 @@ class GoalHERReplayBuffer(TensorDictReplayBuffer):
         self._writes = 0
         self._ends_key: tuple | None = None
         self._ends = torch.zeros(0, dtype=torch.long)
+        self._motion_key: tuple | None = None
+        self._motion = torch.zeros(0, dtype=torch.float64)
 
     # -- writes: each one makes the episode ends stale ------------------------------------------
 
@@ -149,6 +171,26 @@ class GoalHERReplayBuffer(TensorDictReplayBuffer):
             self._ends = self._find_episode_ends(n, cursor)
             self._ends_key = key
         return self._ends
+
+    def episode_firsts(self, ends: torch.Tensor) -> torch.Tensor:
+        """The storage index of each episode's first transition, for ``episode_ends()``."""
+        return torch.cat([ends.new_zeros(min(len(ends), 1)), ends[:-1] + 1])
+
+    def episode_motion(self) -> torch.Tensor:
+        """How far each stored episode's achieved goal travelled (the path length of
+        ``achieved_goal_key`` over its transitions), float64, aligned with ``episode_ends()``."""
+        ends = self.episode_ends()
+        if self._motion_key != self._ends_key:
+            n = len(self.storage)
+            goal = self.storage[:].get(self.achieved_goal_key).reshape(n, -1).to("cpu")
+            step = torch.zeros(n, dtype=torch.float64)
+            if n > 1:
+                step[1:] = (goal[1:] - goal[:-1]).double().norm(dim=-1)
+            travelled = step.cumsum(0)
+            # the step into an episode's first transition crosses from the one before: left out
+            self._motion = travelled[ends] - travelled[self.episode_firsts(ends)]
+            self._motion_key = self._ends_key
+        return self._motion
 
     def _find_episode_ends(self, n: int, cursor) -> torch.Tensor:
         if n == 0:
@@ -284,7 +326,7 @@ class GoalHERReplayBuffer(TensorDictReplayBuffer):
             # uniform over [step, episode end]: the step's own reached goal (a success) included
             span = (last - steps).clamp(min=0).float()
             return steps + (torch.rand(n) * (span + 1)).long().clamp(max=span.long())
-        first = torch.where(at == 0, torch.zeros_like(last), ends[(at - 1).clamp(min=0)] + 1)
+        first = self.episode_firsts(ends)[at]
         return first + (torch.rand(n) * (last - first + 1).float()).long()
 
     def _set_reward(self, data: TensorDictBase) -> None:
@@ -295,6 +337,48 @@ class GoalHERReplayBuffer(TensorDictReplayBuffer):
             data.set_(
                 terminated, (reward == self.terminal_reward).reshape(data.get(terminated).shape)
             )
+
+
+class MotionSampler(Sampler):
+    """TorchRL's sampler interface over a :class:`GoalHERReplayBuffer`'s episodes: each draw
+    is, with probability ``share``, a uniform step of an episode chosen in proportion to how far
+    its achieved goal travelled (:meth:`GoalHERReplayBuffer.episode_motion`), else a uniform
+    transition. Until some episode has moved its goal every draw is uniform. Stateless: the
+    weights are recomputed from the stored transitions, the draws come from torch's generator."""
+
+    def __init__(self, buffer: GoalHERReplayBuffer, share: float):
+        self.buffer, self.share = buffer, share
+
+    def sample(self, storage, batch_size: int) -> tuple[torch.Tensor, dict]:
+        n = len(storage)
+        if n == 0:
+            raise RuntimeError("cannot sample from an empty replay buffer")
+        index = torch.randint(n, (batch_size,))
+        motion = self.buffer.episode_motion()
+        if bool((motion > 0).any()):
+            chosen = (torch.rand(batch_size) < self.share).nonzero(as_tuple=True)[0]
+            if len(chosen):
+                ends = self.buffer.episode_ends()
+                episode = torch.multinomial(motion, len(chosen), replacement=True)
+                first, last = self.buffer.episode_firsts(ends)[episode], ends[episode]
+                span = last - first + 1
+                index[chosen] = first + (torch.rand(len(chosen)) * span).long().clamp(max=span - 1)
+        return index, {}
+
+    def _empty(self):
+        pass
+
+    def dumps(self, path):
+        pass
+
+    def loads(self, path):
+        pass
+
+    def state_dict(self) -> dict:
+        return {}
+
+    def load_state_dict(self, state_dict: dict) -> None:
+        pass
 
 
 def _as_tuple(key) -> tuple:
@@ -376,6 +460,7 @@ def make_her_buffer(
     terminal_reward: float | None = None,
     n_step: int = 1,
     gamma: float | None = None,
+    motion_share: float = 0.0,
     device: torch.device | str = "cpu",
 ) -> GoalHERReplayBuffer:
     """A HER buffer over the glossary's keys. ``her_ratio=0`` turns relabelling off.
@@ -384,8 +469,8 @@ def make_her_buffer(
     own); the transitions HER leaves alone keep the env's. Else ``reward_threshold``: the
     success radius of a sparse reward ``−[d > radius]`` given to every sampled transition
     (a radius tighter than the env's trains a more precise policy); ``None``: radius 0.05 m on
-    the relabelled ones only (Fetch's own). ``terminal_reward``, ``n_step``, ``gamma``: see
-    :class:`GoalHERReplayBuffer`.
+    the relabelled ones only (Fetch's own). ``terminal_reward``, ``n_step``, ``gamma``,
+    ``motion_share``: see :class:`GoalHERReplayBuffer`.
     """
     strict = reward_fn is None and reward_threshold is not None
     if reward_fn is None:
@@ -396,6 +481,7 @@ def make_her_buffer(
         terminal_reward=terminal_reward,
         n_step=n_step,
         gamma=gamma,
+        motion_share=motion_share,
         her_ratio=her_ratio,
         strategy=strategy,
         goal_key=keys.GOAL,

@@ -232,6 +232,7 @@ def make_buffer(
         cfg.batch_size,
         her_ratio=cfg.her_ratio,
         strategy=cfg.her_strategy,
+        motion_share=cfg.motion_share,
         reward_threshold=None if env_reward else cfg.reward_threshold,
         reward_fn=goal_reward(cfg, task) if env_reward else None,
         # "at the goal" in the buffer's own rewards: the env's, or the threshold form's 0
