@@ -265,9 +265,8 @@ def test_episode_motion_is_each_episodes_own_path_after_the_storage_wraps_around
     rb.extend(_moving(5, 6.0)[:2])  # an unfinished episode overwrites part of the oldest kept
     ends = rb.episode_ends()
     stored = rb.storage[:]
-    paths = zip(rb.episode_firsts(ends), ends, rb.episode_motion(), strict=True)
-    for first, last, travelled in (map(float, p) for p in paths):
-        first, last = int(first), int(last)
+    firsts, motion = rb.episode_firsts(ends).tolist(), rb.episode_motion().tolist()
+    for first, last, travelled in zip(firsts, ends.tolist(), motion, strict=True):
         goal = stored[keys.NEXT, keys.ACHIEVED_GOAL][first : last + 1].double()
         assert stored["ep"][first] == stored["ep"][last], "an episode crossed another"
         assert travelled == pytest.approx((goal[1:] - goal[:-1]).norm(dim=-1).sum().item())
