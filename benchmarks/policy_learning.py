@@ -75,6 +75,7 @@ def settings_of(recipe) -> dict:
         "grasped_start": r.policy.grasped_start,
         "loss": r.loss.kind,
         "n_step": r.loss.n_step,
+        "motion_share": r.buffer.motion_share,
         "critic_norm": r.policy.critic_norm,
     }
     if out["update_precision"] == AUTO:
@@ -111,6 +112,7 @@ def variant_of(run: dict) -> str:
         + ("" if st.get("loss", "ddpg") == "ddpg" else f", {st['loss']} loss")
         + ("" if st.get("critic_norm", "none") == "none" else f", {st['critic_norm']}-norm critic")
         + ("" if st.get("n_step", 1) == 1 else f", {st['n_step']}-step returns")
+        + (f", motion share {st['motion_share']:g}" if st.get("motion_share") else "")
         # runs recorded before it was a key started as the task does
         + (
             f", {st['grasped_start']:g} of episodes start grasped"

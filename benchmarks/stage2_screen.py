@@ -57,6 +57,10 @@ VARIANTS: dict[str, list[str]] = {
     "nstep2": ["loss.n_step=2"],
     "nstep3": ["loss.n_step=3"],
     "nstep5": ["loss.n_step=5"],  # the Reach and PointMaze recipes' returns
+    # half of each batch from episodes by how far their goal moved (most of Push's early
+    # episodes never touch the block)
+    "motion50": ["buffer.motion_share=0.5"],
+    "nstep3_motion50": ["loss.n_step=3", "buffer.motion_share=0.5"],
     # a LayerNorm after each hidden layer of the critic
     "ddpg_layernorm": ["policy.critic_norm=layer"],
     # TorchRL's other losses, at their own defaults

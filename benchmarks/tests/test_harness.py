@@ -126,6 +126,26 @@ def test_policy_learning_tells_grasped_start_runs_apart():
     )
 
 
+def test_policy_learning_tells_motion_share_runs_apart():
+    policy_learning = pytest.importorskip("policy_learning")
+    from torchrl_goalmap.config import load_recipe
+
+    recipe = Path(__file__).parents[2] / "recipes" / "fetch_push.yaml"
+    plain, moved = (
+        policy_learning.settings_of(
+            load_recipe(recipe, ["optim.precision=float32", f"buffer.motion_share={share}"])
+        )
+        for share in (0, 0.5)
+    )
+    label = policy_learning.variant_of({"settings": moved})
+    assert label == policy_learning.variant_of({"settings": plain}) + ", motion share 0.5"
+    # runs recorded before the key existed drew uniformly
+    older = {k: v for k, v in plain.items() if k != "motion_share"}
+    assert policy_learning.variant_of({"settings": older}) == policy_learning.variant_of(
+        {"settings": plain}
+    )
+
+
 def test_policy_learning_plot_draws_a_median_per_variant(tmp_path, monkeypatch):
     policy_learning = pytest.importorskip("policy_learning")
 

@@ -72,6 +72,8 @@ def _say_what_trains(recipe: Recipe, env_steps_done: int) -> None:
     (the overrides that made them are in the run's ``recipe.yaml``)."""
     loss, every = recipe.loss, recipe.evaluation.every_frames
     returns = "TD(0)" if loss.n_step == 1 else f"{loss.n_step}-step returns"
+    if recipe.buffer.motion_share > 0:
+        returns += f", {recipe.buffer.motion_share:g} of each batch by its goal's motion"
     evals = f"an evaluation every {every} env steps" if every > 0 else "an evaluation at the end"
     print(
         f"goalmap: training {recipe.env.task}'s policy with loss.kind={loss.kind}, {returns}, "
