@@ -676,3 +676,34 @@ def test_screen_keeps_runs_whose_directory_is_gone_and_takes_a_median_per_varian
     twin = {**lost, "seed": 1, "source": str(tmp_path / "elsewhere" / "nstep3-s1")}
     with pytest.raises(SystemExit, match="nstep3-s1 is both in"):
         stage2_screen.gathered_runs(task_dir, [twin], provenance)
+
+
+def test_goal_motion_reads_episodes_in_collected_order_and_bins_them():
+    goal_motion = pytest.importorskip("goal_motion")
+    from torchrl_goalmap import keys
+
+    # four 2-step episodes in a full ring whose oldest sits at the cursor (index 4): episodes
+    # c, d, a, b in storage order, collected a, b, c, d; b and d move their goal 0.1, d solves
+    moves = {"a": 0.0, "b": 0.1, "c": 0.0, "d": 0.1}
+    achieved, goal = [], []
+    for name in "cdab":
+        achieved += [[0.0, 0, 0], [moves[name], 0, 0]]
+        goal += [[0.1 if name == "d" else 1.0, 0, 0]] * 2
+    state = {
+        "len": 8,
+        "capacity": 8,
+        "cursor": 4,
+        "data": {
+            goal_motion.ACHIEVED: torch.tensor(achieved),
+            keys.GOAL: torch.tensor(goal),
+            goal_motion.DONE: torch.tensor([[False], [True]] * 4),
+        },
+    }
+    table = goal_motion.episode_table(goal_motion.collected_order(state), radius=0.05)
+    assert table["moved"] == [False, True, False, True]
+    assert table["solved"] == [False, False, False, True]
+    bins = goal_motion.binned(table, every=4)
+    assert [(b["env_steps"], b["moved"], b["solved"]) for b in bins] == [
+        (4, 0.5, 0.0),
+        (8, 0.5, 0.5),
+    ]
