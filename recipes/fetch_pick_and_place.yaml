@@ -7,6 +7,9 @@ env:
 policy:
   source: zoo
   grasped_start: 0.5
+loss:
+  # TD(0) until 3-step returns (Push's) are measured on PickAndPlace
+  n_step: 1
 collector:
   total_frames: 500000
 evaluation:

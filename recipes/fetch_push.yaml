@@ -18,6 +18,12 @@ buffer:
   reward: threshold
   batch_size: 1024
   size: 1000000
+loss:
+  # 3 steps of reward in each TD target: a reached goal's value travels back three steps per
+  # update: the median of 3 seeds reaches 0.8 in a fifth fewer env steps than TD(0), and 0.9
+  # within a budget in which TD(0)'s float32 median does not (benchmarks/README.md, stage 2).
+  # The zoo's policy was trained with TD(0).
+  n_step: 3
 optim:
   # bfloat16 hidden layers in the update where the CPU has amx_bf16, float32 elsewhere.
   precision: auto

@@ -5,6 +5,9 @@ env:
   task: FetchSlide-v4
 policy:
   source: zoo
+loss:
+  # TD(0) until 3-step returns (Push's) are measured on Slide
+  n_step: 1
 collector:
   total_frames: 700000
 evaluation:
