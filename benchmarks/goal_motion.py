@@ -25,7 +25,7 @@ import matplotlib
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt
 import torch
-from _common import RESULTS, write_json
+from _common import write_json
 
 from torchrl_goalmap import keys
 from torchrl_goalmap.config import load_recipe
@@ -150,7 +150,7 @@ def main(argv=None) -> None:
     result = {"command": "python benchmarks/goal_motion.py " + " ".join(argv or sys.argv[1:])}
     result["runs"] = runs
     out = write_json(args.out, result)
-    plot(result, RESULTS / Path(args.out).with_suffix(".png").name)
+    plot(result, out.with_suffix(".png"))
     print(out)
 
 
