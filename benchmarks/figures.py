@@ -84,6 +84,7 @@ DRAW = {
     "concurrent_runs": _by_result("concurrent_runs"),
     "stage2_screen": _by_result("stage2_screen"),
     "adapt_speed": _by_result("adapt_speed"),
+    "goal_motion": _by_result("goal_motion"),
 }
 
 

@@ -435,11 +435,9 @@ def test_policy_learning_knows_the_recipe_on_either_cpu_kind():
     policy_learning = pytest.importorskip("policy_learning")
     push = policy_learning.TASK_RECIPES["FetchPush-v4"]  # optim.precision: auto
     here, elsewhere = policy_learning.recipe_variants(push)
-    assert {here.endswith(", bfloat16 updates"), elsewhere.endswith(", bfloat16 updates")} == {
-        True,
-        False,
-    }
-    assert here.removesuffix(", bfloat16 updates") == elsewhere.removesuffix(", bfloat16 updates")
+    bf16 = ", bfloat16 updates"
+    assert {bf16 in here, bf16 in elsewhere} == {True, False}
+    assert here.replace(bf16, "") == elsewhere.replace(bf16, "")
     # a recipe that names its precision has one label, wherever it is read
     reach = policy_learning.TASK_RECIPES["FetchReach-v4"]
     assert len(policy_learning.recipe_variants(reach)) == 1
