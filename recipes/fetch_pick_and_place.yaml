@@ -10,6 +10,9 @@ policy:
 loss:
   # TD(0) until 3-step returns (Push's) are measured on PickAndPlace
   n_step: 1
+buffer:
+  # uniform replay until Push's motion share is measured on PickAndPlace
+  motion_share: 0.0
 collector:
   total_frames: 500000
 evaluation:

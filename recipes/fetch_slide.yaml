@@ -8,6 +8,9 @@ policy:
 loss:
   # TD(0) until 3-step returns (Push's) are measured on Slide
   n_step: 1
+buffer:
+  # uniform replay until Push's motion share is measured on Slide
+  motion_share: 0.0
 collector:
   total_frames: 700000
 evaluation:
