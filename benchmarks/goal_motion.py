@@ -98,7 +98,7 @@ def binned(table: dict, every: int) -> list[dict]:
 def of_run(run_dir: Path, every: int) -> dict:
     recipe = load_recipe(run_dir / RECIPE_FILE)
     task = describe_task(recipe.env)
-    radius = task.success_radius if task.success_radius else 0.05
+    radius = task.radius  # the task's own; a task that does not say it is told which key to set
     state = RunCheckpoint(run_dir, "train").saved()
     if state is None:
         sys.exit(f"goal_motion: {str(run_dir)!r} holds no checkpoint to read its buffer from")
