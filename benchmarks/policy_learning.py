@@ -123,12 +123,15 @@ def variant_of(run: dict) -> str:
 
 
 def evals_of(records: list[dict]) -> dict:
-    """A run's evaluation curve, and the processors its wall seconds were measured on (runs
-    recorded before evaluations named their machine have none)."""
+    """A run's evaluation curve, the processors its wall seconds were measured on and the
+    library commits that trained it, in the order they did (runs recorded before evaluations
+    named these have none)."""
     cpus = sorted({e["cpu"] for e in records if e.get("cpu")})
+    commits = list(dict.fromkeys(e["commit"] for e in records if e.get("commit")))
     return {
         "evals": [{k: e[k] for k in ("env_steps", "wall_s", "success_rate")} for e in records],
         **({"cpus": cpus} if cpus else {}),
+        **({"trained_by": commits} if commits else {}),
     }
 
 

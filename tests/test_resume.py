@@ -3,7 +3,7 @@
 import torch
 
 from torchrl_goalmap.config import load_recipe
-from torchrl_goalmap.record import cpu_model
+from torchrl_goalmap.record import commit, cpu_model
 from torchrl_goalmap.training.checkpointer import RunCheckpoint
 from torchrl_goalmap.workflows.train import train_policy
 
@@ -38,6 +38,8 @@ def test_resume_continues_where_the_checkpoint_left(tmp_path):
     assert [e["env_steps"] for e in seen] == [300, 400], "only new steps are trained"
     # the restored evaluations keep the processor that measured their wall seconds
     assert {e["cpu"] for e in second.evals} == {cpu_model()} and cpu_model()
+    # and the library's code that trained each stretch: a run resumed across commits says so
+    assert {e["commit"] for e in second.evals} == {commit()}
     changed = any(not torch.equal(saved[k], v) for k, v in second.agent.actor.state_dict().items())
     assert changed
 

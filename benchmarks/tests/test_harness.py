@@ -146,6 +146,20 @@ def test_policy_learning_tells_motion_share_runs_apart():
     )
 
 
+def test_policy_learning_rows_name_the_commits_that_trained_them_in_order():
+    policy_learning = pytest.importorskip("policy_learning")
+    records = [
+        {"env_steps": n, "wall_s": 1.0, "success_rate": 0.0, "cpu": "C", "commit": c}
+        for n, c in ((10, "b2"), (20, "b2"), (30, "a1-dirty"), (40, "b2"))
+    ]
+    row = policy_learning.evals_of(records)
+    assert row["trained_by"] == ["b2", "a1-dirty"] and row["cpus"] == ["C"]
+    assert set(row["evals"][0]) == {"env_steps", "wall_s", "success_rate"}
+    # evaluations recorded before they named a commit: no claim at all
+    older = [{k: v for k, v in r.items() if k != "commit"} for r in records]
+    assert "trained_by" not in policy_learning.evals_of(older)
+
+
 def test_policy_learning_plot_draws_a_median_per_variant(tmp_path, monkeypatch):
     policy_learning = pytest.importorskip("policy_learning")
 

@@ -34,7 +34,7 @@ from torchrl_goalmap.modules.agent import GoalAgent, save_policy
 from torchrl_goalmap.modules.precision import hidden_dtype
 from torchrl_goalmap.objectives.ddpg import GoalDDPGLoss
 from torchrl_goalmap.objectives.off_policy import ACTOR_DELAY, critic_loss_key
-from torchrl_goalmap.record import cpu_model
+from torchrl_goalmap.record import commit, cpu_model
 from torchrl_goalmap.run_files import GOAL_PAIRS_FILE, POLICY_FILE
 from torchrl_goalmap.training.checkpointer import FORMATS, RunCheckpoint, check_same_seed
 from torchrl_goalmap.training.optim import adam_implementation
@@ -316,6 +316,7 @@ class PolicyLoop:
         self.evals: list[dict] = state["evals"]
         self.env_steps, self.next_eval = state["env_steps"], state["next_eval"]
         self.clock = _TrainClock(state["train_s"])
+        self.commit = commit()  # the library's checkout that trains from here on
         self.checkpoints = checkpoints
         self.run_parts = RunParts(updater, agent.normalizer, buffer, eval_env, collector_cfg)
         self.every = checkpoint_every if checkpoints is not None else 0
@@ -432,11 +433,13 @@ class PolicyLoop:
             if self.evaluate_with is not None:
                 metrics.update(self.evaluate_with(self.agent))
         # wall_s counts training (collection + updates), not the evaluations themselves; cpu
-        # names the machine that ran it (a resumed run may span machines)
+        # and commit name the machine and the library's code that ran it (a resumed run may
+        # span machines and commits)
         record = {
             "env_steps": self.env_steps,
             "wall_s": self.clock.train_s(),
             "cpu": cpu_model(),
+            "commit": self.commit,
             **metrics,
         }
         self.evals.append(record)
