@@ -61,6 +61,8 @@ VARIANTS: dict[str, list[str]] = {
     # episodes never touch the block)
     "motion50": ["buffer.motion_share=0.5"],
     "nstep3_motion50": ["loss.n_step=3", "buffer.motion_share=0.5"],
+    # every draw by motion: no uniform share left for the episodes where nothing moved
+    "nstep3_motion100": ["loss.n_step=3", "buffer.motion_share=1.0"],
     # a LayerNorm after each hidden layer of the critic
     "ddpg_layernorm": ["policy.critic_norm=layer"],
     # TorchRL's other losses, at their own defaults
@@ -69,6 +71,8 @@ VARIANTS: dict[str, list[str]] = {
     "tqc": ["loss.kind=tqc"],
     "crossq": ["loss.kind=crossq", "policy.critic_norm=batch"],
     "redq": ["loss.kind=redq"],
+    # TD3 with the levers DDPG's Push recipe won with
+    "td3_nstep3_motion50": ["loss.kind=td3", "loss.n_step=3", "buffer.motion_share=0.5"],
 }
 
 # Each training segment's commit and processor, in the run directory (a run may resume on
