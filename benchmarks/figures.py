@@ -85,6 +85,7 @@ DRAW = {
     "stage2_screen": _by_result("stage2_screen"),
     "adapt_speed": _by_result("adapt_speed"),
     "goal_motion": _by_result("goal_motion"),
+    "goal_height": _by_result("goal_height"),
 }
 
 

@@ -719,3 +719,35 @@ def test_goal_motion_reads_episodes_in_collected_order_and_bins_them():
         (4, 0.5, 0.0),
         (8, 0.5, 0.5),
     ]
+
+
+def test_goal_height_splits_success_by_goals_level_and_raised():
+    goal_height = pytest.importorskip("goal_height")
+    from tensordict import TensorDict
+
+    def episode(goal_z, start_z, success):
+        td = TensorDict(
+            {
+                keys.GOAL: torch.tensor([[0.0, 0.0, goal_z]] * 2),
+                keys.ACHIEVED_GOAL: torch.tensor([[0.0, 0.0, start_z]] * 2),
+                keys.NEXT: {keys.SUCCESS: torch.tensor([[False], [success]])},
+            },
+            batch_size=[2],
+        )
+        return td
+
+    rollouts = [
+        episode(0.42, 0.42, True),
+        episode(0.44, 0.42, True),  # within the radius: level
+        episode(0.60, 0.42, False),
+        episode(0.70, 0.42, True),
+    ]
+    split = goal_height.split_by_height(rollouts, axis=2, radius=0.05)
+    assert split["all"] == {"episodes": 4, "success_rate": 0.75}
+    assert split["level"] == {"episodes": 2, "success_rate": 1.0}
+    assert split["raised"] == {"episodes": 2, "success_rate": 0.5}
+    # only level goals: the raised share says it has none rather than a rate of nothing
+    assert goal_height.split_by_height(rollouts[:2], 2, 0.05)["raised"] == {
+        "episodes": 0,
+        "success_rate": None,
+    }

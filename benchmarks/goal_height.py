@@ -1,0 +1,128 @@
+"""Where a trained policy succeeds: its final policy's success split by whether the goal lies
+level with the object's start or above it (PickAndPlace's goals in the air).
+
+    python benchmarks/goal_height.py NAME=RUN_DIR [NAME=RUN_DIR ...] [--episodes 100]
+        [--seed 777] [--axis 2] [--out goal_height.json]
+
+A goal is ``raised`` where its coordinate ``--axis`` (Fetch: z, up) exceeds the achieved goal's
+at the reset by more than the task's success radius (``task.radius``): a goal the policy can
+reach only by lifting the object. For a pick-and-place task a success rate near the share of
+level goals, 0 on raised ones, is a policy that pushes and does not grasp. Runs ``--episodes``
+deterministic episodes of each run's ``policy.pt`` on fresh goals (``--seed``); writes
+benchmarks/results/OUT and its plot.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt
+import torch
+from _common import write_json
+
+from torchrl_goalmap import keys
+from torchrl_goalmap.config import load_recipe
+from torchrl_goalmap.envs import describe_task
+from torchrl_goalmap.run_files import POLICY_FILE, RECIPE_FILE
+
+
+def split_by_height(rollouts: list, axis: int, radius: float) -> dict:
+    """Success of the final step over all episodes, the level goals and the raised ones."""
+    goal = torch.stack([td[keys.GOAL][0] for td in rollouts])
+    start = torch.stack([td[keys.ACHIEVED_GOAL][0] for td in rollouts])
+    success = torch.stack([td[keys.NEXT, keys.SUCCESS][-1].float().reshape(()) for td in rollouts])
+    raised = goal[:, axis] > start[:, axis] + radius
+
+    def share(mask):
+        n = int(mask.sum())
+        return {"episodes": n, "success_rate": success[mask].mean().item() if n else None}
+
+    return {
+        "all": share(torch.ones_like(raised)),
+        "level": share(~raised),
+        "raised": share(raised),
+    }
+
+
+def evaluate(run_dir: Path, episodes: int, seed: int, axis: int) -> dict:
+    from torchrl_goalmap.collectors.episodes import run_episodes
+    from torchrl_goalmap.envs import make_env
+    from torchrl_goalmap.modules.agent import load_policy
+
+    recipe = load_recipe(run_dir / RECIPE_FILE)
+    env = make_env(recipe.env, seed=seed, action_frame=recipe.env.action_frame)
+    radius = describe_task(recipe.env).radius
+    agent, info = load_policy(
+        run_dir / POLICY_FILE,
+        env,
+        recipe.env.task,
+        actor=recipe.policy.actor,
+        critic=recipe.policy.critic,
+    )
+    split = split_by_height(run_episodes(env, agent.actor, episodes), axis, radius)
+    env.close()
+    return {
+        "source": str(run_dir),
+        "task": recipe.env.task,
+        "env_steps": info.get("env_steps"),
+        "radius": radius,
+        **split,
+    }
+
+
+def plot(result: dict, path: Path) -> None:
+    names = list(result["runs"])
+    fig, ax = plt.subplots(figsize=(1.8 + 2.2 * len(names), 3.6))
+    for j, part in enumerate(("all", "level", "raised")):
+        ys = [result["runs"][n][part]["success_rate"] or 0.0 for n in names]
+        ax.bar([i + 0.27 * (j - 1) for i in range(len(names))], ys, 0.27, label=part)
+    ax.set_xticks(range(len(names)), names, rotation=10, fontsize=8)
+    ax.set_ylim(0, 1.02)
+    ax.set_ylabel(f"final success ({result['episodes']} episodes)")
+    ax.set_title("success by goal height: level with the object, or raised", fontsize=9)
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+
+
+def main(argv=None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("runs", nargs="+", metavar="NAME=RUN_DIR")
+    parser.add_argument("--episodes", type=int, default=100)
+    parser.add_argument("--seed", type=int, default=777)
+    parser.add_argument("--axis", type=int, default=2, help="the goal coordinate that is up")
+    parser.add_argument("--out", default="goal_height.json")
+    args = parser.parse_args(argv)
+    runs = {}
+    for item in args.runs:
+        name, sep, path = item.partition("=")
+        if not sep or not name or not Path(path, POLICY_FILE).is_file():
+            print(
+                f"goal_height: {item!r}; expected NAME=RUN_DIR of a run with a {POLICY_FILE}",
+                file=sys.stderr,
+            )
+            return 2
+        runs[name] = evaluate(Path(path), args.episodes, args.seed, args.axis)
+        print(name, runs[name], flush=True)
+    result = {
+        "command": "python benchmarks/goal_height.py "
+        + " ".join(sys.argv[1:] if argv is None else argv),
+        "episodes": args.episodes,
+        "seed": args.seed,
+        "axis": args.axis,
+        "runs": runs,
+    }
+    path = write_json(args.out, result)
+    plot(result, path.with_suffix(".png"))
+    print(f"wrote {path}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
