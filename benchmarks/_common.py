@@ -5,6 +5,7 @@ speed (a raw gymnasium loop), so that seconds from two machines can be told apar
 from __future__ import annotations
 
 import functools
+import sys
 import time
 from pathlib import Path
 
@@ -12,10 +13,26 @@ from torchrl_goalmap.record import commit, machine, write_result
 
 RESULTS = Path(__file__).parent / "results"
 
+
+def named_run_dirs(specs: list[str], script: str, needs: str | None = None) -> dict[str, Path]:
+    """``NAME=RUN_DIR`` arguments as ``{name: run_dir}``. A malformed one, or a directory without
+    the file ``needs``, is one line on stderr naming it and exit 2, before anything runs."""
+    runs = {}
+    for spec in specs:
+        name, sep, path = spec.partition("=")
+        if not sep or not name or not path or (needs and not Path(path, needs).is_file()):
+            of = f" of a run with a {needs}" if needs else ""
+            print(f"{script}: {spec!r}; expected NAME=RUN_DIR{of}", file=sys.stderr)
+            raise SystemExit(2)
+        runs[name] = Path(path)
+    return runs
+
+
 __all__ = [
     "RESULTS",
     "commit",
     "machine",
+    "named_run_dirs",
     "raw_loop",
     "raw_steps_per_s",
     "speed_at_start",

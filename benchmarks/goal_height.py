@@ -23,7 +23,7 @@ import matplotlib
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt
 import torch
-from _common import write_json
+from _common import named_run_dirs, write_json
 
 from torchrl_goalmap import keys
 from torchrl_goalmap.config import load_recipe
@@ -100,15 +100,8 @@ def main(argv=None) -> int:
     parser.add_argument("--out", default="goal_height.json")
     args = parser.parse_args(argv)
     runs = {}
-    for item in args.runs:
-        name, sep, path = item.partition("=")
-        if not sep or not name or not Path(path, POLICY_FILE).is_file():
-            print(
-                f"goal_height: {item!r}; expected NAME=RUN_DIR of a run with a {POLICY_FILE}",
-                file=sys.stderr,
-            )
-            return 2
-        runs[name] = evaluate(Path(path), args.episodes, args.seed, args.axis)
+    for name, run_dir in named_run_dirs(args.runs, "goal_height", needs=POLICY_FILE).items():
+        runs[name] = evaluate(run_dir, args.episodes, args.seed, args.axis)
         print(name, runs[name], flush=True)
     result = {
         "command": "python benchmarks/goal_height.py "

@@ -25,7 +25,7 @@ import matplotlib
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt
 import torch
-from _common import write_json
+from _common import named_run_dirs, write_json
 
 from torchrl_goalmap import keys
 from torchrl_goalmap.config import load_recipe
@@ -142,11 +142,8 @@ def main(argv=None) -> None:
     ap.add_argument("--out", default="goal_motion.json")
     args = ap.parse_args(argv)
     runs = {}
-    for spec in args.runs:
-        name, sep, run_dir = spec.partition("=")
-        if not sep or not name or not run_dir:
-            sys.exit(f"goal_motion: {spec!r} is not NAME=RUN_DIR")
-        runs[name] = of_run(Path(run_dir), args.every)
+    for name, run_dir in named_run_dirs(args.runs, "goal_motion").items():
+        runs[name] = of_run(run_dir, args.every)
     result = {"command": "python benchmarks/goal_motion.py " + " ".join(argv or sys.argv[1:])}
     result["runs"] = runs
     out = write_json(args.out, result)

@@ -751,3 +751,15 @@ def test_goal_height_splits_success_by_goals_level_and_raised():
         "episodes": 0,
         "success_rate": None,
     }
+
+
+def test_run_dir_arguments_refuse_bad_input_in_one_line(tmp_path, capsys):
+    goal_height = pytest.importorskip("goal_height")
+    goal_motion = pytest.importorskip("goal_motion")
+    for module, spec in ((goal_height, f"a={tmp_path}"), (goal_motion, str(tmp_path))):
+        with pytest.raises(SystemExit) as stop:
+            module.main([spec])
+        assert stop.value.code == 2
+        err = capsys.readouterr().err.strip()
+        assert len(err.splitlines()) == 1 and repr(spec) in err and "NAME=RUN_DIR" in err
+    assert not list(tmp_path.iterdir()), "nothing written"
