@@ -24,6 +24,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt
 import torch
 from _common import named_run_dirs, write_json
+from policy_learning import final_rollouts
 
 from torchrl_goalmap import keys
 from torchrl_goalmap.config import load_recipe
@@ -50,22 +51,10 @@ def split_by_height(rollouts: list, axis: int, radius: float) -> dict:
 
 
 def evaluate(run_dir: Path, episodes: int, seed: int, axis: int) -> dict:
-    from torchrl_goalmap.collectors.episodes import run_episodes
-    from torchrl_goalmap.envs import make_env
-    from torchrl_goalmap.modules.agent import load_policy
-
     recipe = load_recipe(run_dir / RECIPE_FILE)
-    env = make_env(recipe.env, seed=seed, action_frame=recipe.env.action_frame)
     radius = describe_task(recipe.env).radius
-    agent, info = load_policy(
-        run_dir / POLICY_FILE,
-        env,
-        recipe.env.task,
-        actor=recipe.policy.actor,
-        critic=recipe.policy.critic,
-    )
-    split = split_by_height(run_episodes(env, agent.actor, episodes), axis, radius)
-    env.close()
+    rollouts, info = final_rollouts(recipe, run_dir, episodes, seed)
+    split = split_by_height(rollouts, axis, radius)
     return {
         "source": str(run_dir),
         "task": recipe.env.task,

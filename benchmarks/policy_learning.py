@@ -135,12 +135,10 @@ def evals_of(records: list[dict]) -> dict:
     }
 
 
-def final_success(recipe, run_dir: Path, episodes: int, seed: int = 777) -> dict:
+def final_rollouts(recipe, run_dir: Path, episodes: int, seed: int = 777) -> tuple[list, dict]:
     """The run's final policy on ``episodes`` fresh deterministic episodes of its task's own
-    goals ({} when ``episodes`` is 0)."""
-    if not episodes:
-        return {}
-    from torchrl_goalmap.collectors.episodes import episode_metrics, run_episodes
+    goals: the rollouts, and what its policy file says of it (``env_steps``)."""
+    from torchrl_goalmap.collectors.episodes import run_episodes
     from torchrl_goalmap.envs import make_env
     from torchrl_goalmap.modules.agent import load_policy
 
@@ -152,8 +150,19 @@ def final_success(recipe, run_dir: Path, episodes: int, seed: int = 777) -> dict
         actor=recipe.policy.actor,
         critic=recipe.policy.critic,
     )
-    metrics = episode_metrics(run_episodes(env, agent.actor, episodes))
+    rollouts = run_episodes(env, agent.actor, episodes)
     env.close()
+    return rollouts, info
+
+
+def final_success(recipe, run_dir: Path, episodes: int, seed: int = 777) -> dict:
+    """:func:`final_rollouts`' success rate ({} when ``episodes`` is 0)."""
+    if not episodes:
+        return {}
+    from torchrl_goalmap.collectors.episodes import episode_metrics
+
+    rollouts, info = final_rollouts(recipe, run_dir, episodes, seed)
+    metrics = episode_metrics(rollouts)
     return {
         "final_success_rate": metrics["success_rate"],
         "final_episodes": episodes,
