@@ -61,6 +61,14 @@ VARIANTS: dict[str, list[str]] = {
     # episodes never touch the block)
     "motion50": ["buffer.motion_share=0.5"],
     "nstep3_motion50": ["loss.n_step=3", "buffer.motion_share=0.5"],
+    # and the noise falling to a quarter over 150,000 env steps: past take-off, the data of a
+    # policy that pushes well, not of its 30 % random actions
+    "nstep3_motion50_decay150": [
+        "loss.n_step=3",
+        "buffer.motion_share=0.5",
+        "exploration.decay_frames=150000",
+        "exploration.final_scale=0.25",
+    ],
     # every draw by motion: no uniform share left for the episodes where nothing moved
     "nstep3_motion100": ["loss.n_step=3", "buffer.motion_share=1.0"],
     # a LayerNorm after each hidden layer of the critic
