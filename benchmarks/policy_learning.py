@@ -25,7 +25,7 @@ import matplotlib.pyplot as plt
 from _common import RESULTS, write_json
 from matplotlib.ticker import FuncFormatter
 
-from torchrl_goalmap.config import load_recipe
+from torchrl_goalmap.config import ExplorationConfig, load_recipe
 from torchrl_goalmap.modules.precision import AUTO, hidden_dtype
 from torchrl_goalmap.training.checkpointer import RunCheckpoint
 from torchrl_goalmap.workflows.train import train_policy
@@ -77,6 +77,10 @@ def settings_of(recipe) -> dict:
         "n_step": r.loss.n_step,
         "motion_share": r.buffer.motion_share,
         "critic_norm": r.policy.critic_norm,
+        "noise_std": r.exploration.noise_std,
+        "random_eps": r.exploration.random_eps,
+        "decay_frames": r.exploration.decay_frames,
+        "final_scale": r.exploration.final_scale,
     }
     if out["update_precision"] == AUTO:
         out["update_precision"] = "float32" if hidden_dtype(AUTO) is None else "bfloat16"
@@ -119,7 +123,27 @@ def variant_of(run: dict) -> str:
             if st.get("grasped_start")
             else ""
         )
+        + _exploration_label(st)
     )
+
+
+def _exploration_label(settings: dict) -> str:
+    """The exploration noise where it is not the library's default (runs recorded before it was
+    a setting explored with the default)."""
+    default = ExplorationConfig()
+    std = settings.get("noise_std", default.noise_std)
+    eps = settings.get("random_eps", default.random_eps)
+    decay = settings.get("decay_frames", default.decay_frames)
+    label = (
+        ""
+        if (std, eps) == (default.noise_std, default.random_eps)
+        else f", noise {std:g}, eps {eps:g}"
+    )
+    if decay:
+        label += (
+            f", noise to {settings.get('final_scale', default.final_scale):g}x over {decay} steps"
+        )
+    return label
 
 
 def evals_of(records: list[dict]) -> dict:

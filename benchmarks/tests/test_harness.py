@@ -146,6 +146,29 @@ def test_policy_learning_tells_motion_share_runs_apart():
     )
 
 
+def test_policy_learning_tells_exploration_schedules_apart():
+    policy_learning = pytest.importorskip("policy_learning")
+    from torchrl_goalmap.config import load_recipe
+
+    recipe = Path(__file__).parents[2] / "recipes" / "fetch_push.yaml"
+
+    def label(*overrides):
+        settings = policy_learning.settings_of(
+            load_recipe(recipe, ["optim.precision=float32", *overrides])
+        )
+        return policy_learning.variant_of({"settings": settings}), settings
+
+    plain, settings = label()
+    decayed, _ = label("exploration.decay_frames=150000", "exploration.final_scale=0.25")
+    quieter, _ = label("exploration.noise_std=0.1", "exploration.random_eps=0.1")
+    assert decayed == plain + ", noise to 0.25x over 150000 steps"
+    assert quieter == plain + ", noise 0.1, eps 0.1"
+    # runs recorded before exploration was a setting explored with the default
+    older = {k: v for k, v in settings.items() if k not in ("noise_std", "random_eps")}
+    older = {k: v for k, v in older.items() if k not in ("decay_frames", "final_scale")}
+    assert policy_learning.variant_of({"settings": older}) == plain
+
+
 def test_policy_learning_rows_name_the_commits_that_trained_them_in_order():
     policy_learning = pytest.importorskip("policy_learning")
     records = [
