@@ -69,6 +69,8 @@ VARIANTS: dict[str, list[str]] = {
         "exploration.decay_frames=150000",
         "exploration.final_scale=0.25",
     ],
+    # and the targets twice as fast (tau_0.1's pace)
+    "nstep3_motion50_tau0.1": ["loss.n_step=3", "buffer.motion_share=0.5", "loss.tau=0.1"],
     # every draw by motion: no uniform share left for the episodes where nothing moved
     "nstep3_motion100": ["loss.n_step=3", "buffer.motion_share=1.0"],
     # a LayerNorm after each hidden layer of the critic
