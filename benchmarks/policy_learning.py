@@ -25,7 +25,7 @@ import matplotlib.pyplot as plt
 from _common import RESULTS, write_json
 from matplotlib.ticker import FuncFormatter
 
-from torchrl_goalmap.config import ExplorationConfig, load_recipe
+from torchrl_goalmap.config import ExplorationConfig, LossConfig, load_recipe
 from torchrl_goalmap.modules.precision import AUTO, hidden_dtype
 from torchrl_goalmap.training.checkpointer import RunCheckpoint
 from torchrl_goalmap.workflows.train import train_policy
@@ -66,6 +66,7 @@ def settings_of(recipe) -> dict:
     out = {
         "batch_size": r.buffer.batch_size,
         "gamma": r.loss.gamma,
+        "tau": r.loss.tau,
         "workers": r.collector.workers,
         "envs_per_worker": r.collector.envs_per_worker,
         "collector": r.collector.kind,
@@ -116,6 +117,8 @@ def variant_of(run: dict) -> str:
         + ("" if st.get("loss", "ddpg") == "ddpg" else f", {st['loss']} loss")
         + ("" if st.get("critic_norm", "none") == "none" else f", {st['critic_norm']}-norm critic")
         + ("" if st.get("n_step", 1) == 1 else f", {st['n_step']}-step returns")
+        # runs recorded before it was a setting moved their targets at the default pace
+        + ("" if st.get("tau", LossConfig.tau) == LossConfig.tau else f", tau {st['tau']:g}")
         + (f", motion share {st['motion_share']:g}" if st.get("motion_share") else "")
         # runs recorded before it was a key started as the task does
         + (

@@ -146,7 +146,7 @@ def test_policy_learning_tells_motion_share_runs_apart():
     )
 
 
-def test_policy_learning_tells_exploration_schedules_apart():
+def test_policy_learning_tells_exploration_and_target_pace_apart():
     policy_learning = pytest.importorskip("policy_learning")
     from torchrl_goalmap.config import load_recipe
 
@@ -161,11 +161,13 @@ def test_policy_learning_tells_exploration_schedules_apart():
     plain, settings = label()
     decayed, _ = label("exploration.decay_frames=150000", "exploration.final_scale=0.25")
     quieter, _ = label("exploration.noise_std=0.1", "exploration.random_eps=0.1")
+    faster, _ = label("loss.tau=0.1")
     assert decayed == plain + ", noise to 0.25x over 150000 steps"
     assert quieter == plain + ", noise 0.1, eps 0.1"
-    # runs recorded before exploration was a setting explored with the default
-    older = {k: v for k, v in settings.items() if k not in ("noise_std", "random_eps")}
-    older = {k: v for k, v in older.items() if k not in ("decay_frames", "final_scale")}
+    assert faster == plain.replace("3-step returns", "3-step returns, tau 0.1")
+    # runs recorded before these were settings explored and moved their targets by default
+    new_keys = ("noise_std", "random_eps", "decay_frames", "final_scale", "tau")
+    older = {k: v for k, v in settings.items() if k not in new_keys}
     assert policy_learning.variant_of({"settings": older}) == plain
 
 
