@@ -9,7 +9,9 @@ at the reset by more than the task's success radius (``task.radius``): a goal th
 reach only by lifting the object. For a pick-and-place task a success rate near the share of
 level goals, 0 on raised ones, is a policy that pushes and does not grasp. Runs ``--episodes``
 deterministic episodes of each run's ``policy.pt`` on fresh goals (``--seed``); writes
-benchmarks/results/OUT and its plot.
+benchmarks/results/OUT and its plot. Every run meets the same goals, so ``all`` also tells
+whether a retrained policy beats the zoo's on its task: ``goalmap train-policy
+recipes/TASK.yaml --out DIR`` (``policy.source: zoo``) copies the zoo's policy into a run DIR.
 """
 
 from __future__ import annotations
@@ -68,7 +70,9 @@ def plot(result: dict, path: Path) -> None:
     names = list(result["runs"])
     fig, ax = plt.subplots(figsize=(1.8 + 2.2 * len(names), 3.6))
     for j, part in enumerate(("all", "level", "raised")):
-        ys = [result["runs"][n][part]["success_rate"] or 0.0 for n in names]
+        # no bar for a part without episodes (Push: no goal is raised), not a bar at 0
+        ys = [result["runs"][n][part]["success_rate"] for n in names]
+        ys = [float("nan") if y is None else y for y in ys]
         ax.bar([i + 0.27 * (j - 1) for i in range(len(names))], ys, 0.27, label=part)
     ax.set_xticks(range(len(names)), names, rotation=10, fontsize=8)
     ax.set_ylim(0, 1.02)
