@@ -7,11 +7,12 @@ env:
 policy:
   source: zoo
   grasped_start: 0.5
+# TD(0) and uniform replay, not Push's levers: with grasped starts these settings are measured to
+# 0.9 (docs/performance.md); without them, the levers lifted the block off the floor sooner but
+# no higher, and grasped starts with the levers are unmeasured.
 loss:
-  # TD(0) until 3-step returns (Push's) are measured on PickAndPlace
   n_step: 1
 buffer:
-  # uniform replay until Push's motion share is measured on PickAndPlace
   motion_share: 0.0
 collector:
   total_frames: 500000

@@ -5,11 +5,11 @@ env:
   task: FetchSlide-v4
 policy:
   source: zoo
+# TD(0) and uniform replay, not Push's levers: on Slide (one seed) the levers took off sooner,
+# then ran level with these settings' median or below it (docs/performance.md).
 loss:
-  # TD(0) until 3-step returns (Push's) are measured on Slide
   n_step: 1
 buffer:
-  # uniform replay until Push's motion share is measured on Slide
   motion_share: 0.0
 collector:
   total_frames: 700000
