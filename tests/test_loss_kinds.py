@@ -235,3 +235,73 @@ def test_stage_2_and_the_rl_baseline_train_on_n_step_returns(method, kind, monke
     result = train_policy(recipe, instructions=instructions, progress=False)
     assert result.env_steps == 100
     assert steps and int(torch.cat(steps).max()) == 3
+
+
+def test_tqc_critic_loss_and_gradients_are_torchrl_tqcs(reach_env):
+    """``GoalTQCLoss`` computes TQC's quantile Huber loss in one pass: the same loss, TD error
+    and critic gradients as TorchRL's ``TQCLoss`` on the same networks, targets drawn alike."""
+    from torchrl.objectives import TQCLoss
+
+    _, _, ours, _ = _parts(reach_env, "tqc")
+    theirs = TQCLoss(
+        ours.actor_network, ours.qvalue_network, num_qvalue_nets=2, top_quantiles_to_drop_per_net=2
+    )
+    theirs.make_value_estimator(gamma=ours.value_estimator.gamma)
+    theirs.load_state_dict(ours.state_dict())
+    batch = _batch(reach_env)
+    batch["next", keys.REWARD] *= 3.0  # differences past Huber's unit, both signs
+    results = []
+    for loss in (ours, theirs):
+        td = batch.clone()
+        torch.manual_seed(0)
+        value, meta = loss.qvalue_v2_loss(td)
+        value.backward()
+        params = loss.qvalue_network_params.values(True, True)
+        grads = [p.grad.clone() for p in params if p.requires_grad]
+        results.append((value.detach(), meta["td_error"], grads))
+    (v1, e1, g1), (v2, e2, g2) = results
+    assert torch.isfinite(v1) and v1 > 0
+    torch.testing.assert_close(v1, v2)
+    torch.testing.assert_close(e1, e2)
+    assert len(g1) == len(g2) and all(g.abs().sum() > 0 for g in g1)
+    for a, b in zip(g1, g2, strict=True):
+        torch.testing.assert_close(a, b, rtol=1e-4, atol=1e-6)
+
+
+def test_the_quantile_huber_gradient_is_its_losss():
+    """``QuantileHuber``'s hand-written backward is the derivative of its forward (float64,
+    differences on both sides of Huber's unit, any upstream gradient per sample)."""
+    from torchrl_goalmap.objectives.off_policy import QuantileHuber
+
+    torch.manual_seed(0)
+    quantiles = torch.randn(2, 6, 5, dtype=torch.float64, requires_grad=True)
+    target = 2 * torch.randn(6, 8, dtype=torch.float64)
+    assert torch.autograd.gradcheck(lambda q: QuantileHuber.apply(q, target)[0], (quantiles,))
+
+
+def test_tqc_takes_torchrls_own_loss_for_a_weighted_batch(reach_env):
+    """A batch with priority weights (a user's prioritised buffer) is outside the one-pass path:
+    ``GoalTQCLoss`` gives TorchRL's weighted loss, not the unweighted one."""
+    from torchrl.objectives import TQCLoss
+
+    _, _, ours, _ = _parts(reach_env, "tqc")
+    theirs = TQCLoss(
+        ours.actor_network, ours.qvalue_network, num_qvalue_nets=2, top_quantiles_to_drop_per_net=2
+    )
+    theirs.make_value_estimator(gamma=ours.value_estimator.gamma)
+    theirs.load_state_dict(ours.state_dict())
+    batch = _batch(reach_env)
+    batch["next", keys.REWARD] *= 3.0
+    values = {}
+    for name, loss, weighted in (
+        ("ours", ours, True),
+        ("theirs", theirs, True),
+        ("plain", ours, False),
+    ):
+        td = batch.clone()
+        if weighted:
+            td[loss.tensor_keys.priority_weight] = torch.linspace(0.1, 2.0, td.shape[0])
+        torch.manual_seed(0)
+        values[name] = loss.qvalue_v2_loss(td)[0].detach()
+    torch.testing.assert_close(values["ours"], values["theirs"], rtol=0, atol=0)
+    assert not torch.isclose(values["ours"], values["plain"])

@@ -6,7 +6,8 @@ and critic, each trained with HER by the same loop.
   step (:data:`ACTOR_DELAY`); its TD target clipped to the returns the rewards allow, as DDPG's.
 * ``sac`` — ``SACLoss`` (twin critics, a learned temperature).
 * ``tqc`` — ``TQCLoss``: 2 critics of ``loss.quantiles`` return quantiles, the top 2 of each
-  dropped from the pooled target (Kuznetsov et al.'s settings for the robotics tasks).
+  dropped from the pooled target (Kuznetsov et al.'s settings for the robotics tasks), its
+  quantile Huber loss in one pass (:class:`GoalTQCLoss`).
 * ``crossq`` — ``CrossQLoss``: no target networks; the critic sees current and next states in
   one batch, which a batch-normalised critic (``policy.critic_norm=batch``) is built for.
 * ``redq`` — ``REDQLoss``: 10 critics, the target a minimum over 2 drawn at random
@@ -23,6 +24,7 @@ from dataclasses import dataclass
 
 import torch
 from torchrl.objectives import CrossQLoss, REDQLoss, SACLoss, TD3Loss, TQCLoss
+from torchrl.objectives.common import AUTO_LOSS_MASK_KEYS
 
 from torchrl_goalmap import keys
 from torchrl_goalmap.objectives.ddpg import (
@@ -85,6 +87,90 @@ class GoalREDQLoss(REDQLoss):
         return super().forward(tensordict)
 
 
+class QuantileHuber(torch.autograd.Function):
+    """Per sample, the quantile Huber loss (κ = 1) of every predicted quantile against every
+    target atom, averaged over both and summed over the critics, and its TD error (the mean
+    absolute difference, the largest over the critics): TQC's critic loss as TorchRL's
+    ``TQCLoss.qvalue_v2_loss`` computes it.
+
+    That computation builds about a dozen tensors of critics × batch × quantiles × atoms in the
+    forward and as many in autograd's backward, most of what a TQC update costs beyond SAC's on
+    a CPU. The loss of a difference δ is w·c·(δ − c/2) with c = clip(δ, −1, 1) (Huber's ½δ²
+    inside the unit, |δ| − ½ outside) and w = τ where δ ≥ 0, 1 − τ below, and its derivative in
+    δ is w·c; so the forward keeps only that derivative's sum over the atoms, and the backward is
+    one product. ``quantiles``: (critics, *batch, Q); ``target`` (no gradient): (*batch, atoms).
+    """
+
+    @staticmethod
+    def forward(ctx, quantiles, target):
+        delta = target.unsqueeze(0).unsqueeze(-2) - quantiles.unsqueeze(-1)
+        n = quantiles.shape[-1]
+        tau = ((torch.arange(n, device=delta.device, dtype=delta.dtype) + 0.5) / n).unsqueeze(-1)
+        clipped = delta.clamp(-1.0, 1.0)
+        slope = torch.where(delta < 0, 1.0 - tau, tau) * clipped  # the loss's derivative in δ
+        loss = (slope * (delta - 0.5 * clipped)).mean(dim=(-1, -2)).sum(0)
+        td_error = delta.abs().mean(dim=(-1, -2)).max(0).values
+        ctx.save_for_backward(slope.sum(-1))
+        ctx.pairs, ctx.dtype = delta.shape[-1] * delta.shape[-2], quantiles.dtype
+        ctx.mark_non_differentiable(td_error)
+        return loss, td_error
+
+    @staticmethod
+    def backward(ctx, grad_loss, _grad_td_error):
+        (slope,) = ctx.saved_tensors
+        grad = -slope * (grad_loss.unsqueeze(0).unsqueeze(-1) / ctx.pairs)
+        return grad.to(ctx.dtype), None
+
+
+class GoalTQCLoss(TQCLoss):
+    """TorchRL's ``TQCLoss`` with its critic loss computed by :class:`QuantileHuber`: the same
+    targets (``compute_target``) and critics, the same loss and gradients to rounding.
+
+    The one-pass path covers the batches the library's replay buffer gives: no priority weights,
+    no validity masks, the loss's ``reduction`` ``mean`` or ``sum``, vmapped critics. A batch or
+    setting outside that (a user's prioritised buffer, ``deactivate_vmap``) takes TorchRL's own
+    ``qvalue_v2_loss``, so no case changes its meaning."""
+
+    def _one_pass_applies(self, tensordict) -> bool:
+        mask_key = self.loss_mask_key
+        masks = (
+            AUTO_LOSS_MASK_KEYS if mask_key == "auto" else () if mask_key is None else (mask_key,)
+        )
+        weighted = self.use_prioritized_weights in (True, "auto") and (
+            self.tensor_keys.priority_weight in tensordict.keys(True)
+        )
+        return (
+            self.reduction in ("mean", "sum")
+            and not self.deactivate_vmap
+            and not weighted
+            and not any(key in tensordict.keys(True) for key in masks)
+        )
+
+    def _critics(self, tensordict, params):
+        def one(params):
+            with params.to_module(self.qvalue_network, preserve_module_state=False):
+                return self.qvalue_network(tensordict)
+
+        return torch.vmap(one, randomness=self.vmap_randomness)(params)
+
+    def qvalue_v2_loss(self, tensordict):
+        if not self._one_pass_applies(tensordict):
+            return super().qvalue_v2_loss(tensordict)
+        target = self.compute_target(tensordict)
+        critic_input = tensordict.select(*self.qvalue_network.in_keys, strict=False)
+        quantiles = self._critics(critic_input, self.qvalue_network_params).get(
+            self.tensor_keys.state_action_value
+        )
+        if quantiles.ndim != tensordict.ndim + 2 or quantiles.shape[1:-1] != target.shape[:-1]:
+            raise RuntimeError(
+                f"TQC's critics gave quantiles of shape {tuple(quantiles.shape)} for targets of "
+                f"shape {tuple(target.shape)}: expected (critics, *batch, quantiles)"
+            )
+        loss, td_error = QuantileHuber.apply(quantiles, target)
+        loss = loss.mean() if self.reduction == "mean" else loss.sum()
+        return loss, {"td_error": td_error}
+
+
 def make_goal_loss(
     kind: str,
     actor,
@@ -122,7 +208,7 @@ def make_goal_loss(
     if kind == "sac":
         loss = SACLoss(actor, critic, loss_function="l2")
     elif kind == "tqc":
-        loss = TQCLoss(actor, critic, num_qvalue_nets=2, top_quantiles_to_drop_per_net=2)
+        loss = GoalTQCLoss(actor, critic, num_qvalue_nets=2, top_quantiles_to_drop_per_net=2)
     elif kind == "crossq":
         loss = CrossQLoss(actor, critic, loss_function="l2")
     elif kind == "redq":
