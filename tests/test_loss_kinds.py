@@ -237,19 +237,29 @@ def test_stage_2_and_the_rl_baseline_train_on_n_step_returns(method, kind, monke
     assert steps and int(torch.cat(steps).max()) == 3
 
 
-def test_tqc_critic_loss_and_gradients_are_torchrl_tqcs(reach_env):
-    """``GoalTQCLoss`` computes TQC's quantile Huber loss in one pass: the same loss, TD error
-    and critic gradients as TorchRL's ``TQCLoss`` on the same networks, targets drawn alike."""
+def _tqc_pair(env):
+    """The library's TQC loss, TorchRL's ``TQCLoss`` on the same networks and weights, and a
+    batch whose rewards are scaled so that TD differences fall on both sides of Huber's unit."""
     from torchrl.objectives import TQCLoss
 
-    _, _, ours, _ = _parts(reach_env, "tqc")
+    from torchrl_goalmap.objectives.off_policy import GoalTQCLoss
+
+    _, _, ours, _ = _parts(env, "tqc")
+    assert isinstance(ours, GoalTQCLoss)
     theirs = TQCLoss(
         ours.actor_network, ours.qvalue_network, num_qvalue_nets=2, top_quantiles_to_drop_per_net=2
     )
     theirs.make_value_estimator(gamma=ours.value_estimator.gamma)
     theirs.load_state_dict(ours.state_dict())
-    batch = _batch(reach_env)
-    batch["next", keys.REWARD] *= 3.0  # differences past Huber's unit, both signs
+    batch = _batch(env)
+    batch["next", keys.REWARD] *= 3.0
+    return ours, theirs, batch
+
+
+def test_tqc_critic_loss_and_gradients_are_torchrl_tqcs(reach_env):
+    """``GoalTQCLoss`` computes TQC's quantile Huber loss in one pass: the same loss, TD error
+    and critic gradients as TorchRL's ``TQCLoss`` on the same networks, targets drawn alike."""
+    ours, theirs, batch = _tqc_pair(reach_env)
     results = []
     for loss in (ours, theirs):
         td = batch.clone()
@@ -282,16 +292,7 @@ def test_the_quantile_huber_gradient_is_its_losss():
 def test_tqc_takes_torchrls_own_loss_for_a_weighted_batch(reach_env):
     """A batch with priority weights (a user's prioritised buffer) is outside the one-pass path:
     ``GoalTQCLoss`` gives TorchRL's weighted loss, not the unweighted one."""
-    from torchrl.objectives import TQCLoss
-
-    _, _, ours, _ = _parts(reach_env, "tqc")
-    theirs = TQCLoss(
-        ours.actor_network, ours.qvalue_network, num_qvalue_nets=2, top_quantiles_to_drop_per_net=2
-    )
-    theirs.make_value_estimator(gamma=ours.value_estimator.gamma)
-    theirs.load_state_dict(ours.state_dict())
-    batch = _batch(reach_env)
-    batch["next", keys.REWARD] *= 3.0
+    ours, theirs, batch = _tqc_pair(reach_env)
     values = {}
     for name, loss, weighted in (
         ("ours", ours, True),
