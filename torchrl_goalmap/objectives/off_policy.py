@@ -132,19 +132,18 @@ class GoalTQCLoss(TQCLoss):
     ``qvalue_v2_loss``, so no case changes its meaning."""
 
     def _one_pass_applies(self, tensordict) -> bool:
-        mask_key = self.loss_mask_key
-        masks = (
-            AUTO_LOSS_MASK_KEYS if mask_key == "auto" else () if mask_key is None else (mask_key,)
-        )
-        weighted = self.use_prioritized_weights in (True, "auto") and (
-            self.tensor_keys.priority_weight in tensordict.keys(True)
-        )
-        return (
-            self.reduction in ("mean", "sum")
-            and not self.deactivate_vmap
-            and not weighted
-            and not any(key in tensordict.keys(True) for key in masks)
-        )
+        if self.reduction not in ("mean", "sum") or self.deactivate_vmap:
+            return False
+        present = tensordict.keys(True)  # its `in` reads nested and one-element tuple keys alike
+        if self.use_prioritized_weights in (True, "auto") and (
+            self.tensor_keys.priority_weight in present
+        ):
+            return False
+        if self.loss_mask_key == "auto":
+            masks = AUTO_LOSS_MASK_KEYS
+        else:
+            masks = () if self.loss_mask_key is None else (self.loss_mask_key,)
+        return not any(key in present for key in masks)
 
     def _critics(self, tensordict, params):
         def one(params):
